@@ -1,0 +1,103 @@
+//! INT8 kernels.
+//!
+//! Layout: activations are NHWC (channels innermost, so a convolution's inner loop is a
+//! contiguous dot product over input channels); convolution weights are OHWI
+//! (`[out_c][kh][kw][in_c / groups]`). Quantization follows `DESIGN.md` section 3: weights
+//! symmetric per output channel (zero point 0), activations asymmetric per tensor, bias `i32`
+//! at scale `s_in * s_w[c]`, requantization by [`QuantizedMultiplier`].
+//!
+//! Every kernel validates its parameters and buffer lengths and returns [`crate::Error`]
+//! instead of panicking; once validated, its inner loops index within the checked bounds.
+
+use crate::error::{checked_product, Error, Result};
+use crate::fixed_point::{QuantizedMultiplier, Rounding};
+
+/// Shape of an NHWC tensor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Nhwc {
+    /// Batch (for the camera stages: the camera index).
+    pub n: usize,
+    /// Rows.
+    pub h: usize,
+    /// Columns.
+    pub w: usize,
+    /// Channels (innermost).
+    pub c: usize,
+}
+
+impl Nhwc {
+    /// A shape from its four dimensions.
+    pub const fn new(n: usize, h: usize, w: usize, c: usize) -> Self {
+        Self { n, h, w, c }
+    }
+
+    /// Number of elements, checked for overflow.
+    pub fn len(&self) -> Result<usize> {
+        checked_product(&[self.n, self.h, self.w, self.c], "NHWC tensor")
+    }
+
+    /// Errors unless every dimension is non-zero.
+    pub fn check_nonzero(&self, what: &'static str) -> Result<()> {
+        if self.n == 0 || self.h == 0 || self.w == 0 || self.c == 0 {
+            Err(Error::ZeroDimension(what))
+        } else {
+            Ok(())
+        }
+    }
+}
+
+/// A fused activation as a clamp in the output's quantized domain (ReLU is
+/// `[zero_point, 127]`, ReLU6 `[zero_point, min(127, zero_point + round(6 / scale))]`, none
+/// `[-128, 127]`); the host computes the bounds from the output quantization.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Clamp {
+    /// Lowest output value.
+    pub min: i8,
+    /// Highest output value.
+    pub max: i8,
+}
+
+impl Clamp {
+    /// No activation: the whole int8 range.
+    pub const NONE: Self = Self {
+        min: i8::MIN,
+        max: i8::MAX,
+    };
+
+    /// Errors when `min > max`.
+    pub fn check(&self) -> Result<()> {
+        if self.min > self.max {
+            Err(Error::InvalidParameter("clamp min > max"))
+        } else {
+            Ok(())
+        }
+    }
+}
+
+/// Per-output-channel requantization of an `i32` accumulator to the output tensor.
+#[derive(Debug, Clone, Copy)]
+pub struct Requant<'a> {
+    /// One multiplier per output channel (`s_in * s_w[c] / s_out`).
+    pub multipliers: &'a [QuantizedMultiplier],
+    /// Output zero point, in `[-128, 127]`.
+    pub output_zero_point: i32,
+    /// Fused activation.
+    pub clamp: Clamp,
+    /// Rounding mode of the model.
+    pub rounding: Rounding,
+}
+
+impl Requant<'_> {
+    /// Checks the multiplier count against the output channels, the zero point and the clamp.
+    pub fn check(&self, out_channels: usize) -> Result<()> {
+        crate::error::check_len("requant multipliers", out_channels, self.multipliers.len())?;
+        if !(-128..=127).contains(&self.output_zero_point) {
+            return Err(Error::InvalidParameter(
+                "output zero point outside [-128, 127]",
+            ));
+        }
+        self.clamp.check()
+    }
+}

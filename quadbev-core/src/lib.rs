@@ -1,0 +1,19 @@
+//! `quadbev-core`: the `no_std` INT8 inference core of QuadBEV.
+//!
+//! * [`fixed_point`]: Q31 requantization, the arithmetic contract of every kernel.
+//! * [`kernels`]: INT8 kernels, each a plain reference and, where speed matters, an optimized
+//!   version held bit-exact to it by one shared test suite.
+//! * [`decode`]: decoders from head outputs to boxes, lanes, masks and voxels (no heap).
+//!
+//! Nothing here allocates (unless the `alloc` feature is asked for) or panics on bad input:
+//! every fallible function returns [`Error`].
+#![cfg_attr(not(any(test, feature = "std")), no_std)]
+#![deny(missing_docs)]
+#![deny(unsafe_op_in_unsafe_fn)]
+
+pub mod decode;
+pub mod error;
+pub mod fixed_point;
+pub mod kernels;
+
+pub use error::{Error, Result};

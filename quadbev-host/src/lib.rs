@@ -1,0 +1,3 @@
+//! `quadbev-host`: the std side of QuadBEV: float reference network, calibration,
+//! quantization, blob writer, validation and the `quadbev` CLI.
+#![deny(missing_docs)]
