@@ -1,0 +1,9 @@
+//! The shared kernel suite: every optimized kernel against its plain reference, bit for bit, on
+//! random shapes, parameters and data. One module per kernel family; each registers its
+//! implementations with [`harness::check_bit_exact`], so a new optimized path cannot skip it.
+//!
+//! Default run: `harness::DEFAULT_CASES` cases per kernel. Long run (`cargo test --release -p
+//! quadbev-core --test suite -- --ignored`): `harness::LONG_CASES`. `QUADBEV_SUITE_CASES`
+//! overrides both.
+
+mod harness;
