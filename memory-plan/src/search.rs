@@ -1,0 +1,186 @@
+//! Searches over the placement order, with the [`GapRule::Lowest`] rule: a local search that
+//! improves the best greedy order, and an exact branch and bound over all orders for small
+//! problems.
+//!
+//! # Why searching orders is enough
+//!
+//! Take an optimal plan `P` of the nodes and list the nodes by increasing offset. Place them in
+//! that order, each at the lowest aligned offset that overlaps no conflicting node placed before
+//! it; call the result `Q`. Claim: every node `t` gets `q_t <= p_t`. By induction over the list:
+//! a node `k` placed before `t` that conflicts with `t` has `p_k <= p_t`, and since `P` is valid
+//! and both occupy bytes, `p_k + size_k <= p_t`; with `q_k <= p_k` the range of `k` in `Q` ends
+//! at or below `p_t`. So `p_t` (aligned, as in `P`) is a feasible offset for `t` in `Q`, and the
+//! lowest feasible one is at most `p_t`. Hence the arena of `Q` is at most that of `P`: the
+//! lowest-offset rule over *some* order is optimal, and trying every order finds the optimum.
+//! In-place pairs are handled by trying both "merged" and "separate" for each pair (see
+//! `crate::planner`), so the search stays over plain nodes.
+
+use crate::greedy::{GapRule, Nodes};
+use crate::problem::Result;
+
+/// A small deterministic generator (xorshift64*), so that the same problem gives the same plan.
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> u64 {
+        let mut x = self.0;
+        x ^= x >> 12;
+        x ^= x << 25;
+        x ^= x >> 27;
+        self.0 = x;
+        x.wrapping_mul(0x2545_F491_4F6C_DD1D)
+    }
+
+    fn below(&mut self, n: usize) -> usize {
+        // n is at most the node count, far below 2^32; the modulo bias is irrelevant here.
+        (self.next() % (n as u64)) as usize
+    }
+}
+
+/// Local search over the order: `evaluations` random moves (move one node to another position,
+/// or swap two), each accepted when the plan is no worse (sideways moves cross plateaus).
+/// `order` holds the starting order with arena `arena` and receives the best order found.
+/// Returns the arena of `order`. Stops early at `bound`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn improve(
+    nodes: &Nodes<'_>,
+    order: &mut [usize],
+    trial: &mut [usize],
+    off: &mut [usize],
+    sorted: &mut [usize],
+    mut arena: usize,
+    bound: usize,
+    evaluations: u32,
+) -> Result<usize> {
+    let n = order.len();
+    if n < 2 {
+        return Ok(arena);
+    }
+    let mut rng = Rng(0x9E37_79B9_7F4A_7C15 ^ (n as u64));
+    for e in 0..evaluations {
+        if arena <= bound {
+            break;
+        }
+        let i = rng.below(n);
+        let j = rng.below(n);
+        if i == j {
+            continue;
+        }
+        trial.copy_from_slice(order);
+        if e % 2 == 0 {
+            if i < j {
+                trial[i..=j].rotate_left(1);
+            } else {
+                trial[j..=i].rotate_right(1);
+            }
+        } else {
+            trial.swap(i, j);
+        }
+        if let Some(a) = nodes.place(trial, GapRule::Lowest, off, sorted, arena)? {
+            arena = a;
+            order.copy_from_slice(trial);
+        }
+    }
+    Ok(arena)
+}
+
+/// Buffers of the exact search, one word per node each.
+pub(crate) struct ExactBufs<'s> {
+    /// Receives the best order when one better than the incumbent is found.
+    pub best: &'s mut [usize],
+    pub cur: &'s mut [usize],
+    pub off: &'s mut [usize],
+    pub sorted: &'s mut [usize],
+    pub next: &'s mut [usize],
+    pub used: &'s mut [usize],
+    pub peak: &'s mut [usize],
+}
+
+/// Outcome of the exact search.
+pub(crate) struct Exact {
+    /// Arena of the best order found, when better than the incumbent.
+    pub improved: Option<usize>,
+    /// The whole tree was searched (or the bound was reached): the result is optimal.
+    pub complete: bool,
+}
+
+/// Depth-first branch and bound over all placement orders: at each depth every unplaced node is
+/// tried next at its lowest fit; a branch whose arena already reaches the best so far
+/// (`incumbent`) is cut, and the search stops at `bound` or after `budget` placements.
+pub(crate) fn exact(
+    nodes: &Nodes<'_>,
+    b: &mut ExactBufs<'_>,
+    incumbent: usize,
+    bound: usize,
+    budget: u64,
+) -> Result<Exact> {
+    let n = nodes.len();
+    let mut best = incumbent;
+    let mut improved = None;
+    if n == 0 || best <= bound {
+        return Ok(Exact {
+            improved,
+            complete: true,
+        });
+    }
+    b.used[..n].fill(0);
+    b.next[0] = 0;
+    let mut depth = 0usize;
+    let mut spent = 0u64;
+    loop {
+        if b.next[depth] >= n {
+            if depth == 0 {
+                break;
+            }
+            depth -= 1;
+            let c = b.cur[depth];
+            b.used[c] = 0;
+            Nodes::remove(b.sorted, depth + 1, c);
+            b.next[depth] += 1;
+            continue;
+        }
+        let c = b.next[depth];
+        if b.used[c] != 0 {
+            b.next[depth] += 1;
+            continue;
+        }
+        spent += 1;
+        if spent > budget {
+            return Ok(Exact {
+                improved,
+                complete: false,
+            });
+        }
+        let o = nodes.lowest_fit(c, &b.sorted[..depth], b.off)?;
+        let end = o.checked_add(nodes.size[c]).ok_or(crate::Error::Overflow)?;
+        let before = if depth == 0 { 0 } else { b.peak[depth - 1] };
+        let peak = before.max(end);
+        if peak >= best {
+            b.next[depth] += 1;
+            continue;
+        }
+        b.off[c] = o;
+        Nodes::insert(b.sorted, depth, b.off, c);
+        b.used[c] = 1;
+        b.cur[depth] = c;
+        b.peak[depth] = peak;
+        if depth + 1 == n {
+            best = peak;
+            improved = Some(peak);
+            b.best[..n].copy_from_slice(&b.cur[..n]);
+            if best <= bound {
+                break;
+            }
+            b.used[c] = 0;
+            Nodes::remove(b.sorted, depth + 1, c);
+            b.next[depth] += 1;
+        } else {
+            depth += 1;
+            b.next[depth] = 0;
+        }
+    }
+    Ok(Exact {
+        improved,
+        complete: true,
+    })
+}
