@@ -12,6 +12,15 @@
 //! at or below `p_t`. So `p_t` (aligned, as in `P`) is a feasible offset for `t` in `Q`, and the
 //! lowest feasible one is at most `p_t`. Hence the arena of `Q` is at most that of `P`: the
 //! lowest-offset rule over *some* order is optimal, and trying every order finds the optimum.
+//!
+//! The exact search tries fewer orders. Write `F(P)` for the plan the lowest-offset rule makes
+//! in the order of `P`'s nodes sorted by (offset, index). The argument above shows `F(P) <= P`
+//! node by node (nodes at one offset that both occupy bytes never conflict, so ties do not
+//! matter), and `F(P)` is again optimal. Starting from an optimal plan, `P, F(P), F(F(P)), ...`
+//! never increases and consists of non-negative integers, so it reaches an optimal `R` with
+//! `F(R) = R`: placing `R`'s nodes in increasing (offset, index) order reproduces `R`. Hence
+//! the search may discard every order in which a node lands at an (offset, index) lower than
+//! the node placed just before it, and still meets an optimal plan.
 //! In-place pairs are handled by trying both "merged" and "separate" for each pair (see
 //! `crate::planner`), so the search stays over plain nodes.
 
@@ -153,6 +162,14 @@ pub(crate) fn exact(
         }
         let o = nodes.lowest_fit(c, &b.sorted[..depth], b.off)?;
         let end = o.checked_add(nodes.size[c]).ok_or(crate::Error::Overflow)?;
+        // Canonical orders only: offsets (then indices) increase along the order.
+        if depth > 0 {
+            let prev = b.cur[depth - 1];
+            if (o, c) < (b.off[prev], prev) {
+                b.next[depth] += 1;
+                continue;
+            }
+        }
         let before = if depth == 0 { 0 } else { b.peak[depth - 1] };
         let peak = before.max(end);
         if peak >= best {
