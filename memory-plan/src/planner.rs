@@ -225,12 +225,12 @@ impl<'s> Work<'s> {
         let tensors = problem.tensors;
         let n = tensors.len();
         let mut k = 0usize;
-        for t in 0..n {
+        for (t, tensor) in tensors.iter().enumerate() {
             self.tmp[t] = 0;
             if self.assign[t] != pool {
                 continue;
             }
-            if let Some(i) = tensors[t].in_place_of {
+            if let Some(i) = tensor.in_place_of {
                 if i < n && self.assign[i] == pool {
                     self.tmp[t] = usize::from(merge.enabled(k));
                     k += 1;

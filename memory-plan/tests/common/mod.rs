@@ -65,7 +65,10 @@ pub fn build(raw: &[RawTensor], pools: usize) -> Vec<Tensor> {
             let options: Vec<usize> = (0..out.len())
                 .filter(|&i| {
                     let s = &out[i];
-                    !claimed[i] && !s.persistent && !(s.in_place_of.is_some() && s.first == s.last)
+                    {
+                        let chain_at_one_step = s.in_place_of.is_some() && s.first == s.last;
+                        !(claimed[i] || s.persistent || chain_at_one_step)
+                    }
                 })
                 .collect();
             if !options.is_empty() {
