@@ -61,3 +61,57 @@ pub(crate) fn bound_where(problem: &Problem<'_>, member: impl Fn(usize) -> bool)
     }
     Ok(peak)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Pool, Tensor};
+
+    const POOL: [Pool; 1] = [Pool { capacity: 1 << 20 }];
+
+    fn bound(ts: &[Tensor]) -> Result<usize> {
+        lower_bound(&Problem {
+            tensors: ts,
+            pools: &POOL,
+        })
+    }
+
+    #[test]
+    fn peak_of_live_bytes() {
+        // Live: step 0: 10; step 1: 10 + 20; step 2: 20 + 5; step 3: 5.
+        let ts = [
+            Tensor::new(10, 1, 0, 1),
+            Tensor::new(20, 1, 1, 2),
+            Tensor::new(5, 1, 2, 3),
+        ];
+        assert_eq!(bound(&ts), Ok(30));
+        // A persistent tensor adds to every step.
+        let ts2 = [ts[0], ts[1], ts[2], Tensor::persistent(7, 1)];
+        assert_eq!(bound(&ts2), Ok(37));
+        assert_eq!(bound(&[Tensor::persistent(7, 1)]), Ok(7));
+        assert_eq!(bound(&[]), Ok(0));
+    }
+
+    #[test]
+    fn in_place_counted_once_at_its_step_only() {
+        // t1 over t0 at step 1: 16, not 32. At step 2 t1 and t2 are both counted.
+        let ts = [
+            Tensor::new(16, 4, 0, 1),
+            Tensor::new(16, 4, 1, 2).overwriting(0),
+            Tensor::new(8, 4, 2, 2),
+        ];
+        assert_eq!(bound(&ts), Ok(24));
+    }
+
+    #[test]
+    fn alignment_slack() {
+        // Smallest alignment 4: footprints 4 + 8 + 4 = 16, largest slack 3 (the 1-byte one).
+        let ts = [
+            Tensor::new(1, 4, 0, 0),
+            Tensor::new(6, 8, 0, 0),
+            Tensor::new(4, 4, 0, 0),
+        ];
+        assert_eq!(bound(&ts), Ok(13));
+        // Achievable: 6 bytes at 0 (align 8), 4 at 8, 1 at 12: arena 13.
+    }
+}

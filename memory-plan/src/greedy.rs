@@ -205,3 +205,94 @@ impl Nodes<'_> {
         });
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Placed: node 0 at 0..4, node 1 at 10..12, node 2 at 20..30; all live at step 0.
+    /// A 2-byte node fits at 4 (gap 6 bytes) and at 12 (gap 8 bytes): the lowest rule takes 4,
+    /// best fit also 4 (smaller gap). A 7-byte node fits only at 12 (gap 8) or on top (30).
+    #[test]
+    fn gap_rules() {
+        let size = [4, 2, 10, 2, 7];
+        let align = [1, 1, 1, 1, 1];
+        let first = [0; 5];
+        let last = [0; 5];
+        let nodes = Nodes {
+            size: &size,
+            align: &align,
+            first: &first,
+            last: &last,
+        };
+        let off = [0, 10, 20, 0, 0];
+        let sorted = [0, 1, 2];
+        assert_eq!(nodes.lowest_fit(3, &sorted, &off), Ok(4));
+        assert_eq!(nodes.best_fit(3, &sorted, &off), Ok(4));
+        assert_eq!(nodes.lowest_fit(4, &sorted, &off), Ok(12));
+        assert_eq!(nodes.best_fit(4, &sorted, &off), Ok(12));
+        // Alignment 8: the 2-byte node cannot start at 4; 8..10 still fits below node 1.
+        let align8 = [1, 1, 1, 8, 1];
+        let nodes8 = Nodes {
+            align: &align8,
+            ..nodes
+        };
+        assert_eq!(nodes8.lowest_fit(3, &sorted, &off), Ok(8));
+        assert_eq!(nodes8.best_fit(3, &sorted, &off), Ok(8));
+        // Best fit prefers the tighter gap even when it is higher. Node 1 moved to 13..15:
+        // gaps 4..13 (9 bytes) and 15..20 (5 bytes). A 5-byte node: lowest 4, best fit 15.
+        let off2 = [0, 13, 20, 0, 0];
+        let size3 = [4, 2, 10, 2, 5];
+        let nodes3 = Nodes {
+            size: &size3,
+            ..nodes
+        };
+        assert_eq!(nodes3.lowest_fit(4, &sorted, &off2), Ok(4));
+        assert_eq!(nodes3.best_fit(4, &sorted, &off2), Ok(15));
+    }
+
+    #[test]
+    fn nodes_not_live_together_are_ignored() {
+        let size = [8, 8];
+        let align = [1, 1];
+        let first = [0, 1];
+        let last = [0, 1];
+        let nodes = Nodes {
+            size: &size,
+            align: &align,
+            first: &first,
+            last: &last,
+        };
+        assert!(!nodes.conflict(0, 1));
+        assert_eq!(nodes.lowest_fit(1, &[0], &[0, 0]), Ok(0));
+    }
+
+    #[test]
+    fn orders() {
+        // Node 2 lives longest, node 1 is largest, node 0 starts first.
+        let size = [2, 9, 4];
+        let align = [1; 3];
+        let first = [0, 1, 1];
+        let last = [0, 1, 5];
+        let nodes = Nodes {
+            size: &size,
+            align: &align,
+            first: &first,
+            last: &last,
+        };
+        let mut order = [0; 3];
+        let mut key = [0; 3];
+        nodes.fill_order(Order::Size, &mut order, &mut key);
+        assert_eq!(order, [1, 2, 0]);
+        nodes.fill_order(Order::Length, &mut order, &mut key);
+        assert_eq!(order, [2, 1, 0]);
+        nodes.fill_order(Order::Start, &mut order, &mut key);
+        assert_eq!(order, [0, 1, 2]);
+        // Areas: 2, 9, 24.
+        nodes.fill_order(Order::Area, &mut order, &mut key);
+        assert_eq!(order, [2, 1, 0]);
+        // Conflict sums: 0 alone 2; 1 and 2 meet: 13 each, ties by size.
+        nodes.fill_order(Order::Conflict, &mut order, &mut key);
+        assert_eq!(order, [1, 2, 0]);
+    }
+}

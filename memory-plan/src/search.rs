@@ -201,3 +201,92 @@ pub(crate) fn exact(
         complete: true,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The instance of `tests/cases.rs::greedy_by_size_is_not_optimal_here`: optimum 5 (the
+    /// bound); the lowest-offset rule in size order gives 6.
+    const SIZE: [usize; 4] = [1, 3, 2, 4];
+    const ALIGN: [usize; 4] = [1; 4];
+    const FIRST: [usize; 4] = [0, 3, 2, 1];
+    const LAST: [usize; 4] = [2, 3, 3, 1];
+
+    fn nodes() -> Nodes<'static> {
+        Nodes {
+            size: &SIZE,
+            align: &ALIGN,
+            first: &FIRST,
+            last: &LAST,
+        }
+    }
+
+    #[test]
+    fn exact_finds_the_optimum_and_stops_at_the_bound() {
+        let n = nodes();
+        let mut off = [0; 4];
+        let mut sorted = [0; 4];
+        assert_eq!(
+            n.place(
+                &[3, 1, 2, 0],
+                GapRule::Lowest,
+                &mut off,
+                &mut sorted,
+                usize::MAX
+            ),
+            Ok(Some(6))
+        );
+        let (mut best, mut cur, mut next, mut used, mut peak) =
+            ([0; 4], [0; 4], [0; 4], [0; 4], [0; 4]);
+        let mut bufs = ExactBufs {
+            best: &mut best,
+            cur: &mut cur,
+            off: &mut off,
+            sorted: &mut sorted,
+            next: &mut next,
+            used: &mut used,
+            peak: &mut peak,
+        };
+        let r = exact(&n, &mut bufs, 6, 5, 1_000_000).unwrap();
+        assert_eq!(r.improved, Some(5));
+        assert!(r.complete);
+        let order = best;
+        let mut off = [0; 4];
+        let mut sorted = [0; 4];
+        assert_eq!(
+            n.place(&order, GapRule::Lowest, &mut off, &mut sorted, usize::MAX),
+            Ok(Some(5))
+        );
+        // A budget of one placement cannot finish.
+        let (mut best, mut cur, mut next, mut used, mut peak) =
+            ([0; 4], [0; 4], [0; 4], [0; 4], [0; 4]);
+        let mut bufs = ExactBufs {
+            best: &mut best,
+            cur: &mut cur,
+            off: &mut off,
+            sorted: &mut sorted,
+            next: &mut next,
+            used: &mut used,
+            peak: &mut peak,
+        };
+        assert!(!exact(&n, &mut bufs, 6, 5, 1).unwrap().complete);
+    }
+
+    #[test]
+    fn local_search_never_worsens_and_finds_the_optimum_here() {
+        let n = nodes();
+        let mut order = [3, 1, 2, 0];
+        let (mut trial, mut off, mut sorted) = ([0; 4], [0; 4], [0; 4]);
+        let a = improve(&n, &mut order, &mut trial, &mut off, &mut sorted, 6, 5, 200).unwrap();
+        assert_eq!(a, 5);
+        assert_eq!(
+            n.place(&order, GapRule::Lowest, &mut off, &mut sorted, usize::MAX),
+            Ok(Some(5))
+        );
+        // Zero evaluations: unchanged.
+        let mut order = [3, 1, 2, 0];
+        let a = improve(&n, &mut order, &mut trial, &mut off, &mut sorted, 6, 5, 0).unwrap();
+        assert_eq!((a, order), (6, [3, 1, 2, 0]));
+    }
+}
