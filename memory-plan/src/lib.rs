@@ -13,6 +13,8 @@
 //!   problems, with the proof that searching orders reaches the optimum.
 //! * [`bound`]: the lower bound.
 //! * [`verify`](mod@verify): the check a device runs on a loaded plan.
+//! * [`schedule`]: reorders independent ops to lower the peak, and turns a graph and an order
+//!   into the tensors of a problem.
 //!
 //! The problem, the result and the scratch are slices the caller owns ([`scratch_len`] says
 //! how much scratch a problem needs); nothing allocates, nothing panics on any input, and the
@@ -43,6 +45,7 @@ pub mod bound;
 pub mod greedy;
 mod planner;
 pub mod problem;
+pub mod schedule;
 pub mod search;
 pub mod verify;
 

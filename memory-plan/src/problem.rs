@@ -241,6 +241,18 @@ pub enum Error {
         /// The pool it was placed in.
         pool: usize,
     },
+    /// A schedule graph is malformed: bad `starts`, or an input index out of range or naming
+    /// the op itself (`op` is the op count when `starts` is at fault).
+    BadGraph {
+        /// The op.
+        op: usize,
+    },
+    /// An order is not a topological order of its graph (an op repeated, out of range, or
+    /// before one of its inputs), or the graph has a cycle.
+    BadSchedule {
+        /// The step at fault.
+        step: usize,
+    },
     /// A tensor's offset is not a multiple of its alignment.
     Misaligned {
         /// The tensor.
@@ -302,6 +314,10 @@ impl fmt::Display for Error {
             ),
             Error::WrongPool { tensor, pool } => {
                 write!(f, "tensor {tensor} may not be placed in pool {pool}")
+            }
+            Error::BadGraph { op } => write!(f, "schedule graph malformed at op {op}"),
+            Error::BadSchedule { step } => {
+                write!(f, "order is not a topological order (step {step})")
             }
             Error::Misaligned {
                 tensor,
