@@ -15,7 +15,12 @@
 //! * `unet`: encoder-decoder with long skips (encoder features live until their decoder level);
 //! * `6-camera`: a small backbone run on six cameras in turn, each camera's feature kept until
 //!   a final merge, plus a persistent history tensor.
+//!
+//! A second table measures the schedule helper: the peak of live bytes and the planned arena
+//! of a given order against the order `schedule::reorder` picks (for the cameras, the given
+//! order runs the backbone layer by layer over all six cameras).
 
+use memory_plan::schedule::{lifetimes, peak, reorder, schedule_scratch_len, Graph};
 use memory_plan::{plan, scratch_len, verify, Options, Placement, Pool, Problem, Tensor};
 use std::time::Instant;
 
@@ -283,6 +288,91 @@ fn cameras(rng: &mut Rng, cams: usize) -> Vec<Op> {
     ops
 }
 
+/// The cameras graph again, with the order that runs it layer by layer over all cameras.
+fn cameras_layered(rng: &mut Rng, cams: usize) -> (Vec<Op>, Vec<usize>) {
+    let ops = cameras(rng, cams);
+    // Camera c's ops are the runs between inputs (ops without inputs); the merge is last.
+    let mut runs: Vec<Vec<usize>> = Vec::new();
+    for k in 0..ops.len() - 1 {
+        if ops[k].inputs.is_empty() {
+            runs.push(Vec::new());
+        }
+        if let Some(r) = runs.last_mut() {
+            r.push(k);
+        }
+    }
+    let depth = runs.iter().map(Vec::len).max().unwrap_or(0);
+    let mut order: Vec<usize> = (0..depth)
+        .flat_map(|l| runs.iter().filter_map(move |r| r.get(l).copied()))
+        .collect();
+    order.push(ops.len() - 1);
+    (ops, order)
+}
+
+/// Planned arena (chosen strategy, 16-byte alignment, no in-place) of `ops` run in `order`.
+fn arena_of(g: &Graph<'_>, order: &[usize], scratch: &mut [usize]) -> usize {
+    let n = order.len();
+    let mut ts = vec![Tensor::new(0, 16, 0, 0); n];
+    lifetimes(g, order, 16, &mut ts, scratch).unwrap();
+    let pools = [Pool {
+        capacity: usize::MAX / 2,
+    }];
+    let problem = Problem {
+        tensors: &ts,
+        pools: &pools,
+    };
+    let mut out = vec![Placement::default(); n];
+    let mut s = vec![0usize; scratch_len(n)];
+    plan(&problem, &Options::default(), &mut out, &mut s)
+        .unwrap()
+        .arena_bytes
+}
+
+/// Mean peak and arena of the given orders and of the reordered ones, and the mean saving.
+fn measure_schedule(family: &str, instances: Vec<(Vec<Op>, Vec<usize>)>) {
+    let (mut p0, mut p1, mut a0, mut a1, mut save, mut us) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    let count = instances.len() as f64;
+    for (ops, given) in &instances {
+        let sizes: Vec<usize> = ops.iter().map(|o| o.size).collect();
+        let mut starts = vec![0];
+        let mut inputs = vec![];
+        for o in ops {
+            inputs.extend(&o.inputs);
+            starts.push(inputs.len());
+        }
+        let g = Graph {
+            sizes: &sizes,
+            starts: &starts,
+            inputs: &inputs,
+        };
+        let mut scratch = vec![0usize; schedule_scratch_len(ops.len())];
+        let base = peak(&g, given, &mut scratch).unwrap();
+        let mut order = vec![0; ops.len()];
+        let t0 = Instant::now();
+        let new = reorder(&g, Some(given), &mut order, &mut scratch).unwrap();
+        us += t0.elapsed().as_secs_f64() * 1e6;
+        let (arena0, arena1) = (
+            arena_of(&g, given, &mut scratch),
+            arena_of(&g, &order, &mut scratch),
+        );
+        p0 += base as f64;
+        p1 += new as f64;
+        a0 += arena0 as f64;
+        a1 += arena1 as f64;
+        save += 100.0 * (1.0 - arena1 as f64 / arena0 as f64);
+    }
+    println!(
+        "| {:<17} | {:>10.0} | {:>10.0} | {:>10.0} | {:>10.0} | {:>6.1} | {:>6.0} |",
+        family,
+        p0 / count,
+        p1 / count,
+        a0 / count,
+        a1 / count,
+        save / count,
+        us / count
+    );
+}
+
 struct Row {
     family: &'static str,
     tensors: usize,
@@ -403,4 +493,32 @@ fn main() {
             mean(&r.chosen_us),
         );
     }
+
+    println!("\nSchedule helper ({per} instances per row, means; bytes; reorder time in us):\n");
+    println!(
+        "| family            | peak given | peak reord | arena given| arena reord| save % | us     |"
+    );
+    println!(
+        "|-------------------|-----------:|-----------:|-----------:|-----------:|-------:|-------:|"
+    );
+    let inst = (0..per).map(|_| cameras_layered(&mut rng, 6)).collect();
+    measure_schedule("6-camera layered", inst);
+    for (name, n, window) in [("chain+branches", 100, 4), ("wide fan-out", 100, 100)] {
+        let inst = (0..per)
+            .map(|_| {
+                let ops = random_dag(&mut rng, n, window);
+                let order = (0..ops.len()).collect();
+                (ops, order)
+            })
+            .collect();
+        measure_schedule(name, inst);
+    }
+    let inst = (0..per)
+        .map(|_| {
+            let ops = unet(&mut rng, 4);
+            let order = (0..ops.len()).collect();
+            (ops, order)
+        })
+        .collect();
+    measure_schedule("unet", inst);
 }

@@ -150,8 +150,8 @@ pub fn reorder(
         let (waiting, _) = rest.split_at_mut(n);
         graph.count_readers(readers);
         done.fill(0);
-        for k in 0..n {
-            waiting[k] = graph.inputs_of(k).len();
+        for (k, w) in waiting.iter_mut().enumerate() {
+            *w = graph.inputs_of(k).len();
         }
         for (step, slot) in order.iter_mut().enumerate() {
             let mut pick: Option<(usize, (bool, usize))> = None;
