@@ -293,8 +293,8 @@ fn cameras_layered(rng: &mut Rng, cams: usize) -> (Vec<Op>, Vec<usize>) {
     let ops = cameras(rng, cams);
     // Camera c's ops are the runs between inputs (ops without inputs); the merge is last.
     let mut runs: Vec<Vec<usize>> = Vec::new();
-    for k in 0..ops.len() - 1 {
-        if ops[k].inputs.is_empty() {
+    for (k, op) in ops[..ops.len() - 1].iter().enumerate() {
+        if op.inputs.is_empty() {
             runs.push(Vec::new());
         }
         if let Some(r) = runs.last_mut() {

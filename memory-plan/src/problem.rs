@@ -156,7 +156,7 @@ pub enum InPlaceRule {
 }
 
 /// Everything that can go wrong: a malformed problem, storage too small, a problem that does
-/// not fit its pools, or a plan that [`verify`](crate::verify) rejects.
+/// not fit its pools, or a plan that [`verify`](fn@crate::verify) rejects.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 #[non_exhaustive]
