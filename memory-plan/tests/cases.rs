@@ -294,3 +294,69 @@ fn caller_storage_is_checked() {
     let report = plan(&empty, &Options::default(), &mut [], &mut []).unwrap();
     assert_eq!((report.arena_bytes, report.lower_bound), (0, 0));
 }
+
+/// A ResNet-50-like chain (bottleneck stages of 3, 4, 6, 3 blocks; 1x1 reduce to a quarter,
+/// 3x3, 1x1 expand, add written over the expansion, ReLU in place; the first block of stages
+/// 2-4 halves the bytes and projects the skip), with its plan sizes pinned so that a
+/// regression shows.
+///
+/// With `S = 56 * 56 * 256` bytes at stage 1, the live bytes of a plain block peak at the
+/// expansion step: skip `S` + 3x3 output `S/4` + expansion `S` = `2.25 S`; at the add step the
+/// skip, the expansion and the sum are live, `3 S`, but the sum overwrites the expansion, so
+/// `2 S`. A downsampling block (input `S`, output `O = S/2`) peaks at the projection step:
+/// `S + O + O = 2 S`. So the lower bound is `2.25 S = 1_806_336` bytes, and the planner meets
+/// it; the greedy baseline, which does not write in place, needs `3 S = 2_408_448`.
+#[test]
+fn resnet50_like_chain_is_pinned() {
+    let s = 56 * 56 * 256;
+    let mut ts: Vec<Tensor> = Vec::new();
+    // tensor k is written at step k; `read(i, k)` extends tensor i to step k.
+    let push = |ts: &mut Vec<Tensor>, size: usize| {
+        let k = ts.len() as u32;
+        ts.push(Tensor::new(size, 16, k, k));
+        ts.len() - 1
+    };
+    let read = |ts: &mut Vec<Tensor>, i: usize| {
+        let k = ts.len() as u32 - 1;
+        ts[i].last = ts[i].last.max(k);
+    };
+    let mut x = push(&mut ts, s);
+    let mut size = s;
+    for (stage, blocks) in [3, 4, 6, 3].into_iter().enumerate() {
+        for b in 0..blocks {
+            let out = if stage > 0 && b == 0 { size / 2 } else { size };
+            let a = push(&mut ts, out / 4);
+            read(&mut ts, x);
+            let m = push(&mut ts, out / 4);
+            read(&mut ts, a);
+            let c = push(&mut ts, out);
+            read(&mut ts, m);
+            let skip = if out != size {
+                let p = push(&mut ts, out);
+                read(&mut ts, x);
+                p
+            } else {
+                x
+            };
+            let y = push(&mut ts, out);
+            read(&mut ts, c);
+            read(&mut ts, skip);
+            ts[y] = ts[y].overwriting(c);
+            let r = push(&mut ts, out);
+            read(&mut ts, y);
+            ts[r] = ts[r].overwriting(y);
+            x = r;
+            size = out;
+        }
+    }
+    // The network output is read after the last step.
+    let end = ts.len() as u32;
+    ts[x].last = end;
+    let (out, report) = run(&ts, &BIG, &Options::default()).unwrap();
+    verify(&problem(&ts, &BIG), &out).unwrap();
+    assert_eq!(ts.len(), 1 + 16 * 5 + 3);
+    assert_eq!(report.lower_bound, 1_806_336);
+    assert_eq!(report.arena_bytes, 1_806_336);
+    assert_eq!(report.greedy_bytes, 2_408_448);
+    assert!(report.optimal);
+}
