@@ -226,7 +226,9 @@ pub fn decode_boxes<const K: usize, const N: usize>(
                         continue;
                     }
                     let score = math::sigmoid(logit);
-                    if !(score > cfg.score_threshold) {
+                    // Written so that a NaN score (impossible here) would fail the test too.
+                    if score.partial_cmp(&cfg.score_threshold) != Some(core::cmp::Ordering::Greater)
+                    {
                         continue;
                     }
                     stats.candidates += 1;

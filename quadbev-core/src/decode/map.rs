@@ -84,25 +84,25 @@ mod tests {
         // Class k positive on cells where (row + col + k) % 3 == 0; class 3 also at exactly 0.
         let mut want = [0u8; 20];
         let mut counts = [0usize; 8];
-        for k in 0..c {
+        let idx = |k: usize, r: usize, x: usize| (k * h + r) * w + x;
+        for (k, count) in counts.iter_mut().enumerate().take(c) {
             for r in 0..h {
                 for x in 0..w {
-                    let i = (k * h + r) * w + x;
                     if (r + x + k) % 3 == 0 {
-                        logits[i] = 0.5 + k as f32;
+                        logits[idx(k, r, x)] = 0.5 + k as f32;
                         want[r * w + x] |= 1 << k;
-                        counts[k] += 1;
+                        *count += 1;
                     }
                 }
             }
         }
-        logits[(3 * h + 0) * w + 1] = 0.0; // (0 + 1 + 3) % 3 != 0: planted boundary value.
+        logits[idx(3, 0, 1)] = 0.0; // (0 + 1 + 3) % 3 != 0: planted boundary value.
         want[1] |= 1 << 3;
         counts[3] += 1;
-        logits[(2 * h + 1) * w + 1] = -0.0; // (1 + 1 + 2) % 3 != 0: -0.0 is >= 0 too.
+        logits[idx(2, 1, 1)] = -0.0; // (1 + 1 + 2) % 3 != 0: -0.0 is >= 0 too.
         want[w + 1] |= 1 << 2;
         counts[2] += 1;
-        logits[(0 * h + 3) * w + 0] = f32::NAN; // (3 + 0 + 0) % 3 == 0: NaN clears it.
+        logits[idx(0, 3, 0)] = f32::NAN; // (3 + 0 + 0) % 3 == 0: NaN clears it.
         want[3 * w] &= !1;
         counts[0] -= 1;
         let v = HeadView::f32_chw(&logits, c, h, w).unwrap();
