@@ -1000,3 +1000,36 @@ proptest! {
         prop_assert_eq!(&oi, &of);
     }
 }
+
+#[test]
+fn score_threshold_is_exactly_score_greater_than_t() {
+    // Isolated peaks (even columns; odd ones -inf) with logits sweeping the region of several
+    // thresholds: the candidates are exactly those whose decoder score passes, so the logit
+    // pre-filter never changes the result.
+    let n = 2400usize;
+    for t in [0.1f32, 0.01, 0.3, 0.5, 0.7, 0.0] {
+        let centre = if t > 0.0 { (t / (1.0 - t)).ln() } else { -6.0 };
+        let mut f = DetFixture::new(1, 1, 2 * n);
+        let logits: Vec<f32> = (0..n).map(|i| centre - 1.5 + i as f32 * 1e-3).collect();
+        for (i, &l) in logits.iter().enumerate() {
+            f.heat.set(0, 0, 2 * i, l);
+            f.heat.set(0, 0, 2 * i + 1, f32::NEG_INFINITY);
+        }
+        let want = logits
+            .iter()
+            .filter(|&&l| quadbev_core::decode::math::sigmoid(l) > t)
+            .count();
+        let cfg = DetConfig {
+            score_threshold: t,
+            max_per_task: usize::MAX,
+        };
+        let mut out: HVec<Box3d, 1> = HVec::new();
+        let s = decode_boxes::<1, 1>(&[f.task(0, 0.0)], &GRID, &cfg, &mut out).unwrap();
+        assert_eq!(s.candidates, want, "threshold {t}");
+        if t > 0.0 {
+            assert!(want > 100 && want < n, "the sweep straddles {t}: {want}");
+        } else {
+            assert_eq!(want, n);
+        }
+    }
+}

@@ -12,6 +12,11 @@
 //!    exactly as the true sigmoid scores do (and, unlike `f32` sigmoids, do not tie where the
 //!    sigmoid saturates to 1.0). Plateaus of equal maxima give a peak per cell, as max-pool does.
 //! 3. **Threshold**: peaks with `score > score_threshold` (default 0.1) are candidates.
+//!    Speed-up that does not change the result: for thresholds in `(0, 0.5]` a cell whose logit
+//!    is at most `ln(t) - ln(1 - t) - 1.0` is rejected before the peak test and the sigmoid.
+//!    The margin 1.0 covers the error of `micromath`'s `ln` (at most 0.118 per call, measured)
+//!    twice over and the logit-equivalent error of the sigmoid (below 0.01 there, from the
+//!    measured 2.4e-3 relative error of `exp`) many times.
 //! 4. **Top-K**: the `K` best candidates of the group (const generic `K`, [`DEFAULT_TOP_K`] =
 //!    500), best first. Order: higher logit first; equal logits: lower cell index
 //!    `row * w + col` first, then lower class. Thresholding before or after top-K gives the same
@@ -209,6 +214,7 @@ pub fn decode_boxes<const K: usize, const N: usize>(
     for t in tasks {
         t.check()?;
     }
+    let floor = logit_floor(cfg.score_threshold);
     let mut stats = DetStats::default();
     let mut top: Vec<Candidate, K> = Vec::new();
     let mut kept: Vec<[f32; 2], K> = Vec::new();
@@ -222,7 +228,8 @@ pub fn decode_boxes<const K: usize, const N: usize>(
             for row in 0..h {
                 for col in 0..w {
                     let logit = hm.at(ch, row, col);
-                    if logit.is_nan() || !is_peak(hm, ch, row, col, logit) {
+                    // `<=` is false for NaN: the NaN test follows.
+                    if logit <= floor || logit.is_nan() || !is_peak(hm, ch, row, col, logit) {
                         continue;
                     }
                     let score = math::sigmoid(logit);
@@ -279,6 +286,18 @@ pub fn decode_boxes<const K: usize, const N: usize>(
         }
     }
     Ok(stats)
+}
+
+/// The pre-filter bound of step 3: `ln(t) - ln(1 - t) - 1.0` for `t` in `(0, 0.5]`, else `-inf`
+/// (no pre-filter).
+fn logit_floor(t: f32) -> f32 {
+    if t > 0.0 && t <= 0.5 {
+        let l = math::ln(t) - math::ln(1.0 - t) - 1.0;
+        if l.is_finite() {
+            return l;
+        }
+    }
+    f32::NEG_INFINITY
 }
 
 /// Step 5 for one candidate; `None` when a field is not finite.

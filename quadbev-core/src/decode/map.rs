@@ -14,7 +14,7 @@
 //! returned. The validation metric (map IoU per class at threshold 0.5, `DESIGN.md` section 6)
 //! reads these masks directly.
 
-use super::HeadView;
+use super::{Cut, HeadView};
 use crate::error::{check_len, checked_product, Error, Result};
 
 /// The BEVFusion map classes, in channel order (bit `k` of a mask byte is class `k`).
@@ -58,16 +58,50 @@ pub fn decode_map(logits: &HeadView<'_>, mask: &mut [u8]) -> Result<MapStats> {
         classes: c,
         ..MapStats::default()
     };
-    for (cell, m) in mask.iter_mut().enumerate() {
-        let (row, col) = (cell / w, cell % w);
-        let mut bits = 0u8;
-        for (k, count) in stats.counts.iter_mut().enumerate().take(c) {
-            if logits.passes(cut, k, row, col) {
-                bits |= 1 << k;
-                *count += 1;
+    // Fast paths over contiguous memory for the two usual layouts; the generic path below
+    // serves the others. All three give the same masks (tested).
+    match (cut, logits.i8_hwc_codes(), logits.f32_chw_values()) {
+        (Cut::I8(first), Some(codes), _) => {
+            for (m, cell) in mask.iter_mut().zip(codes.chunks_exact(c)) {
+                let mut bits = 0u8;
+                for (k, (&q, count)) in cell.iter().zip(stats.counts.iter_mut()).enumerate() {
+                    if i16::from(q) >= first {
+                        bits |= 1 << k;
+                        *count += 1;
+                    }
+                }
+                *m = bits;
             }
         }
-        *m = bits;
+        (Cut::F32(t), _, Some(values)) => {
+            mask.fill(0);
+            let plane = mask.len();
+            for (k, (p, count)) in values
+                .chunks_exact(plane)
+                .zip(stats.counts.iter_mut())
+                .enumerate()
+            {
+                for (m, &v) in mask.iter_mut().zip(p) {
+                    if v >= t {
+                        *m |= 1 << k;
+                        *count += 1;
+                    }
+                }
+            }
+        }
+        _ => {
+            for (cell, m) in mask.iter_mut().enumerate() {
+                let (row, col) = (cell / w, cell % w);
+                let mut bits = 0u8;
+                for (k, count) in stats.counts.iter_mut().enumerate().take(c) {
+                    if logits.passes(cut, k, row, col) {
+                        bits |= 1 << k;
+                        *count += 1;
+                    }
+                }
+                *m = bits;
+            }
+        }
     }
     Ok(stats)
 }
@@ -75,7 +109,7 @@ pub fn decode_map(logits: &HeadView<'_>, mask: &mut [u8]) -> Result<MapStats> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::decode::Quant;
+    use crate::decode::{Layout, Quant, ViewData};
 
     #[test]
     fn planted_logits_give_expected_masks() {
@@ -140,6 +174,24 @@ mod tests {
         let sf = decode_map(&vf, &mut mf).unwrap();
         assert_eq!(mi, mf);
         assert_eq!(si, sf);
+        // The generic path (INT8 CHW, f32 HWC) agrees with both fast paths.
+        let mut chw8 = [0i8; 378];
+        let mut hwcf = [0f32; 378];
+        for r in 0..h {
+            for x in 0..w {
+                for k in 0..c {
+                    chw8[(k * h + r) * w + x] = hwc[(r * w + x) * c + k];
+                    hwcf[(r * w + x) * c + k] = chw[(k * h + r) * w + x];
+                }
+            }
+        }
+        let v8 = HeadView::new(ViewData::I8 { data: &chw8, quant }, Layout::Chw, c, h, w).unwrap();
+        let vf = HeadView::new(ViewData::F32(&hwcf), Layout::Hwc, c, h, w).unwrap();
+        for v in [v8, vf] {
+            let mut m = [0u8; 63];
+            assert_eq!(decode_map(&v, &mut m).unwrap(), si);
+            assert_eq!(m, mi);
+        }
         // And both equal the definition q >= zero point.
         for r in 0..h {
             for x in 0..w {

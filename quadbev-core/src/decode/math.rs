@@ -1,7 +1,7 @@
 //! The `f32` functions the decoders need, without `std`, from `micromath` 2.1.
 //!
 //! `micromath` is used here and only here: [`exp`] (box sizes from log sizes, and the sigmoid of
-//! heatmap scores) and [`atan2`] (box yaw from sin and cos). Square roots are avoided: every
+//! heatmap scores), [`atan2`] (box yaw from sin and cos) and [`ln`] (a pre-filter bound). Square roots are avoided: every
 //! distance test compares squared distances.
 //!
 //! Accuracy, measured against `std` by the test `micromath_accuracy_against_std` (the
@@ -15,6 +15,9 @@
 //! * [`sigmoid`] built on it: absolute error at most 5.3e-4 on `[-20, 20]`. Scores within that
 //!   distance of the 0.1 threshold may fall on the other side than with `std`; the ranking is
 //!   unaffected because the decoders rank by logit, not by score.
+//! * [`ln`]: absolute error at most 0.118 on `(0, 1)`: poor, so it is used only for the
+//!   detection decoder's conservative logit pre-filter (which leaves a margin of 1.0), never
+//!   for a decoded value.
 //! * [`atan2`]: absolute error at most 2.83e-3 rad (0.162 degrees) over all directions and
 //!   magnitudes 1e-3 to 100 of the (sin, cos) pair. For a 4.6 m car that moves a corner by
 //!   ~7 mm; for orientation metrics (nuScenes AOE) it is negligible.
@@ -45,6 +48,17 @@ pub fn sigmoid(x: f32) -> f32 {
     } else {
         let e = exp(x);
         e / (1.0 + e)
+    }
+}
+
+/// Natural logarithm by `micromath` for finite `x > 0`; `NaN` for anything else (only used for
+/// the detection decoder's logit pre-filter, which treats `NaN` as "no pre-filter").
+#[inline]
+pub fn ln(x: f32) -> f32 {
+    if x.is_finite() && x > 0.0 {
+        F32(x).ln().0
+    } else {
+        f32::NAN
     }
 }
 
@@ -79,6 +93,7 @@ mod tests {
     const EXP_REL: f64 = 2.5e-3;
     const SIGMOID_ABS: f64 = 5.5e-4;
     const ATAN2_ABS: f64 = 2.9e-3;
+    const LN_ABS: f64 = 0.12;
 
     #[test]
     fn micromath_accuracy_against_std() {
@@ -103,6 +118,12 @@ mod tests {
             let want = 1.0 / (1.0 + (-(x as f64)).exp());
             sig_abs = sig_abs.max((sigmoid(x) as f64 - want).abs());
         }
+        // ln: absolute error over the score thresholds the decoders take, (0, 1).
+        let mut ln_abs = 0.0f64;
+        for i in 1..10_000 {
+            let x = i as f32 * 1e-4;
+            ln_abs = ln_abs.max((ln(x) as f64 - (x as f64).ln()).abs());
+        }
         // atan2: absolute angular error over all directions and several magnitudes (the rot
         // head's (sin, cos) pair is not normalised).
         let mut atan_abs = 0.0f64;
@@ -121,7 +142,8 @@ mod tests {
         }
         println!(
             "micromath vs std: exp max rel err {exp_dims:.3e} on [-3, 3], {exp_rel:.3e} on \
-             [-8, 8]; sigmoid max abs err {sig_abs:.3e}, atan2 max abs err {atan_abs:.3e} rad \
+             [-8, 8]; sigmoid max abs err {sig_abs:.3e}; ln max abs err {ln_abs:.3e} on \
+             (0, 1); atan2 max abs err {atan_abs:.3e} rad \
              ({:.3} deg)",
             atan_abs.to_degrees()
         );
@@ -132,6 +154,7 @@ mod tests {
         assert!(exp_rel < EXP_REL, "exp rel err on [-8, 8]: {exp_rel}");
         assert!(sig_abs < SIGMOID_ABS, "sigmoid abs err {sig_abs}");
         assert!(atan_abs < ATAN2_ABS, "atan2 abs err {atan_abs}");
+        assert!(ln_abs < LN_ABS, "ln abs err {ln_abs}");
     }
 
     #[test]

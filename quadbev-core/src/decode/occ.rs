@@ -76,8 +76,26 @@ pub fn decode_occ(logits: &HeadView<'_>, cfg: &OccConfig, voxels: &mut [u8]) -> 
         checked_product(&[h, w, cfg.nz], "occupancy voxels")?,
         voxels.len(),
     )?;
-    let int8 = matches!(logits.data(), ViewData::I8 { .. });
     let mut stats = OccStats::default();
+    let count = |stats: &mut OccStats, class: u8| {
+        if class != cfg.free_class {
+            stats.occupied += 1;
+        }
+    };
+    if let Some(codes) = logits.i8_hwc_codes() {
+        // Fast path: a cell's nz * classes codes are contiguous, one `classes` run per voxel.
+        for (cell, out) in codes
+            .chunks_exact(per_cell)
+            .zip(voxels.chunks_exact_mut(cfg.nz))
+        {
+            for (run, v) in cell.chunks_exact(cfg.classes).zip(out.iter_mut()) {
+                *v = argmax_codes(run);
+                count(&mut stats, *v);
+            }
+        }
+        return Ok(stats);
+    }
+    let int8 = matches!(logits.data(), ViewData::I8 { .. });
     for (i, v) in voxels.iter_mut().enumerate() {
         let (cell, z) = (i / cfg.nz, i % cfg.nz);
         let (row, col) = (cell / w, cell % w);
@@ -103,19 +121,30 @@ pub fn decode_occ(logits: &HeadView<'_>, cfg: &OccConfig, voxels: &mut [u8]) -> 
             }
         }
         // best < classes <= 256.
-        let class = u8::try_from(best).unwrap_or(u8::MAX);
-        *v = class;
-        if class != cfg.free_class {
-            stats.occupied += 1;
-        }
+        *v = u8::try_from(best).unwrap_or(u8::MAX);
+        count(&mut stats, *v);
     }
     Ok(stats)
+}
+
+/// Index of the first maximum of `run` (at most 256 elements, checked by the caller).
+#[inline]
+fn argmax_codes(run: &[i8]) -> u8 {
+    let mut best = 0usize;
+    let mut best_q = i8::MIN;
+    for (k, &q) in run.iter().enumerate() {
+        if k == 0 || q > best_q {
+            best_q = q;
+            best = k;
+        }
+    }
+    u8::try_from(best).unwrap_or(u8::MAX)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::decode::Quant;
+    use crate::decode::{Layout, Quant};
 
     #[test]
     fn planted_voxel_class_comes_back() {
@@ -171,6 +200,24 @@ mod tests {
         let s8 = decode_occ(&vi, &cfg, &mut vox8).unwrap();
         assert_eq!(vox8, want);
         assert_eq!(s8, s);
+        // The generic paths: INT8 CHW and f32 HWC.
+        let mut chw8 = vec![0i8; c * h * w];
+        let mut hwcf = vec![0f32; c * h * w];
+        for ch in 0..c {
+            for r in 0..h {
+                for x in 0..w {
+                    chw8[(ch * h + r) * w + x] = hwc[(r * w + x) * c + ch];
+                    hwcf[(r * w + x) * c + ch] = chw[(ch * h + r) * w + x];
+                }
+            }
+        }
+        let a = HeadView::new(ViewData::I8 { data: &chw8, quant }, Layout::Chw, c, h, w).unwrap();
+        let b = HeadView::new(ViewData::F32(&hwcf), Layout::Hwc, c, h, w).unwrap();
+        for v in [a, b] {
+            let mut out = vec![0u8; h * w * 16];
+            assert_eq!(decode_occ(&v, &cfg, &mut out).unwrap(), s);
+            assert_eq!(out, want);
+        }
     }
 
     #[test]

@@ -166,6 +166,26 @@ impl<'a> HeadView<'a> {
         self.data
     }
 
+    /// The codes when this is an INT8 view in [`Layout::Hwc`] (the cells' channels are then
+    /// contiguous `c`-element chunks, which decoders' fast paths walk directly).
+    #[inline]
+    pub(crate) fn i8_hwc_codes(&self) -> Option<&'a [i8]> {
+        match (self.data, self.layout) {
+            (ViewData::I8 { data, .. }, Layout::Hwc) => Some(data),
+            _ => None,
+        }
+    }
+
+    /// The values when this is a float view in [`Layout::Chw`] (each channel a contiguous
+    /// `h * w` plane).
+    #[inline]
+    pub(crate) fn f32_chw_values(&self) -> Option<&'a [f32]> {
+        match (self.data, self.layout) {
+            (ViewData::F32(data), Layout::Chw) => Some(data),
+            _ => None,
+        }
+    }
+
     /// Errors unless the view has exactly `c` channels.
     pub fn expect_channels(&self, c: usize, what: &'static str) -> Result<()> {
         if self.c == c {
