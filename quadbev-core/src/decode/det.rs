@@ -29,11 +29,15 @@
 //!    [`DetStats::non_finite`].
 //! 6. **Circle NMS** (CenterPoint's `circle_nms`): in the top-K order, a box is kept unless a
 //!    box of the same group kept before it has a centre within the group's radius value `r`, by
-//!    CenterPoint's rule `dx^2 + dy^2 <= r` (in the BEV plane). Note that CenterPoint compares
+//!    CenterPoint's rule `dx^2 + dy^2 <= r` (in the BEV plane; `dist <= thresh` with `dist` the
+//!    squared distance in CenterPoint's and mmdetection3d's `circle_nms`). Note that it compares
 //!    the *squared* centre distance with the radius *value*: with the nuScenes radii
 //!    [`NUSCENES_NMS_RADII`] = `[4, 12, 10, 1, 0.85, 0.175]` a car suppresses within 2 m, a
-//!    pedestrian within ~0.92 m, a traffic cone within ~0.42 m. This rule is kept so that
-//!    trained models behave as in their reference evaluation.
+//!    barrier within 1 m, a bicycle within ~0.92 m, a pedestrian or cone within ~0.42 m. The
+//!    rule is kept so that trained models behave as in their reference evaluation. NMS is
+//!    class-agnostic within a group (two classes of one group at one cell give one box, the
+//!    first in rank order) and never crosses groups. Suppression is by kept boxes only, which
+//!    is the same as CenterPoint's loop (a suppressed box suppresses nothing).
 //! 7. **Cap**: at most `max_per_task` boxes per group (CenterPoint's `post_max_size`, default
 //!    83), the best ones.
 //!
