@@ -13,7 +13,10 @@
 //!   error against `std`.
 //!
 //! Nothing here allocates: outputs are `heapless` collections or caller slices, scratch is a
-//! caller slice or a fixed-size stack array whose size is a const generic. No input (shapes,
+//! caller slice or a fixed-size stack array whose size is a const generic. `heapless::Vec` is
+//! used for the boxes (`det`: output `Vec<Box3d, N>`, the top-K list and the kept NMS centres)
+//! and the lanes (`lane`: clusters, output `Vec<Lane<P>, L>` and each lane's points); `micromath`
+//! only in [`math`]. No input (shapes,
 //! lengths, `NaN`, infinities) makes a decoder panic; each documents what `NaN` does.
 
 pub mod det;
