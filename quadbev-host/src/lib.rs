@@ -2,6 +2,10 @@
 //! quantization, blob writer, validation and the `quadbev` CLI.
 #![deny(missing_docs)]
 
+pub mod bev;
 pub mod error;
+pub mod float;
+pub mod rig;
+pub mod scene;
 
 pub use error::{Error, Result};

@@ -1,0 +1,3 @@
+//! The float reference network.
+
+pub mod ops;

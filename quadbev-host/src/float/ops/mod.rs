@@ -1,0 +1,3 @@
+//! f32 operators.
+
+pub mod grid_sample;

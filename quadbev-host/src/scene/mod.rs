@@ -1,0 +1,3 @@
+//! Synthetic scenes and real image input.
+
+pub mod rng;
