@@ -1,0 +1,265 @@
+//! Real camera images as network input, and images -> input tensors.
+//!
+//! Loading: one PNG or JPEG per rig camera, each exactly the rig's sensor size; it is resized by
+//! the rig's `resize` to `round(sensor_w * resize) x round(sensor_h * resize)` (bilinear,
+//! `image`'s `Triangle` filter) and cropped at `(crop_x, crop_y)` to `out_w x out_h`, as
+//! BEVDet's test-time transform. Errors name the file.
+//!
+//! Tensors: `[N][3][H][W]` in RGB channel order. The f32 tensor is normalized with the
+//! ImageNet constants BEVDet/BEVDepth use (`img_norm_cfg`, on 0-255 pixel values):
+//! `x = (p - mean) / std`, mean = (123.675, 116.28, 103.53), std = (58.395, 57.12, 57.375).
+//! The u8 tensor is the raw pixels in the same layout (the INT8 path folds the normalization
+//! into the first convolution's input quantization).
+
+use std::path::Path;
+
+use image::imageops::FilterType;
+use image::RgbImage;
+
+use crate::rig::{ImageTransform, Rig};
+use crate::{Error, Result};
+
+/// ImageNet mean per RGB channel, on 0-255 values.
+pub const IMAGENET_MEAN: [f32; 3] = [123.675, 116.28, 103.53];
+/// ImageNet standard deviation per RGB channel, on 0-255 values.
+pub const IMAGENET_STD: [f32; 3] = [58.395, 57.12, 57.375];
+
+/// Reads a PNG or JPEG as RGB.
+pub fn load_image(path: &Path) -> Result<RgbImage> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let img = image::load_from_memory(&bytes)
+        .map_err(|e| Error::format(path.display().to_string(), e))?;
+    Ok(img.to_rgb8())
+}
+
+/// Applies the rig's transform (resize, then crop) to a sensor image; `what` names the image
+/// in errors.
+pub fn apply_transform(img: &RgbImage, t: &ImageTransform, what: &str) -> Result<RgbImage> {
+    t.validate()?;
+    if img.dimensions() != (t.sensor_w, t.sensor_h) {
+        return Err(Error::format(
+            what,
+            format!(
+                "image is {}x{}, the rig's sensor is {}x{}",
+                img.width(),
+                img.height(),
+                t.sensor_w,
+                t.sensor_h
+            ),
+        ));
+    }
+    let (rw, rh) = (t.resized_w(), t.resized_h());
+    let resized = if (rw, rh) == img.dimensions() {
+        img.clone()
+    } else {
+        image::imageops::resize(img, rw, rh, FilterType::Triangle)
+    };
+    Ok(image::imageops::crop_imm(&resized, t.crop_x, t.crop_y, t.out_w, t.out_h).to_image())
+}
+
+/// Loads one image per rig camera (in rig order) and transforms each to the network input.
+pub fn load_camera_images<P: AsRef<Path>>(paths: &[P], rig: &Rig) -> Result<Vec<RgbImage>> {
+    if paths.len() != rig.cameras.len() {
+        return Err(Error::invalid(format!(
+            "{} image files given, the rig has {} cameras",
+            paths.len(),
+            rig.cameras.len()
+        )));
+    }
+    paths
+        .iter()
+        .map(|p| {
+            let p = p.as_ref();
+            let img = load_image(p)?;
+            apply_transform(&img, &rig.transform, &p.display().to_string())
+        })
+        .collect()
+}
+
+fn check_same_size(images: &[RgbImage]) -> Result<(u32, u32)> {
+    let first = images
+        .first()
+        .ok_or_else(|| Error::invalid("no images for the input tensor"))?;
+    let dims = first.dimensions();
+    if let Some((i, im)) = images
+        .iter()
+        .enumerate()
+        .find(|(_, im)| im.dimensions() != dims)
+    {
+        return Err(Error::invalid(format!(
+            "image {i} is {}x{}, image 0 is {}x{}",
+            im.width(),
+            im.height(),
+            dims.0,
+            dims.1
+        )));
+    }
+    Ok(dims)
+}
+
+/// The f32 network input `[N][3][H][W]`, ImageNet-normalized (see the module doc).
+pub fn to_input_tensor(images: &[RgbImage]) -> Result<Vec<f32>> {
+    let (w, h) = check_same_size(images)?;
+    let plane = (w * h) as usize;
+    let mut out = vec![0.0f32; images.len() * 3 * plane];
+    for (n, im) in images.iter().enumerate() {
+        for (i, px) in im.pixels().enumerate() {
+            for c in 0..3 {
+                out[(n * 3 + c) * plane + i] =
+                    (px.0[c] as f32 - IMAGENET_MEAN[c]) / IMAGENET_STD[c];
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// The raw u8 input `[N][3][H][W]` (RGB, unnormalized).
+pub fn to_u8_tensor(images: &[RgbImage]) -> Result<Vec<u8>> {
+    let (w, h) = check_same_size(images)?;
+    let plane = (w * h) as usize;
+    let mut out = vec![0u8; images.len() * 3 * plane];
+    for (n, im) in images.iter().enumerate() {
+        for (i, px) in im.pixels().enumerate() {
+            for c in 0..3 {
+                out[(n * 3 + c) * plane + i] = px.0[c];
+            }
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use image::Rgb;
+
+    fn temp_dir(name: &str) -> std::path::PathBuf {
+        let d = std::env::temp_dir().join(format!("quadbev-input-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    fn pattern(w: u32, h: u32, k: u8) -> RgbImage {
+        RgbImage::from_fn(w, h, |x, y| {
+            Rgb([
+                (x % 256) as u8,
+                (y % 256) as u8,
+                k.wrapping_add((x / 7 + y / 5) as u8),
+            ])
+        })
+    }
+
+    #[test]
+    fn png_round_trip_through_the_transform() {
+        // A sensor 64 x 40, resize 1 (crop only) so the expected output is exact.
+        let t = ImageTransform {
+            sensor_w: 64,
+            sensor_h: 40,
+            resize: 1.0,
+            crop_x: 8,
+            crop_y: 10,
+            out_w: 48,
+            out_h: 24,
+        };
+        let mut rig = Rig::nuscenes_like(48, 24);
+        rig.transform = t;
+        let dir = temp_dir("rt");
+        let paths: Vec<_> = (0..6)
+            .map(|i| {
+                let p = dir.join(format!("cam{i}.png"));
+                pattern(64, 40, i as u8 * 30).save(&p).unwrap();
+                p
+            })
+            .collect();
+        let imgs = load_camera_images(&paths, &rig).unwrap();
+        for (i, im) in imgs.iter().enumerate() {
+            let src = pattern(64, 40, i as u8 * 30);
+            assert_eq!(im.dimensions(), (48, 24));
+            for y in 0..24 {
+                for x in 0..48 {
+                    assert_eq!(im.get_pixel(x, y), src.get_pixel(x + 8, y + 10));
+                }
+            }
+        }
+        // With a resize of 0.5 a constant image stays constant and gets the resized size.
+        let t2 = ImageTransform {
+            sensor_w: 64,
+            sensor_h: 40,
+            resize: 0.5,
+            crop_x: 0,
+            crop_y: 4,
+            out_w: 32,
+            out_h: 16,
+        };
+        let flat = RgbImage::from_pixel(64, 40, Rgb([10, 200, 77]));
+        let p = dir.join("flat.jpg");
+        flat.save(&p).unwrap();
+        let img = apply_transform(&load_image(&p).unwrap(), &t2, "flat.jpg").unwrap();
+        assert_eq!(img.dimensions(), (32, 16));
+        for px in img.pixels() {
+            // JPEG is lossy: a flat colour comes back within a few levels.
+            for c in 0..3 {
+                assert!((px.0[c] as i32 - flat.get_pixel(0, 0).0[c] as i32).abs() <= 3);
+            }
+        }
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn missing_wrong_size_and_garbage_files_are_errors_naming_the_file() {
+        let rig = Rig::nuscenes_like(176, 64);
+        let dir = temp_dir("err");
+        let good: Vec<_> = (0..6)
+            .map(|i| {
+                let p = dir.join(format!("ok{i}.png"));
+                RgbImage::new(1600, 900).save(&p).unwrap();
+                p
+            })
+            .collect();
+        assert!(load_camera_images(&good, &rig).is_ok());
+        let mut paths = good.clone();
+        paths[2] = dir.join("missing.png");
+        let e = load_camera_images(&paths, &rig).unwrap_err().to_string();
+        assert!(e.contains("missing.png"), "{e}");
+        let small = dir.join("small.png");
+        RgbImage::new(800, 450).save(&small).unwrap();
+        paths[2] = small;
+        let e = load_camera_images(&paths, &rig).unwrap_err().to_string();
+        assert!(
+            e.contains("small.png") && e.contains("800x450") && e.contains("1600x900"),
+            "{e}"
+        );
+        let junk = dir.join("junk.png");
+        std::fs::write(&junk, b"not an image").unwrap();
+        paths[2] = junk;
+        let e = load_camera_images(&paths, &rig).unwrap_err().to_string();
+        assert!(e.contains("junk.png"), "{e}");
+        let e = load_camera_images(&good[..5], &rig)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("5 image files"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn tensors_layout_and_normalization() {
+        let a = RgbImage::from_fn(3, 2, |x, y| Rgb([x as u8, y as u8, 200]));
+        let b = RgbImage::from_pixel(3, 2, Rgb([124, 116, 104]));
+        let t = to_input_tensor(&[a.clone(), b.clone()]).unwrap();
+        assert_eq!(t.len(), 2 * 3 * 6);
+        // Image 0, channel 0 (R), pixel (x 2, y 1) = index 5: value 2.
+        assert_eq!(t[5], (2.0 - 123.675) / 58.395);
+        // Image 0, channel 1 (G) at (x 0, y 1): value 1.
+        assert_eq!(t[6 + 3], (1.0 - 116.28) / 57.12);
+        // Image 1, channel 2 (B): 104.
+        assert_eq!(t[(3 + 2) * 6], (104.0 - 103.53) / 57.375);
+        let u = to_u8_tensor(&[a, b]).unwrap();
+        assert_eq!(&u[0..6], &[0, 1, 2, 0, 1, 2]);
+        assert_eq!(&u[6..12], &[0, 0, 0, 1, 1, 1]);
+        assert_eq!(u[12], 200);
+        assert_eq!(u[18], 124);
+        assert!(to_u8_tensor(&[]).is_err());
+        let c = RgbImage::new(2, 2);
+        assert!(to_input_tensor(&[RgbImage::new(3, 2), c]).is_err());
+    }
+}
