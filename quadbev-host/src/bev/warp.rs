@@ -227,4 +227,46 @@ mod tests {
             assert!((out[iy * n + n - 1] - 0.5 * h[iy * n + n - 1]).abs() < 1e-5);
         }
     }
+
+    #[test]
+    fn warp_follows_the_scene_poses() {
+        // A world-fixed smooth field sampled on the BEV of frame 0, warped with the scene's
+        // ego poses, matches the field sampled on the BEV of frame 1 (where it was visible in
+        // frame 0), up to bilinear interpolation error; the reversed motion does not.
+        use crate::scene::{Scene, SceneConfig};
+        let field =
+            |x: f64, y: f64| ((0.25 * x + 0.1 * y).sin() + (0.15 * y - 0.05 * x).cos()) as f32;
+        let g = BevGrid::paper();
+        let n = g.nx();
+        for seed in [1, 2, 3] {
+            let scene = Scene::generate(seed, &SceneConfig::default());
+            let (p0, p1) = (scene.poses[0], scene.poses[3]);
+            let sample = |pose: &EgoPose| -> Vec<f32> {
+                let mut v = Vec::with_capacity(n * n);
+                for iy in 0..n {
+                    for ix in 0..n {
+                        let w = pose.ego_to_world(g.cell_centre(ix, iy));
+                        v.push(field(w.0, w.1));
+                    }
+                }
+                v
+            };
+            let (h0, h1) = (sample(&p0), sample(&p1));
+            let sg = motion_sample_grid(&g, &p0, &p1);
+            let warped = grid_sample(&h0, 1, n, n, &sg, n, n, true).unwrap();
+            let rev = warp(&g, &h0, 1, p1, p0);
+            let inner = 1.0 - 2.0 / (n - 1) as f32;
+            let (mut max_err, mut rev_err, mut count) = (0.0f32, 0.0f32, 0);
+            for k in 0..n * n {
+                if sg[2 * k].abs() < inner && sg[2 * k + 1].abs() < inner {
+                    max_err = max_err.max((warped[k] - h1[k]).abs());
+                    rev_err = rev_err.max((rev[k] - h1[k]).abs());
+                    count += 1;
+                }
+            }
+            assert!(count > n * n * 8 / 10, "{count}");
+            assert!(max_err < 0.03, "seed {seed}: {max_err}");
+            assert!(rev_err > 0.3, "seed {seed}: {rev_err}");
+        }
+    }
 }
