@@ -570,4 +570,37 @@ mod tests {
             assert!(fwd > 0.99 * step);
         }
     }
+
+    #[test]
+    fn frame_images_become_network_inputs() {
+        let rig = Rig::nuscenes_like(176, 64);
+        let f = Scene::generate(9, &small_config()).frame(0, &rig).unwrap();
+        assert_eq!(f.images.len(), 6);
+        assert!(f.images.iter().all(|im| im.dimensions() == (176, 64)));
+        let x = input::to_input_tensor(&f.images).unwrap();
+        let u = input::to_u8_tensor(&f.images).unwrap();
+        assert_eq!(x.len(), 6 * 3 * 64 * 176);
+        assert_eq!(u.len(), x.len());
+        // Every value is (pixel - mean) / std of its channel.
+        let plane = 64 * 176;
+        for (k, (a, b)) in x.iter().zip(&u).enumerate().step_by(101) {
+            let c = (k / plane) % 3;
+            let want = (*b as f32 - input::IMAGENET_MEAN[c]) / input::IMAGENET_STD[c];
+            assert_eq!(*a, want);
+        }
+        // The images are not blank: a road scene has sky, ground and objects.
+        let distinct: std::collections::HashSet<[u8; 3]> =
+            f.images[0].pixels().map(|p| p.0).collect();
+        assert!(distinct.len() > 20, "{}", distinct.len());
+        // Top rows are sky-bright, bottom rows are ground-dark (asphalt in front).
+        let top = f.images[0].get_pixel(88, 0).0;
+        let bottom = f.images[0].get_pixel(88, 63).0;
+        assert!(
+            top.iter().map(|&v| v as u32).sum::<u32>()
+                > bottom.iter().map(|&v| v as u32).sum::<u32>()
+        );
+        assert_eq!(f.pose, Scene::generate(9, &small_config()).poses[0]);
+        assert_eq!(f.gt.map.data.len(), 6 * 50 * 50);
+        assert_eq!(f.gt.occupancy.data.len(), 50 * 50 * 8);
+    }
 }

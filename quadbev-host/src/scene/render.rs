@@ -88,6 +88,8 @@ pub fn ground_colour(road: &Road, x: f64, y: f64) -> [u8; 3] {
 /// A box for ray casting: centre of the footprint, yaw, `[length, width, height]`, colour.
 struct CastBox {
     centre: (f64, f64),
+    /// Bounding-sphere radius (for culling).
+    radius: f64,
     cos: f64,
     sin: f64,
     half: [f64; 3],
@@ -145,6 +147,10 @@ impl CastBox {
     }
 }
 
+fn bounding_radius(size: [f32; 3]) -> f64 {
+    0.5 * size.iter().map(|&v| (v as f64).powi(2)).sum::<f64>().sqrt()
+}
+
 fn cast_boxes(scene: &Scene, t: f64) -> Vec<CastBox> {
     let mut v: Vec<CastBox> = scene
         .objects
@@ -153,6 +159,7 @@ fn cast_boxes(scene: &Scene, t: f64) -> Vec<CastBox> {
             let (s, c) = o.yaw.sin_cos();
             CastBox {
                 centre: o.centre_at(t),
+                radius: bounding_radius(o.size),
                 cos: c,
                 sin: s,
                 half: o.size.map(|x| x as f64 / 2.0),
@@ -164,6 +171,7 @@ fn cast_boxes(scene: &Scene, t: f64) -> Vec<CastBox> {
         let (s, c) = st.yaw.sin_cos();
         CastBox {
             centre: st.centre,
+            radius: bounding_radius(st.size),
             cos: c,
             sin: s,
             half: st.size.map(|x| x as f64 / 2.0),
@@ -248,7 +256,14 @@ pub fn render_camera(
         .cameras
         .get(cam_index)
         .ok_or_else(|| Error::invalid(format!("rig has no camera {cam_index}")))?;
-    let boxes = cast_boxes(scene, scene.time(i) as f64);
+    let mut boxes = cast_boxes(scene, scene.time(i) as f64);
+    // Cull boxes entirely behind the camera's image plane (sphere test against the optical
+    // axis); they cannot be hit by any ray of this camera (all rays have positive camera z).
+    let (o, axis) = world_ray(cam, &pose, cam.cx as f64, cam.cy as f64);
+    boxes.retain(|b| {
+        let (dx, dy, dz) = (b.centre.0 - o[0], b.centre.1 - o[1], b.half[2] - o[2]);
+        dx * axis[0] + dy * axis[1] + dz * axis[2] > -b.radius
+    });
     let t = &rig.transform;
     let (w, h) = match res {
         Resolution::Input => (t.out_w, t.out_h),

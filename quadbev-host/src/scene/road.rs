@@ -161,20 +161,23 @@ impl Road {
 
     /// The lane lines, right edge to left edge.
     pub fn lane_lines(&self) -> Vec<LaneLine> {
+        self.lines().collect()
+    }
+
+    /// The lane lines without allocating (used per pixel by the renderer).
+    fn lines(&self) -> impl Iterator<Item = LaneLine> + '_ {
         let lr = self.lanes_right as i64;
         let ll = self.lanes_left as i64;
-        (-lr..=ll)
-            .map(|k| LaneLine {
-                l: k as f64 * self.lane_width,
-                kind: if k == 0 {
-                    LaneKind::DoubleYellow
-                } else if k == -lr || k == ll {
-                    LaneKind::SolidWhite
-                } else {
-                    LaneKind::DashedWhite
-                },
-            })
-            .collect()
+        (-lr..=ll).map(move |k| LaneLine {
+            l: k as f64 * self.lane_width,
+            kind: if k == 0 {
+                LaneKind::DoubleYellow
+            } else if k == -lr || k == ll {
+                LaneKind::SolidWhite
+            } else {
+                LaneKind::DashedWhite
+            },
+        })
     }
 
     /// Lateral centre of ego-direction lane `i` (0 = next to the centre line).
@@ -208,7 +211,7 @@ impl Road {
         if self.in_crossing(s) {
             return false;
         }
-        self.lane_lines().iter().any(|line| {
+        self.lines().any(|line| {
             line.kind != LaneKind::SolidWhite && (l - line.l).abs() <= half.max(PAINT_W / 2.0)
         })
     }
@@ -254,7 +257,7 @@ impl Road {
             } else if stop_line {
                 paint = Paint::White;
             } else {
-                for line in self.lane_lines() {
+                for line in self.lines() {
                     match line.kind {
                         LaneKind::DoubleYellow => {
                             let d = (l - line.l).abs();
