@@ -12,7 +12,7 @@ pub use tables::{
     build_pool_tables, build_pool_tables_with, frustum_points, IndexWidths, Interval, PoolTables,
     TableStats,
 };
-pub use warp::{motion_sample_grid, EgoPose};
+pub use warp::{motion_sample_grid, warp_bev, EgoPose};
 
 #[cfg(test)]
 pub(crate) mod test_util {

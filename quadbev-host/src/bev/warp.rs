@@ -13,6 +13,8 @@
 //! 0. The transform is computed in f64 and rounded once to f32.
 
 use crate::bev::grid::BevGrid;
+use crate::float::ops::grid_sample::grid_sample;
+use crate::Result;
 
 /// A 2D ego pose in the world: position in metres, yaw in radians (counter-clockwise).
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
@@ -73,10 +75,24 @@ pub fn motion_sample_grid(grid: &BevGrid, prev: &EgoPose, curr: &EgoPose) -> Vec
     out
 }
 
+/// Warps a previous frame's BEV features `[C][ny][nx]` into the current ego frame: bilinear,
+/// zero padding, align_corners = true, over [`motion_sample_grid`]. Equal poses return the
+/// features unchanged.
+pub fn warp_bev(
+    prev_bev: &[f32],
+    channels: usize,
+    grid: &BevGrid,
+    prev: &EgoPose,
+    curr: &EgoPose,
+) -> Result<Vec<f32>> {
+    let (nx, ny) = (grid.nx(), grid.ny());
+    let sg = motion_sample_grid(grid, prev, curr);
+    grid_sample(prev_bev, channels, ny, nx, &sg, ny, nx, true)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::float::ops::grid_sample::grid_sample;
     use crate::scene::rng::SplitMix64;
 
     fn square(n: usize, cell: f32) -> BevGrid {
@@ -98,8 +114,7 @@ mod tests {
     }
 
     fn warp(g: &BevGrid, prev_bev: &[f32], c: usize, prev: EgoPose, curr: EgoPose) -> Vec<f32> {
-        let sg = motion_sample_grid(g, &prev, &curr);
-        grid_sample(prev_bev, c, g.ny(), g.nx(), &sg, g.ny(), g.nx(), true).unwrap()
+        warp_bev(prev_bev, c, g, &prev, &curr).unwrap()
     }
 
     #[test]

@@ -262,4 +262,52 @@ mod tests {
         let c = RgbImage::new(2, 2);
         assert!(to_input_tensor(&[RgbImage::new(3, 2), c]).is_err());
     }
+
+    #[test]
+    fn sensor_render_loaded_through_the_transform_matches_the_input_render() {
+        // The same scene rendered at the sensor size and brought to the network input by the
+        // loader's resize + crop agrees with rendering at the input size directly: the image
+        // transform and the renderer use the same geometry. A sensor 4x smaller than nuScenes
+        // (intrinsics scaled) keeps the test fast.
+        use crate::scene::render::{render_camera, Resolution};
+        use crate::scene::{Scene, SceneConfig};
+        let mut rig = Rig::nuscenes_like(176, 64);
+        for c in &mut rig.cameras {
+            c.fx /= 4.0;
+            c.fy /= 4.0;
+            c.cx /= 4.0;
+            c.cy /= 4.0;
+        }
+        rig.transform = ImageTransform {
+            sensor_w: 400,
+            sensor_h: 225,
+            resize: 0.44,
+            crop_x: 0,
+            crop_y: 35,
+            out_w: 176,
+            out_h: 64,
+        };
+        rig.validate().unwrap();
+        let scene = Scene::generate(4, &SceneConfig::default());
+        let sensor = render_camera(&scene, 0, &rig, 0, Resolution::Sensor).unwrap();
+        let direct = render_camera(&scene, 0, &rig, 0, Resolution::Input).unwrap();
+        let loaded = apply_transform(&sensor, &rig.transform, "sensor render").unwrap();
+        let diff = |a: &RgbImage, b: &RgbImage| {
+            let s: u64 = a
+                .as_raw()
+                .iter()
+                .zip(b.as_raw())
+                .map(|(&x, &y)| (x as i64 - y as i64).unsigned_abs())
+                .sum();
+            s as f64 / a.as_raw().len() as f64
+        };
+        let d = diff(&loaded, &direct);
+        assert!(d < 6.0, "mean abs difference {d}");
+        // A crop off by 4 rows is clearly worse: the comparison can tell geometry apart.
+        let mut shifted = rig.transform;
+        shifted.crop_y = 31;
+        let wrong = apply_transform(&sensor, &shifted, "shifted").unwrap();
+        let dw = diff(&wrong, &direct);
+        assert!(dw > 1.5 * d, "{dw} vs {d}");
+    }
 }
