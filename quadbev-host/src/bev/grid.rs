@@ -17,10 +17,13 @@
 //! `z_min`, which the frustum hardly reaches). [`CellRule::TruncateTowardZero`] reproduces
 //! BEVDet's choice for comparison.
 
+use serde::{Deserialize, Serialize};
+
 use crate::{Error, Result};
 
 /// Depth bins `[min, max)` with `step`; bin `k` is at depth `min + k * step`.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct DepthBins {
     /// First bin's depth, metres.
     pub min: f32,
@@ -68,7 +71,8 @@ impl DepthBins {
 /// The BEV grid: `nx x ny` cells of `cell` metres over `[x_min, x_max) x [y_min, y_max)` and
 /// a single z bin `[z_min, z_max)`. BEV tensors are `[C][ny][nx]`: row = y index, column = x
 /// index, cell `(ix, iy)` has centre `(x_min + (ix + 0.5) cell, y_min + (iy + 0.5) cell)`.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct BevGrid {
     /// Lower x bound (ego x, forward), metres.
     pub x_min: f32,
@@ -274,5 +278,17 @@ mod tests {
         // Interior points: the two rules agree.
         assert_eq!(g.cell_of([0.1, -0.1, 0.0], CellRule::Floor), Some((64, 63)));
         assert_eq!(g.cell_of([f32::NAN, 0.0, 0.0], CellRule::Floor), None);
+    }
+
+    #[test]
+    fn config_serde() {
+        let g: BevGrid = serde_json::from_str(
+            r#"{"x_min":-51.2,"x_max":51.2,"y_min":-51.2,"y_max":51.2,"z_min":-5,"z_max":3,"cell":0.8}"#,
+        )
+        .unwrap();
+        assert_eq!(g, BevGrid::paper());
+        let d: DepthBins = serde_json::from_str(r#"{"min":1,"max":60,"step":0.5}"#).unwrap();
+        assert_eq!(d.count(), 118);
+        assert!(serde_json::from_str::<DepthBins>(r#"{"min":1,"max":60,"stp":0.5}"#).is_err());
     }
 }

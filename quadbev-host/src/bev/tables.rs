@@ -20,6 +20,8 @@
 //! longest run `<= 65535`), else u32. At paper size (6 x 118 x 16 x 44, 128 x 128) that is
 //! ranks_bev < 16,384 and ranks_feat < 4,224 in u16, ranks_depth < 498,432 in u32.
 
+use serde::Serialize;
+
 use crate::bev::grid::{BevGrid, CellRule, DepthBins};
 use crate::rig::Rig;
 use crate::{Error, Result};
@@ -62,7 +64,7 @@ pub struct PoolTables {
 }
 
 /// Bytes per entry of each table array in the compact form (2 = u16, 4 = u32).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 pub struct IndexWidths {
     /// `ranks_depth` entry width.
     pub ranks_depth: usize,
@@ -79,7 +81,7 @@ pub struct IndexWidths {
 }
 
 /// Table statistics, as `quadbev info` prints them.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 pub struct TableStats {
     /// Frustum points `N * D * H * W`.
     pub frustum_points: usize,

@@ -17,7 +17,7 @@ use crate::float::ops::grid_sample::grid_sample;
 use crate::Result;
 
 /// A 2D ego pose in the world: position in metres, yaw in radians (counter-clockwise).
-#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct EgoPose {
     /// World x, metres.
     pub x: f32,

@@ -27,7 +27,8 @@ use crate::scene::{Scene, StructureKind};
 use crate::{Error, Result};
 
 /// A voxel grid: `nx x ny x nz` voxels from `(x_min, y_min, z_min)`.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct VoxelGrid {
     /// Lower x bound, metres.
     pub x_min: f32,
