@@ -206,4 +206,37 @@ mod tests {
         assert!(grid_sample(&IN, 1, 2, 3, &[0.0], 1, 1, true).is_err());
         assert!(grid_sample(&IN, 1, 2, 3, &[0.0, 0.0], usize::MAX, 2, true).is_err());
     }
+
+    proptest::proptest! {
+        /// Bilinear interpolation reproduces affine images: sampling f(x, y) = a + b x + c y at
+        /// a normalized point inside the pixel-centre hull gives f at the unnormalized
+        /// coordinate of that convention, and the two conventions agree after converting the
+        /// coordinates. Outside the input by more than a pixel everything is zero.
+        #[test]
+        fn affine_images_are_reproduced(
+            h in 2usize..9, w in 2usize..9,
+            a in -3.0f32..3.0, b in -2.0f32..2.0, c in -2.0f32..2.0,
+            fx in 0.0f32..1.0, fy in 0.0f32..1.0,
+        ) {
+            let img: Vec<f32> = (0..h * w)
+                .map(|k| a + b * (k % w) as f32 + c * (k / w) as f32)
+                .collect();
+            // A point inside the centre hull, in pixel coordinates.
+            let (ix, iy) = (fx * (w - 1) as f32, fy * (h - 1) as f32);
+            let want = a + b * ix + c * iy;
+            // align_corners = true: ix = (g + 1) / 2 * (W - 1).
+            let gt = [2.0 * ix / (w - 1) as f32 - 1.0, 2.0 * iy / (h - 1) as f32 - 1.0];
+            // align_corners = false: ix = ((g + 1) W - 1) / 2.
+            let gf = [(2.0 * ix + 1.0) / w as f32 - 1.0, (2.0 * iy + 1.0) / h as f32 - 1.0];
+            let vt = grid_sample(&img, 1, h, w, &gt, 1, 1, true).unwrap()[0];
+            let vf = grid_sample(&img, 1, h, w, &gf, 1, 1, false).unwrap()[0];
+            let tol = 1e-4 * (1.0 + want.abs()) + 1e-3 * (b.abs() + c.abs());
+            proptest::prop_assert!((vt - want).abs() <= tol, "{} vs {}", vt, want);
+            proptest::prop_assert!((vf - want).abs() <= tol, "{} vs {}", vf, want);
+            // More than one pixel beyond the edge (in both conventions): zero.
+            let far = [1.0 + 2.5 / (w - 1) as f32 + 2.5 / w as f32, 0.0];
+            proptest::prop_assert_eq!(grid_sample(&img, 1, h, w, &far, 1, 1, true).unwrap()[0], 0.0);
+            proptest::prop_assert_eq!(grid_sample(&img, 1, h, w, &far, 1, 1, false).unwrap()[0], 0.0);
+        }
+    }
 }
