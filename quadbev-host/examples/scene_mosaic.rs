@@ -27,6 +27,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         h,
         t.elapsed()
     );
+    let t = std::time::Instant::now();
+    let gt = quadbev_host::scene::gt::ground_truth(&scene, frame)?;
+    eprintln!(
+        "ground truth ({} boxes, {} lanes, map {} cells, occupancy {} voxels) in {:?}",
+        gt.boxes.len(),
+        gt.lanes.len(),
+        gt.map.data.len(),
+        gt.occupancy.data.len(),
+        t.elapsed()
+    );
     render::mosaic(&images, &rig)?.save(out)?;
     Ok(())
 }
