@@ -101,3 +101,14 @@ impl Requant<'_> {
         self.clamp.check()
     }
 }
+
+pub mod add;
+pub mod argmax;
+pub mod axis;
+pub mod concat;
+pub mod lut;
+pub mod pool;
+pub mod portable;
+pub mod resample;
+pub mod softmax;
+pub mod upsample;

@@ -1,0 +1,42 @@
+//! Elementwise add, optimized. An int8 input has only 256 values, so the first two steps of
+//! TFLite's add (`(x - zp) << 20`, then the input multiplier) are tabulated once per call
+//! (two 256-entry `i32` tables, 2 KiB of stack); the per-element work is two table reads, an
+//! add and the output multiply. The tables are filled by the reference's own step functions, so
+//! the results are those of [`crate::kernels::add::add`] bit for bit.
+
+use crate::error::{check_len, Result};
+use crate::kernels::add::AddParams;
+use crate::kernels::lut::lut_index;
+
+fn tables(params: &AddParams) -> ([i32; 256], [i32; 256]) {
+    let mut t1 = [0i32; 256];
+    let mut t2 = [0i32; 256];
+    for x in i8::MIN..=i8::MAX {
+        t1[lut_index(x)] = params.scale1(x);
+        t2[lut_index(x)] = params.scale2(x);
+    }
+    (t1, t2)
+}
+
+/// Add; same contract and results as the reference [`crate::kernels::add::add`].
+pub fn add(a: &[i8], b: &[i8], params: &AddParams, output: &mut [i8]) -> Result<()> {
+    params.check()?;
+    check_len("add input 2", a.len(), b.len())?;
+    check_len("add output", a.len(), output.len())?;
+    let (t1, t2) = tables(params);
+    for ((o, &x), &y) in output.iter_mut().zip(a).zip(b) {
+        *o = params.finish(t1[lut_index(x)] + t2[lut_index(y)]);
+    }
+    Ok(())
+}
+
+/// In-place add; same contract and results as [`crate::kernels::add::add_in_place`].
+pub fn add_in_place(a: &mut [i8], b: &[i8], params: &AddParams) -> Result<()> {
+    params.check()?;
+    check_len("add input 2", a.len(), b.len())?;
+    let (t1, t2) = tables(params);
+    for (x, &y) in a.iter_mut().zip(b) {
+        *x = params.finish(t1[lut_index(*x)] + t2[lut_index(y)]);
+    }
+    Ok(())
+}

@@ -1,0 +1,84 @@
+//! Bilinear resampling, optimized: the four corners of a sample and their Q22 weights are
+//! computed once per output pixel (a corner outside the input gets weight 0 and points at a
+//! valid pixel), then the channel loop combines four contiguous `c`-long slices in `i32` and
+//! requantizes. The accumulator is the same exact integer as the reference's (an out-of-bounds
+//! corner adds `0 * (x - zp) = 0`), so results equal
+//! [`crate::kernels::resample::resample_bilinear`] bit for bit.
+
+use crate::error::Result;
+use crate::kernels::resample::{
+    axis_sample, check_resample, GridCoord, ResampleParams, AXIS_WEIGHT_BITS,
+};
+use crate::kernels::Nhwc;
+
+const ONE_AXIS: i32 = 1 << AXIS_WEIGHT_BITS;
+/// Channels processed per accumulator block (stack: 256 bytes).
+const BLOCK: usize = 64;
+
+/// The index (clamped into `[0, size)`) and weight of both taps along one axis; a tap outside
+/// the input weighs 0.
+#[inline]
+fn taps(i0: i64, w1: i32, size: usize) -> [(usize, i32); 2] {
+    let size = size as i64;
+    let tap = |i: i64, w: i32| {
+        if (0..size).contains(&i) {
+            (i as usize, w)
+        } else {
+            (0, 0)
+        }
+    };
+    [tap(i0, ONE_AXIS - w1), tap(i0 + 1, w1)]
+}
+
+/// Bilinear resampling; same contract and results as the reference.
+pub fn resample_bilinear(
+    input: &[i8],
+    shape: Nhwc,
+    grid: &[[GridCoord; 2]],
+    out_h: usize,
+    out_w: usize,
+    params: &ResampleParams,
+    output: &mut [i8],
+) -> Result<()> {
+    check_resample(input, shape, grid, out_h, out_w, params, output)?;
+    let (h, w, c) = (shape.h, shape.w, shape.c);
+    let image = h * w * c;
+    let zp = params.input_zero_point;
+    let pixels = out_h * out_w;
+    for (n, out_image) in output.chunks_exact_mut(pixels * c).enumerate() {
+        let in_image = &input[n * image..(n + 1) * image];
+        let grid = &grid[n * pixels..(n + 1) * pixels];
+        for (dst, &[gx, gy]) in out_image.chunks_exact_mut(c).zip(grid) {
+            let sx = axis_sample(gx, w, params.align_corners);
+            let sy = axis_sample(gy, h, params.align_corners);
+            let [(y0, wy0), (y1, wy1)] = taps(sy.i0, sy.w1, h);
+            let [(x0, wx0), (x1, wx1)] = taps(sx.i0, sx.w1, w);
+            let corner = |y: usize, x: usize| &in_image[(y * w + x) * c..(y * w + x + 1) * c];
+            let (a, b, d, e) = (
+                corner(y0, x0),
+                corner(y0, x1),
+                corner(y1, x0),
+                corner(y1, x1),
+            );
+            let (w00, w01, w10, w11) = (wy0 * wx0, wy0 * wx1, wy1 * wx0, wy1 * wx1);
+            let mut start = 0;
+            while start < c {
+                let end = (start + BLOCK).min(c);
+                let mut acc = [0i32; BLOCK];
+                let acc = &mut acc[..end - start];
+                let it = acc.iter_mut().zip(&a[start..end]).zip(&b[start..end]);
+                for (((s, &a), &b), (&d, &e)) in it.zip(d[start..end].iter().zip(&e[start..end])) {
+                    *s = w00 * (a as i32 - zp)
+                        + w01 * (b as i32 - zp)
+                        + w10 * (d as i32 - zp)
+                        + w11 * (e as i32 - zp);
+                }
+                for (o, &s) in dst[start..end].iter_mut().zip(acc.iter()) {
+                    *o = params.finish(s);
+                }
+                start = end;
+            }
+        }
+    }
+    Ok(())
+}
