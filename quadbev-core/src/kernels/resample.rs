@@ -279,6 +279,167 @@ mod tests {
         assert_eq!(y, [7, 10, 3]);
     }
 
+    /// Deterministic xorshift for test data.
+    fn rng(state: &mut u64) -> u64 {
+        *state ^= *state << 13;
+        *state ^= *state >> 7;
+        *state ^= *state << 17;
+        *state
+    }
+
+    fn data(len: usize, seed: u64) -> Vec<i8> {
+        let mut s = seed;
+        (0..len).map(|_| rng(&mut s) as u8 as i8).collect()
+    }
+
+    /// A grid sampling pixel `(x + dx, y + dy)` for every output pixel; sizes chosen so that
+    /// integer pixels are exact in I16F16 (`size - 1` a power of two when aligned, `size` a
+    /// power of two otherwise).
+    fn shifted_grid(s: Nhwc, dx: i64, dy: i64, ac: bool) -> Vec<[GridCoord; 2]> {
+        let mut grid = Vec::new();
+        for _ in 0..s.n {
+            for y in 0..s.h as i64 {
+                for x in 0..s.w as i64 {
+                    grid.push([
+                        pixel_to_normalized((x + dx) as f64, s.w, ac).unwrap(),
+                        pixel_to_normalized((y + dy) as f64, s.h, ac).unwrap(),
+                    ]);
+                }
+            }
+        }
+        grid
+    }
+
+    #[test]
+    fn integer_pixel_grid_is_identity_and_shift_is_exact() {
+        for (ac, s) in [
+            (true, Nhwc::new(2, 9, 5, 3)),
+            (false, Nhwc::new(2, 8, 4, 3)),
+            (true, Nhwc::new(1, 17, 33, 2)),
+        ] {
+            let x = data(s.len().unwrap(), 7 + s.w as u64);
+            let p = ResampleParams::from_scales((0.05, -7), (0.05, -7), ac).unwrap();
+            let mut y = vec![0i8; x.len()];
+            resample_bilinear(&x, s, &shifted_grid(s, 0, 0, ac), s.h, s.w, &p, &mut y).unwrap();
+            assert_eq!(y, x, "identity, align_corners {ac}");
+            // Same scale, other zero point: x - zp_in + zp_out, saturated.
+            let q = ResampleParams::from_scales((0.05, -7), (0.05, 3), ac).unwrap();
+            resample_bilinear(&x, s, &shifted_grid(s, 0, 0, ac), s.h, s.w, &q, &mut y).unwrap();
+            let want: Vec<i8> = x.iter().map(|&v| (v as i32 + 10).min(127) as i8).collect();
+            assert_eq!(y, want);
+            for (dx, dy) in [(1i64, 0i64), (-2, 1), (3, -3)] {
+                let grid = shifted_grid(s, dx, dy, ac);
+                resample_bilinear(&x, s, &grid, s.h, s.w, &p, &mut y).unwrap();
+                for n in 0..s.n {
+                    for yy in 0..s.h as i64 {
+                        for xx in 0..s.w as i64 {
+                            let (sy, sx) = (yy + dy, xx + dx);
+                            for c in 0..s.c {
+                                let o = y[((n * s.h + yy as usize) * s.w + xx as usize) * s.c + c];
+                                let inside =
+                                    (0..s.h as i64).contains(&sy) && (0..s.w as i64).contains(&sx);
+                                let want = if inside {
+                                    x[((n * s.h + sy as usize) * s.w + sx as usize) * s.c + c]
+                                } else {
+                                    -7 // zero padding: the zero point
+                                };
+                                assert_eq!(o, want, "shift ({dx}, {dy}) at ({yy}, {xx})");
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// PyTorch `grid_sample` (bilinear, zeros) in f64 on the dequantized input, quantized to
+    /// the output grid (half away from zero).
+    #[allow(clippy::too_many_arguments)]
+    fn float_resample(
+        x: &[i8],
+        s: Nhwc,
+        grid: &[[GridCoord; 2]],
+        oh: usize,
+        ow: usize,
+        qi: (f64, i32),
+        qo: (f64, i32),
+        ac: bool,
+    ) -> Vec<i8> {
+        let un = |g: GridCoord, size: usize| {
+            let g = g.to_num::<f64>();
+            if ac {
+                (g + 1.0) / 2.0 * (size - 1) as f64
+            } else {
+                ((g + 1.0) * size as f64 - 1.0) / 2.0
+            }
+        };
+        let mut out = Vec::new();
+        for n in 0..s.n {
+            for pix in 0..oh * ow {
+                let [gx, gy] = grid[n * oh * ow + pix];
+                let (px, py) = (un(gx, s.w), un(gy, s.h));
+                let (x0, y0) = (px.floor(), py.floor());
+                let (lx, ly) = (px - x0, py - y0);
+                for c in 0..s.c {
+                    let mut v = 0.0;
+                    for (yy, wy) in [(y0, 1.0 - ly), (y0 + 1.0, ly)] {
+                        for (xx, wx) in [(x0, 1.0 - lx), (x0 + 1.0, lx)] {
+                            if yy >= 0.0 && xx >= 0.0 && (yy as usize) < s.h && (xx as usize) < s.w
+                            {
+                                let q = x[((n * s.h + yy as usize) * s.w + xx as usize) * s.c + c];
+                                v += wy * wx * qi.0 * (q as i32 - qi.1) as f64;
+                            }
+                        }
+                    }
+                    out.push(((v / qo.0).round() + qo.1 as f64).clamp(-128.0, 127.0) as i8);
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn within_one_lsb_of_float_bilinear() {
+        let mut st = 99u64;
+        let mut worst = 0i32;
+        for case in 0..60 {
+            let s = Nhwc::new(
+                1 + case % 2,
+                1 + (rng(&mut st) % 12) as usize,
+                1 + (rng(&mut st) % 12) as usize,
+                1 + case % 5,
+            );
+            let (oh, ow) = (
+                1 + (rng(&mut st) % 7) as usize,
+                1 + (rng(&mut st) % 7) as usize,
+            );
+            let ac = case % 3 != 0;
+            let qi = (
+                0.02 + (rng(&mut st) % 100) as f64 * 1e-3,
+                (rng(&mut st) % 41) as i32 - 20,
+            );
+            let qo = (
+                qi.0 * [0.5, 0.8, 1.0, 1.7, 2.5][case % 5],
+                (rng(&mut st) % 41) as i32 - 20,
+            );
+            let x = data(s.len().unwrap(), case as u64 + 1);
+            let grid: Vec<[GridCoord; 2]> = (0..s.n * oh * ow)
+                .map(|_| {
+                    let mut c = || GridCoord::from_bits(((rng(&mut st) % 160_000) as i32) - 80_000);
+                    [c(), c()]
+                })
+                .collect();
+            let p = ResampleParams::from_scales(qi, qo, ac).unwrap();
+            let mut y = vec![0i8; s.n * oh * ow * s.c];
+            resample_bilinear(&x, s, &grid, oh, ow, &p, &mut y).unwrap();
+            let want = float_resample(&x, s, &grid, oh, ow, qi, qo, ac);
+            for (a, b) in y.iter().zip(&want) {
+                worst = worst.max((*a as i32 - *b as i32).abs());
+            }
+        }
+        assert!(worst <= 1, "worst {worst} LSB");
+    }
+
     #[test]
     fn bad_parameters() {
         let x = [0i8; 4];

@@ -1,0 +1,3 @@
+//! Quantization on the host: the tables and parameters the int8 core consumes.
+
+pub mod lut;
