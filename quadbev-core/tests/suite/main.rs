@@ -7,3 +7,10 @@
 //! overrides both.
 
 mod harness;
+mod strategies;
+
+mod add;
+mod pool;
+mod resample;
+mod softmax;
+mod upsample;

@@ -1,0 +1,126 @@
+//! Max pool: the portable kernel against the reference.
+
+use crate::harness::{self, check_bit_exact, Impl};
+use crate::strategies::{clamp, data};
+use proptest::prelude::*;
+use quadbev_core::kernels::pool::{self, PoolParams};
+use quadbev_core::kernels::{portable, Clamp, Nhwc};
+
+#[derive(Debug, Clone)]
+pub struct PoolCase {
+    shape: Nhwc,
+    params: PoolParams,
+    input: Vec<i8>,
+}
+
+fn params() -> impl Strategy<Value = PoolParams> {
+    let general = (
+        1usize..=4,
+        1usize..=4,
+        1usize..=3,
+        1usize..=3,
+        [0usize..=3, 0..=3, 0..=3, 0..=3],
+        clamp(),
+    )
+        .prop_map(|(kh, kw, sh, sw, [pt, pb, pl, pr], clamp)| PoolParams {
+            kernel_h: kh,
+            kernel_w: kw,
+            stride_h: sh,
+            stride_w: sw,
+            // Mostly valid (pad < kernel); sometimes not, which both must reject.
+            pad_top: pt % (kh + 1),
+            pad_bottom: pb % (kh + 1),
+            pad_left: pl % (kw + 1),
+            pad_right: pr % (kw + 1),
+            clamp,
+        });
+    prop_oneof![2 => general, 1 => Just(PoolParams::PEAK_3X3)]
+}
+
+fn case() -> impl Strategy<Value = PoolCase> {
+    (1usize..=2, 1usize..=9, 1usize..=9, 1usize..=24, params()).prop_flat_map(
+        |(n, h, w, c, params)| {
+            let shape = Nhwc::new(n, h, w, c);
+            data(n * h * w * c).prop_map(move |input| PoolCase {
+                shape,
+                params,
+                input,
+            })
+        },
+    )
+}
+
+fn out_len(c: &PoolCase) -> usize {
+    c.params
+        .output_shape(c.shape)
+        .and_then(|s| s.len())
+        .unwrap_or(0)
+}
+
+const REFERENCE: Impl<PoolCase, i8> = ("reference", |c, o| {
+    pool::max_pool(&c.input, c.shape, &c.params, o)
+});
+const CANDIDATES: &[Impl<PoolCase, i8>] = &[("portable", |c, o| {
+    portable::pool::max_pool(&c.input, c.shape, &c.params, o)
+})];
+
+fn run(cases: u32) {
+    check_bit_exact(
+        "max_pool",
+        case(),
+        cases,
+        out_len,
+        0x55,
+        REFERENCE,
+        CANDIDATES,
+    );
+}
+
+#[test]
+fn max_pool_bit_exact() {
+    run(harness::cases(harness::DEFAULT_CASES));
+}
+
+#[test]
+#[ignore]
+fn max_pool_bit_exact_long() {
+    run(harness::cases(harness::LONG_CASES));
+}
+
+#[test]
+fn max_pool_bad_parameters() {
+    let x = [0i8; 16];
+    let mut y = [0i8; 16];
+    let s = Nhwc::new(1, 4, 4, 1);
+    let kernels = [pool::max_pool, portable::pool::max_pool, pool::avg_pool];
+    for f in kernels {
+        let mut p = PoolParams::PEAK_3X3;
+        p.stride_h = 0;
+        assert!(f(&x, s, &p, &mut y).is_err(), "zero stride");
+        assert!(
+            f(&x, Nhwc::new(1, 4, 4, 0), &PoolParams::PEAK_3X3, &mut y).is_err(),
+            "zero channels"
+        );
+        assert!(
+            f(&x[..15], s, &PoolParams::PEAK_3X3, &mut y).is_err(),
+            "short input"
+        );
+        assert!(
+            f(&x, s, &PoolParams::PEAK_3X3, &mut y[..15]).is_err(),
+            "short output"
+        );
+        assert!(
+            f(
+                &x,
+                Nhwc::new(1 << 40, 1 << 20, 1 << 10, 1),
+                &PoolParams::PEAK_3X3,
+                &mut y
+            )
+            .is_err(),
+            "overflow"
+        );
+        let mut p = PoolParams::PEAK_3X3;
+        p.clamp = Clamp { min: 1, max: 0 };
+        assert!(f(&x, s, &p, &mut y).is_err(), "bad clamp");
+    }
+}
