@@ -8,6 +8,11 @@ use crate::error::{check_len, Result};
 use crate::kernels::add::AddParams;
 use crate::kernels::lut::lut_index;
 
+use super::requant::BlockRequant;
+
+/// Elements per block: table sums into a stack buffer, then one hoisted requantization.
+const BLOCK: usize = 256;
+
 fn tables(params: &AddParams) -> ([i32; 256], [i32; 256]) {
     let mut t1 = [0i32; 256];
     let mut t2 = [0i32; 256];
@@ -18,14 +23,33 @@ fn tables(params: &AddParams) -> ([i32; 256], [i32; 256]) {
     (t1, t2)
 }
 
+fn output_requant(p: &AddParams) -> BlockRequant {
+    BlockRequant::new(
+        p.output_multiplier,
+        p.rounding,
+        p.output_zero_point,
+        p.clamp.min,
+        p.clamp.max,
+    )
+}
+
 /// Add; same contract and results as the reference [`crate::kernels::add::add`].
 pub fn add(a: &[i8], b: &[i8], params: &AddParams, output: &mut [i8]) -> Result<()> {
     params.check()?;
     check_len("add input 2", a.len(), b.len())?;
     check_len("add output", a.len(), output.len())?;
     let (t1, t2) = tables(params);
-    for ((o, &x), &y) in output.iter_mut().zip(a).zip(b) {
-        *o = params.finish(t1[lut_index(x)] + t2[lut_index(y)]);
+    let requant = output_requant(params);
+    let mut acc = [0i32; BLOCK];
+    for ((o, x), y) in output
+        .chunks_mut(BLOCK)
+        .zip(a.chunks(BLOCK))
+        .zip(b.chunks(BLOCK))
+    {
+        for ((s, &x), &y) in acc.iter_mut().zip(x).zip(y) {
+            *s = t1[lut_index(x)] + t2[lut_index(y)];
+        }
+        requant.run(&acc[..o.len()], o);
     }
     Ok(())
 }
@@ -35,8 +59,13 @@ pub fn add_in_place(a: &mut [i8], b: &[i8], params: &AddParams) -> Result<()> {
     params.check()?;
     check_len("add input 2", a.len(), b.len())?;
     let (t1, t2) = tables(params);
-    for (x, &y) in a.iter_mut().zip(b) {
-        *x = params.finish(t1[lut_index(*x)] + t2[lut_index(y)]);
+    let requant = output_requant(params);
+    let mut acc = [0i32; BLOCK];
+    for (x, y) in a.chunks_mut(BLOCK).zip(b.chunks(BLOCK)) {
+        for ((s, &x), &y) in acc.iter_mut().zip(x.iter()).zip(y) {
+            *s = t1[lut_index(x)] + t2[lut_index(y)];
+        }
+        requant.run(&acc[..x.len()], x);
     }
     Ok(())
 }

@@ -5,6 +5,7 @@
 
 pub mod add;
 pub mod pool;
+mod requant;
 pub mod resample;
 pub mod softmax;
 pub mod upsample;

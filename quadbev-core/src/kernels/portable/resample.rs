@@ -11,6 +11,8 @@ use crate::kernels::resample::{
 };
 use crate::kernels::Nhwc;
 
+use super::requant::BlockRequant;
+
 const ONE_AXIS: i32 = 1 << AXIS_WEIGHT_BITS;
 /// Channels processed per accumulator block (stack: 256 bytes).
 const BLOCK: usize = 64;
@@ -45,6 +47,13 @@ pub fn resample_bilinear(
     let image = h * w * c;
     let zp = params.input_zero_point;
     let pixels = out_h * out_w;
+    let requant = BlockRequant::new(
+        params.multiplier,
+        params.rounding,
+        params.output_zero_point,
+        i8::MIN,
+        i8::MAX,
+    );
     for (n, out_image) in output.chunks_exact_mut(pixels * c).enumerate() {
         let in_image = &input[n * image..(n + 1) * image];
         let grid = &grid[n * pixels..(n + 1) * pixels];
@@ -64,18 +73,22 @@ pub fn resample_bilinear(
             let mut start = 0;
             while start < c {
                 let end = (start + BLOCK).min(c);
+                let len = end - start;
                 let mut acc = [0i32; BLOCK];
-                let acc = &mut acc[..end - start];
-                let it = acc.iter_mut().zip(&a[start..end]).zip(&b[start..end]);
-                for (((s, &a), &b), (&d, &e)) in it.zip(d[start..end].iter().zip(&e[start..end])) {
-                    *s = w00 * (a as i32 - zp)
-                        + w01 * (b as i32 - zp)
-                        + w10 * (d as i32 - zp)
-                        + w11 * (e as i32 - zp);
+                let acc = &mut acc[..len];
+                let (a, b, d, e) = (
+                    &a[start..end],
+                    &b[start..end],
+                    &d[start..end],
+                    &e[start..end],
+                );
+                for i in 0..len {
+                    acc[i] = w00 * (a[i] as i32 - zp)
+                        + w01 * (b[i] as i32 - zp)
+                        + w10 * (d[i] as i32 - zp)
+                        + w11 * (e[i] as i32 - zp);
                 }
-                for (o, &s) in dst[start..end].iter_mut().zip(acc.iter()) {
-                    *o = params.finish(s);
-                }
+                requant.run(acc, &mut dst[start..end]);
                 start = end;
             }
         }
