@@ -31,7 +31,10 @@
 //!    the zero point `-128`, clamped to `[-128, 127]`.
 //!
 //! Measured loss against a float softmax on the dequantized input, quantized to the same
-//! output grid (test `loss_against_float_softmax`): at most 1 LSB (1/256) on random logits.
+//! output grid (test `loss_against_float_softmax`, 400 random rows of 1-160 bins, input scales
+//! 0.02-0.5): 0 of 32,371 outputs differ. The test asserts at most 1 LSB (1/256) everywhere and
+//! fewer than 5 % of outputs off by one, since a float value within ~1e-7 of a rounding tie
+//! may round either way.
 
 use super::axis::AxisLayout;
 use crate::error::{check_len, Error, Result};
@@ -400,7 +403,9 @@ mod tests {
                 off += u64::from(err > 0);
             }
         }
-        // Measured: max 1 LSB, on a small fraction of the elements.
+        eprintln!("softmax vs float: max {worst} LSB, {off} of {total} elements off by one");
+        // Measured: 0 of 32,371 differ; a value within ~1e-7 of a rounding tie may flip, so
+        // the bound is 1 LSB and a small fraction.
         assert!(worst <= 1, "worst {worst} LSB");
         assert!(off * 20 < total, "{off} of {total} elements off by one");
     }

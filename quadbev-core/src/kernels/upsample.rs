@@ -279,6 +279,18 @@ mod tests {
         let row = [1, 2, 1, 2, 3, 4, 3, 4, 5, 6, 5, 6];
         assert_eq!(&y[..12], &row);
         assert_eq!(&y[12..], &row);
+        // General factors: out[y][x] = in[y / fh][x / fw].
+        let s = Nhwc::new(2, 3, 2, 3);
+        let x: Vec<i8> = (0..s.len().unwrap()).map(|i| i as i8 - 20).collect();
+        for (fh, fw) in [(4, 4), (3, 1), (1, 5)] {
+            let mut y = vec![0i8; x.len() * fh * fw];
+            upsample_nearest(&x, s, fh, fw, &mut y).unwrap();
+            let (oh, ow) = (s.h * fh, s.w * fw);
+            for (i, v) in y.iter().enumerate() {
+                let (c, ox, oy, n) = (i % 3, (i / 3) % ow, (i / 3 / ow) % oh, i / 3 / ow / oh);
+                assert_eq!(*v, x[((n * s.h + oy / fh) * s.w + ox / fw) * 3 + c]);
+            }
+        }
     }
 
     #[test]
