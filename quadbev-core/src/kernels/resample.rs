@@ -122,7 +122,7 @@ pub struct AxisSample {
 /// Unnormalizes `g` along an axis of `size` elements (`size <= i32::MAX`, checked by the
 /// kernel) and splits it into index and weight.
 #[inline]
-pub fn axis_sample(g: GridCoord, size: usize, align_corners: bool) -> AxisSample {
+pub(crate) fn axis_sample(g: GridCoord, size: usize, align_corners: bool) -> AxisSample {
     let g = g.to_bits() as i64 + (1 << 16);
     let size = size as i64;
     // |p| < 2^33 * 2^31: no overflow in i64.

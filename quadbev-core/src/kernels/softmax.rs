@@ -203,7 +203,7 @@ fn one_over_one_plus_x_for_x_in_0_1(a: i32) -> i32 {
 /// The reciprocal of a positive Q12.19 sum: `(scale, k)` with `1 / sum ~= scale * 2^-31 *
 /// 2^-k`, scale in Q0.31 (TFLite's `GetReciprocal`).
 #[inline]
-pub fn reciprocal_of_sum(sum: i32) -> (i32, i32) {
+pub(crate) fn reciprocal_of_sum(sum: i32) -> (i32, i32) {
     let headroom_plus_one = (sum as u32).leading_zeros();
     let num_bits_over_unit = ACCUMULATION_INTEGER_BITS - headroom_plus_one as i32;
     let shifted_sum_minus_one = ((sum as u32) << headroom_plus_one).wrapping_sub(1 << 31) as i32;
@@ -215,7 +215,7 @@ pub fn reciprocal_of_sum(sum: i32) -> (i32, i32) {
 
 /// The output of one element from its exp (Q0.31) and the row's reciprocal.
 #[inline]
-pub fn output_of_exp(exp: i32, scale: i32, num_bits_over_unit: i32) -> i8 {
+pub(crate) fn output_of_exp(exp: i32, scale: i32, num_bits_over_unit: i32) -> i8 {
     let e = num_bits_over_unit + 31 - 8;
     let p = srdhm(scale, exp);
     // |p| < 2^31: a divisor of 2^32 or more rounds it to 0.

@@ -47,12 +47,10 @@ pub fn upsample_shape(input: Nhwc, factor_h: usize, factor_w: usize) -> Result<N
         .w
         .checked_mul(factor_w)
         .ok_or(Error::SizeOverflow("upsample columns"))?;
-    // Coordinate arithmetic multiplies an output index by an input size: keep it in u64.
-    for (o, i) in [(h, input.h), (w, input.w)] {
-        (o as u64)
-            .checked_mul(i as u64)
-            .and_then(|v| v.checked_mul(4))
-            .ok_or(Error::SizeOverflow("upsample coordinates"))?;
+    // Coordinate arithmetic multiplies an output index by an input size in u64 and shifts a
+    // remainder (< 2 * out) left by 12: output extents up to 2^31 keep both far from overflow.
+    if h > i32::MAX as usize || w > i32::MAX as usize {
+        return Err(Error::SizeOverflow("upsample output extent"));
     }
     let out = Nhwc::new(input.n, h, w, input.c);
     out.len()?;
@@ -71,10 +69,10 @@ pub struct Tap {
 }
 
 /// The tap of output index `dst` along an axis of `input` source and `output` destination
-/// elements (`output = input * factor`, validated by [`upsample_shape`]).
+/// elements (`output = input * factor <= 2^31 - 1`, validated by [`upsample_shape`]).
 #[inline]
-pub fn bilinear_tap(dst: usize, input: usize, output: usize, align_corners: bool) -> Tap {
-    // All products stay below 4 * output * input, checked by `upsample_shape`.
+pub(crate) fn bilinear_tap(dst: usize, input: usize, output: usize, align_corners: bool) -> Tap {
+    // input <= output < 2^31 (`upsample_shape`): every product below stays under 2^64.
     let (num, den) = if align_corners {
         if output <= 1 {
             (0u64, 1u64)
