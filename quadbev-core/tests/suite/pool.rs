@@ -38,16 +38,20 @@ fn params() -> impl Strategy<Value = PoolParams> {
 }
 
 fn case() -> impl Strategy<Value = PoolCase> {
-    (1usize..=2, 1usize..=9, 1usize..=9, 1usize..=24, params()).prop_flat_map(
-        |(n, h, w, c, params)| {
-            let shape = Nhwc::new(n, h, w, c);
-            data(n * h * w * c).prop_map(move |input| PoolCase {
-                shape,
-                params,
-                input,
-            })
-        },
-    )
+    // Small channel counts, and wide ones that split a row into several buffer runs or
+    // exceed the optimized kernel's 2 KiB vertical buffer (kernel_w * c > 2048).
+    let dims = prop_oneof![
+        4 => (1usize..=2, 1usize..=9, 1usize..=9, 1usize..=24),
+        1 => (Just(1usize), 1usize..=4, 1usize..=12, 150usize..=700),
+    ];
+    (dims, params()).prop_flat_map(|((n, h, w, c), params)| {
+        let shape = Nhwc::new(n, h, w, c);
+        data(n * h * w * c).prop_map(move |input| PoolCase {
+            shape,
+            params,
+            input,
+        })
+    })
 }
 
 fn out_len(c: &PoolCase) -> usize {
