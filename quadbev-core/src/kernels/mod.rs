@@ -112,3 +112,5 @@ pub mod portable;
 pub mod resample;
 pub mod softmax;
 pub mod upsample;
+#[cfg(target_arch = "x86_64")]
+pub mod x86_64;

@@ -65,6 +65,22 @@ fn in_place(
     Ok(())
 }
 
+/// The AVX2 build of the portable kernel when the CPU has AVX2 (else the portable kernel).
+#[cfg(target_arch = "x86_64")]
+fn avx2(c: &AddCase, o: &mut [i8]) -> Result<()> {
+    if std::is_x86_feature_detected!("avx2") {
+        // Safety: AVX2 support was just detected.
+        unsafe { quadbev_core::kernels::x86_64::add::add_avx2(&c.a, &c.b, &c.params()?, o) }
+    } else {
+        portable::add::add(&c.a, &c.b, &c.params()?, o)
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn avx2(c: &AddCase, o: &mut [i8]) -> Result<()> {
+    portable::add::add(&c.a, &c.b, &c.params()?, o)
+}
+
 const REFERENCE: Impl<AddCase, i8> = ("reference", |c, o| add::add(&c.a, &c.b, &c.params()?, o));
 const CANDIDATES: &[Impl<AddCase, i8>] = &[
     ("portable", |c, o| {
@@ -76,6 +92,7 @@ const CANDIDATES: &[Impl<AddCase, i8>] = &[
     ("portable_in_place", |c, o| {
         in_place(portable::add::add_in_place, c, o)
     }),
+    ("avx2", avx2),
 ];
 
 fn run(cases: u32) {

@@ -5,6 +5,7 @@ use crate::strategies::{clamp, data};
 use proptest::prelude::*;
 use quadbev_core::kernels::pool::{self, PoolParams};
 use quadbev_core::kernels::{portable, Clamp, Nhwc};
+use quadbev_core::Result;
 
 #[derive(Debug, Clone)]
 pub struct PoolCase {
@@ -61,12 +62,33 @@ fn out_len(c: &PoolCase) -> usize {
         .unwrap_or(0)
 }
 
+/// The AVX2 build of the portable kernel when the CPU has AVX2 (else the portable kernel).
+#[cfg(target_arch = "x86_64")]
+fn avx2(c: &PoolCase, o: &mut [i8]) -> Result<()> {
+    if std::is_x86_feature_detected!("avx2") {
+        // Safety: AVX2 support was just detected.
+        unsafe {
+            quadbev_core::kernels::x86_64::pool::max_pool_avx2(&c.input, c.shape, &c.params, o)
+        }
+    } else {
+        portable::pool::max_pool(&c.input, c.shape, &c.params, o)
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn avx2(c: &PoolCase, o: &mut [i8]) -> Result<()> {
+    portable::pool::max_pool(&c.input, c.shape, &c.params, o)
+}
+
 const REFERENCE: Impl<PoolCase, i8> = ("reference", |c, o| {
     pool::max_pool(&c.input, c.shape, &c.params, o)
 });
-const CANDIDATES: &[Impl<PoolCase, i8>] = &[("portable", |c, o| {
-    portable::pool::max_pool(&c.input, c.shape, &c.params, o)
-})];
+const CANDIDATES: &[Impl<PoolCase, i8>] = &[
+    ("portable", |c, o| {
+        portable::pool::max_pool(&c.input, c.shape, &c.params, o)
+    }),
+    ("avx2", avx2),
+];
 
 fn run(cases: u32) {
     check_bit_exact(

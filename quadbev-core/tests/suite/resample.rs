@@ -70,6 +70,48 @@ fn out_len(c: &ResampleCase) -> usize {
     c.shape.n * c.out_hw.0 * c.out_hw.1 * c.shape.c
 }
 
+/// The AVX2 build of the portable kernel when the CPU has AVX2 (else the portable kernel).
+#[cfg(target_arch = "x86_64")]
+fn avx2(c: &ResampleCase, o: &mut [i8]) -> Result<()> {
+    if std::is_x86_feature_detected!("avx2") {
+        // Safety: AVX2 support was just detected.
+        unsafe {
+            quadbev_core::kernels::x86_64::resample::resample_bilinear_avx2(
+                &c.input,
+                c.shape,
+                &c.grid,
+                c.out_hw.0,
+                c.out_hw.1,
+                &c.params()?,
+                o,
+            )
+        }
+    } else {
+        portable::resample::resample_bilinear(
+            &c.input,
+            c.shape,
+            &c.grid,
+            c.out_hw.0,
+            c.out_hw.1,
+            &c.params()?,
+            o,
+        )
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn avx2(c: &ResampleCase, o: &mut [i8]) -> Result<()> {
+    portable::resample::resample_bilinear(
+        &c.input,
+        c.shape,
+        &c.grid,
+        c.out_hw.0,
+        c.out_hw.1,
+        &c.params()?,
+        o,
+    )
+}
+
 const REFERENCE: Impl<ResampleCase, i8> = ("reference", |c, o| {
     resample::resample_bilinear(
         &c.input,
@@ -81,17 +123,20 @@ const REFERENCE: Impl<ResampleCase, i8> = ("reference", |c, o| {
         o,
     )
 });
-const CANDIDATES: &[Impl<ResampleCase, i8>] = &[("portable", |c, o| {
-    portable::resample::resample_bilinear(
-        &c.input,
-        c.shape,
-        &c.grid,
-        c.out_hw.0,
-        c.out_hw.1,
-        &c.params()?,
-        o,
-    )
-})];
+const CANDIDATES: &[Impl<ResampleCase, i8>] = &[
+    ("portable", |c, o| {
+        portable::resample::resample_bilinear(
+            &c.input,
+            c.shape,
+            &c.grid,
+            c.out_hw.0,
+            c.out_hw.1,
+            &c.params()?,
+            o,
+        )
+    }),
+    ("avx2", avx2),
+];
 
 fn run(cases: u32) {
     check_bit_exact(

@@ -48,12 +48,38 @@ fn out_len(c: &SoftmaxCase) -> usize {
     c.input.len()
 }
 
+/// The AVX2 build of the portable kernel when the CPU has AVX2 (else the portable kernel).
+#[cfg(target_arch = "x86_64")]
+fn avx2(c: &SoftmaxCase, o: &mut [i8]) -> Result<()> {
+    if std::is_x86_feature_detected!("avx2") {
+        // Safety: AVX2 support was just detected.
+        unsafe {
+            quadbev_core::kernels::x86_64::softmax::softmax_avx2(
+                &c.input,
+                c.layout,
+                &c.params()?,
+                o,
+            )
+        }
+    } else {
+        portable::softmax::softmax(&c.input, c.layout, &c.params()?, o)
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn avx2(c: &SoftmaxCase, o: &mut [i8]) -> Result<()> {
+    portable::softmax::softmax(&c.input, c.layout, &c.params()?, o)
+}
+
 const REFERENCE: Impl<SoftmaxCase, i8> = ("reference", |c, o| {
     softmax::softmax(&c.input, c.layout, &c.params()?, o)
 });
-const CANDIDATES: &[Impl<SoftmaxCase, i8>] = &[("portable", |c, o| {
-    portable::softmax::softmax(&c.input, c.layout, &c.params()?, o)
-})];
+const CANDIDATES: &[Impl<SoftmaxCase, i8>] = &[
+    ("portable", |c, o| {
+        portable::softmax::softmax(&c.input, c.layout, &c.params()?, o)
+    }),
+    ("avx2", avx2),
+];
 
 fn run(cases: u32) {
     check_bit_exact(

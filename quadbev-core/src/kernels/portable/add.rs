@@ -34,6 +34,7 @@ fn output_requant(p: &AddParams) -> BlockRequant {
 }
 
 /// Add; same contract and results as the reference [`crate::kernels::add::add`].
+#[inline(always)] // so that the x86_64 AVX2 entry points compile this body with AVX2
 pub fn add(a: &[i8], b: &[i8], params: &AddParams, output: &mut [i8]) -> Result<()> {
     params.check()?;
     check_len("add input 2", a.len(), b.len())?;
@@ -55,6 +56,7 @@ pub fn add(a: &[i8], b: &[i8], params: &AddParams, output: &mut [i8]) -> Result<
 }
 
 /// In-place add; same contract and results as [`crate::kernels::add::add_in_place`].
+#[inline(always)] // so that the x86_64 AVX2 entry points compile this body with AVX2
 pub fn add_in_place(a: &mut [i8], b: &[i8], params: &AddParams) -> Result<()> {
     params.check()?;
     check_len("add input 2", a.len(), b.len())?;

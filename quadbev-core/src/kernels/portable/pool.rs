@@ -21,6 +21,7 @@ fn max_into(acc: &mut [i8], src: &[i8]) {
 }
 
 /// Max pool; same contract and results as the reference [`crate::kernels::pool::max_pool`].
+#[inline(always)] // so that the x86_64 AVX2 entry points compile this body with AVX2
 pub fn max_pool(input: &[i8], shape: Nhwc, params: &PoolParams, output: &mut [i8]) -> Result<()> {
     let out = check_pool(input, shape, params, output)?;
     let (h, w, c) = (shape.h, shape.w, shape.c);

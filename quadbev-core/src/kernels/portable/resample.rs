@@ -33,6 +33,7 @@ fn taps(i0: i64, w1: i32, size: usize) -> [(usize, i32); 2] {
 }
 
 /// Bilinear resampling; same contract and results as the reference.
+#[inline(always)] // so that the x86_64 AVX2 entry points compile this body with AVX2
 pub fn resample_bilinear(
     input: &[i8],
     shape: Nhwc,

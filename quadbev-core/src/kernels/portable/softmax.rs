@@ -14,6 +14,7 @@ use crate::kernels::softmax::{
 };
 
 /// Softmax; same contract and results as the reference.
+#[inline(always)] // so that the x86_64 AVX2 entry points compile this body with AVX2
 pub fn softmax(
     input: &[i8],
     layout: AxisLayout,

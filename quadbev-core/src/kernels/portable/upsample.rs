@@ -15,6 +15,7 @@ const ONE_AXIS: i32 = 1 << AXIS_WEIGHT_BITS;
 const COLS: usize = 64;
 
 /// Bilinear upsampling; same contract and results as the reference.
+#[inline(always)] // so that the x86_64 AVX2 entry points compile this body with AVX2
 pub fn upsample_bilinear(
     input: &[i8],
     shape: Nhwc,
