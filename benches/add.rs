@@ -23,6 +23,12 @@ fn bench(c: &mut Criterion) {
     g.bench_function("portable", |bch| {
         bch.iter(|| portable::add::add(black_box(&a), &b, &p, &mut out).unwrap())
     });
+    #[cfg(target_arch = "x86_64")]
+    g.bench_function("x86_64_avx2_dispatch", |bch| {
+        bch.iter(|| {
+            quadbev_core::kernels::x86_64::add::add(black_box(&a), &b, &p, &mut out).unwrap()
+        })
+    });
     let mut inplace = a.clone();
     g.bench_function("portable_in_place", |bch| {
         bch.iter(|| portable::add::add_in_place(black_box(&mut inplace), &b, &p).unwrap())

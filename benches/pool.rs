@@ -22,6 +22,13 @@ fn bench(c: &mut Criterion) {
     g.bench_function("portable", |b| {
         b.iter(|| portable::pool::max_pool(black_box(&input), shape, &p, &mut out).unwrap())
     });
+    #[cfg(target_arch = "x86_64")]
+    g.bench_function("x86_64_avx2_dispatch", |b| {
+        b.iter(|| {
+            quadbev_core::kernels::x86_64::pool::max_pool(black_box(&input), shape, &p, &mut out)
+                .unwrap()
+        })
+    });
     g.finish();
 }
 

@@ -50,6 +50,21 @@ fn bench(c: &mut Criterion) {
             .unwrap()
         })
     });
+    #[cfg(target_arch = "x86_64")]
+    g.bench_function("x86_64_avx2_dispatch", |b| {
+        b.iter(|| {
+            quadbev_core::kernels::x86_64::resample::resample_bilinear(
+                black_box(&input),
+                shape,
+                &grid,
+                oh,
+                ow,
+                &p,
+                &mut out,
+            )
+            .unwrap()
+        })
+    });
     g.finish();
 }
 

@@ -23,6 +23,13 @@ fn bench(c: &mut Criterion) {
     g.bench_function("portable", |b| {
         b.iter(|| portable::softmax::softmax(black_box(&input), layout, &p, &mut out).unwrap())
     });
+    #[cfg(target_arch = "x86_64")]
+    g.bench_function("x86_64_avx2_dispatch", |b| {
+        b.iter(|| {
+            quadbev_core::kernels::x86_64::softmax::softmax(black_box(&input), layout, &p, &mut out)
+                .unwrap()
+        })
+    });
     g.finish();
 }
 

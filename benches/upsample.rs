@@ -29,6 +29,20 @@ fn bench(c: &mut Criterion) {
             })
         });
     }
+    #[cfg(target_arch = "x86_64")]
+    g.bench_function("x86_64_avx2_dispatch/align_corners=false", |b| {
+        b.iter(|| {
+            quadbev_core::kernels::x86_64::upsample::upsample_bilinear(
+                black_box(&input),
+                shape,
+                2,
+                2,
+                false,
+                &mut out,
+            )
+            .unwrap()
+        })
+    });
     g.bench_function("nearest", |b| {
         b.iter(|| upsample::upsample_nearest(black_box(&input), shape, 2, 2, &mut out).unwrap())
     });
