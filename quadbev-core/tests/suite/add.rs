@@ -4,7 +4,7 @@
 use crate::harness::{self, check_bit_exact, Impl};
 use crate::strategies::{clamp, data, rounding, scale, zero_point};
 use proptest::prelude::*;
-use proptest::test_runner::{Config, TestRunner};
+use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
 use quadbev_core::fixed_point::Rounding;
 use quadbev_core::kernels::add::{self, AddParams};
 use quadbev_core::kernels::{portable, Clamp};
@@ -123,11 +123,13 @@ fn add_within_one_lsb_of_float() {
         data(256),
         data(256),
     );
-    let mut runner = TestRunner::new(Config {
+    let config = Config {
         cases: harness::cases(harness::DEFAULT_CASES),
         failure_persistence: None,
         ..Config::default()
-    });
+    };
+    let mut runner =
+        TestRunner::new_with_rng(config, TestRng::deterministic_rng(RngAlgorithm::ChaCha));
     let worst = std::cell::Cell::new(0i32);
     runner
         .run(&strategy, |(q, a, b)| {
