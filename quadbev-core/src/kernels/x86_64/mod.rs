@@ -3,9 +3,10 @@
 //!
 //! The host's default target is baseline x86-64 (SSE2), which has no 32-bit vector multiply
 //! (`pmulld`) nor signed 64-bit products; the benches show the AVX2 build of the very same code
-//! 3-7x faster (add, resample, bilinear upsample). Each op file has an `unsafe fn <op>_avx2`
-//! (the caller guarantees AVX2) and a safe `<op>` that uses it when [`avx2_available`] and
-//! otherwise calls the portable kernel. Results are identical either way (the same integer
+//! about 3x (add, resample) to 4.6x (bilinear upsample) faster, while max pool and softmax
+//! gain little. Each op file has an `unsafe fn <op>_avx2` (the caller guarantees AVX2) and a
+//! safe `<op>` that uses it when [`avx2_available`] and otherwise calls the portable kernel.
+//! Results are identical either way (the same integer
 //! arithmetic; the suite checks both entry points against the reference).
 
 pub mod add;
