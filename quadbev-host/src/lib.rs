@@ -5,6 +5,7 @@
 pub mod bev;
 pub mod error;
 pub mod float;
+pub mod quantize;
 pub mod rig;
 pub mod scene;
 

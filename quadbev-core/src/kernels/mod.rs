@@ -101,3 +101,16 @@ impl Requant<'_> {
         self.clamp.check()
     }
 }
+
+pub mod add;
+pub mod argmax;
+pub mod axis;
+pub mod concat;
+pub mod lut;
+pub mod pool;
+pub mod portable;
+pub mod resample;
+pub mod softmax;
+pub mod upsample;
+#[cfg(target_arch = "x86_64")]
+pub mod x86_64;
