@@ -101,3 +101,4 @@ impl Requant<'_> {
         self.clamp.check()
     }
 }
+pub mod conv;
