@@ -102,3 +102,5 @@ impl Requant<'_> {
     }
 }
 pub mod conv;
+pub mod fully_connected;
+pub mod transpose_conv;
