@@ -124,7 +124,7 @@ impl Conv2dParams {
         if self.groups == 0 {
             return Err(Error::ZeroDimension("conv groups"));
         }
-        if input.c % self.groups != 0 || out_channels % self.groups != 0 {
+        if !input.c.is_multiple_of(self.groups) || !out_channels.is_multiple_of(self.groups) {
             return Err(Error::InvalidParameter(
                 "conv channels not divisible by groups",
             ));

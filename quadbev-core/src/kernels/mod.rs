@@ -103,4 +103,7 @@ impl Requant<'_> {
 }
 pub mod conv;
 pub mod fully_connected;
+pub mod portable;
 pub mod transpose_conv;
+#[cfg(target_arch = "x86_64")]
+pub mod x86_64;

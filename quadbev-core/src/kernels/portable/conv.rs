@@ -1,0 +1,716 @@
+//! Optimized convolution, portable (what the ECU runs), plus the dispatch entry point
+//! [`conv2d`] that picks the AVX2 path of [`crate::kernels::x86_64::conv`] when the host has it.
+//!
+//! Bit-exact with [`crate::kernels::conv::conv2d_reference`] (same checks, same errors, same
+//! bytes; the shared suite holds them to it). How it is fast without `im2col`:
+//!
+//! * **Weights are packed once** ([`PackedConvWeights::pack`], caller storage of
+//!   [`PackedConvWeights::packed_len`] `i16`s): per group, output channels in blocks of 8, per
+//!   tap, input channels in pairs, `[pair][8 oc][2]`. The pair layout is what `vpmaddwd` (and the
+//!   Cortex-M `SMLAD`) consume: two `i16` products summed into one `i32` lane per output channel.
+//! * **The input is widened per row band** into caller scratch ([`scratch_len`]): `x - zp` as
+//!   `i16` (in `[-255, 255]`), with the padding materialised as zeros and each group's channels
+//!   padded to an even count. The inner loops then see no borders and no zero point; every
+//!   product `(x - zp) * w` is exact in `i32` and the accumulation order does not matter
+//!   (integer addition), so any blocking gives the reference's bytes.
+//! * **Register tiles**: up to 4 output pixels of a row x 16 output channels per call of the
+//!   tile function (portable here, AVX2 in `x86_64`), then bias and per-channel requantization.
+//!   A 1x1 convolution is the same tile with one tap (a GEMM over the widened input).
+//! * **Depthwise** (one input and one output channel per group) has its own layout: the scratch
+//!   keeps the channels dense (`[col][c]`), the weights are `[tap][c]`, and the inner loop runs
+//!   over channels, which vectorizes.
+//!
+//! Scratch: a band of `b` output rows needs `((b - 1) * stride_h + (kh - 1) * dilation_h + 1)`
+//! padded input rows; [`scratch_len`] gives the length for `b` rows and the kernel uses as many
+//! rows per band as the given scratch holds (at least one output row, else an error).
+
+use crate::error::{check_len, checked_product, Error, Result};
+use crate::fixed_point::requantize;
+use crate::kernels::conv::{check_bias, check_weights, ConvGeometry};
+use crate::kernels::{Nhwc, Requant};
+
+/// Output channels per packed block.
+pub const OC_BLOCK: usize = 8;
+/// Output pixels per register tile.
+pub const PIX_TILE: usize = 4;
+/// Output channels per register tile (two blocks).
+pub const OC_TILE: usize = 2 * OC_BLOCK;
+
+/// How a geometry is laid out for the optimized kernels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum ConvLayout {
+    /// Channel-pair packing (any group count with more than one channel in or out per group).
+    General,
+    /// One input and one output channel per group.
+    Depthwise,
+}
+
+impl ConvLayout {
+    /// The layout the optimized kernels use for `geom`.
+    pub fn of(geom: &ConvGeometry) -> Self {
+        if geom.in_per_group == 1 && geom.out_per_group == 1 {
+            ConvLayout::Depthwise
+        } else {
+            ConvLayout::General
+        }
+    }
+}
+
+/// Sizes of the widened input scratch and the packed weights.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct Plan {
+    pub layout: ConvLayout,
+    /// Padded input columns.
+    pub padded_w: usize,
+    /// `i16`s per padded pixel in the scratch (`groups * in_pad` or `c`).
+    pub pixel_len: usize,
+    /// Input channels per group rounded up to even (General).
+    pub in_pad: usize,
+    /// Channel pairs per tap (General).
+    pub pairs: usize,
+    /// Output-channel blocks per group (General).
+    pub blocks: usize,
+    /// Taps, `kh * kw`.
+    pub taps: usize,
+    /// Packed `i16`s per block: `taps * pairs * 16` (General).
+    pub block_len: usize,
+    /// Padded input rows the dilated kernel spans.
+    pub span_h: usize,
+    /// Total packed weight length.
+    pub packed_len: usize,
+}
+
+impl Plan {
+    pub fn new(g: &ConvGeometry) -> Result<Self> {
+        let p = &g.params;
+        let layout = ConvLayout::of(g);
+        // The geometry checked these sums and products when it computed the output shape.
+        let padded_w = g.input.w + p.padding.left + p.padding.right;
+        let span_h = (p.kernel_h - 1) * p.dilation_h + 1;
+        let taps = checked_product(&[p.kernel_h, p.kernel_w], "conv taps")?;
+        let in_pad = g
+            .in_per_group
+            .checked_add(g.in_per_group % 2)
+            .ok_or(Error::SizeOverflow("conv channel pad"))?;
+        let pairs = in_pad / 2;
+        let blocks = g.out_per_group.div_ceil(OC_BLOCK);
+        let (pixel_len, block_len, packed_len) = match layout {
+            ConvLayout::General => {
+                let pixel_len = checked_product(&[p.groups, in_pad], "conv scratch pixel")?;
+                let block_len = checked_product(&[taps, pairs, 2 * OC_BLOCK], "conv block")?;
+                let packed = checked_product(&[p.groups, blocks, block_len], "packed weights")?;
+                (pixel_len, block_len, packed)
+            }
+            ConvLayout::Depthwise => (
+                g.input.c,
+                0,
+                checked_product(&[taps, g.input.c], "packed weights")?,
+            ),
+        };
+        Ok(Self {
+            layout,
+            padded_w,
+            pixel_len,
+            in_pad,
+            pairs,
+            blocks,
+            taps,
+            block_len,
+            span_h,
+            packed_len,
+        })
+    }
+
+    /// Padded input rows a band of `rows` output rows reads.
+    fn band_in_rows(&self, g: &ConvGeometry, rows: usize) -> Option<usize> {
+        (rows.checked_sub(1)?)
+            .checked_mul(g.params.stride_h)?
+            .checked_add(self.span_h)
+    }
+
+    fn row_len(&self) -> Result<usize> {
+        checked_product(&[self.padded_w, self.pixel_len], "conv scratch row")
+    }
+}
+
+/// Scratch `i16`s the optimized convolution needs to process `band_rows` output rows per band
+/// (`geom.output.h` processes the whole map in one band; 1 is the minimum).
+pub fn scratch_len(geom: &ConvGeometry, band_rows: usize) -> Result<usize> {
+    let plan = Plan::new(geom)?;
+    let rows = band_rows.clamp(1, geom.output.h);
+    let in_rows = plan
+        .band_in_rows(geom, rows)
+        .ok_or(Error::SizeOverflow("conv scratch rows"))?;
+    checked_product(&[in_rows, plan.row_len()?], "conv scratch")
+}
+
+/// Convolution weights packed for the optimized kernels (see the module doc), borrowing the
+/// caller's storage. Packing checks the OHWI weights (length, range `[-127, 127]`) once.
+#[derive(Debug, Clone, Copy)]
+pub struct PackedConvWeights<'a> {
+    geom: ConvGeometry,
+    data: &'a [i16],
+}
+
+impl<'a> PackedConvWeights<'a> {
+    /// `i16`s of storage [`Self::pack`] needs for `geom`.
+    pub fn packed_len(geom: &ConvGeometry) -> Result<usize> {
+        Ok(Plan::new(geom)?.packed_len)
+    }
+
+    /// Packs OHWI `weights` for `geom` into `storage` (exactly [`Self::packed_len`] long).
+    pub fn pack(geom: &ConvGeometry, weights: &[i8], storage: &'a mut [i16]) -> Result<Self> {
+        check_weights(weights, geom.weights_len)?;
+        let plan = Plan::new(geom)?;
+        check_len("packed weights storage", plan.packed_len, storage.len())?;
+        let p = &geom.params;
+        let taps = plan.taps;
+        match plan.layout {
+            ConvLayout::Depthwise => {
+                // [tap][c]; OHWI with one input channel per group is [c][tap].
+                let c_n = geom.output.c;
+                for c in 0..c_n {
+                    for t in 0..taps {
+                        storage[t * c_n + c] = weights[c * taps + t] as i16;
+                    }
+                }
+            }
+            ConvLayout::General => {
+                storage.fill(0);
+                let (cin, cout) = (geom.in_per_group, geom.out_per_group);
+                for group in 0..p.groups {
+                    for ocg in 0..cout {
+                        let (b, j) = (ocg / OC_BLOCK, ocg % OC_BLOCK);
+                        let oc = group * cout + ocg;
+                        let block = (group * plan.blocks + b) * plan.block_len;
+                        for t in 0..taps {
+                            for ci in 0..cin {
+                                let dst = block
+                                    + (t * plan.pairs + ci / 2) * 2 * OC_BLOCK
+                                    + j * 2
+                                    + ci % 2;
+                                storage[dst] = weights[(oc * taps + t) * cin + ci] as i16;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        Ok(Self {
+            geom: *geom,
+            data: storage,
+        })
+    }
+
+    /// The geometry the weights were packed for.
+    pub fn geometry(&self) -> &ConvGeometry {
+        &self.geom
+    }
+}
+
+/// One register tile: up to [`PIX_TILE`] pixels of an output row x one or two blocks of
+/// [`OC_BLOCK`] output channels, accumulated over every tap and channel pair.
+pub(crate) struct TileArgs<'a> {
+    /// The widened input band.
+    pub x: &'a [i16],
+    /// Offset of pixel 0's first tap in `x`.
+    pub pix_base: usize,
+    /// Offset between consecutive output pixels (`stride_w * pixel_len`).
+    pub pix_step: usize,
+    /// Pixels in this tile, `1..=PIX_TILE`.
+    pub n_pix: usize,
+    /// Kernel rows and columns.
+    pub kh: usize,
+    /// Kernel columns.
+    pub kw: usize,
+    /// Offset between kernel rows (`dilation_h * padded_w * pixel_len`).
+    pub row_step: usize,
+    /// Offset between kernel columns (`dilation_w * pixel_len`).
+    pub col_step: usize,
+    /// Channel pairs per tap.
+    pub pairs: usize,
+    /// Packed weights from the tile's first block on.
+    pub w: &'a [i16],
+    /// Packed length of one block.
+    pub block_len: usize,
+    /// Blocks in this tile, 1 or 2.
+    pub n_blocks: usize,
+}
+
+impl TileArgs<'_> {
+    /// Errors unless every read of the tile is inside `x` and `w`; the AVX2 tile relies on it.
+    pub fn check_bounds(&self) -> Result<()> {
+        let last_x = (self.n_pix.checked_sub(1))
+            .and_then(|m| m.checked_mul(self.pix_step))
+            .and_then(|v| v.checked_add(self.pix_base))
+            .and_then(|v| v.checked_add((self.kh.checked_sub(1)?).checked_mul(self.row_step)?))
+            .and_then(|v| v.checked_add((self.kw.checked_sub(1)?).checked_mul(self.col_step)?))
+            .and_then(|v| v.checked_add(2 * self.pairs));
+        let w_len = (self.n_blocks.checked_sub(1))
+            .and_then(|b| b.checked_mul(self.block_len))
+            .and_then(|v| v.checked_add(self.block_len));
+        let ok = self.n_pix <= PIX_TILE
+            && (1..=2).contains(&self.n_blocks)
+            && self.block_len == self.kh * self.kw * self.pairs * 2 * OC_BLOCK
+            && matches!(last_x, Some(l) if l <= self.x.len())
+            && matches!(w_len, Some(l) if l <= self.w.len());
+        if ok {
+            Ok(())
+        } else {
+            Err(Error::InvalidParameter("conv tile outside its buffers"))
+        }
+    }
+}
+
+/// Accumulators of a tile: `[pixel][oc in tile]`.
+pub(crate) type TileAcc = [[i32; OC_TILE]; PIX_TILE];
+
+/// A tile implementation (portable or AVX2).
+pub(crate) type TileFn = fn(&TileArgs<'_>, &mut TileAcc) -> Result<()>;
+
+/// The portable tile: plain loops over `[i32; 8]` accumulators that LLVM vectorizes.
+pub(crate) fn tile_portable(a: &TileArgs<'_>, acc: &mut TileAcc) -> Result<()> {
+    a.check_bounds()?;
+    let per_tap = a.pairs * 2 * OC_BLOCK;
+    for (m, acc_m) in acc.iter_mut().enumerate().take(a.n_pix) {
+        for b in 0..a.n_blocks {
+            let wb = &a.w[b * a.block_len..][..a.block_len];
+            let mut s = [0i32; OC_BLOCK];
+            let mut wi = 0;
+            for ky in 0..a.kh {
+                for kx in 0..a.kw {
+                    let xo = a.pix_base + m * a.pix_step + ky * a.row_step + kx * a.col_step;
+                    let xs = &a.x[xo..][..2 * a.pairs];
+                    let ws = &wb[wi..][..per_tap];
+                    for (xp, wp) in xs.chunks_exact(2).zip(ws.chunks_exact(2 * OC_BLOCK)) {
+                        let (x0, x1) = (xp[0] as i32, xp[1] as i32);
+                        for (j, sj) in s.iter_mut().enumerate() {
+                            *sj += x0 * wp[2 * j] as i32 + x1 * wp[2 * j + 1] as i32;
+                        }
+                    }
+                    wi += per_tap;
+                }
+            }
+            acc_m[b * OC_BLOCK..][..OC_BLOCK].copy_from_slice(&s);
+        }
+    }
+    Ok(())
+}
+
+/// Widens padded input rows `[row0, row0 + rows)` (padded coordinates) of batch `n` into
+/// `dst`: `x - zp` as `i16`, zeros for padding and for channel padding.
+fn widen_band(
+    g: &ConvGeometry,
+    plan: &Plan,
+    input: &[i8],
+    n: usize,
+    row0: usize,
+    rows: usize,
+    dst: &mut [i16],
+) {
+    let p = &g.params;
+    let (ih, iw, ic) = (g.input.h, g.input.w, g.input.c);
+    let zp = p.input_zero_point as i16;
+    let row_len = plan.padded_w * plan.pixel_len;
+    for r in 0..rows {
+        let drow = &mut dst[r * row_len..][..row_len];
+        let py = row0 + r;
+        if py < p.padding.top || py - p.padding.top >= ih {
+            drow.fill(0);
+            continue;
+        }
+        let iy = py - p.padding.top;
+        let src_row = &input[(n * ih + iy) * iw * ic..][..iw * ic];
+        let left = p.padding.left * plan.pixel_len;
+        drow[..left].fill(0);
+        drow[left + iw * plan.pixel_len..].fill(0);
+        let body = &mut drow[left..][..iw * plan.pixel_len];
+        match plan.layout {
+            ConvLayout::Depthwise => {
+                for (d, &s) in body.iter_mut().zip(src_row) {
+                    *d = s as i16 - zp;
+                }
+            }
+            ConvLayout::General => {
+                let cin = g.in_per_group;
+                for (dpix, spix) in body
+                    .chunks_exact_mut(plan.pixel_len)
+                    .zip(src_row.chunks_exact(ic))
+                {
+                    for (dg, sg) in dpix
+                        .chunks_exact_mut(plan.in_pad)
+                        .zip(spix.chunks_exact(cin))
+                    {
+                        for (d, &s) in dg.iter_mut().zip(sg) {
+                            *d = s as i16 - zp;
+                        }
+                        if plan.in_pad > cin {
+                            dg[cin] = 0;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[inline]
+fn finish(acc: i32, oc: usize, bias: Option<&[i32]>, requant: &Requant<'_>) -> i8 {
+    let acc = match bias {
+        Some(b) => acc + b[oc],
+        None => acc,
+    };
+    requantize(
+        acc,
+        requant.multipliers[oc],
+        requant.rounding,
+        requant.output_zero_point,
+        requant.clamp.min,
+        requant.clamp.max,
+    )
+}
+
+/// Checks every operand of an optimized call against the packed weights' geometry.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn check_call(
+    packed: &PackedConvWeights<'_>,
+    input_shape: Nhwc,
+    input: &[i8],
+    bias: Option<&[i32]>,
+    requant: &Requant<'_>,
+    output_shape: Nhwc,
+    output: &[i8],
+) -> Result<(ConvGeometry, Plan)> {
+    let g = packed.geom;
+    if g.input != input_shape || g.output != output_shape {
+        return Err(Error::ShapeMismatch(
+            "conv shapes differ from the packed weights' geometry",
+        ));
+    }
+    check_len("conv input", g.input_len, input.len())?;
+    check_len("conv output", g.output_len, output.len())?;
+    check_bias(bias, g.output.c)?;
+    requant.check(g.output.c)?;
+    let plan = Plan::new(&g)?;
+    check_len("packed weights", plan.packed_len, packed.data.len())?;
+    Ok((g, plan))
+}
+
+/// The optimized convolution with a given tile function (portable or AVX2).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn conv2d_with(
+    tile: TileFn,
+    input_shape: Nhwc,
+    input: &[i8],
+    packed: &PackedConvWeights<'_>,
+    bias: Option<&[i32]>,
+    requant: &Requant<'_>,
+    output_shape: Nhwc,
+    output: &mut [i8],
+    scratch: &mut [i16],
+) -> Result<()> {
+    let (g, plan) = check_call(
+        packed,
+        input_shape,
+        input,
+        bias,
+        requant,
+        output_shape,
+        output,
+    )?;
+    let p = g.params;
+    let row_len = plan.row_len()?;
+    let (oh, ow, oc_n) = (g.output.h, g.output.w, g.output.c);
+    // Output rows per band: as many as the scratch holds.
+    let min_len = scratch_len(&g, 1)?;
+    if scratch.len() < min_len {
+        return Err(Error::BufferLength {
+            what: "conv scratch",
+            expected: min_len,
+            actual: scratch.len(),
+        });
+    }
+    let fit_rows = (scratch.len() / row_len - plan.span_h) / p.stride_h + 1;
+    let band = fit_rows.min(oh);
+    for n in 0..g.input.n {
+        let mut oy0 = 0;
+        while oy0 < oh {
+            let rows = band.min(oh - oy0);
+            let in_rows = (rows - 1) * p.stride_h + plan.span_h;
+            let x = &mut scratch[..in_rows * row_len];
+            widen_band(&g, &plan, input, n, oy0 * p.stride_h, in_rows, x);
+            let x = &*x;
+            for r in 0..rows {
+                let oy = oy0 + r;
+                let out_row = &mut output[(n * oh + oy) * ow * oc_n..][..ow * oc_n];
+                let x_row = r * p.stride_h * row_len;
+                match plan.layout {
+                    ConvLayout::General => general_row(
+                        tile,
+                        &g,
+                        &plan,
+                        x,
+                        x_row,
+                        packed.data,
+                        bias,
+                        requant,
+                        out_row,
+                    )?,
+                    ConvLayout::Depthwise => {
+                        depthwise_row(&g, &plan, x, x_row, packed.data, bias, requant, out_row)
+                    }
+                }
+            }
+            oy0 += rows;
+        }
+    }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn general_row(
+    tile: TileFn,
+    g: &ConvGeometry,
+    plan: &Plan,
+    x: &[i16],
+    x_row: usize,
+    w: &[i16],
+    bias: Option<&[i32]>,
+    requant: &Requant<'_>,
+    out_row: &mut [i8],
+) -> Result<()> {
+    let p = &g.params;
+    let (ow, oc_n) = (g.output.w, g.output.c);
+    let cout = g.out_per_group;
+    let mut acc: TileAcc = [[0; OC_TILE]; PIX_TILE];
+    for group in 0..p.groups {
+        let mut b = 0;
+        while b < plan.blocks {
+            let n_blocks = (plan.blocks - b).min(2);
+            let w_tile = &w[(group * plan.blocks + b) * plan.block_len..];
+            let oc0 = b * OC_BLOCK;
+            let n_oc = (cout - oc0).min(n_blocks * OC_BLOCK);
+            let mut ox = 0;
+            while ox < ow {
+                let n_pix = (ow - ox).min(PIX_TILE);
+                let args = TileArgs {
+                    x,
+                    pix_base: x_row + ox * p.stride_w * plan.pixel_len + group * plan.in_pad,
+                    pix_step: p.stride_w * plan.pixel_len,
+                    n_pix,
+                    kh: p.kernel_h,
+                    kw: p.kernel_w,
+                    row_step: p.dilation_h * plan.padded_w * plan.pixel_len,
+                    col_step: p.dilation_w * plan.pixel_len,
+                    pairs: plan.pairs,
+                    w: w_tile,
+                    block_len: plan.block_len,
+                    n_blocks,
+                };
+                tile(&args, &mut acc)?;
+                for (m, acc_m) in acc.iter().enumerate().take(n_pix) {
+                    let base = (ox + m) * oc_n + group * cout + oc0;
+                    for (j, (o, &a)) in out_row[base..][..n_oc]
+                        .iter_mut()
+                        .zip(acc_m.iter())
+                        .enumerate()
+                    {
+                        *o = finish(a, group * cout + oc0 + j, bias, requant);
+                    }
+                }
+                ox += n_pix;
+            }
+            b += n_blocks;
+        }
+    }
+    Ok(())
+}
+
+/// Channels per depthwise accumulator chunk.
+const DW_CHUNK: usize = 32;
+
+#[allow(clippy::too_many_arguments)]
+fn depthwise_row(
+    g: &ConvGeometry,
+    plan: &Plan,
+    x: &[i16],
+    x_row: usize,
+    w: &[i16],
+    bias: Option<&[i32]>,
+    requant: &Requant<'_>,
+    out_row: &mut [i8],
+) {
+    let p = &g.params;
+    let c_n = g.output.c;
+    let row_step = p.dilation_h * plan.padded_w * c_n;
+    let col_step = p.dilation_w * c_n;
+    for (ox, out_px) in out_row.chunks_exact_mut(c_n).enumerate() {
+        let base = x_row + ox * p.stride_w * c_n;
+        let mut c0 = 0;
+        while c0 < c_n {
+            let len = (c_n - c0).min(DW_CHUNK);
+            let mut acc = [0i32; DW_CHUNK];
+            let acc = &mut acc[..len];
+            for ky in 0..p.kernel_h {
+                for kx in 0..p.kernel_w {
+                    let xs = &x[base + ky * row_step + kx * col_step + c0..][..len];
+                    let ws = &w[(ky * p.kernel_w + kx) * c_n + c0..][..len];
+                    for ((a, &xv), &wv) in acc.iter_mut().zip(xs).zip(ws) {
+                        *a += xv as i32 * wv as i32;
+                    }
+                }
+            }
+            for (i, (o, &a)) in out_px[c0..][..len].iter_mut().zip(acc.iter()).enumerate() {
+                *o = finish(a, c0 + i, bias, requant);
+            }
+            c0 += len;
+        }
+    }
+}
+
+/// The portable optimized convolution (safe code only), bit-exact with the reference.
+#[allow(clippy::too_many_arguments)]
+pub fn conv2d_portable(
+    input_shape: Nhwc,
+    input: &[i8],
+    packed: &PackedConvWeights<'_>,
+    bias: Option<&[i32]>,
+    requant: &Requant<'_>,
+    output_shape: Nhwc,
+    output: &mut [i8],
+    scratch: &mut [i16],
+) -> Result<()> {
+    conv2d_with(
+        tile_portable,
+        input_shape,
+        input,
+        packed,
+        bias,
+        requant,
+        output_shape,
+        output,
+        scratch,
+    )
+}
+
+/// Which implementation [`conv2d`] runs on this machine.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum ConvPath {
+    /// [`conv2d_portable`].
+    Portable,
+    /// The AVX2 tile of `kernels::x86_64::conv`.
+    Avx2,
+}
+
+/// The best available path: AVX2 when the CPU has it (detected at run time with `std`, known at
+/// compile time from `target_feature` without), else portable. Depthwise layers use the
+/// portable channel loop on every path.
+pub fn best_path() -> ConvPath {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if crate::kernels::x86_64::avx2_available() {
+            return ConvPath::Avx2;
+        }
+    }
+    ConvPath::Portable
+}
+
+/// The dispatch entry point: runs the optimized convolution on [`best_path`]. Same checks,
+/// errors and output bytes as [`crate::kernels::conv::conv2d_reference`].
+#[allow(clippy::too_many_arguments)]
+pub fn conv2d(
+    input_shape: Nhwc,
+    input: &[i8],
+    packed: &PackedConvWeights<'_>,
+    bias: Option<&[i32]>,
+    requant: &Requant<'_>,
+    output_shape: Nhwc,
+    output: &mut [i8],
+    scratch: &mut [i16],
+) -> Result<()> {
+    match best_path() {
+        #[cfg(target_arch = "x86_64")]
+        ConvPath::Avx2 => crate::kernels::x86_64::conv::conv2d_avx2(
+            input_shape,
+            input,
+            packed,
+            bias,
+            requant,
+            output_shape,
+            output,
+            scratch,
+        ),
+        _ => conv2d_portable(
+            input_shape,
+            input,
+            packed,
+            bias,
+            requant,
+            output_shape,
+            output,
+            scratch,
+        ),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fixed_point::{QuantizedMultiplier, Rounding};
+    use crate::kernels::conv::{conv2d_reference, Conv2dParams, Padding};
+    use crate::kernels::Clamp;
+
+    #[test]
+    fn small_scratch_bands_give_the_same_bytes() {
+        // 3 channels in (odd: exercises the channel pad), 20 out (a 16-tile and a 4-tail),
+        // 7x6 map, 3x3 stride 2 padding (1, 0, 2, 1), zero point -3.
+        let p = Conv2dParams {
+            stride_h: 2,
+            stride_w: 2,
+            padding: Padding {
+                top: 1,
+                bottom: 0,
+                left: 2,
+                right: 1,
+            },
+            input_zero_point: -3,
+            ..Conv2dParams::square(3)
+        };
+        let is = Nhwc::new(2, 7, 6, 3);
+        let os = p.output_shape(is, 20).unwrap();
+        let g = p.geometry(is, os).unwrap();
+        let x: Vec<i8> = (0..g.input_len).map(|i| (i * 37 % 255) as i8).collect();
+        let w: Vec<i8> = (0..g.weights_len)
+            .map(|i| ((i * 53 % 255) as i32 - 127) as i8)
+            .collect();
+        let bias: Vec<i32> = (0..20).map(|i| i * 100 - 1000).collect();
+        let m: Vec<_> = (0..20)
+            .map(|i| QuantizedMultiplier::from_real(0.001 * (i + 1) as f64).unwrap())
+            .collect();
+        let r = Requant {
+            multipliers: &m,
+            output_zero_point: 5,
+            clamp: Clamp { min: -100, max: 90 },
+            rounding: Rounding::Double,
+        };
+        let mut want = vec![0i8; g.output_len];
+        conv2d_reference(&p, is, &x, &w, Some(&bias), &r, os, &mut want).unwrap();
+        let mut storage = vec![0i16; PackedConvWeights::packed_len(&g).unwrap()];
+        let packed = PackedConvWeights::pack(&g, &w, &mut storage).unwrap();
+        for band in [1, 2, os.h] {
+            let mut scratch = vec![0i16; scratch_len(&g, band).unwrap()];
+            let mut got = vec![0i8; g.output_len];
+            conv2d_portable(is, &x, &packed, Some(&bias), &r, os, &mut got, &mut scratch).unwrap();
+            assert_eq!(got, want, "band {band}");
+            conv2d(is, &x, &packed, Some(&bias), &r, os, &mut got, &mut scratch).unwrap();
+            assert_eq!(got, want, "dispatch band {band}");
+        }
+        let mut scratch = vec![0i16; scratch_len(&g, 1).unwrap() - 1];
+        let mut got = vec![0i8; g.output_len];
+        assert!(
+            conv2d_portable(is, &x, &packed, Some(&bias), &r, os, &mut got, &mut scratch).is_err()
+        );
+    }
+}
