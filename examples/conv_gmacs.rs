@@ -1,0 +1,151 @@
+//! Measures the int8 conv 3x3 64->64 (padding 1) on a 1x128x128 map, the layer of the
+//! onnxruntime comparison (`tools/ort_conv_compare.sh`), and prints one JSON object:
+//! GMAC/s of the reference, portable and AVX2 paths (best of `--repeats`, default 7).
+//!
+//! `cargo run --release --example conv_gmacs -- [--repeats N] [--size HxW] [--skip-reference]`
+
+use quadbev_core::fixed_point::{QuantizedMultiplier, Rounding};
+use quadbev_core::kernels::conv::{conv2d_reference, Conv2dParams, Padding};
+use quadbev_core::kernels::portable::conv::{conv2d_portable, scratch_len, PackedConvWeights};
+use quadbev_core::kernels::{Clamp, Nhwc, Requant};
+use std::time::Instant;
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let mut repeats = 7usize;
+    let (mut h, mut w) = (128usize, 128usize);
+    let mut skip_reference = false;
+    let mut i = 1;
+    while i < args.len() {
+        match args[i].as_str() {
+            "--repeats" => {
+                repeats = args[i + 1].parse().expect("--repeats N");
+                i += 1;
+            }
+            "--size" => {
+                let (a, b) = args[i + 1].split_once('x').expect("--size HxW");
+                h = a.parse().expect("H");
+                w = b.parse().expect("W");
+                i += 1;
+            }
+            "--skip-reference" => skip_reference = true,
+            other => panic!("unknown argument {other}"),
+        }
+        i += 1;
+    }
+    let c = 64usize;
+    let params = Conv2dParams {
+        padding: Padding::same(1),
+        input_zero_point: -7,
+        ..Conv2dParams::square(3)
+    };
+    let is = Nhwc::new(1, h, w, c);
+    let os = params.output_shape(is, c).expect("shape");
+    let g = params.geometry(is, os).expect("geometry");
+    let macs = (os.h * os.w * c * 9 * c) as f64;
+    // Deterministic pseudo-random data.
+    let mut state = 0x9e37_79b9_u32;
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 17;
+        state ^= state << 5;
+        state
+    };
+    let x: Vec<i8> = (0..g.input_len).map(|_| next() as i8).collect();
+    let wts: Vec<i8> = (0..g.weights_len)
+        .map(|_| ((next() % 255) as i32 - 127) as i8)
+        .collect();
+    let bias: Vec<i32> = (0..c).map(|_| (next() % 20001) as i32 - 10000).collect();
+    let mults: Vec<QuantizedMultiplier> = (0..c)
+        .map(|_| {
+            QuantizedMultiplier::from_real(1e-4 * (1.0 + (next() % 100) as f64 / 50.0)).unwrap()
+        })
+        .collect();
+    let rq = Requant {
+        multipliers: &mults,
+        output_zero_point: 3,
+        clamp: Clamp { min: 3, max: 127 },
+        rounding: Rounding::Double,
+    };
+    let mut storage = vec![0i16; PackedConvWeights::packed_len(&g).unwrap()];
+    let packed = PackedConvWeights::pack(&g, &wts, &mut storage).unwrap();
+    let mut scratch = vec![0i16; scratch_len(&g, os.h).unwrap()];
+    let mut out = vec![0i8; g.output_len];
+    let mut want = vec![0i8; g.output_len];
+
+    let best = |f: &mut dyn FnMut(), n: usize| -> f64 {
+        f(); // warm-up
+        let mut best = f64::INFINITY;
+        for _ in 0..n {
+            let t = Instant::now();
+            f();
+            best = best.min(t.elapsed().as_secs_f64());
+        }
+        macs / best / 1e9
+    };
+
+    let reference = if skip_reference {
+        None
+    } else {
+        Some(best(
+            &mut || {
+                conv2d_reference(&params, is, &x, &wts, Some(&bias), &rq, os, &mut want).unwrap()
+            },
+            1,
+        ))
+    };
+    let portable = best(
+        &mut || {
+            conv2d_portable(
+                is,
+                &x,
+                &packed,
+                Some(&bias),
+                &rq,
+                os,
+                &mut out,
+                &mut scratch,
+            )
+            .unwrap()
+        },
+        repeats,
+    );
+    if !skip_reference {
+        assert_eq!(out, want, "portable differs from the reference");
+    }
+    #[cfg(target_arch = "x86_64")]
+    let avx2 = if quadbev_core::kernels::x86_64::avx2_available() {
+        let r = best(
+            &mut || {
+                quadbev_core::kernels::x86_64::conv::conv2d_avx2(
+                    is,
+                    &x,
+                    &packed,
+                    Some(&bias),
+                    &rq,
+                    os,
+                    &mut out,
+                    &mut scratch,
+                )
+                .unwrap()
+            },
+            repeats,
+        );
+        if !skip_reference {
+            assert_eq!(out, want, "AVX2 differs from the reference");
+        }
+        Some(r)
+    } else {
+        None
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let avx2: Option<f64> = None;
+    let fmt = |v: Option<f64>| v.map_or("null".to_string(), |g| format!("{g:.3}"));
+    println!(
+        "{{\"layer\": \"conv3x3 {c}->{c} 1x{h}x{w} pad 1\", \"gmac\": {:.4}, \"repeats\": {repeats}, \
+         \"reference_gmacs\": {}, \"portable_gmacs\": {portable:.3}, \"avx2_gmacs\": {}}}",
+        macs / 1e9,
+        fmt(reference),
+        fmt(avx2)
+    );
+}
