@@ -6,4 +6,5 @@
 //! quadbev-core --test suite -- --ignored`): `harness::LONG_CASES`. `QUADBEV_SUITE_CASES`
 //! overrides both.
 
+mod conv;
 mod harness;

@@ -1,0 +1,781 @@
+//! The convolution family: conv2d (standard, depthwise, grouped, 1x1, strided, dilated,
+//! asymmetric padding), transposed conv and fully connected, optimized paths bit-exact with
+//! their references; quantized-against-float bounds; bad parameters.
+
+use super::harness::{self, check_bit_exact, Impl};
+use proptest::prelude::*;
+use quadbev_core::fixed_point::{QuantizedMultiplier, Rounding};
+use quadbev_core::kernels::conv::{conv2d_reference, Conv2dParams, Padding};
+use quadbev_core::kernels::fully_connected::{fully_connected_reference, FcShape};
+use quadbev_core::kernels::portable::conv::{
+    conv2d, conv2d_portable, scratch_len, PackedConvWeights,
+};
+use quadbev_core::kernels::transpose_conv::{
+    transpose_conv2d, transpose_conv2d_reference, TransposeConv2dParams,
+};
+use quadbev_core::kernels::{Clamp, Nhwc, Requant};
+use quadbev_core::{Error, Result};
+
+/// xorshift64*, for filling tensors from one proptest-drawn seed.
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
+    }
+    fn i8s(&mut self, n: usize) -> Vec<i8> {
+        (0..n).map(|_| self.next() as i8).collect()
+    }
+    fn weights(&mut self, n: usize) -> Vec<i8> {
+        (0..n)
+            .map(|_| ((self.next() % 255) as i32 - 127) as i8)
+            .collect()
+    }
+    fn range(&mut self, lo: i64, hi: i64) -> i64 {
+        lo + (self.next() % (hi - lo + 1) as u64) as i64
+    }
+    fn unit(&mut self) -> f64 {
+        (self.next() >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// Requantization of a random case.
+#[derive(Debug, Clone)]
+struct Rq {
+    multipliers: Vec<QuantizedMultiplier>,
+    output_zero_point: i32,
+    clamp: Clamp,
+    rounding: Rounding,
+}
+
+impl Rq {
+    fn random(r: &mut Rng, channels: usize) -> Self {
+        let multipliers = (0..channels)
+            .map(|_| QuantizedMultiplier::from_real(10f64.powf(-5.0 + 4.0 * r.unit())).unwrap())
+            .collect();
+        let a = r.range(-128, 127) as i8;
+        let b = r.range(-128, 127) as i8;
+        let clamp = if r.next() % 3 == 0 {
+            Clamp::NONE
+        } else {
+            Clamp {
+                min: a.min(b),
+                max: a.max(b),
+            }
+        };
+        Self {
+            multipliers,
+            output_zero_point: r.range(-128, 127) as i32,
+            clamp,
+            rounding: if r.next() % 2 == 0 {
+                Rounding::Double
+            } else {
+                Rounding::Single
+            },
+        }
+    }
+    fn get(&self) -> Requant<'_> {
+        Requant {
+            multipliers: &self.multipliers,
+            output_zero_point: self.output_zero_point,
+            clamp: self.clamp,
+            rounding: self.rounding,
+        }
+    }
+}
+
+fn random_bias(r: &mut Rng, channels: usize) -> Option<Vec<i32>> {
+    (r.next() % 4 != 0).then(|| {
+        (0..channels)
+            .map(|_| r.range(-200_000, 200_000) as i32)
+            .collect()
+    })
+}
+
+#[derive(Debug, Clone)]
+struct ConvCase {
+    params: Conv2dParams,
+    is: Nhwc,
+    os: Nhwc,
+    x: Vec<i8>,
+    w: Vec<i8>,
+    bias: Option<Vec<i32>>,
+    rq: Rq,
+    band_rows: usize,
+}
+
+/// Kinds of convolution the strategy draws.
+#[derive(Debug, Clone, Copy)]
+enum Kind {
+    Standard,
+    Depthwise,
+    Grouped,
+    Pointwise,
+}
+
+fn conv_case() -> impl Strategy<Value = ConvCase> {
+    (
+        prop_oneof![
+            Just(Kind::Standard),
+            Just(Kind::Depthwise),
+            Just(Kind::Grouped),
+            Just(Kind::Pointwise)
+        ],
+        any::<u64>(),
+    )
+        .prop_map(|(kind, seed)| {
+            let mut r = Rng(seed | 1);
+            let mut pick = |lo: i64, hi: i64| r.range(lo, hi) as usize;
+            let (kh, kw) = match kind {
+                Kind::Pointwise => (1, 1),
+                _ => (pick(1, 4), pick(1, 4)),
+            };
+            let (groups, cin_g, cout_g) = match kind {
+                Kind::Standard => (1, pick(1, 12), pick(1, 24)),
+                Kind::Depthwise => (pick(1, 40), 1, 1),
+                Kind::Grouped => (pick(2, 4), pick(1, 6), pick(1, 12)),
+                Kind::Pointwise => (pick(1, 2), pick(1, 40), pick(1, 40)),
+            };
+            let stride_h = pick(1, 3);
+            let stride_w = pick(1, 3);
+            let dilation_h = pick(1, 2);
+            let dilation_w = pick(1, 2);
+            let padding = Padding {
+                top: pick(0, 2),
+                bottom: pick(0, 2),
+                left: pick(0, 2),
+                right: pick(0, 2),
+            };
+            let span_h = (kh - 1) * dilation_h + 1;
+            let span_w = (kw - 1) * dilation_w + 1;
+            let h = span_h.saturating_sub(padding.top + padding.bottom).max(1) + pick(0, 6);
+            let w = span_w.saturating_sub(padding.left + padding.right).max(1) + pick(0, 8);
+            let n = pick(1, 2);
+            let params = Conv2dParams {
+                kernel_h: kh,
+                kernel_w: kw,
+                stride_h,
+                stride_w,
+                dilation_h,
+                dilation_w,
+                padding,
+                groups,
+                input_zero_point: r.range(-128, 127) as i32,
+            };
+            let is = Nhwc::new(n, h, w, groups * cin_g);
+            let os = params
+                .output_shape(is, groups * cout_g)
+                .expect("strategy builds valid shapes");
+            let x = r.i8s(is.len().unwrap());
+            let w = r.weights(groups * cout_g * kh * kw * cin_g);
+            let bias = random_bias(&mut r, os.c);
+            let rq = Rq::random(&mut r, os.c);
+            let band_rows = r.range(1, os.h as i64 + 1) as usize;
+            ConvCase {
+                params,
+                is,
+                os,
+                x,
+                w,
+                bias,
+                rq,
+                band_rows,
+            }
+        })
+}
+
+fn conv_len(c: &ConvCase) -> usize {
+    c.os.len().unwrap()
+}
+
+fn conv_ref(c: &ConvCase, out: &mut [i8]) -> Result<()> {
+    conv2d_reference(
+        &c.params,
+        c.is,
+        &c.x,
+        &c.w,
+        c.bias.as_deref(),
+        &c.rq.get(),
+        c.os,
+        out,
+    )
+}
+
+type OptConv = fn(
+    Nhwc,
+    &[i8],
+    &PackedConvWeights<'_>,
+    Option<&[i32]>,
+    &Requant<'_>,
+    Nhwc,
+    &mut [i8],
+    &mut [i16],
+) -> Result<()>;
+
+/// Packs the case's weights and runs an optimized entry point with a scratch of the case's band.
+fn conv_opt(c: &ConvCase, out: &mut [i8], f: OptConv) -> Result<()> {
+    let g = c.params.geometry(c.is, c.os)?;
+    let mut storage = vec![0i16; PackedConvWeights::packed_len(&g)?];
+    let packed = PackedConvWeights::pack(&g, &c.w, &mut storage)?;
+    let mut scratch = vec![0i16; scratch_len(&g, c.band_rows)?];
+    f(
+        c.is,
+        &c.x,
+        &packed,
+        c.bias.as_deref(),
+        &c.rq.get(),
+        c.os,
+        out,
+        &mut scratch,
+    )
+}
+
+fn conv_portable(c: &ConvCase, out: &mut [i8]) -> Result<()> {
+    conv_opt(c, out, conv2d_portable)
+}
+
+fn conv_dispatch(c: &ConvCase, out: &mut [i8]) -> Result<()> {
+    conv_opt(c, out, conv2d)
+}
+
+#[cfg(target_arch = "x86_64")]
+fn conv_avx2(c: &ConvCase, out: &mut [i8]) -> Result<()> {
+    conv_opt(c, out, quadbev_core::kernels::x86_64::conv::conv2d_avx2)
+}
+
+/// Every optimized conv path this machine can run.
+fn conv_candidates() -> Vec<Impl<ConvCase, i8>> {
+    let mut v: Vec<Impl<ConvCase, i8>> = vec![
+        (
+            "portable",
+            conv_portable as fn(&ConvCase, &mut [i8]) -> Result<()>,
+        ),
+        ("dispatch", conv_dispatch),
+    ];
+    #[cfg(target_arch = "x86_64")]
+    if quadbev_core::kernels::x86_64::avx2_available() {
+        v.push(("avx2", conv_avx2));
+    } else if std::is_x86_feature_detected!("avx2") {
+        eprintln!(
+            "note: this CPU has AVX2 but quadbev-core was built without `std` (no run-time \
+             detection): the AVX2 conv is not checked; use --features std"
+        );
+    }
+    v
+}
+
+#[test]
+fn conv2d_bit_exact() {
+    check_bit_exact(
+        "conv2d",
+        conv_case(),
+        harness::cases(harness::DEFAULT_CASES),
+        conv_len,
+        0x55,
+        ("reference", conv_ref),
+        &conv_candidates(),
+    );
+}
+
+#[test]
+#[ignore]
+fn conv2d_bit_exact_long() {
+    check_bit_exact(
+        "conv2d long",
+        conv_case(),
+        harness::cases(harness::LONG_CASES),
+        conv_len,
+        0x55,
+        ("reference", conv_ref),
+        &conv_candidates(),
+    );
+}
+
+#[derive(Debug, Clone)]
+struct TconvCase {
+    params: TransposeConv2dParams,
+    is: Nhwc,
+    os: Nhwc,
+    x: Vec<i8>,
+    w: Vec<i8>,
+    bias: Option<Vec<i32>>,
+    rq: Rq,
+}
+
+fn tconv_case() -> impl Strategy<Value = TconvCase> {
+    any::<u64>().prop_map(|seed| {
+        let mut r = Rng(seed | 1);
+        let stride_h = r.range(1, 4) as usize;
+        let stride_w = r.range(1, 4) as usize;
+        let kh = r.range(1, 5) as usize;
+        let kw = r.range(1, 5) as usize;
+        let is = Nhwc::new(
+            r.range(1, 2) as usize,
+            r.range(1, 5) as usize,
+            r.range(1, 5) as usize,
+            r.range(1, 12) as usize,
+        );
+        let full_h = (is.h - 1) * stride_h + kh;
+        let full_w = (is.w - 1) * stride_w + kw;
+        let mut crop = |full: usize| {
+            let a = r.range(0, ((full - 1) / 2).min(2) as i64) as usize;
+            let b = r.range(0, ((full - 1) / 2).min(2) as i64) as usize;
+            (a, b)
+        };
+        let (top, bottom) = crop(full_h);
+        let (left, right) = crop(full_w);
+        let params = TransposeConv2dParams {
+            kernel_h: kh,
+            kernel_w: kw,
+            stride_h,
+            stride_w,
+            padding: Padding {
+                top,
+                bottom,
+                left,
+                right,
+            },
+            input_zero_point: r.range(-128, 127) as i32,
+        };
+        let oc = r.range(1, 12) as usize;
+        let os = params.output_shape(is, oc).expect("valid transposed shape");
+        TconvCase {
+            params,
+            is,
+            os,
+            x: r.i8s(is.len().unwrap()),
+            w: r.weights(oc * kh * kw * is.c),
+            bias: random_bias(&mut r, oc),
+            rq: Rq::random(&mut r, oc),
+        }
+    })
+}
+
+fn tconv_ref(c: &TconvCase, out: &mut [i8]) -> Result<()> {
+    transpose_conv2d_reference(
+        &c.params,
+        c.is,
+        &c.x,
+        &c.w,
+        c.bias.as_deref(),
+        &c.rq.get(),
+        c.os,
+        out,
+    )
+}
+
+fn tconv_portable(c: &TconvCase, out: &mut [i8]) -> Result<()> {
+    transpose_conv2d(
+        &c.params,
+        c.is,
+        &c.x,
+        &c.w,
+        c.bias.as_deref(),
+        &c.rq.get(),
+        c.os,
+        out,
+    )
+}
+
+fn tconv_check(name: &str, cases: u32) {
+    check_bit_exact(
+        name,
+        tconv_case(),
+        cases,
+        |c: &TconvCase| c.os.len().unwrap(),
+        0x33,
+        ("reference", tconv_ref),
+        &[("portable", tconv_portable)],
+    );
+}
+
+#[test]
+fn transpose_conv2d_bit_exact() {
+    tconv_check("transpose_conv2d", harness::cases(harness::DEFAULT_CASES));
+}
+
+#[test]
+#[ignore]
+fn transpose_conv2d_bit_exact_long() {
+    tconv_check("transpose_conv2d long", harness::cases(harness::LONG_CASES));
+}
+
+#[derive(Debug, Clone)]
+struct FcCase {
+    shape: FcShape,
+    zp: i32,
+    x: Vec<i8>,
+    w: Vec<i8>,
+    bias: Option<Vec<i32>>,
+    rq: Rq,
+    band_rows: usize,
+}
+
+fn fc_case() -> impl Strategy<Value = FcCase> {
+    any::<u64>().prop_map(|seed| {
+        let mut r = Rng(seed | 1);
+        let shape = FcShape {
+            rows: r.range(1, 12) as usize,
+            in_features: r.range(1, 70) as usize,
+            out_features: r.range(1, 40) as usize,
+        };
+        FcCase {
+            shape,
+            zp: r.range(-128, 127) as i32,
+            x: r.i8s(shape.rows * shape.in_features),
+            w: r.weights(shape.out_features * shape.in_features),
+            bias: random_bias(&mut r, shape.out_features),
+            rq: Rq::random(&mut r, shape.out_features),
+            band_rows: 1,
+        }
+    })
+}
+
+fn fc_ref(c: &FcCase, out: &mut [i8]) -> Result<()> {
+    fully_connected_reference(
+        &c.shape,
+        &c.x,
+        c.zp,
+        &c.w,
+        c.bias.as_deref(),
+        &c.rq.get(),
+        out,
+    )
+}
+
+/// A fully connected layer through an optimized conv entry point, as a 1x1 convolution.
+fn fc_as_conv(c: &FcCase, out: &mut [i8], f: OptConv) -> Result<()> {
+    let (params, is, os) = c.shape.as_conv(c.zp);
+    let case = ConvCase {
+        params,
+        is,
+        os,
+        x: c.x.clone(),
+        w: c.w.clone(),
+        bias: c.bias.clone(),
+        rq: c.rq.clone(),
+        band_rows: c.band_rows,
+    };
+    conv_opt(&case, out, f)
+}
+
+fn fc_candidates() -> Vec<Impl<FcCase, i8>> {
+    let mut v: Vec<Impl<FcCase, i8>> = vec![
+        ("portable", |c, o| fc_as_conv(c, o, conv2d_portable)),
+        ("dispatch", |c, o| fc_as_conv(c, o, conv2d)),
+    ];
+    #[cfg(target_arch = "x86_64")]
+    if quadbev_core::kernels::x86_64::avx2_available() {
+        v.push(("avx2", |c, o| {
+            fc_as_conv(c, o, quadbev_core::kernels::x86_64::conv::conv2d_avx2)
+        }));
+    }
+    v
+}
+
+fn fc_check(name: &str, cases: u32) {
+    check_bit_exact(
+        name,
+        fc_case(),
+        cases,
+        |c: &FcCase| c.shape.rows * c.shape.out_features,
+        0x11,
+        ("reference", fc_ref),
+        &fc_candidates(),
+    );
+}
+
+#[test]
+fn fully_connected_bit_exact() {
+    fc_check("fully_connected", harness::cases(harness::DEFAULT_CASES));
+}
+
+#[test]
+#[ignore]
+fn fully_connected_bit_exact_long() {
+    fc_check("fully_connected long", harness::cases(harness::LONG_CASES));
+}
+
+// ---------------------------------------------------------------------------------------------
+// Quantized against float.
+
+/// Float quantization of a random layer: input scale and zero point, per-channel weight scales,
+/// a real bias, output scale and zero point.
+struct FloatQuant {
+    s_in: f64,
+    zp_in: i32,
+    s_w: Vec<f64>,
+    bias_q: Vec<i32>,
+    s_out: f64,
+    zp_out: i32,
+}
+
+impl FloatQuant {
+    fn random(r: &mut Rng, channels: usize, depth: usize) -> Self {
+        let s_in = 10f64.powf(-3.0 + 2.0 * r.unit());
+        let s_w: Vec<f64> = (0..channels)
+            .map(|_| 10f64.powf(-3.0 + 2.0 * r.unit()))
+            .collect();
+        // Output scale near the accumulator's spread so outputs cover the int8 range.
+        let spread = s_in * s_w[0] * 127.0 * 64.0 * (depth as f64).sqrt();
+        let s_out = spread / 127.0 * (0.3 + r.unit());
+        let bias_q = s_w
+            .iter()
+            .map(|&sw| {
+                let b_real = (r.unit() - 0.5) * 2.0 * s_out * 20.0;
+                (b_real / (s_in * sw)).round() as i32
+            })
+            .collect();
+        Self {
+            s_in,
+            zp_in: r.range(-128, 127) as i32,
+            s_w,
+            bias_q,
+            s_out,
+            zp_out: r.range(-128, 127) as i32,
+        }
+    }
+
+    fn multipliers(&self) -> Vec<QuantizedMultiplier> {
+        self.s_w
+            .iter()
+            .map(|&sw| QuantizedMultiplier::from_real(self.s_in * sw / self.s_out).unwrap())
+            .collect()
+    }
+
+    /// The float output (already computed on dequantized operands) on the output grid.
+    fn quantize(&self, y: f64) -> i32 {
+        ((y / self.s_out).round() as i64 + self.zp_out as i64).clamp(-128, 127) as i32
+    }
+}
+
+#[test]
+fn conv2d_quantized_against_float() {
+    let mut runner = proptest::test_runner::TestRunner::new(ProptestConfig::with_cases(300));
+    runner
+        .run(&(conv_case(), any::<u64>()), |(c, seed)| {
+            let mut r = Rng(seed | 1);
+            let g = c.params.geometry(c.is, c.os).unwrap();
+            let q = FloatQuant::random(&mut r, c.os.c, g.depth);
+            let params = Conv2dParams {
+                input_zero_point: q.zp_in,
+                ..c.params
+            };
+            let g = params.geometry(c.is, c.os).unwrap();
+            let m = q.multipliers();
+            let rq = Requant {
+                multipliers: &m,
+                output_zero_point: q.zp_out,
+                clamp: Clamp::NONE,
+                rounding: Rounding::Double,
+            };
+            let mut out = vec![0i8; g.output_len];
+            conv2d(
+                c.is,
+                &c.x,
+                &PackedConvWeights::pack(
+                    &g,
+                    &c.w,
+                    &mut vec![0i16; PackedConvWeights::packed_len(&g).unwrap()],
+                )
+                .unwrap(),
+                Some(&q.bias_q),
+                &rq,
+                c.os,
+                &mut out,
+                &mut vec![0i16; scratch_len(&g, c.os.h).unwrap()],
+            )
+            .unwrap();
+            // Float convolution on the dequantized operands, written independently of the
+            // kernels: signed padded coordinates.
+            let p = &params;
+            let (cin, cout) = (g.in_per_group, g.out_per_group);
+            let mut i = 0;
+            for n in 0..c.os.n {
+                for oy in 0..c.os.h {
+                    for ox in 0..c.os.w {
+                        for oc in 0..c.os.c {
+                            let grp = oc / cout;
+                            let mut y = q.bias_q[oc] as f64 * q.s_in * q.s_w[oc];
+                            for ky in 0..p.kernel_h {
+                                for kx in 0..p.kernel_w {
+                                    let iy = (oy * p.stride_h + ky * p.dilation_h) as i64
+                                        - p.padding.top as i64;
+                                    let ix = (ox * p.stride_w + kx * p.dilation_w) as i64
+                                        - p.padding.left as i64;
+                                    if iy < 0
+                                        || ix < 0
+                                        || iy >= c.is.h as i64
+                                        || ix >= c.is.w as i64
+                                    {
+                                        continue; // padding is real 0
+                                    }
+                                    for ci in 0..cin {
+                                        let xi = c.x[((n * c.is.h + iy as usize) * c.is.w
+                                            + ix as usize)
+                                            * c.is.c
+                                            + grp * cin
+                                            + ci];
+                                        let wi = c.w
+                                            [((oc * p.kernel_h + ky) * p.kernel_w + kx) * cin + ci];
+                                        y += (xi as i32 - q.zp_in) as f64
+                                            * q.s_in
+                                            * (wi as f64 * q.s_w[oc]);
+                                    }
+                                }
+                            }
+                            let want = q.quantize(y);
+                            let d = (out[i] as i32 - want).abs();
+                            prop_assert!(d <= 1, "element {i}: {} vs float {want}", out[i]);
+                            i += 1;
+                        }
+                    }
+                }
+            }
+            Ok(())
+        })
+        .unwrap();
+}
+
+#[test]
+fn fully_connected_quantized_against_float() {
+    let mut runner = proptest::test_runner::TestRunner::new(ProptestConfig::with_cases(500));
+    runner
+        .run(&(fc_case(), any::<u64>()), |(c, seed)| {
+            let mut r = Rng(seed | 1);
+            let s = c.shape;
+            let q = FloatQuant::random(&mut r, s.out_features, s.in_features);
+            let m = q.multipliers();
+            let rq = Requant {
+                multipliers: &m,
+                output_zero_point: q.zp_out,
+                clamp: Clamp::NONE,
+                rounding: Rounding::Double,
+            };
+            let mut out = vec![0i8; s.rows * s.out_features];
+            fully_connected_reference(&s, &c.x, q.zp_in, &c.w, Some(&q.bias_q), &rq, &mut out)
+                .unwrap();
+            for row in 0..s.rows {
+                for o in 0..s.out_features {
+                    let mut y = q.bias_q[o] as f64 * q.s_in * q.s_w[o];
+                    for i in 0..s.in_features {
+                        y += (c.x[row * s.in_features + i] as i32 - q.zp_in) as f64
+                            * q.s_in
+                            * (c.w[o * s.in_features + i] as f64 * q.s_w[o]);
+                    }
+                    let want = q.quantize(y);
+                    let got = out[row * s.out_features + o] as i32;
+                    prop_assert!((got - want).abs() <= 1, "{row} {o}: {got} vs float {want}");
+                }
+            }
+            Ok(())
+        })
+        .unwrap();
+}
+
+// ---------------------------------------------------------------------------------------------
+// Bad parameters on the optimized paths.
+
+#[test]
+fn optimized_conv_rejects_bad_operands() {
+    let params = Conv2dParams {
+        padding: Padding::same(1),
+        ..Conv2dParams::square(3)
+    };
+    let is = Nhwc::new(1, 5, 5, 4);
+    let os = Nhwc::new(1, 5, 5, 6);
+    let g = params.geometry(is, os).unwrap();
+    let x = vec![1i8; g.input_len];
+    let w = vec![1i8; g.weights_len];
+    let m = vec![QuantizedMultiplier::from_real(0.01).unwrap(); 6];
+    let rq = Requant {
+        multipliers: &m,
+        output_zero_point: 0,
+        clamp: Clamp::NONE,
+        rounding: Rounding::Double,
+    };
+    let plen = PackedConvWeights::packed_len(&g).unwrap();
+    let mut storage = vec![0i16; plen];
+    let packed = PackedConvWeights::pack(&g, &w, &mut storage).unwrap();
+    let slen = scratch_len(&g, 1).unwrap();
+    let mut scratch = vec![0i16; slen];
+    let mut out = vec![0i8; g.output_len];
+    let fs: Vec<(&str, OptConv)> = {
+        let mut v: Vec<(&str, OptConv)> = vec![("portable", conv2d_portable), ("dispatch", conv2d)];
+        #[cfg(target_arch = "x86_64")]
+        if quadbev_core::kernels::x86_64::avx2_available() {
+            v.push(("avx2", quadbev_core::kernels::x86_64::conv::conv2d_avx2));
+        }
+        v
+    };
+    for (name, f) in fs {
+        assert!(
+            f(is, &x, &packed, None, &rq, os, &mut out, &mut scratch).is_ok(),
+            "{name}"
+        );
+        let mut bad_out = vec![0i8; g.output_len + 1];
+        let mut small = vec![0i16; slen - 1];
+        let other = Nhwc::new(1, 5, 5, 5);
+        let results = [
+            f(is, &x[1..], &packed, None, &rq, os, &mut out, &mut scratch),
+            f(is, &x, &packed, None, &rq, os, &mut bad_out, &mut scratch),
+            f(is, &x, &packed, None, &rq, os, &mut out, &mut small),
+            f(
+                is,
+                &x,
+                &packed,
+                Some(&[0; 5]),
+                &rq,
+                os,
+                &mut out,
+                &mut scratch,
+            ),
+            f(
+                is,
+                &x,
+                &packed,
+                Some(&[i32::MAX; 6]),
+                &rq,
+                os,
+                &mut out,
+                &mut scratch,
+            ),
+            f(
+                is,
+                &x,
+                &packed,
+                None,
+                &Requant {
+                    multipliers: &m[..5],
+                    ..rq
+                },
+                os,
+                &mut out,
+                &mut scratch,
+            ),
+            f(other, &x, &packed, None, &rq, os, &mut out, &mut scratch),
+        ];
+        for (i, r) in results.iter().enumerate() {
+            assert!(r.is_err(), "{name} case {i}");
+        }
+    }
+    // Packing: wrong storage length, wrong weights length, a -128 weight.
+    let mut short = vec![0i16; plen - 1];
+    assert!(PackedConvWeights::pack(&g, &w, &mut short).is_err());
+    let mut st = vec![0i16; plen];
+    assert!(PackedConvWeights::pack(&g, &w[1..], &mut st).is_err());
+    let mut w128 = w.clone();
+    w128[7] = -128;
+    assert!(matches!(
+        PackedConvWeights::pack(&g, &w128, &mut st),
+        Err(Error::InvalidParameter(_))
+    ));
+    // Overflowing sizes are errors, not panics.
+    let huge = Nhwc::new(1, usize::MAX / 2, 4, 4);
+    assert!(params.output_shape(huge, 4).is_err());
+    let deep = Conv2dParams::square(3);
+    let wide = Nhwc::new(1, 3, 3, 4000);
+    assert!(deep.geometry(wide, Nhwc::new(1, 1, 1, 1)).is_err());
+}
