@@ -1,0 +1,210 @@
+//! Convolution family throughput. Criterion's `Throughput::Elements` is set to the layer's
+//! multiply-accumulates, so its "elem/s" reads as MAC/s (Gelem/s = GMAC/s); each bench also
+//! prints a best-of-5 GMAC/s line. Reference, portable and AVX2 where each exists.
+//!
+//! `cargo bench --bench conv -- --warm-up-time 1 --measurement-time 3`
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
+use quadbev_core::fixed_point::{QuantizedMultiplier, Rounding};
+use quadbev_core::kernels::conv::{conv2d_reference, Conv2dParams, ConvGeometry, Padding};
+use quadbev_core::kernels::portable::conv::{conv2d_portable, scratch_len, PackedConvWeights};
+use quadbev_core::kernels::transpose_conv::{
+    transpose_conv2d, transpose_conv2d_reference, TransposeConv2dParams,
+};
+use quadbev_core::kernels::{Clamp, Nhwc, Requant};
+use std::hint::black_box;
+use std::time::Instant;
+
+struct Data {
+    x: Vec<i8>,
+    w: Vec<i8>,
+    bias: Vec<i32>,
+    mults: Vec<QuantizedMultiplier>,
+}
+
+fn data(input_len: usize, weights_len: usize, oc: usize) -> Data {
+    let mut s = 0x1234_5678u32;
+    let mut next = move || {
+        s ^= s << 13;
+        s ^= s >> 17;
+        s ^= s << 5;
+        s
+    };
+    Data {
+        x: (0..input_len).map(|_| next() as i8).collect(),
+        w: (0..weights_len)
+            .map(|_| ((next() % 255) as i32 - 127) as i8)
+            .collect(),
+        bias: (0..oc).map(|_| (next() % 2001) as i32 - 1000).collect(),
+        mults: (0..oc)
+            .map(|_| QuantizedMultiplier::from_real(2e-4).unwrap())
+            .collect(),
+    }
+}
+
+fn requant(m: &[QuantizedMultiplier]) -> Requant<'_> {
+    Requant {
+        multipliers: m,
+        output_zero_point: -5,
+        clamp: Clamp { min: -5, max: 127 },
+        rounding: Rounding::Double,
+    }
+}
+
+/// Prints best-of-5 GMAC/s of `f` (elements = MACs).
+fn report(name: &str, macs: u64, mut f: impl FnMut()) {
+    f();
+    let best = (0..5)
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64()
+        })
+        .fold(f64::INFINITY, f64::min);
+    println!("{name}: {:.2} GMAC/s", macs as f64 / best / 1e9);
+}
+
+fn conv_group(c: &mut Criterion, name: &str, params: Conv2dParams, is: Nhwc, oc: usize) {
+    let os = params.output_shape(is, oc).unwrap();
+    let g: ConvGeometry = params.geometry(is, os).unwrap();
+    let macs = (g.output_len * g.depth) as u64;
+    let d = data(g.input_len, g.weights_len, oc);
+    let rq = requant(&d.mults);
+    let mut storage = vec![0i16; PackedConvWeights::packed_len(&g).unwrap()];
+    let packed = PackedConvWeights::pack(&g, &d.w, &mut storage).unwrap();
+    let mut scratch = vec![0i16; scratch_len(&g, os.h).unwrap()];
+    let mut out = vec![0i8; g.output_len];
+
+    let mut group = c.benchmark_group(name);
+    // Elements = multiply-accumulates: elem/s is MAC/s.
+    group.throughput(Throughput::Elements(macs));
+    group.sample_size(10);
+    let run_ref = |out: &mut [i8]| {
+        conv2d_reference(&params, is, &d.x, &d.w, Some(&d.bias), &rq, os, out).unwrap()
+    };
+    report(&format!("{name}/reference"), macs, || run_ref(&mut out));
+    group.bench_function(BenchmarkId::new("reference", macs), |b| {
+        b.iter(|| run_ref(black_box(&mut out)))
+    });
+    let run_portable = |out: &mut [i8], scratch: &mut [i16]| {
+        conv2d_portable(is, &d.x, &packed, Some(&d.bias), &rq, os, out, scratch).unwrap()
+    };
+    report(&format!("{name}/portable"), macs, || {
+        run_portable(&mut out, &mut scratch)
+    });
+    group.bench_function(BenchmarkId::new("portable", macs), |b| {
+        b.iter(|| run_portable(black_box(&mut out), &mut scratch))
+    });
+    #[cfg(target_arch = "x86_64")]
+    if quadbev_core::kernels::x86_64::avx2_available()
+        && quadbev_core::kernels::portable::conv::ConvLayout::of(&g)
+            == quadbev_core::kernels::portable::conv::ConvLayout::General
+    {
+        let run_avx2 = |out: &mut [i8], scratch: &mut [i16]| {
+            quadbev_core::kernels::x86_64::conv::conv2d_avx2(
+                is,
+                &d.x,
+                &packed,
+                Some(&d.bias),
+                &rq,
+                os,
+                out,
+                scratch,
+            )
+            .unwrap()
+        };
+        report(&format!("{name}/avx2"), macs, || {
+            run_avx2(&mut out, &mut scratch)
+        });
+        group.bench_function(BenchmarkId::new("avx2", macs), |b| {
+            b.iter(|| run_avx2(black_box(&mut out), &mut scratch))
+        });
+    }
+    group.finish();
+}
+
+fn conv3x3(c: &mut Criterion) {
+    // 64 -> 64 on 1x128x128, padding 1: 0.604 GMAC.
+    let p = Conv2dParams {
+        padding: Padding::same(1),
+        input_zero_point: -7,
+        ..Conv2dParams::square(3)
+    };
+    conv_group(
+        c,
+        "conv3x3_64to64_128x128",
+        p,
+        Nhwc::new(1, 128, 128, 64),
+        64,
+    );
+}
+
+fn depthwise3x3(c: &mut Criterion) {
+    // 128 channels at 64x64, padding 1: 4.7 MMAC.
+    let p = Conv2dParams {
+        padding: Padding::same(1),
+        groups: 128,
+        input_zero_point: 3,
+        ..Conv2dParams::square(3)
+    };
+    conv_group(
+        c,
+        "depthwise3x3_128ch_64x64",
+        p,
+        Nhwc::new(1, 64, 64, 128),
+        128,
+    );
+}
+
+fn pointwise(c: &mut Criterion) {
+    // 256 -> 128 at 64x64: 134 MMAC.
+    let p = Conv2dParams {
+        input_zero_point: 11,
+        ..Conv2dParams::square(1)
+    };
+    conv_group(
+        c,
+        "pointwise1x1_256to128_64x64",
+        p,
+        Nhwc::new(1, 64, 64, 256),
+        128,
+    );
+}
+
+fn transpose_x2(c: &mut Criterion) {
+    // x2 learned upsampling, kernel 4, stride 2, padding 1: 64 -> 32 channels, 64x64 -> 128x128.
+    // Each output sees 2x2 of the 4x4 taps: MACs = 128 * 128 * 32 * 4 * 64 = 134 MMAC.
+    let p = TransposeConv2dParams {
+        padding: Padding::same(1),
+        input_zero_point: 2,
+        ..TransposeConv2dParams::new(4, 2)
+    };
+    let is = Nhwc::new(1, 64, 64, 64);
+    let oc = 32;
+    let os = p.output_shape(is, oc).unwrap();
+    let macs = (os.len().unwrap() * 4 * is.c) as u64;
+    let d = data(is.len().unwrap(), oc * 16 * is.c, oc);
+    let rq = requant(&d.mults);
+    let mut out = vec![0i8; os.len().unwrap()];
+    let mut group = c.benchmark_group("transpose_conv_x2_k4_64to32_64x64");
+    // Elements = multiply-accumulates.
+    group.throughput(Throughput::Elements(macs));
+    group.sample_size(10);
+    let run_ref = |out: &mut [i8]| {
+        transpose_conv2d_reference(&p, is, &d.x, &d.w, Some(&d.bias), &rq, os, out).unwrap()
+    };
+    report("transpose_conv_x2/reference", macs, || run_ref(&mut out));
+    group.bench_function(BenchmarkId::new("reference", macs), |b| {
+        b.iter(|| run_ref(black_box(&mut out)))
+    });
+    let mut run_opt =
+        |out: &mut [i8]| transpose_conv2d(&p, is, &d.x, &d.w, Some(&d.bias), &rq, os, out).unwrap();
+    report("transpose_conv_x2/portable", macs, || run_opt(&mut out));
+    group.bench_function(BenchmarkId::new("portable", macs), |b| {
+        b.iter(|| run_opt(black_box(&mut out)))
+    });
+    group.finish();
+}
+
+criterion_group!(benches, conv3x3, depthwise3x3, pointwise, transpose_x2);
+criterion_main!(benches);
