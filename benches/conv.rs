@@ -197,7 +197,7 @@ fn transpose_x2(c: &mut Criterion) {
     group.bench_function(BenchmarkId::new("reference", macs), |b| {
         b.iter(|| run_ref(black_box(&mut out)))
     });
-    let mut run_opt =
+    let run_opt =
         |out: &mut [i8]| transpose_conv2d(&p, is, &d.x, &d.w, Some(&d.bias), &rq, os, out).unwrap();
     report("transpose_conv_x2/portable", macs, || run_opt(&mut out));
     group.bench_function(BenchmarkId::new("portable", macs), |b| {

@@ -1,6 +1,6 @@
 //! Measures the int8 conv 3x3 64->64 (padding 1) on a 1x128x128 map, the layer of the
 //! onnxruntime comparison (`tools/ort_conv_compare.sh`), and prints one JSON object:
-//! GMAC/s of the reference, portable and AVX2 paths (best of `--repeats`, default 7).
+//! GMAC/s of the reference, portable, AVX2 and AVX-VNNI paths (best of `--repeats`, default 7).
 //!
 //! `cargo run --release --example conv_gmacs -- [--repeats N] [--size HxW] [--skip-reference]`
 
@@ -138,14 +138,42 @@ fn main() {
     } else {
         None
     };
+    #[cfg(target_arch = "x86_64")]
+    let avx_vnni = if quadbev_core::kernels::x86_64::avx_vnni_available() {
+        let r = best(
+            &mut || {
+                quadbev_core::kernels::x86_64::conv::conv2d_avx_vnni(
+                    is,
+                    &x,
+                    &packed,
+                    Some(&bias),
+                    &rq,
+                    os,
+                    &mut out,
+                    &mut scratch,
+                )
+                .unwrap()
+            },
+            repeats,
+        );
+        if !skip_reference {
+            assert_eq!(out, want, "AVX-VNNI differs from the reference");
+        }
+        Some(r)
+    } else {
+        None
+    };
     #[cfg(not(target_arch = "x86_64"))]
-    let avx2: Option<f64> = None;
+    let (avx2, avx_vnni): (Option<f64>, Option<f64>) = (None, None);
+    let path = format!("{:?}", quadbev_core::kernels::portable::conv::best_path());
     let fmt = |v: Option<f64>| v.map_or("null".to_string(), |g| format!("{g:.3}"));
     println!(
         "{{\"layer\": \"conv3x3 {c}->{c} 1x{h}x{w} pad 1\", \"gmac\": {:.4}, \"repeats\": {repeats}, \
-         \"reference_gmacs\": {}, \"portable_gmacs\": {portable:.3}, \"avx2_gmacs\": {}}}",
+         \"reference_gmacs\": {}, \"portable_gmacs\": {portable:.3}, \"avx2_gmacs\": {}, \"avx_vnni_gmacs\": {}, \
+         \"dispatch_path\": \"{path}\"}}",
         macs / 1e9,
         fmt(reference),
-        fmt(avx2)
+        fmt(avx2),
+        fmt(avx_vnni)
     );
 }

@@ -245,6 +245,11 @@ fn conv_avx2(c: &ConvCase, out: &mut [i8]) -> Result<()> {
     conv_opt(c, out, quadbev_core::kernels::x86_64::conv::conv2d_avx2)
 }
 
+#[cfg(target_arch = "x86_64")]
+fn conv_avx_vnni(c: &ConvCase, out: &mut [i8]) -> Result<()> {
+    conv_opt(c, out, quadbev_core::kernels::x86_64::conv::conv2d_avx_vnni)
+}
+
 /// Every optimized conv path this machine can run.
 fn conv_candidates() -> Vec<Impl<ConvCase, i8>> {
     let mut v: Vec<Impl<ConvCase, i8>> = vec![
@@ -262,6 +267,10 @@ fn conv_candidates() -> Vec<Impl<ConvCase, i8>> {
             "note: this CPU has AVX2 but quadbev-core was built without `std` (no run-time \
              detection): the AVX2 conv is not checked; use --features std"
         );
+    }
+    #[cfg(target_arch = "x86_64")]
+    if quadbev_core::kernels::x86_64::avx_vnni_available() {
+        v.push(("avx_vnni", conv_avx_vnni));
     }
     v
 }
@@ -470,6 +479,12 @@ fn fc_candidates() -> Vec<Impl<FcCase, i8>> {
     if quadbev_core::kernels::x86_64::avx2_available() {
         v.push(("avx2", |c, o| {
             fc_as_conv(c, o, quadbev_core::kernels::x86_64::conv::conv2d_avx2)
+        }));
+    }
+    #[cfg(target_arch = "x86_64")]
+    if quadbev_core::kernels::x86_64::avx_vnni_available() {
+        v.push(("avx_vnni", |c, o| {
+            fc_as_conv(c, o, quadbev_core::kernels::x86_64::conv::conv2d_avx_vnni)
         }));
     }
     v
@@ -707,6 +722,13 @@ fn optimized_conv_rejects_bad_operands() {
         #[cfg(target_arch = "x86_64")]
         if quadbev_core::kernels::x86_64::avx2_available() {
             v.push(("avx2", quadbev_core::kernels::x86_64::conv::conv2d_avx2));
+        }
+        #[cfg(target_arch = "x86_64")]
+        if quadbev_core::kernels::x86_64::avx_vnni_available() {
+            v.push((
+                "avx_vnni",
+                quadbev_core::kernels::x86_64::conv::conv2d_avx_vnni,
+            ));
         }
         v
     };

@@ -602,14 +602,19 @@ pub enum ConvPath {
     Portable,
     /// The AVX2 tile of `kernels::x86_64::conv`.
     Avx2,
+    /// The AVX-VNNI tile of `kernels::x86_64::conv`.
+    AvxVnni,
 }
 
-/// The best available path: AVX2 when the CPU has it (detected at run time with `std`, known at
+/// The best available path: AVX-VNNI, else AVX2 when the CPU has it (detected at run time with `std`, known at
 /// compile time from `target_feature` without), else portable. Depthwise layers use the
 /// portable channel loop on every path.
 pub fn best_path() -> ConvPath {
     #[cfg(target_arch = "x86_64")]
     {
+        if crate::kernels::x86_64::avx_vnni_available() {
+            return ConvPath::AvxVnni;
+        }
         if crate::kernels::x86_64::avx2_available() {
             return ConvPath::Avx2;
         }
@@ -633,6 +638,17 @@ pub fn conv2d(
     match best_path() {
         #[cfg(target_arch = "x86_64")]
         ConvPath::Avx2 => crate::kernels::x86_64::conv::conv2d_avx2(
+            input_shape,
+            input,
+            packed,
+            bias,
+            requant,
+            output_shape,
+            output,
+            scratch,
+        ),
+        #[cfg(target_arch = "x86_64")]
+        ConvPath::AvxVnni => crate::kernels::x86_64::conv::conv2d_avx_vnni(
             input_shape,
             input,
             packed,

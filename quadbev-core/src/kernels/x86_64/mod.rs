@@ -16,3 +16,16 @@ pub fn avx2_available() -> bool {
         cfg!(target_feature = "avx2")
     }
 }
+
+/// Whether the AVX-VNNI kernels (`vpdpwssd` on `ymm`, plus AVX2) may run on this CPU.
+#[inline]
+pub fn avx_vnni_available() -> bool {
+    #[cfg(feature = "std")]
+    {
+        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("avxvnni")
+    }
+    #[cfg(not(feature = "std"))]
+    {
+        cfg!(all(target_feature = "avx2", target_feature = "avxvnni"))
+    }
+}
