@@ -53,7 +53,7 @@ struct Rq {
 impl Rq {
     fn random(r: &mut Rng, channels: usize) -> Self {
         let multipliers = (0..channels)
-            .map(|_| QuantizedMultiplier::from_real(10f64.powf(-5.0 + 4.0 * r.unit())).unwrap())
+            .map(|_| QuantizedMultiplier::from_real(10f64.powf(-9.7 + 10.3 * r.unit())).unwrap())
             .collect();
         let a = r.range(-128, 127) as i8;
         let b = r.range(-128, 127) as i8;

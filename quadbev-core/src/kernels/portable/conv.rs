@@ -269,6 +269,82 @@ pub(crate) type TileAcc = [[i32; OC_TILE]; PIX_TILE];
 /// A tile implementation (portable or AVX2).
 pub(crate) type TileFn = fn(&TileArgs<'_>, &mut TileAcc) -> Result<()>;
 
+/// Per-channel requantization inputs of one tile's output channels, gathered once per
+/// `(group, block)` and reused for every pixel of the row.
+pub(crate) struct TileChannels {
+    /// First (global) output channel of the tile.
+    pub oc0: usize,
+    /// Output channels in the tile, `1..=OC_TILE`.
+    pub n_oc: usize,
+    /// Q31 significands.
+    pub mult: [i32; OC_TILE],
+    /// Right shifts, `max(-shift, 0)`.
+    pub right: [i32; OC_TILE],
+    /// Whether no channel has a left shift (`shift <= 0` for all).
+    pub no_left_shift: bool,
+    /// Bias (0 without one: `acc + 0` is the reference's `acc`).
+    pub bias: [i32; OC_TILE],
+}
+
+impl TileChannels {
+    fn new(oc0: usize, n_oc: usize, bias: Option<&[i32]>, requant: &Requant<'_>) -> Self {
+        let mut t = Self {
+            oc0,
+            n_oc,
+            mult: [0; OC_TILE],
+            right: [0; OC_TILE],
+            no_left_shift: true,
+            bias: [0; OC_TILE],
+        };
+        for j in 0..n_oc {
+            let q = requant.multipliers[oc0 + j];
+            t.mult[j] = q.multiplier;
+            t.right[j] = (-q.shift).clamp(0, 31);
+            t.no_left_shift &= q.shift <= 0;
+            if let Some(b) = bias {
+                t.bias[j] = b[oc0 + j];
+            }
+        }
+        t
+    }
+}
+
+/// Requantizes one pixel's tile accumulators into `out` (`n_oc` bytes).
+pub(crate) type RequantFn = fn(&TileChannels, &[i32; OC_TILE], &Requant<'_>, &mut [i8]);
+
+/// Scalar requantization, [`requantize`] per channel.
+pub(crate) fn requant_portable(
+    ch: &TileChannels,
+    acc: &[i32; OC_TILE],
+    requant: &Requant<'_>,
+    out: &mut [i8],
+) {
+    for (j, o) in out.iter_mut().enumerate().take(ch.n_oc) {
+        *o = requantize(
+            acc[j] + ch.bias[j],
+            requant.multipliers[ch.oc0 + j],
+            requant.rounding,
+            requant.output_zero_point,
+            requant.clamp.min,
+            requant.clamp.max,
+        );
+    }
+}
+
+/// A tile and the requantization that goes with it.
+pub(crate) struct Kernels {
+    /// Accumulates a register tile.
+    pub tile: TileFn,
+    /// Requantizes a pixel of it.
+    pub requant: RequantFn,
+}
+
+/// The portable kernels.
+pub(crate) const PORTABLE: Kernels = Kernels {
+    tile: tile_portable,
+    requant: requant_portable,
+};
+
 /// The portable tile: plain loops over `[i32; 8]` accumulators that LLVM vectorizes.
 pub(crate) fn tile_portable(a: &TileArgs<'_>, acc: &mut TileAcc) -> Result<()> {
     a.check_bounds()?;
@@ -400,7 +476,7 @@ pub(crate) fn check_call(
 /// The optimized convolution with a given tile function (portable or AVX2).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn conv2d_with(
-    tile: TileFn,
+    kernels: &Kernels,
     input_shape: Nhwc,
     input: &[i8],
     packed: &PackedConvWeights<'_>,
@@ -447,7 +523,7 @@ pub(crate) fn conv2d_with(
                 let x_row = r * p.stride_h * row_len;
                 match plan.layout {
                     ConvLayout::General => general_row(
-                        tile,
+                        kernels,
                         &g,
                         &plan,
                         x,
@@ -470,7 +546,7 @@ pub(crate) fn conv2d_with(
 
 #[allow(clippy::too_many_arguments)]
 fn general_row(
-    tile: TileFn,
+    kernels: &Kernels,
     g: &ConvGeometry,
     plan: &Plan,
     x: &[i16],
@@ -491,6 +567,7 @@ fn general_row(
             let w_tile = &w[(group * plan.blocks + b) * plan.block_len..];
             let oc0 = b * OC_BLOCK;
             let n_oc = (cout - oc0).min(n_blocks * OC_BLOCK);
+            let channels = TileChannels::new(group * cout + oc0, n_oc, bias, requant);
             let mut ox = 0;
             while ox < ow {
                 let n_pix = (ow - ox).min(PIX_TILE);
@@ -508,16 +585,10 @@ fn general_row(
                     block_len: plan.block_len,
                     n_blocks,
                 };
-                tile(&args, &mut acc)?;
+                (kernels.tile)(&args, &mut acc)?;
                 for (m, acc_m) in acc.iter().enumerate().take(n_pix) {
                     let base = (ox + m) * oc_n + group * cout + oc0;
-                    for (j, (o, &a)) in out_row[base..][..n_oc]
-                        .iter_mut()
-                        .zip(acc_m.iter())
-                        .enumerate()
-                    {
-                        *o = finish(a, group * cout + oc0 + j, bias, requant);
-                    }
+                    (kernels.requant)(&channels, acc_m, requant, &mut out_row[base..][..n_oc]);
                 }
                 ox += n_pix;
             }
@@ -582,7 +653,7 @@ pub fn conv2d_portable(
     scratch: &mut [i16],
 ) -> Result<()> {
     conv2d_with(
-        tile_portable,
+        &PORTABLE,
         input_shape,
         input,
         packed,

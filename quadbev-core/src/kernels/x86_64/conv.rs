@@ -14,12 +14,112 @@
 //! broadcast of a channel pair per pixel (`vpbroadcastd` from memory).
 
 use crate::error::{Error, Result};
-use crate::kernels::portable::conv::{conv2d_with, PackedConvWeights, TileAcc, TileArgs, OC_BLOCK};
+use crate::fixed_point::Rounding;
+use crate::kernels::portable::conv::{
+    conv2d_with, requant_portable, Kernels, PackedConvWeights, TileAcc, TileArgs, TileChannels,
+    OC_BLOCK, OC_TILE,
+};
 use crate::kernels::{Nhwc, Requant};
 use core::arch::x86_64::{
-    __m256i, _mm256_add_epi32, _mm256_dpwssd_avx_epi32, _mm256_loadu_si256, _mm256_madd_epi16,
-    _mm256_set1_epi32, _mm256_setzero_si256, _mm256_storeu_si256,
+    __m256i, _mm256_add_epi32, _mm256_add_epi64, _mm256_and_si256, _mm256_blend_epi32,
+    _mm256_cmpgt_epi32, _mm256_dpwssd_avx_epi32, _mm256_loadu_si256, _mm256_madd_epi16,
+    _mm256_max_epi32, _mm256_min_epi32, _mm256_mul_epi32, _mm256_set1_epi32, _mm256_set1_epi64x,
+    _mm256_setzero_si256, _mm256_slli_epi64, _mm256_sllv_epi32, _mm256_srai_epi32,
+    _mm256_srav_epi32, _mm256_srli_epi64, _mm256_storeu_si256, _mm256_sub_epi32,
 };
+
+/// AVX2 tile with AVX2 requantization.
+const AVX2: Kernels = Kernels {
+    tile: tile_avx2,
+    requant: requant_avx2,
+};
+
+/// AVX-VNNI tile with AVX2 requantization.
+const AVX_VNNI: Kernels = Kernels {
+    tile: tile_avx_vnni,
+    requant: requant_avx2,
+};
+
+/// Requantization of a pixel's tile, 8 channels per `ymm`, bit-exact with
+/// [`crate::fixed_point::requantize`] under double rounding when no channel shifts left (the
+/// usual case: multipliers below 1); otherwise, and without AVX2, the scalar path.
+pub(crate) fn requant_avx2(
+    ch: &TileChannels,
+    acc: &[i32; OC_TILE],
+    requant: &Requant<'_>,
+    out: &mut [i8],
+) {
+    if !ch.no_left_shift || requant.rounding != Rounding::Double || !super::avx2_available() {
+        return requant_portable(ch, acc, requant, out);
+    }
+    let mut lanes = [0i32; OC_TILE];
+    // Safety: AVX2 is available (checked above).
+    unsafe { requant8x2(ch, acc, requant, &mut lanes) };
+    for (o, &v) in out.iter_mut().zip(lanes.iter()).take(ch.n_oc) {
+        // In [clamp.min, clamp.max] by construction.
+        *o = v as i8;
+    }
+}
+
+/// Both halves of a tile's channels (lanes past `n_oc` compute garbage that is not stored).
+///
+/// `SaturatingRoundingDoublingHighMul(x, m)` for `m >= 0` is `floor((x * m + 2^30) / 2^31)`
+/// for either sign of the product (the negative nudge `1 - 2^30` followed by truncation toward
+/// zero is the same floor), whose low 32 bits are bits 31..62 of the 64-bit sum: a logical
+/// 64-bit shift suffices. `RoundingDivideByPOT` is the scalar formula with per-lane shifts.
+/// The sum with the zero point is done after clamping to `[-1024, 1024]`, which gives the
+/// same final clamp as the scalar saturating add.
+///
+/// # Safety
+///
+/// The CPU must support AVX2.
+#[target_feature(enable = "avx2")]
+unsafe fn requant8x2(
+    ch: &TileChannels,
+    acc: &[i32; OC_TILE],
+    requant: &Requant<'_>,
+    lanes: &mut [i32; OC_TILE],
+) {
+    let ones = _mm256_set1_epi32(1);
+    let nudge = _mm256_set1_epi64x(1 << 30);
+    let zero = _mm256_setzero_si256();
+    let lo = _mm256_set1_epi32(-1024);
+    let hi = _mm256_set1_epi32(1024);
+    let zp = _mm256_set1_epi32(requant.output_zero_point);
+    let cmin = _mm256_set1_epi32(requant.clamp.min as i32);
+    let cmax = _mm256_set1_epi32(requant.clamp.max as i32);
+    for h in 0..2 {
+        // Safety: each array has 16 i32s; half h reads/writes its 8 at 8 * h.
+        let (a, b, m, e) = unsafe {
+            (
+                _mm256_loadu_si256(acc[8 * h..].as_ptr() as *const __m256i),
+                _mm256_loadu_si256(ch.bias[8 * h..].as_ptr() as *const __m256i),
+                _mm256_loadu_si256(ch.mult[8 * h..].as_ptr() as *const __m256i),
+                _mm256_loadu_si256(ch.right[8 * h..].as_ptr() as *const __m256i),
+            )
+        };
+        // acc + bias: exact in i32 under the depth and bias bounds.
+        let x = _mm256_add_epi32(a, b);
+        let even = _mm256_srli_epi64(_mm256_add_epi64(_mm256_mul_epi32(x, m), nudge), 31);
+        let odd = _mm256_srli_epi64(
+            _mm256_add_epi64(
+                _mm256_mul_epi32(_mm256_srli_epi64(x, 32), _mm256_srli_epi64(m, 32)),
+                nudge,
+            ),
+            31,
+        );
+        let hm = _mm256_blend_epi32(even, _mm256_slli_epi64(odd, 32), 0b1010_1010);
+        let mask = _mm256_sub_epi32(_mm256_sllv_epi32(ones, e), ones);
+        let rem = _mm256_and_si256(hm, mask);
+        let thr = _mm256_sub_epi32(_mm256_srai_epi32(mask, 1), _mm256_cmpgt_epi32(zero, hm));
+        let q = _mm256_sub_epi32(_mm256_srav_epi32(hm, e), _mm256_cmpgt_epi32(rem, thr));
+        let q = _mm256_min_epi32(_mm256_max_epi32(q, lo), hi);
+        let q = _mm256_add_epi32(q, zp);
+        let q = _mm256_min_epi32(_mm256_max_epi32(q, cmin), cmax);
+        // Safety: as above.
+        unsafe { _mm256_storeu_si256(lanes[8 * h..].as_mut_ptr() as *mut __m256i, q) };
+    }
+}
 
 /// The AVX2 tile; errors (never runs) without AVX2 or when a read would leave the buffers.
 pub(crate) fn tile_avx2(a: &TileArgs<'_>, acc: &mut TileAcc) -> Result<()> {
@@ -193,7 +293,7 @@ pub fn conv2d_avx2(
         return Err(Error::InvalidParameter("AVX2 not available on this CPU"));
     }
     conv2d_with(
-        tile_avx2,
+        &AVX2,
         input_shape,
         input,
         packed,
@@ -224,7 +324,7 @@ pub fn conv2d_avx_vnni(
         ));
     }
     conv2d_with(
-        tile_avx_vnni,
+        &AVX_VNNI,
         input_shape,
         input,
         packed,
