@@ -1,6 +1,7 @@
 //! Convolution family throughput. Criterion's `Throughput::Elements` is set to the layer's
 //! multiply-accumulates, so its "elem/s" reads as MAC/s (Gelem/s = GMAC/s); each bench also
-//! prints a best-of-5 GMAC/s line. Reference, portable and AVX2 where each exists.
+//! prints a best-of-5 GMAC/s line. Reference, portable, AVX2 and AVX-VNNI where each exists
+//! (depthwise on AVX2 / AVX-VNNI: the channel loop with the vector requantization).
 //!
 //! `cargo bench --bench conv -- --warm-up-time 1 --measurement-time 3`
 
@@ -96,10 +97,7 @@ fn conv_group(c: &mut Criterion, name: &str, params: Conv2dParams, is: Nhwc, oc:
         b.iter(|| run_portable(black_box(&mut out), &mut scratch))
     });
     #[cfg(target_arch = "x86_64")]
-    if quadbev_core::kernels::x86_64::avx2_available()
-        && quadbev_core::kernels::portable::conv::ConvLayout::of(&g)
-            == quadbev_core::kernels::portable::conv::ConvLayout::General
-    {
+    if quadbev_core::kernels::x86_64::avx2_available() {
         let run_avx2 = |out: &mut [i8], scratch: &mut [i16]| {
             quadbev_core::kernels::x86_64::conv::conv2d_avx2(
                 is,
@@ -118,6 +116,28 @@ fn conv_group(c: &mut Criterion, name: &str, params: Conv2dParams, is: Nhwc, oc:
         });
         group.bench_function(BenchmarkId::new("avx2", macs), |b| {
             b.iter(|| run_avx2(black_box(&mut out), &mut scratch))
+        });
+    }
+    #[cfg(target_arch = "x86_64")]
+    if quadbev_core::kernels::x86_64::avx_vnni_available() {
+        let run_vnni = |out: &mut [i8], scratch: &mut [i16]| {
+            quadbev_core::kernels::x86_64::conv::conv2d_avx_vnni(
+                is,
+                &d.x,
+                &packed,
+                Some(&d.bias),
+                &rq,
+                os,
+                out,
+                scratch,
+            )
+            .unwrap()
+        };
+        report(&format!("{name}/avx_vnni"), macs, || {
+            run_vnni(&mut out, &mut scratch)
+        });
+        group.bench_function(BenchmarkId::new("avx_vnni", macs), |b| {
+            b.iter(|| run_vnni(black_box(&mut out), &mut scratch))
         });
     }
     group.finish();

@@ -57,7 +57,7 @@ impl Rq {
             .collect();
         let a = r.range(-128, 127) as i8;
         let b = r.range(-128, 127) as i8;
-        let clamp = if r.next() % 3 == 0 {
+        let clamp = if r.next().is_multiple_of(3) {
             Clamp::NONE
         } else {
             Clamp {
@@ -69,7 +69,7 @@ impl Rq {
             multipliers,
             output_zero_point: r.range(-128, 127) as i32,
             clamp,
-            rounding: if r.next() % 2 == 0 {
+            rounding: if r.next().is_multiple_of(2) {
                 Rounding::Double
             } else {
                 Rounding::Single
@@ -87,7 +87,7 @@ impl Rq {
 }
 
 fn random_bias(r: &mut Rng, channels: usize) -> Option<Vec<i32>> {
-    (r.next() % 4 != 0).then(|| {
+    (!r.next().is_multiple_of(4)).then(|| {
         (0..channels)
             .map(|_| r.range(-200_000, 200_000) as i32)
             .collect()

@@ -18,7 +18,7 @@
 //!   A 1x1 convolution is the same tile with one tap (a GEMM over the widened input).
 //! * **Depthwise** (one input and one output channel per group) has its own layout: the scratch
 //!   keeps the channels dense (`[col][c]`), the weights are `[tap][c]`, and the inner loop runs
-//!   over channels, which vectorizes.
+//!   over 16 channels, which vectorizes; requantization is the path's (vector on AVX2).
 //!
 //! Scratch: a band of `b` output rows needs `((b - 1) * stride_h + (kh - 1) * dilation_h + 1)`
 //! padded input rows; [`scratch_len`] gives the length for `b` rows and the kernel uses as many
@@ -431,22 +431,6 @@ fn widen_band(
     }
 }
 
-#[inline]
-fn finish(acc: i32, oc: usize, bias: Option<&[i32]>, requant: &Requant<'_>) -> i8 {
-    let acc = match bias {
-        Some(b) => acc + b[oc],
-        None => acc,
-    };
-    requantize(
-        acc,
-        requant.multipliers[oc],
-        requant.rounding,
-        requant.output_zero_point,
-        requant.clamp.min,
-        requant.clamp.max,
-    )
-}
-
 /// Checks every operand of an optimized call against the packed weights' geometry.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn check_call(
@@ -533,9 +517,17 @@ pub(crate) fn conv2d_with(
                         requant,
                         out_row,
                     )?,
-                    ConvLayout::Depthwise => {
-                        depthwise_row(&g, &plan, x, x_row, packed.data, bias, requant, out_row)
-                    }
+                    ConvLayout::Depthwise => depthwise_row(
+                        kernels,
+                        &g,
+                        &plan,
+                        x,
+                        x_row,
+                        packed.data,
+                        bias,
+                        requant,
+                        out_row,
+                    ),
                 }
             }
             oy0 += rows;
@@ -598,11 +590,12 @@ fn general_row(
     Ok(())
 }
 
-/// Channels per depthwise accumulator chunk.
-const DW_CHUNK: usize = 32;
-
+/// Depthwise row: for each chunk of [`OC_TILE`] channels (requantization inputs gathered once
+/// per chunk), for each pixel, the 16 channel lanes accumulate over the taps (a loop over
+/// channels, which vectorizes), then one requantization call.
 #[allow(clippy::too_many_arguments)]
 fn depthwise_row(
+    kernels: &Kernels,
     g: &ConvGeometry,
     plan: &Plan,
     x: &[i16],
@@ -616,27 +609,25 @@ fn depthwise_row(
     let c_n = g.output.c;
     let row_step = p.dilation_h * plan.padded_w * c_n;
     let col_step = p.dilation_w * c_n;
-    for (ox, out_px) in out_row.chunks_exact_mut(c_n).enumerate() {
-        let base = x_row + ox * p.stride_w * c_n;
-        let mut c0 = 0;
-        while c0 < c_n {
-            let len = (c_n - c0).min(DW_CHUNK);
-            let mut acc = [0i32; DW_CHUNK];
-            let acc = &mut acc[..len];
+    let mut c0 = 0;
+    while c0 < c_n {
+        let len = (c_n - c0).min(OC_TILE);
+        let channels = TileChannels::new(c0, len, bias, requant);
+        for (ox, out_px) in out_row.chunks_exact_mut(c_n).enumerate() {
+            let base = x_row + ox * p.stride_w * c_n + c0;
+            let mut acc = [0i32; OC_TILE];
             for ky in 0..p.kernel_h {
                 for kx in 0..p.kernel_w {
-                    let xs = &x[base + ky * row_step + kx * col_step + c0..][..len];
+                    let xs = &x[base + ky * row_step + kx * col_step..][..len];
                     let ws = &w[(ky * p.kernel_w + kx) * c_n + c0..][..len];
                     for ((a, &xv), &wv) in acc.iter_mut().zip(xs).zip(ws) {
                         *a += xv as i32 * wv as i32;
                     }
                 }
             }
-            for (i, (o, &a)) in out_px[c0..][..len].iter_mut().zip(acc.iter()).enumerate() {
-                *o = finish(a, c0 + i, bias, requant);
-            }
-            c0 += len;
+            (kernels.requant)(&channels, &acc, requant, &mut out_px[c0..][..len]);
         }
+        c0 += len;
     }
 }
 
@@ -679,7 +670,7 @@ pub enum ConvPath {
 
 /// The best available path: AVX-VNNI, else AVX2 when the CPU has it (detected at run time with `std`, known at
 /// compile time from `target_feature` without), else portable. Depthwise layers use the
-/// portable channel loop on every path.
+/// channel loop on every path, with the path's requantization.
 pub fn best_path() -> ConvPath {
     #[cfg(target_arch = "x86_64")]
     {

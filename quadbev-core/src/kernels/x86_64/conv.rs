@@ -275,7 +275,7 @@ unsafe fn tile_vnni_n<const MR: usize, const NB: usize>(a: &TileArgs<'_>, acc: &
     }
 }
 
-/// The convolution with the AVX2 tile (depthwise layers use the portable channel loop).
+/// The convolution with the AVX2 tile and AVX2 requantization (depthwise layers: the channel loop).
 /// Errors when the CPU lacks AVX2; otherwise the checks, errors and bytes of
 /// [`crate::kernels::conv::conv2d_reference`].
 #[allow(clippy::too_many_arguments)]
