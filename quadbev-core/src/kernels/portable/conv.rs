@@ -345,33 +345,48 @@ pub(crate) const PORTABLE: Kernels = Kernels {
     requant: requant_portable,
 };
 
-/// The portable tile: plain loops over `[i32; 8]` accumulators that LLVM vectorizes.
+/// The portable tile: plain loops over `[i32; 8]` accumulators that LLVM vectorizes; the
+/// pixels of the tile share each weight load.
 pub(crate) fn tile_portable(a: &TileArgs<'_>, acc: &mut TileAcc) -> Result<()> {
     a.check_bounds()?;
+    match a.n_pix {
+        4 => tile_portable_n::<4>(a, acc),
+        3 => tile_portable_n::<3>(a, acc),
+        2 => tile_portable_n::<2>(a, acc),
+        1 => tile_portable_n::<1>(a, acc),
+        _ => return Err(Error::InvalidParameter("conv tile size")),
+    }
+    Ok(())
+}
+
+/// [`tile_portable`] for `MR` pixels (bounds checked by the caller; slicing checks again).
+fn tile_portable_n<const MR: usize>(a: &TileArgs<'_>, acc: &mut TileAcc) {
     let per_tap = a.pairs * 2 * OC_BLOCK;
-    for (m, acc_m) in acc.iter_mut().enumerate().take(a.n_pix) {
-        for b in 0..a.n_blocks {
-            let wb = &a.w[b * a.block_len..][..a.block_len];
-            let mut s = [0i32; OC_BLOCK];
-            let mut wi = 0;
-            for ky in 0..a.kh {
-                for kx in 0..a.kw {
-                    let xo = a.pix_base + m * a.pix_step + ky * a.row_step + kx * a.col_step;
-                    let xs = &a.x[xo..][..2 * a.pairs];
-                    let ws = &wb[wi..][..per_tap];
-                    for (xp, wp) in xs.chunks_exact(2).zip(ws.chunks_exact(2 * OC_BLOCK)) {
-                        let (x0, x1) = (xp[0] as i32, xp[1] as i32);
-                        for (j, sj) in s.iter_mut().enumerate() {
+    for b in 0..a.n_blocks {
+        let wb = &a.w[b * a.block_len..][..a.block_len];
+        let mut s = [[0i32; OC_BLOCK]; MR];
+        let mut wi = 0;
+        for ky in 0..a.kh {
+            for kx in 0..a.kw {
+                let xo = a.pix_base + ky * a.row_step + kx * a.col_step;
+                let xs: [&[i16]; MR] =
+                    core::array::from_fn(|m| &a.x[xo + m * a.pix_step..][..2 * a.pairs]);
+                let ws = &wb[wi..][..per_tap];
+                for (p, wp) in ws.chunks_exact(2 * OC_BLOCK).enumerate() {
+                    for (sm, xm) in s.iter_mut().zip(xs.iter()) {
+                        let (x0, x1) = (xm[2 * p] as i32, xm[2 * p + 1] as i32);
+                        for (j, sj) in sm.iter_mut().enumerate() {
                             *sj += x0 * wp[2 * j] as i32 + x1 * wp[2 * j + 1] as i32;
                         }
                     }
-                    wi += per_tap;
                 }
+                wi += per_tap;
             }
-            acc_m[b * OC_BLOCK..][..OC_BLOCK].copy_from_slice(&s);
+        }
+        for (sm, am) in s.iter().zip(acc.iter_mut()) {
+            am[b * OC_BLOCK..][..OC_BLOCK].copy_from_slice(sm);
         }
     }
-    Ok(())
 }
 
 /// Widens padded input rows `[row0, row0 + rows)` (padded coordinates) of batch `n` into
