@@ -1,6 +1,7 @@
 //! Measures the int8 conv 3x3 64->64 (padding 1) on a 1x128x128 map, the layer of the
 //! onnxruntime comparison (`tools/ort_conv_compare.sh`), and prints one JSON object:
-//! GMAC/s of the reference, portable, AVX2 and AVX-VNNI paths (best of `--repeats`, default 7).
+//! GMAC/s of the reference, portable, AVX2, AVX-VNNI (the dispatch entry point's paths) and
+//! the separate AVX-512 VNNI `u8 x s8` path (best of `--repeats`, default 7).
 //!
 //! `cargo run --release --example conv_gmacs -- [--repeats N] [--size HxW] [--skip-reference]`
 
@@ -163,17 +164,48 @@ fn main() {
     } else {
         None
     };
+    #[cfg(target_arch = "x86_64")]
+    let avx512_vnni = if quadbev_core::kernels::x86_64::conv_u8s8::available() {
+        use quadbev_core::kernels::x86_64::conv_u8s8 as v;
+        let (wl, cl) = v::PackedConvWeightsU8S8::packed_len(&g).unwrap();
+        let (mut ws, mut cs) = (vec![0i8; wl], vec![0i32; cl]);
+        let packed8 = v::PackedConvWeightsU8S8::pack(&g, &wts, &mut ws, &mut cs).unwrap();
+        let mut scratch8 = vec![0u8; v::scratch_len(&g, os.h).unwrap()];
+        let r = best(
+            &mut || {
+                v::conv2d_avx512_vnni(
+                    is,
+                    &x,
+                    &packed8,
+                    Some(&bias),
+                    &rq,
+                    os,
+                    &mut out,
+                    &mut scratch8,
+                )
+                .unwrap()
+            },
+            repeats,
+        );
+        if !skip_reference {
+            assert_eq!(out, want, "AVX-512 VNNI differs from the reference");
+        }
+        Some(r)
+    } else {
+        None
+    };
     #[cfg(not(target_arch = "x86_64"))]
-    let (avx2, avx_vnni): (Option<f64>, Option<f64>) = (None, None);
+    let (avx2, avx_vnni, avx512_vnni): (Option<f64>, Option<f64>, Option<f64>) = (None, None, None);
     let path = format!("{:?}", quadbev_core::kernels::portable::conv::best_path());
     let fmt = |v: Option<f64>| v.map_or("null".to_string(), |g| format!("{g:.3}"));
     println!(
         "{{\"layer\": \"conv3x3 {c}->{c} 1x{h}x{w} pad 1\", \"gmac\": {:.4}, \"repeats\": {repeats}, \
          \"reference_gmacs\": {}, \"portable_gmacs\": {portable:.3}, \"avx2_gmacs\": {}, \"avx_vnni_gmacs\": {}, \
-         \"dispatch_path\": \"{path}\"}}",
+         \"avx512_vnni_u8s8_gmacs\": {}, \"dispatch_path\": \"{path}\"}}",
         macs / 1e9,
         fmt(reference),
         fmt(avx2),
-        fmt(avx_vnni)
+        fmt(avx_vnni),
+        fmt(avx512_vnni)
     );
 }

@@ -118,30 +118,36 @@ def main():
     print(f"ORT optimized graph, uint8 QDQ:  {ops_u8}")
     fused = "QLinearConv" in ops_s8 and "Conv" not in ops_s8
     print(f"int8 QDQ fused into an int8 conv: {'yes' if fused else 'NO'}")
-    res = {"ours": [], "ours_portable": [], "ours_avx2": [], "s8": [], "u8": [], "f32": []}
+    res = {"ours": [], "ours_portable": [], "ours_avx2": [], "ours_u8s8": [], "s8": [], "u8": [],
+           "f32": []}
     for r in range(a.rounds):
         out = subprocess.run([a.ours, "--skip-reference", "--repeats", str(a.repeats)],
                              check=True, capture_output=True, text=True).stdout
         j = json.loads(out.strip().splitlines()[-1])
         # The dispatch entry point's path: AVX-VNNI, else AVX2, else portable.
-        ours = next(j[k] for k in ("avx_vnni_gmacs", "avx2_gmacs", "portable_gmacs") if j[k] is not None)
+        ours = next(j[k] for k in ("avx_vnni_gmacs", "avx2_gmacs", "portable_gmacs")
+                    if j[k] is not None)
         res["ours"].append(ours)
         res["ours_portable"].append(j["portable_gmacs"])
         res["ours_avx2"].append(j["avx2_gmacs"] or 0.0)
+        res["ours_u8s8"].append(j["avx512_vnni_u8s8_gmacs"] or 0.0)
         res["s8"].append(best_gmacs(s_s8, feed_s8, a.repeats))
         res["u8"].append(best_gmacs(s_u8, feed_u8, a.repeats))
         res["f32"].append(best_gmacs(s_f32, feed_f32, a.repeats))
         print(f"round {r + 1}: ours {ours:6.2f} ({j['dispatch_path']}; AVX2 {res['ours_avx2'][-1]:5.2f}, "
-              f"portable {j['portable_gmacs']:5.2f})  "
+              f"portable {j['portable_gmacs']:5.2f}; AVX-512 VNNI u8s8 {res['ours_u8s8'][-1]:6.2f})  "
               f"ORT int8 {res['s8'][-1]:6.2f}  ORT uint8 {res['u8'][-1]:6.2f}  "
               f"ORT f32 {res['f32'][-1]:6.2f} GMAC/s")
     print("GMAC/s over rounds (best of each round's best-of-repeats):")
-    for k, label in [("ours", "ours int8 (dispatch)"), ("ours_avx2", "ours AVX2"), ("ours_portable", "ours portable"),
+    for k, label in [("ours", "ours int8 (dispatch)"), ("ours_avx2", "ours AVX2"), ("ours_u8s8", "ours AVX-512 VNNI u8s8"), ("ours_portable", "ours portable"),
                      ("s8", "ORT int8 QDQ"), ("u8", "ORT uint8 QDQ"), ("f32", "ORT f32")]:
         print(f"  {label:22s} {spread(res[k])}")
     b = {k: max(v) for k, v in res.items()}
     print(f"ratio ours / ORT int8:  {b['ours'] / b['s8']:.2f}   (bar: >= 0.8)")
     print(f"ratio ours AVX2 only / ORT int8: {b['ours_avx2'] / b['s8']:.2f}")
+    if b["ours_u8s8"] > 0:
+        print(f"ratio ours AVX-512 VNNI u8s8 / ORT uint8 QLinearConv: {b['ours_u8s8'] / b['u8']:.2f}"
+              f"   (ORT's fused int8 conv; bar: >= 0.8)")
     print(f"ratio ours / ORT uint8: {b['ours'] / b['u8']:.2f}")
     print(f"ratio ours / ORT f32:   {b['ours'] / b['f32']:.2f}")
     print(json.dumps({k: round(v, 3) for k, v in b.items()}))

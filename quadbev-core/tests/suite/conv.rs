@@ -245,6 +245,27 @@ fn conv_avx2(c: &ConvCase, out: &mut [i8]) -> Result<()> {
     conv_opt(c, out, quadbev_core::kernels::x86_64::conv::conv2d_avx2)
 }
 
+/// The AVX-512 VNNI `u8 x s8` path, with its own packing and scratch.
+#[cfg(target_arch = "x86_64")]
+fn conv_avx512_vnni(c: &ConvCase, out: &mut [i8]) -> Result<()> {
+    use quadbev_core::kernels::x86_64::conv_u8s8 as v;
+    let g = c.params.geometry(c.is, c.os)?;
+    let (wl, cl) = v::PackedConvWeightsU8S8::packed_len(&g)?;
+    let (mut ws, mut cs) = (vec![0i8; wl], vec![0i32; cl]);
+    let packed = v::PackedConvWeightsU8S8::pack(&g, &c.w, &mut ws, &mut cs)?;
+    let mut scratch = vec![0u8; v::scratch_len(&g, c.band_rows)?];
+    v::conv2d_avx512_vnni(
+        c.is,
+        &c.x,
+        &packed,
+        c.bias.as_deref(),
+        &c.rq.get(),
+        c.os,
+        out,
+        &mut scratch,
+    )
+}
+
 #[cfg(target_arch = "x86_64")]
 fn conv_avx_vnni(c: &ConvCase, out: &mut [i8]) -> Result<()> {
     conv_opt(c, out, quadbev_core::kernels::x86_64::conv::conv2d_avx_vnni)
@@ -271,6 +292,10 @@ fn conv_candidates() -> Vec<Impl<ConvCase, i8>> {
     #[cfg(target_arch = "x86_64")]
     if quadbev_core::kernels::x86_64::avx_vnni_available() {
         v.push(("avx_vnni", conv_avx_vnni));
+    }
+    #[cfg(target_arch = "x86_64")]
+    if quadbev_core::kernels::x86_64::conv_u8s8::available() {
+        v.push(("avx512_vnni_u8s8", conv_avx512_vnni));
     }
     v
 }
@@ -479,6 +504,23 @@ fn fc_candidates() -> Vec<Impl<FcCase, i8>> {
     if quadbev_core::kernels::x86_64::avx2_available() {
         v.push(("avx2", |c, o| {
             fc_as_conv(c, o, quadbev_core::kernels::x86_64::conv::conv2d_avx2)
+        }));
+    }
+    #[cfg(target_arch = "x86_64")]
+    if quadbev_core::kernels::x86_64::conv_u8s8::available() {
+        v.push(("avx512_vnni_u8s8", |c, o| {
+            let (params, is, os) = c.shape.as_conv(c.zp);
+            let case = ConvCase {
+                params,
+                is,
+                os,
+                x: c.x.clone(),
+                w: c.w.clone(),
+                bias: c.bias.clone(),
+                rq: c.rq.clone(),
+                band_rows: c.band_rows,
+            };
+            conv_avx512_vnni(&case, o)
         }));
     }
     #[cfg(target_arch = "x86_64")]

@@ -287,7 +287,12 @@ pub(crate) struct TileChannels {
 }
 
 impl TileChannels {
-    fn new(oc0: usize, n_oc: usize, bias: Option<&[i32]>, requant: &Requant<'_>) -> Self {
+    pub(crate) fn new(
+        oc0: usize,
+        n_oc: usize,
+        bias: Option<&[i32]>,
+        requant: &Requant<'_>,
+    ) -> Self {
         let mut t = Self {
             oc0,
             n_oc,

@@ -3,6 +3,7 @@
 //! `cfg(target_feature = "avx2")` without it.
 
 pub mod conv;
+pub mod conv_u8s8;
 
 /// Whether the AVX2 kernels may run on this CPU.
 #[inline]

@@ -1,0 +1,400 @@
+//! AVX-512 VNNI convolution: `u8 x s8` dot products of four channels (`vpdpbusd` on `zmm`),
+//! bit-exact with [`crate::kernels::conv::conv2d_reference`].
+//!
+//! Exactness: the input is widened to `xu = x + 128` in `[0, 255]` (padding holds
+//! `zp + 128`, the zero point), weights stay `s8` in `[-127, 127]`. `vpdpbusd` adds the four
+//! `u8 x s8` products of each lane into its `i32` without intermediate saturation (unlike
+//! `vpmaddubsw`), so the lane holds `sum xu * w` exactly (`< 2^30` under the depth bound).
+//! The true accumulator is `sum (x - zp) * w = sum xu * w - (zp + 128) * sum w`; the second
+//! term is one constant per output channel (padding is `zp + 128` too), computed at packing
+//! and subtracted in the tile. Requantization is the AVX2 one of [`super::conv`].
+//!
+//! Layout: weights `[group][block of 16 oc][tap][channel quad][16 oc][4]` (`s8`, zero for
+//! padded channels and output channels), scratch `[row][padded col][group][in_c rounded up to
+//! 4]` (`u8`). Tile: up to 8 pixels x 16 output channels (8 `zmm` accumulators).
+
+use crate::error::{check_len, checked_product, Error, Result};
+use crate::kernels::conv::{check_bias, check_weights, ConvGeometry};
+use crate::kernels::portable::conv::{TileChannels, OC_TILE};
+use crate::kernels::{Nhwc, Requant};
+use core::arch::x86_64::{
+    __m512i, _mm512_dpbusd_epi32, _mm512_loadu_si512, _mm512_set1_epi32, _mm512_setzero_si512,
+    _mm512_storeu_si512, _mm512_sub_epi32,
+};
+
+/// Output channels per block (one `zmm` of `i32`).
+const BLOCK: usize = 16;
+/// Pixels per tile.
+const PIX: usize = 8;
+
+/// Whether this path may run: AVX2 (its requantization) and AVX-512 F + VNNI.
+#[inline]
+pub fn available() -> bool {
+    #[cfg(feature = "std")]
+    {
+        std::is_x86_feature_detected!("avx2")
+            && std::is_x86_feature_detected!("avx512f")
+            && std::is_x86_feature_detected!("avx512vnni")
+    }
+    #[cfg(not(feature = "std"))]
+    {
+        cfg!(all(
+            target_feature = "avx2",
+            target_feature = "avx512f",
+            target_feature = "avx512vnni"
+        ))
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Plan {
+    padded_w: usize,
+    in_q: usize,
+    quads: usize,
+    pixel_len: usize,
+    blocks: usize,
+    taps: usize,
+    block_len: usize,
+    span_h: usize,
+    packed_len: usize,
+    corr_len: usize,
+}
+
+impl Plan {
+    fn new(g: &ConvGeometry) -> Result<Self> {
+        let p = &g.params;
+        let padded_w = g.input.w + p.padding.left + p.padding.right;
+        let in_q = g
+            .in_per_group
+            .checked_next_multiple_of(4)
+            .ok_or(Error::SizeOverflow("conv channel pad"))?;
+        let quads = in_q / 4;
+        let taps = checked_product(&[p.kernel_h, p.kernel_w], "conv taps")?;
+        let blocks = g.out_per_group.div_ceil(BLOCK);
+        let block_len = checked_product(&[taps, quads, 4 * BLOCK], "conv block")?;
+        Ok(Self {
+            padded_w,
+            in_q,
+            quads,
+            pixel_len: checked_product(&[p.groups, in_q], "conv scratch pixel")?,
+            blocks,
+            taps,
+            block_len,
+            span_h: (p.kernel_h - 1) * p.dilation_h + 1,
+            packed_len: checked_product(&[p.groups, blocks, block_len], "packed weights")?,
+            corr_len: checked_product(&[p.groups, blocks, BLOCK], "packed corrections")?,
+        })
+    }
+
+    fn row_len(&self) -> Result<usize> {
+        checked_product(&[self.padded_w, self.pixel_len], "conv scratch row")
+    }
+}
+
+/// Scratch bytes for `band_rows` output rows per band (see [`super::super::portable::conv`]).
+pub fn scratch_len(geom: &ConvGeometry, band_rows: usize) -> Result<usize> {
+    let plan = Plan::new(geom)?;
+    let rows = band_rows.clamp(1, geom.output.h);
+    let in_rows = (rows - 1)
+        .checked_mul(geom.params.stride_h)
+        .and_then(|v| v.checked_add(plan.span_h))
+        .ok_or(Error::SizeOverflow("conv scratch rows"))?;
+    checked_product(&[in_rows, plan.row_len()?], "conv scratch")
+}
+
+/// Weights packed for the `u8 x s8` path, in caller storage: `s8` data and one `i32`
+/// correction per (padded) output channel.
+#[derive(Debug, Clone, Copy)]
+pub struct PackedConvWeightsU8S8<'a> {
+    geom: ConvGeometry,
+    data: &'a [i8],
+    corr: &'a [i32],
+}
+
+impl<'a> PackedConvWeightsU8S8<'a> {
+    /// `(weight bytes, corrections)` of storage [`Self::pack`] needs.
+    pub fn packed_len(geom: &ConvGeometry) -> Result<(usize, usize)> {
+        let plan = Plan::new(geom)?;
+        Ok((plan.packed_len, plan.corr_len))
+    }
+
+    /// Packs OHWI `weights` (checked: length, `[-127, 127]`) into the caller's storage.
+    pub fn pack(
+        geom: &ConvGeometry,
+        weights: &[i8],
+        storage: &'a mut [i8],
+        corr: &'a mut [i32],
+    ) -> Result<Self> {
+        check_weights(weights, geom.weights_len)?;
+        let plan = Plan::new(geom)?;
+        check_len("packed weights storage", plan.packed_len, storage.len())?;
+        check_len("packed corrections storage", plan.corr_len, corr.len())?;
+        storage.fill(0);
+        corr.fill(0);
+        let (cin, cout) = (geom.in_per_group, geom.out_per_group);
+        let offset = geom.params.input_zero_point + 128; // in [0, 255]
+        for group in 0..geom.params.groups {
+            for ocg in 0..cout {
+                let (b, j) = (ocg / BLOCK, ocg % BLOCK);
+                let oc = group * cout + ocg;
+                let block = (group * plan.blocks + b) * plan.block_len;
+                let mut sum = 0i32;
+                for t in 0..plan.taps {
+                    for ci in 0..cin {
+                        let w = weights[(oc * plan.taps + t) * cin + ci];
+                        sum += w as i32;
+                        let dst = block + (t * plan.quads + ci / 4) * 4 * BLOCK + j * 4 + ci % 4;
+                        storage[dst] = w;
+                    }
+                }
+                // |sum| * 255 <= depth * 127 * 255 < 2^30.
+                corr[(group * plan.blocks + b) * BLOCK + j] = offset * sum;
+            }
+        }
+        Ok(Self {
+            geom: *geom,
+            data: storage,
+            corr,
+        })
+    }
+}
+
+struct Tile<'a> {
+    x: &'a [u8],
+    pix_base: usize,
+    pix_step: usize,
+    n_pix: usize,
+    kh: usize,
+    kw: usize,
+    row_step: usize,
+    col_step: usize,
+    quads: usize,
+    w: &'a [i8],
+    corr: &'a [i32],
+}
+
+impl Tile<'_> {
+    fn check_bounds(&self, block_len: usize) -> Result<()> {
+        let last = (self.n_pix.checked_sub(1))
+            .and_then(|m| m.checked_mul(self.pix_step))
+            .and_then(|v| v.checked_add(self.pix_base))
+            .and_then(|v| v.checked_add((self.kh.checked_sub(1)?).checked_mul(self.row_step)?))
+            .and_then(|v| v.checked_add((self.kw.checked_sub(1)?).checked_mul(self.col_step)?))
+            .and_then(|v| v.checked_add(4 * self.quads));
+        let ok = (1..=PIX).contains(&self.n_pix)
+            && block_len == self.kh * self.kw * self.quads * 4 * BLOCK
+            && self.w.len() >= block_len
+            && self.corr.len() >= BLOCK
+            && matches!(last, Some(l) if l <= self.x.len());
+        if ok {
+            Ok(())
+        } else {
+            Err(Error::InvalidParameter("conv tile outside its buffers"))
+        }
+    }
+}
+
+/// `MR` pixels x 16 output channels.
+///
+/// # Safety
+///
+/// AVX-512 F and VNNI must be available and `t.check_bounds(..)` must have passed with
+/// `t.n_pix == MR`.
+#[target_feature(enable = "avx512f,avx512vnni")]
+unsafe fn tile_n<const MR: usize>(t: &Tile<'_>, acc: &mut [[i32; OC_TILE]; PIX]) {
+    let mut s = [_mm512_setzero_si512(); MR];
+    let x = t.x.as_ptr();
+    let mut wp = t.w.as_ptr();
+    for ky in 0..t.kh {
+        for kx in 0..t.kw {
+            let xo = t.pix_base + ky * t.row_step + kx * t.col_step;
+            for q in 0..t.quads {
+                // Safety: (tap, quad) weights are 64 bytes inside the block (check_bounds).
+                let w = unsafe { _mm512_loadu_si512(wp as *const __m512i) };
+                for (m, sm) in s.iter_mut().enumerate() {
+                    // Safety: the quad at xo + m * pix_step + 4q is inside `t.x`.
+                    let quad = unsafe {
+                        (x.add(xo + m * t.pix_step + 4 * q) as *const i32).read_unaligned()
+                    };
+                    *sm = _mm512_dpbusd_epi32(*sm, _mm512_set1_epi32(quad), w);
+                }
+                // Safety: at most one past the block's end.
+                wp = unsafe { wp.add(4 * BLOCK) };
+            }
+        }
+    }
+    // Safety: `corr` has at least 16 i32s (check_bounds); each `acc` row has 16.
+    let corr = unsafe { _mm512_loadu_si512(t.corr.as_ptr() as *const __m512i) };
+    for (sm, am) in s.iter().zip(acc.iter_mut()) {
+        unsafe {
+            _mm512_storeu_si512(am.as_mut_ptr() as *mut __m512i, _mm512_sub_epi32(*sm, corr))
+        };
+    }
+}
+
+fn run_tile(t: &Tile<'_>, block_len: usize, acc: &mut [[i32; OC_TILE]; PIX]) -> Result<()> {
+    if !available() {
+        return Err(Error::InvalidParameter(
+            "AVX-512 VNNI not available on this CPU",
+        ));
+    }
+    t.check_bounds(block_len)?;
+    // Safety: the features are available and the reads are in bounds (checked above).
+    unsafe {
+        match t.n_pix {
+            8 => tile_n::<8>(t, acc),
+            7 => tile_n::<7>(t, acc),
+            6 => tile_n::<6>(t, acc),
+            5 => tile_n::<5>(t, acc),
+            4 => tile_n::<4>(t, acc),
+            3 => tile_n::<3>(t, acc),
+            2 => tile_n::<2>(t, acc),
+            _ => tile_n::<1>(t, acc),
+        }
+    }
+    Ok(())
+}
+
+/// The `u8 x s8` AVX-512 VNNI convolution (any geometry; depthwise runs, but wastes 3/4 of
+/// each quad). Errors without the CPU features; otherwise the checks, errors and bytes of the
+/// reference.
+#[allow(clippy::too_many_arguments)]
+pub fn conv2d_avx512_vnni(
+    input_shape: Nhwc,
+    input: &[i8],
+    packed: &PackedConvWeightsU8S8<'_>,
+    bias: Option<&[i32]>,
+    requant: &Requant<'_>,
+    output_shape: Nhwc,
+    output: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<()> {
+    if !available() {
+        return Err(Error::InvalidParameter(
+            "AVX-512 VNNI not available on this CPU",
+        ));
+    }
+    let g = packed.geom;
+    if g.input != input_shape || g.output != output_shape {
+        return Err(Error::ShapeMismatch(
+            "conv shapes differ from the packed weights' geometry",
+        ));
+    }
+    check_len("conv input", g.input_len, input.len())?;
+    check_len("conv output", g.output_len, output.len())?;
+    check_bias(bias, g.output.c)?;
+    requant.check(g.output.c)?;
+    let plan = Plan::new(&g)?;
+    check_len("packed weights", plan.packed_len, packed.data.len())?;
+    check_len("packed corrections", plan.corr_len, packed.corr.len())?;
+    let min_len = scratch_len(&g, 1)?;
+    if scratch.len() < min_len {
+        return Err(Error::BufferLength {
+            what: "conv scratch",
+            expected: min_len,
+            actual: scratch.len(),
+        });
+    }
+    let p = g.params;
+    let row_len = plan.row_len()?;
+    let (oh, ow, oc_n) = (g.output.h, g.output.w, g.output.c);
+    let band = ((scratch.len() / row_len - plan.span_h) / p.stride_h + 1).min(oh);
+    let cout = g.out_per_group;
+    let mut acc = [[0i32; OC_TILE]; PIX];
+    for n in 0..g.input.n {
+        let mut oy0 = 0;
+        while oy0 < oh {
+            let rows = band.min(oh - oy0);
+            let in_rows = (rows - 1) * p.stride_h + plan.span_h;
+            let x = &mut scratch[..in_rows * row_len];
+            widen_band(&g, &plan, input, n, oy0 * p.stride_h, in_rows, x);
+            let x = &*x;
+            for r in 0..rows {
+                let oy = oy0 + r;
+                let out_row = &mut output[(n * oh + oy) * ow * oc_n..][..ow * oc_n];
+                let x_row = r * p.stride_h * row_len;
+                for group in 0..p.groups {
+                    for b in 0..plan.blocks {
+                        let blk = group * plan.blocks + b;
+                        let oc0 = b * BLOCK;
+                        let n_oc = (cout - oc0).min(BLOCK);
+                        let channels = TileChannels::new(group * cout + oc0, n_oc, bias, requant);
+                        let mut ox = 0;
+                        while ox < ow {
+                            let n_pix = (ow - ox).min(PIX);
+                            let t = Tile {
+                                x,
+                                pix_base: x_row
+                                    + ox * p.stride_w * plan.pixel_len
+                                    + group * plan.in_q,
+                                pix_step: p.stride_w * plan.pixel_len,
+                                n_pix,
+                                kh: p.kernel_h,
+                                kw: p.kernel_w,
+                                row_step: p.dilation_h * plan.padded_w * plan.pixel_len,
+                                col_step: p.dilation_w * plan.pixel_len,
+                                quads: plan.quads,
+                                w: &packed.data[blk * plan.block_len..],
+                                corr: &packed.corr[blk * BLOCK..],
+                            };
+                            run_tile(&t, plan.block_len, &mut acc)?;
+                            for (m, am) in acc.iter().enumerate().take(n_pix) {
+                                let base = (ox + m) * oc_n + group * cout + oc0;
+                                super::conv::requant_avx2(
+                                    &channels,
+                                    am,
+                                    requant,
+                                    &mut out_row[base..][..n_oc],
+                                );
+                            }
+                            ox += n_pix;
+                        }
+                    }
+                }
+            }
+            oy0 += rows;
+        }
+    }
+    Ok(())
+}
+
+/// Widens padded rows `[row0, row0 + rows)` of batch `n`: `x + 128` as `u8`, the zero point
+/// (`zp + 128`) in the padding, 0 in the channel padding (whose weights are 0).
+fn widen_band(
+    g: &ConvGeometry,
+    plan: &Plan,
+    input: &[i8],
+    n: usize,
+    row0: usize,
+    rows: usize,
+    dst: &mut [u8],
+) {
+    let p = &g.params;
+    let (ih, iw, ic) = (g.input.h, g.input.w, g.input.c);
+    let pad = (p.input_zero_point + 128) as u8;
+    let cin = g.in_per_group;
+    let row_len = plan.padded_w * plan.pixel_len;
+    for r in 0..rows {
+        let drow = &mut dst[r * row_len..][..row_len];
+        let py = row0 + r;
+        let real_row = py >= p.padding.top && py - p.padding.top < ih;
+        for (pc, dpix) in drow.chunks_exact_mut(plan.pixel_len).enumerate() {
+            let real = real_row && pc >= p.padding.left && pc - p.padding.left < iw;
+            if !real {
+                for dg in dpix.chunks_exact_mut(plan.in_q) {
+                    dg[..cin].fill(pad);
+                    dg[cin..].fill(0);
+                }
+                continue;
+            }
+            let (iy, ix) = (py - p.padding.top, pc - p.padding.left);
+            let src = &input[((n * ih + iy) * iw + ix) * ic..][..ic];
+            for (dg, sg) in dpix.chunks_exact_mut(plan.in_q).zip(src.chunks_exact(cin)) {
+                for (d, &s) in dg.iter_mut().zip(sg) {
+                    *d = (s as i16 + 128) as u8;
+                }
+                dg[cin..].fill(0);
+            }
+        }
+    }
+}
