@@ -21,6 +21,10 @@ use crate::kernels::portable::conv::{
 };
 use crate::kernels::{Nhwc, Requant};
 use core::arch::x86_64::{
+    __m128i, _mm256_castsi256_si128, _mm256_extracti128_si256, _mm256_packs_epi32,
+    _mm256_permute4x64_epi64, _mm_packs_epi16, _mm_storeu_si128,
+};
+use core::arch::x86_64::{
     __m256i, _mm256_add_epi32, _mm256_add_epi64, _mm256_and_si256, _mm256_blend_epi32,
     _mm256_cmpgt_epi32, _mm256_dpwssd_avx_epi32, _mm256_loadu_si256, _mm256_madd_epi16,
     _mm256_max_epi32, _mm256_min_epi32, _mm256_mul_epi32, _mm256_set1_epi32, _mm256_set1_epi64x,
@@ -52,13 +56,12 @@ pub(crate) fn requant_avx2(
     if !ch.no_left_shift || requant.rounding != Rounding::Double || !super::avx2_available() {
         return requant_portable(ch, acc, requant, out);
     }
-    let mut lanes = [0i32; OC_TILE];
+    let mut bytes = [0i8; OC_TILE];
     // Safety: AVX2 is available (checked above).
-    unsafe { requant8x2(ch, acc, requant, &mut lanes) };
-    for (o, &v) in out.iter_mut().zip(lanes.iter()).take(ch.n_oc) {
-        // In [clamp.min, clamp.max] by construction.
-        *o = v as i8;
-    }
+    unsafe { requant8x2(ch, acc, requant, &mut bytes) };
+    let n = ch.n_oc.min(out.len());
+    // In [clamp.min, clamp.max] by construction.
+    out[..n].copy_from_slice(&bytes[..n]);
 }
 
 /// Both halves of a tile's channels (lanes past `n_oc` compute garbage that is not stored).
@@ -78,7 +81,7 @@ unsafe fn requant8x2(
     ch: &TileChannels,
     acc: &[i32; OC_TILE],
     requant: &Requant<'_>,
-    lanes: &mut [i32; OC_TILE],
+    bytes: &mut [i8; OC_TILE],
 ) {
     let ones = _mm256_set1_epi32(1);
     let nudge = _mm256_set1_epi64x(1 << 30);
@@ -88,6 +91,7 @@ unsafe fn requant8x2(
     let zp = _mm256_set1_epi32(requant.output_zero_point);
     let cmin = _mm256_set1_epi32(requant.clamp.min as i32);
     let cmax = _mm256_set1_epi32(requant.clamp.max as i32);
+    let mut halves = [zero; 2];
     for h in 0..2 {
         // Safety: each array has 16 i32s; half h reads/writes its 8 at 8 * h.
         let (a, b, m, e) = unsafe {
@@ -115,10 +119,17 @@ unsafe fn requant8x2(
         let q = _mm256_sub_epi32(_mm256_srav_epi32(hm, e), _mm256_cmpgt_epi32(rem, thr));
         let q = _mm256_min_epi32(_mm256_max_epi32(q, lo), hi);
         let q = _mm256_add_epi32(q, zp);
-        let q = _mm256_min_epi32(_mm256_max_epi32(q, cmin), cmax);
-        // Safety: as above.
-        unsafe { _mm256_storeu_si256(lanes[8 * h..].as_mut_ptr() as *mut __m256i, q) };
+        halves[h] = _mm256_min_epi32(_mm256_max_epi32(q, cmin), cmax);
     }
+    // 16 x i32 (each in [-128, 127]) -> 16 x i8 in order: the saturating packs are exact here;
+    // packs works per 128-bit lane, the 64-bit permute restores the order.
+    let w16 = _mm256_permute4x64_epi64(_mm256_packs_epi32(halves[0], halves[1]), 0b11_01_10_00);
+    let b8 = _mm_packs_epi16(
+        _mm256_castsi256_si128(w16),
+        _mm256_extracti128_si256(w16, 1),
+    );
+    // Safety: `bytes` has 16 i8s.
+    unsafe { _mm_storeu_si128(bytes.as_mut_ptr() as *mut __m128i, b8) };
 }
 
 /// The AVX2 tile; errors (never runs) without AVX2 or when a read would leave the buffers.

@@ -11,7 +11,8 @@
 //!
 //! Layout: weights `[group][block of 16 oc][tap][channel quad][16 oc][4]` (`s8`, zero for
 //! padded channels and output channels), scratch `[row][padded col][group][in_c rounded up to
-//! 4]` (`u8`). Tile: up to 8 pixels x 16 output channels (8 `zmm` accumulators).
+//! 4]` (`u8`). Tile: up to 8 pixels x 32 output channels (16 `zmm` accumulators; each weight
+//! load serves 8 pixels, each broadcast 2 blocks).
 
 use crate::error::{check_len, checked_product, Error, Result};
 use crate::kernels::conv::{check_bias, check_weights, ConvGeometry};
@@ -171,7 +172,11 @@ struct Tile<'a> {
     quads: usize,
     w: &'a [i8],
     corr: &'a [i32],
+    n_blocks: usize,
 }
+
+/// Tile accumulators: `[pixel][block][oc]`.
+type Acc = [[[i32; OC_TILE]; 2]; PIX];
 
 impl Tile<'_> {
     fn check_bounds(&self, block_len: usize) -> Result<()> {
@@ -182,9 +187,10 @@ impl Tile<'_> {
             .and_then(|v| v.checked_add((self.kw.checked_sub(1)?).checked_mul(self.col_step)?))
             .and_then(|v| v.checked_add(4 * self.quads));
         let ok = (1..=PIX).contains(&self.n_pix)
+            && (1..=2).contains(&self.n_blocks)
             && block_len == self.kh * self.kw * self.quads * 4 * BLOCK
-            && self.w.len() >= block_len
-            && self.corr.len() >= BLOCK
+            && self.w.len() >= self.n_blocks * block_len
+            && self.corr.len() >= self.n_blocks * BLOCK
             && matches!(last, Some(l) if l <= self.x.len());
         if ok {
             Ok(())
@@ -194,45 +200,57 @@ impl Tile<'_> {
     }
 }
 
-/// `MR` pixels x 16 output channels.
+/// `MR` pixels x `NB` blocks of 16 output channels.
 ///
 /// # Safety
 ///
-/// AVX-512 F and VNNI must be available and `t.check_bounds(..)` must have passed with
-/// `t.n_pix == MR`.
+/// AVX-512 F and VNNI must be available and `t.check_bounds(block_len)` must have passed with
+/// `t.n_pix == MR`, `t.n_blocks == NB`.
 #[target_feature(enable = "avx512f,avx512vnni")]
-unsafe fn tile_n<const MR: usize>(t: &Tile<'_>, acc: &mut [[i32; OC_TILE]; PIX]) {
-    let mut s = [_mm512_setzero_si512(); MR];
+unsafe fn tile_n<const MR: usize, const NB: usize>(t: &Tile<'_>, block_len: usize, acc: &mut Acc) {
+    let mut s = [[_mm512_setzero_si512(); NB]; MR];
     let x = t.x.as_ptr();
     let mut wp = t.w.as_ptr();
     for ky in 0..t.kh {
         for kx in 0..t.kw {
             let xo = t.pix_base + ky * t.row_step + kx * t.col_step;
             for q in 0..t.quads {
-                // Safety: (tap, quad) weights are 64 bytes inside the block (check_bounds).
-                let w = unsafe { _mm512_loadu_si512(wp as *const __m512i) };
+                // Safety: (tap, quad) weights are 64 bytes inside block b < NB (check_bounds).
+                let w: [__m512i; NB] = core::array::from_fn(|b| unsafe {
+                    _mm512_loadu_si512(wp.add(b * block_len) as *const __m512i)
+                });
                 for (m, sm) in s.iter_mut().enumerate() {
                     // Safety: the quad at xo + m * pix_step + 4q is inside `t.x`.
                     let quad = unsafe {
                         (x.add(xo + m * t.pix_step + 4 * q) as *const i32).read_unaligned()
                     };
-                    *sm = _mm512_dpbusd_epi32(*sm, _mm512_set1_epi32(quad), w);
+                    let xb = _mm512_set1_epi32(quad);
+                    for (sb, wb) in sm.iter_mut().zip(w.iter()) {
+                        *sb = _mm512_dpbusd_epi32(*sb, xb, *wb);
+                    }
                 }
-                // Safety: at most one past the block's end.
+                // Safety: at most one past block 0's end.
                 wp = unsafe { wp.add(4 * BLOCK) };
             }
         }
     }
-    // Safety: `corr` has at least 16 i32s (check_bounds); each `acc` row has 16.
-    let corr = unsafe { _mm512_loadu_si512(t.corr.as_ptr() as *const __m512i) };
+    // Safety: `corr` has at least NB * 16 i32s (check_bounds); each `acc[m][b]` has 16.
+    let corr: [__m512i; NB] = core::array::from_fn(|b| unsafe {
+        _mm512_loadu_si512(t.corr[b * BLOCK..].as_ptr() as *const __m512i)
+    });
     for (sm, am) in s.iter().zip(acc.iter_mut()) {
-        unsafe {
-            _mm512_storeu_si512(am.as_mut_ptr() as *mut __m512i, _mm512_sub_epi32(*sm, corr))
-        };
+        for b in 0..NB {
+            unsafe {
+                _mm512_storeu_si512(
+                    am[b].as_mut_ptr() as *mut __m512i,
+                    _mm512_sub_epi32(sm[b], corr[b]),
+                )
+            };
+        }
     }
 }
 
-fn run_tile(t: &Tile<'_>, block_len: usize, acc: &mut [[i32; OC_TILE]; PIX]) -> Result<()> {
+fn run_tile(t: &Tile<'_>, block_len: usize, acc: &mut Acc) -> Result<()> {
     if !available() {
         return Err(Error::InvalidParameter(
             "AVX-512 VNNI not available on this CPU",
@@ -241,15 +259,23 @@ fn run_tile(t: &Tile<'_>, block_len: usize, acc: &mut [[i32; OC_TILE]; PIX]) -> 
     t.check_bounds(block_len)?;
     // Safety: the features are available and the reads are in bounds (checked above).
     unsafe {
-        match t.n_pix {
-            8 => tile_n::<8>(t, acc),
-            7 => tile_n::<7>(t, acc),
-            6 => tile_n::<6>(t, acc),
-            5 => tile_n::<5>(t, acc),
-            4 => tile_n::<4>(t, acc),
-            3 => tile_n::<3>(t, acc),
-            2 => tile_n::<2>(t, acc),
-            _ => tile_n::<1>(t, acc),
+        match (t.n_pix, t.n_blocks) {
+            (8, 2) => tile_n::<8, 2>(t, block_len, acc),
+            (7, 2) => tile_n::<7, 2>(t, block_len, acc),
+            (6, 2) => tile_n::<6, 2>(t, block_len, acc),
+            (5, 2) => tile_n::<5, 2>(t, block_len, acc),
+            (4, 2) => tile_n::<4, 2>(t, block_len, acc),
+            (3, 2) => tile_n::<3, 2>(t, block_len, acc),
+            (2, 2) => tile_n::<2, 2>(t, block_len, acc),
+            (1, 2) => tile_n::<1, 2>(t, block_len, acc),
+            (8, _) => tile_n::<8, 1>(t, block_len, acc),
+            (7, _) => tile_n::<7, 1>(t, block_len, acc),
+            (6, _) => tile_n::<6, 1>(t, block_len, acc),
+            (5, _) => tile_n::<5, 1>(t, block_len, acc),
+            (4, _) => tile_n::<4, 1>(t, block_len, acc),
+            (3, _) => tile_n::<3, 1>(t, block_len, acc),
+            (2, _) => tile_n::<2, 1>(t, block_len, acc),
+            _ => tile_n::<1, 1>(t, block_len, acc),
         }
     }
     Ok(())
@@ -300,7 +326,7 @@ pub fn conv2d_avx512_vnni(
     let (oh, ow, oc_n) = (g.output.h, g.output.w, g.output.c);
     let band = ((scratch.len() / row_len - plan.span_h) / p.stride_h + 1).min(oh);
     let cout = g.out_per_group;
-    let mut acc = [[0i32; OC_TILE]; PIX];
+    let mut acc: Acc = [[[0i32; OC_TILE]; 2]; PIX];
     for n in 0..g.input.n {
         let mut oy0 = 0;
         while oy0 < oh {
@@ -314,11 +340,16 @@ pub fn conv2d_avx512_vnni(
                 let out_row = &mut output[(n * oh + oy) * ow * oc_n..][..ow * oc_n];
                 let x_row = r * p.stride_h * row_len;
                 for group in 0..p.groups {
-                    for b in 0..plan.blocks {
+                    let mut b = 0;
+                    while b < plan.blocks {
+                        let n_blocks = (plan.blocks - b).min(2);
                         let blk = group * plan.blocks + b;
                         let oc0 = b * BLOCK;
-                        let n_oc = (cout - oc0).min(BLOCK);
-                        let channels = TileChannels::new(group * cout + oc0, n_oc, bias, requant);
+                        let chans: [TileChannels; 2] = core::array::from_fn(|k| {
+                            let lo = (oc0 + k * BLOCK).min(cout);
+                            let n = (cout - lo).min(BLOCK);
+                            TileChannels::new(group * cout + lo, n, bias, requant)
+                        });
                         let mut ox = 0;
                         while ox < ow {
                             let n_pix = (ow - ox).min(PIX);
@@ -336,19 +367,23 @@ pub fn conv2d_avx512_vnni(
                                 quads: plan.quads,
                                 w: &packed.data[blk * plan.block_len..],
                                 corr: &packed.corr[blk * BLOCK..],
+                                n_blocks,
                             };
                             run_tile(&t, plan.block_len, &mut acc)?;
                             for (m, am) in acc.iter().enumerate().take(n_pix) {
-                                let base = (ox + m) * oc_n + group * cout + oc0;
-                                super::conv::requant_avx2(
-                                    &channels,
-                                    am,
-                                    requant,
-                                    &mut out_row[base..][..n_oc],
-                                );
+                                for (k, ch) in chans.iter().enumerate().take(n_blocks) {
+                                    let base = (ox + m) * oc_n + ch.oc0;
+                                    super::conv::requant_avx2(
+                                        ch,
+                                        &am[k],
+                                        requant,
+                                        &mut out_row[base..][..ch.n_oc],
+                                    );
+                                }
                             }
                             ox += n_pix;
                         }
+                        b += n_blocks;
                     }
                 }
             }
