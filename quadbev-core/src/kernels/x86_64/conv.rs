@@ -132,6 +132,118 @@ unsafe fn requant8x2(
     unsafe { _mm_storeu_si128(bytes.as_mut_ptr() as *mut __m128i, b8) };
 }
 
+/// Requantizes block `block` of the first `n_pix` pixels of a tile's accumulators,
+/// `acc[m][block]` -> `out[first + m * stride..][..ch.n_oc]`, with the channel parameters and
+/// constants loaded once for all pixels. Same bytes as [`requant_avx2`] per pixel (which it
+/// falls back to for left shifts, single rounding, or no AVX2).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn requant_block_avx2<const P: usize, const B: usize>(
+    ch: &TileChannels,
+    acc: &[[[i32; OC_TILE]; B]; P],
+    block: usize,
+    n_pix: usize,
+    requant: &Requant<'_>,
+    out: &mut [i8],
+    first: usize,
+    stride: usize,
+) {
+    let in_bounds = block < B
+        && (1..=P).contains(&n_pix)
+        && (1..=OC_TILE).contains(&ch.n_oc)
+        && (n_pix - 1)
+            .checked_mul(stride)
+            .and_then(|v| v.checked_add(first))
+            .and_then(|v| v.checked_add(OC_TILE.max(ch.n_oc)))
+            .is_some_and(|end| end <= out.len());
+    if !in_bounds
+        || !ch.no_left_shift
+        || requant.rounding != Rounding::Double
+        || !super::avx2_available()
+    {
+        for (m, am) in acc.iter().enumerate().take(n_pix) {
+            if let Some(a) = am.get(block) {
+                let start = first + m * stride;
+                if let Some(o) = out.get_mut(start..start + ch.n_oc) {
+                    requant_portable(ch, a, requant, o);
+                }
+            }
+        }
+        return;
+    }
+    // Safety: AVX2 is available; every 16-byte store at first + m * stride is inside `out`
+    // (checked above: the last one ends at most at out.len()).
+    unsafe { requant_block_inner(ch, acc, block, n_pix, requant, out, first, stride) };
+}
+
+/// # Safety
+///
+/// AVX2 must be available and the bounds of [`requant_block_avx2`] must hold.
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx2")]
+unsafe fn requant_block_inner<const P: usize, const B: usize>(
+    ch: &TileChannels,
+    acc: &[[[i32; OC_TILE]; B]; P],
+    block: usize,
+    n_pix: usize,
+    requant: &Requant<'_>,
+    out: &mut [i8],
+    first: usize,
+    stride: usize,
+) {
+    let ones = _mm256_set1_epi32(1);
+    let nudge = _mm256_set1_epi64x(1 << 30);
+    let zero = _mm256_setzero_si256();
+    let lo = _mm256_set1_epi32(-1024);
+    let hi = _mm256_set1_epi32(1024);
+    let zp = _mm256_set1_epi32(requant.output_zero_point);
+    let cmin = _mm256_set1_epi32(requant.clamp.min as i32);
+    let cmax = _mm256_set1_epi32(requant.clamp.max as i32);
+    // Safety: the TileChannels arrays have 16 i32s; half h reads its 8 at 8 * h.
+    let load = |v: &[i32; OC_TILE], h: usize| unsafe {
+        _mm256_loadu_si256(v[8 * h..].as_ptr() as *const __m256i)
+    };
+    let (b, m, e) = (
+        [load(&ch.bias, 0), load(&ch.bias, 1)],
+        [load(&ch.mult, 0), load(&ch.mult, 1)],
+        [load(&ch.right, 0), load(&ch.right, 1)],
+    );
+    let m_odd = [_mm256_srli_epi64(m[0], 32), _mm256_srli_epi64(m[1], 32)];
+    for (px, am) in acc.iter().enumerate().take(n_pix) {
+        let a = &am[block];
+        let mut halves = [zero; 2];
+        for h in 0..2 {
+            let x = _mm256_add_epi32(load(a, h), b[h]);
+            let even = _mm256_srli_epi64(_mm256_add_epi64(_mm256_mul_epi32(x, m[h]), nudge), 31);
+            let odd = _mm256_srli_epi64(
+                _mm256_add_epi64(_mm256_mul_epi32(_mm256_srli_epi64(x, 32), m_odd[h]), nudge),
+                31,
+            );
+            let hm = _mm256_blend_epi32(even, _mm256_slli_epi64(odd, 32), 0b1010_1010);
+            let mask = _mm256_sub_epi32(_mm256_sllv_epi32(ones, e[h]), ones);
+            let rem = _mm256_and_si256(hm, mask);
+            let thr = _mm256_sub_epi32(_mm256_srai_epi32(mask, 1), _mm256_cmpgt_epi32(zero, hm));
+            let q = _mm256_sub_epi32(_mm256_srav_epi32(hm, e[h]), _mm256_cmpgt_epi32(rem, thr));
+            let q = _mm256_add_epi32(_mm256_min_epi32(_mm256_max_epi32(q, lo), hi), zp);
+            halves[h] = _mm256_min_epi32(_mm256_max_epi32(q, cmin), cmax);
+        }
+        let w16 = _mm256_permute4x64_epi64(_mm256_packs_epi32(halves[0], halves[1]), 0b11_01_10_00);
+        let b8 = _mm_packs_epi16(
+            _mm256_castsi256_si128(w16),
+            _mm256_extracti128_si256(w16, 1),
+        );
+        let start = first + px * stride;
+        if ch.n_oc == OC_TILE {
+            // Safety: out[start..start + 16] is inside `out` (caller's bounds).
+            unsafe { _mm_storeu_si128(out.as_mut_ptr().add(start) as *mut __m128i, b8) };
+        } else {
+            let mut bytes = [0i8; OC_TILE];
+            // Safety: `bytes` has 16 i8s.
+            unsafe { _mm_storeu_si128(bytes.as_mut_ptr() as *mut __m128i, b8) };
+            out[start..start + ch.n_oc].copy_from_slice(&bytes[..ch.n_oc]);
+        }
+    }
+}
+
 /// The AVX2 tile; errors (never runs) without AVX2 or when a read would leave the buffers.
 pub(crate) fn tile_avx2(a: &TileArgs<'_>, acc: &mut TileAcc) -> Result<()> {
     if !super::avx2_available() {

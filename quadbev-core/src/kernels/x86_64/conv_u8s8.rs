@@ -370,16 +370,17 @@ pub fn conv2d_avx512_vnni(
                                 n_blocks,
                             };
                             run_tile(&t, plan.block_len, &mut acc)?;
-                            for (m, am) in acc.iter().enumerate().take(n_pix) {
-                                for (k, ch) in chans.iter().enumerate().take(n_blocks) {
-                                    let base = (ox + m) * oc_n + ch.oc0;
-                                    super::conv::requant_avx2(
-                                        ch,
-                                        &am[k],
-                                        requant,
-                                        &mut out_row[base..][..ch.n_oc],
-                                    );
-                                }
+                            for (k, ch) in chans.iter().enumerate().take(n_blocks) {
+                                super::conv::requant_block_avx2(
+                                    ch,
+                                    &acc,
+                                    k,
+                                    n_pix,
+                                    requant,
+                                    out_row,
+                                    ox * oc_n + ch.oc0,
+                                    oc_n,
+                                );
                             }
                             ox += n_pix;
                         }
