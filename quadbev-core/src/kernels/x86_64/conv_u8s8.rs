@@ -11,8 +11,8 @@
 //!
 //! Layout: weights `[group][block of 16 oc][tap][channel quad][16 oc][4]` (`s8`, zero for
 //! padded channels and output channels), scratch `[row][padded col][group][in_c rounded up to
-//! 4]` (`u8`). Tile: up to 8 pixels x 32 output channels (16 `zmm` accumulators; each weight
-//! load serves 8 pixels, each broadcast 2 blocks).
+//! 4]` (`u8`). Tile: up to 12 pixels x 32 output channels (24 `zmm` accumulators; each weight
+//! load serves 12 pixels, each broadcast 2 blocks).
 
 use crate::error::{check_len, checked_product, Error, Result};
 use crate::kernels::conv::{check_bias, check_weights, ConvGeometry};
@@ -26,7 +26,7 @@ use core::arch::x86_64::{
 /// Output channels per block (one `zmm` of `i32`).
 const BLOCK: usize = 16;
 /// Pixels per tile.
-const PIX: usize = 8;
+const PIX: usize = 12;
 
 /// Whether this path may run: AVX2 (its requantization) and AVX-512 F + VNNI.
 #[inline]
@@ -260,6 +260,10 @@ fn run_tile(t: &Tile<'_>, block_len: usize, acc: &mut Acc) -> Result<()> {
     // Safety: the features are available and the reads are in bounds (checked above).
     unsafe {
         match (t.n_pix, t.n_blocks) {
+            (12, 2) => tile_n::<12, 2>(t, block_len, acc),
+            (11, 2) => tile_n::<11, 2>(t, block_len, acc),
+            (10, 2) => tile_n::<10, 2>(t, block_len, acc),
+            (9, 2) => tile_n::<9, 2>(t, block_len, acc),
             (8, 2) => tile_n::<8, 2>(t, block_len, acc),
             (7, 2) => tile_n::<7, 2>(t, block_len, acc),
             (6, 2) => tile_n::<6, 2>(t, block_len, acc),
@@ -268,6 +272,10 @@ fn run_tile(t: &Tile<'_>, block_len: usize, acc: &mut Acc) -> Result<()> {
             (3, 2) => tile_n::<3, 2>(t, block_len, acc),
             (2, 2) => tile_n::<2, 2>(t, block_len, acc),
             (1, 2) => tile_n::<1, 2>(t, block_len, acc),
+            (12, _) => tile_n::<12, 1>(t, block_len, acc),
+            (11, _) => tile_n::<11, 1>(t, block_len, acc),
+            (10, _) => tile_n::<10, 1>(t, block_len, acc),
+            (9, _) => tile_n::<9, 1>(t, block_len, acc),
             (8, _) => tile_n::<8, 1>(t, block_len, acc),
             (7, _) => tile_n::<7, 1>(t, block_len, acc),
             (6, _) => tile_n::<6, 1>(t, block_len, acc),
