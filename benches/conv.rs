@@ -1,6 +1,6 @@
 //! Convolution family throughput. Criterion's `Throughput::Elements` is set to the layer's
 //! multiply-accumulates, so its "elem/s" reads as MAC/s (Gelem/s = GMAC/s); each bench also
-//! prints a best-of-5 GMAC/s line. Reference, portable, AVX2 and AVX-VNNI where each exists
+//! prints a best-of-5 GMAC/s line. Reference, portable, AVX2, AVX-VNNI and (not depthwise) AVX-512 VNNI u8s8 where each exists
 //! (depthwise on AVX2 / AVX-VNNI: the channel loop with the vector requantization).
 //!
 //! `cargo bench --bench conv -- --warm-up-time 1 --measurement-time 3`
@@ -138,6 +138,26 @@ fn conv_group(c: &mut Criterion, name: &str, params: Conv2dParams, is: Nhwc, oc:
         });
         group.bench_function(BenchmarkId::new("avx_vnni", macs), |b| {
             b.iter(|| run_vnni(black_box(&mut out), &mut scratch))
+        });
+    }
+    #[cfg(target_arch = "x86_64")]
+    if quadbev_core::kernels::x86_64::conv_u8s8::available()
+        && quadbev_core::kernels::portable::conv::ConvLayout::of(&g)
+            == quadbev_core::kernels::portable::conv::ConvLayout::General
+    {
+        use quadbev_core::kernels::x86_64::conv_u8s8 as v;
+        let (wl, cl) = v::PackedConvWeightsU8S8::packed_len(&g).unwrap();
+        let (mut ws, mut cs) = (vec![0i8; wl], vec![0i32; cl]);
+        let packed8 = v::PackedConvWeightsU8S8::pack(&g, &d.w, &mut ws, &mut cs).unwrap();
+        let mut scratch8 = vec![0u8; v::scratch_len(&g, os.h).unwrap()];
+        let run_u8s8 = |out: &mut [i8], scratch: &mut [u8]| {
+            v::conv2d_avx512_vnni(is, &d.x, &packed8, Some(&d.bias), &rq, os, out, scratch).unwrap()
+        };
+        report(&format!("{name}/avx512_vnni_u8s8"), macs, || {
+            run_u8s8(&mut out, &mut scratch8)
+        });
+        group.bench_function(BenchmarkId::new("avx512_vnni_u8s8", macs), |b| {
+            b.iter(|| run_u8s8(black_box(&mut out), &mut scratch8))
         });
     }
     group.finish();
