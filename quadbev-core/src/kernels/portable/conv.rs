@@ -13,7 +13,7 @@
 //!   padded to an even count. The inner loops then see no borders and no zero point; every
 //!   product `(x - zp) * w` is exact in `i32` and the accumulation order does not matter
 //!   (integer addition), so any blocking gives the reference's bytes.
-//! * **Register tiles**: up to 4 output pixels of a row x 16 output channels per call of the
+//! * **Register tiles**: up to 6 output pixels of a row x 16 output channels per call of the
 //!   tile function (portable here, AVX2 in `x86_64`), then bias and per-channel requantization.
 //!   A 1x1 convolution is the same tile with one tap (a GEMM over the widened input).
 //! * **Depthwise** (one input and one output channel per group) has its own layout: the scratch
@@ -32,7 +32,7 @@ use crate::kernels::{Nhwc, Requant};
 /// Output channels per packed block.
 pub const OC_BLOCK: usize = 8;
 /// Output pixels per register tile.
-pub const PIX_TILE: usize = 4;
+pub const PIX_TILE: usize = 6;
 /// Output channels per register tile (two blocks).
 pub const OC_TILE: usize = 2 * OC_BLOCK;
 
@@ -342,12 +342,15 @@ pub(crate) struct Kernels {
     pub tile: TileFn,
     /// Requantizes a pixel of it.
     pub requant: RequantFn,
+    /// Pixels per tile, `1..=PIX_TILE` (the best width differs per tile: measured).
+    pub pix: usize,
 }
 
 /// The portable kernels.
 pub(crate) const PORTABLE: Kernels = Kernels {
     tile: tile_portable,
     requant: requant_portable,
+    pix: PIX_TILE,
 };
 
 /// The portable tile: plain loops over `[i32; 8]` accumulators that LLVM vectorizes; the
@@ -355,6 +358,8 @@ pub(crate) const PORTABLE: Kernels = Kernels {
 pub(crate) fn tile_portable(a: &TileArgs<'_>, acc: &mut TileAcc) -> Result<()> {
     a.check_bounds()?;
     match a.n_pix {
+        6 => tile_portable_n::<6>(a, acc),
+        5 => tile_portable_n::<5>(a, acc),
         4 => tile_portable_n::<4>(a, acc),
         3 => tile_portable_n::<3>(a, acc),
         2 => tile_portable_n::<2>(a, acc),
@@ -582,7 +587,7 @@ fn general_row(
             let channels = TileChannels::new(group * cout + oc0, n_oc, bias, requant);
             let mut ox = 0;
             while ox < ow {
-                let n_pix = (ow - ox).min(PIX_TILE);
+                let n_pix = (ow - ox).min(kernels.pix.clamp(1, PIX_TILE));
                 let args = TileArgs {
                     x,
                     pix_base: x_row + ox * p.stride_w * plan.pixel_len + group * plan.in_pad,

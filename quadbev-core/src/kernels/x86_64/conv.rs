@@ -10,7 +10,7 @@
 //! With AVX-VNNI (`vpdpwssd`, the fused `vpmaddwd + vpaddd`, non-saturating) the same tile
 //! runs on the same packed data in half the vector instructions: [`conv2d_avx_vnni`].
 //!
-//! Tile: 4 pixels x 16 output channels = 8 `ymm` accumulators, 2 weight registers, one
+//! Tile: 6 pixels (AVX-VNNI: 4) x 16 output channels = 12 `ymm` accumulators, 2 weight registers, one
 //! broadcast of a channel pair per pixel (`vpbroadcastd` from memory).
 
 use crate::error::{Error, Result};
@@ -36,12 +36,15 @@ use core::arch::x86_64::{
 const AVX2: Kernels = Kernels {
     tile: tile_avx2,
     requant: requant_avx2,
+    pix: 6,
 };
 
 /// AVX-VNNI tile with AVX2 requantization.
 const AVX_VNNI: Kernels = Kernels {
     tile: tile_avx_vnni,
     requant: requant_avx2,
+    // 6 pixels measured 8 % slower than 4 with vpdpwssd (AVX2 and portable gain with 6).
+    pix: 4,
 };
 
 /// Requantization of a pixel's tile, 8 channels per `ymm`, bit-exact with
@@ -255,10 +258,14 @@ pub(crate) fn tile_avx2(a: &TileArgs<'_>, acc: &mut TileAcc) -> Result<()> {
     // by `check_bounds`.
     unsafe {
         match (a.n_pix, a.n_blocks) {
+            (6, 2) => tile_n::<6, 2>(a, acc),
+            (5, 2) => tile_n::<5, 2>(a, acc),
             (4, 2) => tile_n::<4, 2>(a, acc),
             (3, 2) => tile_n::<3, 2>(a, acc),
             (2, 2) => tile_n::<2, 2>(a, acc),
             (1, 2) => tile_n::<1, 2>(a, acc),
+            (6, 1) => tile_n::<6, 1>(a, acc),
+            (5, 1) => tile_n::<5, 1>(a, acc),
             (4, 1) => tile_n::<4, 1>(a, acc),
             (3, 1) => tile_n::<3, 1>(a, acc),
             (2, 1) => tile_n::<2, 1>(a, acc),
@@ -282,10 +289,14 @@ pub(crate) fn tile_avx_vnni(a: &TileArgs<'_>, acc: &mut TileAcc) -> Result<()> {
     // by `check_bounds`.
     unsafe {
         match (a.n_pix, a.n_blocks) {
+            (6, 2) => tile_vnni_n::<6, 2>(a, acc),
+            (5, 2) => tile_vnni_n::<5, 2>(a, acc),
             (4, 2) => tile_vnni_n::<4, 2>(a, acc),
             (3, 2) => tile_vnni_n::<3, 2>(a, acc),
             (2, 2) => tile_vnni_n::<2, 2>(a, acc),
             (1, 2) => tile_vnni_n::<1, 2>(a, acc),
+            (6, 1) => tile_vnni_n::<6, 1>(a, acc),
+            (5, 1) => tile_vnni_n::<5, 1>(a, acc),
             (4, 1) => tile_vnni_n::<4, 1>(a, acc),
             (3, 1) => tile_vnni_n::<3, 1>(a, acc),
             (2, 1) => tile_vnni_n::<2, 1>(a, acc),
