@@ -106,11 +106,14 @@ pub mod add;
 pub mod argmax;
 pub mod axis;
 pub mod concat;
+pub mod conv;
+pub mod fully_connected;
 pub mod lut;
 pub mod pool;
 pub mod portable;
 pub mod resample;
 pub mod softmax;
+pub mod transpose_conv;
 pub mod upsample;
 #[cfg(target_arch = "x86_64")]
 pub mod x86_64;

@@ -1,15 +1,18 @@
-//! x86-64 entry points of the optimized kernels: the portable bodies compiled a second time with
-//! AVX2 enabled (`#[target_feature(enable = "avx2")]`), chosen at run time.
+//! x86-64 kernels (host only), bit-exact with their references and chosen at run time with
+//! `is_x86_feature_detected!` when `std` is on, at compile time from `cfg(target_feature)`
+//! without it.
 //!
-//! The host's default target is baseline x86-64 (SSE2), which has no 32-bit vector multiply
-//! (`pmulld`) nor signed 64-bit products; the benches show the AVX2 build of the very same code
-//! about 3x (add, resample) to 4.6x (bilinear upsample) faster, while max pool and softmax
-//! gain little. Each op file has an `unsafe fn <op>_avx2` (the caller guarantees AVX2) and a
-//! safe `<op>` that uses it when [`avx2_available`] and otherwise calls the portable kernel.
-//! Results are identical either way (the same integer
-//! arithmetic; the suite checks both entry points against the reference).
+//! * `conv`, `conv_u8s8`: `core::arch` AVX2 / AVX-VNNI / AVX-512 VNNI convolution tiles.
+//! * `add`, `pool`, `resample`, `softmax`, `upsample`: the portable bodies compiled a second
+//!   time with AVX2 enabled (`#[target_feature(enable = "avx2")]`). The host's default target is
+//!   baseline x86-64 (SSE2), which has no 32-bit vector multiply (`pmulld`); the benches show
+//!   the AVX2 build of the very same code about 3x (add, resample) to 4.6x (bilinear upsample)
+//!   faster. Each op file has an `unsafe fn <op>_avx2` (the caller guarantees AVX2) and a safe
+//!   `<op>` that uses it when [`avx2_available`] and otherwise calls the portable kernel.
 
 pub mod add;
+pub mod conv;
+pub mod conv_u8s8;
 pub mod pool;
 pub mod resample;
 pub mod softmax;
@@ -26,5 +29,18 @@ pub fn avx2_available() -> bool {
     #[cfg(not(feature = "std"))]
     {
         cfg!(target_feature = "avx2")
+    }
+}
+
+/// Whether the AVX-VNNI kernels (`vpdpwssd` on `ymm`, plus AVX2) may run on this CPU.
+#[inline]
+pub fn avx_vnni_available() -> bool {
+    #[cfg(feature = "std")]
+    {
+        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("avxvnni")
+    }
+    #[cfg(not(feature = "std"))]
+    {
+        cfg!(all(target_feature = "avx2", target_feature = "avxvnni"))
     }
 }
