@@ -6,12 +6,11 @@
 //! quadbev-core --test suite -- --ignored`): `harness::LONG_CASES`. `QUADBEV_SUITE_CASES`
 //! overrides both.
 
+mod add;
 mod conv;
 mod harness;
-mod strategies;
-
-mod add;
 mod pool;
 mod resample;
 mod softmax;
+mod strategies;
 mod upsample;
