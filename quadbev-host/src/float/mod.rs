@@ -1,0 +1,3 @@
+//! The float (f32) reference: one file per op in `ops/`, the executor that runs a graph.
+
+pub mod ops;

@@ -1,0 +1,494 @@
+//! Network sizes: the `paper` and `tiny` presets and config files (TOML or JSON) that override
+//! any field of a preset.
+//!
+//! A config file is a partial [`NetConfig`]: an optional `preset = "paper" | "tiny"` key picks
+//! the base (default `tiny`), every other key replaces that field (tables merge key by key), and
+//! an unknown key is an error, so a typo is never silently ignored.
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+use crate::{Error, Result};
+
+/// A rectangular grid over the ego ground plane (x forward, y left), metres.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GridSpec {
+    /// Lower x bound.
+    pub x_min: f32,
+    /// Upper x bound.
+    pub x_max: f32,
+    /// Lower y bound.
+    pub y_min: f32,
+    /// Upper y bound.
+    pub y_max: f32,
+    /// Lower z bound.
+    pub z_min: f32,
+    /// Upper z bound.
+    pub z_max: f32,
+    /// Cell size in x and y.
+    pub cell: f32,
+}
+
+impl GridSpec {
+    /// Number of cells along x (columns).
+    pub fn nx(&self) -> usize {
+        ((self.x_max - self.x_min) / self.cell).round().max(0.0) as usize
+    }
+    /// Number of cells along y (rows).
+    pub fn ny(&self) -> usize {
+        ((self.y_max - self.y_min) / self.cell).round().max(0.0) as usize
+    }
+    /// A square grid `[-half, half]` in x and y with cell `cell` and z range `[z_min, z_max]`.
+    pub fn square(half: f32, cell: f32, z_min: f32, z_max: f32) -> Self {
+        GridSpec {
+            x_min: -half,
+            x_max: half,
+            y_min: -half,
+            y_max: half,
+            z_min,
+            z_max,
+            cell,
+        }
+    }
+}
+
+/// Depth bins `[min, max)` in steps of `step` metres.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DepthSpec {
+    /// First bin's depth.
+    pub min: f32,
+    /// End of the range (exclusive).
+    pub max: f32,
+    /// Bin width.
+    pub step: f32,
+}
+
+impl DepthSpec {
+    /// Number of bins.
+    pub fn count(&self) -> usize {
+        ((self.max - self.min) / self.step).round().max(0.0) as usize
+    }
+}
+
+/// The activation of the backbone's convolutions.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BackboneAct {
+    /// x * sigmoid(x), YOLOv7's default `Conv` activation (used by its ELAN backbone).
+    Silu,
+    /// LeakyReLU(0.1), as yolov7-tiny uses.
+    LeakyRelu,
+    /// ReLU.
+    Relu,
+}
+
+/// Every size of the network.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NetConfig {
+    /// Name (the preset's name or the config's).
+    pub name: String,
+    /// Cameras (the batch of the camera stages).
+    pub cameras: usize,
+    /// Network input height (after the rig's resize and crop); a multiple of 32.
+    pub image_h: usize,
+    /// Network input width; a multiple of 32.
+    pub image_w: usize,
+    /// Backbone activation.
+    pub backbone_act: BackboneAct,
+    /// Channels of the four stem convolutions (3x3, strides 1, 2, 1, 2).
+    pub stem: [usize; 4],
+    /// Hidden channels of the ELAN block of each stage (stride 4, 8, 16, 32).
+    pub elan_hidden: [usize; 4],
+    /// Output channels of the ELAN block of each stage.
+    pub elan_out: [usize; 4],
+    /// Chained 3x3 convolutions in each ELAN block (YOLOv7: 4; every second one is concatenated).
+    pub elan_depth: usize,
+    /// Output channels of the image neck (LSS-FPN).
+    pub neck_channels: usize,
+    /// Mid channels of the depth net.
+    pub depth_mid: usize,
+    /// Channels of each ASPP branch in the depth net.
+    pub depth_aspp: usize,
+    /// Depth bins.
+    pub depth: DepthSpec,
+    /// Context channels C lifted to the BEV.
+    pub context_channels: usize,
+    /// The BEV grid (one z bin).
+    pub bev: GridSpec,
+    /// Frames fused (current + previous).
+    pub frames: usize,
+    /// Channels of the three stride-2 stages of the BEV encoder.
+    pub bev_channels: [usize; 3],
+    /// Basic blocks per BEV encoder stage.
+    pub bev_blocks: [usize; 3],
+    /// Output channels of the BEV neck (FPN_LSS); its inner width is twice this.
+    pub bev_neck_channels: usize,
+    /// Detection head.
+    pub det: DetConfig,
+    /// Map segmentation head.
+    pub map: MapConfig,
+    /// Lane head.
+    pub lane: LaneConfig,
+    /// Occupancy head.
+    pub occ: OccConfig,
+}
+
+/// CenterPoint detection head (one task group over all classes, at the BEV grid).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetConfig {
+    /// Task encoder channels.
+    pub encoder: usize,
+    /// Hidden channels of each separate head.
+    pub head_conv: usize,
+    /// Heatmap classes.
+    pub classes: usize,
+}
+
+/// BEVFusion map segmentation head.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MapConfig {
+    /// Task encoder channels.
+    pub encoder: usize,
+    /// Classifier channels.
+    pub channels: usize,
+    /// Classes.
+    pub classes: usize,
+    /// Output grid.
+    pub grid: GridSpec,
+}
+
+/// BEVLaneDet lane head.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LaneConfig {
+    /// Task encoder channels.
+    pub encoder: usize,
+    /// Channels after the transposed convolution.
+    pub channels: usize,
+    /// Upsampling factor of the transposed convolution (1, 2 or 4).
+    pub upsample: usize,
+    /// Lane classes K.
+    pub classes: usize,
+}
+
+/// FlashOcc occupancy head.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OccConfig {
+    /// Task encoder channels.
+    pub encoder: usize,
+    /// Channels of the final 3x3 convolution (the MLP is C -> 2C -> z_bins * classes).
+    pub channels: usize,
+    /// Height bins.
+    pub z_bins: usize,
+    /// Classes (the last one is `free`).
+    pub classes: usize,
+    /// Output grid (x, y; z range split into `z_bins`).
+    pub grid: GridSpec,
+}
+
+impl NetConfig {
+    /// The paper's network: 6 x 3 x 256 x 704, 118 depth bins, 80 context channels,
+    /// 128 x 128 BEV at 0.8 m, 4 frames, heads at their own grids.
+    pub fn paper() -> Self {
+        NetConfig {
+            name: "paper".into(),
+            cameras: 6,
+            image_h: 256,
+            image_w: 704,
+            backbone_act: BackboneAct::Silu,
+            stem: [32, 64, 64, 128],
+            elan_hidden: [64, 128, 256, 256],
+            elan_out: [256, 512, 1024, 1024],
+            elan_depth: 4,
+            neck_channels: 256,
+            depth_mid: 256,
+            depth_aspp: 96,
+            depth: DepthSpec {
+                min: 1.0,
+                max: 60.0,
+                step: 0.5,
+            },
+            context_channels: 80,
+            bev: GridSpec::square(51.2, 0.8, -5.0, 3.0),
+            frames: 4,
+            bev_channels: [160, 320, 640],
+            bev_blocks: [2, 2, 2],
+            bev_neck_channels: 256,
+            det: DetConfig {
+                encoder: 128,
+                head_conv: 64,
+                classes: 10,
+            },
+            map: MapConfig {
+                encoder: 128,
+                channels: 128,
+                classes: 6,
+                grid: GridSpec::square(50.0, 0.5, -5.0, 3.0),
+            },
+            lane: LaneConfig {
+                encoder: 128,
+                channels: 64,
+                upsample: 2,
+                classes: 4,
+            },
+            occ: OccConfig {
+                encoder: 128,
+                channels: 128,
+                z_bins: 16,
+                classes: 18,
+                grid: GridSpec::square(40.0, 0.4, -1.0, 5.4),
+            },
+        }
+    }
+
+    /// The same structure, small enough to run in milliseconds and fit a Cortex-M7 demo.
+    pub fn tiny() -> Self {
+        NetConfig {
+            name: "tiny".into(),
+            cameras: 6,
+            image_h: 64,
+            image_w: 192,
+            backbone_act: BackboneAct::Silu,
+            stem: [8, 16, 16, 16],
+            elan_hidden: [8, 16, 16, 24],
+            elan_out: [16, 32, 48, 64],
+            elan_depth: 4,
+            neck_channels: 32,
+            depth_mid: 32,
+            depth_aspp: 8,
+            depth: DepthSpec {
+                min: 2.0,
+                max: 50.0,
+                step: 3.0,
+            },
+            context_channels: 16,
+            bev: GridSpec::square(51.2, 3.2, -5.0, 3.0),
+            frames: 4,
+            bev_channels: [32, 48, 64],
+            bev_blocks: [1, 1, 1],
+            bev_neck_channels: 32,
+            det: DetConfig {
+                encoder: 32,
+                head_conv: 16,
+                classes: 10,
+            },
+            map: MapConfig {
+                encoder: 16,
+                channels: 16,
+                classes: 6,
+                grid: GridSpec::square(50.0, 2.5, -5.0, 3.0),
+            },
+            lane: LaneConfig {
+                encoder: 16,
+                channels: 16,
+                upsample: 2,
+                classes: 4,
+            },
+            occ: OccConfig {
+                encoder: 16,
+                channels: 16,
+                z_bins: 8,
+                classes: 18,
+                grid: GridSpec::square(40.0, 2.0, -1.0, 5.4),
+            },
+        }
+    }
+
+    /// A preset by name.
+    pub fn preset(name: &str) -> Result<Self> {
+        match name {
+            "paper" => Ok(Self::paper()),
+            "tiny" => Ok(Self::tiny()),
+            other => Err(Error::invalid(format!(
+                "unknown preset `{other}` (known: paper, tiny)"
+            ))),
+        }
+    }
+
+    /// `preset` (default `tiny`) overridden by a TOML (`.toml`) or JSON (anything else) file.
+    pub fn from_file(path: &Path, preset: Option<&str>) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let what = path.display().to_string();
+        let value: serde_json::Value = if path.extension().is_some_and(|e| e == "toml") {
+            toml::from_str(&text).map_err(|e| Error::format(&what, e))?
+        } else {
+            serde_json::from_str(&text).map_err(|e| Error::format(&what, e))?
+        };
+        Self::from_overrides(value, preset).map_err(|e| Error::format(what, e))
+    }
+
+    /// `preset` (or the `preset` key of `overrides`, default `tiny`) with `overrides` merged in.
+    pub fn from_overrides(mut overrides: serde_json::Value, preset: Option<&str>) -> Result<Self> {
+        let obj = overrides
+            .as_object_mut()
+            .ok_or_else(|| Error::invalid("config must be a table of fields"))?;
+        let from_file = match obj.remove("preset") {
+            Some(serde_json::Value::String(s)) => Some(s),
+            Some(_) => return Err(Error::invalid("`preset` must be a string")),
+            None => None,
+        };
+        let base_name = from_file.as_deref().or(preset).unwrap_or("tiny");
+        let base = Self::preset(base_name)?;
+        let mut merged = serde_json::to_value(&base).map_err(|e| Error::invalid(e.to_string()))?;
+        if !obj.contains_key("name") {
+            obj.insert("name".into(), serde_json::Value::String(base_name.into()));
+        }
+        merge(&mut merged, overrides);
+        let cfg: NetConfig =
+            serde_json::from_value(merged).map_err(|e| Error::invalid(e.to_string()))?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Checks the sizes the graph builder relies on.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::invalid(m));
+        if self.cameras == 0 || self.image_h == 0 || self.image_w == 0 {
+            return bad("cameras, image_h and image_w must be positive".into());
+        }
+        if self.image_h % 32 != 0 || self.image_w % 32 != 0 {
+            return bad(format!(
+                "image {}x{} must be a multiple of 32 in both dimensions",
+                self.image_h, self.image_w
+            ));
+        }
+        let widths = self
+            .stem
+            .iter()
+            .chain(&self.elan_hidden)
+            .chain(&self.elan_out)
+            .chain(&self.bev_channels)
+            .chain([
+                &self.neck_channels,
+                &self.depth_mid,
+                &self.depth_aspp,
+                &self.context_channels,
+                &self.bev_neck_channels,
+                &self.det.encoder,
+                &self.det.head_conv,
+                &self.det.classes,
+                &self.map.encoder,
+                &self.map.channels,
+                &self.map.classes,
+                &self.lane.encoder,
+                &self.lane.channels,
+                &self.lane.classes,
+                &self.occ.encoder,
+                &self.occ.channels,
+                &self.occ.z_bins,
+                &self.occ.classes,
+            ]);
+        for &w in widths {
+            if w == 0 || w > 1 << 16 {
+                return bad(format!("channel count {w} out of range 1..=65536"));
+            }
+        }
+        if self.stem.iter().chain(&self.elan_out).any(|c| c % 2 != 0) {
+            return bad("stem and ELAN output channels must be even".into());
+        }
+        if self.elan_depth == 0 || self.elan_depth % 2 != 0 {
+            return bad("elan_depth must be a positive even number".into());
+        }
+        if self.frames == 0 || self.frames > 16 {
+            return bad("frames must be in 1..=16".into());
+        }
+        let d = self.depth.count();
+        if d == 0 || !(self.depth.step > 0.0) {
+            return bad("depth bins: need max > min and step > 0".into());
+        }
+        for (what, g) in [
+            ("bev", &self.bev),
+            ("map.grid", &self.map.grid),
+            ("occ.grid", &self.occ.grid),
+        ] {
+            if !(g.cell > 0.0) || g.nx() < 2 || g.ny() < 2 || g.nx() > 4096 || g.ny() > 4096 {
+                return bad(format!("{what}: need cell > 0 and 2..=4096 cells per side"));
+            }
+        }
+        if self.bev.nx() % 8 != 0 || self.bev.ny() % 8 != 0 {
+            return bad(format!(
+                "bev grid {}x{} must be a multiple of 8 (three stride-2 stages)",
+                self.bev.nx(),
+                self.bev.ny()
+            ));
+        }
+        if ![1, 2, 4].contains(&self.lane.upsample) {
+            return bad("lane.upsample must be 1, 2 or 4".into());
+        }
+        if self.bev_blocks.contains(&0) {
+            return bad("bev_blocks must be at least 1 per stage".into());
+        }
+        Ok(())
+    }
+}
+
+/// Recursively overlays `over` onto `base` (objects merge key by key, anything else replaces).
+fn merge(base: &mut serde_json::Value, over: serde_json::Value) {
+    match (base, over) {
+        (serde_json::Value::Object(b), serde_json::Value::Object(o)) => {
+            for (k, v) in o {
+                match b.get_mut(&k) {
+                    Some(slot) => merge(slot, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (slot, v) => *slot = v,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_validate_and_have_the_paper_sizes() {
+        let p = NetConfig::paper();
+        p.validate().unwrap();
+        NetConfig::tiny().validate().unwrap();
+        assert_eq!(p.depth.count(), 118);
+        assert_eq!((p.bev.nx(), p.bev.ny()), (128, 128));
+        assert_eq!((p.map.grid.nx(), p.occ.grid.nx()), (200, 200));
+    }
+
+    #[test]
+    fn toml_overrides_replace_only_named_fields() {
+        let dir = std::env::temp_dir().join(format!("qb-cfg-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("c.toml");
+        std::fs::write(
+            &f,
+            "preset = \"paper\"\ncontext_channels = 64\n[det]\nclasses = 3\n[bev]\ncell = 1.6\n",
+        )
+        .unwrap();
+        let c = NetConfig::from_file(&f, None).unwrap();
+        assert_eq!(c.context_channels, 64);
+        assert_eq!(c.det.classes, 3);
+        assert_eq!(
+            c.det.head_conv, 64,
+            "untouched field of a merged table keeps the preset"
+        );
+        assert_eq!(c.bev.nx(), 64);
+        assert_eq!(c.image_w, 704);
+        assert_eq!(c.name, "paper");
+        std::fs::write(&f, "contxt_channels = 64\n").unwrap();
+        let e = NetConfig::from_file(&f, None).unwrap_err().to_string();
+        assert!(e.contains("contxt_channels"), "{e}");
+        std::fs::write(&f, "image_w = 100\n").unwrap();
+        let e = NetConfig::from_file(&f, None).unwrap_err().to_string();
+        assert!(e.contains("multiple of 32"), "{e}");
+        let j = dir.join("c.json");
+        std::fs::write(&j, r#"{"frames": 2}"#).unwrap();
+        let c = NetConfig::from_file(&j, Some("tiny")).unwrap();
+        assert_eq!((c.frames, c.image_w), (2, 192));
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

@@ -1,0 +1,328 @@
+//! The one description of the QuadBEV network: tensors with names and shapes, ops with their
+//! parameters, and named weights. The float executor, the ONNX exporter and (later) the quantizer
+//! and blob writer all walk this same plain data.
+//!
+//! Layouts: camera stages are NCHW with the cameras as the batch (`[N][C][H][W]`); BEV tensors are
+//! `[1][C][ny][nx]` (row = y index, column = x index); sample grids are `[1][Ho][Wo][2]` holding
+//! normalized (x, y). Every op reads its inputs in the order of [`Node::inputs`] and writes one
+//! output tensor.
+//!
+//! MACs count the multiply-accumulates of Conv2d, ConvTranspose2d and Linear, and of BevPool
+//! (kept points x channels) when the pooling tables are known; element-wise ops, pooling,
+//! resampling and softmax count 0.
+
+pub mod build;
+pub mod config;
+
+pub use build::build;
+pub use config::NetConfig;
+
+/// Index of a tensor in [`Graph::tensors`].
+pub type TensorId = usize;
+
+/// A tensor: a name and a shape (f32 on the host).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Tensor {
+    /// Unique name (graph inputs and outputs keep it in ONNX).
+    pub name: String,
+    /// Shape, outermost first.
+    pub shape: Vec<usize>,
+}
+
+impl Tensor {
+    /// Number of elements.
+    pub fn numel(&self) -> usize {
+        self.shape.iter().product()
+    }
+}
+
+/// How a bias is initialised by the synthetic weights.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum BiasInit {
+    /// A batch norm folded into the convolution (random gamma, beta, mean, var).
+    FoldedBn,
+    /// A plain bias, small uniform values.
+    Plain,
+    /// Every element the same value (CenterPoint's heatmap bias -2.19).
+    Const(f32),
+}
+
+/// A named weight tensor (PyTorch-style name, PyTorch layout).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Weight {
+    /// e.g. `backbone.stage1.cv1.weight`.
+    pub name: String,
+    /// e.g. `[out, in / groups, kh, kw]` for a convolution.
+    pub shape: Vec<usize>,
+}
+
+/// A 2-D convolution (weights `[out][in/groups][kh][kw]`, bias `[out]`; batch norm folded).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Conv {
+    /// Input channels.
+    pub in_ch: usize,
+    /// Output channels.
+    pub out_ch: usize,
+    /// Kernel height and width.
+    pub kernel: [usize; 2],
+    /// Stride (both dimensions).
+    pub stride: usize,
+    /// Zero padding (both dimensions, both sides).
+    pub padding: usize,
+    /// Dilation (both dimensions).
+    pub dilation: usize,
+    /// Groups.
+    pub groups: usize,
+    /// Weight name.
+    pub weight: String,
+    /// Bias name (always present: batch norms are folded into it).
+    pub bias: String,
+    /// Bias initialisation of the synthetic weights.
+    pub bias_init: BiasInit,
+}
+
+/// Upsampling mode.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum UpsampleMode {
+    /// Nearest, source index floor(o / scale).
+    Nearest,
+    /// Bilinear with align_corners=True (FPN_LSS).
+    BilinearAlignCorners,
+}
+
+/// Element-wise activation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Activation {
+    /// max(x, 0).
+    Relu,
+    /// x * sigmoid(x).
+    Silu,
+    /// x if x >= 0 else alpha * x.
+    LeakyRelu(f32),
+    /// 1 / (1 + exp(-x)).
+    Sigmoid,
+    /// ln(1 + exp(x)).
+    Softplus,
+}
+
+/// An operation with its parameters.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Op {
+    /// Convolution; input `[N][in][H][W]`.
+    Conv2d(Conv),
+    /// Transposed convolution; weight layout `[in][out/groups][kh][kw]` (PyTorch);
+    /// output size (H - 1) * stride - 2 * padding + kh.
+    ConvTranspose2d(Conv),
+    /// Element-wise activation.
+    Act(Activation),
+    /// Max pooling, padding with -inf.
+    MaxPool {
+        /// Window.
+        kernel: usize,
+        /// Stride.
+        stride: usize,
+        /// Padding.
+        padding: usize,
+    },
+    /// Average pooling, padding not counted (ONNX count_include_pad = 0).
+    AvgPool {
+        /// Window.
+        kernel: usize,
+        /// Stride.
+        stride: usize,
+        /// Padding.
+        padding: usize,
+    },
+    /// Element-wise sum of two tensors of the same shape.
+    Add,
+    /// Concatenation along the channel axis (axis 1).
+    Concat,
+    /// Upsampling of H and W by an integer factor.
+    Upsample {
+        /// Factor.
+        scale: usize,
+        /// Mode.
+        mode: UpsampleMode,
+    },
+    /// Bilinear sampling of input 0 (`[1][C][H][W]`) at grid input 1 (`[1][Ho][Wo][2]`),
+    /// zero padding.
+    GridSample {
+        /// Normalized -1/1 are the centres of the corner pixels.
+        align_corners: bool,
+    },
+    /// Softmax over the channel axis (axis 1).
+    Softmax,
+    /// Per-pixel linear map over the channel axis of `[N][in][H][W]`: weight `[out][in]`
+    /// (PyTorch `nn.Linear`), bias `[out]`.
+    Linear {
+        /// Input features.
+        in_f: usize,
+        /// Output features.
+        out_f: usize,
+        /// Weight name.
+        weight: String,
+        /// Bias name.
+        bias: String,
+    },
+    /// Same data, new shape (the output tensor's).
+    Reshape,
+    /// Lift-splat pooling over the precomputed tables (BEVPoolV2): input 0 depth
+    /// `[N][D][h][w]` (softmaxed), input 1 context `[N][C][h][w]`; output `[1][C][ny][nx]`.
+    BevPool,
+}
+
+/// One node: an op, its inputs and its output.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Node {
+    /// Unique name, e.g. `backbone.stage1.cv1`.
+    pub name: String,
+    /// Stage it belongs to (reporting and timing), e.g. `backbone`.
+    pub stage: String,
+    /// The op.
+    pub op: Op,
+    /// Input tensors.
+    pub inputs: Vec<TensorId>,
+    /// Output tensor.
+    pub output: TensorId,
+}
+
+/// A constant tensor computed when the graph is built (the fixed resampling grids).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Constant {
+    /// The tensor.
+    pub tensor: TensorId,
+    /// Its values.
+    pub data: Vec<f32>,
+}
+
+/// The network.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Graph {
+    /// The sizes it was built from.
+    pub config: NetConfig,
+    /// Every tensor.
+    pub tensors: Vec<Tensor>,
+    /// Ops in execution order (topological).
+    pub nodes: Vec<Node>,
+    /// Every weight, in node order.
+    pub weights: Vec<Weight>,
+    /// Constants.
+    pub constants: Vec<Constant>,
+    /// Graph inputs: `images`, then per previous frame k = 1.. `prev_bev.k` and `warp_grid.k`.
+    pub inputs: Vec<TensorId>,
+    /// Graph outputs: `bev_curr` (the history to keep) and the head outputs.
+    pub outputs: Vec<TensorId>,
+}
+
+/// MACs, parameters and output of one stage.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct StageInfo {
+    /// Stage name.
+    pub name: String,
+    /// Multiply-accumulates.
+    pub macs: u64,
+    /// Parameters (weights and biases).
+    pub params: u64,
+    /// Shape of the stage's last node's output.
+    pub output_shape: Vec<usize>,
+    /// Graph outputs produced in this stage.
+    pub outputs: Vec<(String, Vec<usize>)>,
+}
+
+impl Graph {
+    /// Tensor id by name.
+    pub fn tensor_id(&self, name: &str) -> Option<TensorId> {
+        self.tensors.iter().position(|t| t.name == name)
+    }
+
+    /// Weight shape by name.
+    pub fn weight(&self, name: &str) -> Option<&Weight> {
+        self.weights.iter().find(|w| w.name == name)
+    }
+
+    /// Multiply-accumulates of one node; `bev_points` is the number of kept frustum points
+    /// (BevPool counts points x channels).
+    pub fn node_macs(&self, node: &Node, bev_points: u64) -> u64 {
+        let out = &self.tensors[node.output];
+        match &node.op {
+            Op::Conv2d(c) => {
+                out.numel() as u64
+                    * (c.in_ch / c.groups) as u64
+                    * (c.kernel[0] * c.kernel[1]) as u64
+            }
+            Op::ConvTranspose2d(c) => {
+                self.tensors[node.inputs[0]].numel() as u64
+                    * (c.out_ch / c.groups) as u64
+                    * (c.kernel[0] * c.kernel[1]) as u64
+            }
+            Op::Linear { in_f, .. } => out.numel() as u64 * *in_f as u64,
+            Op::BevPool => bev_points * out.shape[1] as u64,
+            _ => 0,
+        }
+    }
+
+    /// Parameters of one node.
+    pub fn node_params(&self, node: &Node) -> u64 {
+        let n = |name: &str| {
+            self.weight(name)
+                .map_or(0, |w| w.shape.iter().product::<usize>()) as u64
+        };
+        match &node.op {
+            Op::Conv2d(c) | Op::ConvTranspose2d(c) => n(&c.weight) + n(&c.bias),
+            Op::Linear { weight, bias, .. } => n(weight) + n(bias),
+            _ => 0,
+        }
+    }
+
+    /// Per-stage MACs, parameters and outputs, in execution order.
+    pub fn stages(&self, bev_points: u64) -> Vec<StageInfo> {
+        let mut out: Vec<StageInfo> = Vec::new();
+        for node in &self.nodes {
+            if out.last().is_none_or(|s| s.name != node.stage) {
+                out.push(StageInfo {
+                    name: node.stage.clone(),
+                    macs: 0,
+                    params: 0,
+                    output_shape: Vec::new(),
+                    outputs: Vec::new(),
+                });
+            }
+            let Some(s) = out.last_mut() else { continue };
+            s.macs += self.node_macs(node, bev_points);
+            s.params += self.node_params(node);
+            let t = &self.tensors[node.output];
+            s.output_shape = t.shape.clone();
+            if self.outputs.contains(&node.output) {
+                s.outputs.push((t.name.clone(), t.shape.clone()));
+            }
+        }
+        out
+    }
+
+    /// Total MACs.
+    pub fn macs_total(&self, bev_points: u64) -> u64 {
+        self.nodes
+            .iter()
+            .map(|n| self.node_macs(n, bev_points))
+            .sum()
+    }
+
+    /// Total parameters.
+    pub fn params_total(&self) -> u64 {
+        self.weights
+            .iter()
+            .map(|w| w.shape.iter().product::<usize>() as u64)
+            .sum()
+    }
+
+    /// For each tensor, the index of the last node reading it (`None`: never read).
+    pub fn last_use(&self) -> Vec<Option<usize>> {
+        let mut last = vec![None; self.tensors.len()];
+        for (i, n) in self.nodes.iter().enumerate() {
+            for &t in &n.inputs {
+                last[t] = Some(i);
+            }
+        }
+        last
+    }
+}
