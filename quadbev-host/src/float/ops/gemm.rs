@@ -109,7 +109,7 @@ fn gemm_rows(a: &[f32], r0: usize, rows: usize, bias: Option<&[f32]>, b: &Packed
                     let a2 = &a[(r0 + i + 2) * k + kb..(r0 + i + 2) * k + ke];
                     let a3 = &a[(r0 + i + 3) * k + kb..(r0 + i + 3) * k + ke];
                     let [c0, c1, c2, c3] = &mut acc;
-                    for (((((bv, &x0), &x1), &x2), &x3)) in
+                    for ((((bv, &x0), &x1), &x2), &x3) in
                         pb.chunks_exact(NR).zip(a0).zip(a1).zip(a2).zip(a3)
                     {
                         for j in 0..NR {
