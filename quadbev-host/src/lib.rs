@@ -2,9 +2,12 @@
 //! quantization, blob writer, validation and the `quadbev` CLI.
 #![deny(missing_docs)]
 
+pub mod bev;
 pub mod error;
 pub mod float;
 pub mod graph;
+pub mod rig;
+pub mod scene;
 
 pub use error::{Error, Result};
 pub mod weights;

@@ -31,6 +31,19 @@ pub struct GridSpec {
 }
 
 impl GridSpec {
+    /// As the table builder's type.
+    pub fn bev_grid(&self) -> crate::bev::BevGrid {
+        crate::bev::BevGrid {
+            x_min: self.x_min,
+            x_max: self.x_max,
+            y_min: self.y_min,
+            y_max: self.y_max,
+            z_min: self.z_min,
+            z_max: self.z_max,
+            cell: self.cell,
+        }
+    }
+
     /// Number of cells along x (columns).
     pub fn nx(&self) -> usize {
         ((self.x_max - self.x_min) / self.cell).round().max(0.0) as usize
@@ -66,9 +79,18 @@ pub struct DepthSpec {
 }
 
 impl DepthSpec {
-    /// Number of bins.
+    /// Number of bins (the rule of [`crate::bev::DepthBins::count`]).
     pub fn count(&self) -> usize {
-        ((self.max - self.min) / self.step).round().max(0.0) as usize
+        self.bins().count()
+    }
+
+    /// As the table builder's type.
+    pub fn bins(&self) -> crate::bev::DepthBins {
+        crate::bev::DepthBins {
+            min: self.min,
+            max: self.max,
+            step: self.step,
+        }
     }
 }
 
