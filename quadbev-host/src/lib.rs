@@ -6,6 +6,8 @@ pub mod bev;
 pub mod error;
 pub mod float;
 pub mod graph;
+pub mod npy;
+pub mod onnx;
 pub mod rig;
 pub mod scene;
 

@@ -1,5 +1,211 @@
 //! The `quadbev` command line: parse, call into `quadbev_host`, print.
-fn main() {
-    eprintln!("quadbev: no subcommands yet");
-    std::process::exit(2);
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+use clap::{Args, Parser, Subcommand};
+use quadbev_host::bev::{EgoPose, PoolTables};
+use quadbev_host::float::exec::{pool_tables, test_images};
+use quadbev_host::float::{Executor, Sequence};
+use quadbev_host::graph::{build, Graph, NetConfig};
+use quadbev_host::rig::Rig;
+use quadbev_host::weights::Weights;
+use quadbev_host::Result;
+
+#[derive(Parser)]
+#[command(
+    name = "quadbev",
+    about = "QuadBEV host tools: float reference network, ONNX export"
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Args)]
+struct Net {
+    /// Preset: paper or tiny.
+    #[arg(long, default_value = "tiny")]
+    preset: String,
+    /// Config file (TOML or JSON) overriding the preset.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Rig file (JSON); default: the nuScenes-like rig at the network's input size.
+    #[arg(long)]
+    rig: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct WeightArgs {
+    /// Safetensors weights; default: synthetic weights from --seed.
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    /// Seed of the synthetic weights.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Per stage output shape, MACs and parameters; totals; BEV-pool table statistics.
+    Info {
+        #[command(flatten)]
+        net: Net,
+        /// Print only JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write the float graph and its weights as ONNX (opset 18, standard ops).
+    ExportOnnx {
+        #[command(flatten)]
+        net: Net,
+        #[command(flatten)]
+        w: WeightArgs,
+        /// Output file.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Run the float reference on test images and print the time per frame and per stage.
+    FloatRun {
+        #[command(flatten)]
+        net: Net,
+        #[command(flatten)]
+        w: WeightArgs,
+        /// Frames of the sequence.
+        #[arg(long, default_value_t = 1)]
+        frames: usize,
+    },
+    /// Write the synthetic weights as safetensors.
+    SaveWeights {
+        #[command(flatten)]
+        net: Net,
+        /// Seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output file.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+fn load_net(net: &Net) -> Result<(Graph, PoolTables)> {
+    let cfg = match &net.config {
+        Some(p) => NetConfig::from_file(p, Some(&net.preset))?,
+        None => NetConfig::preset(&net.preset)?,
+    };
+    let graph = build(&cfg)?;
+    let rig = match &net.rig {
+        Some(p) => Rig::from_file(p)?,
+        None => Rig::nuscenes_like(cfg.image_w as u32, cfg.image_h as u32),
+    };
+    let tables = pool_tables(&cfg, &rig)?;
+    Ok((graph, tables))
+}
+
+fn load_weights(graph: &Graph, w: &WeightArgs) -> Result<Weights> {
+    match &w.weights {
+        Some(p) => Weights::load_safetensors(p, graph),
+        None => Ok(Weights::synthetic(graph, w.seed)),
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.cmd {
+        Cmd::Info { net, json } => {
+            let (g, t) = load_net(&net)?;
+            let st = t.stats();
+            let points = st.kept_points as u64;
+            let stages = g.stages(points);
+            if json {
+                let v = serde_json::json!({
+                    "name": g.config.name,
+                    "macs_total": g.macs_total(points),
+                    "params_total": g.params_total(),
+                    "stages": stages.iter().map(|s| serde_json::json!({
+                        "name": s.name, "macs": s.macs, "params": s.params,
+                        "output_shape": s.output_shape,
+                        "outputs": s.outputs.iter().map(|(n, sh)| serde_json::json!({"name": n, "shape": sh})).collect::<Vec<_>>(),
+                    })).collect::<Vec<_>>(),
+                    "bev_pool": {
+                        "frustum_points": st.frustum_points, "kept_points": st.kept_points,
+                        "intervals": st.intervals, "cells": st.cells,
+                        "max_interval_len": st.max_interval_len,
+                        "table_bytes": st.compact_bytes, "table_bytes_u32": st.u32_bytes,
+                    },
+                    "weight_bytes_f32": 4 * g.params_total(),
+                });
+                println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+            } else {
+                println!("network `{}`", g.config.name);
+                println!("{:<12} {:>10} {:>10}  output", "stage", "GMAC", "Mparams");
+                for s in &stages {
+                    println!(
+                        "{:<12} {:>10.3} {:>10.3}  {:?}",
+                        s.name,
+                        s.macs as f64 / 1e9,
+                        s.params as f64 / 1e6,
+                        s.output_shape
+                    );
+                    for (n, sh) in &s.outputs {
+                        println!("{:<12} {:>10} {:>10}    -> {n} {sh:?}", "", "", "");
+                    }
+                }
+                println!(
+                    "{:<12} {:>10.3} {:>10.3}",
+                    "total",
+                    g.macs_total(points) as f64 / 1e9,
+                    g.params_total() as f64 / 1e6
+                );
+                println!(
+                    "bev pool: {} of {} frustum points kept, {} intervals over {} cells, tables {} bytes (u32: {})",
+                    st.kept_points, st.frustum_points, st.intervals, st.cells, st.compact_bytes, st.u32_bytes
+                );
+            }
+        }
+        Cmd::ExportOnnx { net, w, out } => {
+            let (g, t) = load_net(&net)?;
+            let weights = load_weights(&g, &w)?;
+            quadbev_host::onnx::export_to_file(&out, &g, &weights, &t)?;
+            println!("wrote {}", out.display());
+        }
+        Cmd::FloatRun { net, w, frames } => {
+            let (g, t) = load_net(&net)?;
+            let weights = load_weights(&g, &w)?;
+            let ex = Executor::new(&g, &weights, &t)?;
+            let mut seq = Sequence::new();
+            for f in 0..frames.max(1) {
+                let pose = EgoPose {
+                    x: f as f32 * 2.0,
+                    y: 0.0,
+                    yaw: f as f32 * 0.02,
+                };
+                let t0 = Instant::now();
+                let out = seq.step(&ex, test_images(&g.config, f), pose)?;
+                let dt = t0.elapsed().as_secs_f64();
+                println!(
+                    "frame {f}: {dt:.3} s ({:.2} GMAC/s)",
+                    g.macs_total(t.kept_points() as u64) as f64 / dt / 1e9
+                );
+                for (s, secs) in &out.stage_seconds {
+                    println!("  {s:<12} {secs:>8.3} s");
+                }
+            }
+        }
+        Cmd::SaveWeights { net, seed, out } => {
+            let (g, _) = load_net(&net)?;
+            Weights::synthetic(&g, seed).save_safetensors(&out)?;
+            println!("wrote {}", out.display());
+        }
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("quadbev: error: {e}");
+            ExitCode::FAILURE
+        }
+    }
 }
