@@ -1,0 +1,115 @@
+//! The independent check of the float reference: export `tiny` to ONNX, run it with
+//! onnxruntime (tools/onnx_check.py, in the venv made by tools/setup-venv.sh) over a 4-frame
+//! sequence with ego motion, and compare every output with the Rust executor.
+//!
+//! Error norm per output tensor: max |ort - rust| / max |rust| (relative infinity norm),
+//! required <= 1e-4. The history inputs of onnxruntime come from its own `bev_curr` outputs.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::process::Command;
+
+use quadbev_host::bev::EgoPose;
+use quadbev_host::float::exec::{pool_tables, test_images};
+use quadbev_host::float::{Executor, Sequence};
+use quadbev_host::graph::{build, NetConfig};
+use quadbev_host::npy::to_npy;
+use quadbev_host::rig::Rig;
+use quadbev_host::weights::Weights;
+
+const TOLERANCE: f64 = 1e-4;
+
+fn python() -> PathBuf {
+    match std::env::var_os("QUADBEV_PYTHON") {
+        Some(p) => PathBuf::from(p),
+        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python"),
+    }
+}
+
+#[test]
+fn tiny_onnx_matches_the_float_reference_over_a_sequence() {
+    let py = python();
+    assert!(
+        py.exists(),
+        "no Python at {} (QUADBEV_PYTHON or .venv): run tools/setup-venv.sh to create the venv with onnxruntime",
+        py.display()
+    );
+    let cfg = NetConfig::tiny();
+    let g = build(&cfg).unwrap();
+    let w = Weights::synthetic(&g, 3);
+    let rig = Rig::nuscenes_like(cfg.image_w as u32, cfg.image_h as u32);
+    let t = pool_tables(&cfg, &rig).unwrap();
+    let ex = Executor::new(&g, &w, &t).unwrap();
+
+    let dir = std::env::temp_dir().join(format!("quadbev-onnx-check-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    quadbev_host::onnx::export_to_file(&dir.join("model.onnx"), &g, &w, &t).unwrap();
+
+    let shape = |name: &str| g.tensors[g.tensor_id(name).unwrap()].shape.clone();
+    let mut seq = Sequence::new();
+    let mut frames = Vec::new();
+    for f in 0..4usize {
+        // Forward 1.7 m and a 4-degree turn per frame: whole-cell shifts are not the only case.
+        let pose = EgoPose {
+            x: 1.7 * f as f32,
+            y: 0.3 * f as f32,
+            yaw: 0.07 * f as f32,
+        };
+        let images = test_images(&cfg, f);
+        let inputs = seq.inputs(&g, images.clone(), &pose);
+        let out = seq.step(&ex, images, pose).unwrap();
+        let mut in_files = BTreeMap::new();
+        let mut history = BTreeMap::new();
+        for (name, data) in &inputs {
+            let k: Option<usize> = name.strip_prefix("prev_bev.").map(|k| k.parse().unwrap());
+            match k {
+                Some(k) if k <= f => {
+                    history.insert(name.clone(), serde_json::json!(f - k));
+                }
+                _ => {
+                    let file = format!("f{f}_in_{name}.npy");
+                    std::fs::write(dir.join(&file), to_npy(&shape(name), data)).unwrap();
+                    in_files.insert(name.clone(), serde_json::json!(file));
+                }
+            }
+        }
+        let mut out_files = BTreeMap::new();
+        for (name, data) in &out.values {
+            let file = format!("f{f}_out_{name}.npy");
+            std::fs::write(dir.join(&file), to_npy(&shape(name), data)).unwrap();
+            out_files.insert(name.clone(), serde_json::json!(file));
+        }
+        assert_eq!(out_files.len(), g.outputs.len());
+        frames.push(
+            serde_json::json!({"inputs": in_files, "outputs": out_files, "history": history}),
+        );
+    }
+    let manifest =
+        serde_json::json!({"model": "model.onnx", "tolerance": TOLERANCE, "frames": frames});
+    std::fs::write(dir.join("manifest.json"), manifest.to_string()).unwrap();
+
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tools/onnx_check.py");
+    let res = Command::new(&py)
+        .arg(&script)
+        .arg(dir.join("manifest.json"))
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&res.stdout);
+    let stderr = String::from_utf8_lossy(&res.stderr);
+    let report: serde_json::Value = serde_json::from_str(stdout.trim())
+        .unwrap_or_else(|e| panic!("onnx_check.py gave no report ({e}); stderr:\n{stderr}"));
+    let max = report["max_rel_err"].as_f64().unwrap();
+    println!(
+        "onnxruntime vs Rust float reference, 4 frames, every output: max relative error {max:.3e}"
+    );
+    assert!(
+        res.status.success() && report["ok"] == true,
+        "ONNX check failed: {stdout}\n{stderr}"
+    );
+    assert!(max <= TOLERANCE, "max relative error {max}");
+    // Every output of every frame was compared (a report that checked nothing cannot pass).
+    for fr in report["frames"].as_array().unwrap() {
+        assert_eq!(fr["rel_err"].as_object().unwrap().len(), g.outputs.len());
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
