@@ -81,8 +81,143 @@ pub fn gemm(a: &[f32], m: usize, bias: Option<&[f32]>, b: &Packed, c: &mut [f32]
     });
 }
 
-/// Rows `r0 .. r0 + rows` of the product into `c` (those rows only).
+/// Rows `r0 .. r0 + rows` of the product into `c` (those rows only), with AVX2 + FMA when the
+/// CPU has them (about 2x faster on the paper preset), else the portable path.
 fn gemm_rows(a: &[f32], r0: usize, rows: usize, bias: Option<&[f32]>, b: &Packed, c: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // Safety: the CPU supports AVX2 and FMA (checked just above), the only requirement
+            // of the target-feature function; its body is the same safe code as the portable path.
+            unsafe { gemm_rows_avx2(a, r0, rows, bias, b, c) };
+            return;
+        }
+    }
+    gemm_rows_body::<false>(a, r0, rows, bias, b, c);
+}
+
+/// The portable path (also used by the tests to check the AVX2 one).
+pub fn gemm_portable(a: &[f32], m: usize, bias: Option<&[f32]>, b: &Packed, c: &mut [f32]) {
+    gemm_rows_body::<false>(a, 0, m, bias, b, c);
+}
+
+/// The AVX2 + FMA path: the same loops as [`gemm_rows_body`] with the full 4 x 16 tile done by
+/// [`tile_4x16_fma`]; edge tiles use the portable code.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn gemm_rows_avx2(
+    a: &[f32],
+    r0: usize,
+    rows: usize,
+    bias: Option<&[f32]>,
+    b: &Packed,
+    c: &mut [f32],
+) {
+    let (k, n) = (b.k, b.n);
+    for (p, panel) in b.data.chunks_exact(k * NR).enumerate() {
+        let j0 = p * NR;
+        let cols = NR.min(n - j0);
+        let mut kb = 0;
+        while kb < k {
+            let ke = (kb + KC).min(k);
+            let pb = &panel[kb * NR..ke * NR];
+            let mut i = 0;
+            while i < rows {
+                let mr = MR.min(rows - i);
+                let mut acc = [[0.0f32; NR]; MR];
+                for (r, accr) in acc.iter_mut().enumerate().take(mr) {
+                    if kb == 0 {
+                        let v = bias.map_or(0.0, |bv| bv[r0 + i + r]);
+                        *accr = [v; NR];
+                    } else {
+                        accr[..cols].copy_from_slice(&c[(i + r) * n + j0..(i + r) * n + j0 + cols]);
+                    }
+                }
+                if mr == MR {
+                    let rows4 = [
+                        &a[(r0 + i) * k + kb..(r0 + i) * k + ke],
+                        &a[(r0 + i + 1) * k + kb..(r0 + i + 1) * k + ke],
+                        &a[(r0 + i + 2) * k + kb..(r0 + i + 2) * k + ke],
+                        &a[(r0 + i + 3) * k + kb..(r0 + i + 3) * k + ke],
+                    ];
+                    tile_4x16_fma(rows4, pb, &mut acc);
+                } else {
+                    for (r, accr) in acc.iter_mut().enumerate().take(mr) {
+                        let ar = &a[(r0 + i + r) * k + kb..(r0 + i + r) * k + ke];
+                        for (bv, &x) in pb.chunks_exact(NR).zip(ar) {
+                            for j in 0..NR {
+                                accr[j] = x.mul_add(bv[j], accr[j]);
+                            }
+                        }
+                    }
+                }
+                for (r, accr) in acc.iter().enumerate().take(mr) {
+                    c[(i + r) * n + j0..(i + r) * n + j0 + cols].copy_from_slice(&accr[..cols]);
+                }
+                i += MR;
+            }
+            kb = ke;
+        }
+    }
+}
+
+/// `acc[r][j] += sum_k a[r][k] * pb[k * 16 + j]` in eight 256-bit FMA accumulators.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn tile_4x16_fma(a: [&[f32]; 4], pb: &[f32], acc: &mut [[f32; NR]; MR]) {
+    use std::arch::x86_64::*;
+    let len = a
+        .iter()
+        .map(|r| r.len())
+        .min()
+        .unwrap_or(0)
+        .min(pb.len() / NR);
+    // Safety: every pointer read or written below is into a 16-float array (`acc[r]`) or a
+    // 16-float chunk of `pb` (`kk < len <= pb.len() / 16`), at offsets 0 and 8, each 8 floats
+    // long, and `a[r][kk]` has `kk < len <= a[r].len()`: all in bounds. Unaligned loads and stores are used, so alignment does not matter.
+    unsafe {
+        let mut c = [[_mm256_setzero_ps(); 2]; MR];
+        for r in 0..MR {
+            c[r][0] = _mm256_loadu_ps(acc[r].as_ptr());
+            c[r][1] = _mm256_loadu_ps(acc[r].as_ptr().add(8));
+        }
+        for kk in 0..len {
+            let bp = pb.as_ptr().add(kk * NR);
+            let b0 = _mm256_loadu_ps(bp);
+            let b1 = _mm256_loadu_ps(bp.add(8));
+            for r in 0..MR {
+                let x = _mm256_set1_ps(*a[r].get_unchecked(kk));
+                c[r][0] = _mm256_fmadd_ps(x, b0, c[r][0]);
+                c[r][1] = _mm256_fmadd_ps(x, b1, c[r][1]);
+            }
+        }
+        for r in 0..MR {
+            _mm256_storeu_ps(acc[r].as_mut_ptr(), c[r][0]);
+            _mm256_storeu_ps(acc[r].as_mut_ptr().add(8), c[r][1]);
+        }
+    }
+}
+
+/// `acc + x * y`, fused when `FMA` (only instantiated where the CPU has FMA).
+#[inline(always)]
+fn madd<const FMA: bool>(acc: f32, x: f32, y: f32) -> f32 {
+    if FMA {
+        x.mul_add(y, acc)
+    } else {
+        acc + x * y
+    }
+}
+
+#[inline(always)]
+fn gemm_rows_body<const FMA: bool>(
+    a: &[f32],
+    r0: usize,
+    rows: usize,
+    bias: Option<&[f32]>,
+    b: &Packed,
+    c: &mut [f32],
+) {
     let (k, n) = (b.k, b.n);
     for (p, panel) in b.data.chunks_exact(k * NR).enumerate() {
         let j0 = p * NR;
@@ -113,10 +248,10 @@ fn gemm_rows(a: &[f32], r0: usize, rows: usize, bias: Option<&[f32]>, b: &Packed
                         pb.chunks_exact(NR).zip(a0).zip(a1).zip(a2).zip(a3)
                     {
                         for j in 0..NR {
-                            c0[j] += x0 * bv[j];
-                            c1[j] += x1 * bv[j];
-                            c2[j] += x2 * bv[j];
-                            c3[j] += x3 * bv[j];
+                            c0[j] = madd::<FMA>(c0[j], x0, bv[j]);
+                            c1[j] = madd::<FMA>(c1[j], x1, bv[j]);
+                            c2[j] = madd::<FMA>(c2[j], x2, bv[j]);
+                            c3[j] = madd::<FMA>(c3[j], x3, bv[j]);
                         }
                     }
                 } else {
@@ -124,7 +259,7 @@ fn gemm_rows(a: &[f32], r0: usize, rows: usize, bias: Option<&[f32]>, b: &Packed
                         let ar = &a[(r0 + i + r) * k + kb..(r0 + i + r) * k + ke];
                         for (bv, &x) in pb.chunks_exact(NR).zip(ar) {
                             for j in 0..NR {
-                                accr[j] += x * bv[j];
+                                accr[j] = madd::<FMA>(accr[j], x, bv[j]);
                             }
                         }
                     }
@@ -161,7 +296,11 @@ mod tests {
                 .collect();
             let bias: Vec<f32> = (0..m).map(|i| i as f32).collect();
             let mut c = vec![f32::NAN; m * n];
-            gemm(&a, m, Some(&bias), &Packed::from_rows(&b, k, n), &mut c);
+            let packed = Packed::from_rows(&b, k, n);
+            gemm(&a, m, Some(&bias), &packed, &mut c);
+            let mut portable = vec![f32::NAN; m * n];
+            gemm_portable(&a, m, Some(&bias), &packed, &mut portable);
+            assert_eq!(c, portable, "fast and portable paths differ (exact data)");
             for i in 0..m {
                 for j in 0..n {
                     // Small integers times quarters: exact in f32 in any order.
@@ -170,6 +309,35 @@ mod tests {
                     assert_eq!(c[i * n + j], want, "m{m} k{k} n{n} at ({i},{j})");
                 }
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod speed {
+    use super::*;
+
+    /// `cargo test --release -p quadbev-host --lib gemm_speed -- --ignored --nocapture`
+    #[test]
+    #[ignore = "timing"]
+    fn gemm_speed() {
+        let (m, k, n) = (256, 2304, 704);
+        let a = vec![0.5f32; m * k];
+        let b = Packed::from_rows(&vec![0.25f32; k * n], k, n);
+        let mut c = vec![0.0; m * n];
+        for _ in 0..2 {
+            let t = std::time::Instant::now();
+            gemm_rows(&a, 0, m, None, &b, &mut c);
+            let fast = t.elapsed().as_secs_f64();
+            let t = std::time::Instant::now();
+            gemm_portable(&a, m, None, &b, &mut c);
+            let port = t.elapsed().as_secs_f64();
+            let g = (m * k * n) as f64 / 1e9;
+            println!(
+                "one thread: dispatched {:.2} GMAC/s, portable {:.2} GMAC/s",
+                g / fast,
+                g / port
+            );
         }
     }
 }
