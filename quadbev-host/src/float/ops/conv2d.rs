@@ -50,10 +50,21 @@ pub fn conv2d(
     let hw = ho * wo;
     let mut out = vec![0.0f32; n * p.out_ch * hw];
     let mut packed = Packed::zeros(kk, hw);
+    let pointwise = kh == 1 && kw == 1 && p.stride == 1 && p.padding == 0;
+    let mut cols = if pointwise {
+        Vec::new()
+    } else {
+        vec![0.0f32; kk * hw]
+    };
     for b in 0..n {
         for gi in 0..g {
             let xin = &x[(b * p.in_ch + gi * cig) * h * w..(b * p.in_ch + (gi + 1) * cig) * h * w];
-            im2col(xin, cig, h, w, p, ho, wo, &mut packed);
+            if pointwise {
+                packed.fill_from_rows(xin);
+            } else {
+                im2col(xin, cig, h, w, p, ho, wo, &mut cols);
+                packed.fill_from_rows(&cols);
+            }
             let o0 = (b * p.out_ch + gi * cog) * hw;
             gemm(
                 &weight[gi * cog * kk..(gi + 1) * cog * kk],
@@ -67,7 +78,8 @@ pub fn conv2d(
     Ok((out, ho, wo))
 }
 
-/// Fills `packed` (K = c * kh * kw rows, N = ho * wo columns) with the receptive fields.
+/// Fills `cols` (row-major, K = c * kh * kw rows of N = ho * wo columns) with the receptive
+/// fields; each output row's in-range run is one slice copy when the stride is 1.
 #[allow(clippy::too_many_arguments)]
 fn im2col(
     x: &[f32],
@@ -77,27 +89,46 @@ fn im2col(
     p: &Conv,
     ho: usize,
     wo: usize,
-    packed: &mut Packed,
+    cols: &mut [f32],
 ) {
     let [kh, kw] = p.kernel;
-    let (s, pad, d) = (p.stride as isize, p.padding as isize, p.dilation as isize);
+    let (s, pad, d) = (p.stride, p.padding as isize, p.dilation as isize);
     for ci in 0..c {
         let plane = &x[ci * h * w..(ci + 1) * h * w];
         for ky in 0..kh {
             for kx in 0..kw {
                 let krow = (ci * kh + ky) * kw + kx;
+                let dst_row = &mut cols[krow * ho * wo..(krow + 1) * ho * wo];
+                // Output columns whose input column ox * s - pad + kx * d is in [0, w).
+                let off = kx as isize * d - pad;
+                let lo = if off >= 0 {
+                    0
+                } else {
+                    ((-off) as usize).div_ceil(s)
+                };
+                let hi = if (w as isize) <= off {
+                    0
+                } else {
+                    ((w as isize - off - 1) as usize / s + 1).min(wo)
+                };
                 for oy in 0..ho {
-                    let iy = oy as isize * s - pad + ky as isize * d;
-                    let row_ok = iy >= 0 && (iy as usize) < h;
-                    for ox in 0..wo {
-                        let ix = ox as isize * s - pad + kx as isize * d;
-                        let v = if row_ok && ix >= 0 && (ix as usize) < w {
-                            plane[iy as usize * w + ix as usize]
-                        } else {
-                            0.0
-                        };
-                        let idx = packed.index(krow, oy * wo + ox);
-                        packed.data[idx] = v;
+                    let dst = &mut dst_row[oy * wo..(oy + 1) * wo];
+                    let iy = (oy * s) as isize - pad + ky as isize * d;
+                    if iy < 0 || iy as usize >= h || lo >= hi {
+                        dst.fill(0.0);
+                        continue;
+                    }
+                    let src = &plane[iy as usize * w..(iy as usize + 1) * w];
+                    dst[..lo].fill(0.0);
+                    dst[hi..].fill(0.0);
+                    let start = (lo * s) as isize + off;
+                    if s == 1 {
+                        dst[lo..hi]
+                            .copy_from_slice(&src[start as usize..start as usize + (hi - lo)]);
+                    } else {
+                        for (j, v) in dst[lo..hi].iter_mut().enumerate() {
+                            *v = src[start as usize + j * s];
+                        }
                     }
                 }
             }

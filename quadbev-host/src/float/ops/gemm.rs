@@ -34,13 +34,27 @@ impl Packed {
     /// Packs a row-major K x N matrix.
     pub fn from_rows(b: &[f32], k: usize, n: usize) -> Self {
         let mut p = Self::zeros(k, n);
+        p.fill_from_rows(b);
+        p
+    }
+
+    /// Re-packs a row-major K x N matrix into this packing (same K and N).
+    pub fn fill_from_rows(&mut self, b: &[f32]) {
+        let (k, n) = (self.k, self.n);
+        let full = n / NR;
         for kk in 0..k {
             let row = &b[kk * n..(kk + 1) * n];
-            for (j, &v) in row.iter().enumerate() {
-                p.data[(j / NR) * k * NR + kk * NR + j % NR] = v;
+            for p in 0..full {
+                let dst = p * k * NR + kk * NR;
+                self.data[dst..dst + NR].copy_from_slice(&row[p * NR..(p + 1) * NR]);
+            }
+            if full * NR < n {
+                let dst = full * k * NR + kk * NR;
+                let rest = n - full * NR;
+                self.data[dst..dst + rest].copy_from_slice(&row[full * NR..]);
+                self.data[dst + rest..dst + NR].fill(0.0);
             }
         }
-        p
     }
 
     /// Index of element (k, j).
