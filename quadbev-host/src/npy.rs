@@ -42,7 +42,7 @@ pub fn from_npy(bytes: &[u8]) -> Result<Vec<f32>> {
         ));
     }
     let body = &bytes[10 + hl..];
-    if body.len() % 4 != 0 {
+    if !body.len().is_multiple_of(4) {
         return Err(Error::format("npy", "data is not a whole number of f32"));
     }
     Ok(body

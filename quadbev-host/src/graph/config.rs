@@ -374,7 +374,7 @@ impl NetConfig {
         if self.cameras == 0 || self.image_h == 0 || self.image_w == 0 {
             return bad("cameras, image_h and image_w must be positive".into());
         }
-        if self.image_h % 32 != 0 || self.image_w % 32 != 0 {
+        if !self.image_h.is_multiple_of(32) || !self.image_w.is_multiple_of(32) {
             return bad(format!(
                 "image {}x{} must be a multiple of 32 in both dimensions",
                 self.image_h, self.image_w
@@ -414,26 +414,26 @@ impl NetConfig {
         if self.stem.iter().chain(&self.elan_out).any(|c| c % 2 != 0) {
             return bad("stem and ELAN output channels must be even".into());
         }
-        if self.elan_depth == 0 || self.elan_depth % 2 != 0 {
+        if self.elan_depth == 0 || !self.elan_depth.is_multiple_of(2) {
             return bad("elan_depth must be a positive even number".into());
         }
         if self.frames == 0 || self.frames > 16 {
             return bad("frames must be in 1..=16".into());
         }
-        let d = self.depth.count();
-        if d == 0 || !(self.depth.step > 0.0) {
-            return bad("depth bins: need max > min and step > 0".into());
-        }
+        self.depth.bins().validate()?;
         for (what, g) in [
             ("bev", &self.bev),
             ("map.grid", &self.map.grid),
             ("occ.grid", &self.occ.grid),
         ] {
-            if !(g.cell > 0.0) || g.nx() < 2 || g.ny() < 2 || g.nx() > 4096 || g.ny() > 4096 {
+            g.bev_grid()
+                .validate()
+                .map_err(|e| Error::invalid(format!("{what}: {e}")))?;
+            if g.nx() < 2 || g.ny() < 2 || g.nx() > 4096 || g.ny() > 4096 {
                 return bad(format!("{what}: need cell > 0 and 2..=4096 cells per side"));
             }
         }
-        if self.bev.nx() % 8 != 0 || self.bev.ny() % 8 != 0 {
+        if !self.bev.nx().is_multiple_of(8) || !self.bev.ny().is_multiple_of(8) {
             return bad(format!(
                 "bev grid {}x{} must be a multiple of 8 (three stride-2 stages)",
                 self.bev.nx(),

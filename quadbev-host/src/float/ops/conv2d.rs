@@ -27,7 +27,7 @@ pub fn conv2d(
 ) -> Result<(Vec<f32>, usize, usize)> {
     let [kh, kw] = p.kernel;
     let g = p.groups;
-    if g == 0 || p.in_ch % g != 0 || p.out_ch % g != 0 {
+    if g == 0 || !p.in_ch.is_multiple_of(g) || !p.out_ch.is_multiple_of(g) {
         return Err(Error::invalid(format!(
             "conv: groups {g} do not divide {} -> {}",
             p.in_ch, p.out_ch

@@ -18,7 +18,12 @@ pub fn conv_transpose2d(
 ) -> Result<(Vec<f32>, usize, usize)> {
     let [kh, kw] = p.kernel;
     let g = p.groups;
-    if g == 0 || p.in_ch % g != 0 || p.out_ch % g != 0 || p.dilation != 1 || p.stride == 0 {
+    if g == 0
+        || !p.in_ch.is_multiple_of(g)
+        || !p.out_ch.is_multiple_of(g)
+        || p.dilation != 1
+        || p.stride == 0
+    {
         return Err(Error::invalid(
             "conv_transpose: bad groups, stride or dilation",
         ));

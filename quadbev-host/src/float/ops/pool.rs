@@ -4,6 +4,7 @@
 use super::conv2d::out_size;
 use crate::{Error, Result};
 
+#[allow(clippy::too_many_arguments)]
 fn pool(
     x: &[f32],
     nc: usize,
