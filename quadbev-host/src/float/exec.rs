@@ -440,6 +440,18 @@ mod tests {
             assert_eq!(v.len(), g.tensors[o].numel(), "{name}");
             assert!(v.iter().all(|x| x.is_finite()), "{name}");
             assert_eq!(v, &b.values[name], "{name}: two runs differ");
+            // The synthetic weights carry the input through to every head (a constant output
+            // would make the ONNX comparison vacuous).
+            let (lo, hi) = v
+                .iter()
+                .fold((f32::MAX, f32::MIN), |(l, h), &x| (l.min(x), h.max(x)));
+            let mean = v.iter().map(|x| *x as f64).sum::<f64>() / v.len() as f64;
+            let sd =
+                (v.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / v.len() as f64).sqrt();
+            assert!(
+                sd > 1e-3 * (lo.abs().max(hi.abs()) as f64),
+                "{name} is nearly constant"
+            );
         }
         assert!(a.values["bev_curr"].iter().any(|&x| x != 0.0));
         assert!(

@@ -7,6 +7,15 @@
 //! normalized (x, y). Every op reads its inputs in the order of [`Node::inputs`] and writes one
 //! output tensor.
 //!
+//! Outputs: `bev_curr` `[1][C][ny][nx]` (the frame's pooled BEV, to keep as history), and the
+//! raw head outputs (logits and regressions; sigmoid, exp, atan2 and argmax belong to the
+//! decoders): `det.heatmap` `[1][classes][ny][nx]`, `det.reg` (2), `det.height` (1), `det.dim`
+//! (3, log), `det.rot` (2, sin cos), `det.vel` (2) on the BEV grid; `map.logits`
+//! `[1][classes][my][mx]` on the map grid; `lane.confidence` (1), `lane.offset` (1),
+//! `lane.embedding` (2), `lane.class` (K) on the BEV grid upsampled by `lane.upsample`;
+//! `occ.logits` `[1][z_bins][classes][oy][ox]` on the occupancy grid (FlashOcc's
+//! channel-to-height: channel `z * classes + k` of the last Linear is voxel height z, class k).
+//!
 //! MACs count the multiply-accumulates of Conv2d, ConvTranspose2d and Linear, and of BevPool
 //! (kept points x channels) when the pooling tables are known; element-wise ops, pooling,
 //! resampling and softmax count 0.
