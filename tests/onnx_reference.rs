@@ -28,27 +28,41 @@ fn python() -> PathBuf {
 
 #[test]
 fn tiny_onnx_matches_the_float_reference_over_a_sequence() {
+    check(NetConfig::tiny(), 4);
+}
+
+/// The same check at the paper size (`cargo test --release --test onnx_reference -- --ignored`).
+#[test]
+#[ignore = "paper preset: minutes and ~3 GB"]
+fn paper_onnx_matches_the_float_reference() {
+    check(NetConfig::paper(), 2);
+}
+
+fn check(cfg: NetConfig, n_frames: usize) {
     let py = python();
     assert!(
         py.exists(),
         "no Python at {} (QUADBEV_PYTHON or .venv): run tools/setup-venv.sh to create the venv with onnxruntime",
         py.display()
     );
-    let cfg = NetConfig::tiny();
     let g = build(&cfg).unwrap();
     let w = Weights::synthetic(&g, 3);
     let rig = Rig::nuscenes_like(cfg.image_w as u32, cfg.image_h as u32);
     let t = pool_tables(&cfg, &rig).unwrap();
     let ex = Executor::new(&g, &w, &t).unwrap();
 
-    let dir = std::env::temp_dir().join(format!("quadbev-onnx-check-{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!(
+        "quadbev-onnx-check-{}-{}",
+        cfg.name,
+        std::process::id()
+    ));
     std::fs::create_dir_all(&dir).unwrap();
     quadbev_host::onnx::export_to_file(&dir.join("model.onnx"), &g, &w, &t).unwrap();
 
     let shape = |name: &str| g.tensors[g.tensor_id(name).unwrap()].shape.clone();
     let mut seq = Sequence::new();
     let mut frames = Vec::new();
-    for f in 0..4usize {
+    for f in 0..n_frames {
         // Forward 1.7 m and a 4-degree turn per frame: whole-cell shifts are not the only case.
         let pose = EgoPose {
             x: 1.7 * f as f32,
@@ -100,7 +114,8 @@ fn tiny_onnx_matches_the_float_reference_over_a_sequence() {
         .unwrap_or_else(|e| panic!("onnx_check.py gave no report ({e}); stderr:\n{stderr}"));
     let max = report["max_rel_err"].as_f64().unwrap();
     println!(
-        "onnxruntime vs Rust float reference, 4 frames, every output: max relative error {max:.3e}"
+        "{}: onnxruntime vs Rust float reference, {n_frames} frames, every output: max relative error {max:.3e}",
+        cfg.name
     );
     assert!(
         res.status.success() && report["ok"] == true,
