@@ -133,6 +133,7 @@ fn run(cli: Cli) -> Result<()> {
                         "table_bytes": st.compact_bytes, "table_bytes_u32": st.u32_bytes,
                     },
                     "weight_bytes_f32": 4 * g.params_total(),
+                    "activation_peak_elements": g.peak_live_elements(),
                 });
                 println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
             } else {
@@ -155,6 +156,11 @@ fn run(cli: Cli) -> Result<()> {
                     "total",
                     g.macs_total(points) as f64 / 1e9,
                     g.params_total() as f64 / 1e6
+                );
+                println!(
+                    "weights {:.2} MiB f32; peak live activations {:.2} M elements (f32 executor, no reuse within a node)",
+                    4.0 * g.params_total() as f64 / 1048576.0,
+                    g.peak_live_elements() as f64 / 1e6
                 );
                 println!(
                     "bev pool: {} of {} frustum points kept, {} intervals over {} cells, tables {} bytes (u32: {})",

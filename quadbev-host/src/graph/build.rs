@@ -596,6 +596,24 @@ mod tests {
     }
 
     #[test]
+    fn peak_live_elements_on_a_chain() {
+        // images -> stem.0 -> stem.0.act: the peak holds the inputs, stem.0 and its activation
+        // at once, before stem.0 is freed.
+        let g = build(&NetConfig::tiny()).unwrap();
+        let peak = g.peak_live_elements();
+        let inputs: usize = g.inputs.iter().map(|&t| g.tensors[t].numel()).sum();
+        let consts: usize = g
+            .constants
+            .iter()
+            .map(|c| g.tensors[c.tensor].numel())
+            .sum();
+        let stem = 6 * 8 * 64 * 192;
+        assert!(peak >= inputs + consts + 2 * stem, "{peak}");
+        let all: usize = g.tensors.iter().map(|t| t.numel()).sum();
+        assert!(peak < all / 2, "tensors are freed after their last use");
+    }
+
+    #[test]
     fn conv_macs_by_hand() {
         let g = build(&NetConfig::paper()).unwrap();
         // stem.0: 3x3, 3 -> 32, stride 1 at 256 x 704, 6 cameras.

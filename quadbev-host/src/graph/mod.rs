@@ -324,6 +324,37 @@ impl Graph {
             .sum()
     }
 
+    /// Peak number of live tensor elements over the schedule when every tensor is freed after
+    /// its last reader (graph inputs, constants and outputs stay live): the executor's
+    /// footprint, and a rough (no in-place, no fragmentation) bound for the arena planner.
+    pub fn peak_live_elements(&self) -> usize {
+        let last = self.last_use();
+        let mut live: usize = self
+            .inputs
+            .iter()
+            .map(|&t| self.tensors[t].numel())
+            .sum::<usize>()
+            + self
+                .constants
+                .iter()
+                .map(|c| self.tensors[c.tensor].numel())
+                .sum::<usize>();
+        let mut peak = live;
+        for (i, n) in self.nodes.iter().enumerate() {
+            live += self.tensors[n.output].numel();
+            peak = peak.max(live);
+            for &t in &n.inputs {
+                let transient = !self.inputs.contains(&t)
+                    && !self.outputs.contains(&t)
+                    && !self.constants.iter().any(|c| c.tensor == t);
+                if transient && last[t] == Some(i) {
+                    live -= self.tensors[t].numel();
+                }
+            }
+        }
+        peak
+    }
+
     /// For each tensor, the index of the last node reading it (`None`: never read).
     pub fn last_use(&self) -> Vec<Option<usize>> {
         let mut last = vec![None; self.tensors.len()];
