@@ -13,9 +13,11 @@
 //! 0. The transform is computed in f64 and rounded once to f32.
 
 use crate::bev::grid::BevGrid;
+use crate::float::ops::grid_sample::grid_sample;
+use crate::Result;
 
 /// A 2D ego pose in the world: position in metres, yaw in radians (counter-clockwise).
-#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct EgoPose {
     /// World x, metres.
     pub x: f32,
@@ -73,10 +75,24 @@ pub fn motion_sample_grid(grid: &BevGrid, prev: &EgoPose, curr: &EgoPose) -> Vec
     out
 }
 
+/// Warps a previous frame's BEV features `[C][ny][nx]` into the current ego frame: bilinear,
+/// zero padding, align_corners = true, over [`motion_sample_grid`]. Equal poses return the
+/// features unchanged.
+pub fn warp_bev(
+    prev_bev: &[f32],
+    channels: usize,
+    grid: &BevGrid,
+    prev: &EgoPose,
+    curr: &EgoPose,
+) -> Result<Vec<f32>> {
+    let (nx, ny) = (grid.nx(), grid.ny());
+    let sg = motion_sample_grid(grid, prev, curr);
+    grid_sample(prev_bev, channels, ny, nx, &sg, ny, nx, true)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::float::ops::grid_sample::grid_sample;
     use crate::scene::rng::SplitMix64;
 
     fn square(n: usize, cell: f32) -> BevGrid {
@@ -98,8 +114,7 @@ mod tests {
     }
 
     fn warp(g: &BevGrid, prev_bev: &[f32], c: usize, prev: EgoPose, curr: EgoPose) -> Vec<f32> {
-        let sg = motion_sample_grid(g, &prev, &curr);
-        grid_sample(prev_bev, c, g.ny(), g.nx(), &sg, g.ny(), g.nx(), true).unwrap()
+        warp_bev(prev_bev, c, g, &prev, &curr).unwrap()
     }
 
     #[test]
@@ -225,6 +240,48 @@ mod tests {
             }
             // The last column samples half outside: half of its own value.
             assert!((out[iy * n + n - 1] - 0.5 * h[iy * n + n - 1]).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn warp_follows_the_scene_poses() {
+        // A world-fixed smooth field sampled on the BEV of frame 0, warped with the scene's
+        // ego poses, matches the field sampled on the BEV of frame 1 (where it was visible in
+        // frame 0), up to bilinear interpolation error; the reversed motion does not.
+        use crate::scene::{Scene, SceneConfig};
+        let field =
+            |x: f64, y: f64| ((0.25 * x + 0.1 * y).sin() + (0.15 * y - 0.05 * x).cos()) as f32;
+        let g = BevGrid::paper();
+        let n = g.nx();
+        for seed in [1, 2, 3] {
+            let scene = Scene::generate(seed, &SceneConfig::default());
+            let (p0, p1) = (scene.poses[0], scene.poses[3]);
+            let sample = |pose: &EgoPose| -> Vec<f32> {
+                let mut v = Vec::with_capacity(n * n);
+                for iy in 0..n {
+                    for ix in 0..n {
+                        let w = pose.ego_to_world(g.cell_centre(ix, iy));
+                        v.push(field(w.0, w.1));
+                    }
+                }
+                v
+            };
+            let (h0, h1) = (sample(&p0), sample(&p1));
+            let sg = motion_sample_grid(&g, &p0, &p1);
+            let warped = grid_sample(&h0, 1, n, n, &sg, n, n, true).unwrap();
+            let rev = warp(&g, &h0, 1, p1, p0);
+            let inner = 1.0 - 2.0 / (n - 1) as f32;
+            let (mut max_err, mut rev_err, mut count) = (0.0f32, 0.0f32, 0);
+            for k in 0..n * n {
+                if sg[2 * k].abs() < inner && sg[2 * k + 1].abs() < inner {
+                    max_err = max_err.max((warped[k] - h1[k]).abs());
+                    rev_err = rev_err.max((rev[k] - h1[k]).abs());
+                    count += 1;
+                }
+            }
+            assert!(count > n * n * 8 / 10, "{count}");
+            assert!(max_err < 0.03, "seed {seed}: {max_err}");
+            assert!(rev_err > 0.3, "seed {seed}: {rev_err}");
         }
     }
 }
