@@ -9,6 +9,8 @@ use quadbev_host::float::exec::{pool_tables, test_images};
 use quadbev_host::float::{Executor, Sequence};
 use quadbev_host::graph::{build, Graph, NetConfig};
 use quadbev_host::rig::Rig;
+use quadbev_host::scene::input::to_input_tensor;
+use quadbev_host::scene::{Scene, SceneConfig};
 use quadbev_host::weights::Weights;
 use quadbev_host::Result;
 
@@ -74,6 +76,9 @@ enum Cmd {
         /// Frames of the sequence.
         #[arg(long, default_value_t = 1)]
         frames: usize,
+        /// Render the frames from the synthetic scene of this seed (default: test patterns).
+        #[arg(long)]
+        scene: Option<u64>,
     },
     /// Write the synthetic weights as safetensors.
     SaveWeights {
@@ -89,6 +94,11 @@ enum Cmd {
 }
 
 fn load_net(net: &Net) -> Result<(Graph, PoolTables)> {
+    let (g, t, _) = load_net_rig(net)?;
+    Ok((g, t))
+}
+
+fn load_net_rig(net: &Net) -> Result<(Graph, PoolTables, Rig)> {
     let cfg = match &net.config {
         Some(p) => NetConfig::from_file(p, Some(&net.preset))?,
         None => NetConfig::preset(&net.preset)?,
@@ -99,7 +109,7 @@ fn load_net(net: &Net) -> Result<(Graph, PoolTables)> {
         None => Rig::nuscenes_like(cfg.image_w as u32, cfg.image_h as u32),
     };
     let tables = pool_tables(&cfg, &rig)?;
-    Ok((graph, tables))
+    Ok((graph, tables, rig))
 }
 
 fn load_weights(graph: &Graph, w: &WeightArgs) -> Result<Weights> {
@@ -174,19 +184,41 @@ fn run(cli: Cli) -> Result<()> {
             quadbev_host::onnx::export_to_file(&out, &g, &weights, &t)?;
             println!("wrote {}", out.display());
         }
-        Cmd::FloatRun { net, w, frames } => {
-            let (g, t) = load_net(&net)?;
+        Cmd::FloatRun {
+            net,
+            w,
+            frames,
+            scene,
+        } => {
+            let (g, t, rig) = load_net_rig(&net)?;
             let weights = load_weights(&g, &w)?;
             let ex = Executor::new(&g, &weights, &t)?;
             let mut seq = Sequence::new();
-            for f in 0..frames.max(1) {
-                let pose = EgoPose {
-                    x: f as f32 * 2.0,
-                    y: 0.0,
-                    yaw: f as f32 * 0.02,
+            let frames = frames.max(1);
+            let scene = scene.map(|seed| {
+                let cfg = SceneConfig {
+                    frames,
+                    ..SceneConfig::default()
+                };
+                Scene::generate(seed, &cfg)
+            });
+            for f in 0..frames {
+                let (images, pose) = match &scene {
+                    Some(sc) => {
+                        let fr = sc.frame(f, &rig)?;
+                        (to_input_tensor(&fr.images)?, fr.pose)
+                    }
+                    None => (
+                        test_images(&g.config, f),
+                        EgoPose {
+                            x: f as f32 * 2.0,
+                            y: 0.0,
+                            yaw: f as f32 * 0.02,
+                        },
+                    ),
                 };
                 let t0 = Instant::now();
-                let out = seq.step(&ex, test_images(&g.config, f), pose)?;
+                let out = seq.step(&ex, images, pose)?;
                 let dt = t0.elapsed().as_secs_f64();
                 println!(
                     "frame {f}: {dt:.3} s ({:.2} GMAC/s)",

@@ -1,7 +1,7 @@
 //! f32 Conv2d: im2col straight into the packed panels of [`gemm`], one product per image and
 //! group. Weights `[out][in/groups][kh][kw]`, bias `[out]`, zero padding.
 
-use super::gemm::{gemm, Packed};
+use super::gemm::{gemm, gemm_single, threads_for, Packed};
 use crate::graph::Conv;
 use crate::{Error, Result};
 
@@ -49,14 +49,18 @@ pub fn conv2d(
     };
     let hw = ho * wo;
     let mut out = vec![0.0f32; n * p.out_ch * hw];
-    let mut packed = Packed::zeros(kk, hw);
-    let pointwise = kh == 1 && kw == 1 && p.stride == 1 && p.padding == 0;
-    let mut cols = if pointwise {
-        Vec::new()
-    } else {
-        vec![0.0f32; kk * hw]
-    };
-    for b in 0..n {
+    let per_image = p.out_ch * hw;
+    let threads = threads_for(n * p.out_ch * kk * hw);
+    // Several images: one image per worker at a time (each with its own buffers); one image:
+    // the product itself is split over threads.
+    let one = |b: usize, dst: &mut [f32], parallel_gemm: bool| {
+        let mut packed = Packed::zeros(kk, hw);
+        let pointwise = kh == 1 && kw == 1 && p.stride == 1 && p.padding == 0;
+        let mut cols = if pointwise {
+            Vec::new()
+        } else {
+            vec![0.0f32; kk * hw]
+        };
         for gi in 0..g {
             let xin = &x[(b * p.in_ch + gi * cig) * h * w..(b * p.in_ch + (gi + 1) * cig) * h * w];
             if pointwise {
@@ -65,14 +69,31 @@ pub fn conv2d(
                 im2col(xin, cig, h, w, p, ho, wo, &mut cols);
                 packed.fill_from_rows(&cols);
             }
-            let o0 = (b * p.out_ch + gi * cog) * hw;
-            gemm(
-                &weight[gi * cog * kk..(gi + 1) * cog * kk],
-                cog,
-                Some(&bias[gi * cog..(gi + 1) * cog]),
-                &packed,
-                &mut out[o0..o0 + cog * hw],
-            );
+            let wg = &weight[gi * cog * kk..(gi + 1) * cog * kk];
+            let bg = Some(&bias[gi * cog..(gi + 1) * cog]);
+            let dg = &mut dst[gi * cog * hw..(gi + 1) * cog * hw];
+            if parallel_gemm {
+                gemm(wg, cog, bg, &packed, dg);
+            } else {
+                gemm_single(wg, cog, bg, &packed, dg);
+            }
+        }
+    };
+    if n >= 2 && threads >= 2 {
+        let per_thread = n.div_ceil(threads);
+        std::thread::scope(|s| {
+            for (t, chunk) in out.chunks_mut(per_thread * per_image).enumerate() {
+                let one = &one;
+                s.spawn(move || {
+                    for (i, dst) in chunk.chunks_mut(per_image).enumerate() {
+                        one(t * per_thread + i, dst, false);
+                    }
+                });
+            }
+        });
+    } else {
+        for (b, dst) in out.chunks_mut(per_image).enumerate() {
+            one(b, dst, true);
         }
     }
     Ok((out, ho, wo))
@@ -227,6 +248,9 @@ pub(crate) mod tests {
             (1, 3, 4, 9, 11, 3, 1, 6, 6, 1),
             (2, 8, 8, 5, 6, 1, 1, 0, 1, 8),
             (1, 5, 17, 20, 20, 3, 1, 1, 1, 1),
+            // Large enough for the threaded paths (images over workers, rows over workers).
+            (3, 16, 32, 24, 24, 3, 1, 1, 1, 1),
+            (1, 16, 64, 24, 24, 3, 1, 1, 1, 1),
         ] {
             let p = params(ci, co, k, s, pad, d, g);
             let x: Vec<f32> = (0..n * ci * h * w)

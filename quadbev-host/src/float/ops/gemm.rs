@@ -65,7 +65,7 @@ impl Packed {
 }
 
 /// Worker threads for a product of `work` multiply-accumulates.
-fn threads_for(work: usize) -> usize {
+pub fn threads_for(work: usize) -> usize {
     if work < 1 << 22 {
         1
     } else {
@@ -73,6 +73,11 @@ fn threads_for(work: usize) -> usize {
             .map_or(1, |n| n.get())
             .min(8)
     }
+}
+
+/// [`gemm`] on the calling thread only (for callers that parallelize outside).
+pub fn gemm_single(a: &[f32], m: usize, bias: Option<&[f32]>, b: &Packed, c: &mut [f32]) {
+    gemm_rows(a, 0, m, bias, b, c);
 }
 
 /// `c[m][n] = bias[m] + sum_k a[m][k] * b[k][n]` for `c` of `m` rows of `b.n` columns.
