@@ -56,6 +56,9 @@ enum Cmd {
         /// Print only JSON.
         #[arg(long)]
         json: bool,
+        /// Also list every weight (safetensors name and shape).
+        #[arg(long)]
+        weights: bool,
     },
     /// Write the float graph and its weights as ONNX (opset 18, standard ops).
     ExportOnnx {
@@ -121,7 +124,7 @@ fn load_weights(graph: &Graph, w: &WeightArgs) -> Result<Weights> {
 
 fn run(cli: Cli) -> Result<()> {
     match cli.cmd {
-        Cmd::Info { net, json } => {
+        Cmd::Info { net, json, weights } => {
             let (g, t) = load_net(&net)?;
             let st = t.stats();
             let points = st.kept_points as u64;
@@ -144,6 +147,11 @@ fn run(cli: Cli) -> Result<()> {
                     },
                     "weight_bytes_f32": 4 * g.params_total(),
                     "activation_peak_elements": g.peak_live_elements(),
+                    "weights": if weights {
+                        g.weights.iter().map(|w| serde_json::json!({"name": w.name, "shape": w.shape})).collect::<Vec<_>>()
+                    } else {
+                        Vec::new()
+                    },
                 });
                 println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
             } else {
@@ -172,6 +180,11 @@ fn run(cli: Cli) -> Result<()> {
                     4.0 * g.params_total() as f64 / 1048576.0,
                     g.peak_live_elements() as f64 / 1e6
                 );
+                if weights {
+                    for w in &g.weights {
+                        println!("weight {} {:?}", w.name, w.shape);
+                    }
+                }
                 println!(
                     "bev pool: {} of {} frustum points kept, {} intervals over {} cells, tables {} bytes (u32: {})",
                     st.kept_points, st.frustum_points, st.intervals, st.cells, st.compact_bytes, st.u32_bytes
