@@ -28,6 +28,52 @@ pub enum Error {
     /// A real multiplier is negative, not finite, or too large for a Q31 significand with a
     /// shift in `[-31, 30]`.
     MultiplierOutOfRange,
+    /// A model blob is shorter than its header or than the length it declares.
+    BlobTruncated {
+        /// Bytes the blob needs.
+        needed: usize,
+        /// Bytes given.
+        len: usize,
+    },
+    /// The blob does not start with the magic `QBEV`.
+    BlobBadMagic,
+    /// The blob's major format version is not the one this reader supports.
+    BlobVersion {
+        /// Major version in the blob.
+        found: u16,
+        /// Major version this reader supports.
+        supported: u16,
+    },
+    /// The blob's start address is not aligned as its sections require.
+    BlobMisaligned {
+        /// Required alignment of the blob's first byte, in bytes.
+        required: usize,
+    },
+    /// A CRC-32 does not match: the blob is corrupted.
+    BlobChecksum {
+        /// Which part: `"header"`, `"section table"` or `"section"`.
+        what: &'static str,
+        /// The section kind (`0` for the header and the table).
+        section_kind: u32,
+    },
+    /// A header field, the table's place or the padding is invalid.
+    BlobLayout(&'static str),
+    /// A section entry is invalid (bounds, alignment, overlap, duplicate, type) or its payload
+    /// is malformed.
+    BlobSection {
+        /// The section kind.
+        kind: u32,
+        /// What is wrong.
+        what: &'static str,
+    },
+    /// A section the reader requires is absent.
+    BlobMissingSection {
+        /// The section kind.
+        kind: u32,
+    },
+    /// The blob's memory plan is rejected by `memory_plan::verify` (or is malformed as a
+    /// planning problem).
+    BlobPlan(memory_plan::Error),
 }
 
 /// Result with the core's [`Error`].
@@ -51,6 +97,40 @@ impl fmt::Display for Error {
                     "real multiplier not representable as Q31 with shift in [-31, 30]"
                 )
             }
+            Error::BlobTruncated { needed, len } => {
+                write!(f, "model blob truncated: needs {needed} bytes, has {len}")
+            }
+            Error::BlobBadMagic => write!(f, "not a model blob: magic is not QBEV"),
+            Error::BlobVersion { found, supported } => write!(
+                f,
+                "model blob format version {found}.x, this reader supports {supported}.x"
+            ),
+            Error::BlobMisaligned { required } => {
+                write!(f, "model blob start is not aligned to {required} bytes")
+            }
+            Error::BlobChecksum { what, section_kind } => {
+                if *section_kind == 0 {
+                    write!(f, "model blob {what} checksum mismatch (corrupted)")
+                } else {
+                    write!(
+                        f,
+                        "model blob {what} of kind {section_kind} ({}): checksum mismatch (corrupted)",
+                        crate::model::format::kind_name(*section_kind)
+                    )
+                }
+            }
+            Error::BlobLayout(what) => write!(f, "model blob layout invalid: {what}"),
+            Error::BlobSection { kind, what } => write!(
+                f,
+                "model blob section of kind {kind} ({}): {what}",
+                crate::model::format::kind_name(*kind)
+            ),
+            Error::BlobMissingSection { kind } => write!(
+                f,
+                "model blob lacks required section of kind {kind} ({})",
+                crate::model::format::kind_name(*kind)
+            ),
+            Error::BlobPlan(e) => write!(f, "model blob memory plan rejected: {e}"),
         }
     }
 }

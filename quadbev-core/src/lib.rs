@@ -15,5 +15,6 @@ pub mod decode;
 pub mod error;
 pub mod fixed_point;
 pub mod kernels;
+pub mod model;
 
 pub use error::{Error, Result};

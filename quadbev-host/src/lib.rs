@@ -2,6 +2,7 @@
 //! quantization, blob writer, validation and the `quadbev` CLI.
 #![deny(missing_docs)]
 
+pub mod blob;
 pub mod error;
 
 pub use error::{Error, Result};
