@@ -316,7 +316,8 @@ pub fn firmware_constants(blob: &Blob<'_>) -> Result<String> {
     );
     let _ = writeln!(
         s,
-        "/// A buffer of the arena's size and alignment, for a `static` arena.\n\
+        "/// A buffer of the arena's size and alignment, for a `static` arena (a model with several\n\
+         /// pools may instead declare one buffer per pool, sized by `QUADBEV_POOL_<i>_BYTES`).\n\
          #[repr(C, align({align}))]\n\
          pub struct QuadbevArena(pub [u8; QUADBEV_ARENA_BYTES]);"
     );
