@@ -988,3 +988,64 @@ proptest! {
         let _ = Blob::parse(&buf.0[..cut % (len + 1)]);
     }
 }
+
+#[test]
+fn longer_header_and_entries_of_a_newer_minor_version_are_read() {
+    // Format 1.1 as a 1.0 reader must take it: an 80-byte header and 48-byte entries whose
+    // extra bytes are covered by the CRCs and otherwise ignored.
+    let payload = [9u8, 8, 7];
+    let mut buf = aligned();
+    let (header_len, entry_len, table_offset, offset, total) = (80, 48, 80, 128, 144);
+    let e = Entry {
+        kind: SectionKind::Weights.value(),
+        flags: 0,
+        offset: offset as u32,
+        length: 3,
+        align: 1,
+        crc: crc32(&payload),
+        elem: ElemType::I8 as u32,
+        reserved: 0,
+    };
+    e.encode(&mut buf.0[table_offset..table_offset + ENTRY_LEN])
+        .unwrap();
+    buf.0[table_offset + ENTRY_LEN..table_offset + entry_len].fill(0xAB);
+    buf.0[offset..offset + 3].copy_from_slice(&payload);
+    let header = Header {
+        major: 1,
+        minor: 1,
+        header_len: header_len as u32,
+        header_crc: 0,
+        flags: 0,
+        blob_align: 16,
+        total_len: total as u32,
+        section_count: 1,
+        table_offset: table_offset as u32,
+        entry_len: entry_len as u32,
+        table_crc: crc32(&buf.0[table_offset..table_offset + entry_len]),
+    };
+    header.encode(&mut buf.0).unwrap();
+    buf.0[64..header_len].fill(0xCD);
+    let c = header_crc(&buf.0[..header_len]);
+    write_u32(&mut buf.0, 12, c).unwrap();
+    let blob = Blob::parse_with(&buf.0[..total], &any_required()).unwrap();
+    assert_eq!(blob.header().minor, 1);
+    assert_eq!(blob.section(SectionKind::Weights), Some(&payload[..]));
+    // The extension bytes are still protected.
+    buf.0[70] ^= 1;
+    assert_eq!(
+        Blob::parse_with(&buf.0[..total], &any_required()).unwrap_err(),
+        Error::BlobChecksum {
+            what: "header",
+            section_kind: 0
+        }
+    );
+    buf.0[70] ^= 1;
+    buf.0[table_offset + 40] ^= 1;
+    assert_eq!(
+        Blob::parse_with(&buf.0[..total], &any_required()).unwrap_err(),
+        Error::BlobChecksum {
+            what: "section table",
+            section_kind: 0
+        }
+    );
+}
