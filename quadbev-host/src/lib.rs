@@ -3,6 +3,7 @@
 #![deny(missing_docs)]
 
 pub mod bev;
+pub mod blob;
 pub mod error;
 pub mod float;
 pub mod graph;
@@ -11,26 +12,44 @@ pub mod onnx;
 pub mod quantize;
 pub mod rig;
 pub mod scene;
-
-pub use error::{Error, Result};
 pub mod weights;
 
-/// Writes `bytes` to `path` through a temporary file in the same directory and a rename, so
-/// an error never leaves a half-written file behind.
+pub use error::{Error, Result};
+
+/// Distinguishes temporary files of concurrent writes within one process.
+static TEMP_COUNTER: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+
+/// Writes `bytes` to `path` without ever leaving a half-written file there: the bytes go to a
+/// fresh temporary file in the same directory, are flushed to disk, and the temporary is
+/// renamed over `path` (atomic on one file system). On any failure the temporary is removed
+/// and `path` is untouched.
 pub fn write_atomically(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
-    let file_name = path
+    let name = path
         .file_name()
         .ok_or_else(|| Error::invalid(format!("{}: not a file path", path.display())))?;
-    let mut tmp_name = std::ffi::OsString::from(".");
-    tmp_name.push(file_name);
-    tmp_name.push(format!(".tmp{}", std::process::id()));
-    let tmp = path.with_file_name(tmp_name);
-    if let Err(e) = std::fs::write(&tmp, bytes) {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => std::path::Path::new("."),
+    };
+    let tmp = dir.join(format!(
+        ".{}.tmp-{}-{}",
+        name.to_string_lossy(),
+        std::process::id(),
+        TEMP_COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+    ));
+    let written = (|| {
+        let mut f = std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&tmp)?;
+        std::io::Write::write_all(&mut f, bytes)?;
+        f.sync_all()?;
+        drop(f);
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = written {
         let _ = std::fs::remove_file(&tmp);
-        return Err(Error::io(&tmp, e));
+        return Err(Error::io(path, e));
     }
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        Error::io(path, e)
-    })
+    Ok(())
 }
