@@ -8,6 +8,7 @@ pub mod float;
 pub mod graph;
 pub mod npy;
 pub mod onnx;
+pub mod outputs;
 pub mod quantize;
 pub mod rig;
 pub mod scene;
