@@ -8,8 +8,9 @@ use quadbev_host::bev::{EgoPose, PoolTables};
 use quadbev_host::float::exec::{pool_tables, test_images};
 use quadbev_host::float::{Executor, Sequence};
 use quadbev_host::graph::{build, Graph, NetConfig};
+use quadbev_host::outputs::{decode, DecodeSpec, HeadViews};
 use quadbev_host::rig::Rig;
-use quadbev_host::scene::input::to_input_tensor;
+use quadbev_host::scene::input::{load_camera_images, to_input_tensor};
 use quadbev_host::scene::{Scene, SceneConfig};
 use quadbev_host::weights::Weights;
 use quadbev_host::Result;
@@ -70,7 +71,8 @@ enum Cmd {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Run the float reference on test images and print the time per frame and per stage.
+    /// Run the float reference and decode its heads: per frame the time per stage and the
+    /// decoded summary (boxes by class, lanes, map cells by class, occupied voxels).
     FloatRun {
         #[command(flatten)]
         net: Net,
@@ -80,8 +82,15 @@ enum Cmd {
         #[arg(long, default_value_t = 1)]
         frames: usize,
         /// Render the frames from the synthetic scene of this seed (default: test patterns).
-        #[arg(long)]
+        #[arg(long, conflicts_with = "images")]
         scene: Option<u64>,
+        /// Camera images (PNG/JPEG at the rig's sensor size), one per rig camera in rig order;
+        /// k times as many files run k frames (frame-major), all at the same ego pose.
+        #[arg(long, num_args = 1.., conflicts_with = "frames")]
+        images: Vec<PathBuf>,
+        /// Print only JSON.
+        #[arg(long)]
+        json: bool,
     },
     /// Write the synthetic weights as safetensors.
     SaveWeights {
@@ -202,12 +211,36 @@ fn run(cli: Cli) -> Result<()> {
             w,
             frames,
             scene,
+            images,
+            json,
         } => {
             let (g, t, rig) = load_net_rig(&net)?;
+            // Real images are read and checked before the network is set up.
+            let real = if images.is_empty() {
+                None
+            } else {
+                let cams = rig.cameras.len();
+                if images.len() % cams != 0 {
+                    return Err(quadbev_host::Error::invalid(format!(
+                        "{} image files given, the rig has {cams} cameras: give {cams} per frame",
+                        images.len()
+                    )));
+                }
+                let mut batches = Vec::new();
+                for chunk in images.chunks(cams) {
+                    batches.push(to_input_tensor(&load_camera_images(chunk, &rig)?)?);
+                }
+                Some(batches)
+            };
             let weights = load_weights(&g, &w)?;
             let ex = Executor::new(&g, &weights, &t)?;
+            let spec = DecodeSpec::from_config(&g.config)?;
             let mut seq = Sequence::new();
-            let frames = frames.max(1);
+            let frames = match &real {
+                Some(b) => b.len(),
+                None => frames.max(1),
+            };
+            let mut report = Vec::new();
             let scene = scene.map(|seed| {
                 let cfg = SceneConfig {
                     frames,
@@ -216,12 +249,20 @@ fn run(cli: Cli) -> Result<()> {
                 Scene::generate(seed, &cfg)
             });
             for f in 0..frames {
-                let (images, pose) = match &scene {
-                    Some(sc) => {
+                let (images, pose) = match (&real, &scene) {
+                    (Some(batches), _) => (
+                        batches[f].clone(),
+                        EgoPose {
+                            x: 0.0,
+                            y: 0.0,
+                            yaw: 0.0,
+                        },
+                    ),
+                    (None, Some(sc)) => {
                         let fr = sc.frame(f, &rig)?;
                         (to_input_tensor(&fr.images)?, fr.pose)
                     }
-                    None => (
+                    (None, None) => (
                         test_images(&g.config, f),
                         EgoPose {
                             x: f as f32 * 2.0,
@@ -233,13 +274,31 @@ fn run(cli: Cli) -> Result<()> {
                 let t0 = Instant::now();
                 let out = seq.step(&ex, images, pose)?;
                 let dt = t0.elapsed().as_secs_f64();
-                println!(
-                    "frame {f}: {dt:.3} s ({:.2} GMAC/s)",
-                    g.macs_total(t.kept_points() as u64) as f64 / dt / 1e9
-                );
-                for (s, secs) in &out.stage_seconds {
-                    println!("  {s:<12} {secs:>8.3} s");
+                let decoded = decode(&HeadViews::from_f32_outputs(&g, &out.values)?, &spec)?;
+                if json {
+                    let mut v = decoded.summary();
+                    v["frame"] = f.into();
+                    v["seconds"] = dt.into();
+                    v["stage_seconds"] = out
+                        .stage_seconds
+                        .iter()
+                        .map(|(s, secs)| serde_json::json!({"stage": s, "seconds": secs}))
+                        .collect();
+                    report.push(v);
+                } else {
+                    println!(
+                        "frame {f}: {dt:.3} s ({:.2} GMAC/s)",
+                        g.macs_total(t.kept_points() as u64) as f64 / dt / 1e9
+                    );
+                    for (s, secs) in &out.stage_seconds {
+                        println!("  {s:<12} {secs:>8.3} s");
+                    }
+                    println!("  decoded: {}", decoded.summary_line());
                 }
+            }
+            if json {
+                let v = serde_json::json!({"name": g.config.name, "frames": report});
+                println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
             }
         }
         Cmd::SaveWeights { net, seed, out } => {
