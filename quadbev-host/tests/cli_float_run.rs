@@ -143,3 +143,39 @@ fn synthetic_scene_run_decodes_every_frame() {
     let text = String::from_utf8_lossy(&out.stdout);
     assert_eq!(text.matches("decoded: boxes").count(), 1, "{text}");
 }
+
+#[test]
+fn scene_command_writes_images_and_ground_truth() {
+    let dir = temp_dir("scene");
+    let out = quadbev(&[
+        "scene",
+        "--seed",
+        "3",
+        "--frames",
+        "2",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for f in ["frame000", "frame001"] {
+        for suffix in [
+            "CAM_FRONT.png",
+            "CAM_BACK.png",
+            "gt.json",
+            "map.npy",
+            "occ.npy",
+        ] {
+            assert!(dir.join(format!("{f}_{suffix}")).is_file(), "{f}_{suffix}");
+        }
+        let j: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(dir.join(format!("{f}_gt.json"))).unwrap())
+                .unwrap();
+        assert!(j["boxes"].is_array() && j["lanes"].is_array());
+        assert_eq!(j["occ_classes"].as_array().unwrap().len(), 18);
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -11,6 +11,7 @@ use quadbev_host::graph::{build, Graph, NetConfig};
 use quadbev_host::outputs::{decode, DecodeSpec, HeadViews};
 use quadbev_host::rig::Rig;
 use quadbev_host::scene::input::{load_camera_images, to_input_tensor};
+use quadbev_host::scene::write::write_frame;
 use quadbev_host::scene::{Scene, SceneConfig};
 use quadbev_host::weights::Weights;
 use quadbev_host::Result;
@@ -91,6 +92,21 @@ enum Cmd {
         /// Print only JSON.
         #[arg(long)]
         json: bool,
+    },
+    /// Render frames of the synthetic scene and write their camera PNGs and ground truth
+    /// (`frameNNN_CAM.png`, `frameNNN_gt.json`, `frameNNN_map.npy`, `frameNNN_occ.npy`).
+    Scene {
+        #[command(flatten)]
+        net: Net,
+        /// Scene seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Frames.
+        #[arg(long, default_value_t = 1)]
+        frames: usize,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Write the synthetic weights as safetensors.
     SaveWeights {
@@ -299,6 +315,23 @@ fn run(cli: Cli) -> Result<()> {
             if json {
                 let v = serde_json::json!({"name": g.config.name, "frames": report});
                 println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+            }
+        }
+        Cmd::Scene {
+            net,
+            seed,
+            frames,
+            out,
+        } => {
+            let (_, _, rig) = load_net_rig(&net)?;
+            let cfg = SceneConfig {
+                frames: frames.max(1),
+                ..SceneConfig::default()
+            };
+            let scene = Scene::generate(seed, &cfg);
+            for f in 0..cfg.frames {
+                let files = write_frame(&out, f, &scene.frame(f, &rig)?, &rig)?;
+                println!("frame {f}: {} files in {}", files.len(), out.display());
             }
         }
         Cmd::SaveWeights { net, seed, out } => {

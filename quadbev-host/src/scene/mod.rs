@@ -23,6 +23,7 @@ pub mod input;
 pub mod render;
 pub mod rng;
 pub mod road;
+pub mod write;
 
 use image::RgbImage;
 
