@@ -707,7 +707,7 @@ mod tests {
         assert_eq!(d1.boxes[0].class, 8);
 
         // Map: exactly one walkway cell.
-        let mut cells = vec![0; 6];
+        let mut cells = [0; 6];
         cells[2] = 1;
         assert_eq!(d.map_cells(), &cells[..]);
         assert_eq!(d.map_has(2, 5, 3), Some(true));

@@ -48,6 +48,7 @@ fn check_frame(f: &serde_json::Value) {
     assert!(f["occupied_voxels"].as_u64().unwrap() <= 12800);
     assert!(f["lanes"].as_u64().is_some() && f["lane_points"].as_u64().is_some());
     assert!(f["seconds"].as_f64().unwrap() > 0.0);
+    assert!(f["decode_seconds"].as_f64().unwrap() >= 0.0);
 }
 
 #[test]
@@ -141,7 +142,7 @@ fn synthetic_scene_run_decodes_every_frame() {
     let out = quadbev(&["float-run", "--scene", "7"]);
     assert!(out.status.success());
     let text = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(text.matches("decoded: boxes").count(), 1, "{text}");
+    assert_eq!(text.matches("ms): boxes").count(), 1, "{text}");
 }
 
 #[test]

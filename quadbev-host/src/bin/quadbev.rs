@@ -290,11 +290,14 @@ fn run(cli: Cli) -> Result<()> {
                 let t0 = Instant::now();
                 let out = seq.step(&ex, images, pose)?;
                 let dt = t0.elapsed().as_secs_f64();
+                let t1 = Instant::now();
                 let decoded = decode(&HeadViews::from_f32_outputs(&g, &out.values)?, &spec)?;
+                let decode_s = t1.elapsed().as_secs_f64();
                 if json {
                     let mut v = decoded.summary();
                     v["frame"] = f.into();
                     v["seconds"] = dt.into();
+                    v["decode_seconds"] = decode_s.into();
                     v["stage_seconds"] = out
                         .stage_seconds
                         .iter()
@@ -309,7 +312,11 @@ fn run(cli: Cli) -> Result<()> {
                     for (s, secs) in &out.stage_seconds {
                         println!("  {s:<12} {secs:>8.3} s");
                     }
-                    println!("  decoded: {}", decoded.summary_line());
+                    println!(
+                        "  decoded ({:.1} ms): {}",
+                        decode_s * 1e3,
+                        decoded.summary_line()
+                    );
                 }
             }
             if json {
