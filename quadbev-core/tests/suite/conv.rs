@@ -8,7 +8,8 @@ use quadbev_core::fixed_point::{QuantizedMultiplier, Rounding};
 use quadbev_core::kernels::conv::{conv2d_reference, Conv2dParams, Padding};
 use quadbev_core::kernels::fully_connected::{fully_connected_reference, FcShape};
 use quadbev_core::kernels::portable::conv::{
-    conv2d, conv2d_portable, scratch_len, PackedConvWeights,
+    conv2d, conv2d_portable, conv_scratch_len, scratch_len, ConvLayout, ConvPath, ConvScratch,
+    ConvScratchLen, ConvStorage, ConvWeights, PackedConvWeights,
 };
 use quadbev_core::kernels::transpose_conv::{
     transpose_conv2d, transpose_conv2d_reference, TransposeConv2dParams,
@@ -236,8 +237,66 @@ fn conv_portable(c: &ConvCase, out: &mut [i8]) -> Result<()> {
     conv_opt(c, out, conv2d_portable)
 }
 
+/// Packs the case's weights for `path` (`None`: the dispatch rule, [`ConvPath::best_for`])
+/// and runs the dispatch entry point [`conv2d`] with a scratch of the case's band.
+fn conv_via_dispatch(c: &ConvCase, out: &mut [i8], path: Option<ConvPath>) -> Result<()> {
+    let g = c.params.geometry(c.is, c.os)?;
+    let path = path.unwrap_or_else(|| ConvPath::best_for(&g));
+    let len = ConvWeights::packed_len(&g, path)?;
+    let (mut s16, mut s8, mut s32) = (
+        vec![0i16; len.i16s],
+        vec![0i8; len.i8s],
+        vec![0i32; len.i32s],
+    );
+    let storage = ConvStorage {
+        i16s: &mut s16,
+        i8s: &mut s8,
+        i32s: &mut s32,
+    };
+    let weights = ConvWeights::pack(&g, path, &c.w, storage)?;
+    let sl = conv_scratch_len(&g, path, c.band_rows)?;
+    let (mut a, mut b) = (vec![0i16; sl.i16s], vec![0u8; sl.u8s]);
+    conv2d(
+        c.is,
+        &c.x,
+        &weights,
+        c.bias.as_deref(),
+        &c.rq.get(),
+        c.os,
+        out,
+        ConvScratch {
+            i16s: &mut a,
+            u8s: &mut b,
+        },
+    )
+}
+
+/// The dispatch entry point on the path the dispatch rule picks (what the executor runs).
 fn conv_dispatch(c: &ConvCase, out: &mut [i8]) -> Result<()> {
-    conv_opt(c, out, conv2d)
+    conv_via_dispatch(c, out, None)
+}
+
+/// The dispatch entry point with each path forced (when this CPU has it).
+fn dispatch_forced() -> Vec<Impl<ConvCase, i8>> {
+    let all: [Impl<ConvCase, i8>; 4] = [
+        ("dispatch/portable", |c, o| {
+            conv_via_dispatch(c, o, Some(ConvPath::Portable))
+        }),
+        ("dispatch/avx2", |c, o| {
+            conv_via_dispatch(c, o, Some(ConvPath::Avx2))
+        }),
+        ("dispatch/avx_vnni", |c, o| {
+            conv_via_dispatch(c, o, Some(ConvPath::AvxVnni))
+        }),
+        ("dispatch/avx512_vnni_u8s8", |c, o| {
+            conv_via_dispatch(c, o, Some(ConvPath::Avx512VnniU8S8))
+        }),
+    ];
+    all.into_iter()
+        .zip(ConvPath::ALL)
+        .filter(|(_, p)| p.available())
+        .map(|(i, _)| i)
+        .collect()
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -297,7 +356,56 @@ fn conv_candidates() -> Vec<Impl<ConvCase, i8>> {
     if quadbev_core::kernels::x86_64::conv_u8s8::available() {
         v.push(("avx512_vnni_u8s8", conv_avx512_vnni));
     }
+    v.extend(dispatch_forced());
     v
+}
+
+#[test]
+fn dispatch_rule_picks_an_available_path_per_layout() {
+    let dw = Conv2dParams {
+        groups: 8,
+        padding: Padding::same(1),
+        ..Conv2dParams::square(3)
+    };
+    let std3 = Conv2dParams {
+        padding: Padding::same(1),
+        ..Conv2dParams::square(3)
+    };
+    let pw = Conv2dParams::square(1);
+    let strided = Conv2dParams {
+        stride_h: 2,
+        stride_w: 2,
+        ..std3
+    };
+    let is = Nhwc::new(1, 8, 8, 8);
+    let fastest_i16 = [ConvPath::AvxVnni, ConvPath::Avx2, ConvPath::Portable]
+        .into_iter()
+        .find(|p| p.available())
+        .unwrap();
+    let u8s8 = ConvPath::Avx512VnniU8S8.available();
+    for (params, oc) in [(dw, 8), (std3, 16), (pw, 24), (strided, 16)] {
+        let os = params.output_shape(is, oc).unwrap();
+        let g = params.geometry(is, os).unwrap();
+        let path = ConvPath::best_for(&g);
+        assert!(path.available(), "{path:?}");
+        let want = if ConvLayout::of(&g) == ConvLayout::General && u8s8 {
+            ConvPath::Avx512VnniU8S8
+        } else {
+            fastest_i16
+        };
+        assert_eq!(path, want, "{params:?}");
+        // Storage: only the path's own types are asked for.
+        let len = ConvWeights::packed_len(&g, path).unwrap();
+        let sl = conv_scratch_len(&g, path, 1).unwrap();
+        if path.packs_i16() {
+            assert!(len.i16s > 0 && len.i8s == 0 && len.i32s == 0 && sl.u8s == 0);
+        } else {
+            assert!(len.i16s == 0 && len.i8s > 0 && len.i32s > 0 && sl.i16s == 0);
+        }
+    }
+    let g = dw.geometry(is, dw.output_shape(is, 8).unwrap()).unwrap();
+    assert_eq!(ConvLayout::of(&g), ConvLayout::Depthwise);
+    assert_ne!(ConvPath::best_for(&g), ConvPath::Avx512VnniU8S8);
 }
 
 #[test]
@@ -498,7 +606,20 @@ fn fc_as_conv(c: &FcCase, out: &mut [i8], f: OptConv) -> Result<()> {
 fn fc_candidates() -> Vec<Impl<FcCase, i8>> {
     let mut v: Vec<Impl<FcCase, i8>> = vec![
         ("portable", |c, o| fc_as_conv(c, o, conv2d_portable)),
-        ("dispatch", |c, o| fc_as_conv(c, o, conv2d)),
+        ("dispatch", |c, o| {
+            let (params, is, os) = c.shape.as_conv(c.zp);
+            let case = ConvCase {
+                params,
+                is,
+                os,
+                x: c.x.clone(),
+                w: c.w.clone(),
+                bias: c.bias.clone(),
+                rq: c.rq.clone(),
+                band_rows: c.band_rows,
+            };
+            conv_dispatch(&case, o)
+        }),
     ];
     #[cfg(target_arch = "x86_64")]
     if quadbev_core::kernels::x86_64::avx2_available() {
@@ -622,29 +743,21 @@ fn conv2d_quantized_against_float() {
             };
             let g = params.geometry(c.is, c.os).unwrap();
             let m = q.multipliers();
-            let rq = Requant {
-                multipliers: &m,
-                output_zero_point: q.zp_out,
-                clamp: Clamp::NONE,
-                rounding: Rounding::Double,
-            };
             let mut out = vec![0i8; g.output_len];
-            conv2d(
-                c.is,
-                &c.x,
-                &PackedConvWeights::pack(
-                    &g,
-                    &c.w,
-                    &mut vec![0i16; PackedConvWeights::packed_len(&g).unwrap()],
-                )
-                .unwrap(),
-                Some(&q.bias_q),
-                &rq,
-                c.os,
-                &mut out,
-                &mut vec![0i16; scratch_len(&g, c.os.h).unwrap()],
-            )
-            .unwrap();
+            // Through the dispatch entry point, on the path the dispatch rule picks.
+            let case = ConvCase {
+                params,
+                bias: Some(q.bias_q.clone()),
+                rq: Rq {
+                    multipliers: m.clone(),
+                    output_zero_point: q.zp_out,
+                    clamp: Clamp::NONE,
+                    rounding: Rounding::Double,
+                },
+                band_rows: c.os.h,
+                ..c.clone()
+            };
+            conv_dispatch(&case, &mut out).unwrap();
             // Float convolution on the dequantized operands, written independently of the
             // kernels: signed padded coordinates.
             let p = &params;
@@ -760,7 +873,7 @@ fn optimized_conv_rejects_bad_operands() {
     let mut scratch = vec![0i16; slen];
     let mut out = vec![0i8; g.output_len];
     let fs: Vec<(&str, OptConv)> = {
-        let mut v: Vec<(&str, OptConv)> = vec![("portable", conv2d_portable), ("dispatch", conv2d)];
+        let mut v: Vec<(&str, OptConv)> = vec![("portable", conv2d_portable)];
         #[cfg(target_arch = "x86_64")]
         if quadbev_core::kernels::x86_64::avx2_available() {
             v.push(("avx2", quadbev_core::kernels::x86_64::conv::conv2d_avx2));
@@ -824,6 +937,86 @@ fn optimized_conv_rejects_bad_operands() {
         for (i, r) in results.iter().enumerate() {
             assert!(r.is_err(), "{name} case {i}");
         }
+    }
+    // The dispatch entry point on every available path: the same bad operands, plus storage
+    // and scratch of the wrong length.
+    for path in ConvPath::ALL.into_iter().filter(|p| p.available()) {
+        let len = ConvWeights::packed_len(&g, path).unwrap();
+        let (mut s16, mut s8, mut s32) = (
+            vec![0i16; len.i16s],
+            vec![0i8; len.i8s],
+            vec![0i32; len.i32s],
+        );
+        let weights = ConvWeights::pack(
+            &g,
+            path,
+            &w,
+            ConvStorage {
+                i16s: &mut s16,
+                i8s: &mut s8,
+                i32s: &mut s32,
+            },
+        )
+        .unwrap();
+        assert_eq!(weights.geometry(), &g);
+        let sl = conv_scratch_len(&g, path, 1).unwrap();
+        let run = |x: &[i8],
+                   bias: Option<&[i32]>,
+                   rq: &Requant<'_>,
+                   is: Nhwc,
+                   out: &mut [i8],
+                   scratch: ConvScratchLen| {
+            let (mut a, mut b) = (vec![0i16; scratch.i16s], vec![0u8; scratch.u8s]);
+            conv2d(
+                is,
+                x,
+                &weights,
+                bias,
+                rq,
+                os,
+                out,
+                ConvScratch {
+                    i16s: &mut a,
+                    u8s: &mut b,
+                },
+            )
+        };
+        let short = ConvScratchLen {
+            i16s: sl.i16s.saturating_sub(1),
+            u8s: sl.u8s.saturating_sub(1),
+        };
+        assert!(run(&x, None, &rq, is, &mut out, sl).is_ok(), "{path:?}");
+        let mut bad_out = vec![0i8; g.output_len + 1];
+        let short_rq = Requant {
+            multipliers: &m[..5],
+            ..rq
+        };
+        let results = [
+            run(&x[1..], None, &rq, is, &mut out, sl),
+            run(&x, None, &rq, is, &mut bad_out, sl),
+            run(&x, None, &rq, is, &mut out, short),
+            run(&x, Some(&[0; 5]), &rq, is, &mut out, sl),
+            run(&x, Some(&[i32::MAX; 6]), &rq, is, &mut out, sl),
+            run(&x, None, &short_rq, is, &mut out, sl),
+            run(&x, None, &rq, Nhwc::new(1, 5, 5, 5), &mut out, sl),
+        ];
+        for (i, r) in results.iter().enumerate() {
+            assert!(r.is_err(), "dispatch {path:?} case {i}");
+        }
+        let (mut b16, mut b8, mut b32) = (
+            vec![0i16; len.i16s + 1],
+            vec![0i8; len.i8s + 1],
+            vec![0i32; len.i32s + 1],
+        );
+        let storage = ConvStorage {
+            i16s: if len.i16s > 0 { &mut b16 } else { &mut s16 },
+            i8s: if len.i8s > 0 { &mut b8 } else { &mut s8 },
+            i32s: &mut b32[..len.i32s],
+        };
+        assert!(
+            ConvWeights::pack(&g, path, &w, storage).is_err(),
+            "{path:?}"
+        );
     }
     // Packing: wrong storage length, wrong weights length, a -128 weight.
     let mut short = vec![0i16; plen - 1];

@@ -1,5 +1,7 @@
 //! Optimized convolution, portable (what the ECU runs), plus the dispatch entry point
-//! [`conv2d`] that picks the AVX2 path of [`crate::kernels::x86_64::conv`] when the host has it.
+//! [`conv2d`], which runs the path its [`ConvWeights`] were packed for: [`ConvPath::best_for`]
+//! picks AVX-512 VNNI `u8 x s8` (`x86_64::conv_u8s8`) for non-depthwise layers when the CPU
+//! has it, else AVX-VNNI, AVX2 (`x86_64::conv`) or portable.
 //!
 //! Bit-exact with [`crate::kernels::conv::conv2d_reference`] (same checks, same errors, same
 //! bytes; the shared suite holds them to it). How it is fast without `im2col`:
@@ -681,80 +683,305 @@ pub fn conv2d_portable(
     )
 }
 
-/// Which implementation [`conv2d`] runs on this machine.
+/// An implementation of the optimized convolution. Every path gives the reference's bytes;
+/// they differ in the packing they run on ([`ConvWeights::pack`] lays the weights out for one)
+/// and in the CPU features they need ([`ConvPath::available`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum ConvPath {
-    /// [`conv2d_portable`].
+    /// [`conv2d_portable`] (`i16` packing; any CPU, the ECU's path).
     Portable,
-    /// The AVX2 tile of `kernels::x86_64::conv`.
+    /// The AVX2 tile of `kernels::x86_64::conv` (`i16` packing, `vpmaddwd`).
     Avx2,
-    /// The AVX-VNNI tile of `kernels::x86_64::conv`.
+    /// The AVX-VNNI tile of `kernels::x86_64::conv` (`i16` packing, `vpdpwssd`).
     AvxVnni,
+    /// `kernels::x86_64::conv_u8s8` (`u8 x s8` packing, AVX-512 VNNI `vpdpbusd`).
+    Avx512VnniU8S8,
 }
 
-/// The best available path: AVX-VNNI, else AVX2 when the CPU has it (detected at run time with `std`, known at
-/// compile time from `target_feature` without), else portable. Depthwise layers use the
-/// channel loop on every path, with the path's requantization.
-pub fn best_path() -> ConvPath {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if crate::kernels::x86_64::avx_vnni_available() {
-            return ConvPath::AvxVnni;
-        }
-        if crate::kernels::x86_64::avx2_available() {
-            return ConvPath::Avx2;
+impl ConvPath {
+    /// Every path, slowest first.
+    pub const ALL: [ConvPath; 4] = [
+        ConvPath::Portable,
+        ConvPath::Avx2,
+        ConvPath::AvxVnni,
+        ConvPath::Avx512VnniU8S8,
+    ];
+
+    /// Whether this CPU can run the path (detected at run time with `std`, known at compile
+    /// time from `target_feature` without; the x86 paths are never available elsewhere).
+    pub fn available(self) -> bool {
+        match self {
+            ConvPath::Portable => true,
+            #[cfg(target_arch = "x86_64")]
+            ConvPath::Avx2 => crate::kernels::x86_64::avx2_available(),
+            #[cfg(target_arch = "x86_64")]
+            ConvPath::AvxVnni => crate::kernels::x86_64::avx_vnni_available(),
+            #[cfg(target_arch = "x86_64")]
+            ConvPath::Avx512VnniU8S8 => crate::kernels::x86_64::conv_u8s8::available(),
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => false,
         }
     }
-    ConvPath::Portable
+
+    /// Whether the path uses the `i16` packing ([`PackedConvWeights`]).
+    pub fn packs_i16(self) -> bool {
+        self != ConvPath::Avx512VnniU8S8
+    }
+
+    /// The dispatch rule, the path [`conv2d`] runs when the weights are packed with it:
+    /// AVX-512 VNNI `u8 x s8` for every non-depthwise layer (standard, grouped, 1x1, strided,
+    /// dilated) when the CPU has it; depthwise layers (one channel in and out per group), for
+    /// which the quad layout would waste 3/4 of each dot product, and CPUs without it take the
+    /// best `i16` path: AVX-VNNI, else AVX2, else portable.
+    pub fn best_for(geom: &ConvGeometry) -> Self {
+        if ConvLayout::of(geom) == ConvLayout::General && ConvPath::Avx512VnniU8S8.available() {
+            return ConvPath::Avx512VnniU8S8;
+        }
+        best_i16_path()
+    }
 }
 
-/// The dispatch entry point: runs the optimized convolution on [`best_path`]. Same checks,
-/// errors and output bytes as [`crate::kernels::conv::conv2d_reference`].
+/// The fastest available path on the `i16` packing: AVX-VNNI, else AVX2, else portable.
+fn best_i16_path() -> ConvPath {
+    if ConvPath::AvxVnni.available() {
+        ConvPath::AvxVnni
+    } else if ConvPath::Avx2.available() {
+        ConvPath::Avx2
+    } else {
+        ConvPath::Portable
+    }
+}
+
+/// The fastest available path for a standard (non-depthwise) layer; see
+/// [`ConvPath::best_for`], which also takes the layer into account.
+pub fn best_path() -> ConvPath {
+    if ConvPath::Avx512VnniU8S8.available() {
+        ConvPath::Avx512VnniU8S8
+    } else {
+        best_i16_path()
+    }
+}
+
+/// Elements of each type a packing needs ([`ConvWeights::packed_len`]); the path's unused
+/// types are 0.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct ConvPackedLen {
+    /// `i16` weights (the `i16` paths).
+    pub i16s: usize,
+    /// `i8` weights (`u8 x s8`).
+    pub i8s: usize,
+    /// `i32` per-channel zero-point corrections (`u8 x s8`).
+    pub i32s: usize,
+}
+
+/// Caller storage for [`ConvWeights::pack`]: each slice exactly as long as
+/// [`ConvWeights::packed_len`] says (a slice the path does not use may have any length,
+/// empty included, and is left alone).
+#[derive(Debug)]
+pub struct ConvStorage<'a> {
+    /// `i16` weights.
+    pub i16s: &'a mut [i16],
+    /// `i8` weights.
+    pub i8s: &'a mut [i8],
+    /// `i32` corrections.
+    pub i32s: &'a mut [i32],
+}
+
+/// Elements of each type of scratch [`conv2d`] needs ([`conv_scratch_len`]); the path's
+/// unused type is 0.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct ConvScratchLen {
+    /// `i16` widened input (`x - zp`, the `i16` paths).
+    pub i16s: usize,
+    /// `u8` widened input (`x + 128`, `u8 x s8`).
+    pub u8s: usize,
+}
+
+/// Caller scratch for [`conv2d`]: the slice of the path's type must hold at least
+/// [`conv_scratch_len`] for one output row (more rows per band when it is longer); the other
+/// may be empty.
+#[derive(Debug)]
+pub struct ConvScratch<'a> {
+    /// `i16` scratch.
+    pub i16s: &'a mut [i16],
+    /// `u8` scratch.
+    pub u8s: &'a mut [u8],
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Packed<'a> {
+    I16(PackedConvWeights<'a>),
+    #[cfg(target_arch = "x86_64")]
+    U8S8(crate::kernels::x86_64::conv_u8s8::PackedConvWeightsU8S8<'a>),
+}
+
+/// Weights packed for one [`ConvPath`], the operand of the dispatch entry point [`conv2d`].
+/// Pack with [`ConvPath::best_for`] to run the fastest exact path of this CPU, or with any
+/// path to force it.
+#[derive(Debug, Clone, Copy)]
+pub struct ConvWeights<'a> {
+    path: ConvPath,
+    packed: Packed<'a>,
+}
+
+/// The error for the x86 paths on other targets.
+#[cfg(not(target_arch = "x86_64"))]
+const NOT_BUILT: Error = Error::InvalidParameter("conv path not built for this target");
+
+impl<'a> ConvWeights<'a> {
+    /// Storage [`Self::pack`] needs for `geom` on `path`.
+    pub fn packed_len(geom: &ConvGeometry, path: ConvPath) -> Result<ConvPackedLen> {
+        if path.packs_i16() {
+            return Ok(ConvPackedLen {
+                i16s: PackedConvWeights::packed_len(geom)?,
+                ..ConvPackedLen::default()
+            });
+        }
+        #[cfg(target_arch = "x86_64")]
+        {
+            let (i8s, i32s) =
+                crate::kernels::x86_64::conv_u8s8::PackedConvWeightsU8S8::packed_len(geom)?;
+            Ok(ConvPackedLen { i16s: 0, i8s, i32s })
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        Err(NOT_BUILT)
+    }
+
+    /// Packs OHWI `weights` (checked: length, `[-127, 127]`) for `geom` on `path` into
+    /// `storage`. Packing does not need the path's CPU features; running does.
+    pub fn pack(
+        geom: &ConvGeometry,
+        path: ConvPath,
+        weights: &[i8],
+        storage: ConvStorage<'a>,
+    ) -> Result<Self> {
+        let packed = if path.packs_i16() {
+            Packed::I16(PackedConvWeights::pack(geom, weights, storage.i16s)?)
+        } else {
+            #[cfg(target_arch = "x86_64")]
+            {
+                Packed::U8S8(
+                    crate::kernels::x86_64::conv_u8s8::PackedConvWeightsU8S8::pack(
+                        geom,
+                        weights,
+                        storage.i8s,
+                        storage.i32s,
+                    )?,
+                )
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            return Err(NOT_BUILT);
+        };
+        Ok(Self { path, packed })
+    }
+
+    /// The path the weights were packed for, which [`conv2d`] runs.
+    pub fn path(&self) -> ConvPath {
+        self.path
+    }
+
+    /// The geometry the weights were packed for.
+    pub fn geometry(&self) -> &ConvGeometry {
+        match &self.packed {
+            Packed::I16(p) => p.geometry(),
+            #[cfg(target_arch = "x86_64")]
+            Packed::U8S8(p) => p.geometry(),
+        }
+    }
+}
+
+/// Scratch [`conv2d`] needs for `geom` on `path` with `band_rows` output rows per band
+/// (`geom.output.h`: the whole map in one band; 1 is the minimum).
+pub fn conv_scratch_len(
+    geom: &ConvGeometry,
+    path: ConvPath,
+    band_rows: usize,
+) -> Result<ConvScratchLen> {
+    if path.packs_i16() {
+        return Ok(ConvScratchLen {
+            i16s: scratch_len(geom, band_rows)?,
+            u8s: 0,
+        });
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        Ok(ConvScratchLen {
+            i16s: 0,
+            u8s: crate::kernels::x86_64::conv_u8s8::scratch_len(geom, band_rows)?,
+        })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    Err(NOT_BUILT)
+}
+
+/// The dispatch entry point (what the executor calls): runs the path `weights` were packed
+/// for ([`ConvWeights::path`]; [`ConvPath::best_for`] gives the fastest). Same checks, errors
+/// and output bytes as [`crate::kernels::conv::conv2d_reference`]; an error when the CPU
+/// lacks the path's features.
 #[allow(clippy::too_many_arguments)]
 pub fn conv2d(
     input_shape: Nhwc,
     input: &[i8],
-    packed: &PackedConvWeights<'_>,
+    weights: &ConvWeights<'_>,
     bias: Option<&[i32]>,
     requant: &Requant<'_>,
     output_shape: Nhwc,
     output: &mut [i8],
-    scratch: &mut [i16],
+    scratch: ConvScratch<'_>,
 ) -> Result<()> {
-    match best_path() {
-        #[cfg(target_arch = "x86_64")]
-        ConvPath::Avx2 => crate::kernels::x86_64::conv::conv2d_avx2(
+    match (&weights.packed, weights.path) {
+        (Packed::I16(p), ConvPath::Portable) => conv2d_portable(
             input_shape,
             input,
-            packed,
+            p,
             bias,
             requant,
             output_shape,
             output,
-            scratch,
+            scratch.i16s,
         ),
         #[cfg(target_arch = "x86_64")]
-        ConvPath::AvxVnni => crate::kernels::x86_64::conv::conv2d_avx_vnni(
+        (Packed::I16(p), ConvPath::Avx2) => crate::kernels::x86_64::conv::conv2d_avx2(
             input_shape,
             input,
-            packed,
+            p,
             bias,
             requant,
             output_shape,
             output,
-            scratch,
+            scratch.i16s,
         ),
-        _ => conv2d_portable(
+        #[cfg(target_arch = "x86_64")]
+        (Packed::I16(p), ConvPath::AvxVnni) => crate::kernels::x86_64::conv::conv2d_avx_vnni(
             input_shape,
             input,
-            packed,
+            p,
             bias,
             requant,
             output_shape,
             output,
-            scratch,
+            scratch.i16s,
         ),
+        #[cfg(target_arch = "x86_64")]
+        (Packed::U8S8(p), _) => crate::kernels::x86_64::conv_u8s8::conv2d_avx512_vnni(
+            input_shape,
+            input,
+            p,
+            bias,
+            requant,
+            output_shape,
+            output,
+            scratch.u8s,
+        ),
+        #[cfg(not(target_arch = "x86_64"))]
+        _ => Err(NOT_BUILT),
+        #[cfg(target_arch = "x86_64")]
+        (Packed::I16(_), ConvPath::Avx512VnniU8S8) => Err(Error::InvalidParameter(
+            "conv weights packed for another path",
+        )),
     }
 }
 
@@ -807,8 +1034,32 @@ mod tests {
             let mut got = vec![0i8; g.output_len];
             conv2d_portable(is, &x, &packed, Some(&bias), &r, os, &mut got, &mut scratch).unwrap();
             assert_eq!(got, want, "band {band}");
-            conv2d(is, &x, &packed, Some(&bias), &r, os, &mut got, &mut scratch).unwrap();
-            assert_eq!(got, want, "dispatch band {band}");
+        }
+        for path in ConvPath::ALL.into_iter().filter(|p| p.available()) {
+            let len = ConvWeights::packed_len(&g, path).unwrap();
+            let (mut s16, mut s8, mut s32) = (
+                vec![0i16; len.i16s],
+                vec![0i8; len.i8s],
+                vec![0i32; len.i32s],
+            );
+            let storage = ConvStorage {
+                i16s: &mut s16,
+                i8s: &mut s8,
+                i32s: &mut s32,
+            };
+            let wts = ConvWeights::pack(&g, path, &w, storage).unwrap();
+            assert_eq!(wts.path(), path);
+            for band in [1, 2, os.h] {
+                let sl = conv_scratch_len(&g, path, band).unwrap();
+                let (mut a, mut b) = (vec![0i16; sl.i16s], vec![0u8; sl.u8s]);
+                let mut got = vec![0i8; g.output_len];
+                let scratch = ConvScratch {
+                    i16s: &mut a,
+                    u8s: &mut b,
+                };
+                conv2d(is, &x, &wts, Some(&bias), &r, os, &mut got, scratch).unwrap();
+                assert_eq!(got, want, "dispatch {path:?} band {band}");
+            }
         }
         let mut scratch = vec![0i16; scratch_len(&g, 1).unwrap() - 1];
         let mut got = vec![0i8; g.output_len];

@@ -1,6 +1,9 @@
 //! AVX-512 VNNI convolution: `u8 x s8` dot products of four channels (`vpdpbusd` on `zmm`),
 //! bit-exact with [`crate::kernels::conv::conv2d_reference`].
 //!
+//! The dispatch entry point [`crate::kernels::portable::conv::conv2d`] runs this path for
+//! every non-depthwise layer when the CPU has it ([`ConvPath::best_for`](crate::kernels::portable::conv::ConvPath::best_for)).
+//!
 //! Exactness: the input is widened to `xu = x + 128` in `[0, 255]` (padding holds
 //! `zp + 128`, the zero point), weights stay `s8` in `[-127, 127]`. `vpdpbusd` adds the four
 //! `u8 x s8` products of each lane into its `i32` without intermediate saturation (unlike
@@ -157,6 +160,11 @@ impl<'a> PackedConvWeightsU8S8<'a> {
             data: storage,
             corr,
         })
+    }
+
+    /// The geometry the weights were packed for.
+    pub fn geometry(&self) -> &ConvGeometry {
+        &self.geom
     }
 }
 
