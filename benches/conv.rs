@@ -1,14 +1,19 @@
 //! Convolution family throughput. Criterion's `Throughput::Elements` is set to the layer's
 //! multiply-accumulates, so its "elem/s" reads as MAC/s (Gelem/s = GMAC/s); each bench also
-//! prints a best-of-5 GMAC/s line. Reference, portable, AVX2, AVX-VNNI and (not depthwise) AVX-512 VNNI u8s8 where each exists
-//! (depthwise on AVX2 / AVX-VNNI: the channel loop with the vector requantization).
+//! prints a best-of-5 GMAC/s line. First the dispatch entry point `conv2d` on the path
+//! `ConvPath::best_for` picks (what the executor calls; the row name says the path), then
+//! reference, portable, AVX2, AVX-VNNI and (not depthwise) AVX-512 VNNI u8s8 forced, where
+//! each exists (depthwise on AVX2 / AVX-VNNI: the channel loop with the vector requantization).
 //!
 //! `cargo bench --bench conv -- --warm-up-time 1 --measurement-time 3`
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use quadbev_core::fixed_point::{QuantizedMultiplier, Rounding};
 use quadbev_core::kernels::conv::{conv2d_reference, Conv2dParams, ConvGeometry, Padding};
-use quadbev_core::kernels::portable::conv::{conv2d_portable, scratch_len, PackedConvWeights};
+use quadbev_core::kernels::portable::conv::{
+    conv2d, conv2d_portable, conv_scratch_len, scratch_len, ConvPath, ConvScratch, ConvStorage,
+    ConvWeights, PackedConvWeights,
+};
 use quadbev_core::kernels::transpose_conv::{
     transpose_conv2d, transpose_conv2d_reference, TransposeConv2dParams,
 };
@@ -80,6 +85,34 @@ fn conv_group(c: &mut Criterion, name: &str, params: Conv2dParams, is: Nhwc, oc:
     // Elements = multiply-accumulates: elem/s is MAC/s.
     group.throughput(Throughput::Elements(macs));
     group.sample_size(10);
+    // The dispatch entry point, weights packed for the dispatch rule's path.
+    let path = ConvPath::best_for(&g);
+    let len = ConvWeights::packed_len(&g, path).unwrap();
+    let (mut s16, mut s8, mut s32) = (
+        vec![0i16; len.i16s],
+        vec![0i8; len.i8s],
+        vec![0i32; len.i32s],
+    );
+    let storage = ConvStorage {
+        i16s: &mut s16,
+        i8s: &mut s8,
+        i32s: &mut s32,
+    };
+    let weights = ConvWeights::pack(&g, path, &d.w, storage).unwrap();
+    let sl = conv_scratch_len(&g, path, os.h).unwrap();
+    let (mut d16, mut d8) = (vec![0i16; sl.i16s], vec![0u8; sl.u8s]);
+    let mut run_dispatch = |out: &mut [i8]| {
+        let scratch = ConvScratch {
+            i16s: &mut d16,
+            u8s: &mut d8,
+        };
+        conv2d(is, &d.x, &weights, Some(&d.bias), &rq, os, out, scratch).unwrap()
+    };
+    let label = format!("dispatch_{path:?}");
+    report(&format!("{name}/{label}"), macs, || run_dispatch(&mut out));
+    group.bench_function(BenchmarkId::new(label, macs), |b| {
+        b.iter(|| run_dispatch(black_box(&mut out)))
+    });
     let run_ref = |out: &mut [i8]| {
         conv2d_reference(&params, is, &d.x, &d.w, Some(&d.bias), &rq, os, out).unwrap()
     };

@@ -1,13 +1,17 @@
 //! Measures the int8 conv 3x3 64->64 (padding 1) on a 1x128x128 map, the layer of the
 //! onnxruntime comparison (`tools/ort_conv_compare.sh`), and prints one JSON object:
-//! GMAC/s of the reference, portable, AVX2, AVX-VNNI (the dispatch entry point's paths) and
-//! the separate AVX-512 VNNI `u8 x s8` path (best of `--repeats`, default 7).
+//! GMAC/s of the dispatch entry point `conv2d` on the path `ConvPath::best_for` picks (what
+//! the executor calls), then of each path forced: reference, portable, AVX2, AVX-VNNI and
+//! AVX-512 VNNI `u8 x s8` (best of `--repeats`, default 7).
 //!
 //! `cargo run --release --example conv_gmacs -- [--repeats N] [--size HxW] [--skip-reference]`
 
 use quadbev_core::fixed_point::{QuantizedMultiplier, Rounding};
 use quadbev_core::kernels::conv::{conv2d_reference, Conv2dParams, Padding};
-use quadbev_core::kernels::portable::conv::{conv2d_portable, scratch_len, PackedConvWeights};
+use quadbev_core::kernels::portable::conv::{
+    conv2d, conv2d_portable, conv_scratch_len, scratch_len, ConvPath, ConvScratch, ConvStorage,
+    ConvWeights, PackedConvWeights,
+};
 use quadbev_core::kernels::{Clamp, Nhwc, Requant};
 use std::time::Instant;
 
@@ -95,6 +99,49 @@ fn main() {
             1,
         ))
     };
+    // The dispatch entry point, weights packed for the dispatch rule's path.
+    let path = ConvPath::best_for(&g);
+    let len = ConvWeights::packed_len(&g, path).unwrap();
+    let (mut s16, mut s8, mut s32) = (
+        vec![0i16; len.i16s],
+        vec![0i8; len.i8s],
+        vec![0i32; len.i32s],
+    );
+    let weights = ConvWeights::pack(
+        &g,
+        path,
+        &wts,
+        ConvStorage {
+            i16s: &mut s16,
+            i8s: &mut s8,
+            i32s: &mut s32,
+        },
+    )
+    .unwrap();
+    let sl = conv_scratch_len(&g, path, os.h).unwrap();
+    let (mut d16, mut d8) = (vec![0i16; sl.i16s], vec![0u8; sl.u8s]);
+    let dispatch = best(
+        &mut || {
+            conv2d(
+                is,
+                &x,
+                &weights,
+                Some(&bias),
+                &rq,
+                os,
+                &mut out,
+                ConvScratch {
+                    i16s: &mut d16,
+                    u8s: &mut d8,
+                },
+            )
+            .unwrap()
+        },
+        repeats,
+    );
+    if !skip_reference {
+        assert_eq!(out, want, "dispatch differs from the reference");
+    }
     let portable = best(
         &mut || {
             conv2d_portable(
@@ -196,12 +243,11 @@ fn main() {
     };
     #[cfg(not(target_arch = "x86_64"))]
     let (avx2, avx_vnni, avx512_vnni): (Option<f64>, Option<f64>, Option<f64>) = (None, None, None);
-    let path = format!("{:?}", quadbev_core::kernels::portable::conv::best_path());
     let fmt = |v: Option<f64>| v.map_or("null".to_string(), |g| format!("{g:.3}"));
     println!(
         "{{\"layer\": \"conv3x3 {c}->{c} 1x{h}x{w} pad 1\", \"gmac\": {:.4}, \"repeats\": {repeats}, \
-         \"reference_gmacs\": {}, \"portable_gmacs\": {portable:.3}, \"avx2_gmacs\": {}, \"avx_vnni_gmacs\": {}, \
-         \"avx512_vnni_u8s8_gmacs\": {}, \"dispatch_path\": \"{path}\"}}",
+         \"dispatch_gmacs\": {dispatch:.3}, \"dispatch_path\": \"{path:?}\", \"reference_gmacs\": {}, \"portable_gmacs\": {portable:.3}, \"avx2_gmacs\": {}, \"avx_vnni_gmacs\": {}, \
+         \"avx512_vnni_u8s8_gmacs\": {}}}",
         macs / 1e9,
         fmt(reference),
         fmt(avx2),

@@ -1,9 +1,11 @@
-"""Conv 3x3 64->64, padding 1, on 1x64x128x128: onnxruntime (one thread, sequential) in f32 and
-int8 QDQ (int8 activations in and out, per-channel int8 weights, int32 bias) against our int8
-conv (the `conv_gmacs` example). Run through `tools/ort_conv_compare.sh`, which makes the venv.
+"""Conv 3x3 64->64, padding 1, on 1x64x128x128: onnxruntime (one thread, sequential) in f32,
+int8 QDQ and uint8 QDQ (int8 / uint8 activations in and out, per-channel int8 weights, int32
+bias) against our int8 conv's dispatch entry point (the `conv_gmacs` example). Run through
+`tools/ort_conv_compare.sh`, which makes the venv.
 
-Prints, per round and overall: our GMAC/s, ORT int8 GMAC/s, ORT f32 GMAC/s and the ratios, and
-which operators ORT's optimized graph runs (to show whether the QDQ group became an int8 conv).
+Prints, per round and overall: our dispatch GMAC/s (and each forced path), ORT int8 QDQ, ORT
+uint8 QDQ (fused to QLinearConv on x86) and ORT f32 GMAC/s, the ratios of the dispatch against
+each, and which operators ORT's optimized graphs run.
 """
 
 import argparse
@@ -118,38 +120,46 @@ def main():
     print(f"ORT optimized graph, uint8 QDQ:  {ops_u8}")
     fused = "QLinearConv" in ops_s8 and "Conv" not in ops_s8
     print(f"int8 QDQ fused into an int8 conv: {'yes' if fused else 'NO'}")
-    res = {"ours": [], "ours_portable": [], "ours_avx2": [], "ours_u8s8": [], "s8": [], "u8": [],
-           "f32": []}
+    res = {"ours": [], "ours_portable": [], "ours_avx2": [], "ours_avx_vnni": [], "ours_u8s8": [],
+           "s8": [], "u8": [], "f32": []}
+    path = None
     for r in range(a.rounds):
         out = subprocess.run([a.ours, "--skip-reference", "--repeats", str(a.repeats)],
                              check=True, capture_output=True, text=True).stdout
         j = json.loads(out.strip().splitlines()[-1])
-        # The dispatch entry point's path: AVX-VNNI, else AVX2, else portable.
-        ours = next(j[k] for k in ("avx_vnni_gmacs", "avx2_gmacs", "portable_gmacs")
-                    if j[k] is not None)
-        res["ours"].append(ours)
+        # The dispatch entry point (what the executor calls), on the path its rule picks.
+        path = j["dispatch_path"]
+        res["ours"].append(j["dispatch_gmacs"])
         res["ours_portable"].append(j["portable_gmacs"])
         res["ours_avx2"].append(j["avx2_gmacs"] or 0.0)
+        res["ours_avx_vnni"].append(j["avx_vnni_gmacs"] or 0.0)
         res["ours_u8s8"].append(j["avx512_vnni_u8s8_gmacs"] or 0.0)
         res["s8"].append(best_gmacs(s_s8, feed_s8, a.repeats))
         res["u8"].append(best_gmacs(s_u8, feed_u8, a.repeats))
         res["f32"].append(best_gmacs(s_f32, feed_f32, a.repeats))
-        print(f"round {r + 1}: ours {ours:6.2f} ({j['dispatch_path']}; AVX2 {res['ours_avx2'][-1]:5.2f}, "
-              f"portable {j['portable_gmacs']:5.2f}; AVX-512 VNNI u8s8 {res['ours_u8s8'][-1]:6.2f})  "
-              f"ORT int8 {res['s8'][-1]:6.2f}  ORT uint8 {res['u8'][-1]:6.2f}  "
+        print(f"round {r + 1}: ours dispatch {res['ours'][-1]:6.2f} ({path}; forced: u8s8 "
+              f"{res['ours_u8s8'][-1]:6.2f}, AVX-VNNI {res['ours_avx_vnni'][-1]:5.2f}, AVX2 "
+              f"{res['ours_avx2'][-1]:5.2f}, portable {j['portable_gmacs']:5.2f})  "
+              f"ORT int8 QDQ {res['s8'][-1]:6.2f}  ORT uint8 QLinearConv {res['u8'][-1]:6.2f}  "
               f"ORT f32 {res['f32'][-1]:6.2f} GMAC/s")
     print("GMAC/s over rounds (best of each round's best-of-repeats):")
-    for k, label in [("ours", "ours int8 (dispatch)"), ("ours_avx2", "ours AVX2"), ("ours_u8s8", "ours AVX-512 VNNI u8s8"), ("ours_portable", "ours portable"),
-                     ("s8", "ORT int8 QDQ"), ("u8", "ORT uint8 QDQ"), ("f32", "ORT f32")]:
-        print(f"  {label:22s} {spread(res[k])}")
+    for k, label in [("ours", f"ours dispatch ({path})"), ("ours_u8s8", "ours forced u8s8"),
+                     ("ours_avx_vnni", "ours forced AVX-VNNI"), ("ours_avx2", "ours forced AVX2"),
+                     ("ours_portable", "ours forced portable"), ("s8", "ORT int8 QDQ"),
+                     ("u8", "ORT uint8 QLinearConv"), ("f32", "ORT f32")]:
+        print(f"  {label:34s} {spread(res[k])}")
     b = {k: max(v) for k, v in res.items()}
-    print(f"ratio ours / ORT int8:  {b['ours'] / b['s8']:.2f}   (bar: >= 0.8)")
-    print(f"ratio ours AVX2 only / ORT int8: {b['ours_avx2'] / b['s8']:.2f}")
-    if b["ours_u8s8"] > 0:
-        print(f"ratio ours AVX-512 VNNI u8s8 / ORT uint8 QLinearConv: {b['ours_u8s8'] / b['u8']:.2f}"
-              f"   (ORT's fused int8 conv; bar: >= 0.8)")
-    print(f"ratio ours / ORT uint8: {b['ours'] / b['u8']:.2f}")
-    print(f"ratio ours / ORT f32:   {b['ours'] / b['f32']:.2f}")
+    fastest = "u8" if b["u8"] >= b["s8"] else "s8"
+    names = {"s8": "ORT int8 QDQ", "u8": "ORT uint8 QLinearConv", "f32": "ORT f32"}
+    for k in ("s8", "u8", "f32"):
+        print(f"ratio ours dispatch / {names[k]:22s} {b['ours'] / b[k]:.2f}")
+    # Per round too (ours and ORT measured back to back), to show the spread of the ratio.
+    per_round = [o / max(s, u) for o, s, u in zip(res["ours"], res["s8"], res["u8"])]
+    print(f"ratio dispatch / ORT fastest int8 per round: "
+          f"{', '.join(f'{v:.2f}' for v in per_round)}")
+    ratio = b["ours"] / b[fastest]
+    print(f"bar: ours dispatch >= 0.8x ORT's fastest int8 path ({names[fastest]}): "
+          f"{ratio:.2f} -> {'MET' if ratio >= 0.8 else 'NOT MET'}")
     print(json.dumps({k: round(v, 3) for k, v in b.items()}))
 
 

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Our int8 conv 3x3 64->64 on 1x64x128x128 against onnxruntime (PyPI, in a virtual environment
-# this script makes under target/.venv-ort), one thread, int8 QDQ and f32, in one run.
+# this script makes under target/.venv-ort), one thread: our dispatch entry point against ORT int8
+# QDQ, uint8 QDQ (QLinearConv) and f32, in one run, with the ratios against each.
 #
 #   tools/ort_conv_compare.sh [ROUNDS]     (default 3 rounds; best and spread are printed)
 #
