@@ -346,13 +346,29 @@ pub(crate) struct Kernels {
     pub requant: RequantFn,
     /// Pixels per tile, `1..=PIX_TILE` (the best width differs per tile: measured).
     pub pix: usize,
+    /// Runs a depthwise output row.
+    pub depthwise: DepthwiseFn,
 }
+
+/// A depthwise row implementation (portable or AVX2), arguments as [`depthwise_row`].
+pub(crate) type DepthwiseFn = fn(
+    &Kernels,
+    &ConvGeometry,
+    &Plan,
+    &[i16],
+    usize,
+    &[i16],
+    Option<&[i32]>,
+    &Requant<'_>,
+    &mut [i8],
+);
 
 /// The portable kernels.
 pub(crate) const PORTABLE: Kernels = Kernels {
     tile: tile_portable,
     requant: requant_portable,
     pix: PIX_TILE,
+    depthwise: depthwise_row,
 };
 
 /// The portable tile: plain loops over `[i32; 8]` accumulators that LLVM vectorizes; the
@@ -544,7 +560,7 @@ pub(crate) fn conv2d_with(
                         requant,
                         out_row,
                     )?,
-                    ConvLayout::Depthwise => depthwise_row(
+                    ConvLayout::Depthwise => (kernels.depthwise)(
                         kernels,
                         &g,
                         &plan,
@@ -618,10 +634,9 @@ fn general_row(
 }
 
 /// Depthwise row: for each chunk of [`OC_TILE`] channels (requantization inputs gathered once
-/// per chunk), for each pixel, the 16 channel lanes accumulate over the taps (a loop over
-/// channels, which vectorizes), then one requantization call.
+/// per chunk), [`depthwise_chunk`].
 #[allow(clippy::too_many_arguments)]
-fn depthwise_row(
+pub(crate) fn depthwise_row(
     kernels: &Kernels,
     g: &ConvGeometry,
     plan: &Plan,
@@ -632,29 +647,49 @@ fn depthwise_row(
     requant: &Requant<'_>,
     out_row: &mut [i8],
 ) {
-    let p = &g.params;
     let c_n = g.output.c;
-    let row_step = p.dilation_h * plan.padded_w * c_n;
-    let col_step = p.dilation_w * c_n;
     let mut c0 = 0;
     while c0 < c_n {
         let len = (c_n - c0).min(OC_TILE);
         let channels = TileChannels::new(c0, len, bias, requant);
-        for (ox, out_px) in out_row.chunks_exact_mut(c_n).enumerate() {
-            let base = x_row + ox * p.stride_w * c_n + c0;
-            let mut acc = [0i32; OC_TILE];
-            for ky in 0..p.kernel_h {
-                for kx in 0..p.kernel_w {
-                    let xs = &x[base + ky * row_step + kx * col_step..][..len];
-                    let ws = &w[(ky * p.kernel_w + kx) * c_n + c0..][..len];
-                    for ((a, &xv), &wv) in acc.iter_mut().zip(xs).zip(ws) {
-                        *a += xv as i32 * wv as i32;
-                    }
+        depthwise_chunk(kernels, g, plan, x, x_row, w, &channels, requant, out_row);
+        c0 += len;
+    }
+}
+
+/// One chunk of `channels.n_oc` channels from `channels.oc0` of a depthwise row: for each
+/// pixel, the channel lanes accumulate over the taps (a loop over channels, which
+/// vectorizes), then one requantization call.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn depthwise_chunk(
+    kernels: &Kernels,
+    g: &ConvGeometry,
+    plan: &Plan,
+    x: &[i16],
+    x_row: usize,
+    w: &[i16],
+    channels: &TileChannels,
+    requant: &Requant<'_>,
+    out_row: &mut [i8],
+) {
+    let p = &g.params;
+    let c_n = g.output.c;
+    let row_step = p.dilation_h * plan.padded_w * c_n;
+    let col_step = p.dilation_w * c_n;
+    let (c0, len) = (channels.oc0, channels.n_oc);
+    for (ox, out_px) in out_row.chunks_exact_mut(c_n).enumerate() {
+        let base = x_row + ox * p.stride_w * c_n + c0;
+        let mut acc = [0i32; OC_TILE];
+        for ky in 0..p.kernel_h {
+            for kx in 0..p.kernel_w {
+                let xs = &x[base + ky * row_step + kx * col_step..][..len];
+                let ws = &w[(ky * p.kernel_w + kx) * c_n + c0..][..len];
+                for ((a, &xv), &wv) in acc.iter_mut().zip(xs).zip(ws) {
+                    *a += xv as i32 * wv as i32;
                 }
             }
-            (kernels.requant)(&channels, &acc, requant, &mut out_px[c0..][..len]);
         }
-        c0 += len;
+        (kernels.requant)(channels, &acc, requant, &mut out_px[c0..][..len]);
     }
 }
 

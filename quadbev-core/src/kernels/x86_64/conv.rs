@@ -15,9 +15,10 @@
 
 use crate::error::{Error, Result};
 use crate::fixed_point::Rounding;
+use crate::kernels::conv::ConvGeometry;
 use crate::kernels::portable::conv::{
-    conv2d_with, requant_portable, Kernels, PackedConvWeights, TileAcc, TileArgs, TileChannels,
-    OC_BLOCK, OC_TILE,
+    conv2d_with, depthwise_chunk, depthwise_row, requant_portable, Kernels, PackedConvWeights,
+    Plan, TileAcc, TileArgs, TileChannels, OC_BLOCK, OC_TILE,
 };
 use crate::kernels::{Nhwc, Requant};
 use core::arch::x86_64::{
@@ -31,12 +32,14 @@ use core::arch::x86_64::{
     _mm256_setzero_si256, _mm256_slli_epi64, _mm256_sllv_epi32, _mm256_srai_epi32,
     _mm256_srav_epi32, _mm256_srli_epi64, _mm256_storeu_si256, _mm256_sub_epi32,
 };
+use core::arch::x86_64::{_mm256_permute2x128_si256, _mm256_unpackhi_epi16, _mm256_unpacklo_epi16};
 
 /// AVX2 tile with AVX2 requantization.
 const AVX2: Kernels = Kernels {
     tile: tile_avx2,
     requant: requant_avx2,
     pix: 6,
+    depthwise: depthwise_row_avx2,
 };
 
 /// AVX-VNNI tile with AVX2 requantization.
@@ -45,6 +48,7 @@ const AVX_VNNI: Kernels = Kernels {
     requant: requant_avx2,
     // 6 pixels measured 8 % slower than 4 with vpdpwssd (AVX2 and portable gain with 6).
     pix: 4,
+    depthwise: depthwise_row_avx2,
 };
 
 /// Requantization of a pixel's tile, 8 channels per `ymm`, bit-exact with
@@ -409,7 +413,122 @@ unsafe fn tile_vnni_n<const MR: usize, const NB: usize>(a: &TileArgs<'_>, acc: &
     }
 }
 
-/// The convolution with the AVX2 tile and AVX2 requantization (depthwise layers: the channel loop).
+/// Most taps [`depthwise_row_avx2`] handles (8x8); larger kernels take the portable row.
+const DW_MAX_TAPS: usize = 64;
+
+/// Depthwise row on AVX2: full chunks of 16 channels accumulate two taps per `vpmaddwd`
+/// (the two taps' inputs and weights interleaved per channel with `vpunpck{l,h}wd`: each
+/// `i32` lane gets `x_t * w_t + x_u * w_u`, exact in `i32`), the weight pairs interleaved once
+/// per chunk; a tail chunk and kernels above [`DW_MAX_TAPS`] taps take [`depthwise_chunk`].
+/// Without AVX2, the portable row.
+#[allow(clippy::too_many_arguments)]
+fn depthwise_row_avx2(
+    kernels: &Kernels,
+    g: &ConvGeometry,
+    plan: &Plan,
+    x: &[i16],
+    x_row: usize,
+    w: &[i16],
+    bias: Option<&[i32]>,
+    requant: &Requant<'_>,
+    out_row: &mut [i8],
+) {
+    if !super::avx2_available() || plan.taps > DW_MAX_TAPS {
+        return depthwise_row(kernels, g, plan, x, x_row, w, bias, requant, out_row);
+    }
+    // Safety: AVX2 is available (checked above); every vector load in the function is of a
+    // slice of 16 `i16`s taken with bounds-checked indexing.
+    unsafe { depthwise_row_avx2_inner(kernels, g, plan, x, x_row, w, bias, requant, out_row) }
+}
+
+/// # Safety
+///
+/// AVX2 must be available and `plan.taps <= DW_MAX_TAPS`.
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx2")]
+unsafe fn depthwise_row_avx2_inner(
+    kernels: &Kernels,
+    g: &ConvGeometry,
+    plan: &Plan,
+    x: &[i16],
+    x_row: usize,
+    w: &[i16],
+    bias: Option<&[i32]>,
+    requant: &Requant<'_>,
+    out_row: &mut [i8],
+) {
+    let p = &g.params;
+    let c_n = g.output.c;
+    let taps = plan.taps;
+    let row_step = p.dilation_h * plan.padded_w * c_n;
+    let col_step = p.dilation_w * c_n;
+    // Input offset of each tap from the pixel's base.
+    let mut off = [0usize; DW_MAX_TAPS];
+    for (t, o) in off.iter_mut().enumerate().take(taps) {
+        *o = (t / p.kernel_w) * row_step + (t % p.kernel_w) * col_step;
+    }
+    let pairs = taps.div_ceil(2);
+    let load = |s: &[i16]| -> __m256i {
+        let s = &s[..OC_TILE];
+        // Safety: `s` has 16 i16s (the slice above is bounds checked).
+        unsafe { _mm256_loadu_si256(s.as_ptr() as *const __m256i) }
+    };
+    let zero = _mm256_setzero_si256();
+    let mut c0 = 0;
+    while c0 < c_n {
+        let len = (c_n - c0).min(OC_TILE);
+        let channels = TileChannels::new(c0, len, bias, requant);
+        if len < OC_TILE {
+            depthwise_chunk(kernels, g, plan, x, x_row, w, &channels, requant, out_row);
+            c0 += len;
+            continue;
+        }
+        // Weight pairs (taps 2i, 2i + 1; a zero weight past the last tap), interleaved.
+        let mut wp = [[zero; 2]; DW_MAX_TAPS / 2];
+        for (i, wpi) in wp.iter_mut().enumerate().take(pairs) {
+            let w0 = load(&w[2 * i * c_n + c0..]);
+            let w1 = if 2 * i + 1 < taps {
+                load(&w[(2 * i + 1) * c_n + c0..])
+            } else {
+                zero
+            };
+            *wpi = [_mm256_unpacklo_epi16(w0, w1), _mm256_unpackhi_epi16(w0, w1)];
+        }
+        let mut acc = [0i32; OC_TILE];
+        for (ox, out_px) in out_row.chunks_exact_mut(c_n).enumerate() {
+            let xb = &x[x_row + ox * p.stride_w * c_n + c0..];
+            let (mut lo, mut hi) = (zero, zero);
+            for (i, wpi) in wp.iter().enumerate().take(pairs) {
+                let x0 = load(&xb[off[2 * i]..]);
+                // Past the last tap the weight is 0: any input gives the same sum.
+                let x1 = if 2 * i + 1 < taps {
+                    load(&xb[off[2 * i + 1]..])
+                } else {
+                    x0
+                };
+                lo = _mm256_add_epi32(lo, _mm256_madd_epi16(_mm256_unpacklo_epi16(x0, x1), wpi[0]));
+                hi = _mm256_add_epi32(hi, _mm256_madd_epi16(_mm256_unpackhi_epi16(x0, x1), wpi[1]));
+            }
+            // lo holds channels 0-3 | 8-11, hi 4-7 | 12-15 (unpack works per 128-bit lane).
+            // Safety: `acc` has 16 i32s.
+            unsafe {
+                _mm256_storeu_si256(
+                    acc.as_mut_ptr() as *mut __m256i,
+                    _mm256_permute2x128_si256::<0x20>(lo, hi),
+                );
+                _mm256_storeu_si256(
+                    acc[OC_BLOCK..].as_mut_ptr() as *mut __m256i,
+                    _mm256_permute2x128_si256::<0x31>(lo, hi),
+                );
+            }
+            (kernels.requant)(&channels, &acc, requant, &mut out_px[c0..][..len]);
+        }
+        c0 += len;
+    }
+}
+
+/// The convolution with the AVX2 tile and AVX2 requantization (depthwise layers: the AVX2
+/// depthwise row).
 /// Errors when the CPU lacks AVX2; otherwise the checks, errors and bytes of
 /// [`crate::kernels::conv::conv2d_reference`].
 #[allow(clippy::too_many_arguments)]
