@@ -415,6 +415,8 @@ unsafe fn tile_vnni_n<const MR: usize, const NB: usize>(a: &TileArgs<'_>, acc: &
 
 /// Most taps [`depthwise_row_avx2`] handles (8x8); larger kernels take the portable row.
 const DW_MAX_TAPS: usize = 64;
+/// Pixels of a depthwise row requantized together.
+const DW_PIX: usize = 8;
 
 /// Depthwise row on AVX2: full chunks of 16 channels accumulate two taps per `vpmaddwd`
 /// (the two taps' inputs and weights interleaved per channel with `vpunpck{l,h}wd`: each
@@ -494,34 +496,56 @@ unsafe fn depthwise_row_avx2_inner(
             };
             *wpi = [_mm256_unpacklo_epi16(w0, w1), _mm256_unpackhi_epi16(w0, w1)];
         }
-        let mut acc = [0i32; OC_TILE];
-        for (ox, out_px) in out_row.chunks_exact_mut(c_n).enumerate() {
-            let xb = &x[x_row + ox * p.stride_w * c_n + c0..];
-            let (mut lo, mut hi) = (zero, zero);
-            for (i, wpi) in wp.iter().enumerate().take(pairs) {
-                let x0 = load(&xb[off[2 * i]..]);
-                // Past the last tap the weight is 0: any input gives the same sum.
-                let x1 = if 2 * i + 1 < taps {
-                    load(&xb[off[2 * i + 1]..])
-                } else {
-                    x0
-                };
-                lo = _mm256_add_epi32(lo, _mm256_madd_epi16(_mm256_unpacklo_epi16(x0, x1), wpi[0]));
-                hi = _mm256_add_epi32(hi, _mm256_madd_epi16(_mm256_unpackhi_epi16(x0, x1), wpi[1]));
+        // Accumulators of up to DW_PIX pixels, requantized together.
+        let mut acc = [[[0i32; OC_TILE]; 1]; DW_PIX];
+        let ow = g.output.w;
+        let mut ox0 = 0;
+        while ox0 < ow {
+            let n_pix = (ow - ox0).min(DW_PIX);
+            for (m, am) in acc.iter_mut().enumerate().take(n_pix) {
+                let xb = &x[x_row + (ox0 + m) * p.stride_w * c_n + c0..];
+                let (mut lo, mut hi) = (zero, zero);
+                for (i, wpi) in wp.iter().enumerate().take(pairs) {
+                    let x0 = load(&xb[off[2 * i]..]);
+                    // Past the last tap the weight is 0: any input gives the same sum.
+                    let x1 = if 2 * i + 1 < taps {
+                        load(&xb[off[2 * i + 1]..])
+                    } else {
+                        x0
+                    };
+                    lo = _mm256_add_epi32(
+                        lo,
+                        _mm256_madd_epi16(_mm256_unpacklo_epi16(x0, x1), wpi[0]),
+                    );
+                    hi = _mm256_add_epi32(
+                        hi,
+                        _mm256_madd_epi16(_mm256_unpackhi_epi16(x0, x1), wpi[1]),
+                    );
+                }
+                // lo holds channels 0-3 | 8-11, hi 4-7 | 12-15 (unpack works per 128-bit
+                // lane). Safety: `am[0]` has 16 i32s.
+                unsafe {
+                    _mm256_storeu_si256(
+                        am[0].as_mut_ptr() as *mut __m256i,
+                        _mm256_permute2x128_si256::<0x20>(lo, hi),
+                    );
+                    _mm256_storeu_si256(
+                        am[0][OC_BLOCK..].as_mut_ptr() as *mut __m256i,
+                        _mm256_permute2x128_si256::<0x31>(lo, hi),
+                    );
+                }
             }
-            // lo holds channels 0-3 | 8-11, hi 4-7 | 12-15 (unpack works per 128-bit lane).
-            // Safety: `acc` has 16 i32s.
-            unsafe {
-                _mm256_storeu_si256(
-                    acc.as_mut_ptr() as *mut __m256i,
-                    _mm256_permute2x128_si256::<0x20>(lo, hi),
-                );
-                _mm256_storeu_si256(
-                    acc[OC_BLOCK..].as_mut_ptr() as *mut __m256i,
-                    _mm256_permute2x128_si256::<0x31>(lo, hi),
-                );
-            }
-            (kernels.requant)(&channels, &acc, requant, &mut out_px[c0..][..len]);
+            requant_block_avx2(
+                &channels,
+                &acc,
+                0,
+                n_pix,
+                requant,
+                out_row,
+                ox0 * c_n + c0,
+                c_n,
+            );
+            ox0 += n_pix;
         }
         c0 += len;
     }
