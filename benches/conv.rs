@@ -276,6 +276,26 @@ fn transpose_x2(c: &mut Criterion) {
     group.bench_function(BenchmarkId::new("portable", macs), |b| {
         b.iter(|| run_opt(black_box(&mut out)))
     });
+    #[cfg(target_arch = "x86_64")]
+    if quadbev_core::kernels::x86_64::avx2_available() {
+        let run_avx2 = |out: &mut [i8]| {
+            quadbev_core::kernels::x86_64::transpose_conv::transpose_conv2d(
+                &p,
+                is,
+                &d.x,
+                &d.w,
+                Some(&d.bias),
+                &rq,
+                os,
+                out,
+            )
+            .unwrap()
+        };
+        report("transpose_conv_x2/avx2", macs, || run_avx2(&mut out));
+        group.bench_function(BenchmarkId::new("avx2", macs), |b| {
+            b.iter(|| run_avx2(black_box(&mut out)))
+        });
+    }
     group.finish();
 }
 

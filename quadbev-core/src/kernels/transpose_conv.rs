@@ -203,8 +203,10 @@ pub fn transpose_conv2d_reference(
 /// Optimized portable transposed convolution, bit-exact with the reference: per output row
 /// and column only the taps of its stride phase are visited (`ky = (oy + pad_top) mod
 /// stride_h + j * stride_h`), and each tap is a contiguous channel-inner dot product that
-/// LLVM vectorizes. Same checks and errors as the reference.
+/// LLVM vectorizes. Same checks and errors as the reference. (On x86-64 hosts
+/// `kernels::x86_64::transpose_conv::transpose_conv2d` runs this body compiled with AVX2.)
 #[allow(clippy::too_many_arguments)]
+#[inline(always)] // so that the x86_64 AVX2 entry point compiles this body with AVX2
 pub fn transpose_conv2d(
     params: &TransposeConv2dParams,
     input_shape: Nhwc,
@@ -277,7 +279,7 @@ pub fn transpose_conv2d(
 
 /// `sum((x - zp) * w)` over equal-length slices, written as a plain zip so it vectorizes.
 /// Exact: the caller's depth bound keeps every partial sum within `i32`.
-#[inline]
+#[inline(always)]
 pub(crate) fn dot_offset(x: &[i8], w: &[i8], zp: i32) -> i32 {
     let zp = zp as i16;
     x.iter()

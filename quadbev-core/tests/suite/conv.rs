@@ -521,6 +521,30 @@ fn tconv_portable(c: &TconvCase, out: &mut [i8]) -> Result<()> {
     )
 }
 
+/// The x86-64 dispatch entry (the AVX2 build when the CPU has AVX2).
+#[cfg(target_arch = "x86_64")]
+fn tconv_x86(c: &TconvCase, out: &mut [i8]) -> Result<()> {
+    quadbev_core::kernels::x86_64::transpose_conv::transpose_conv2d(
+        &c.params,
+        c.is,
+        &c.x,
+        &c.w,
+        c.bias.as_deref(),
+        &c.rq.get(),
+        c.os,
+        out,
+    )
+}
+
+fn tconv_candidates() -> Vec<Impl<TconvCase, i8>> {
+    let mut v: Vec<Impl<TconvCase, i8>> = vec![("portable", tconv_portable)];
+    #[cfg(target_arch = "x86_64")]
+    if quadbev_core::kernels::x86_64::avx2_available() {
+        v.push(("avx2", tconv_x86));
+    }
+    v
+}
+
 fn tconv_check(name: &str, cases: u32) {
     check_bit_exact(
         name,
@@ -529,7 +553,7 @@ fn tconv_check(name: &str, cases: u32) {
         |c: &TconvCase| c.os.len().unwrap(),
         0x33,
         ("reference", tconv_ref),
-        &[("portable", tconv_portable)],
+        &tconv_candidates(),
     );
 }
 

@@ -16,6 +16,7 @@ pub mod conv_u8s8;
 pub mod pool;
 pub mod resample;
 pub mod softmax;
+pub mod transpose_conv;
 pub mod upsample;
 
 /// Whether the running CPU supports AVX2: detected at run time with the `std` feature, else
