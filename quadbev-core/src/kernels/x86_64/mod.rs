@@ -3,8 +3,8 @@
 //! without it.
 //!
 //! * `conv`, `conv_u8s8`: `core::arch` AVX2 / AVX-VNNI / AVX-512 VNNI convolution tiles.
-//! * `add`, `pool`, `resample`, `softmax`, `upsample`: the portable bodies compiled a second
-//!   time with AVX2 enabled (`#[target_feature(enable = "avx2")]`). The host's default target is
+//! * `add`, `pool`, `resample`, `softmax`, `transpose_conv`, `upsample`: the portable bodies
+//!   compiled a second time with AVX2 enabled (`#[target_feature(enable = "avx2")]`). The host's default target is
 //!   baseline x86-64 (SSE2), which has no 32-bit vector multiply (`pmulld`); the benches show
 //!   the AVX2 build of the very same code about 3x (add, resample) to 4.6x (bilinear upsample)
 //!   faster. Each op file has an `unsafe fn <op>_avx2` (the caller guarantees AVX2) and a safe
