@@ -4,7 +4,10 @@
 //! the executor calls), then of each path forced: reference, portable, AVX2, AVX-VNNI and
 //! AVX-512 VNNI `u8 x s8` (best of `--repeats`, default 7).
 //!
-//! `cargo run --release --example conv_gmacs -- [--repeats N] [--size HxW] [--skip-reference]`
+//! `cargo run --release --example conv_gmacs -- [--repeats N] [--size HxW] [--band ROWS] [--skip-reference]`
+//!
+//! `--band` sets the output rows per scratch band of the dispatch entry point (default: the
+//! whole map in one band; the forced paths always use one band).
 
 use quadbev_core::fixed_point::{QuantizedMultiplier, Rounding};
 use quadbev_core::kernels::conv::{conv2d_reference, Conv2dParams, Padding};
@@ -20,6 +23,7 @@ fn main() {
     let mut repeats = 7usize;
     let (mut h, mut w) = (128usize, 128usize);
     let mut skip_reference = false;
+    let mut band: Option<usize> = None;
     let mut i = 1;
     while i < args.len() {
         match args[i].as_str() {
@@ -31,6 +35,10 @@ fn main() {
                 let (a, b) = args[i + 1].split_once('x').expect("--size HxW");
                 h = a.parse().expect("H");
                 w = b.parse().expect("W");
+                i += 1;
+            }
+            "--band" => {
+                band = Some(args[i + 1].parse().expect("--band ROWS"));
                 i += 1;
             }
             "--skip-reference" => skip_reference = true,
@@ -79,7 +87,10 @@ fn main() {
     let mut want = vec![0i8; g.output_len];
 
     let best = |f: &mut dyn FnMut(), n: usize| -> f64 {
-        f(); // warm-up
+        // Warm-up (caches, clocks): three runs, so the first path measured is not penalised.
+        for _ in 0..3 {
+            f();
+        }
         let mut best = f64::INFINITY;
         for _ in 0..n {
             let t = Instant::now();
@@ -118,7 +129,7 @@ fn main() {
         },
     )
     .unwrap();
-    let sl = conv_scratch_len(&g, path, os.h).unwrap();
+    let sl = conv_scratch_len(&g, path, band.unwrap_or(os.h)).unwrap();
     let (mut d16, mut d8) = (vec![0i16; sl.i16s], vec![0u8; sl.u8s]);
     let dispatch = best(
         &mut || {
