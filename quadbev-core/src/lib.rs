@@ -11,6 +11,7 @@
 #![deny(missing_docs)]
 #![deny(unsafe_op_in_unsafe_fn)]
 
+pub mod bev;
 pub mod decode;
 pub mod error;
 pub mod fixed_point;

@@ -4,6 +4,7 @@
 //! for bit to it by the shared suite (`tests/suite`). This is the path the ECU runs today.
 
 pub mod add;
+pub mod bev_pool;
 pub mod conv;
 pub mod pool;
 mod requant;

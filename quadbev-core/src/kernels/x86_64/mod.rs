@@ -3,7 +3,7 @@
 //! without it.
 //!
 //! * `conv`, `conv_u8s8`: `core::arch` AVX2 / AVX-VNNI / AVX-512 VNNI convolution tiles.
-//! * `add`, `pool`, `resample`, `softmax`, `upsample`: the portable bodies compiled a second
+//! * `add`, `bev_pool`, `pool`, `resample`, `softmax`, `upsample`: the portable bodies compiled a second
 //!   time with AVX2 enabled (`#[target_feature(enable = "avx2")]`). The host's default target is
 //!   baseline x86-64 (SSE2), which has no 32-bit vector multiply (`pmulld`); the benches show
 //!   the AVX2 build of the very same code about 3x (add, resample) to 4.6x (bilinear upsample)
@@ -11,6 +11,7 @@
 //!   `<op>` that uses it when [`avx2_available`] and otherwise calls the portable kernel.
 
 pub mod add;
+pub mod bev_pool;
 pub mod conv;
 pub mod conv_u8s8;
 pub mod pool;
