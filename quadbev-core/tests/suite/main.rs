@@ -7,6 +7,7 @@
 //! overrides both.
 
 mod add;
+mod bev_pool;
 mod conv;
 mod harness;
 mod pool;
