@@ -1,11 +1,13 @@
 //! Bird's-eye-view geometry: depth bins and the grid, the BEVPoolV2 index tables, f32 pooling
 //! over them, and the ego-motion warp grid of the temporal fusion.
 
+pub mod core_layout;
 pub mod grid;
 pub mod pool;
 pub mod tables;
 pub mod warp;
 
+pub use core_layout::CoreTables;
 pub use grid::{BevGrid, CellRule, DepthBins};
 pub use pool::bev_pool;
 pub use tables::{
