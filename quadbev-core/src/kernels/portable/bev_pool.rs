@@ -6,7 +6,10 @@
 //! `acc[c] += p * f[c]` with `p = p_q - zp_p`, as a 16-bit product (`|p * f| <= 255 * 128 =
 //! 32,640` fits `i16`) widened into the `i32` accumulator; the feature zero point is taken out
 //! once per interval as `zp_f * sum(p)`. Points with `p == 0` (probability exactly the depth
-//! zero point, common after a peaked softmax) add nothing and are skipped. Every intermediate
+//! zero point, common after a peaked softmax) add nothing and are skipped; the others are
+//! gathered in batches of 32 and added four rows per pass over the accumulators (A/B at paper
+//! size, 3 alternating rounds on a loaded machine: one row per pass 13.3-14.0 ms, four rows
+//! 8.6-9.2 ms on baseline x86-64; with AVX2 5.3-6.9 vs 5.6-5.7 ms, no clear difference). Every intermediate
 //! is bounded by `255 * 128 * MAX_RUN < 2^31` and the result is the reference's exact
 //! accumulator, so the outputs are those of [`crate::bev::pool::bev_pool`] bit for bit (the
 //! suite checks it).
@@ -19,6 +22,33 @@ use super::requant::BlockRequant;
 /// Channels accumulated at once (512 bytes of `i32` on the stack); more channels are
 /// done in blocks, each walking the run again.
 pub const CHANNEL_BLOCK: usize = 128;
+
+/// Points gathered before they are added to the accumulators.
+const BATCH: usize = 32;
+
+/// `acc[c] += sum_i p[i] * feat[base[i] + c]`, four points per pass over `acc`. Every
+/// `base[i] + acc.len()` is within `feat` (the caller's validated tables).
+#[inline(always)]
+fn add_batch(acc: &mut [i32], feat: &[i8], p: &[i16], base: &[usize]) {
+    let w = acc.len();
+    let mut quads = p.chunks_exact(4).zip(base.chunks_exact(4));
+    for (p4, b4) in &mut quads {
+        let (r0, r1) = (&feat[b4[0]..b4[0] + w], &feat[b4[1]..b4[1] + w]);
+        let (r2, r3) = (&feat[b4[2]..b4[2] + w], &feat[b4[3]..b4[3] + w]);
+        for (c, a) in acc.iter_mut().enumerate() {
+            *a += (p4[0] * r0[c] as i16) as i32
+                + (p4[1] * r1[c] as i16) as i32
+                + (p4[2] * r2[c] as i16) as i32
+                + (p4[3] * r3[c] as i16) as i32;
+        }
+    }
+    let rest = p.len() / 4 * 4;
+    for (&p, &b) in p[rest..].iter().zip(&base[rest..]) {
+        for (a, &x) in acc.iter_mut().zip(&feat[b..b + w]) {
+            *a += (p * x as i16) as i32;
+        }
+    }
+}
 
 /// BEV pooling; same contract and results as the reference [`crate::bev::pool::bev_pool`].
 #[inline(always)] // so that the x86_64 AVX2 entry point compiles this body with AVX2
@@ -42,6 +72,8 @@ pub fn bev_pool(
     let t = tables.tables();
     let (zp_p, zp_f) = (params.depth_zero_point, params.feat_zero_point);
     let mut acc = [0i32; CHANNEL_BLOCK];
+    let mut batch_p = [0i16; BATCH];
+    let mut batch_base = [0usize; BATCH];
     let intervals = t
         .interval_starts
         .iter()
@@ -59,19 +91,24 @@ pub fn bev_pool(
             let acc = &mut acc[..out_block.len()];
             acc.fill(0);
             let mut p_sum = 0i32;
+            // Non-zero points gathered into a small batch, then added four at a time, so the
+            // accumulators are loaded and stored once per four points.
+            let mut n = 0usize;
             for (&d, &f) in rd.iter().zip(rf) {
                 let p = depth[d as usize] as i32 - zp_p;
                 if p == 0 {
                     continue;
                 }
                 p_sum += p;
-                let base = f as usize * channels + c0;
-                let row = &feat[base..base + acc.len()];
-                let p16 = p as i16;
-                for (a, &x) in acc.iter_mut().zip(row) {
-                    *a += (p16 * x as i16) as i32;
+                batch_p[n] = p as i16;
+                batch_base[n] = f as usize * channels + c0;
+                n += 1;
+                if n == BATCH {
+                    add_batch(acc, feat, &batch_p, &batch_base);
+                    n = 0;
                 }
             }
+            add_batch(acc, feat, &batch_p[..n], &batch_base[..n]);
             let correction = zp_f * p_sum;
             for a in acc.iter_mut() {
                 *a -= correction;
