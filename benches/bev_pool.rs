@@ -1,6 +1,13 @@
 //! INT8 BEV pooling (BEVPoolV2) at paper size: 6 cameras, 118 depth bins, 16 x 44 features,
 //! 128 x 128 grid, 80 channels, tables from the host builder on the default nuScenes-like rig.
-//! Throughput element: one multiply-accumulate (kept points x channels).
+//! Throughput element: one multiply-accumulate (kept points x channels: 301,886 x 80 =
+//! 24.15 M per call; 12,534 intervals, longest run 656). The depth data is uniform random, so
+//! the kernels' skip of zero-probability points almost never fires (a peaked softmax would
+//! let it skip most points).
+//!
+//! `cargo bench --bench bev_pool -- --warm-up-time 1 --measurement-time 3`, two runs (load
+//! average ~3 on 2 cores): reference 33.5-37.6 ms (0.64-0.72 GMAC/s), portable 5.95-6.13 ms
+//! (3.9-4.1 GMAC/s), AVX2 dispatch 3.74-3.81 ms (6.3-6.5 GMAC/s).
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use quadbev_core::bev::pool::{self, BevPoolParams};
