@@ -3,6 +3,7 @@
 #![deny(missing_docs)]
 
 pub mod bev;
+pub mod blob;
 pub mod error;
 pub mod float;
 pub mod quantize;
