@@ -74,6 +74,13 @@ pub enum Error {
     /// The blob's memory plan is rejected by `memory_plan::verify` (or is malformed as a
     /// planning problem).
     BlobPlan(memory_plan::Error),
+    /// A buffer's start address is not aligned as required.
+    Misaligned {
+        /// Which buffer.
+        what: &'static str,
+        /// Required alignment in bytes.
+        required: usize,
+    },
 }
 
 /// Result with the core's [`Error`].
@@ -131,6 +138,9 @@ impl fmt::Display for Error {
                 crate::model::format::kind_name(*kind)
             ),
             Error::BlobPlan(e) => write!(f, "model blob memory plan rejected: {e}"),
+            Error::Misaligned { what, required } => {
+                write!(f, "{what}: start address not aligned to {required} bytes")
+            }
         }
     }
 }

@@ -13,6 +13,7 @@
 
 pub mod decode;
 pub mod error;
+pub mod exec;
 pub mod fixed_point;
 pub mod kernels;
 pub mod model;

@@ -1,0 +1,448 @@
+//! The executor: runs a validated [`Model`] over a caller-provided arena, frame after frame,
+//! without allocation and without panicking.
+
+use core::ops::Range;
+
+use super::graph::{
+    conv_params, pool_params, softmax_params, tconv_params, Elem, Model, OpKind, OpRecord,
+    MAX_CHANNELS, MAX_GRID_ROW,
+};
+use super::HeadMask;
+use crate::error::{check_len, Error, Result};
+use crate::fixed_point::QuantizedMultiplier;
+use crate::kernels::axis::AxisLayout;
+use crate::kernels::concat::{concat_channels, ConcatInput};
+use crate::kernels::portable::conv::PackedConvWeights;
+use crate::kernels::resample::GridCoord;
+use crate::kernels::{self, portable, Nhwc};
+
+#[cfg(not(target_arch = "x86_64"))]
+use crate::kernels::portable as fast;
+#[cfg(target_arch = "x86_64")]
+use crate::kernels::x86_64 as fast;
+
+/// Which kernels an [`Engine`] calls.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum ExecPath {
+    /// The dispatch entry points (portable optimized kernels; AVX2 builds on an x86-64 host).
+    #[default]
+    Dispatch,
+    /// The plain reference kernels (slow, obviously correct; for tests).
+    Reference,
+}
+
+/// One graph input's data for [`Engine::run_frame`].
+#[derive(Debug, Clone, Copy)]
+pub enum Input<'d> {
+    /// Int8 (or u8 as bits) data, copied into the input tensor.
+    I8(&'d [i8]),
+    /// 32-bit data (I16F16 grids as raw bits), written little endian into the input tensor.
+    I32(&'d [i32]),
+    /// Already written in place with [`Engine::input_mut`] (no copy).
+    InPlace,
+}
+
+/// What a frame did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct FrameStats {
+    /// Ops run.
+    pub ops_run: usize,
+    /// Ops skipped by the head mask.
+    pub ops_skipped: usize,
+    /// Frames run since the history was last reset, this one included.
+    pub frame: u64,
+}
+
+/// A model bound to its arena and conv scratch.
+///
+/// * `arena`: at least [`Model::arena_bytes`] bytes whose start is aligned to
+///   [`Model::arena_align`]. It is `&mut [i8]` (the activations' type), so every tensor is a
+///   plain sub-slice and no cast is needed; an argmax (u8) tensor holds its class indices as
+///   the same bits.
+/// * `scratch`: at least [`Model::scratch_i16`] `i16`s for the dispatch path's convolutions
+///   (each conv packs its weights there and widens its input band; see [`crate::exec`]).
+///
+/// Persistent tensors (the temporal history) hold real zero, i.e. their zero point, after
+/// [`Engine::new`] and [`Engine::reset`]: the first frames rule of the float executor (a
+/// history slot with no frame yet is all zeros).
+#[derive(Debug)]
+pub struct Engine<'m, 'a> {
+    model: Model<'m>,
+    arena: &'a mut [i8],
+    scratch: &'a mut [i16],
+    path: ExecPath,
+    frames: u64,
+}
+
+/// The arena split around one op's output: read-only views below and above it.
+struct Around<'x> {
+    lo: &'x [i8],
+    hi: &'x [i8],
+    hi_start: usize,
+}
+
+impl<'x> Around<'x> {
+    fn get(&self, r: Range<usize>) -> Result<&'x [i8]> {
+        let bad = Error::InvalidParameter("op input overlaps its output");
+        if r.end <= self.lo.len() {
+            self.lo.get(r).ok_or(bad)
+        } else if r.start >= self.hi_start {
+            self.hi
+                .get(r.start - self.hi_start..r.end - self.hi_start)
+                .ok_or(bad)
+        } else {
+            Err(bad)
+        }
+    }
+}
+
+fn split(arena: &mut [i8], out: Range<usize>) -> Result<(Around<'_>, &mut [i8])> {
+    if out.start > out.end || out.end > arena.len() {
+        return Err(Error::BufferLength {
+            what: "arena",
+            expected: out.end,
+            actual: arena.len(),
+        });
+    }
+    let (lo, rest) = arena.split_at_mut(out.start);
+    let (o, hi) = rest.split_at_mut(out.end - out.start);
+    Ok((
+        Around {
+            lo,
+            hi,
+            hi_start: out.end,
+        },
+        o,
+    ))
+}
+
+fn le_i32_at(bytes: &[i8], i: usize) -> Result<i32> {
+    let at = i.checked_mul(4).ok_or(Error::SizeOverflow("grid"))?;
+    let b = bytes
+        .get(at..at.checked_add(4).ok_or(Error::SizeOverflow("grid"))?)
+        .ok_or(Error::InvalidParameter("grid index"))?;
+    Ok(i32::from_le_bytes([
+        b[0] as u8, b[1] as u8, b[2] as u8, b[3] as u8,
+    ]))
+}
+
+impl<'m, 'a> Engine<'m, 'a> {
+    /// Binds `model` to `arena` and `scratch` (checked: too short is
+    /// [`Error::BufferLength`] with the required length, a misaligned arena
+    /// [`Error::Misaligned`] with the required alignment) and initializes the history.
+    pub fn new(model: Model<'m>, arena: &'a mut [i8], scratch: &'a mut [i16]) -> Result<Self> {
+        if arena.len() < model.arena_bytes() {
+            return Err(Error::BufferLength {
+                what: "arena bytes",
+                expected: model.arena_bytes(),
+                actual: arena.len(),
+            });
+        }
+        let align = model.arena_align();
+        if !(arena.as_ptr() as usize).is_multiple_of(align) {
+            return Err(Error::Misaligned {
+                what: "arena",
+                required: align,
+            });
+        }
+        if scratch.len() < model.scratch_i16() {
+            return Err(Error::BufferLength {
+                what: "conv scratch i16s",
+                expected: model.scratch_i16(),
+                actual: scratch.len(),
+            });
+        }
+        let mut e = Self {
+            model,
+            arena,
+            scratch,
+            path: ExecPath::Dispatch,
+            frames: 0,
+        };
+        e.reset()?;
+        Ok(e)
+    }
+
+    /// Starts a new sequence: every persistent tensor is set to its zero point (real 0).
+    pub fn reset(&mut self) -> Result<()> {
+        for i in 0..self.model.tensor_count() {
+            let t = self.model.tensor(i)?;
+            if t.persistent {
+                let zp = t.zero_point as i8; // i8 zero points are in [-128, 127] (load rule)
+                let fill = if t.elem == Elem::I8 { zp } else { 0 };
+                self.arena
+                    .get_mut(t.range())
+                    .ok_or(Error::InvalidParameter("tensor outside the arena"))?
+                    .fill(fill);
+            }
+        }
+        self.frames = 0;
+        Ok(())
+    }
+
+    /// Selects the kernels (default [`ExecPath::Dispatch`]).
+    pub fn set_path(&mut self, path: ExecPath) {
+        self.path = path;
+    }
+
+    /// The model.
+    pub fn model(&self) -> &Model<'m> {
+        &self.model
+    }
+
+    /// Frames run since the last reset.
+    pub fn frames(&self) -> u64 {
+        self.frames
+    }
+
+    /// The bytes of tensor `i` as they are now (after a run: its value, if its op ran and no
+    /// later op reused its bytes; head outputs and persistent tensors always hold theirs).
+    pub fn tensor(&self, i: usize) -> Result<&[i8]> {
+        let t = self.model.tensor(i)?;
+        self.arena
+            .get(t.range())
+            .ok_or(Error::InvalidParameter("tensor outside the arena"))
+    }
+
+    /// The bytes of graph input `k`, to be filled in place before [`Engine::run_frame`] with
+    /// [`Input::InPlace`].
+    pub fn input_mut(&mut self, k: usize) -> Result<&mut [i8]> {
+        let t = self.model.tensor(self.model.input(k)?)?;
+        self.arena
+            .get_mut(t.range())
+            .ok_or(Error::InvalidParameter("tensor outside the arena"))
+    }
+
+    /// The whole arena (for tests that check which bytes a frame wrote).
+    pub fn arena(&self) -> &[i8] {
+        self.arena
+    }
+
+    /// Runs one frame: writes `inputs` (one per graph input, in order), runs every op whose
+    /// head is in `mask` (the shared extractor always runs) in schedule order, then the
+    /// carries that advance the history.
+    pub fn run_frame(&mut self, inputs: &[Input<'_>], mask: HeadMask) -> Result<FrameStats> {
+        check_len("graph inputs", self.model.input_count(), inputs.len())?;
+        for (k, input) in inputs.iter().enumerate() {
+            let t = self.model.tensor(self.model.input(k)?)?;
+            let dst = self
+                .arena
+                .get_mut(t.range())
+                .ok_or(Error::InvalidParameter("tensor outside the arena"))?;
+            match *input {
+                Input::I8(d) => {
+                    if t.elem == Elem::I32 {
+                        return Err(Error::InvalidParameter("i8 data for an i32 input"));
+                    }
+                    check_len("graph input", dst.len(), d.len())?;
+                    dst.copy_from_slice(d);
+                }
+                Input::I32(d) => {
+                    if t.elem != Elem::I32 {
+                        return Err(Error::InvalidParameter("i32 data for an 8-bit input"));
+                    }
+                    check_len("graph input bytes", dst.len(), d.len().saturating_mul(4))?;
+                    for (c, v) in dst.chunks_exact_mut(4).zip(d) {
+                        for (b, x) in c.iter_mut().zip(v.to_le_bytes()) {
+                            *b = x as i8;
+                        }
+                    }
+                }
+                Input::InPlace => {}
+            }
+        }
+        let mut stats = FrameStats::default();
+        for s in 0..self.model.op_count() {
+            let op = self.model.op(s)?;
+            if mask.runs(op.head) {
+                self.run_op(&op)?;
+                stats.ops_run += 1;
+            } else {
+                stats.ops_skipped += 1;
+            }
+        }
+        for k in 0..self.model.carry_count() {
+            let (dst, src) = self.model.carry(k)?;
+            let (d, s) = (self.model.tensor(dst)?, self.model.tensor(src)?);
+            let ok = d.len == s.len
+                && s.range().end <= self.arena.len()
+                && d.range().end <= self.arena.len();
+            if !ok {
+                return Err(Error::InvalidParameter("carry ranges"));
+            }
+            self.arena.copy_within(s.range(), d.offset);
+        }
+        self.frames = self.frames.saturating_add(1);
+        stats.frame = self.frames;
+        Ok(stats)
+    }
+
+    fn run_op(&mut self, op: &OpRecord) -> Result<()> {
+        let m = self.model;
+        let y = m.tensor(op.output)?;
+        let x = m.tensor(op.inputs[0])?;
+        let reference = self.path == ExecPath::Reference;
+        let (ro, out) = split(self.arena, y.range())?;
+        let xin = ro.get(x.range())?;
+        match op.kind {
+            OpKind::Conv2d => {
+                let mut qm = [QuantizedMultiplier::ZERO; MAX_CHANNELS];
+                let rq = m.requant(op, y.zero_point, &mut qm)?;
+                let params = conv_params(op, x.zero_point)?;
+                let (w, b) = (m.weights(op)?, m.bias(op)?);
+                if reference {
+                    kernels::conv::conv2d_reference(&params, x.shape, xin, w, b, &rq, y.shape, out)
+                } else {
+                    let geom = params.geometry(x.shape, y.shape)?;
+                    let plen = PackedConvWeights::packed_len(&geom)?;
+                    if plen > self.scratch.len() {
+                        return Err(Error::BufferLength {
+                            what: "conv scratch i16s",
+                            expected: plen,
+                            actual: self.scratch.len(),
+                        });
+                    }
+                    let (storage, band) = self.scratch.split_at_mut(plen);
+                    let packed = PackedConvWeights::pack(&geom, w, storage)?;
+                    portable::conv::conv2d(x.shape, xin, &packed, b, &rq, y.shape, out, band)
+                }
+            }
+            OpKind::TransposeConv2d => {
+                let mut qm = [QuantizedMultiplier::ZERO; MAX_CHANNELS];
+                let rq = m.requant(op, y.zero_point, &mut qm)?;
+                let params = tconv_params(op, x.zero_point)?;
+                let (w, b) = (m.weights(op)?, m.bias(op)?);
+                if reference {
+                    kernels::transpose_conv::transpose_conv2d_reference(
+                        &params, x.shape, xin, w, b, &rq, y.shape, out,
+                    )
+                } else {
+                    kernels::transpose_conv::transpose_conv2d(
+                        &params, x.shape, xin, w, b, &rq, y.shape, out,
+                    )
+                }
+            }
+            OpKind::Add => {
+                let bt = m.tensor(op.inputs[1])?;
+                let bin = ro.get(bt.range())?;
+                let p = m.add_params(op, x.zero_point, bt.zero_point, y.zero_point)?;
+                if reference {
+                    kernels::add::add(xin, bin, &p, out)
+                } else {
+                    fast::add::add(xin, bin, &p, out)
+                }
+            }
+            OpKind::Lut => kernels::lut::apply_lut(xin, m.lut(op)?, out),
+            OpKind::MaxPool => {
+                let p = pool_params(op)?;
+                if reference {
+                    kernels::pool::max_pool(xin, x.shape, &p, out)
+                } else {
+                    fast::pool::max_pool(xin, x.shape, &p, out)
+                }
+            }
+            OpKind::AvgPool => kernels::pool::avg_pool(xin, x.shape, &pool_params(op)?, out),
+            OpKind::Concat => {
+                let mut parts = [ConcatInput {
+                    data: &[],
+                    axis_len: 1,
+                    requant: kernels::concat::ConcatRequant::IDENTITY,
+                }; super::graph::MAX_OP_INPUTS];
+                let n = op.n_inputs.min(parts.len());
+                for (k, part) in parts.iter_mut().enumerate().take(n) {
+                    let t = m.tensor(op.inputs[k])?;
+                    *part = ConcatInput {
+                        data: ro.get(t.range())?,
+                        axis_len: t.shape.c,
+                        requant: m.concat_requant(op, k)?,
+                    };
+                }
+                let pixels = y.shape.n * y.shape.h * y.shape.w; // bounded by y.len (load)
+                concat_channels(&parts[..n], pixels, y.zero_point, m.rounding(), out)
+            }
+            OpKind::Upsample => {
+                let (fh, fw) = (op.params[0] as usize, op.params[1] as usize);
+                let align = op.params[3] == 1;
+                match (op.params[2], reference) {
+                    (0, _) => kernels::upsample::upsample_nearest(xin, x.shape, fh, fw, out),
+                    (_, true) => {
+                        kernels::upsample::upsample_bilinear(xin, x.shape, fh, fw, align, out)
+                    }
+                    (_, false) => {
+                        fast::upsample::upsample_bilinear(xin, x.shape, fh, fw, align, out)
+                    }
+                }
+            }
+            OpKind::Resample => {
+                let p = m.resample_params(op, x.zero_point, y.zero_point)?;
+                let grid_in = if op.n_inputs == 2 {
+                    Some(ro.get(m.tensor(op.inputs[1])?.range())?)
+                } else {
+                    None
+                };
+                let (oh, ow, c) = (y.shape.h, y.shape.w, y.shape.c);
+                if ow > MAX_GRID_ROW {
+                    return Err(Error::InvalidParameter("resample row too long"));
+                }
+                let image = x.shape.h * x.shape.w * c; // bounded by x.len (load)
+                let in_shape = Nhwc::new(1, x.shape.h, x.shape.w, c);
+                let mut grid = [[GridCoord::ZERO; 2]; MAX_GRID_ROW];
+                let mut row = 0usize;
+                for n in 0..y.shape.n {
+                    let img = xin
+                        .get(n * image..(n + 1) * image)
+                        .ok_or(Error::InvalidParameter("resample input"))?;
+                    for _ in 0..oh {
+                        for (j, g) in grid.iter_mut().enumerate().take(ow) {
+                            let i = 2 * (row * ow + j);
+                            let (gx, gy) = match grid_in {
+                                Some(b) => (le_i32_at(b, i)?, le_i32_at(b, i + 1)?),
+                                None => (m.grid_raw(op, i)?, m.grid_raw(op, i + 1)?),
+                            };
+                            *g = [GridCoord::from_bits(gx), GridCoord::from_bits(gy)];
+                        }
+                        let o = out
+                            .get_mut(row * ow * c..(row + 1) * ow * c)
+                            .ok_or(Error::InvalidParameter("resample output"))?;
+                        let g = &grid[..ow];
+                        if reference {
+                            kernels::resample::resample_bilinear(img, in_shape, g, 1, ow, &p, o)?;
+                        } else {
+                            fast::resample::resample_bilinear(img, in_shape, g, 1, ow, &p, o)?;
+                        }
+                        row += 1;
+                    }
+                }
+                Ok(())
+            }
+            OpKind::Softmax => {
+                let layout = AxisLayout::nhwc_channels(x.shape)?;
+                let p = softmax_params(op);
+                if reference {
+                    kernels::softmax::softmax(xin, layout, &p, out)
+                } else {
+                    fast::softmax::softmax(xin, layout, &p, out)
+                }
+            }
+            OpKind::Argmax => {
+                const CHUNK: usize = 256;
+                let c = x.shape.c;
+                let mut buf = [0u8; CHUNK];
+                for (xs, os) in xin
+                    .chunks(CHUNK.saturating_mul(c).max(1))
+                    .zip(out.chunks_mut(CHUNK))
+                {
+                    let px = os.len();
+                    let b = &mut buf[..px];
+                    kernels::argmax::argmax_u8(xs, AxisLayout::new(px, c, 1), b)?;
+                    for (o, &v) in os.iter_mut().zip(b.iter()) {
+                        *o = v as i8;
+                    }
+                }
+                Ok(())
+            }
+        }
+    }
+}

@@ -1,0 +1,116 @@
+//! The INT8 executor: the graph of a model blob ([`graph`]) and the engine that runs it over a
+//! caller-provided arena ([`engine`]), with a [`HeadMask`] choosing which heads run.
+//!
+//! # Memory on the ECU
+//!
+//! * **Weights stay in flash.** The Weights section is OHWI `i8` and is read in place by every
+//!   kernel; nothing is copied at load. The optimized convolution wants its weights packed as
+//!   `i16` channel pairs ([`crate::kernels::portable::conv::PackedConvWeights`]), which is
+//!   twice the size of the `i8` weights: packing the whole model on the host into the blob
+//!   would double its flash footprint, packing it into RAM at load would cost twice the weight
+//!   bytes of RAM. Instead each convolution packs its own weights, just before it runs, into
+//!   the conv scratch region (`&mut [i16]` given to [`Engine::new`], of
+//!   [`Model::scratch_i16`] elements: the largest `packed_len + scratch_len(band)` over the
+//!   model's convolutions). RAM cost: one layer's packed weights (`2 x` that layer's weight
+//!   bytes) plus its widened input band, not the model's; time cost: one pass over the layer's
+//!   weights per frame, `1 / (output pixels)` of the layer's multiply-accumulates (0.14 % at
+//!   16 x 44, less on the BEV grid). The reference path needs no scratch.
+//! * **Activations** live in the arena at the offsets of the memory plan; the history
+//!   (persistent tensors) keeps its bytes across frames. The arena size and alignment are the
+//!   model's ([`Model::arena_bytes`], [`Model::arena_align`]).
+//! * **Stack**: a convolution decodes its per-channel multipliers into a
+//!   `[QuantizedMultiplier; MAX_CHANNELS]` (4 KiB); a resample decodes one grid row
+//!   (`MAX_GRID_ROW` points, 2 KiB); an argmax uses a 256-byte buffer.
+//!
+//! # Frames and history
+//!
+//! After [`Engine::new`] or [`Engine::reset`] every persistent tensor holds its zero point,
+//! i.e. real 0: the float executor's first-frames rule (a history slot with no frame yet is
+//! all zeros, warped by an identity grid). At the end of each frame the graph's carries copy
+//! the frame's BEV into the history (`prev.k <- prev.k-1`, ..., `prev.1 <- bev_curr`).
+//!
+//! [`Engine::new`]: engine::Engine::new
+//! [`Engine::reset`]: engine::Engine::reset
+//! [`Model::scratch_i16`]: graph::Model::scratch_i16
+//! [`Model::arena_bytes`]: graph::Model::arena_bytes
+//! [`Model::arena_align`]: graph::Model::arena_align
+
+pub mod blob;
+pub mod engine;
+pub mod graph;
+
+pub use engine::{Engine, ExecPath, FrameStats, Input};
+pub use graph::{Head, Model, OpKind, Sections, TensorDesc};
+
+/// Which heads run in a frame (the shared extractor always runs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct HeadMask(u8);
+
+impl HeadMask {
+    /// 3D detection.
+    pub const DET: Self = Self(1);
+    /// Map segmentation.
+    pub const MAP: Self = Self(2);
+    /// Lane detection.
+    pub const LANE: Self = Self(4);
+    /// Occupancy.
+    pub const OCC: Self = Self(8);
+    /// Every head.
+    pub const ALL: Self = Self(15);
+    /// No head: the shared extractor only.
+    pub const NONE: Self = Self(0);
+    /// The heads in round-robin order.
+    const ORDER: [Self; 4] = [Self::DET, Self::MAP, Self::LANE, Self::OCC];
+
+    /// The mask from its bits (bit 0 det, 1 map, 2 lane, 3 occ); other bits are dropped.
+    pub const fn from_bits(bits: u8) -> Self {
+        Self(bits & 15)
+    }
+
+    /// The bits.
+    pub const fn bits(self) -> u8 {
+        self.0
+    }
+
+    /// Both masks' heads.
+    pub const fn union(self, other: Self) -> Self {
+        Self(self.0 | other.0)
+    }
+
+    /// Whether an op of `head` runs under this mask.
+    pub const fn runs(self, head: Head) -> bool {
+        match head {
+            Head::Shared => true,
+            Head::Det => self.0 & 1 != 0,
+            Head::Map => self.0 & 2 != 0,
+            Head::Lane => self.0 & 4 != 0,
+            Head::Occ => self.0 & 8 != 0,
+        }
+    }
+
+    /// Heads in the mask.
+    pub const fn count(self) -> u32 {
+        self.0.count_ones()
+    }
+
+    /// Round robin over the heads of `enabled`: frame `k` runs the `(k mod count)`-th of them
+    /// (in the order det, map, lane, occ), so each head runs every `count` frames. An empty
+    /// `enabled` gives [`HeadMask::NONE`].
+    pub fn round_robin(enabled: Self, k: u64) -> Self {
+        let n = u64::from(enabled.count());
+        if n == 0 {
+            return Self::NONE;
+        }
+        let mut want = k % n;
+        for h in Self::ORDER {
+            if enabled.0 & h.0 != 0 {
+                if want == 0 {
+                    return h;
+                }
+                want -= 1;
+            }
+        }
+        Self::NONE
+    }
+}
