@@ -19,6 +19,8 @@ use quadbev_core::model::{
 
 use crate::error::{Error, Result};
 
+pub mod graph_writer;
+
 /// One section held by a [`BlobWriter`].
 #[derive(Debug, Clone, PartialEq, Eq)]
 struct OwnedSection {

@@ -1,0 +1,635 @@
+//! Writes an INT8 graph into the executor's section payloads (the encoding is documented in
+//! `quadbev_core::exec::graph`): [`GraphBuilder`] collects tensors, ops (in schedule order),
+//! weights and quantization parameters, plans the arena with `memory-plan` and produces the
+//! Graph, Tensors, Weights, Biases, QuantParams, Luts, Resample and MemoryPlan sections (or a
+//! whole blob). Used by the tests today and by the quantizer next.
+
+use memory_plan::{Options, Placement, Pool, Problem, Tensor};
+use quadbev_core::exec::graph::{
+    encode_clamp, Elem, Head, OpKind, GRAPH_MAGIC, GRAPH_VERSION, MAX_OP_INPUTS, NO_TENSOR,
+    OP_RECORD_LEN, TENSOR_RECORD_LEN,
+};
+use quadbev_core::fixed_point::{QuantizedMultiplier, Rounding};
+use quadbev_core::kernels::add::AddParams;
+use quadbev_core::kernels::concat::ConcatRequant;
+use quadbev_core::kernels::conv::Conv2dParams;
+use quadbev_core::kernels::pool::PoolParams;
+use quadbev_core::kernels::resample::ResampleParams;
+use quadbev_core::kernels::softmax::SoftmaxParams;
+use quadbev_core::kernels::transpose_conv::TransposeConv2dParams;
+use quadbev_core::kernels::{Clamp, Nhwc};
+use quadbev_core::model::SectionKind;
+
+use super::BlobWriter;
+use crate::error::{Error, Result};
+
+/// One tensor of a [`GraphBuilder`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TensorSpec {
+    /// Shape.
+    pub shape: Nhwc,
+    /// Element type.
+    pub elem: Elem,
+    /// Scale.
+    pub scale: f32,
+    /// Zero point.
+    pub zero_point: i32,
+    /// Temporal history.
+    pub persistent: bool,
+}
+
+impl TensorSpec {
+    /// Bytes of the tensor.
+    pub fn bytes(&self) -> usize {
+        self.shape.n * self.shape.h * self.shape.w * self.shape.c * self.elem.size()
+    }
+}
+
+/// One op of a [`GraphBuilder`] as it will be encoded (public so that tests can corrupt it).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct OpSpec {
+    /// Kind.
+    pub kind: OpKind,
+    /// Head.
+    pub head: Head,
+    /// Inputs.
+    pub inputs: Vec<usize>,
+    /// Output.
+    pub output: usize,
+    /// Parameters.
+    pub params: [i32; 12],
+    /// Weights `(offset, len)`.
+    pub weights: (usize, usize),
+    /// Bias `(offset, len)`.
+    pub bias: (usize, usize),
+    /// Quant `(offset, len)`.
+    pub quant: (usize, usize),
+    /// Aux `(offset, len)`.
+    pub aux: (usize, usize),
+}
+
+/// Where a resample takes its grid from.
+#[derive(Debug, Clone, Copy)]
+pub enum GridSource<'g> {
+    /// A graph tensor (i32, `n x oh x ow x 2`), e.g. the per-frame ego-motion warp grid.
+    Tensor(usize),
+    /// A static grid stored in the Resample section: `[x, y]` I16F16 raw bits per point.
+    Static(&'g [[i32; 2]]),
+}
+
+/// The section payloads of a graph.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct GraphPayloads {
+    /// Graph section.
+    pub graph: Vec<u8>,
+    /// Tensors section.
+    pub tensors: Vec<u8>,
+    /// Weights.
+    pub weights: Vec<i8>,
+    /// Biases.
+    pub biases: Vec<i32>,
+    /// QuantParams.
+    pub quant: Vec<i32>,
+    /// Luts.
+    pub luts: Vec<i8>,
+    /// Resample grids.
+    pub resample: Vec<i32>,
+}
+
+impl GraphPayloads {
+    /// QuantParams as little-endian bytes.
+    pub fn quant_bytes(&self) -> Vec<u8> {
+        super::encode_le(&self.quant)
+    }
+
+    /// Resample as little-endian bytes.
+    pub fn resample_bytes(&self) -> Vec<u8> {
+        super::encode_le(&self.resample)
+    }
+}
+
+/// A memory plan of a graph: one pool, the placements and the planner's figures.
+#[derive(Debug, Clone)]
+pub struct GraphPlan {
+    /// The planning problem's tensors (same indices as the graph's).
+    pub tensors: Vec<Tensor>,
+    /// Placements.
+    pub placements: Vec<Placement>,
+    /// Arena bytes of the plan.
+    pub arena_bytes: usize,
+    /// Lower bound (peak of live bytes).
+    pub lower_bound: usize,
+}
+
+/// Collects an INT8 graph (see the module doc).
+#[derive(Debug, Clone)]
+pub struct GraphBuilder {
+    /// Tensors.
+    pub tensors: Vec<TensorSpec>,
+    /// Ops in schedule order.
+    pub ops: Vec<OpSpec>,
+    /// Graph inputs.
+    pub inputs: Vec<usize>,
+    /// Head outputs.
+    pub outputs: Vec<usize>,
+    /// Carries `(dst, src)`.
+    pub carries: Vec<(usize, usize)>,
+    /// Weights.
+    pub weights: Vec<i8>,
+    /// Biases.
+    pub biases: Vec<i32>,
+    /// QuantParams.
+    pub quant: Vec<i32>,
+    /// Luts.
+    pub luts: Vec<i8>,
+    /// Resample grids.
+    pub resample: Vec<i32>,
+    /// Rounding mode.
+    pub rounding: Rounding,
+    /// Conv band rows.
+    pub band_rows: usize,
+    /// Alignment of every tensor and of the arena.
+    pub align: usize,
+}
+
+impl Default for GraphBuilder {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+fn u32_of(v: usize, what: &str) -> Result<u32> {
+    u32::try_from(v).map_err(|_| Error::invalid(format!("{what} does not fit u32")))
+}
+
+impl GraphBuilder {
+    /// An empty graph: double rounding, 4 conv band rows, 16-byte tensor alignment.
+    pub fn new() -> Self {
+        Self {
+            tensors: Vec::new(),
+            ops: Vec::new(),
+            inputs: Vec::new(),
+            outputs: Vec::new(),
+            carries: Vec::new(),
+            weights: Vec::new(),
+            biases: Vec::new(),
+            quant: Vec::new(),
+            luts: Vec::new(),
+            resample: Vec::new(),
+            rounding: Rounding::Double,
+            band_rows: 4,
+            align: 16,
+        }
+    }
+
+    /// Adds an i8 activation tensor; returns its index.
+    pub fn tensor(&mut self, shape: Nhwc, scale: f32, zero_point: i32) -> usize {
+        self.tensor_spec(TensorSpec {
+            shape,
+            elem: Elem::I8,
+            scale,
+            zero_point,
+            persistent: false,
+        })
+    }
+
+    /// Adds any tensor; returns its index.
+    pub fn tensor_spec(&mut self, spec: TensorSpec) -> usize {
+        self.tensors.push(spec);
+        self.tensors.len() - 1
+    }
+
+    /// Adds a persistent (history) i8 tensor.
+    pub fn history(&mut self, shape: Nhwc, scale: f32, zero_point: i32) -> usize {
+        self.tensor_spec(TensorSpec {
+            shape,
+            elem: Elem::I8,
+            scale,
+            zero_point,
+            persistent: true,
+        })
+    }
+
+    /// Declares `t` a graph input.
+    pub fn input(&mut self, t: usize) -> &mut Self {
+        self.inputs.push(t);
+        self
+    }
+
+    /// Declares `t` a head output.
+    pub fn output(&mut self, t: usize) -> &mut Self {
+        self.outputs.push(t);
+        self
+    }
+
+    /// Adds a carry `dst <- src` run at the end of each frame.
+    pub fn carry(&mut self, dst: usize, src: usize) -> &mut Self {
+        self.carries.push((dst, src));
+        self
+    }
+
+    fn push_op(&mut self, op: OpSpec) -> usize {
+        self.ops.push(op);
+        self.ops.len() - 1
+    }
+
+    fn blank(kind: OpKind, head: Head, inputs: &[usize], output: usize) -> OpSpec {
+        OpSpec {
+            kind,
+            head,
+            inputs: inputs.to_vec(),
+            output,
+            params: [0; 12],
+            weights: (0, 0),
+            bias: (0, 0),
+            quant: (0, 0),
+            aux: (0, 0),
+        }
+    }
+
+    fn add_weights(
+        &mut self,
+        w: &[i8],
+        b: Option<&[i32]>,
+        m: &[QuantizedMultiplier],
+    ) -> [(usize, usize); 3] {
+        let wr = (self.weights.len(), w.len());
+        self.weights.extend_from_slice(w);
+        let br = match b {
+            Some(b) => {
+                let r = (self.biases.len(), b.len());
+                self.biases.extend_from_slice(b);
+                r
+            }
+            None => (0, 0),
+        };
+        let qr = (self.quant.len(), 2 * m.len());
+        for q in m {
+            self.quant.extend_from_slice(&[q.multiplier, q.shift]);
+        }
+        [wr, br, qr]
+    }
+
+    /// A convolution (`params.input_zero_point` is ignored: zero points are the tensors').
+    #[allow(clippy::too_many_arguments)]
+    pub fn conv2d(
+        &mut self,
+        head: Head,
+        x: usize,
+        y: usize,
+        params: &Conv2dParams,
+        weights: &[i8],
+        bias: Option<&[i32]>,
+        multipliers: &[QuantizedMultiplier],
+        clamp: Clamp,
+    ) -> usize {
+        let mut op = Self::blank(OpKind::Conv2d, head, &[x], y);
+        let p = params;
+        op.params = [
+            p.kernel_h as i32,
+            p.kernel_w as i32,
+            p.stride_h as i32,
+            p.stride_w as i32,
+            p.dilation_h as i32,
+            p.dilation_w as i32,
+            p.padding.top as i32,
+            p.padding.bottom as i32,
+            p.padding.left as i32,
+            p.padding.right as i32,
+            p.groups as i32,
+            encode_clamp(clamp),
+        ];
+        [op.weights, op.bias, op.quant] = self.add_weights(weights, bias, multipliers);
+        self.push_op(op)
+    }
+
+    /// A transposed convolution.
+    #[allow(clippy::too_many_arguments)]
+    pub fn transpose_conv2d(
+        &mut self,
+        head: Head,
+        x: usize,
+        y: usize,
+        params: &TransposeConv2dParams,
+        weights: &[i8],
+        bias: Option<&[i32]>,
+        multipliers: &[QuantizedMultiplier],
+        clamp: Clamp,
+    ) -> usize {
+        let mut op = Self::blank(OpKind::TransposeConv2d, head, &[x], y);
+        let p = params;
+        op.params = [
+            p.kernel_h as i32,
+            p.kernel_w as i32,
+            p.stride_h as i32,
+            p.stride_w as i32,
+            0,
+            0,
+            p.padding.top as i32,
+            p.padding.bottom as i32,
+            p.padding.left as i32,
+            p.padding.right as i32,
+            0,
+            encode_clamp(clamp),
+        ];
+        [op.weights, op.bias, op.quant] = self.add_weights(weights, bias, multipliers);
+        self.push_op(op)
+    }
+
+    /// An elementwise add (zero points in `params` are ignored: the tensors' are used).
+    pub fn add(&mut self, head: Head, a: usize, b: usize, y: usize, params: &AddParams) -> usize {
+        let mut op = Self::blank(OpKind::Add, head, &[a, b], y);
+        op.params[0] = params.left_shift;
+        op.params[11] = encode_clamp(params.clamp);
+        op.quant = (self.quant.len(), 6);
+        for m in [
+            params.input1_multiplier,
+            params.input2_multiplier,
+            params.output_multiplier,
+        ] {
+            self.quant.extend_from_slice(&[m.multiplier, m.shift]);
+        }
+        self.push_op(op)
+    }
+
+    /// A 256-entry table.
+    pub fn lut(&mut self, head: Head, x: usize, y: usize, table: &[i8; 256]) -> usize {
+        let mut op = Self::blank(OpKind::Lut, head, &[x], y);
+        op.aux = (self.luts.len(), 256);
+        self.luts.extend_from_slice(table);
+        self.push_op(op)
+    }
+
+    /// A max (or, with `average`, average) pool.
+    pub fn pool(&mut self, head: Head, x: usize, y: usize, p: &PoolParams, average: bool) -> usize {
+        let kind = if average {
+            OpKind::AvgPool
+        } else {
+            OpKind::MaxPool
+        };
+        let mut op = Self::blank(kind, head, &[x], y);
+        op.params[..8].copy_from_slice(&[
+            p.kernel_h as i32,
+            p.kernel_w as i32,
+            p.stride_h as i32,
+            p.stride_w as i32,
+            p.pad_top as i32,
+            p.pad_bottom as i32,
+            p.pad_left as i32,
+            p.pad_right as i32,
+        ]);
+        op.params[11] = encode_clamp(p.clamp);
+        self.push_op(op)
+    }
+
+    /// A channel concatenation with one requantization per input.
+    pub fn concat(
+        &mut self,
+        head: Head,
+        inputs: &[usize],
+        y: usize,
+        requants: &[ConcatRequant],
+    ) -> usize {
+        let mut op = Self::blank(OpKind::Concat, head, inputs, y);
+        op.quant = (self.quant.len(), 4 * requants.len());
+        for r in requants {
+            self.quant.extend_from_slice(&[
+                i32::from(r.identity),
+                r.input_zero_point,
+                r.multiplier.multiplier,
+                r.multiplier.shift,
+            ]);
+        }
+        self.push_op(op)
+    }
+
+    /// An integer-factor upsample.
+    pub fn upsample(
+        &mut self,
+        head: Head,
+        x: usize,
+        y: usize,
+        factors: (usize, usize),
+        bilinear: bool,
+        align_corners: bool,
+    ) -> usize {
+        let mut op = Self::blank(OpKind::Upsample, head, &[x], y);
+        op.params[..4].copy_from_slice(&[
+            factors.0 as i32,
+            factors.1 as i32,
+            i32::from(bilinear),
+            i32::from(align_corners),
+        ]);
+        self.push_op(op)
+    }
+
+    /// A bilinear resample (zero points in `params` are ignored).
+    pub fn resample(
+        &mut self,
+        head: Head,
+        x: usize,
+        grid: GridSource<'_>,
+        y: usize,
+        params: &ResampleParams,
+    ) -> usize {
+        let inputs: Vec<usize> = match grid {
+            GridSource::Tensor(g) => vec![x, g],
+            GridSource::Static(_) => vec![x],
+        };
+        let mut op = Self::blank(OpKind::Resample, head, &inputs, y);
+        op.params[0] = i32::from(params.align_corners);
+        op.quant = (self.quant.len(), 2);
+        self.quant
+            .extend_from_slice(&[params.multiplier.multiplier, params.multiplier.shift]);
+        if let GridSource::Static(g) = grid {
+            op.aux = (self.resample.len(), 2 * g.len());
+            for p in g {
+                self.resample.extend_from_slice(p);
+            }
+        }
+        self.push_op(op)
+    }
+
+    /// A softmax over channels.
+    pub fn softmax(&mut self, head: Head, x: usize, y: usize, p: &SoftmaxParams) -> usize {
+        let mut op = Self::blank(OpKind::Softmax, head, &[x], y);
+        op.params[..3].copy_from_slice(&[
+            p.input_beta_multiplier,
+            p.input_beta_left_shift,
+            p.diff_min,
+        ]);
+        self.push_op(op)
+    }
+
+    /// An argmax over channels into a u8 tensor.
+    pub fn argmax(&mut self, head: Head, x: usize, y: usize) -> usize {
+        self.push_op(Self::blank(OpKind::Argmax, head, &[x], y))
+    }
+
+    /// The planning problem of the schedule: step = op index; a tensor lives from the op that
+    /// writes it (step 0 for graph inputs) to its last reader; head outputs and carry sources
+    /// live to the last step; history tensors are persistent.
+    pub fn problem_tensors(&self) -> Vec<Tensor> {
+        let last_step = self.ops.len().saturating_sub(1) as u32;
+        let mut t: Vec<Tensor> = self
+            .tensors
+            .iter()
+            .map(|s| {
+                if s.persistent {
+                    Tensor::persistent(s.bytes(), self.align)
+                } else {
+                    Tensor::new(s.bytes(), self.align, 0, 0)
+                }
+            })
+            .collect();
+        for (k, op) in self.ops.iter().enumerate() {
+            if let Some(x) = t.get_mut(op.output) {
+                x.first = k as u32;
+                x.last = x.last.max(k as u32);
+            }
+        }
+        for (k, op) in self.ops.iter().enumerate() {
+            for &i in &op.inputs {
+                if let Some(x) = t.get_mut(i) {
+                    x.last = x.last.max(k as u32);
+                }
+            }
+        }
+        for &o in self
+            .outputs
+            .iter()
+            .chain(self.carries.iter().map(|(_, s)| s))
+        {
+            if let Some(x) = t.get_mut(o) {
+                x.last = last_step;
+            }
+        }
+        t
+    }
+
+    /// Plans the arena with `memory-plan` (one pool).
+    pub fn plan(&self) -> Result<GraphPlan> {
+        let tensors = self.problem_tensors();
+        let naive: usize =
+            tensors.iter().map(|t| t.size).sum::<usize>() + self.align * tensors.len();
+        let pools = [Pool { capacity: naive }];
+        let problem = Problem {
+            tensors: &tensors,
+            pools: &pools,
+        };
+        let mut placements = vec![Placement::default(); tensors.len()];
+        let mut scratch = vec![0usize; memory_plan::scratch_len(tensors.len())];
+        let report =
+            memory_plan::plan(&problem, &Options::default(), &mut placements, &mut scratch)
+                .map_err(|e| Error::invalid(format!("memory plan: {e}")))?;
+        Ok(GraphPlan {
+            tensors,
+            placements,
+            arena_bytes: report.arena_bytes,
+            lower_bound: report.lower_bound,
+        })
+    }
+
+    /// The section payloads with tensors at `offsets` in an arena of `arena_bytes`.
+    pub fn payloads(&self, offsets: &[usize], arena_bytes: usize) -> Result<GraphPayloads> {
+        if offsets.len() != self.tensors.len() {
+            return Err(Error::invalid("one offset per tensor"));
+        }
+        let mut g = Vec::new();
+        let put = |g: &mut Vec<u8>, v: u32| g.extend_from_slice(&v.to_le_bytes());
+        g.extend_from_slice(&GRAPH_MAGIC);
+        put(&mut g, GRAPH_VERSION);
+        put(&mut g, u32_of(self.tensors.len(), "tensor count")?);
+        put(&mut g, u32_of(self.ops.len(), "op count")?);
+        put(&mut g, u32_of(self.inputs.len(), "input count")?);
+        put(&mut g, u32_of(self.outputs.len(), "output count")?);
+        put(&mut g, u32_of(self.carries.len(), "carry count")?);
+        put(&mut g, u32_of(arena_bytes, "arena bytes")?);
+        put(&mut g, u32_of(self.align, "align")?);
+        put(&mut g, u32_of(self.band_rows, "band rows")?);
+        put(&mut g, u32::from(self.rounding == Rounding::Single));
+        put(&mut g, 0);
+        for &i in self.inputs.iter().chain(&self.outputs) {
+            put(&mut g, u32_of(i, "tensor index")?);
+        }
+        for &(d, s) in &self.carries {
+            put(&mut g, u32_of(d, "tensor index")?);
+            put(&mut g, u32_of(s, "tensor index")?);
+        }
+        for op in &self.ops {
+            let start = g.len();
+            if op.inputs.is_empty() || op.inputs.len() > MAX_OP_INPUTS {
+                return Err(Error::invalid("op input count not in [1, 4]"));
+            }
+            g.extend_from_slice(&[op.kind as u8, op.head as u8, op.inputs.len() as u8, 0]);
+            put(&mut g, u32_of(op.output, "tensor index")?);
+            for k in 0..MAX_OP_INPUTS {
+                match op.inputs.get(k) {
+                    Some(&i) => put(&mut g, u32_of(i, "tensor index")?),
+                    None => put(&mut g, NO_TENSOR),
+                }
+            }
+            for p in op.params {
+                put(&mut g, p as u32);
+            }
+            for (o, l) in [op.weights, op.bias, op.quant, op.aux] {
+                put(&mut g, u32_of(o, "data offset")?);
+                put(&mut g, u32_of(l, "data length")?);
+            }
+            debug_assert_eq!(g.len() - start, OP_RECORD_LEN);
+        }
+        let mut t = Vec::with_capacity(4 + TENSOR_RECORD_LEN * self.tensors.len());
+        put(&mut t, u32_of(self.tensors.len(), "tensor count")?);
+        for (s, &off) in self.tensors.iter().zip(offsets) {
+            for d in [s.shape.n, s.shape.h, s.shape.w, s.shape.c] {
+                put(&mut t, u32_of(d, "dimension")?);
+            }
+            t.extend_from_slice(&[s.elem as u8, u8::from(s.persistent), 0, 0]);
+            put(&mut t, s.scale.to_bits());
+            put(&mut t, s.zero_point as u32);
+            put(&mut t, u32_of(off, "tensor offset")?);
+            put(&mut t, u32_of(s.bytes(), "tensor bytes")?);
+            put(&mut t, 0);
+        }
+        Ok(GraphPayloads {
+            graph: g,
+            tensors: t,
+            weights: self.weights.clone(),
+            biases: self.biases.clone(),
+            quant: self.quant.clone(),
+            luts: self.luts.clone(),
+            resample: self.resample.clone(),
+        })
+    }
+
+    /// Plans the arena and returns the payloads with the plan.
+    pub fn build(&self) -> Result<(GraphPayloads, GraphPlan)> {
+        let plan = self.plan()?;
+        let offsets: Vec<usize> = plan.placements.iter().map(|p| p.offset).collect();
+        Ok((self.payloads(&offsets, plan.arena_bytes)?, plan))
+    }
+
+    /// The whole model blob: every section plus the memory plan.
+    pub fn to_blob(&self) -> Result<Vec<u8>> {
+        let (p, plan) = self.build()?;
+        let mut w = BlobWriter::new(self.rounding);
+        w.add(SectionKind::Graph, p.graph.clone(), 4)
+            .add(SectionKind::Tensors, p.tensors.clone(), 4)
+            .add_array(SectionKind::Weights, &p.weights, 16)
+            .add_array(SectionKind::Biases, &p.biases, 16)
+            .add_array(SectionKind::QuantParams, &p.quant, 4)
+            .add_array(SectionKind::Luts, &p.luts, 4)
+            .add_array(SectionKind::Resample, &p.resample, 4);
+        let pools = [Pool {
+            capacity: plan.arena_bytes,
+        }];
+        w.add_plan(
+            &Problem {
+                tensors: &plan.tensors,
+                pools: &pools,
+            },
+            &plan.placements,
+        )?;
+        w.finish()
+    }
+}
