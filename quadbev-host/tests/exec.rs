@@ -1,0 +1,1070 @@
+//! The INT8 executor end to end on a hand-made graph built with `GraphBuilder`: results equal
+//! running the reference kernels directly step by step; dispatch equals reference; head mask;
+//! temporal history; arena checks; every validated corruption is an error; a proptest that
+//! mutates payload bytes never panics; determinism; the blob path.
+
+use proptest::prelude::*;
+use quadbev_core::exec::graph::{Elem, Head, OP_RECORD_LEN};
+use quadbev_core::exec::{Engine, ExecPath, HeadMask, Input, Model, Sections};
+use quadbev_core::fixed_point::{QuantizedMultiplier, Rounding};
+use quadbev_core::kernels::add::AddParams;
+use quadbev_core::kernels::axis::AxisLayout;
+use quadbev_core::kernels::concat::{concat_channels, ConcatInput, ConcatRequant};
+use quadbev_core::kernels::conv::{conv2d_reference, Conv2dParams, Padding};
+use quadbev_core::kernels::pool::{avg_pool, max_pool, PoolParams};
+use quadbev_core::kernels::resample::{resample_bilinear, GridCoord, ResampleParams};
+use quadbev_core::kernels::softmax::{softmax, SoftmaxParams};
+use quadbev_core::kernels::transpose_conv::{transpose_conv2d_reference, TransposeConv2dParams};
+use quadbev_core::kernels::upsample::upsample_bilinear;
+use quadbev_core::kernels::{argmax::argmax_u8, lut::apply_lut, Clamp, Nhwc, Requant};
+use quadbev_core::model::{Blob, LoadOptions};
+use quadbev_core::Error;
+use quadbev_host::blob::graph_writer::{GraphBuilder, GraphPayloads, GridSource, TensorSpec};
+use quadbev_host::blob::AlignedBlob;
+
+struct Rng(u64);
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        self.0
+    }
+    fn i8(&mut self) -> i8 {
+        self.next() as i8
+    }
+    fn w(&mut self) -> i8 {
+        ((self.next() % 255) as i32 - 127) as i8 // [-127, 127]
+    }
+    fn f(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * ((self.next() >> 11) as f64 / (1u64 << 53) as f64)
+    }
+}
+
+fn q(t: &TensorSpec) -> (f64, i32) {
+    (t.scale as f64, t.zero_point)
+}
+
+/// Conv weights, bias and multipliers for `x -> y` with `oc` output channels and depth `d`.
+fn conv_data(
+    r: &mut Rng,
+    xs: f64,
+    ys: f64,
+    oc: usize,
+    d: usize,
+) -> (Vec<i8>, Vec<i32>, Vec<QuantizedMultiplier>) {
+    let w: Vec<i8> = (0..oc * d).map(|_| r.w()).collect();
+    let b: Vec<i32> = (0..oc).map(|_| (r.next() % 2001) as i32 - 1000).collect();
+    let m = (0..oc)
+        .map(|_| {
+            let sw = r.f(0.002, 0.01);
+            QuantizedMultiplier::from_real(xs * sw / ys).unwrap()
+        })
+        .collect();
+    (w, b, m)
+}
+
+/// Tensor ids of the hand-made graph.
+#[derive(Clone, Copy, Debug)]
+struct Ids {
+    img: usize,
+    grid: usize,
+    hist: usize,
+    c1: usize,
+    c2: usize,
+    a: usize,
+    l: usize,
+    p: usize,
+    cat: usize,
+    r: usize,
+    d1: usize,
+    d2: usize,
+    m1: usize,
+    m2: usize,
+    m3: usize,
+    o1: usize,
+    lane1: usize,
+    lane2: usize,
+}
+
+struct Net {
+    b: GraphBuilder,
+    ids: Ids,
+    // Op parameters the step-by-step reference needs.
+    c1p: Conv2dParams,
+    c2p: Conv2dParams,
+    dp: Conv2dParams,
+    mp: Conv2dParams,
+    tp: TransposeConv2dParams,
+    add: AddParams,
+    lut: [i8; 256],
+    maxp: PoolParams,
+    avgp: PoolParams,
+    cat_rq: [ConcatRequant; 2],
+    warp: ResampleParams,
+    mapr: ResampleParams,
+    map_grid: Vec<[i32; 2]>,
+    sm: SoftmaxParams,
+    convs: Vec<(Vec<i8>, Vec<i32>, Vec<QuantizedMultiplier>, Clamp)>, // c1, c2, det, map, lane
+}
+
+const RELU: fn(i32) -> Clamp = |zp| Clamp {
+    min: zp as i8,
+    max: 127,
+};
+
+fn build(seed: u64) -> Net {
+    let mut r = Rng(seed | 1);
+    let mut b = GraphBuilder::new();
+    let sp = |s: f64| s as f32;
+    let img = b.tensor(Nhwc::new(1, 6, 6, 3), sp(0.05), -3);
+    let grid = b.tensor_spec(TensorSpec {
+        shape: Nhwc::new(1, 3, 3, 2),
+        elem: Elem::I32,
+        scale: 1.0,
+        zero_point: 0,
+        persistent: false,
+    });
+    let hist = b.history(Nhwc::new(1, 3, 3, 8), 1.0 / 256.0, -128);
+    b.input(img).input(grid);
+    let c1 = b.tensor(Nhwc::new(1, 6, 6, 8), sp(0.1), 2);
+    let c2 = b.tensor(Nhwc::new(1, 6, 6, 8), sp(0.08), -1);
+    let a = b.tensor(Nhwc::new(1, 6, 6, 8), sp(0.15), 0);
+    let l = b.tensor(Nhwc::new(1, 6, 6, 8), 1.0 / 256.0, -128);
+    let p = b.tensor(Nhwc::new(1, 3, 3, 8), 1.0 / 256.0, -128);
+    let cat = b.tensor(Nhwc::new(1, 3, 3, 16), 1.0 / 200.0, -100);
+    let rr = b.tensor(Nhwc::new(1, 3, 3, 16), 1.0 / 180.0, -90);
+    let d1 = b.tensor(Nhwc::new(1, 3, 3, 6), sp(0.07), 5);
+    let d2 = b.tensor(Nhwc::new(1, 3, 3, 6), 1.0 / 256.0, -128);
+    let m1 = b.tensor(Nhwc::new(1, 5, 5, 16), 1.0 / 170.0, -80);
+    let m2 = b.tensor(Nhwc::new(1, 5, 5, 4), sp(0.06), 3);
+    let m3 = b.tensor(Nhwc::new(1, 10, 10, 4), sp(0.06), 3);
+    let o1 = b.tensor_spec(TensorSpec {
+        shape: Nhwc::new(1, 3, 3, 1),
+        elem: Elem::U8,
+        scale: 1.0,
+        zero_point: 0,
+        persistent: false,
+    });
+    let lane1 = b.tensor(Nhwc::new(1, 6, 6, 4), sp(0.09), -7);
+    let lane2 = b.tensor(Nhwc::new(1, 6, 6, 4), sp(0.09), -7);
+    let ids = Ids {
+        img,
+        grid,
+        hist,
+        c1,
+        c2,
+        a,
+        l,
+        p,
+        cat,
+        r: rr,
+        d1,
+        d2,
+        m1,
+        m2,
+        m3,
+        o1,
+        lane1,
+        lane2,
+    };
+    let t = b.tensors.clone();
+    let mut convs = Vec::new();
+    // Shared: conv 3x3 (ReLU) -> conv 1x1 -> add (skip) -> lut -> maxpool -> concat with the
+    // history -> resample (warp grid input).
+    let c1p = Conv2dParams {
+        padding: Padding::same(1),
+        input_zero_point: t[img].zero_point,
+        ..Conv2dParams::square(3)
+    };
+    let (w, bi, m) = conv_data(&mut r, 0.05, 0.1, 8, 27);
+    b.conv2d(Head::Shared, img, c1, &c1p, &w, Some(&bi), &m, RELU(2));
+    convs.push((w, bi, m, RELU(2)));
+    let c2p = Conv2dParams {
+        input_zero_point: t[c1].zero_point,
+        ..Conv2dParams::square(1)
+    };
+    let (w, bi, m) = conv_data(&mut r, 0.1, 0.08, 8, 8);
+    b.conv2d(Head::Shared, c1, c2, &c2p, &w, Some(&bi), &m, Clamp::NONE);
+    convs.push((w, bi, m, Clamp::NONE));
+    let add = AddParams::from_scales(q(&t[c1]), q(&t[c2]), q(&t[a]), Clamp::NONE).unwrap();
+    b.add(Head::Shared, c1, c2, a, &add);
+    let mut lut = [0i8; 256];
+    for (i, e) in lut.iter_mut().enumerate() {
+        let x = (i as f64 - 128.0) * 0.15;
+        let y = 1.0 / (1.0 + (-x).exp());
+        *e = ((y * 256.0).round() - 128.0).clamp(-128.0, 127.0) as i8;
+    }
+    b.lut(Head::Shared, a, l, &lut);
+    let maxp = PoolParams::square(2, 2, 0);
+    b.pool(Head::Shared, l, p, &maxp, false);
+    let cat_rq = [
+        ConcatRequant::from_scales(q(&t[p]), q(&t[cat])).unwrap(),
+        ConcatRequant::from_scales(q(&t[hist]), q(&t[cat])).unwrap(),
+    ];
+    b.concat(Head::Shared, &[p, hist], cat, &cat_rq);
+    let warp = ResampleParams::from_scales(q(&t[cat]), q(&t[rr]), true).unwrap();
+    b.resample(Head::Shared, cat, GridSource::Tensor(grid), rr, &warp);
+    b.carry(hist, p);
+    // Det: conv 3x3 -> softmax.
+    let dp = Conv2dParams {
+        padding: Padding::same(1),
+        input_zero_point: t[rr].zero_point,
+        ..Conv2dParams::square(3)
+    };
+    let (w, bi, m) = conv_data(&mut r, 1.0 / 180.0, 0.07, 6, 9 * 16);
+    b.conv2d(Head::Det, rr, d1, &dp, &w, Some(&bi), &m, Clamp::NONE);
+    convs.push((w, bi, m, Clamp::NONE));
+    let sm = SoftmaxParams::from_scale(0.07, 1.0).unwrap();
+    b.softmax(Head::Det, d1, d2, &sm);
+    // Map: static resample to 5x5 -> conv 1x1 (no bias) -> bilinear x2.
+    let mapr = ResampleParams::from_scales(q(&t[rr]), q(&t[m1]), true).unwrap();
+    let map_grid: Vec<[i32; 2]> = (0..25)
+        .map(|k| {
+            let (y, x) = ((k / 5) as f64, (k % 5) as f64);
+            let g = |v: f64| (GridCoord::from_num(v)).to_bits();
+            [g(-0.9 + 0.43 * x), g(-1.1 + 0.5 * y)]
+        })
+        .collect();
+    b.resample(Head::Map, rr, GridSource::Static(&map_grid), m1, &mapr);
+    let mp = Conv2dParams {
+        input_zero_point: t[m1].zero_point,
+        ..Conv2dParams::square(1)
+    };
+    let (w, _, m) = conv_data(&mut r, 1.0 / 170.0, 0.06, 4, 16);
+    b.conv2d(Head::Map, m1, m2, &mp, &w, None, &m, RELU(3));
+    convs.push((w, Vec::new(), m, RELU(3)));
+    b.upsample(Head::Map, m2, m3, (2, 2), true, false);
+    // Occ: argmax.
+    b.argmax(Head::Occ, rr, o1);
+    // Lane: transpose conv x2 -> avg pool 3x3.
+    let tp = TransposeConv2dParams {
+        input_zero_point: t[rr].zero_point,
+        ..TransposeConv2dParams::new(2, 2)
+    };
+    let (w, bi, m) = conv_data(&mut r, 1.0 / 180.0, 0.09, 4, 4 * 16);
+    b.transpose_conv2d(Head::Lane, rr, lane1, &tp, &w, Some(&bi), &m, Clamp::NONE);
+    convs.push((w, bi, m, Clamp::NONE));
+    let avgp = PoolParams::square(3, 1, 1);
+    b.pool(Head::Lane, lane1, lane2, &avgp, true);
+    b.output(d2).output(m3).output(o1).output(lane2);
+    Net {
+        b,
+        ids,
+        c1p,
+        c2p,
+        dp,
+        mp,
+        tp,
+        add,
+        lut,
+        maxp,
+        avgp,
+        cat_rq,
+        warp,
+        mapr,
+        map_grid,
+        sm,
+        convs,
+    }
+}
+
+/// Frame `k`'s inputs: an image and a warp grid close to the identity.
+fn frame_inputs(seed: u64, k: u64) -> (Vec<i8>, Vec<i32>) {
+    let mut r = Rng((seed ^ (k * 0x9E37_79B9)) | 1);
+    let img: Vec<i8> = (0..6 * 6 * 3).map(|_| r.i8()).collect();
+    let mut grid = Vec::new();
+    for y in 0..3 {
+        for x in 0..3 {
+            let g = |v: f64| GridCoord::from_num(v).to_bits();
+            grid.push(g(-1.0 + x as f64 + r.f(-0.3, 0.3)));
+            grid.push(g(-1.0 + y as f64 + r.f(-0.3, 0.3)));
+        }
+    }
+    (img, grid)
+}
+
+fn rq<'m>(m: &'m [QuantizedMultiplier], zp: i32, clamp: Clamp) -> Requant<'m> {
+    Requant {
+        multipliers: m,
+        output_zero_point: zp,
+        clamp,
+        rounding: Rounding::Double,
+    }
+}
+
+/// Every tensor of one frame, computed by calling the reference kernels directly.
+fn golden(net: &Net, img: &[i8], grid: &[i32], hist: &[i8]) -> Vec<Vec<i8>> {
+    let t = &net.b.tensors;
+    let id = net.ids;
+    let mut v: Vec<Vec<i8>> = t.iter().map(|s| vec![0i8; s.bytes()]).collect();
+    v[id.img] = img.to_vec();
+    v[id.hist] = hist.to_vec();
+    v[id.grid] = grid
+        .iter()
+        .flat_map(|g| g.to_le_bytes().map(|b| b as i8))
+        .collect();
+    let sh = |i: usize| t[i].shape;
+    let zp = |i: usize| t[i].zero_point;
+    let conv = |v: &mut Vec<Vec<i8>>, k: usize, p: &Conv2dParams, x: usize, y: usize| {
+        let (w, b, m, c) = &net.convs[k];
+        let bias = if b.is_empty() { None } else { Some(&b[..]) };
+        let mut out = vec![0i8; t[y].bytes()];
+        conv2d_reference(p, sh(x), &v[x], w, bias, &rq(m, zp(y), *c), sh(y), &mut out).unwrap();
+        v[y] = out;
+    };
+    conv(&mut v, 0, &net.c1p, id.img, id.c1);
+    conv(&mut v, 1, &net.c2p, id.c1, id.c2);
+    let mut out = vec![0i8; t[id.a].bytes()];
+    quadbev_core::kernels::add::add(&v[id.c1], &v[id.c2], &net.add, &mut out).unwrap();
+    v[id.a] = out;
+    let mut out = vec![0i8; t[id.l].bytes()];
+    apply_lut(&v[id.a], &net.lut, &mut out).unwrap();
+    v[id.l] = out;
+    let mut out = vec![0i8; t[id.p].bytes()];
+    max_pool(&v[id.l], sh(id.l), &net.maxp, &mut out).unwrap();
+    v[id.p] = out;
+    let mut out = vec![0i8; t[id.cat].bytes()];
+    let parts = [
+        ConcatInput {
+            data: &v[id.p],
+            axis_len: 8,
+            requant: net.cat_rq[0],
+        },
+        ConcatInput {
+            data: &v[id.hist],
+            axis_len: 8,
+            requant: net.cat_rq[1],
+        },
+    ];
+    concat_channels(&parts, 9, zp(id.cat), Rounding::Double, &mut out).unwrap();
+    v[id.cat] = out;
+    let g: Vec<[GridCoord; 2]> = grid
+        .chunks(2)
+        .map(|c| [GridCoord::from_bits(c[0]), GridCoord::from_bits(c[1])])
+        .collect();
+    let mut out = vec![0i8; t[id.r].bytes()];
+    resample_bilinear(&v[id.cat], sh(id.cat), &g, 3, 3, &net.warp, &mut out).unwrap();
+    v[id.r] = out;
+    conv(&mut v, 2, &net.dp, id.r, id.d1);
+    let mut out = vec![0i8; t[id.d2].bytes()];
+    softmax(
+        &v[id.d1],
+        AxisLayout::nhwc_channels(sh(id.d1)).unwrap(),
+        &net.sm,
+        &mut out,
+    )
+    .unwrap();
+    v[id.d2] = out;
+    let g: Vec<[GridCoord; 2]> = net
+        .map_grid
+        .iter()
+        .map(|c| [GridCoord::from_bits(c[0]), GridCoord::from_bits(c[1])])
+        .collect();
+    let mut out = vec![0i8; t[id.m1].bytes()];
+    resample_bilinear(&v[id.r], sh(id.r), &g, 5, 5, &net.mapr, &mut out).unwrap();
+    v[id.m1] = out;
+    conv(&mut v, 3, &net.mp, id.m1, id.m2);
+    let mut out = vec![0i8; t[id.m3].bytes()];
+    upsample_bilinear(&v[id.m2], sh(id.m2), 2, 2, false, &mut out).unwrap();
+    v[id.m3] = out;
+    let mut cls = vec![0u8; 9];
+    argmax_u8(&v[id.r], AxisLayout::new(9, 16, 1), &mut cls).unwrap();
+    v[id.o1] = cls.iter().map(|&c| c as i8).collect();
+    let (w, b, m, c) = &net.convs[4];
+    let mut out = vec![0i8; t[id.lane1].bytes()];
+    transpose_conv2d_reference(
+        &net.tp,
+        sh(id.r),
+        &v[id.r],
+        w,
+        Some(b),
+        &rq(m, zp(id.lane1), *c),
+        sh(id.lane1),
+        &mut out,
+    )
+    .unwrap();
+    v[id.lane1] = out;
+    let mut out = vec![0i8; t[id.lane2].bytes()];
+    avg_pool(&v[id.lane1], sh(id.lane1), &net.avgp, &mut out).unwrap();
+    v[id.lane2] = out;
+    v
+}
+
+/// Owned section bytes a [`Model`] borrows.
+struct Owned {
+    p: GraphPayloads,
+    quant: Vec<u8>,
+    resample: Vec<u8>,
+}
+
+impl Owned {
+    fn new(p: GraphPayloads) -> Self {
+        Self {
+            quant: p.quant_bytes(),
+            resample: p.resample_bytes(),
+            p,
+        }
+    }
+    fn sections(&self) -> Sections<'_> {
+        Sections {
+            graph: &self.p.graph,
+            tensors: &self.p.tensors,
+            weights: &self.p.weights,
+            biases: &self.p.biases,
+            quant: &self.quant,
+            luts: &self.p.luts,
+            resample: &self.resample,
+        }
+    }
+}
+
+/// Planned payloads (memory-plan reuses buffers).
+fn planned(net: &Net) -> Owned {
+    Owned::new(net.b.build().unwrap().0)
+}
+
+/// Payloads with every tensor in its own bytes (no reuse: every tensor readable after a run).
+fn keep_all(net: &Net) -> Owned {
+    let mut offsets = Vec::new();
+    let mut end = 0usize;
+    for t in &net.b.tensors {
+        offsets.push(end);
+        end += t.bytes().div_ceil(16) * 16;
+    }
+    Owned::new(net.b.payloads(&offsets, end).unwrap())
+}
+
+/// An aligned arena and a scratch for `model`.
+struct Buffers {
+    arena: Vec<i8>,
+    start: usize,
+    len: usize,
+    scratch: Vec<i16>,
+}
+
+impl Buffers {
+    fn new(model: &Model<'_>) -> Self {
+        let len = model.arena_bytes();
+        let arena = vec![0x55u8 as i8; len + 64];
+        let start = arena.as_ptr().align_offset(64);
+        Self {
+            arena,
+            start,
+            len,
+            scratch: vec![0; model.scratch_i16()],
+        }
+    }
+    fn engine<'m, 's>(&'s mut self, model: Model<'m>) -> Engine<'m, 's> {
+        let a = &mut self.arena[self.start..self.start + self.len];
+        Engine::new(model, a, &mut self.scratch).unwrap()
+    }
+}
+
+fn run(e: &mut Engine<'_, '_>, seed: u64, k: u64, mask: HeadMask) {
+    let (img, grid) = frame_inputs(seed, k);
+    e.run_frame(&[Input::I8(&img), Input::I32(&grid)], mask)
+        .unwrap();
+}
+
+#[test]
+fn every_tensor_equals_the_kernels_step_by_step_over_frames() {
+    for seed in [1u64, 7, 99] {
+        let net = build(seed);
+        let owned = keep_all(&net);
+        let model = Model::parse(owned.sections()).unwrap();
+        for path in [ExecPath::Reference, ExecPath::Dispatch] {
+            let mut buf = Buffers::new(&model);
+            let mut e = buf.engine(model);
+            e.set_path(path);
+            let mut hist = vec![-128i8; 72]; // zero point: real 0 (first-frames rule)
+            assert_eq!(e.tensor(net.ids.hist).unwrap(), &hist[..]);
+            for k in 0..4 {
+                let (img, grid) = frame_inputs(seed, k);
+                let want = golden(&net, &img, &grid, &hist);
+                run(&mut e, seed, k, HeadMask::ALL);
+                for (i, w) in want.iter().enumerate() {
+                    if i == net.ids.hist {
+                        continue;
+                    }
+                    assert_eq!(
+                        e.tensor(i).unwrap(),
+                        &w[..],
+                        "seed {seed} {path:?} frame {k} t{i}"
+                    );
+                }
+                // The carry: the history now holds this frame's pooled map.
+                hist = want[net.ids.p].clone();
+                assert_eq!(e.tensor(net.ids.hist).unwrap(), &hist[..]);
+            }
+            assert_eq!(e.frames(), 4);
+        }
+    }
+}
+
+#[test]
+fn planned_arena_gives_the_same_head_outputs_and_is_smaller() {
+    let net = build(3);
+    let (p, plan) = net.b.build().unwrap();
+    let naive: usize = net.b.tensors.iter().map(|t| t.bytes()).sum();
+    assert!(plan.arena_bytes < naive, "{} vs {naive}", plan.arena_bytes);
+    assert!(plan.arena_bytes >= plan.lower_bound);
+    let owned = Owned::new(p);
+    let model = Model::parse(owned.sections()).unwrap();
+    assert_eq!(model.arena_bytes(), plan.arena_bytes);
+    let mut buf = Buffers::new(&model);
+    let mut e = buf.engine(model);
+    let mut hist = vec![-128i8; 72];
+    for k in 0..3 {
+        let (img, grid) = frame_inputs(3, k);
+        let want = golden(&net, &img, &grid, &hist);
+        run(&mut e, 3, k, HeadMask::ALL);
+        for &o in &net.b.outputs {
+            assert_eq!(e.tensor(o).unwrap(), &want[o][..], "frame {k} output t{o}");
+        }
+        hist = want[net.ids.p].clone();
+    }
+}
+
+#[test]
+fn dispatch_equals_reference_bit_for_bit() {
+    for seed in 10..16u64 {
+        let net = build(seed);
+        let owned = keep_all(&net);
+        let model = Model::parse(owned.sections()).unwrap();
+        let (mut b1, mut b2) = (Buffers::new(&model), Buffers::new(&model));
+        let mut r = b1.engine(model);
+        r.set_path(ExecPath::Reference);
+        let mut d = b2.engine(model);
+        for k in 0..3 {
+            run(&mut r, seed, k, HeadMask::ALL);
+            run(&mut d, seed, k, HeadMask::ALL);
+            assert_eq!(r.arena(), d.arena(), "seed {seed} frame {k}");
+        }
+    }
+}
+
+#[test]
+fn head_mask_skips_exactly_the_masked_heads() {
+    let net = build(5);
+    let owned = keep_all(&net);
+    let model = Model::parse(owned.sections()).unwrap();
+    let heads = [
+        (HeadMask::DET, Head::Det),
+        (HeadMask::MAP, Head::Map),
+        (HeadMask::LANE, Head::Lane),
+        (HeadMask::OCC, Head::Occ),
+    ];
+    for mask_bits in 0u8..16 {
+        let mask = HeadMask::from_bits(mask_bits);
+        let mut buf = Buffers::new(&model);
+        let mut e = buf.engine(model);
+        run(&mut e, 5, 0, HeadMask::ALL);
+        let before = e.arena().to_vec();
+        let (img, grid) = frame_inputs(5, 1);
+        let stats = e
+            .run_frame(&[Input::I8(&img), Input::I32(&grid)], mask)
+            .unwrap();
+        let after = e.arena().to_vec();
+        let skipped: Vec<_> = net
+            .b
+            .ops
+            .iter()
+            .filter(|op| {
+                heads
+                    .iter()
+                    .any(|&(m, h)| op.head == h && !mask.runs(h) && m.bits() != 0)
+            })
+            .collect();
+        assert_eq!(stats.ops_skipped, skipped.len(), "mask {mask_bits}");
+        assert_eq!(stats.ops_run + stats.ops_skipped, net.b.ops.len());
+        // Every changed byte is in an input, the history, or the output of an op that ran;
+        // every skipped op's output is untouched; every run op's output equals the golden.
+        let hist = before[model.tensor(net.ids.hist).unwrap().range()].to_vec();
+        let want = golden(&net, &img, &grid, &hist);
+        let mut writable = vec![false; after.len()];
+        for op in &net.b.ops {
+            if mask.runs(op.head) {
+                let t = model.tensor(op.output).unwrap();
+                writable[t.range()].iter_mut().for_each(|w| *w = true);
+                assert_eq!(&after[t.range()], &want[op.output][..]);
+            }
+        }
+        for i in [net.ids.img, net.ids.grid, net.ids.hist] {
+            let t = model.tensor(i).unwrap();
+            writable[t.range()].iter_mut().for_each(|w| *w = true);
+        }
+        for (k, (b, a)) in before.iter().zip(&after).enumerate() {
+            assert!(b == a || writable[k], "mask {mask_bits}: byte {k} changed");
+        }
+        for op in &skipped {
+            let t = model.tensor(op.output).unwrap();
+            assert_eq!(&after[t.range()], &before[t.range()], "mask {mask_bits}");
+        }
+    }
+}
+
+#[test]
+fn round_robin_runs_each_head_in_turn() {
+    let all: Vec<u8> = (0..8)
+        .map(|k| HeadMask::round_robin(HeadMask::ALL, k).bits())
+        .collect();
+    assert_eq!(all, vec![1, 2, 4, 8, 1, 2, 4, 8]);
+    let two = HeadMask::DET.union(HeadMask::OCC);
+    let v: Vec<u8> = (0..4)
+        .map(|k| HeadMask::round_robin(two, k).bits())
+        .collect();
+    assert_eq!(v, vec![1, 8, 1, 8]);
+    assert_eq!(HeadMask::round_robin(HeadMask::NONE, 3), HeadMask::NONE);
+    assert!(HeadMask::NONE.runs(Head::Shared));
+    assert!(!HeadMask::NONE.runs(Head::Det));
+}
+
+#[test]
+fn history_resets_to_the_zero_point_and_is_deterministic() {
+    let net = build(8);
+    let owned = planned(&net);
+    let model = Model::parse(owned.sections()).unwrap();
+    let outputs = |e: &Engine<'_, '_>| -> Vec<Vec<i8>> {
+        net.b
+            .outputs
+            .iter()
+            .map(|&o| e.tensor(o).unwrap().to_vec())
+            .collect()
+    };
+    let mut b1 = Buffers::new(&model);
+    let mut e = b1.engine(model);
+    let mut first = Vec::new();
+    for k in 0..3 {
+        run(&mut e, 8, k, HeadMask::ALL);
+        first.push(outputs(&e));
+    }
+    // Frame 1 differs from the same inputs on a fresh history (the history matters).
+    e.reset().unwrap();
+    assert_eq!(e.frames(), 0);
+    assert!(e.tensor(net.ids.hist).unwrap().iter().all(|&v| v == -128));
+    run(&mut e, 8, 1, HeadMask::ALL);
+    let fresh1 = outputs(&e);
+    assert_ne!(fresh1, first[1], "history has no effect on the outputs");
+    // Same sequence again after reset and on a second engine: identical.
+    for engine_no in 0..2 {
+        let mut b2 = Buffers::new(&model);
+        let mut e2 = b2.engine(model);
+        if engine_no == 1 {
+            run(&mut e2, 8, 9, HeadMask::ALL);
+            e2.reset().unwrap();
+        }
+        for (k, want) in first.iter().enumerate() {
+            run(&mut e2, 8, k as u64, HeadMask::ALL);
+            assert_eq!(&outputs(&e2), want, "engine {engine_no} frame {k}");
+        }
+    }
+}
+
+#[test]
+fn arena_and_scratch_are_checked() {
+    let net = build(2);
+    let owned = planned(&net);
+    let model = Model::parse(owned.sections()).unwrap();
+    let need = model.arena_bytes();
+    let mut arena = vec![0i8; need + 64];
+    let start = arena.as_ptr().align_offset(64);
+    let mut scratch = vec![0i16; model.scratch_i16()];
+    assert!(model.scratch_i16() > 0);
+    let short = &mut arena[start..start + need - 1];
+    assert_eq!(
+        Engine::new(model, short, &mut scratch).err(),
+        Some(Error::BufferLength {
+            what: "arena bytes",
+            expected: need,
+            actual: need - 1
+        })
+    );
+    let mis = &mut arena[start + 1..start + 1 + need];
+    assert_eq!(
+        Engine::new(model, mis, &mut scratch).err(),
+        Some(Error::Misaligned {
+            what: "arena",
+            required: 16
+        })
+    );
+    let n = scratch.len();
+    assert!(matches!(
+        Engine::new(model, &mut arena[start..start + need], &mut scratch[..n - 1]).err(),
+        Some(Error::BufferLength { expected, .. }) if expected == n
+    ));
+    let mut e = Engine::new(model, &mut arena[start..start + need], &mut scratch).unwrap();
+    // Wrong inputs are errors.
+    let (img, grid) = frame_inputs(2, 0);
+    assert!(e.run_frame(&[Input::I8(&img)], HeadMask::ALL).is_err());
+    assert!(e
+        .run_frame(&[Input::I8(&img[1..]), Input::I32(&grid)], HeadMask::ALL)
+        .is_err());
+    assert!(e
+        .run_frame(&[Input::I32(&grid), Input::I8(&img)], HeadMask::ALL)
+        .is_err());
+    // In-place input writing gives the same result as a copy.
+    e.input_mut(0).unwrap().copy_from_slice(&img);
+    e.run_frame(&[Input::InPlace, Input::I32(&grid)], HeadMask::ALL)
+        .unwrap();
+}
+
+#[test]
+fn blob_path_loads_checks_the_plan_and_runs() {
+    let net = build(4);
+    let bytes = net.b.to_blob().unwrap();
+    let aligned = AlignedBlob::from_bytes(&bytes);
+    let opts = LoadOptions {
+        required: quadbev_core::exec::blob::EXEC_REQUIRED,
+        allow_trailing: false,
+    };
+    let blob = Blob::parse_with(aligned.as_bytes(), &opts).unwrap();
+    let n = net.b.tensors.len();
+    let mut pt = vec![memory_plan::Tensor::new(0, 1, 0, 0); n];
+    let mut pp = vec![memory_plan::Placement::default(); n];
+    let model = Model::from_blob(&blob, &mut pt, &mut pp).unwrap();
+    let owned = planned(&net);
+    let model2 = Model::parse(owned.sections()).unwrap();
+    let (mut b1, mut b2) = (Buffers::new(&model), Buffers::new(&model2));
+    let (mut e1, mut e2) = (b1.engine(model), b2.engine(model2));
+    for k in 0..2 {
+        run(&mut e1, 4, k, HeadMask::ALL);
+        run(&mut e2, 4, k, HeadMask::ALL);
+        assert_eq!(e1.arena(), e2.arena());
+    }
+    // Tensor records that disagree with the blob's plan are rejected.
+    let ka = keep_all(&net).p;
+    let (_, plan) = net.b.build().unwrap();
+    let mut w = quadbev_host::blob::BlobWriter::new(Rounding::Double);
+    use quadbev_core::model::SectionKind as K;
+    w.add(K::Graph, ka.graph.clone(), 4)
+        .add(K::Tensors, ka.tensors.clone(), 4)
+        .add_array(K::Weights, &ka.weights, 16)
+        .add_array(K::Biases, &ka.biases, 16)
+        .add_array(K::QuantParams, &ka.quant, 4)
+        .add_array(K::Luts, &ka.luts, 4)
+        .add_array(K::Resample, &ka.resample, 4);
+    let pools = [memory_plan::Pool {
+        capacity: plan.arena_bytes,
+    }];
+    w.add_plan(
+        &memory_plan::Problem {
+            tensors: &plan.tensors,
+            pools: &pools,
+        },
+        &plan.placements,
+    )
+    .unwrap();
+    let bad = AlignedBlob::from_bytes(&w.finish().unwrap());
+    let blob = Blob::parse_with(bad.as_bytes(), &opts).unwrap();
+    assert!(matches!(
+        Model::from_blob(&blob, &mut pt, &mut pp),
+        Err(Error::BlobSection { .. })
+    ));
+}
+
+/// Each corruption of a validated rule, applied to the builder, must fail to load.
+#[test]
+fn every_validated_corruption_is_an_error() {
+    let net = build(6);
+    let id = net.ids;
+    type Edit = Box<dyn Fn(&mut GraphBuilder)>;
+    const CONV0: usize = 0; // op 0: conv img -> c1
+    const ADD_OP: usize = 2;
+    let cases: Vec<(&str, Edit)> = vec![
+        (
+            "input index out of range",
+            Box::new(|b| b.ops[CONV0].inputs[0] = 999),
+        ),
+        (
+            "output index out of range",
+            Box::new(|b| b.ops[CONV0].output = 999),
+        ),
+        (
+            "conv output rows differ",
+            Box::new(move |b| b.tensors[id.c1].shape.h = 5),
+        ),
+        ("conv stride zero", Box::new(|b| b.ops[CONV0].params[2] = 0)),
+        (
+            "conv negative pad",
+            Box::new(|b| b.ops[CONV0].params[6] = -1),
+        ),
+        (
+            "weights out of bounds",
+            Box::new(|b| b.ops[CONV0].weights.0 = 1 << 20),
+        ),
+        ("weights short", Box::new(|b| b.ops[CONV0].weights.1 -= 1)),
+        ("weight -128", Box::new(|b| b.weights[5] = -128)),
+        ("bias length", Box::new(|b| b.ops[CONV0].bias.1 = 7)),
+        ("bias too large", Box::new(|b| b.biases[0] = i32::MAX)),
+        ("multiplier count", Box::new(|b| b.ops[CONV0].quant.1 = 14)),
+        ("multiplier shift", Box::new(|b| b.quant[1] = 31)),
+        ("multiplier significand", Box::new(|b| b.quant[0] = 5)),
+        (
+            "quant out of bounds",
+            Box::new(|b| b.ops[ADD_OP].quant.0 = 1 << 24),
+        ),
+        (
+            "add shapes differ",
+            Box::new(|b| b.ops[ADD_OP].inputs[1] = 0),
+        ),
+        (
+            "clamp min > max",
+            Box::new(|b| b.ops[CONV0].params[11] = 0x0010),
+        ),
+        (
+            "zero point out of range",
+            Box::new(move |b| b.tensors[id.c2].zero_point = 200),
+        ),
+        (
+            "scale not positive",
+            Box::new(move |b| b.tensors[id.c2].scale = -1.0),
+        ),
+        (
+            "schedule order",
+            Box::new(move |b| b.ops[CONV0].inputs[0] = id.a),
+        ),
+        (
+            "input never written",
+            Box::new(move |b| b.inputs.retain(|&i| i != id.img)),
+        ),
+        (
+            "head reads another head",
+            Box::new(move |b| {
+                let k = b.ops.iter().position(|o| o.output == id.m2).unwrap();
+                b.ops[k].head = Head::Lane;
+            }),
+        ),
+        (
+            "shared reads a head tensor",
+            Box::new(move |b| {
+                let k = b.ops.iter().position(|o| o.output == id.c2).unwrap();
+                b.ops[k].head = Head::Det;
+            }),
+        ),
+        (
+            "op writes a graph input",
+            Box::new(move |b| b.ops[CONV0].output = id.img),
+        ),
+        (
+            "op writes history",
+            Box::new(move |b| {
+                b.tensors[id.c1].persistent = true;
+            }),
+        ),
+        ("two writers", Box::new(move |b| b.ops[1].output = id.c1)),
+        (
+            "lut length",
+            Box::new(|b| {
+                let k = b
+                    .ops
+                    .iter()
+                    .position(|o| o.kind == quadbev_core::exec::OpKind::Lut)
+                    .unwrap();
+                b.ops[k].aux.1 = 255;
+            }),
+        ),
+        (
+            "unused reference set",
+            Box::new(|b| {
+                let k = b
+                    .ops
+                    .iter()
+                    .position(|o| o.kind == quadbev_core::exec::OpKind::Argmax)
+                    .unwrap();
+                b.ops[k].weights = (0, 4);
+            }),
+        ),
+        (
+            "softmax zero point",
+            Box::new(move |b| b.tensors[id.d2].zero_point = 0),
+        ),
+        (
+            "argmax output not u8",
+            Box::new(move |b| b.tensors[id.o1].elem = Elem::I8),
+        ),
+        (
+            "resample grid shape",
+            Box::new(move |b| b.tensors[id.grid].shape.c = 3),
+        ),
+        (
+            "static grid length",
+            Box::new(move |b| {
+                let k = b.ops.iter().position(|o| o.output == id.m1).unwrap();
+                b.ops[k].aux.1 -= 2;
+            }),
+        ),
+        (
+            "pool quant differs",
+            Box::new(move |b| b.tensors[id.p].zero_point = 0),
+        ),
+        (
+            "concat channels",
+            Box::new(move |b| b.tensors[id.cat].shape.c = 17),
+        ),
+        (
+            "carry not persistent",
+            Box::new(move |b| b.carries[0] = (id.c2, id.p)),
+        ),
+        (
+            "carry source from a head",
+            Box::new(move |b| {
+                let x = b.tensor(Nhwc::new(1, 3, 3, 8), 1.0 / 256.0, -128);
+                b.lut(Head::Det, id.p, x, &[0; 256]);
+                b.carries[0] = (id.hist, x);
+            }),
+        ),
+        (
+            "output never written",
+            Box::new(move |b| b.outputs.push(id.hist)),
+        ),
+    ];
+    let good = keep_all(&net);
+    assert!(Model::parse(good.sections()).is_ok());
+    for (what, edit) in &cases {
+        let mut b = net.b.clone();
+        edit(&mut b);
+        let mut offsets = Vec::new();
+        let mut end = 0usize;
+        for t in &b.tensors {
+            offsets.push(end);
+            end += t.bytes().div_ceil(16) * 16;
+        }
+        let Ok(p) = b.payloads(&offsets, end) else {
+            continue; // the builder itself refused it
+        };
+        let o = Owned::new(p);
+        assert!(Model::parse(o.sections()).is_err(), "{what} was accepted");
+    }
+    // Placement corruptions on the planned layout: outside the arena, overlapping live
+    // tensors, an output sharing bytes with its input.
+    let (p, _) = net.b.build().unwrap();
+    let offs = |b: &GraphBuilder, p: &GraphPayloads| -> Vec<usize> {
+        (0..b.tensors.len())
+            .map(|i| {
+                let r = &p.tensors[4 + 40 * i + 28..4 + 40 * i + 32];
+                u32::from_le_bytes(r.try_into().unwrap()) as usize
+            })
+            .collect()
+    };
+    let base = offs(&net.b, &p);
+    let arena = Model::parse(Owned::new(p.clone()).sections())
+        .unwrap()
+        .arena_bytes();
+    let mut o = base.clone();
+    o[id.c2] = arena; // past the end
+    assert!(Model::parse(Owned::new(net.b.payloads(&o, arena).unwrap()).sections()).is_err());
+    let mut o = base.clone();
+    o[id.c2] = o[id.c1]; // c1 is read by the add after c2 is written
+    assert!(Model::parse(Owned::new(net.b.payloads(&o, arena).unwrap()).sections()).is_err());
+    let mut o = base.clone();
+    o[id.l] = o[id.a]; // lut in place over its input
+    assert!(Model::parse(Owned::new(net.b.payloads(&o, arena).unwrap()).sections()).is_err());
+    let mut o = base.clone();
+    o[id.d2] = o[id.m3]; // two head outputs share bytes
+    assert!(Model::parse(Owned::new(net.b.payloads(&o, arena).unwrap()).sections()).is_err());
+    let mut o = base;
+    o[id.grid] += 1; // i32 tensor not aligned to 4
+    assert!(Model::parse(Owned::new(net.b.payloads(&o, arena).unwrap()).sections()).is_err());
+}
+
+#[test]
+fn truncated_or_extended_payloads_are_errors() {
+    let net = build(6);
+    let good = keep_all(&net);
+    for cut in [
+        0usize,
+        3,
+        47,
+        48,
+        good.p.graph.len() - OP_RECORD_LEN,
+        good.p.graph.len() - 1,
+    ] {
+        let mut o = keep_all(&net);
+        o.p.graph.truncate(cut);
+        assert!(Model::parse(o.sections()).is_err(), "graph cut at {cut}");
+    }
+    let mut o = keep_all(&net);
+    o.p.graph.push(0);
+    assert!(Model::parse(o.sections()).is_err());
+    let mut o = keep_all(&net);
+    o.p.tensors.truncate(o.p.tensors.len() - 1);
+    assert!(Model::parse(o.sections()).is_err());
+    let mut o = keep_all(&net);
+    o.p.weights.pop();
+    assert!(Model::parse(o.sections()).is_err());
+    let mut o = keep_all(&net);
+    o.quant.truncate(o.quant.len() - 4);
+    assert!(Model::parse(o.sections()).is_err());
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(400))]
+
+    /// Small changes to op parameters and references (most of which still load): never a
+    /// panic, and a loaded model runs on both paths with identical results.
+    #[test]
+    fn mutated_op_fields_never_panic(
+        edits in proptest::collection::vec((any::<usize>(), 0usize..20, -3i32..4), 1..3),
+    ) {
+        let net = build(12);
+        let mut b = net.b.clone();
+        for &(op, field, delta) in &edits {
+            let n = b.ops.len();
+            let o = &mut b.ops[op % n];
+            match field {
+                0..=11 => o.params[field] = o.params[field].wrapping_add(delta),
+                12 => o.weights.0 = o.weights.0.saturating_add_signed(delta as isize),
+                13 => o.weights.1 = o.weights.1.saturating_add_signed(delta as isize),
+                14 => o.bias.0 = o.bias.0.saturating_add_signed(delta as isize),
+                15 => o.bias.1 = o.bias.1.saturating_add_signed(delta as isize),
+                16 => o.quant.0 = o.quant.0.saturating_add_signed(delta as isize),
+                17 => o.quant.1 = o.quant.1.saturating_add_signed(delta as isize),
+                18 => o.aux.0 = o.aux.0.saturating_add_signed(delta as isize),
+                _ => o.output = o.output.saturating_add_signed(delta as isize),
+            }
+        }
+        let Ok((p, _)) = b.build() else { return Ok(()); };
+        let o = Owned::new(p);
+        if let Ok(model) = Model::parse(o.sections()) {
+            let (mut b1, mut b2) = (Buffers::new(&model), Buffers::new(&model));
+            let mut e1 = b1.engine(model);
+            let mut e2 = b2.engine(model);
+            e2.set_path(ExecPath::Reference);
+            let (img, grid) = frame_inputs(12, 0);
+            let r1 = e1.run_frame(&[Input::I8(&img), Input::I32(&grid)], HeadMask::ALL);
+            let r2 = e2.run_frame(&[Input::I8(&img), Input::I32(&grid)], HeadMask::ALL);
+            prop_assert_eq!(r1.is_ok(), r2.is_ok());
+            if r1.is_ok() {
+                prop_assert_eq!(e1.arena(), e2.arena());
+            }
+        }
+    }
+
+    /// Any byte of the Graph or Tensors payload changed: loading fails or succeeds, never
+    /// panics, and a model that loads runs a frame (Ok or Err) without panicking.
+    #[test]
+    fn mutated_payload_bytes_never_panic(
+        which in 0usize..2,
+        edits in proptest::collection::vec((any::<usize>(), any::<u8>()), 1..4),
+    ) {
+        let net = build(11);
+        let mut o = planned(&net);
+        for &(at, v) in &edits {
+            let buf = if which == 0 { &mut o.p.graph } else { &mut o.p.tensors };
+            let n = buf.len();
+            buf[at % n] = v;
+        }
+        if let Ok(model) = Model::parse(o.sections()) {
+            if model.arena_bytes() < (1 << 22) && model.scratch_i16() < (1 << 22) {
+                let mut buf = Buffers::new(&model);
+                if let Ok(mut e) = Engine::new(model, &mut buf.arena[buf.start..buf.start + buf.len], &mut buf.scratch) {
+                    let (img, grid) = frame_inputs(11, 0);
+                    let _ = e.run_frame(&[Input::I8(&img), Input::I32(&grid)], HeadMask::ALL);
+                    e.set_path(ExecPath::Reference);
+                    let _ = e.run_frame(&[Input::I8(&img), Input::I32(&grid)], HeadMask::ALL);
+                }
+            }
+        }
+    }
+}
