@@ -87,6 +87,9 @@ struct Ids {
     lane2: usize,
 }
 
+/// Weights, bias, multipliers and clamp of one convolution.
+type ConvData = (Vec<i8>, Vec<i32>, Vec<QuantizedMultiplier>, Clamp);
+
 struct Net {
     b: GraphBuilder,
     ids: Ids,
@@ -105,7 +108,7 @@ struct Net {
     mapr: ResampleParams,
     map_grid: Vec<[i32; 2]>,
     sm: SoftmaxParams,
-    convs: Vec<(Vec<i8>, Vec<i32>, Vec<QuantizedMultiplier>, Clamp)>, // c1, c2, det, map, lane
+    convs: Vec<ConvData>, // c1, c2, det, map, lane
 }
 
 const RELU: fn(i32) -> Clamp = |zp| Clamp {

@@ -813,10 +813,12 @@ impl<'a> Model<'a> {
 
     fn want_refs(op: &OpRecord, w: bool, b: bool, q: bool, a: bool) -> Result<()> {
         let unused = |r: &DataRef, used: bool| used || (r.offset == 0 && r.len == 0);
-        if unused(&op.weights, w) && unused(&op.bias, b) && unused(&op.quant, q) {
-            if unused(&op.aux, a) {
-                return Ok(());
-            }
+        if unused(&op.weights, w)
+            && unused(&op.bias, b)
+            && unused(&op.quant, q)
+            && unused(&op.aux, a)
+        {
+            return Ok(());
         }
         Err(gerr("op has a data reference its kind does not use"))
     }
