@@ -4,6 +4,7 @@
 //! mutates payload bytes never panics; determinism; the blob path.
 
 use proptest::prelude::*;
+use quadbev_core::bev::{BevPoolParams, PoolShape};
 use quadbev_core::exec::graph::{Elem, Head, OP_RECORD_LEN};
 use quadbev_core::exec::{Engine, ExecPath, HeadMask, Input, Model, Sections};
 use quadbev_core::fixed_point::{QuantizedMultiplier, Rounding};
@@ -19,6 +20,7 @@ use quadbev_core::kernels::upsample::upsample_bilinear;
 use quadbev_core::kernels::{argmax::argmax_u8, lut::apply_lut, Clamp, Nhwc, Requant};
 use quadbev_core::model::{Blob, LoadOptions};
 use quadbev_core::Error;
+use quadbev_host::bev::CoreTables;
 use quadbev_host::blob::graph_writer::{GraphBuilder, GraphPayloads, GridSource, TensorSpec};
 use quadbev_host::blob::AlignedBlob;
 
@@ -418,6 +420,7 @@ impl Owned {
             quant: &self.quant,
             luts: &self.p.luts,
             resample: &self.resample,
+            bev_tables: &self.p.bev_tables,
         }
     }
 }
@@ -999,6 +1002,96 @@ fn truncated_or_extended_payloads_are_errors() {
     let mut o = keep_all(&net);
     o.quant.truncate(o.quant.len() - 4);
     assert!(Model::parse(o.sections()).is_err());
+}
+
+/// Hand-made pooling tables: 2 cameras, 4 depth bins, 2 x 3 features, a 4 x 3 grid whose
+/// last two cells no point reaches.
+fn bev_tables(seed: u64) -> CoreTables {
+    let mut r = Rng(seed | 1);
+    let mut pts: Vec<(u16, u32, u16)> = Vec::new(); // (cell, ranks_depth, ranks_feat)
+    for pix in 0..12u32 {
+        for d in 0..4u32 {
+            if r.next() % 4 != 0 {
+                pts.push(((r.next() % 10) as u16, pix * 4 + d, pix as u16));
+            }
+        }
+    }
+    pts.sort();
+    let mut t = CoreTables {
+        shape: PoolShape {
+            cameras: 2,
+            depth_bins: 4,
+            feat_h: 2,
+            feat_w: 3,
+            nx: 4,
+            ny: 3,
+        },
+        ranks_depth: pts.iter().map(|p| p.1).collect(),
+        ranks_feat: pts.iter().map(|p| p.2).collect(),
+        interval_starts: Vec::new(),
+        interval_lens: Vec::new(),
+        interval_cells: Vec::new(),
+    };
+    for (k, p) in pts.iter().enumerate() {
+        if t.interval_cells.last() == Some(&p.0) {
+            *t.interval_lens.last_mut().unwrap() += 1;
+        } else {
+            t.interval_starts.push(k as u32);
+            t.interval_lens.push(1);
+            t.interval_cells.push(p.0);
+        }
+    }
+    t.validate().unwrap();
+    t
+}
+
+#[test]
+fn bev_pool_op_equals_the_kernel_on_both_paths_and_checks_its_tables() {
+    for seed in [3u64, 4, 5] {
+        let tables = bev_tables(seed);
+        let mut b = GraphBuilder::new();
+        let logits = b.tensor(Nhwc::new(2, 2, 3, 4), 0.1, 0);
+        let feat = b.tensor(Nhwc::new(2, 2, 3, 5), 0.05, 3);
+        let depth = b.tensor(Nhwc::new(2, 2, 3, 4), 1.0 / 256.0, -128);
+        let bev = b.tensor(Nhwc::new(1, 3, 4, 5), 0.02, -2);
+        b.input(logits).input(feat).output(bev);
+        let sm = SoftmaxParams::from_scale(0.1, 1.0).unwrap();
+        b.softmax(Head::Shared, logits, depth, &sm);
+        let bp = BevPoolParams::from_scales((1.0 / 256.0, -128), (0.05, 3), (0.02, -2)).unwrap();
+        b.bev_pool(Head::Shared, depth, feat, bev, &tables, &bp);
+        let o = Owned::new(b.build().unwrap().0);
+        let model = Model::parse(o.sections()).unwrap();
+        let mut r = Rng(seed * 31 + 1);
+        let x: Vec<i8> = (0..48).map(|_| r.i8()).collect();
+        let f: Vec<i8> = (0..60).map(|_| r.i8()).collect();
+        let mut d = vec![0i8; 48];
+        softmax(&x, AxisLayout::new(12, 4, 1), &sm, &mut d).unwrap();
+        let mut want = vec![0i8; 60];
+        let valid = tables.validate().unwrap();
+        quadbev_core::bev::pool::bev_pool(&valid, &d, &f, 5, &bp, &mut want).unwrap();
+        // Cells 10 and 11 are not covered: the output zero point.
+        assert!(want[50..].iter().all(|&v| v == -2));
+        for path in [ExecPath::Reference, ExecPath::Dispatch] {
+            let mut buf = Buffers::new(&model);
+            let mut e = buf.engine(model);
+            e.set_path(path);
+            e.run_frame(&[Input::I8(&x), Input::I8(&f)], HeadMask::NONE)
+                .unwrap();
+            assert_eq!(e.tensor(bev).unwrap(), &want[..], "seed {seed} {path:?}");
+        }
+        // Table corruptions: a cell past the grid, a wrong length, a misaligned start.
+        let mut bad = Owned::new(b.build().unwrap().0);
+        let n = bad.p.bev_tables.len();
+        bad.p.bev_tables[n - 2..].copy_from_slice(&12u16.to_le_bytes());
+        assert!(Model::parse(bad.sections()).is_err());
+        let mut b2 = b.clone();
+        b2.ops[1].aux.1 -= 2;
+        assert!(Model::parse(Owned::new(b2.build().unwrap().0).sections()).is_err());
+        let mut b3 = b.clone();
+        b3.bev_tables.insert(0, 0);
+        b3.ops[1].aux.0 += 1;
+        assert!(Model::parse(Owned::new(b3.build().unwrap().0).sections()).is_err());
+    }
 }
 
 proptest! {

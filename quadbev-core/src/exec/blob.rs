@@ -25,7 +25,7 @@ fn perr(what: &'static str) -> Error {
 
 impl<'a> Model<'a> {
     /// The model of `blob`. Reads the Graph, Tensors, Weights (i8), Biases (i32, cast without
-    /// a copy: little-endian targets), QuantParams (i32), Luts (i8) and Resample (i32)
+    /// a copy: little-endian targets), QuantParams (i32), Luts (i8) Resample (i32) and BevPoolTables (bytes)
     /// sections, validates the graph ([`Model::parse`]), decodes and verifies the memory plan
     /// into `plan_tensors` / `plan_placements` (load-time scratch, one entry per tensor), and
     /// checks that every tensor sits where the plan put it: pools are laid out one after the
@@ -70,6 +70,10 @@ impl<'a> Model<'a> {
             quant: i32_bytes(SectionKind::QuantParams)?,
             luts: i8s(SectionKind::Luts)?,
             resample: i32_bytes(SectionKind::Resample)?,
+            bev_tables: match blob.get(SectionKind::BevPoolTables) {
+                Some(s) => s.bytes(),
+                None => &[],
+            },
         })?;
         if model.rounding() != blob.rounding() {
             return Err(Error::BlobSection {

@@ -426,6 +426,18 @@ impl<'m, 'a> Engine<'m, 'a> {
                     fast::softmax::softmax(xin, layout, &p, out)
                 }
             }
+            OpKind::BevPool => {
+                let f = m.tensor(op.inputs[1])?;
+                let fin = ro.get(f.range())?;
+                let (_, tables) = m.bev_tables(op)?;
+                let p = m.bev_params(op, x.zero_point, f.zero_point, y.zero_point)?;
+                let c = f.shape.c;
+                if reference {
+                    crate::bev::pool::bev_pool(&tables, xin, fin, c, &p, out)
+                } else {
+                    fast::bev_pool::bev_pool(&tables, xin, fin, c, &p, out)
+                }
+            }
             OpKind::Argmax => {
                 const CHUNK: usize = 256;
                 let c = x.shape.c;

@@ -84,6 +84,15 @@
 //! | 9 Resample | x [, grid i32 tensor `n x oh x ow x 2`] | align_corners | quant `(m, shift)`; aux: grid in the Resample section when no grid input |
 //! | 10 Softmax (channels) | x | beta multiplier, left shift, diff_min | - |
 //! | 11 Argmax (channels) | x | - | - (output u8 `n x h x w x 1`) |
+//! | 12 BevPool | depth `N x H x W x D` (softmax), feat `N x H x W x C` | kept points, intervals | quant `(m, shift)`; aux: tables in the BevPoolTables section (bytes) |
+//!
+//! BevPool tables at `aux` (a 4-aligned byte range of the BevPoolTables section, exactly
+//! `6 * kept + 8 * intervals` bytes): `ranks_depth` u32 x kept, interval starts u32 x
+//! intervals, `ranks_feat` u16 x kept, lengths u16 x intervals, cells u16 x intervals (the
+//! layout of `quadbev_host::bev::CoreTables::to_le_bytes`), validated at load by
+//! [`PoolTablesRef::validate`] against `N, D, H, W` and the output grid `ny x nx = h x w`
+//! (little-endian targets only: the arrays are borrowed in place). The output is
+//! `1 x ny x nx x C`.
 //!
 //! # Load rules ([`Model::parse`])
 //!
@@ -97,6 +106,7 @@
 //! a carry, or the caller as a head output) — so any memory plan that passes load is correct
 //! for this schedule, whatever planner made it.
 
+use crate::bev::{BevPoolParams, PoolShape, PoolTablesRef, ValidPoolTables};
 use crate::error::{checked_product, Error, Result};
 use crate::fixed_point::{QuantizedMultiplier, Rounding};
 use crate::kernels::add::AddParams;
@@ -226,6 +236,8 @@ pub enum OpKind {
     Softmax = 10,
     /// Argmax over channels to u8.
     Argmax = 11,
+    /// BEVPoolV2 over precomputed tables.
+    BevPool = 12,
 }
 
 impl OpKind {
@@ -243,6 +255,7 @@ impl OpKind {
             9 => OpKind::Resample,
             10 => OpKind::Softmax,
             11 => OpKind::Argmax,
+            12 => OpKind::BevPool,
             _ => return None,
         })
     }
@@ -345,6 +358,8 @@ pub struct Sections<'a> {
     pub luts: &'a [i8],
     /// Resample payload (i32 little endian: I16F16 grid pairs).
     pub resample: &'a [u8],
+    /// BevPoolTables payload (bytes; each op's tables 4-aligned in memory).
+    pub bev_tables: &'a [u8],
 }
 
 /// A validated INT8 model: zero-copy over its sections.
@@ -1028,6 +1043,23 @@ impl<'a> Model<'a> {
                 AxisLayout::nhwc_channels(x.shape)?;
                 Ok(0)
             }
+            OpKind::BevPool => {
+                Self::want_inputs(op, 2, 2)?;
+                Self::want_refs(op, false, false, true, true)?;
+                Self::unused_params(op, 2, 12)?;
+                self.i8_tensor(op.output)?;
+                let f = self.i8_tensor(op.inputs[1])?;
+                let (shape, _) = self.bev_tables(op)?;
+                let want = Nhwc::new(1, shape.ny, shape.nx, f.shape.c);
+                if (f.shape.n, f.shape.h, f.shape.w) != (x.shape.n, x.shape.h, x.shape.w)
+                    || y.shape != want
+                {
+                    return Err(Error::ShapeMismatch("BEV pool operands"));
+                }
+                self.bev_params(op, x.zero_point, f.zero_point, y.zero_point)?
+                    .check()?;
+                Ok(0)
+            }
             OpKind::Argmax => {
                 Self::want_inputs(op, 1, 1)?;
                 Self::want_refs(op, false, false, false, false)?;
@@ -1163,6 +1195,72 @@ impl<'a> Model<'a> {
             .get(self.s.luts)
             .and_then(|t| t.try_into().ok())
             .ok_or(gerr("lut reference out of bounds or not 256 bytes"))
+    }
+
+    /// A BEV pool's validated tables and their shape (from the op's depth input and output).
+    #[cfg(target_endian = "little")]
+    pub(crate) fn bev_tables(&self, op: &OpRecord) -> Result<(PoolShape, ValidPoolTables<'a>)> {
+        use crate::model::view::cast_slice;
+        let bad = || gerr("BEV pool tables reference");
+        let d = self.tensor(op.inputs[0])?;
+        let y = self.tensor(op.output)?;
+        let shape = PoolShape {
+            cameras: d.shape.n,
+            depth_bins: d.shape.c,
+            feat_h: d.shape.h,
+            feat_w: d.shape.w,
+            nx: y.shape.w,
+            ny: y.shape.h,
+        };
+        let kept = nonneg(op.params[0], "BEV pool kept points")?;
+        let ni = nonneg(op.params[1], "BEV pool intervals")?;
+        let len = kept
+            .checked_mul(6)
+            .and_then(|a| ni.checked_mul(8).and_then(|b| a.checked_add(b)))
+            .ok_or(Error::SizeOverflow("BEV pool tables"))?;
+        if op.aux.len != len {
+            return Err(gerr("BEV pool tables length differs from its counts"));
+        }
+        let t = op.aux.get(self.s.bev_tables).ok_or_else(bad)?;
+        // The products are below `len`, which did not overflow.
+        let (a, rest) = t.split_at_checked(4 * kept).ok_or_else(bad)?;
+        let (b, rest) = rest.split_at_checked(4 * ni).ok_or_else(bad)?;
+        let (c, rest) = rest.split_at_checked(2 * kept).ok_or_else(bad)?;
+        let (e, f) = rest.split_at_checked(2 * ni).ok_or_else(bad)?;
+        let cast_err = || gerr("BEV pool tables misaligned (start not a multiple of 4)");
+        let tables = PoolTablesRef {
+            ranks_depth: cast_slice(a).ok_or_else(cast_err)?,
+            interval_starts: cast_slice(b).ok_or_else(cast_err)?,
+            ranks_feat: cast_slice(c).ok_or_else(cast_err)?,
+            interval_lens: cast_slice(e).ok_or_else(cast_err)?,
+            interval_cells: cast_slice(f).ok_or_else(cast_err)?,
+        };
+        Ok((shape, tables.validate(shape)?))
+    }
+
+    /// BEV pooling needs in-place little-endian arrays.
+    #[cfg(not(target_endian = "little"))]
+    pub(crate) fn bev_tables(&self, _op: &OpRecord) -> Result<(PoolShape, ValidPoolTables<'a>)> {
+        Err(gerr("BEV pool tables need a little-endian target"))
+    }
+
+    pub(crate) fn bev_params(
+        &self,
+        op: &OpRecord,
+        zd: i32,
+        zf: i32,
+        zo: i32,
+    ) -> Result<BevPoolParams> {
+        if op.quant.len != 2 {
+            return Err(gerr("BEV pool quant length is not 2"));
+        }
+        Ok(BevPoolParams {
+            depth_zero_point: zd,
+            feat_zero_point: zf,
+            multiplier: self.qm(op, 0)?,
+            output_zero_point: zo,
+            rounding: self.rounding,
+        })
     }
 
     /// Raw I16F16 grid element `i` of the op's static grid.

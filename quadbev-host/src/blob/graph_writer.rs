@@ -5,6 +5,7 @@
 //! whole blob). Used by the tests today and by the quantizer next.
 
 use memory_plan::{Options, Placement, Pool, Problem, Tensor};
+use quadbev_core::bev::BevPoolParams;
 use quadbev_core::exec::graph::{
     encode_clamp, Elem, Head, OpKind, GRAPH_MAGIC, GRAPH_VERSION, MAX_OP_INPUTS, NO_TENSOR,
     OP_RECORD_LEN, TENSOR_RECORD_LEN,
@@ -21,6 +22,7 @@ use quadbev_core::kernels::{Clamp, Nhwc};
 use quadbev_core::model::SectionKind;
 
 use super::BlobWriter;
+use crate::bev::CoreTables;
 use crate::error::{Error, Result};
 
 /// One tensor of a [`GraphBuilder`].
@@ -94,6 +96,8 @@ pub struct GraphPayloads {
     pub luts: Vec<i8>,
     /// Resample grids.
     pub resample: Vec<i32>,
+    /// BEV pooling tables (bytes, each op's tables at a multiple of 4).
+    pub bev_tables: Vec<u8>,
 }
 
 impl GraphPayloads {
@@ -144,6 +148,8 @@ pub struct GraphBuilder {
     pub luts: Vec<i8>,
     /// Resample grids.
     pub resample: Vec<i32>,
+    /// BEV pooling tables.
+    pub bev_tables: Vec<u8>,
     /// Rounding mode.
     pub rounding: Rounding,
     /// Conv band rows.
@@ -176,6 +182,7 @@ impl GraphBuilder {
             quant: Vec::new(),
             luts: Vec::new(),
             resample: Vec::new(),
+            bev_tables: Vec::new(),
             rounding: Rounding::Double,
             band_rows: 4,
             align: 16,
@@ -461,6 +468,32 @@ impl GraphBuilder {
         self.push_op(op)
     }
 
+    /// BEV pooling of `depth` (`N x H x W x D`, the depth softmax) and `feat` into `y`
+    /// (`1 x ny x nx x C`) over `tables` (zero points in `params` are ignored).
+    pub fn bev_pool(
+        &mut self,
+        head: Head,
+        depth: usize,
+        feat: usize,
+        y: usize,
+        tables: &CoreTables,
+        params: &BevPoolParams,
+    ) -> usize {
+        let mut op = Self::blank(OpKind::BevPool, head, &[depth, feat], y);
+        while self.bev_tables.len() % 4 != 0 {
+            self.bev_tables.push(0);
+        }
+        let bytes = tables.to_le_bytes();
+        op.params[0] = tables.ranks_depth.len() as i32;
+        op.params[1] = tables.interval_starts.len() as i32;
+        op.aux = (self.bev_tables.len(), bytes.len());
+        self.bev_tables.extend_from_slice(&bytes);
+        op.quant = (self.quant.len(), 2);
+        self.quant
+            .extend_from_slice(&[params.multiplier.multiplier, params.multiplier.shift]);
+        self.push_op(op)
+    }
+
     /// An argmax over channels into a u8 tensor.
     pub fn argmax(&mut self, head: Head, x: usize, y: usize) -> usize {
         self.push_op(Self::blank(OpKind::Argmax, head, &[x], y))
@@ -599,6 +632,7 @@ impl GraphBuilder {
             quant: self.quant.clone(),
             luts: self.luts.clone(),
             resample: self.resample.clone(),
+            bev_tables: self.bev_tables.clone(),
         })
     }
 
@@ -619,7 +653,8 @@ impl GraphBuilder {
             .add_array(SectionKind::Biases, &p.biases, 16)
             .add_array(SectionKind::QuantParams, &p.quant, 4)
             .add_array(SectionKind::Luts, &p.luts, 4)
-            .add_array(SectionKind::Resample, &p.resample, 4);
+            .add_array(SectionKind::Resample, &p.resample, 4)
+            .add(SectionKind::BevPoolTables, p.bev_tables.clone(), 4);
         let pools = [Pool {
             capacity: plan.arena_bytes,
         }];
