@@ -1011,7 +1011,7 @@ fn bev_tables(seed: u64) -> CoreTables {
     let mut pts: Vec<(u16, u32, u16)> = Vec::new(); // (cell, ranks_depth, ranks_feat)
     for pix in 0..12u32 {
         for d in 0..4u32 {
-            if r.next() % 4 != 0 {
+            if !r.next().is_multiple_of(4) {
                 pts.push(((r.next() % 10) as u16, pix * 4 + d, pix as u16));
             }
         }

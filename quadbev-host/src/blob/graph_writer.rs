@@ -480,7 +480,7 @@ impl GraphBuilder {
         params: &BevPoolParams,
     ) -> usize {
         let mut op = Self::blank(OpKind::BevPool, head, &[depth, feat], y);
-        while self.bev_tables.len() % 4 != 0 {
+        while !self.bev_tables.len().is_multiple_of(4) {
             self.bev_tables.push(0);
         }
         let bytes = tables.to_le_bytes();
