@@ -1094,6 +1094,43 @@ fn bev_pool_op_equals_the_kernel_on_both_paths_and_checks_its_tables() {
     }
 }
 
+#[test]
+fn grouped_argmax_gives_one_class_per_height() {
+    // 2 x 3 cells, 4 heights x 5 classes = 20 channels -> 4 u8 class indices per cell.
+    let mut b = GraphBuilder::new();
+    let x = b.tensor(Nhwc::new(1, 2, 3, 20), 0.1, 0);
+    let y = b.tensor_spec(TensorSpec {
+        shape: Nhwc::new(1, 2, 3, 4),
+        elem: Elem::U8,
+        scale: 1.0,
+        zero_point: 0,
+        persistent: false,
+    });
+    b.input(x).output(y);
+    b.argmax_groups(Head::Occ, x, y, 5);
+    let o = Owned::new(b.build().unwrap().0);
+    let model = Model::parse(o.sections()).unwrap();
+    let mut r = Rng(77);
+    let data: Vec<i8> = (0..120).map(|_| r.i8()).collect();
+    // First maximum of each group of 5, computed here.
+    let want: Vec<i8> = data
+        .chunks(5)
+        .map(|g| {
+            let m = *g.iter().max().unwrap();
+            g.iter().position(|&v| v == m).unwrap() as i8
+        })
+        .collect();
+    let mut buf = Buffers::new(&model);
+    let mut e = buf.engine(model);
+    e.run_frame(&[Input::I8(&data)], HeadMask::OCC).unwrap();
+    assert_eq!(e.tensor(y).unwrap(), &want[..]);
+    for bad in [3usize, 300] {
+        let mut b2 = b.clone();
+        b2.ops[0].params[0] = bad as i32;
+        assert!(Model::parse(Owned::new(b2.build().unwrap().0).sections()).is_err());
+    }
+}
+
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(400))]
 

@@ -4,8 +4,8 @@
 use core::ops::Range;
 
 use super::graph::{
-    conv_params, pool_params, softmax_params, tconv_params, Elem, Model, OpKind, OpRecord,
-    MAX_CHANNELS, MAX_GRID_ROW,
+    argmax_classes, conv_params, pool_params, softmax_params, tconv_params, Elem, Model, OpKind,
+    OpRecord, MAX_CHANNELS, MAX_GRID_ROW,
 };
 use super::HeadMask;
 use crate::error::{check_len, Error, Result};
@@ -440,15 +440,12 @@ impl<'m, 'a> Engine<'m, 'a> {
             }
             OpKind::Argmax => {
                 const CHUNK: usize = 256;
-                let c = x.shape.c;
+                let k = argmax_classes(op, x.shape.c)?;
                 let mut buf = [0u8; CHUNK];
-                for (xs, os) in xin
-                    .chunks(CHUNK.saturating_mul(c).max(1))
-                    .zip(out.chunks_mut(CHUNK))
-                {
-                    let px = os.len();
-                    let b = &mut buf[..px];
-                    kernels::argmax::argmax_u8(xs, AxisLayout::new(px, c, 1), b)?;
+                for (xs, os) in xin.chunks(CHUNK * k).zip(out.chunks_mut(CHUNK)) {
+                    let groups = os.len();
+                    let b = &mut buf[..groups];
+                    kernels::argmax::argmax_u8(xs, AxisLayout::new(groups, k, 1), b)?;
                     for (o, &v) in os.iter_mut().zip(b.iter()) {
                         *o = v as i8;
                     }

@@ -83,7 +83,7 @@
 //! | 8 Upsample | x | factor h, factor w, mode (0 nearest, 1 bilinear), align_corners | - |
 //! | 9 Resample | x [, grid i32 tensor `n x oh x ow x 2`] | align_corners | quant `(m, shift)`; aux: grid in the Resample section when no grid input |
 //! | 10 Softmax (channels) | x | beta multiplier, left shift, diff_min | - |
-//! | 11 Argmax (channels) | x | - | - (output u8 `n x h x w x 1`) |
+//! | 11 Argmax (channels) | x | classes `k` (0 = all `c`; `k` divides `c`, `<= 256`) | - (output u8 `n x h x w x c/k`: one class index per group of `k` channels, e.g. 16 heights x 18 classes) |
 //! | 12 BevPool | depth `N x H x W x D` (softmax), feat `N x H x W x C` | kept points, intervals | quant `(m, shift)`; aux: tables in the BevPoolTables section (bytes) |
 //!
 //! BevPool tables at `aux` (a 4-aligned byte range of the BevPoolTables section, exactly
@@ -1063,10 +1063,11 @@ impl<'a> Model<'a> {
             OpKind::Argmax => {
                 Self::want_inputs(op, 1, 1)?;
                 Self::want_refs(op, false, false, false, false)?;
-                Self::unused_params(op, 0, 12)?;
+                Self::unused_params(op, 1, 12)?;
+                let k = argmax_classes(op, x.shape.c)?;
+                let groups = x.shape.c / k;
                 if y.elem != Elem::U8
-                    || y.shape != Nhwc::new(x.shape.n, x.shape.h, x.shape.w, 1)
-                    || x.shape.c > 256
+                    || y.shape != Nhwc::new(x.shape.n, x.shape.h, x.shape.w, groups)
                 {
                     return Err(Error::ShapeMismatch("argmax output"));
                 }
@@ -1392,6 +1393,21 @@ pub(crate) fn pool_params(op: &OpRecord) -> Result<PoolParams> {
         pad_right: u(7)?,
         clamp: decode_clamp(p[11])?,
     })
+}
+
+/// Classes per argmax group: `params[0]`, 0 meaning all `c` channels; must divide `c` and be
+/// at most 256 (u8 indices).
+pub(crate) fn argmax_classes(op: &OpRecord, c: usize) -> Result<usize> {
+    let k = match nonneg(op.params[0], "negative argmax classes")? {
+        0 => c,
+        k => k,
+    };
+    if k == 0 || k > 256 || !c.is_multiple_of(k) {
+        return Err(gerr(
+            "argmax classes not dividing the channels or above 256",
+        ));
+    }
+    Ok(k)
 }
 
 pub(crate) fn softmax_params(op: &OpRecord) -> SoftmaxParams {

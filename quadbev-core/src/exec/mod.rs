@@ -15,12 +15,22 @@
 //!   bytes) plus its widened input band, not the model's; time cost: one pass over the layer's
 //!   weights per frame, `1 / (output pixels)` of the layer's multiply-accumulates (0.14 % at
 //!   16 x 44, less on the BEV grid). The reference path needs no scratch.
-//! * **Activations** live in the arena at the offsets of the memory plan; the history
+//! * **Activations** live in the arena (`&mut [i8]`, the activations' own type, so tensors
+//!   are plain sub-slices without any cast) at the offsets of the memory plan; the history
 //!   (persistent tensors) keeps its bytes across frames. The arena size and alignment are the
 //!   model's ([`Model::arena_bytes`], [`Model::arena_align`]).
 //! * **Stack**: a convolution decodes its per-channel multipliers into a
 //!   `[QuantizedMultiplier; MAX_CHANNELS]` (4 KiB); a resample decodes one grid row
 //!   (`MAX_GRID_ROW` points, 2 KiB); an argmax uses a 256-byte buffer.
+//!
+//! # Load and run costs
+//!
+//! [`Model::parse`] checks every rule of [`graph`]; the schedule checks (each input's
+//! producer, no op between them overwriting it) are quadratic in the ops, with no storage:
+//! measured 37 us / 0.42 ms / 1.6 ms for 50 / 200 / 400 ops on the host (`benches/exec.rs`).
+//! A run re-decodes each 104-byte op record (no parsed copy is kept) and re-validates a BEV
+//! pool's tables (one pass over the points, `1 / C` of the pooling's own work); on a 200-op
+//! residual chain the executor measured no overhead over calling the same kernels directly.
 //!
 //! # Frames and history
 //!

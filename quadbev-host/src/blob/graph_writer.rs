@@ -496,7 +496,15 @@ impl GraphBuilder {
 
     /// An argmax over channels into a u8 tensor.
     pub fn argmax(&mut self, head: Head, x: usize, y: usize) -> usize {
-        self.push_op(Self::blank(OpKind::Argmax, head, &[x], y))
+        self.argmax_groups(head, x, y, 0)
+    }
+
+    /// An argmax over each group of `classes` consecutive channels (0 = all channels): the
+    /// occupancy head's channel-to-height, `16 x 18` channels to 16 class indices per cell.
+    pub fn argmax_groups(&mut self, head: Head, x: usize, y: usize, classes: usize) -> usize {
+        let mut op = Self::blank(OpKind::Argmax, head, &[x], y);
+        op.params[0] = classes as i32;
+        self.push_op(op)
     }
 
     /// The planning problem of the schedule: step = op index; a tensor lives from the op that
