@@ -197,8 +197,11 @@ impl<'m, 'a> Engine<'m, 'a> {
         self.frames
     }
 
-    /// The bytes of tensor `i` as they are now (after a run: its value, if its op ran and no
-    /// later op reused its bytes; head outputs and persistent tensors always hold theirs).
+    /// The bytes of tensor `i` as they are now. After a frame: persistent tensors and the
+    /// outputs of the heads that ran hold their values; another tensor holds its value if no
+    /// later op reused its bytes (a keep-all plan keeps every one). A skipped op writes no byte,
+    /// but a planner may give a skipped head's output the bytes of a running head's dead
+    /// intermediate: read (decode) a head's outputs in the frame it ran.
     pub fn tensor(&self, i: usize) -> Result<&[i8]> {
         let t = self.model.tensor(i)?;
         self.arena
