@@ -14,6 +14,7 @@
 pub mod bev;
 pub mod decode;
 pub mod error;
+pub mod exec;
 pub mod fixed_point;
 pub mod kernels;
 pub mod model;
