@@ -12,7 +12,9 @@ use crate::error::{check_len, Error, Result};
 use crate::fixed_point::QuantizedMultiplier;
 use crate::kernels::axis::AxisLayout;
 use crate::kernels::concat::{concat_channels, ConcatInput};
-use crate::kernels::portable::conv::PackedConvWeights;
+use crate::kernels::portable::conv::{
+    best_i16_path, ConvScratch, ConvStorage, ConvWeights, PackedConvWeights,
+};
 use crate::kernels::resample::GridCoord;
 use crate::kernels::{self, portable, Nhwc};
 
@@ -308,8 +310,20 @@ impl<'m, 'a> Engine<'m, 'a> {
                         });
                     }
                     let (storage, band) = self.scratch.split_at_mut(plen);
-                    let packed = PackedConvWeights::pack(&geom, w, storage)?;
-                    portable::conv::conv2d(x.shape, xin, &packed, b, &rq, y.shape, out, band)
+                    // The executor's scratch is i16 only, so it runs the fastest i16-packing path
+                    // (AVX-VNNI > AVX2 > portable); the AVX-512 VNNI u8s8 path needs i8/i32/u8
+                    // scratch and is not wired here yet.
+                    let storage = ConvStorage {
+                        i16s: storage,
+                        i8s: &mut [],
+                        i32s: &mut [],
+                    };
+                    let packed = ConvWeights::pack(&geom, best_i16_path(), w, storage)?;
+                    let scratch = ConvScratch {
+                        i16s: band,
+                        u8s: &mut [],
+                    };
+                    portable::conv::conv2d(x.shape, xin, &packed, b, &rq, y.shape, out, scratch)
                 }
             }
             OpKind::TransposeConv2d => {

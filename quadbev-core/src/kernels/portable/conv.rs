@@ -778,7 +778,7 @@ impl ConvPath {
 }
 
 /// The fastest available path on the `i16` packing: AVX-VNNI, else AVX2, else portable.
-fn best_i16_path() -> ConvPath {
+pub fn best_i16_path() -> ConvPath {
     if ConvPath::AvxVnni.available() {
         ConvPath::AvxVnni
     } else if ConvPath::Avx2.available() {
