@@ -11,7 +11,9 @@ use quadbev_core::exec::{Engine, ExecPath, HeadMask, Input, Model, Sections};
 use quadbev_core::fixed_point::{QuantizedMultiplier, Rounding};
 use quadbev_core::kernels::add::AddParams;
 use quadbev_core::kernels::conv::Conv2dParams;
-use quadbev_core::kernels::portable::conv::{conv2d, scratch_len, PackedConvWeights};
+use quadbev_core::kernels::portable::conv::{
+    best_i16_path, conv2d, scratch_len, ConvScratch, ConvStorage, ConvWeights, PackedConvWeights,
+};
 use quadbev_core::kernels::{Clamp, Nhwc, Requant};
 use quadbev_host::blob::graph_writer::{GraphBuilder, GraphPayloads};
 use std::hint::black_box;
@@ -126,8 +128,18 @@ fn bench(c: &mut Criterion) {
         bch.iter(|| {
             x.copy_from_slice(&img);
             for _ in 0..100 {
-                let packed = PackedConvWeights::pack(&geom, &ch.w, &mut storage).unwrap();
-                conv2d(shape, &x, &packed, None, &rq, shape, &mut y, &mut band).unwrap();
+                // The path the engine's dispatch runs (i16 packing), packed per call as there.
+                let storage = ConvStorage {
+                    i16s: &mut storage,
+                    i8s: &mut [],
+                    i32s: &mut [],
+                };
+                let packed = ConvWeights::pack(&geom, best_i16_path(), &ch.w, storage).unwrap();
+                let scratch = ConvScratch {
+                    i16s: &mut band,
+                    u8s: &mut [],
+                };
+                conv2d(shape, &x, &packed, None, &rq, shape, &mut y, scratch).unwrap();
                 #[cfg(target_arch = "x86_64")]
                 quadbev_core::kernels::x86_64::add::add(&x, &y, &ch.add, &mut z).unwrap();
                 #[cfg(not(target_arch = "x86_64"))]

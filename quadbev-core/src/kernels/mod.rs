@@ -37,9 +37,14 @@ impl Nhwc {
         checked_product(&[self.n, self.h, self.w, self.c], "NHWC tensor")
     }
 
+    /// Whether any dimension is zero (the tensor holds no element).
+    pub fn is_empty(&self) -> bool {
+        self.n == 0 || self.h == 0 || self.w == 0 || self.c == 0
+    }
+
     /// Errors unless every dimension is non-zero.
     pub fn check_nonzero(&self, what: &'static str) -> Result<()> {
-        if self.n == 0 || self.h == 0 || self.w == 0 || self.c == 0 {
+        if self.is_empty() {
             Err(Error::ZeroDimension(what))
         } else {
             Ok(())
