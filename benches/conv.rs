@@ -1,8 +1,8 @@
 //! Convolution family throughput. Criterion's `Throughput::Elements` is set to the layer's
 //! multiply-accumulates, so its "elem/s" reads as MAC/s (Gelem/s = GMAC/s); each bench also
-//! prints a best-of-5 GMAC/s line. First the dispatch entry point `conv2d` on the path
-//! `ConvPath::best_for` picks (what the executor calls; the row name says the path), then
-//! reference, portable, AVX2, AVX-VNNI and (not depthwise) AVX-512 VNNI u8s8 forced, where
+//! prints a best-of-5 GMAC/s line. First the reference, then the dispatch entry point `conv2d`
+//! on the path `ConvPath::best_for` picks (what the executor calls; the row name says the
+//! path), then portable, AVX2, AVX-VNNI and (not depthwise) AVX-512 VNNI u8s8 forced, where
 //! each exists (depthwise on AVX2 / AVX-VNNI: the channel loop with the vector requantization).
 //!
 //! `cargo bench --bench conv -- --warm-up-time 1 --measurement-time 3`
@@ -11,8 +11,7 @@ use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Through
 use quadbev_core::fixed_point::{QuantizedMultiplier, Rounding};
 use quadbev_core::kernels::conv::{conv2d_reference, Conv2dParams, ConvGeometry, Padding};
 use quadbev_core::kernels::portable::conv::{
-    conv2d, conv2d_portable, conv_scratch_len, scratch_len, ConvPath, ConvScratch, ConvStorage,
-    ConvWeights, PackedConvWeights,
+    conv2d, conv_scratch_len, ConvLayout, ConvPath, ConvScratch, ConvStorage, ConvWeights,
 };
 use quadbev_core::kernels::transpose_conv::{
     transpose_conv2d, transpose_conv2d_reference, TransposeConv2dParams,
@@ -76,43 +75,12 @@ fn conv_group(c: &mut Criterion, name: &str, params: Conv2dParams, is: Nhwc, oc:
     let macs = (g.output_len * g.depth) as u64;
     let d = data(g.input_len, g.weights_len, oc);
     let rq = requant(&d.mults);
-    let mut storage = vec![0i16; PackedConvWeights::packed_len(&g).unwrap()];
-    let packed = PackedConvWeights::pack(&g, &d.w, &mut storage).unwrap();
-    let mut scratch = vec![0i16; scratch_len(&g, os.h).unwrap()];
     let mut out = vec![0i8; g.output_len];
 
     let mut group = c.benchmark_group(name);
     // Elements = multiply-accumulates: elem/s is MAC/s.
     group.throughput(Throughput::Elements(macs));
     group.sample_size(10);
-    // The dispatch entry point, weights packed for the dispatch rule's path.
-    let path = ConvPath::best_for(&g);
-    let len = ConvWeights::packed_len(&g, path).unwrap();
-    let (mut s16, mut s8, mut s32) = (
-        vec![0i16; len.i16s],
-        vec![0i8; len.i8s],
-        vec![0i32; len.i32s],
-    );
-    let storage = ConvStorage {
-        i16s: &mut s16,
-        i8s: &mut s8,
-        i32s: &mut s32,
-    };
-    let weights = ConvWeights::pack(&g, path, &d.w, storage).unwrap();
-    let sl = conv_scratch_len(&g, path, os.h).unwrap();
-    let (mut d16, mut d8) = (vec![0i16; sl.i16s], vec![0u8; sl.u8s]);
-    let mut run_dispatch = |out: &mut [i8]| {
-        let scratch = ConvScratch {
-            i16s: &mut d16,
-            u8s: &mut d8,
-        };
-        conv2d(is, &d.x, &weights, Some(&d.bias), &rq, os, out, scratch).unwrap()
-    };
-    let label = format!("dispatch_{path:?}");
-    report(&format!("{name}/{label}"), macs, || run_dispatch(&mut out));
-    group.bench_function(BenchmarkId::new(label, macs), |b| {
-        b.iter(|| run_dispatch(black_box(&mut out)))
-    });
     let run_ref = |out: &mut [i8]| {
         conv2d_reference(&params, is, &d.x, &d.w, Some(&d.bias), &rq, os, out).unwrap()
     };
@@ -120,77 +88,48 @@ fn conv_group(c: &mut Criterion, name: &str, params: Conv2dParams, is: Nhwc, oc:
     group.bench_function(BenchmarkId::new("reference", macs), |b| {
         b.iter(|| run_ref(black_box(&mut out)))
     });
-    let run_portable = |out: &mut [i8], scratch: &mut [i16]| {
-        conv2d_portable(is, &d.x, &packed, Some(&d.bias), &rq, os, out, scratch).unwrap()
-    };
-    report(&format!("{name}/portable"), macs, || {
-        run_portable(&mut out, &mut scratch)
-    });
-    group.bench_function(BenchmarkId::new("portable", macs), |b| {
-        b.iter(|| run_portable(black_box(&mut out), &mut scratch))
-    });
-    #[cfg(target_arch = "x86_64")]
-    if quadbev_core::kernels::x86_64::avx2_available() {
-        let run_avx2 = |out: &mut [i8], scratch: &mut [i16]| {
-            quadbev_core::kernels::x86_64::conv::conv2d_avx2(
-                is,
-                &d.x,
-                &packed,
-                Some(&d.bias),
-                &rq,
-                os,
-                out,
-                scratch,
-            )
-            .unwrap()
+    // The dispatch rule's path (the row name says which), then each path forced through the
+    // same entry point with weights packed for it, where the CPU has it (u8s8 only for
+    // non-depthwise layers, whose layout it packs).
+    let dispatch = ConvPath::best_for(&g);
+    let forced = [
+        ("portable", ConvPath::Portable),
+        ("avx2", ConvPath::Avx2),
+        ("avx_vnni", ConvPath::AvxVnni),
+        ("avx512_vnni_u8s8", ConvPath::Avx512VnniU8S8),
+    ];
+    let mut rows = vec![(format!("dispatch_{dispatch:?}"), dispatch)];
+    rows.extend(forced.iter().map(|&(l, p)| (l.to_string(), p)));
+    for (label, path) in rows {
+        let u8s8_unfit =
+            path == ConvPath::Avx512VnniU8S8 && ConvLayout::of(&g) != ConvLayout::General;
+        if !path.available() || u8s8_unfit {
+            continue;
+        }
+        let len = ConvWeights::packed_len(&g, path).unwrap();
+        let (mut s16, mut s8, mut s32) = (
+            vec![0i16; len.i16s],
+            vec![0i8; len.i8s],
+            vec![0i32; len.i32s],
+        );
+        let storage = ConvStorage {
+            i16s: &mut s16,
+            i8s: &mut s8,
+            i32s: &mut s32,
         };
-        report(&format!("{name}/avx2"), macs, || {
-            run_avx2(&mut out, &mut scratch)
-        });
-        group.bench_function(BenchmarkId::new("avx2", macs), |b| {
-            b.iter(|| run_avx2(black_box(&mut out), &mut scratch))
-        });
-    }
-    #[cfg(target_arch = "x86_64")]
-    if quadbev_core::kernels::x86_64::avx_vnni_available() {
-        let run_vnni = |out: &mut [i8], scratch: &mut [i16]| {
-            quadbev_core::kernels::x86_64::conv::conv2d_avx_vnni(
-                is,
-                &d.x,
-                &packed,
-                Some(&d.bias),
-                &rq,
-                os,
-                out,
-                scratch,
-            )
-            .unwrap()
+        let weights = ConvWeights::pack(&g, path, &d.w, storage).unwrap();
+        let sl = conv_scratch_len(&g, path, os.h).unwrap();
+        let (mut d16, mut d8) = (vec![0i16; sl.i16s], vec![0u8; sl.u8s]);
+        let mut run = |out: &mut [i8]| {
+            let scratch = ConvScratch {
+                i16s: &mut d16,
+                u8s: &mut d8,
+            };
+            conv2d(is, &d.x, &weights, Some(&d.bias), &rq, os, out, scratch).unwrap()
         };
-        report(&format!("{name}/avx_vnni"), macs, || {
-            run_vnni(&mut out, &mut scratch)
-        });
-        group.bench_function(BenchmarkId::new("avx_vnni", macs), |b| {
-            b.iter(|| run_vnni(black_box(&mut out), &mut scratch))
-        });
-    }
-    #[cfg(target_arch = "x86_64")]
-    if quadbev_core::kernels::x86_64::conv_u8s8::available()
-        && quadbev_core::kernels::portable::conv::ConvLayout::of(&g)
-            == quadbev_core::kernels::portable::conv::ConvLayout::General
-    {
-        use quadbev_core::kernels::x86_64::conv_u8s8 as v;
-        let (wl, cl) = v::PackedConvWeightsU8S8::packed_len(&g).unwrap();
-        let (mut ws, mut cs) = (vec![0i8; wl], vec![0i32; cl]);
-        let packed8 = v::PackedConvWeightsU8S8::pack(&g, &d.w, &mut ws, &mut cs).unwrap();
-        let mut scratch8 = vec![0u8; v::scratch_len(&g, os.h).unwrap()];
-        let run_u8s8 = |out: &mut [i8], scratch: &mut [u8]| {
-            v::conv2d_avx512_vnni(is, &d.x, &packed8, Some(&d.bias), &rq, os, out, scratch).unwrap()
-        };
-        report(&format!("{name}/avx512_vnni_u8s8"), macs, || {
-            run_u8s8(&mut out, &mut scratch8)
-        });
-        group.bench_function(BenchmarkId::new("avx512_vnni_u8s8", macs), |b| {
-            b.iter(|| run_u8s8(black_box(&mut out), &mut scratch8))
+        report(&format!("{name}/{label}"), macs, || run(&mut out));
+        group.bench_function(BenchmarkId::new(label, macs), |b| {
+            b.iter(|| run(black_box(&mut out)))
         });
     }
     group.finish();

@@ -12,8 +12,7 @@
 use quadbev_core::fixed_point::{QuantizedMultiplier, Rounding};
 use quadbev_core::kernels::conv::{conv2d_reference, Conv2dParams, Padding};
 use quadbev_core::kernels::portable::conv::{
-    conv2d, conv2d_portable, conv_scratch_len, scratch_len, ConvPath, ConvScratch, ConvStorage,
-    ConvWeights, PackedConvWeights,
+    conv2d, conv_scratch_len, ConvPath, ConvScratch, ConvStorage, ConvWeights,
 };
 use quadbev_core::kernels::{Clamp, Nhwc, Requant};
 use std::time::Instant;
@@ -80,9 +79,6 @@ fn main() {
         clamp: Clamp { min: 3, max: 127 },
         rounding: Rounding::Double,
     };
-    let mut storage = vec![0i16; PackedConvWeights::packed_len(&g).unwrap()];
-    let packed = PackedConvWeights::pack(&g, &wts, &mut storage).unwrap();
-    let mut scratch = vec![0i16; scratch_len(&g, os.h).unwrap()];
     let mut out = vec![0i8; g.output_len];
     let mut want = vec![0i8; g.output_len];
 
@@ -110,150 +106,48 @@ fn main() {
             1,
         ))
     };
-    // The dispatch entry point, weights packed for the dispatch rule's path.
-    let path = ConvPath::best_for(&g);
-    let len = ConvWeights::packed_len(&g, path).unwrap();
-    let (mut s16, mut s8, mut s32) = (
-        vec![0i16; len.i16s],
-        vec![0i8; len.i8s],
-        vec![0i32; len.i32s],
-    );
-    let weights = ConvWeights::pack(
-        &g,
-        path,
-        &wts,
-        ConvStorage {
+    // One path through the dispatch entry point `conv2d`, weights packed for that path; `None`
+    // when the CPU lacks it. Checked against the reference unless `--skip-reference`.
+    let mut measure = |path: ConvPath, band_rows: usize| -> Option<f64> {
+        if !path.available() {
+            return None;
+        }
+        let len = ConvWeights::packed_len(&g, path).unwrap();
+        let (mut s16, mut s8, mut s32) = (
+            vec![0i16; len.i16s],
+            vec![0i8; len.i8s],
+            vec![0i32; len.i32s],
+        );
+        let storage = ConvStorage {
             i16s: &mut s16,
             i8s: &mut s8,
             i32s: &mut s32,
-        },
-    )
-    .unwrap();
-    let sl = conv_scratch_len(&g, path, band.unwrap_or(os.h)).unwrap();
-    let (mut d16, mut d8) = (vec![0i16; sl.i16s], vec![0u8; sl.u8s]);
-    let dispatch = best(
-        &mut || {
-            conv2d(
-                is,
-                &x,
-                &weights,
-                Some(&bias),
-                &rq,
-                os,
-                &mut out,
-                ConvScratch {
+        };
+        let weights = ConvWeights::pack(&g, path, &wts, storage).unwrap();
+        let sl = conv_scratch_len(&g, path, band_rows).unwrap();
+        let (mut d16, mut d8) = (vec![0i16; sl.i16s], vec![0u8; sl.u8s]);
+        let gmacs = best(
+            &mut || {
+                let scratch = ConvScratch {
                     i16s: &mut d16,
                     u8s: &mut d8,
-                },
-            )
-            .unwrap()
-        },
-        repeats,
-    );
-    if !skip_reference {
-        assert_eq!(out, want, "dispatch differs from the reference");
-    }
-    let portable = best(
-        &mut || {
-            conv2d_portable(
-                is,
-                &x,
-                &packed,
-                Some(&bias),
-                &rq,
-                os,
-                &mut out,
-                &mut scratch,
-            )
-            .unwrap()
-        },
-        repeats,
-    );
-    if !skip_reference {
-        assert_eq!(out, want, "portable differs from the reference");
-    }
-    #[cfg(target_arch = "x86_64")]
-    let avx2 = if quadbev_core::kernels::x86_64::avx2_available() {
-        let r = best(
-            &mut || {
-                quadbev_core::kernels::x86_64::conv::conv2d_avx2(
-                    is,
-                    &x,
-                    &packed,
-                    Some(&bias),
-                    &rq,
-                    os,
-                    &mut out,
-                    &mut scratch,
-                )
-                .unwrap()
+                };
+                conv2d(is, &x, &weights, Some(&bias), &rq, os, &mut out, scratch).unwrap()
             },
             repeats,
         );
         if !skip_reference {
-            assert_eq!(out, want, "AVX2 differs from the reference");
+            assert_eq!(out, want, "{path:?} differs from the reference");
         }
-        Some(r)
-    } else {
-        None
+        Some(gmacs)
     };
-    #[cfg(target_arch = "x86_64")]
-    let avx_vnni = if quadbev_core::kernels::x86_64::avx_vnni_available() {
-        let r = best(
-            &mut || {
-                quadbev_core::kernels::x86_64::conv::conv2d_avx_vnni(
-                    is,
-                    &x,
-                    &packed,
-                    Some(&bias),
-                    &rq,
-                    os,
-                    &mut out,
-                    &mut scratch,
-                )
-                .unwrap()
-            },
-            repeats,
-        );
-        if !skip_reference {
-            assert_eq!(out, want, "AVX-VNNI differs from the reference");
-        }
-        Some(r)
-    } else {
-        None
-    };
-    #[cfg(target_arch = "x86_64")]
-    let avx512_vnni = if quadbev_core::kernels::x86_64::conv_u8s8::available() {
-        use quadbev_core::kernels::x86_64::conv_u8s8 as v;
-        let (wl, cl) = v::PackedConvWeightsU8S8::packed_len(&g).unwrap();
-        let (mut ws, mut cs) = (vec![0i8; wl], vec![0i32; cl]);
-        let packed8 = v::PackedConvWeightsU8S8::pack(&g, &wts, &mut ws, &mut cs).unwrap();
-        let mut scratch8 = vec![0u8; v::scratch_len(&g, os.h).unwrap()];
-        let r = best(
-            &mut || {
-                v::conv2d_avx512_vnni(
-                    is,
-                    &x,
-                    &packed8,
-                    Some(&bias),
-                    &rq,
-                    os,
-                    &mut out,
-                    &mut scratch8,
-                )
-                .unwrap()
-            },
-            repeats,
-        );
-        if !skip_reference {
-            assert_eq!(out, want, "AVX-512 VNNI differs from the reference");
-        }
-        Some(r)
-    } else {
-        None
-    };
-    #[cfg(not(target_arch = "x86_64"))]
-    let (avx2, avx_vnni, avx512_vnni): (Option<f64>, Option<f64>, Option<f64>) = (None, None, None);
+    // The dispatch rule's path (what the executor calls), then each path forced (one band).
+    let path = ConvPath::best_for(&g);
+    let dispatch = measure(path, band.unwrap_or(os.h)).expect("the dispatch path is available");
+    let portable = measure(ConvPath::Portable, os.h).expect("portable is always available");
+    let avx2 = measure(ConvPath::Avx2, os.h);
+    let avx_vnni = measure(ConvPath::AvxVnni, os.h);
+    let avx512_vnni = measure(ConvPath::Avx512VnniU8S8, os.h);
     let fmt = |v: Option<f64>| v.map_or("null".to_string(), |g| format!("{g:.3}"));
     println!(
         "{{\"layer\": \"conv3x3 {c}->{c} 1x{h}x{w} pad 1\", \"gmac\": {:.4}, \"repeats\": {repeats}, \
