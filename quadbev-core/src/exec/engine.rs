@@ -4,8 +4,8 @@
 use core::ops::Range;
 
 use super::graph::{
-    argmax_classes, conv_params, pool_params, softmax_params, tconv_params, Elem, Model, OpKind,
-    OpRecord, MAX_CHANNELS, MAX_GRID_ROW,
+    argmax_classes, conv_params, pool_params, softmax_params, tconv_params, Elem, Head, Model,
+    OpKind, OpRecord, MAX_CHANNELS, MAX_GRID_ROW,
 };
 use super::HeadMask;
 use crate::error::{check_len, Error, Result};
@@ -41,8 +41,25 @@ pub enum Input<'d> {
     I8(&'d [i8]),
     /// 32-bit data (I16F16 grids as raw bits), written little endian into the input tensor.
     I32(&'d [i32]),
+    /// Raw u8 pixels (interleaved channels, the input tensor's NHWC order) for an int8 input
+    /// quantized with zero point -128 and scale 1: stored as `pixel - 128`.
+    Pixels(&'d [u8]),
     /// Already written in place with [`Engine::input_mut`] (no copy).
     InPlace,
+}
+
+/// An op starting or finishing, for [`Engine::run_frame_observed`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct OpEvent {
+    /// Schedule position of the op.
+    pub step: usize,
+    /// Its kind.
+    pub kind: OpKind,
+    /// Its head.
+    pub head: Head,
+    /// `false` just before the op runs, `true` just after.
+    pub done: bool,
 }
 
 /// What a frame did.
@@ -229,6 +246,17 @@ impl<'m, 'a> Engine<'m, 'a> {
     /// head is in `mask` (the shared extractor always runs) in schedule order, then the
     /// carries that advance the history.
     pub fn run_frame(&mut self, inputs: &[Input<'_>], mask: HeadMask) -> Result<FrameStats> {
+        self.run_frame_observed(inputs, mask, &mut |_| {})
+    }
+
+    /// [`Engine::run_frame`], calling `observer` just before and just after every op that runs
+    /// (per-op or per-stage timing and instruction counts; the observer sees no data).
+    pub fn run_frame_observed(
+        &mut self,
+        inputs: &[Input<'_>],
+        mask: HeadMask,
+        observer: &mut dyn FnMut(OpEvent),
+    ) -> Result<FrameStats> {
         check_len("graph inputs", self.model.input_count(), inputs.len())?;
         for (k, input) in inputs.iter().enumerate() {
             let t = self.model.tensor(self.model.input(k)?)?;
@@ -255,6 +283,17 @@ impl<'m, 'a> Engine<'m, 'a> {
                         }
                     }
                 }
+                Input::Pixels(d) => {
+                    if t.elem != Elem::I8 || t.zero_point != -128 {
+                        return Err(Error::InvalidParameter(
+                            "pixels for an input that is not i8 with zero point -128",
+                        ));
+                    }
+                    check_len("graph input pixels", dst.len(), d.len())?;
+                    for (o, &p) in dst.iter_mut().zip(d) {
+                        *o = (p ^ 0x80) as i8;
+                    }
+                }
                 Input::InPlace => {}
             }
         }
@@ -262,7 +301,19 @@ impl<'m, 'a> Engine<'m, 'a> {
         for s in 0..self.model.op_count() {
             let op = self.model.op(s)?;
             if mask.runs(op.head) {
+                observer(OpEvent {
+                    step: s,
+                    kind: op.kind,
+                    head: op.head,
+                    done: false,
+                });
                 self.run_op(&op)?;
+                observer(OpEvent {
+                    step: s,
+                    kind: op.kind,
+                    head: op.head,
+                    done: true,
+                });
                 stats.ops_run += 1;
             } else {
                 stats.ops_skipped += 1;

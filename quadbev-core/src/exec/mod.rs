@@ -49,7 +49,7 @@ pub mod blob;
 pub mod engine;
 pub mod graph;
 
-pub use engine::{Engine, ExecPath, FrameStats, Input};
+pub use engine::{Engine, ExecPath, FrameStats, Input, OpEvent};
 pub use graph::{Head, Model, OpKind, Sections, TensorDesc};
 
 /// Which heads run in a frame (the shared extractor always runs).

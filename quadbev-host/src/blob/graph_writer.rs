@@ -651,10 +651,49 @@ impl GraphBuilder {
         Ok((self.payloads(&offsets, plan.arena_bytes)?, plan))
     }
 
+    /// The debug plan: every tensor in its own bytes, one after the other (no reuse), so that
+    /// every tensor still holds its value after a frame (per-tensor validation).
+    pub fn keep_all_plan(&self) -> Result<GraphPlan> {
+        let tensors = self.problem_tensors();
+        let mut placements = Vec::with_capacity(tensors.len());
+        let mut end = 0usize;
+        for t in &tensors {
+            placements.push(Placement {
+                offset: end,
+                pool: 0,
+            });
+            end = end
+                .checked_add(t.size.div_ceil(self.align) * self.align)
+                .ok_or_else(|| Error::invalid("keep-all arena size overflows"))?;
+        }
+        let lower_bound = self.plan()?.lower_bound;
+        Ok(GraphPlan {
+            tensors,
+            placements,
+            arena_bytes: end,
+            lower_bound,
+        })
+    }
+
     /// The whole model blob: every section plus the memory plan.
     pub fn to_blob(&self) -> Result<Vec<u8>> {
-        let (p, plan) = self.build()?;
+        self.to_blob_with(&self.plan()?, &[])
+    }
+
+    /// The whole model blob over `plan` (from [`GraphBuilder::plan`] or
+    /// [`GraphBuilder::keep_all_plan`]) with `extra` sections (kind, payload bytes, alignment),
+    /// e.g. the model's metadata and rig.
+    pub fn to_blob_with(
+        &self,
+        plan: &GraphPlan,
+        extra: &[(SectionKind, Vec<u8>, usize)],
+    ) -> Result<Vec<u8>> {
+        let offsets: Vec<usize> = plan.placements.iter().map(|p| p.offset).collect();
+        let p = self.payloads(&offsets, plan.arena_bytes)?;
         let mut w = BlobWriter::new(self.rounding);
+        for (kind, payload, align) in extra {
+            w.add(*kind, payload.clone(), *align);
+        }
         w.add(SectionKind::Graph, p.graph.clone(), 4)
             .add(SectionKind::Tensors, p.tensors.clone(), 4)
             .add_array(SectionKind::Weights, &p.weights, 16)

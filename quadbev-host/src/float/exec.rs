@@ -34,6 +34,11 @@ pub struct Executor<'a> {
 }
 
 impl<'a> Executor<'a> {
+    /// The graph it runs.
+    pub fn graph(&self) -> &'a Graph {
+        self.graph
+    }
+
     /// Checks that the weights and tables fit the graph.
     pub fn new(graph: &'a Graph, weights: &'a Weights, tables: &'a PoolTables) -> Result<Self> {
         weights.check(graph)?;

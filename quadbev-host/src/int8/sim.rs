@@ -1,0 +1,256 @@
+//! The host simulation of the ECU run: exactly the core [`Engine`] over the blob (parsed and
+//! validated as firmware does: [`Blob::parse`], [`Model::from_blob`]) and an arena of the
+//! planned size, frame after frame, with per-stage timing from the engine's op observer.
+//!
+//! Per frame the host supplies what an ECU's camera and odometry give: the raw pixels
+//! (`Input::Pixels`, NHWC u8) and the ego pose; the warp grids of the history are computed
+//! from the poses of the previous frames (f32 [`motion_sample_grid`], then I16F16), so the
+//! INT8 engine sees the same grids as the float reference up to 2^-16.
+
+use std::collections::VecDeque;
+use std::path::Path;
+use std::time::Instant;
+
+use memory_plan::{Placement, Tensor};
+use quadbev_core::decode::{HeadView, Quant};
+use quadbev_core::exec::{
+    Engine, ExecPath, FrameStats, HeadMask, Input, Model, OpEvent, TensorDesc,
+};
+use quadbev_core::model::{Blob, PlanSection, SectionKind};
+
+use super::meta::ModelMeta;
+use crate::bev::{motion_sample_grid, EgoPose};
+use crate::blob::AlignedBlob;
+use crate::frames::{nhwc_to_nchw, FrameData};
+use crate::graph::NetConfig;
+use crate::outputs::{DetHeads, HeadViews};
+use crate::quantize::convert::grid_to_i32;
+use crate::rig::Rig;
+use crate::{Error, Result};
+
+fn core_err(what: &str) -> impl Fn(quadbev_core::Error) -> Error + '_ {
+    move |e| Error::invalid(format!("{what}: {e}"))
+}
+
+/// A loaded INT8 model: the blob bytes (aligned), its metadata and rig.
+#[derive(Debug, Clone)]
+pub struct HostModel {
+    blob: AlignedBlob,
+    /// The Meta section.
+    pub meta: ModelMeta,
+    /// The rig of the BEV-pool tables.
+    pub rig: Rig,
+    tensors: usize,
+    arena_bytes: usize,
+    arena_align: usize,
+    scratch_i16: usize,
+}
+
+impl HostModel {
+    /// Parses and validates a blob completely (every check the firmware's load does).
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
+        let blob = AlignedBlob::from_bytes(bytes);
+        let b = Blob::parse(blob.as_bytes()).map_err(core_err("model blob"))?;
+        let (meta, rig) = ModelMeta::from_blob(&b)?;
+        let plan = b
+            .require(SectionKind::MemoryPlan)
+            .map_err(core_err("model blob"))?;
+        let tensors = PlanSection::parse(plan.bytes())
+            .map_err(core_err("model blob memory plan"))?
+            .tensor_count();
+        let mut pt = vec![Tensor::new(0, 1, 0, 0); tensors];
+        let mut pp = vec![Placement::default(); tensors];
+        let m = Model::from_blob(&b, &mut pt, &mut pp).map_err(core_err("model blob"))?;
+        let (arena_bytes, arena_align, scratch_i16) =
+            (m.arena_bytes(), m.arena_align(), m.scratch_i16());
+        if meta.inputs.len() != m.input_count() || meta.outputs.len() != m.output_count() {
+            return Err(Error::invalid(
+                "model blob: Meta section's inputs/outputs do not match the graph",
+            ));
+        }
+        Ok(Self {
+            blob,
+            meta,
+            rig,
+            tensors,
+            arena_bytes,
+            arena_align,
+            scratch_i16,
+        })
+    }
+
+    /// Reads and validates a blob file.
+    pub fn read_file(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        Self::from_bytes(&bytes).map_err(|e| Error::invalid(format!("{}: {e}", path.display())))
+    }
+
+    /// The blob bytes.
+    pub fn bytes(&self) -> &[u8] {
+        self.blob.as_bytes()
+    }
+
+    /// The network the model was built for.
+    pub fn config(&self) -> &NetConfig {
+        &self.meta.config
+    }
+
+    /// Arena bytes the engine needs.
+    pub fn arena_bytes(&self) -> usize {
+        self.arena_bytes
+    }
+
+    /// Conv scratch (i16 elements) the engine needs.
+    pub fn scratch_i16(&self) -> usize {
+        self.scratch_i16
+    }
+
+    /// Runs `frames` as one sequence with a fresh history. `schedule(k)` gives frame `k`'s
+    /// head mask; `arena_bytes` overrides the arena size (to show what too small does);
+    /// `each` sees every frame's result.
+    pub fn run(
+        &self,
+        frames: &[FrameData],
+        schedule: &dyn Fn(usize) -> HeadMask,
+        path: ExecPath,
+        arena_bytes: Option<usize>,
+        each: &mut dyn FnMut(&FrameResult<'_>) -> Result<()>,
+    ) -> Result<()> {
+        let b = Blob::parse(self.blob.as_bytes()).map_err(core_err("model blob"))?;
+        let mut pt = vec![Tensor::new(0, 1, 0, 0); self.tensors];
+        let mut pp = vec![Placement::default(); self.tensors];
+        let model = Model::from_blob(&b, &mut pt, &mut pp).map_err(core_err("model blob"))?;
+        let len = arena_bytes.unwrap_or(self.arena_bytes);
+        let mut storage = vec![0i8; len + self.arena_align];
+        let start = storage
+            .as_ptr()
+            .align_offset(self.arena_align)
+            .min(self.arena_align);
+        let arena = &mut storage[start..start + len];
+        let mut scratch = vec![0i16; self.scratch_i16];
+        let mut engine = Engine::new(model, arena, &mut scratch).map_err(|e| {
+            Error::invalid(format!(
+                "engine: {e} (the model needs an arena of {} bytes, aligned to {})",
+                self.arena_bytes, self.arena_align
+            ))
+        })?;
+        engine.set_path(path);
+        let cfg = &self.meta.config;
+        let grid = cfg.bev.bev_grid();
+        let mut poses: VecDeque<EgoPose> = VecDeque::new();
+        let stages = &self.meta.op_stages;
+        for (k, f) in frames.iter().enumerate() {
+            f.check(cfg)?;
+            let mut grids = Vec::new();
+            for h in 1..cfg.frames {
+                let prev = poses.get(h - 1).unwrap_or(&f.pose);
+                grids.push(grid_to_i32(&motion_sample_grid(&grid, prev, &f.pose))?);
+            }
+            let mut inputs = vec![Input::Pixels(&f.pixels_nhwc)];
+            inputs.extend(grids.iter().map(|g| Input::I32(g)));
+            let mask = schedule(k);
+            let mut stage_seconds: Vec<(String, f64)> = Vec::new();
+            let mut started = Instant::now();
+            let t0 = Instant::now();
+            let stats = engine
+                .run_frame_observed(&inputs, mask, &mut |e: OpEvent| {
+                    if !e.done {
+                        started = Instant::now();
+                        return;
+                    }
+                    let dt = started.elapsed().as_secs_f64();
+                    let name = stages.get(e.step).map_or("?", |s| s.as_str());
+                    match stage_seconds.last_mut() {
+                        Some((s, t)) if s == name => *t += dt,
+                        _ => stage_seconds.push((name.to_string(), dt)),
+                    }
+                })
+                .map_err(core_err("engine run"))?;
+            let seconds = t0.elapsed().as_secs_f64();
+            poses.push_front(f.pose);
+            poses.truncate(cfg.frames.saturating_sub(1));
+            each(&FrameResult {
+                index: k,
+                mask,
+                stats,
+                seconds,
+                stage_seconds,
+                engine: &engine,
+                meta: &self.meta,
+            })?;
+        }
+        Ok(())
+    }
+}
+
+/// One frame's result: the engine's tensors right after the frame.
+pub struct FrameResult<'e> {
+    /// Frame index in the sequence.
+    pub index: usize,
+    /// Heads that ran.
+    pub mask: HeadMask,
+    /// Ops run and skipped.
+    pub stats: FrameStats,
+    /// Wall time of the frame (engine only), seconds.
+    pub seconds: f64,
+    /// Time per stage in schedule order, seconds.
+    pub stage_seconds: Vec<(String, f64)>,
+    engine: &'e Engine<'e, 'e>,
+    meta: &'e ModelMeta,
+}
+
+impl<'e> FrameResult<'e> {
+    /// Descriptor and bytes of INT8 tensor `i`.
+    pub fn tensor(&self, i: usize) -> Result<(TensorDesc, &'e [i8])> {
+        let d = self.engine.model().tensor(i).map_err(core_err("tensor"))?;
+        let data = self.engine.tensor(i).map_err(core_err("tensor"))?;
+        Ok((d, data))
+    }
+
+    /// The head output `name` (descriptor and bytes).
+    pub fn output(&self, name: &str) -> Result<(TensorDesc, &'e [i8])> {
+        self.tensor(self.meta.output(name)?)
+    }
+
+    /// Tensor `i` dequantized into the float graph's `[N][C][H][W]` order.
+    pub fn dequantize_nchw(&self, i: usize) -> Result<Vec<f32>> {
+        let (d, data) = self.tensor(i)?;
+        let s = d.shape;
+        let real: Vec<f32> = data
+            .iter()
+            .map(|&x| d.scale * (x as i32 - d.zero_point) as f32)
+            .collect();
+        nhwc_to_nchw(&real, s.n, s.h, s.w, s.c)
+    }
+
+    /// Views of the twelve head outputs for the shared decoders.
+    pub fn head_views(&self) -> Result<HeadViews<'e>> {
+        let view = |name: &str| -> Result<HeadView<'e>> {
+            let (d, data) = self.output(name)?;
+            let q = Quant {
+                scale: d.scale,
+                zero_point: d.zero_point,
+            };
+            HeadView::i8_hwc(data, q, d.shape.c, d.shape.h, d.shape.w)
+                .map_err(|e| Error::invalid(format!("head output `{name}`: {e}")))
+        };
+        Ok(HeadViews {
+            det: DetHeads {
+                heatmap: view("det.heatmap")?,
+                reg: view("det.reg")?,
+                height: view("det.height")?,
+                dim: view("det.dim")?,
+                rot: view("det.rot")?,
+                vel: view("det.vel")?,
+            },
+            map: view("map.logits")?,
+            lane: quadbev_core::decode::lane::LaneHeads {
+                confidence: view("lane.confidence")?,
+                offset: view("lane.offset")?,
+                embedding: view("lane.embedding")?,
+                class: view("lane.class")?,
+            },
+            occ: view("occ.logits")?,
+        })
+    }
+}
