@@ -66,6 +66,15 @@ impl BuiltModel {
         self.plan.tensors.iter().map(|t| t.size).sum()
     }
 
+    /// Sum of every tensor's bytes rounded up to the tensor alignment (the keep-all arena).
+    pub fn naive_bytes_aligned(&self) -> usize {
+        self.plan
+            .tensors
+            .iter()
+            .map(|t| t.size.div_ceil(t.align.max(1)) * t.align.max(1))
+            .sum()
+    }
+
     /// Bytes of the persistent tensors (the temporal history).
     pub fn persistent_bytes(&self) -> usize {
         self.plan
@@ -127,6 +136,7 @@ pub fn build_model(
     tables: &PoolTables,
     rig: &Rig,
     weights_desc: &str,
+    weights_seed: Option<u64>,
     frames: &[FrameData],
     frames_desc: &str,
     opts: &BuildOptions,
@@ -147,36 +157,16 @@ pub fn build_model(
     } else {
         q.builder.plan()?
     };
-    let meta = ModelMeta {
-        format: META_FORMAT.into(),
-        config: graph.config.clone(),
-        weights: weights_desc.into(),
-        calibration: CalibrationInfo {
-            method: method_name(opts.method),
-            frames: frames.len(),
-            source: frames_desc.into(),
-        },
-        inputs: q
-            .inputs
-            .iter()
-            .map(|(n, t)| NamedTensor {
-                name: n.clone(),
-                tensor: *t,
-            })
-            .collect(),
-        outputs: q
-            .outputs
-            .iter()
-            .map(|(n, t)| NamedTensor {
-                name: n.clone(),
-                tensor: *t,
-            })
-            .collect(),
-        bev_curr: q.bev_curr,
-        tensor_names: q.names.clone(),
-        op_stages: q.op_stages.clone(),
-        keep_all: opts.keep_all,
-    };
+    let meta = meta_of(
+        &q,
+        graph,
+        weights_desc,
+        weights_seed,
+        &method_name(opts.method),
+        frames.len(),
+        frames_desc,
+        opts.keep_all,
+    );
     let blob = q.builder.to_blob_with(
         &plan,
         &[
@@ -194,6 +184,44 @@ pub fn build_model(
     })
 }
 
+#[allow(clippy::too_many_arguments)]
+fn meta_of(
+    q: &QuantizedGraph,
+    graph: &Graph,
+    weights_desc: &str,
+    weights_seed: Option<u64>,
+    method: &str,
+    frames: usize,
+    source: &str,
+    keep_all: bool,
+) -> ModelMeta {
+    let named = |v: &[(String, usize)]| {
+        v.iter()
+            .map(|(n, t)| NamedTensor {
+                name: n.clone(),
+                tensor: *t,
+            })
+            .collect()
+    };
+    ModelMeta {
+        format: META_FORMAT.into(),
+        config: graph.config.clone(),
+        weights: weights_desc.into(),
+        weights_seed,
+        calibration: CalibrationInfo {
+            method: method.into(),
+            frames,
+            source: source.into(),
+        },
+        inputs: named(&q.inputs),
+        outputs: named(&q.outputs),
+        bev_curr: q.bev_curr,
+        tensor_names: q.names.clone(),
+        op_stages: q.op_stages.clone(),
+        keep_all,
+    }
+}
+
 /// The method as the CLI spells it.
 pub fn method_name(m: CalibMethod) -> String {
     match m {
@@ -201,4 +229,162 @@ pub fn method_name(m: CalibMethod) -> String {
         CalibMethod::Percentile(p) => format!("percentile:{p}"),
         CalibMethod::Mse => "mse".into(),
     }
+}
+
+/// Everything a model is built from, with the built-in defaults: synthetic weights from a
+/// seed, a synthetic calibration scene, the nuScenes-like rig at the network's input size.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Recipe {
+    /// The network.
+    pub config: crate::graph::NetConfig,
+    /// Safetensors weights; `None`: synthetic from `weights_seed`.
+    pub weights_file: Option<std::path::PathBuf>,
+    /// Seed of the synthetic weights.
+    pub weights_seed: u64,
+    /// Rig; `None`: [`Rig::nuscenes_like`] at the input size.
+    pub rig: Option<Rig>,
+    /// Seed of the synthetic calibration scene (validation uses other seeds).
+    pub calib_seed: u64,
+    /// Calibration frames.
+    pub calib_frames: usize,
+    /// Build options.
+    pub options: BuildOptions,
+}
+
+/// Default seed of the calibration scene: kept apart from the validation scenes (seeds 1..).
+pub const CALIB_SEED: u64 = 1000;
+
+/// The float side of a recipe: graph, weights, tables and rig.
+pub struct FloatNet {
+    /// Graph.
+    pub graph: Graph,
+    /// Weights.
+    pub weights: Weights,
+    /// Pooling tables.
+    pub tables: PoolTables,
+    /// Rig.
+    pub rig: Rig,
+    /// Where the weights came from.
+    pub weights_desc: String,
+    /// Seed of synthetic weights (`None`: a file).
+    pub weights_seed: Option<u64>,
+}
+
+impl Recipe {
+    /// The built-in recipe for `config`: synthetic weights (seed 0), 8 calibration frames of
+    /// scene [`CALIB_SEED`], default options.
+    pub fn builtin(config: crate::graph::NetConfig) -> Self {
+        Self {
+            config,
+            weights_file: None,
+            weights_seed: 0,
+            rig: None,
+            calib_seed: CALIB_SEED,
+            calib_frames: 8,
+            options: BuildOptions::default(),
+        }
+    }
+
+    /// Builds the float network of the recipe.
+    pub fn float_net(&self) -> Result<FloatNet> {
+        let graph = crate::graph::build(&self.config)?;
+        let rig = match &self.rig {
+            Some(r) => r.clone(),
+            None => Rig::nuscenes_like(self.config.image_w as u32, self.config.image_h as u32),
+        };
+        let tables = crate::float::exec::pool_tables(&self.config, &rig)?;
+        let (weights, weights_desc) = match &self.weights_file {
+            Some(p) => (
+                Weights::load_safetensors(p, &graph)?,
+                p.file_name()
+                    .map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into()),
+            ),
+            None => (
+                Weights::synthetic(&graph, self.weights_seed),
+                format!("synthetic seed {}", self.weights_seed),
+            ),
+        };
+        Ok(FloatNet {
+            graph,
+            weights,
+            tables,
+            rig,
+            weights_desc,
+            weights_seed: self.weights_file.is_none().then_some(self.weights_seed),
+        })
+    }
+
+    /// Calibrates on the recipe's synthetic scene and builds the model.
+    pub fn build(&self, net: &FloatNet) -> Result<BuiltModel> {
+        let frames = crate::frames::scene_frames(self.calib_seed, self.calib_frames, &net.rig)?;
+        let desc = format!(
+            "synthetic scene seed {}, frames 0..{}",
+            self.calib_seed, self.calib_frames
+        );
+        self.build_with_frames(net, &frames, &desc)
+    }
+
+    /// Builds the model calibrated on `frames`.
+    pub fn build_with_frames(
+        &self,
+        net: &FloatNet,
+        frames: &[FrameData],
+        desc: &str,
+    ) -> Result<BuiltModel> {
+        build_model(
+            &net.graph,
+            &net.weights,
+            &net.tables,
+            &net.rig,
+            &net.weights_desc,
+            net.weights_seed,
+            frames,
+            desc,
+            &self.options,
+        )
+    }
+}
+
+/// An uncalibrated model of `net` (every activation range `[-4, 4]`): the same graph, sizes,
+/// plan and speed as a calibrated one, for memory plans and speed measurements where the
+/// float network is too slow to calibrate (the `paper` preset). Not for accuracy.
+pub fn uncalibrated_model(net: &FloatNet, opts: &BuildOptions) -> Result<BuiltModel> {
+    let g = &net.graph;
+    let mut ranges = BTreeMap::new();
+    for t in &g.tensors {
+        ranges.insert(t.name.clone(), (-4.0f32, 4.0f32));
+    }
+    let t1 = Instant::now();
+    let core = net.tables.to_core_layout()?;
+    let q = quantize_graph(g, &net.weights, &core, &ranges, &opts.quantize)?;
+    let plan = if opts.keep_all {
+        q.builder.keep_all_plan()?
+    } else {
+        q.builder.plan()?
+    };
+    let meta = meta_of(
+        &q,
+        g,
+        &net.weights_desc,
+        net.weights_seed,
+        "uncalibrated",
+        0,
+        "none",
+        opts.keep_all,
+    );
+    let blob = q.builder.to_blob_with(
+        &plan,
+        &[
+            (SectionKind::Meta, meta.to_bytes()?, 4),
+            (SectionKind::Rig, net.rig.to_json().into_bytes(), 4),
+        ],
+    )?;
+    Ok(BuiltModel {
+        blob,
+        plan,
+        graph: q,
+        meta,
+        calibration_seconds: 0.0,
+        quantize_seconds: t1.elapsed().as_secs_f64(),
+    })
 }

@@ -41,6 +41,8 @@ pub struct ModelMeta {
     pub config: NetConfig,
     /// Where the float weights came from.
     pub weights: String,
+    /// Seed of the synthetic float weights (`None`: a weights file).
+    pub weights_seed: Option<u64>,
     /// Calibration.
     pub calibration: CalibrationInfo,
     /// Graph inputs in order.

@@ -5,4 +5,5 @@
 
 pub mod build;
 pub mod meta;
+pub mod plan_report;
 pub mod sim;

@@ -794,3 +794,77 @@ pub fn quantize_graph(
         op_stages,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn conv_weights_per_channel_by_hand() {
+        // Channel 0: max |w| = 1 -> s_w = 1/127; -0.5 * 127 = -63.5 rounds away from zero.
+        // Channel 1: all zero -> s_w = 1, weights 0, bias at s_in.
+        let w = [1.0, -0.5, 0.0, 0.0];
+        let b = [0.25, 0.5];
+        let (s_in, s_out) = (0.02, 0.1);
+        let q = quantize_conv(&w, &b, 2, s_in, s_out).unwrap();
+        assert_eq!(q.weights, vec![127, -64, 0, 0]);
+        // 0.25 / (0.02 / 127) = 1587.5 -> 1588; 0.5 / 0.02 = 25.
+        assert_eq!(q.bias, vec![1588, 25]);
+        let m0 = QuantizedMultiplier::from_real(0.02 / 127.0 / 0.1).unwrap();
+        assert_eq!(q.multipliers[0], m0);
+        assert_eq!(
+            q.multipliers[1],
+            QuantizedMultiplier::from_real(0.2).unwrap()
+        );
+    }
+
+    #[test]
+    fn a_bias_too_large_for_the_weight_scale_raises_the_scale() {
+        // 1e6 / (1e-3 * 1/127) is far above 2^30: the channel scale grows until it fits.
+        let q = quantize_conv(&[1.0], &[1e6], 1, 1e-3, 1.0).unwrap();
+        assert!(q.bias[0].abs() <= MAX_ABS_BIAS);
+        assert!(q.weights[0] < 127 && q.weights[0] >= 0);
+        assert!(quantize_conv(&[1.0, 2.0, 3.0], &[0.0], 2, 1.0, 1.0).is_err());
+    }
+
+    #[test]
+    fn weight_layouts_move_each_element_where_the_core_reads_it() {
+        // OIHW [2][3][2][2] value = 1000 o + 100 i + 10 y + x.
+        let (o, i, kh, kw) = (2, 3, 2, 2);
+        let mut w = Vec::new();
+        for a in 0..o {
+            for b in 0..i {
+                for y in 0..kh {
+                    for x in 0..kw {
+                        w.push((1000 * a + 100 * b + 10 * y + x) as f32);
+                    }
+                }
+            }
+        }
+        let ohwi = oihw_to_ohwi(&w, o, i, kh, kw);
+        // OHWI index ((o * kh + y) * kw + x) * i + in.
+        assert_eq!(ohwi[((kh + 1) * kw) * i + 2], 1210.0);
+        assert_eq!(ohwi[1], 100.0);
+        // PyTorch transposed weights [in][out][kh][kw] with the same values (in, out swapped).
+        let mut t = Vec::new();
+        for b in 0..i {
+            for a in 0..o {
+                for y in 0..kh {
+                    for x in 0..kw {
+                        t.push((1000 * a + 100 * b + 10 * y + x) as f32);
+                    }
+                }
+            }
+        }
+        assert_eq!(iohw_to_ohwi(&t, i, o, kh, kw), ohwi);
+    }
+
+    #[test]
+    fn grid_coordinates_round_to_i16f16() {
+        assert_eq!(grid_to_i16f16(1.0).unwrap(), 65536);
+        assert_eq!(grid_to_i16f16(-0.5).unwrap(), -32768);
+        assert_eq!(grid_to_i16f16(1.0 / 131072.0).unwrap(), 1); // half rounds away from 0
+        assert!(grid_to_i16f16(40000.0).is_err());
+        assert!(grid_to_i16f16(f32::NAN).is_err());
+    }
+}

@@ -1,4 +1,6 @@
 //! The `quadbev` command line: parse, call into `quadbev_host`, print.
+mod int8_cmds;
+
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -19,14 +21,14 @@ use quadbev_host::Result;
 #[derive(Parser)]
 #[command(
     name = "quadbev",
-    about = "QuadBEV host tools: float reference network, ONNX export"
+    about = "QuadBEV host tools: float reference network, INT8 quantization, host simulation of the ECU run, validation"
 )]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
 }
 
-#[derive(Args)]
+#[derive(Args, Clone)]
 struct Net {
     /// Preset: paper or tiny.
     #[arg(long, default_value = "tiny")]
@@ -39,7 +41,7 @@ struct Net {
     rig: Option<PathBuf>,
 }
 
-#[derive(Args)]
+#[derive(Args, Clone)]
 struct WeightArgs {
     /// Safetensors weights; default: synthetic weights from --seed.
     #[arg(long)]
@@ -108,6 +110,56 @@ enum Cmd {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Calibrate the float network, quantize it to INT8, plan the arena and write the model blob.
+    Quantize {
+        #[command(flatten)]
+        recipe: int8_cmds::RecipeArgs,
+        /// Output model blob.
+        #[arg(long)]
+        out: PathBuf,
+        /// Also write the firmware constants (arena size and alignment) as Rust source.
+        #[arg(long)]
+        constants: Option<PathBuf>,
+    },
+    /// Host simulation of the ECU run: the core engine over the blob and an arena of the
+    /// planned size, per frame the time per stage and the decoded summary.
+    Run {
+        /// Model blob.
+        #[arg(long)]
+        model: PathBuf,
+        /// Camera images (one per rig camera per frame); default: the synthetic scene.
+        #[arg(long, num_args = 1..)]
+        images: Vec<PathBuf>,
+        /// Frames of the synthetic scene.
+        #[arg(long, default_value_t = 4)]
+        frames: usize,
+        /// Seed of the synthetic scene.
+        #[arg(long, default_value_t = 1)]
+        scene: u64,
+        /// Heads per frame: all, round-robin (det every frame, map/lane/occ in turn), or a list.
+        #[arg(long, default_value = "all")]
+        heads: String,
+        /// Arena bytes to give the engine (default: the model's).
+        #[arg(long)]
+        arena_bytes: Option<usize>,
+        /// Run the plain reference kernels.
+        #[arg(long)]
+        reference: bool,
+        /// Print only JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// The memory plan of a model (or of a preset): arena, lower bound, naive sum, reuse.
+    Plan {
+        /// Model blob; default: the preset's model.
+        #[arg(long)]
+        model: Option<PathBuf>,
+        #[command(flatten)]
+        recipe: int8_cmds::RecipeArgs,
+        /// Print only JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Write the synthetic weights as safetensors.
     SaveWeights {
         #[command(flatten)]
@@ -126,11 +178,15 @@ fn load_net(net: &Net) -> Result<(Graph, PoolTables)> {
     Ok((g, t))
 }
 
+fn load_config(net: &Net) -> Result<NetConfig> {
+    match &net.config {
+        Some(p) => NetConfig::from_file(p, Some(&net.preset)),
+        None => NetConfig::preset(&net.preset),
+    }
+}
+
 fn load_net_rig(net: &Net) -> Result<(Graph, PoolTables, Rig)> {
-    let cfg = match &net.config {
-        Some(p) => NetConfig::from_file(p, Some(&net.preset))?,
-        None => NetConfig::preset(&net.preset)?,
-    };
+    let cfg = load_config(net)?;
     let graph = build(&cfg)?;
     let rig = match &net.rig {
         Some(p) => Rig::from_file(p)?,
@@ -339,6 +395,42 @@ fn run(cli: Cli) -> Result<()> {
             for f in 0..cfg.frames {
                 let files = write_frame(&out, f, &scene.frame(f, &rig)?, &rig)?;
                 println!("frame {f}: {} files in {}", files.len(), out.display());
+            }
+        }
+        Cmd::Quantize {
+            recipe,
+            out,
+            constants,
+        } => int8_cmds::quantize(&recipe, &out, constants.as_deref())?,
+        Cmd::Run {
+            model,
+            images,
+            frames,
+            scene,
+            heads,
+            arena_bytes,
+            reference,
+            json,
+        } => int8_cmds::run(&int8_cmds::RunArgs {
+            model: &model,
+            images: &images,
+            frames,
+            scene,
+            heads: &heads,
+            arena_bytes,
+            reference,
+            json,
+        })?,
+        Cmd::Plan {
+            model,
+            recipe,
+            json,
+        } => {
+            let r = int8_cmds::plan_of(model.as_deref(), &recipe)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
+            } else {
+                print!("{}", r.table());
             }
         }
         Cmd::SaveWeights { net, seed, out } => {

@@ -1,0 +1,319 @@
+//! The INT8 commands: `quantize`, `run`, `plan` (and the helpers `validate` and `demo` use).
+
+use std::path::{Path, PathBuf};
+
+use clap::Args;
+use quadbev_core::exec::{ExecPath, HeadMask};
+use quadbev_host::bev::EgoPose;
+use quadbev_host::blob::firmware_constants;
+use quadbev_host::frames::{scene_frames, FrameData};
+use quadbev_host::graph::NetConfig;
+use quadbev_host::int8::build::{uncalibrated_model, BuildOptions, BuiltModel, Recipe};
+use quadbev_host::int8::plan_report::{plan_report, PlanReport};
+use quadbev_host::int8::sim::HostModel;
+use quadbev_host::outputs::{decode, DecodeSpec};
+use quadbev_host::quantize::calib::CalibMethod;
+use quadbev_host::rig::Rig;
+use quadbev_host::scene::input::load_camera_images;
+use quadbev_host::{write_atomically, Error, Result};
+
+use crate::{Net, WeightArgs};
+
+/// How a model is built from the float network.
+#[derive(Args, Clone)]
+pub struct RecipeArgs {
+    #[command(flatten)]
+    pub net: Net,
+    #[command(flatten)]
+    pub w: WeightArgs,
+    /// Calibration frames of the synthetic scene.
+    #[arg(long, default_value_t = 8)]
+    pub calib_frames: usize,
+    /// Seed of the synthetic calibration scene.
+    #[arg(long, default_value_t = quadbev_host::int8::build::CALIB_SEED)]
+    pub calib_seed: u64,
+    /// Calibrate on these camera images instead (PNG/JPEG, one per rig camera per frame).
+    #[arg(long, num_args = 1..)]
+    pub calib_images: Vec<PathBuf>,
+    /// Range method: minmax, percentile (99.99), percentile:P, mse.
+    #[arg(long, default_value = "percentile")]
+    pub method: String,
+    /// Keep every tensor in its own bytes (debug plan for per-tensor validation).
+    #[arg(long)]
+    pub keep_all: bool,
+}
+
+impl RecipeArgs {
+    /// The recipe.
+    pub fn recipe(&self) -> Result<Recipe> {
+        let cfg = crate::load_config(&self.net)?;
+        let mut r = Recipe::builtin(cfg);
+        r.weights_file = self.w.weights.clone();
+        r.weights_seed = self.w.seed;
+        if let Some(p) = &self.net.rig {
+            r.rig = Some(Rig::from_file(p)?);
+        }
+        r.calib_seed = self.calib_seed;
+        r.calib_frames = self.calib_frames.max(1);
+        r.options = BuildOptions {
+            method: self.method.parse::<CalibMethod>()?,
+            keep_all: self.keep_all,
+            progress: true,
+            ..BuildOptions::default()
+        };
+        Ok(r)
+    }
+
+    /// Builds the model (calibrating on the images if given).
+    pub fn build(&self) -> Result<(Recipe, BuiltModel)> {
+        let r = self.recipe()?;
+        let net = r.float_net()?;
+        let m = if self.calib_images.is_empty() {
+            r.build(&net)?
+        } else {
+            let frames = image_frames(&self.calib_images, &net.rig)?;
+            r.build_with_frames(
+                &net,
+                &frames,
+                &format!("{} camera image files", self.calib_images.len()),
+            )?
+        };
+        Ok((r, m))
+    }
+}
+
+/// Frames from camera image files: one per rig camera per frame, frame-major, ego pose 0.
+pub fn image_frames(paths: &[PathBuf], rig: &Rig) -> Result<Vec<FrameData>> {
+    let cams = rig.cameras.len();
+    if paths.is_empty() || !paths.len().is_multiple_of(cams) {
+        return Err(Error::invalid(format!(
+            "{} image files given, the rig has {cams} cameras: give {cams} per frame",
+            paths.len()
+        )));
+    }
+    paths
+        .chunks(cams)
+        .map(|chunk| FrameData::from_images(&load_camera_images(chunk, rig)?, EgoPose::default()))
+        .collect()
+}
+
+/// `quadbev quantize`.
+pub fn quantize(args: &RecipeArgs, out: &Path, constants: Option<&Path>) -> Result<()> {
+    let (r, m) = args.build()?;
+    // Check what was built exactly as `run` will load it, before writing anything.
+    let loaded = HostModel::from_bytes(&m.blob)?;
+    let consts = match constants {
+        Some(_) => {
+            let blob = quadbev_core::model::Blob::parse(loaded.bytes())
+                .map_err(|e| Error::invalid(format!("model blob: {e}")))?;
+            Some(firmware_constants(&blob)?)
+        }
+        None => None,
+    };
+    write_atomically(out, &m.blob)?;
+    if let (Some(p), Some(c)) = (constants, consts) {
+        write_atomically(p, c.as_bytes())?;
+        println!("wrote {}", p.display());
+    }
+    println!(
+        "wrote {}: {} bytes, network `{}`, weights {}, calibration {} over {} frames ({:.2} s), quantized in {:.2} s",
+        out.display(),
+        m.blob.len(),
+        r.config.name,
+        m.meta.weights,
+        m.meta.calibration.method,
+        m.meta.calibration.frames,
+        m.calibration_seconds,
+        m.quantize_seconds
+    );
+    println!(
+        "arena {} bytes (lower bound {}, naive {}), persistent {} bytes, conv scratch {} i16",
+        m.plan.arena_bytes,
+        m.plan.lower_bound,
+        m.naive_bytes(),
+        m.persistent_bytes(),
+        loaded.scratch_i16()
+    );
+    Ok(())
+}
+
+/// The head schedule of `run`: `all`, `round-robin` (det every frame, map, lane and occ in
+/// turn), or a comma list of heads.
+pub fn parse_heads(s: &str) -> Result<Box<dyn Fn(usize) -> HeadMask>> {
+    match s {
+        "all" => Ok(Box::new(|_| HeadMask::ALL)),
+        "round-robin" => Ok(Box::new(|k| {
+            let rest = HeadMask::MAP.union(HeadMask::LANE).union(HeadMask::OCC);
+            HeadMask::DET.union(HeadMask::round_robin(rest, k as u64))
+        })),
+        list => {
+            let mut m = HeadMask::NONE;
+            for h in list.split(',') {
+                m = m.union(match h.trim() {
+                    "det" => HeadMask::DET,
+                    "map" => HeadMask::MAP,
+                    "lane" => HeadMask::LANE,
+                    "occ" => HeadMask::OCC,
+                    "none" => HeadMask::NONE,
+                    other => {
+                        return Err(Error::invalid(format!(
+                            "unknown head `{other}` in --heads (all, round-robin, or a list of det, map, lane, occ, none)"
+                        )))
+                    }
+                });
+            }
+            Ok(Box::new(move |_| m))
+        }
+    }
+}
+
+/// Names of the heads in a mask, e.g. `det+map`.
+pub fn mask_name(m: HeadMask) -> String {
+    let names: Vec<&str> = [
+        (HeadMask::DET, "det"),
+        (HeadMask::MAP, "map"),
+        (HeadMask::LANE, "lane"),
+        (HeadMask::OCC, "occ"),
+    ]
+    .iter()
+    .filter(|(h, _)| m.bits() & h.bits() != 0)
+    .map(|(_, n)| *n)
+    .collect();
+    if names.is_empty() {
+        "none".into()
+    } else {
+        names.join("+")
+    }
+}
+
+/// Frames for a model: image files, or the synthetic scene of `seed`.
+pub fn frames_for(
+    cfg: &NetConfig,
+    rig: &Rig,
+    images: &[PathBuf],
+    frames: usize,
+    seed: u64,
+) -> Result<Vec<FrameData>> {
+    let f = if images.is_empty() {
+        scene_frames(seed, frames.max(1), rig)?
+    } else {
+        image_frames(images, rig)?
+    };
+    for x in &f {
+        x.check(cfg)?;
+    }
+    Ok(f)
+}
+
+/// Options of `quadbev run`.
+pub struct RunArgs<'a> {
+    pub model: &'a Path,
+    pub images: &'a [PathBuf],
+    pub frames: usize,
+    pub scene: u64,
+    pub heads: &'a str,
+    pub arena_bytes: Option<usize>,
+    pub reference: bool,
+    pub json: bool,
+}
+
+/// `quadbev run`: the host simulation.
+pub fn run(a: &RunArgs<'_>) -> Result<()> {
+    let model = HostModel::read_file(a.model)?;
+    let schedule = parse_heads(a.heads)?;
+    let cfg = model.config().clone();
+    let frames = frames_for(&cfg, &model.rig, a.images, a.frames, a.scene)?;
+    let spec = DecodeSpec::from_config(&cfg)?;
+    let path = if a.reference {
+        ExecPath::Reference
+    } else {
+        ExecPath::Dispatch
+    };
+    let mut report = Vec::new();
+    if !a.json {
+        println!(
+            "model {} (`{}`): arena {} bytes, {} frames",
+            a.model.display(),
+            cfg.name,
+            a.arena_bytes.unwrap_or(model.arena_bytes()),
+            frames.len()
+        );
+    }
+    model.run(&frames, &*schedule, path, a.arena_bytes, &mut |r| {
+        let t = std::time::Instant::now();
+        let d = decode(&r.head_views()?, &spec)?;
+        let decode_s = t.elapsed().as_secs_f64();
+        if a.json {
+            let mut v = d.summary();
+            v["frame"] = r.index.into();
+            v["heads"] = mask_name(r.mask).into();
+            v["seconds"] = r.seconds.into();
+            v["decode_seconds"] = decode_s.into();
+            v["ops_run"] = r.stats.ops_run.into();
+            v["stage_seconds"] = r
+                .stage_seconds
+                .iter()
+                .map(|(s, secs)| serde_json::json!({"stage": s, "seconds": secs}))
+                .collect();
+            report.push(v);
+        } else {
+            println!(
+                "frame {}: heads {}, {:.2} ms ({} ops run, {} skipped)",
+                r.index,
+                mask_name(r.mask),
+                r.seconds * 1e3,
+                r.stats.ops_run,
+                r.stats.ops_skipped
+            );
+            for (s, secs) in &r.stage_seconds {
+                println!("  {s:<12} {:>8.3} ms", secs * 1e3);
+            }
+            println!(
+                "  decoded ({:.2} ms; heads that did not run show the last frame's outputs): {}",
+                decode_s * 1e3,
+                d.summary_line()
+            );
+        }
+        Ok(())
+    })?;
+    if a.json {
+        let v = serde_json::json!({"network": cfg.name, "arena_bytes": model.arena_bytes(), "frames": report});
+        println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+    }
+    Ok(())
+}
+
+/// The plan report of a model file, or of a preset's uncalibrated model (same plan).
+pub fn plan_of(model: Option<&Path>, recipe: &RecipeArgs) -> Result<PlanReport> {
+    let built = match model {
+        Some(p) => {
+            // The builder is not in the blob: rebuild the same graph from the model's config
+            // (the plan depends on shapes only) and check it gives the blob's arena.
+            let m = HostModel::read_file(p)?;
+            let mut r = Recipe::builtin(m.config().clone());
+            r.rig = Some(m.rig.clone());
+            let net = r.float_net()?;
+            let b = uncalibrated_model(
+                &net,
+                &BuildOptions {
+                    keep_all: m.meta.keep_all,
+                    ..BuildOptions::default()
+                },
+            )?;
+            if b.plan.arena_bytes != m.arena_bytes() {
+                return Err(Error::invalid(format!(
+                    "{}: the blob's arena is {} bytes, its graph plans to {}",
+                    p.display(),
+                    m.arena_bytes(),
+                    b.plan.arena_bytes
+                )));
+            }
+            b
+        }
+        None => {
+            let r = recipe.recipe()?;
+            uncalibrated_model(&r.float_net()?, &r.options)?
+        }
+    };
+    plan_report(&built.meta.config.name, &built.graph.builder, &built.plan)
+}
