@@ -141,8 +141,8 @@ pub const MAX_IO: usize = 64;
 /// Most inputs of one op (the temporal concatenation: current + 3 previous frames).
 pub const MAX_OP_INPUTS: usize = 4;
 /// Most output channels of a convolution: its multipliers are decoded into a stack array of
-/// this many [`QuantizedMultiplier`]s (4 KiB) for each call.
-pub const MAX_CHANNELS: usize = 512;
+/// this many [`QuantizedMultiplier`]s (8 KiB; the paper backbone has 1,024 channels) for each call.
+pub const MAX_CHANNELS: usize = 1024;
 /// An unused input slot.
 pub const NO_TENSOR: u32 = u32::MAX;
 

@@ -20,7 +20,7 @@
 //!   (persistent tensors) keeps its bytes across frames. The arena size and alignment are the
 //!   model's ([`Model::arena_bytes`], [`Model::arena_align`]).
 //! * **Stack**: a convolution decodes its per-channel multipliers into a
-//!   `[QuantizedMultiplier; MAX_CHANNELS]` (4 KiB); a resample decodes one grid row
+//!   `[QuantizedMultiplier; MAX_CHANNELS]` (1,024 channels, 8 KiB: the paper backbone has 1,024); a resample decodes one grid row
 //!   (`MAX_GRID_ROW` points, 2 KiB); an argmax uses a 256-byte buffer.
 //!
 //! # Load and run costs
