@@ -1,5 +1,5 @@
-//! Quantization on the host: calibration ([`calib`]), the tables ([`lut`]) and the float graph
-//! to INT8 graph conversion ([`convert`]).
+//! Quantization on the host: activation-range calibration ([`calib`]), the int8 tables
+//! ([`lut`]) and the float graph to INT8 graph conversion ([`convert`]).
 
 pub mod calib;
 pub mod convert;
