@@ -13,6 +13,7 @@ pub mod outputs;
 pub mod quantize;
 pub mod rig;
 pub mod scene;
+pub mod validate;
 pub mod weights;
 
 pub use error::{Error, Result};
