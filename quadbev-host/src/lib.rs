@@ -10,6 +10,7 @@ pub mod graph;
 pub mod npy;
 pub mod onnx;
 pub mod outputs;
+pub mod pictures;
 pub mod quantize;
 pub mod rig;
 pub mod scene;
