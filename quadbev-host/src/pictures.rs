@@ -15,7 +15,8 @@
 //! whose centres fall in it.
 //!
 //! **One panel, all tasks**: the layers use different visual means so they stay readable on
-//! top of each other, drawn in this order:
+//! top of each other, drawn in this order over a dim distance grid (lines every [`GRID_M`]
+//! metres, through the ego) and a dim frame around the extent:
 //!
 //! 1. the occupancy top view: each column's highest occupied (non-free) voxel's class,
 //!    opaque, darkened ([`palette::OCC_SHADE`]);
@@ -61,6 +62,8 @@ pub const LABEL_H: u32 = font::GLYPH_H * LABEL_SCALE + 2 * LABEL_PAD;
 pub const MAX_SIDE: u32 = 16384;
 /// Target panel size of the demo pictures (the larger side), pixels.
 pub const DEMO_PANEL_PX: f32 = 512.0;
+/// Spacing of the distance grid lines, metres (lines at multiples of it, through the ego).
+pub const GRID_M: f32 = 10.0;
 /// Ego marker length and width, metres.
 pub const EGO_SIZE: [f32; 2] = [4.0, 1.8];
 
@@ -380,6 +383,31 @@ pub fn bev_panel_layers(
     check_decoded(d, spec)?;
     let mut img = RgbImage::from_pixel(w, h, Rgb(palette::BACKGROUND));
     let lw = line_width(px_per_m);
+    // Distance grid every GRID_M metres and the panel's frame, under everything else.
+    let lines = |lo: f32, hi: f32| {
+        ((lo / GRID_M).ceil() as i64..=(hi / GRID_M).floor() as i64).map(|k| k as f32 * GRID_M)
+    };
+    for x in lines(ext.x_min, ext.x_max) {
+        let (a, b) = ([x, ext.y_max], [x, ext.y_min]);
+        draw::line(
+            &mut img,
+            ext.to_canvas(px_per_m, a),
+            ext.to_canvas(px_per_m, b),
+            palette::GRID,
+            1,
+        );
+    }
+    for y in lines(ext.y_min, ext.y_max) {
+        let (a, b) = ([ext.x_max, y], [ext.x_min, y]);
+        draw::line(
+            &mut img,
+            ext.to_canvas(px_per_m, a),
+            ext.to_canvas(px_per_m, b),
+            palette::GRID,
+            1,
+        );
+    }
+    draw::rect_outline(&mut img, 0, 0, i64::from(w), i64::from(h), palette::GRID);
 
     if layers.occupancy {
         let top = occupancy_top_view(&d.voxels, d.occ_size.2, spec.occ.free_class);

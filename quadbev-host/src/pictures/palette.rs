@@ -12,6 +12,8 @@ use crate::scene::render;
 
 /// Canvas background.
 pub const BACKGROUND: [u8; 3] = [18, 18, 22];
+/// Distance grid lines and the panel frame.
+pub const GRID: [u8; 3] = [40, 40, 50];
 /// Label text.
 pub const TEXT: [u8; 3] = [230, 230, 230];
 /// The ego car marker.

@@ -104,6 +104,17 @@ fn extent_is_the_union_of_the_head_grids() {
     let img = bev_panel(&empty(&s), &s, PPM).unwrap();
     let side = ((x1 - x0) * PPM).ceil() as u32;
     assert_eq!(img.dimensions(), (side, side));
+    // Distance grid lines every 10 m (here x = 20 and y = -30), background between them,
+    // a frame at the edges.
+    let at = |x: f32, y: f32| {
+        let (u, v) = pixel(&s, PPM, x, y);
+        img.get_pixel(u, v).0
+    };
+    assert_eq!(at(20.0, 3.3), palette::GRID);
+    assert_eq!(at(21.3, -30.0), palette::GRID);
+    assert_eq!(at(25.0, 3.3), palette::BACKGROUND);
+    assert_eq!(img.get_pixel(0, 7).0, palette::GRID);
+    assert_eq!(img.get_pixel(side - 1, side - 1).0, palette::GRID);
 }
 
 #[test]
@@ -192,7 +203,8 @@ fn a_box_ahead_is_drawn_ahead_and_a_box_on_the_left_on_the_left() {
     let (u, v) = pixel(&s, PPM, 11.0, 0.0);
     assert_eq!(img.get_pixel(u, v).0, car);
     let (u, v) = pixel(&s, PPM, 9.0, 0.0);
-    assert_eq!(img.get_pixel(u, v).0, palette::BACKGROUND);
+    // (On the y = 0 grid line.)
+    assert_eq!(img.get_pixel(u, v).0, palette::GRID);
     // Every car pixel lies within the footprint's canvas rectangle (plus the line width).
     let (u0, v0) = pixel(&s, PPM, 12.0, 1.0);
     let (u1, v1) = pixel(&s, PPM, 8.0, -1.0);
@@ -233,7 +245,7 @@ fn a_turned_box_points_its_tick_left() {
     let (u, v) = pixel(&s, PPM, 10.0, 1.0);
     assert_eq!(img.get_pixel(u, v).0, bus);
     let (u, v) = pixel(&s, PPM, 10.0, -1.0);
-    assert_eq!(img.get_pixel(u, v).0, palette::BACKGROUND);
+    assert_ne!(img.get_pixel(u, v).0, bus);
     let (x0, y0, x1, y1) = bbox_of(&img, bus).unwrap();
     // 4 m wide (y), 2 m tall (x) on the canvas.
     assert!((x1 - x0) as f32 >= 4.0 * PPM - 1.0 && (y1 - y0) as f32 <= 2.0 * PPM + 2.0);
@@ -299,7 +311,7 @@ fn a_map_cell_colours_its_square() {
         if x >= x0 && x < x1 && y >= y0 && y < y1 {
             assert_eq!(p.0, tint, "({u}, {v})");
             inside += 1;
-        } else if p.0 != palette::EGO && p.0 != palette::BACKGROUND {
+        } else if ![palette::EGO, palette::BACKGROUND, palette::GRID].contains(&p.0) {
             panic!("pixel ({u}, {v}) = {:?} outside the cell", p.0);
         }
     }
@@ -366,9 +378,9 @@ fn the_ego_is_marked_at_the_origin() {
     assert_eq!(img.get_pixel(u, v).0, palette::EGO);
     let (u, v) = pixel(&s, PPM, -1.5, -0.6);
     assert_eq!(img.get_pixel(u, v).0, palette::EGO);
-    let (u, v) = pixel(&s, PPM, 3.0, 0.0);
+    let (u, v) = pixel(&s, PPM, 3.0, 0.5);
     assert_eq!(img.get_pixel(u, v).0, palette::BACKGROUND);
-    let (u, v) = pixel(&s, PPM, 0.0, 1.5);
+    let (u, v) = pixel(&s, PPM, 0.5, 1.5);
     assert_eq!(img.get_pixel(u, v).0, palette::BACKGROUND);
     let n = img.pixels().filter(|p| p.0 == palette::EGO).count();
     // 16 x 7.2 pixels minus the tick: between 16 * 7 - 8 and 16 * 8.
