@@ -12,6 +12,7 @@ pub mod int8;
 pub mod npy;
 pub mod onnx;
 pub mod outputs;
+pub mod pictures;
 pub mod quantize;
 pub mod rig;
 pub mod scene;
