@@ -909,4 +909,108 @@ mod tests {
         assert_eq!(r["a"], (-4.0, 2.0));
         assert_eq!(c.non_finite()["b"], 1);
     }
+
+    #[test]
+    fn calibrates_the_tiny_network() {
+        use crate::bev::EgoPose;
+        use crate::float::exec::{pool_tables, test_images, Executor, Sequence};
+        use crate::graph::{build, Activation, NetConfig, Op};
+        use crate::rig::Rig;
+        use crate::weights::Weights;
+        let cfg = NetConfig::tiny();
+        let g = build(&cfg).unwrap();
+        let w = Weights::synthetic(&g, 42);
+        let t = pool_tables(
+            &cfg,
+            &Rig::nuscenes_like(cfg.image_w as u32, cfg.image_h as u32),
+        )
+        .unwrap();
+        let ex = Executor::new(&g, &w, &t).unwrap();
+        let mut seq = Sequence::new();
+        let mut cal = Calibrator::new();
+        let mut frames = Vec::new();
+        for f in 0..2 {
+            let inp = seq.inputs(&g, test_images(&cfg, f), &EgoPose::default());
+            let out = ex.run(&inp, true).unwrap();
+            cal.observe_all(&out.values);
+            seq.push(&g, out.values["bev_curr"].clone(), EgoPose::default());
+            frames.push(out.values);
+        }
+        let mse = cal.ranges(CalibMethod::Mse);
+        assert_eq!(mse.len(), frames[0].len());
+        let (mut total_mse, mut total_mm, mut better) = (0.0, 0.0, 0);
+        for (name, &(lo, hi)) in &mse {
+            let o = cal.observer(name).unwrap();
+            assert_eq!(o.count(), 2 * frames[0][name].len() as u64, "{name}");
+            assert_eq!(o.non_finite(), 0, "{name}");
+            let (mn, mx) = o.min_max().unwrap();
+            assert!(
+                mn.min(0.0) <= lo && lo <= 0.0 && 0.0 <= hi && hi <= mx.max(0.0),
+                "{name}"
+            );
+            // On the calibration data itself, the MSE range is no worse than min/max beyond the
+            // gap between the expected error it minimizes and the measured one (a few % on the
+            // smallest tensors, 3456 values); in total and somewhere clearly better.
+            let all: Vec<f32> = frames
+                .iter()
+                .flat_map(|f| f[name].iter().copied())
+                .collect();
+            let e_mse = measured_mse(&all, quant_for_range(lo, hi));
+            let e_mm = measured_mse(&all, quant_for_range(mn, mx));
+            assert!(e_mse <= e_mm * 1.05, "{name}: {e_mse} > {e_mm}");
+            total_mse += e_mse;
+            total_mm += e_mm;
+            if e_mse < 0.95 * e_mm {
+                better += 1;
+            }
+        }
+        assert!(total_mse < total_mm, "{total_mse} >= {total_mm}");
+        assert!(better > 0);
+        // ReLU outputs keep 0 as their lower end (zero point -128).
+        let mut relus = 0;
+        for n in &g.nodes {
+            if n.op == Op::Act(Activation::Relu) {
+                let name = &g.tensors[n.output].name;
+                let (lo, hi) = mse[name];
+                assert_eq!(lo, 0.0, "{name}");
+                assert_eq!(quant_for_range(lo, hi).zero_point, -128, "{name}");
+                relus += 1;
+            }
+        }
+        assert!(relus > 0);
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn histogram_independent_of_batching(
+            v in proptest::collection::vec(-1e4f32..1e4, 1..300),
+            scale in -20i32..20,
+            cut in 0usize..300,
+        ) {
+            let v: Vec<f32> = v.iter().map(|x| x * 2f32.powi(scale)).collect();
+            let cut = cut.min(v.len());
+            let mut a = RangeObserver::new();
+            a.observe(&v[cut..]);
+            a.observe(&v[..cut]);
+            let mut b = RangeObserver::new();
+            b.observe(&v);
+            proptest::prop_assert_eq!(a.histogram(), b.histogram());
+            proptest::prop_assert_eq!(a.range(CalibMethod::Mse), b.range(CalibMethod::Mse));
+            let (_, _, bins) = a.histogram().unwrap();
+            proptest::prop_assert_eq!(bins.iter().sum::<u64>(), v.len() as u64);
+        }
+
+        #[test]
+        fn quant_for_range_properties(lo in -1e6f32..1e6, hi in -1e6f32..1e6) {
+            let q = quant_for_range(lo, hi);
+            proptest::prop_assert!(Quant::new(q.scale, q.zero_point).is_ok());
+            proptest::prop_assert_eq!(q.quantize(0.0), Some(q.zero_point as i8));
+            let (a, b) = (lo.min(hi).min(0.0) as f64, lo.max(hi).max(0.0) as f64);
+            if q.scale > MIN_SCALE {
+                let z = q.zero_point as f64;
+                proptest::prop_assert!((a / q.scale + z + 128.0).abs() <= 0.5 + 1e-6);
+                proptest::prop_assert!((b / q.scale + z - 127.0).abs() <= 0.5 + 1e-6);
+            }
+        }
+    }
 }

@@ -15,6 +15,7 @@
 
 use crate::error::{Error, Result};
 use crate::outputs::{Decoded, LanePolyline};
+use crate::quantize::lut::Quant;
 use quadbev_core::decode::det::Box3d;
 use serde_json::{json, Value};
 
@@ -82,6 +83,21 @@ impl TensorAgreement {
             self.count += 1;
         }
         Ok(())
+    }
+
+    /// Adds one frame whose test side is int8 with quantization `q` (compared as
+    /// `q.dequantize(x)`, rounded to f32 like a dequantizing test would be). Errors when the
+    /// lengths differ.
+    pub fn add_quantized(&mut self, reference: &[f32], test: &[i8], q: Quant) -> Result<()> {
+        if reference.len() != test.len() {
+            return Err(Error::invalid(format!(
+                "tensor agreement: reference has {} values, test {}",
+                reference.len(),
+                test.len()
+            )));
+        }
+        let deq: Vec<f32> = test.iter().map(|&x| q.dequantize(x) as f32).collect();
+        self.add(reference, &deq)
     }
 
     /// SQNR in dB, `10 log10(sum f^2 / sum (f - q)^2)`: `+inf` when the error is zero
@@ -785,6 +801,18 @@ mod tests {
         assert!((a.max_abs() - max).abs() < 1e-6);
         // Same direction: cosine 1.
         assert!(close(a.cosine(), 1.0));
+    }
+
+    #[test]
+    fn quantized_test_side() {
+        // Scale 0.5, zero point 10: x = 14 is 2.0, x = 9 is -0.5.
+        let q = Quant::new(0.5, 10).unwrap();
+        let mut a = TensorAgreement::new();
+        a.add_quantized(&[2.0, -0.25], &[14, 9], q).unwrap();
+        assert_eq!(a.max_abs(), 0.25);
+        // sum f^2 = 4.0625, sum e^2 = 0.0625 -> 10 log10(65).
+        assert!(close(a.sqnr_db(), 10.0 * 65f64.log10()));
+        assert!(a.add_quantized(&[1.0], &[], q).is_err());
     }
 
     #[test]
