@@ -10,11 +10,12 @@
 //! - [`MapAgreement`]: map IoU per class and mIoU.
 //! - [`LaneAgreement`]: lane F-score by the BEVLaneDet rule.
 //! - [`OccAgreement`]: occupancy IoU per class and mIoU over the non-free classes.
+//! - [`TaskAgreement`]: the four above over pairs of [`Decoded`] frames.
 //!
 //! Every `to_json` gives plain finite numbers or `null` (JSON has no infinity or NaN).
 
 use crate::error::{Error, Result};
-use crate::outputs::{Decoded, LanePolyline};
+use crate::outputs::{DecodeSpec, Decoded, LanePolyline};
 use crate::quantize::lut::Quant;
 use quadbev_core::decode::det::Box3d;
 use serde_json::{json, Value};
@@ -780,6 +781,54 @@ impl OccAgreement {
     }
 }
 
+/// The four task metrics over pairs of decoded frames (float reference, INT8 test), detection
+/// at [`DET_THRESHOLDS_M`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct TaskAgreement {
+    /// Detection F1.
+    pub det: DetAgreement,
+    /// Map IoU.
+    pub map: MapAgreement,
+    /// Lane F-score.
+    pub lane: LaneAgreement,
+    /// Occupancy mIoU.
+    pub occ: OccAgreement,
+}
+
+impl TaskAgreement {
+    /// Nothing compared yet, for the heads `spec` describes.
+    pub fn new(spec: &DecodeSpec) -> Result<Self> {
+        Ok(Self {
+            det: DetAgreement::new(),
+            map: MapAgreement::new(),
+            lane: LaneAgreement::new(),
+            occ: OccAgreement::from_config(&spec.occ)?,
+        })
+    }
+
+    /// Adds one frame to all four; on any error nothing is added.
+    pub fn add(&mut self, reference: &Decoded, test: &Decoded) -> Result<()> {
+        let mut next = self.clone();
+        next.det
+            .add(&reference.boxes, &test.boxes, &DET_THRESHOLDS_M)?;
+        next.map.add(reference, test)?;
+        next.lane.add(&reference.lanes, &test.lanes);
+        next.occ.add(reference, test)?;
+        *self = next;
+        Ok(())
+    }
+
+    /// `{"detection", "map", "lane", "occupancy"}`, each its metric's `to_json`.
+    pub fn to_json(&self) -> Value {
+        json!({
+            "detection": self.det.to_json(),
+            "map": self.map.to_json(),
+            "lane": self.lane.to_json(),
+            "occupancy": self.occ.to_json(),
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1180,5 +1229,37 @@ mod tests {
         let mut s = LaneAgreement::with_rule(0.5, 0.75).unwrap();
         s.add(&[straight(0.0)], &[straight(1.0)]);
         assert_eq!(s.matched(), 0);
+    }
+
+    #[test]
+    fn task_agreement_over_decoded_frames() {
+        let cfg = crate::graph::NetConfig::tiny();
+        let spec = DecodeSpec::from_config(&cfg).unwrap();
+        let free = spec.occ.free_class;
+        let mut r = decoded((1, 2), vec![0b01, 0b00], 1, vec![0, free, free]);
+        r.boxes = vec![bx(0, 0.9, 0.0, 0.0)];
+        r.lanes = vec![straight(0.0)];
+        let mut t = r.clone();
+        t.boxes = vec![bx(0, 0.8, 1.0, 0.0)];
+        t.voxels = vec![0, 0, free];
+        let mut a = TaskAgreement::new(&spec).unwrap();
+        a.add(&r, &t).unwrap();
+        // The box is 1 m off: F1 0 at 0.5 m, 1 at 2 m.
+        assert_eq!(a.det.f1(0), Some(0.0));
+        assert_eq!(a.det.f1(1), Some(1.0));
+        assert_eq!(a.map.miou(), Some(1.0));
+        assert_eq!(a.lane.f_score(), Some(1.0));
+        // Class 0: I 1, U 2.
+        assert_eq!(a.occ.miou(), Some(0.5));
+        // A bad frame (other map grid) adds nothing, to any metric.
+        let mut bad = t.clone();
+        bad.map_size = (2, 1);
+        let before = a.clone();
+        assert!(a.add(&r, &bad).is_err());
+        assert_eq!(a, before);
+        let j = a.to_json();
+        assert_eq!(j["detection"]["thresholds"][1]["f1"], 1.0);
+        assert_eq!(j["occupancy"]["miou"], 0.5);
+        assert_eq!(j["lane"]["f_score"], 1.0);
     }
 }
