@@ -562,9 +562,11 @@ impl Calibrator {
 /// to include 0, so that real 0 is exactly representable; zero point nudged to an integer in
 /// [-128, 127]; a degenerate range (lo == hi == 0) gets a tiny positive scale, not 0).
 ///
-/// `scale = max((hi - lo) / 255, MIN_SCALE)` over the widened range; the zero point is taken
-/// from whichever end (`-128 - lo / scale` or `127 - hi / scale`) has the smaller rounding
-/// error, rounded half away from zero and clamped. `lo > hi` is swapped; NaN is read as 0 and
+/// `scale = (hi - lo) / 255` over the widened range; the zero point is taken from whichever
+/// end (`-128 - lo / scale` or `127 - hi / scale`) has the smaller rounding error, rounded half
+/// away from zero and clamped. Below [`MIN_SCALE`] (including `[0, 0]`) the scale is
+/// `MIN_SCALE` and the zero point the smallest that keeps `lo` representable, so `[0, 0]` and
+/// tiny positive ranges get -128. `lo > hi` is swapped; NaN is read as 0 and
 /// +-inf as +-`f32::MAX`.
 pub fn quant_for_range(lo: f32, hi: f32) -> Quant {
     let fix = |v: f32| {
@@ -579,7 +581,16 @@ pub fn quant_for_range(lo: f32, hi: f32) -> Quant {
     let rmin = a.min(0.0);
     let rmax = b.max(0.0);
     let (qmin, qmax) = (-128.0f64, 127.0f64);
-    let scale = ((rmax - rmin) / (qmax - qmin)).max(MIN_SCALE);
+    let raw = (rmax - rmin) / (qmax - qmin);
+    if raw < MIN_SCALE {
+        // The widened range is narrower than 255 minimum steps: no end can be hit exactly.
+        // Take the smallest zero point that keeps `rmin` representable (-128 for an all-zero
+        // or all-positive tensor); `rmax` is then within the 255 steps above it.
+        let scale = MIN_SCALE;
+        let zero_point = (qmin - rmin / scale).ceil().clamp(qmin, qmax) as i32;
+        return Quant { scale, zero_point };
+    }
+    let scale = raw;
     let zp_from_min = qmin - rmin / scale;
     let zp_from_max = qmax - rmax / scale;
     let err_min = qmin.abs() + (rmin / scale).abs();
@@ -832,8 +843,13 @@ mod tests {
         }
         // [0, 0]: tiny positive scale, zero at -128.
         let q = quant_for_range(0.0, 0.0);
-        assert!(q.scale > 0.0 && q.scale <= MIN_SCALE);
-        assert!(Quant::new(q.scale, q.zero_point).is_ok());
+        assert_eq!((q.scale, q.zero_point), (MIN_SCALE, -128));
+        // A tiny positive range stays representable (not clipped to 0 by a zero point at 127).
+        let q = quant_for_range(0.0, 1e-9);
+        assert_eq!(q.zero_point, -128);
+        assert!(q.dequantize(127) >= 1e-9);
+        let q = quant_for_range(-1e-9, 0.0);
+        assert!(q.dequantize(-128) <= -1e-9 && q.dequantize(127) >= 0.0);
         assert_eq!(q.quantize(0.0), Some(q.zero_point as i8));
         // [-1, -1] widens to [-1, 0]: scale 1/255, zero at 127, -1 at -128.
         let q = quant_for_range(-1.0, -1.0);
