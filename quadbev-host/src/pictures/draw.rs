@@ -142,7 +142,7 @@ pub fn line(img: &mut RgbImage, a: [f32; 2], b: [f32; 2], c: [u8; 3], width: u32
     }
 }
 
-/// Consecutive points joined by [`line`]s; a single point is drawn as one brush dot.
+/// Consecutive points joined by [`line()`]s; a single point is drawn as one brush dot.
 pub fn polyline(img: &mut RgbImage, points: &[[f32; 2]], c: [u8; 3], width: u32) {
     match points {
         [] => {}
@@ -204,7 +204,8 @@ mod tests {
         fill_rect(&mut img, -3, 6, 100, 100, [1, 2, 3]);
         assert_eq!(count(&img, [1, 2, 3]), 16);
         rect_outline(&mut img, 1, 1, 5, 4, [9, 9, 9]);
-        assert_eq!(count(&img, [9, 9, 9]), 2 * 4 + 2 * 1);
+        // Top and bottom rows of 4, one pixel of each side column between them.
+        assert_eq!(count(&img, [9, 9, 9]), 2 * 4 + 2);
         assert_eq!(mix([0, 100, 255], [200, 0, 255], 0.25), [50, 75, 255]);
         assert_eq!(mix([10, 10, 10], [20, 20, 20], 7.0), [20, 20, 20]);
         assert_eq!(scale([100, 200, 255], 0.5), [50, 100, 128]);

@@ -1,6 +1,8 @@
 //! Tests of the pictures: geometry of every layer derived from the documented orientation
 //! (+x up, +y left, union extent), mosaic layout, side-by-side layout, PNG round trip, errors.
 
+use super::bev::line_width;
+use super::legend::{legend, legend_sections};
 use super::*;
 use crate::graph::NetConfig;
 use crate::outputs::LanePolyline;
