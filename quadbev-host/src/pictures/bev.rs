@@ -307,9 +307,11 @@ pub fn bev_panel_layers(
 
     if layers.occupancy {
         let top = occupancy_top_view(&d.voxels, d.occ_size.2, spec.occ.free_class);
+        // The colour of each column, looked up once per column rather than per pixel.
+        let colours: Vec<Option<[u8; 3]>> = top.iter().map(|c| c.map(palette::occ)).collect();
         let size = (d.occ_size.0, d.occ_size.1);
         raster(&mut img, &ext, px_per_m, &spec.occ_grid, size, |i, _| {
-            top.get(i).copied().flatten().map(palette::occ)
+            colours.get(i).copied().flatten()
         });
     }
     if layers.map {
