@@ -66,6 +66,7 @@ pub const LABEL_PAD: u32 = 4;
 pub const LABEL_H: u32 = font::GLYPH_H * LABEL_SCALE + 2 * LABEL_PAD;
 /// Largest picture side accepted, pixels.
 pub const MAX_SIDE: u32 = 16384;
+
 /// The six cameras as one mosaic (3 x 2 tiles, row-major camera order), from u8 `[N][3][H][W]`.
 ///
 /// Camera `k`'s tile starts at pixel `((k % 3) (w + gap), (k / 3) (h + gap))` with
