@@ -167,6 +167,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .map(drop)
             .map_err(Into::into)
     })?;
+    let names: Vec<&str> = rig.cameras.iter().map(|c| c.name.as_str()).collect();
+    let named = pictures::camera_mosaic_labelled(&images, n, h, w, &names)?;
+    pictures::write_png(&out.join("cameras_named_00.png"), &named)?;
     println!(
         "{} boxes, {} lanes; cameras {}x{}, bev {}x{} -> {}",
         float.boxes.len(),

@@ -119,6 +119,37 @@ pub fn camera_mosaic(images: &[u8], n: usize, h: usize, w: usize) -> Result<RgbI
     Ok(out)
 }
 
+/// [`camera_mosaic`] with each tile's name (e.g. the rig's camera names) drawn in its
+/// top-left corner, light text on a dark box; errors unless there is one name per camera.
+pub fn camera_mosaic_labelled(
+    images: &[u8],
+    n: usize,
+    h: usize,
+    w: usize,
+    names: &[&str],
+) -> Result<RgbImage> {
+    if names.len() != n {
+        return Err(Error::invalid(format!(
+            "camera mosaic: {} names for {n} cameras",
+            names.len()
+        )));
+    }
+    let mut out = camera_mosaic(images, n, h, w)?;
+    let cols = n.min(MOSAIC_COLS);
+    let gap = MOSAIC_GAP as usize;
+    for (k, name) in names.iter().enumerate() {
+        let (tx, ty) = ((k % cols) * (w + gap), (k / cols) * (h + gap));
+        // Box and text stay inside the tile.
+        let bw = font::text_width(name, 1).saturating_add(2).min(w as u32);
+        let bh = (font::text_height(1) + 2).min(h as u32);
+        let (x0, y0) = (tx as i64, ty as i64);
+        let mut tile = RgbImage::from_pixel(bw, bh, Rgb(palette::BACKGROUND));
+        font::draw_text(&mut tile, 1, 1, name, 1, palette::TEXT);
+        image::imageops::replace(&mut out, &tile, x0, y0);
+    }
+    Ok(out)
+}
+
 /// `top` above `bottom`, left-aligned, on the background colour.
 fn stack(top: &RgbImage, bottom: &RgbImage) -> RgbImage {
     let w = top.width().max(bottom.width());

@@ -72,10 +72,13 @@ fn glyph(c: char) -> Glyph {
     }
 }
 
-/// Width in pixels of `text` at `scale` (no trailing blank column); 0 for empty text.
+/// Width in pixels of `text` at `scale` (no trailing blank column); 0 for empty text,
+/// saturating.
 pub fn text_width(text: &str, scale: u32) -> u32 {
-    let n = text.chars().count() as u32;
-    (n * ADVANCE).saturating_sub(1) * scale
+    let n = u32::try_from(text.chars().count()).unwrap_or(u32::MAX);
+    n.saturating_mul(ADVANCE)
+        .saturating_sub(1)
+        .saturating_mul(scale)
 }
 
 /// Height in pixels of a line of text at `scale`.

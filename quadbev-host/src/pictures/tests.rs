@@ -568,3 +568,37 @@ fn the_legend_counts_float_and_int8() {
     // Entries wrap: a narrow legend is taller than a wide one.
     assert!(legend(&sections, 200).height() > legend(&sections, 2000).height());
 }
+
+#[test]
+fn labelled_mosaic_names_each_tile_and_keeps_the_rest() {
+    let (n, h, w) = (6, 20, 60);
+    let images: Vec<u8> = (0..n * 3 * h * w).map(|i| (i % 241) as u8).collect();
+    let names = [
+        "cam_front",
+        "b",
+        "c",
+        "d",
+        "e",
+        "cam_back_left_long_name_clipped",
+    ];
+    let plain = camera_mosaic(&images, n, h, w).unwrap();
+    let m = camera_mosaic_labelled(&images, n, h, w, &names).unwrap();
+    assert_eq!(m.dimensions(), plain.dimensions());
+    let g = MOSAIC_GAP as usize;
+    let bh = font::text_height(1) + 2;
+    for (k, name) in names.iter().enumerate() {
+        let (tx, ty) = (((k % 3) * (w + g)) as u32, ((k / 3) * (h + g)) as u32);
+        let bw = (font::text_width(name, 1) + 2).min(w as u32);
+        // Text in the box, the tile's own pixels right of it and below it.
+        assert!((0..bh).any(|y| (0..bw).any(|x| m.get_pixel(tx + x, ty + y).0 == palette::TEXT)));
+        for y in 0..h as u32 {
+            for x in 0..w as u32 {
+                if x >= bw || y >= bh {
+                    assert_eq!(m.get_pixel(tx + x, ty + y), plain.get_pixel(tx + x, ty + y));
+                }
+            }
+        }
+    }
+    let e = camera_mosaic_labelled(&images, n, h, w, &names[..5]).unwrap_err();
+    assert!(e.to_string().contains("5 names"), "{e}");
+}
