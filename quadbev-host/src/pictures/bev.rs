@@ -279,9 +279,15 @@ pub fn bev_panel_layers(
     check_decoded(d, spec)?;
     let mut img = RgbImage::from_pixel(w, h, Rgb(palette::BACKGROUND));
     let lw = line_width(px_per_m);
-    // Distance grid every GRID_M metres and the panel's frame, under everything else.
+    // Distance grid every GRID_M metres (left out when its lines would be under 4 pixels
+    // apart) and the panel's frame, under everything else.
     let lines = |lo: f32, hi: f32| {
-        ((lo / GRID_M).ceil() as i64..=(hi / GRID_M).floor() as i64).map(|k| k as f32 * GRID_M)
+        let (k0, k1) = if GRID_M * px_per_m >= 4.0 {
+            ((lo / GRID_M).ceil() as i64, (hi / GRID_M).floor() as i64)
+        } else {
+            (1, 0)
+        };
+        (k0..=k1).map(|k| k as f32 * GRID_M)
     };
     for x in lines(ext.x_min, ext.x_max) {
         let (a, b) = ([x, ext.y_max], [x, ext.y_min]);

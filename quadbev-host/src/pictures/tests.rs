@@ -117,6 +117,11 @@ fn extent_is_the_union_of_the_head_grids() {
     assert_eq!(at(25.0, 3.3), palette::BACKGROUND);
     assert_eq!(img.get_pixel(0, 7).0, palette::GRID);
     assert_eq!(img.get_pixel(side - 1, side - 1).0, palette::GRID);
+    // At 0.3 px/m the grid lines would be 3 pixels apart: only the frame is drawn.
+    let small = bev_panel(&empty(&s), &s, 0.3).unwrap();
+    let grid = small.pixels().filter(|p| p.0 == palette::GRID).count() as u32;
+    let (w, h) = small.dimensions();
+    assert_eq!(grid, 2 * (w + h) - 4);
 }
 
 #[test]
