@@ -1,6 +1,8 @@
 //! Tests of the pictures: geometry of every layer derived from the documented orientation
 //! (+x up, +y left, union extent), mosaic layout, side-by-side layout, PNG round trip, errors.
 
+use super::bev::line_width;
+use super::legend::{legend, legend_sections};
 use super::*;
 use crate::graph::NetConfig;
 use crate::outputs::LanePolyline;
@@ -115,6 +117,11 @@ fn extent_is_the_union_of_the_head_grids() {
     assert_eq!(at(25.0, 3.3), palette::BACKGROUND);
     assert_eq!(img.get_pixel(0, 7).0, palette::GRID);
     assert_eq!(img.get_pixel(side - 1, side - 1).0, palette::GRID);
+    // At 0.3 px/m the grid lines would be 3 pixels apart: only the frame is drawn.
+    let small = bev_panel(&empty(&s), &s, 0.3).unwrap();
+    let grid = small.pixels().filter(|p| p.0 == palette::GRID).count() as u32;
+    let (w, h) = small.dimensions();
+    assert_eq!(grid, 2 * (w + h) - 4);
 }
 
 #[test]
@@ -565,4 +572,38 @@ fn the_legend_counts_float_and_int8() {
     assert!(texts("lanes").is_empty() && texts("occupancy columns").is_empty());
     // Entries wrap: a narrow legend is taller than a wide one.
     assert!(legend(&sections, 200).height() > legend(&sections, 2000).height());
+}
+
+#[test]
+fn labelled_mosaic_names_each_tile_and_keeps_the_rest() {
+    let (n, h, w) = (6, 20, 60);
+    let images: Vec<u8> = (0..n * 3 * h * w).map(|i| (i % 241) as u8).collect();
+    let names = [
+        "cam_front",
+        "b",
+        "c",
+        "d",
+        "e",
+        "cam_back_left_long_name_clipped",
+    ];
+    let plain = camera_mosaic(&images, n, h, w).unwrap();
+    let m = camera_mosaic_labelled(&images, n, h, w, &names).unwrap();
+    assert_eq!(m.dimensions(), plain.dimensions());
+    let g = MOSAIC_GAP as usize;
+    let bh = font::text_height(1) + 2;
+    for (k, name) in names.iter().enumerate() {
+        let (tx, ty) = (((k % 3) * (w + g)) as u32, ((k / 3) * (h + g)) as u32);
+        let bw = (font::text_width(name, 1) + 2).min(w as u32);
+        // Text in the box, the tile's own pixels right of it and below it.
+        assert!((0..bh).any(|y| (0..bw).any(|x| m.get_pixel(tx + x, ty + y).0 == palette::TEXT)));
+        for y in 0..h as u32 {
+            for x in 0..w as u32 {
+                if x >= bw || y >= bh {
+                    assert_eq!(m.get_pixel(tx + x, ty + y), plain.get_pixel(tx + x, ty + y));
+                }
+            }
+        }
+    }
+    let e = camera_mosaic_labelled(&images, n, h, w, &names[..5]).unwrap_err();
+    assert!(e.to_string().contains("5 names"), "{e}");
 }
