@@ -4,6 +4,7 @@
 
 pub mod bev;
 pub mod blob;
+pub mod demo;
 pub mod error;
 pub mod float;
 pub mod frames;

@@ -3,3 +3,4 @@
 //! (detection F1, map IoU, lane F-score, occupancy mIoU), accumulated over frames.
 
 pub mod metrics;
+pub mod run;

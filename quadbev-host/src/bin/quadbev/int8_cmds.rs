@@ -317,3 +317,61 @@ pub fn plan_of(model: Option<&Path>, recipe: &RecipeArgs) -> Result<PlanReport> 
     };
     plan_report(&built.meta.config.name, &built.graph.builder, &built.plan)
 }
+
+/// Options of `quadbev validate`.
+pub struct ValidateArgs<'a> {
+    pub model: Option<&'a Path>,
+    pub recipe: &'a RecipeArgs,
+    pub frames: usize,
+    pub scene: u64,
+    pub images: &'a [PathBuf],
+    pub per_tensor: bool,
+    pub json: bool,
+}
+
+/// `quadbev validate`.
+pub fn validate(a: &ValidateArgs<'_>) -> Result<()> {
+    let (model, net) = match a.model {
+        Some(p) => {
+            let m = HostModel::read_file(p)?;
+            let mut r = Recipe::builtin(m.config().clone());
+            r.rig = Some(m.rig.clone());
+            match (&a.recipe.w.weights, m.meta.weights_seed) {
+                (Some(w), _) => r.weights_file = Some(w.clone()),
+                (None, Some(seed)) => r.weights_seed = seed,
+                (None, None) => {
+                    return Err(Error::invalid(format!(
+                        "{} was built from the weights file `{}`: give it with --weights",
+                        p.display(),
+                        m.meta.weights
+                    )))
+                }
+            }
+            (m, r.float_net()?)
+        }
+        None => {
+            let (r, built) = a.recipe.build()?;
+            let net = r.float_net()?;
+            (HostModel::from_bytes(&built.blob)?, net)
+        }
+    };
+    let frames = frames_for(&net.graph.config, &net.rig, a.images, a.frames, a.scene)?;
+    let exec = quadbev_host::float::Executor::new(&net.graph, &net.weights, &net.tables)?;
+    let report = quadbev_host::validate::run::validate(
+        &net.graph,
+        &exec,
+        &model,
+        &frames,
+        a.per_tensor,
+        &mut |_| Ok(()),
+    )?;
+    if a.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&report.to_json()).unwrap_or_default()
+        );
+    } else {
+        print!("{}", report.table());
+    }
+    Ok(())
+}

@@ -160,6 +160,40 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// INT8 against float: per head SQNR / cosine / max error, task agreement (detection F1,
+    /// map mIoU, lane F-score, occupancy mIoU), per tensor with --per-tensor.
+    Validate {
+        /// Model blob; default: build the preset's model (calibrated on its own scene).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        #[command(flatten)]
+        recipe: int8_cmds::RecipeArgs,
+        /// Held-out frames of the synthetic scene.
+        #[arg(long, default_value_t = 4)]
+        frames: usize,
+        /// Seed of the held-out synthetic scene.
+        #[arg(long, default_value_t = 1)]
+        scene: u64,
+        /// Camera images instead (one per rig camera per frame).
+        #[arg(long, num_args = 1..)]
+        images: Vec<PathBuf>,
+        /// Every tensor too (needs a keep-all model; with --preset one is built).
+        #[arg(long)]
+        per_tensor: bool,
+        /// Print only JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// The main job: calibrate, quantize, plan, run float and INT8 on the tiny preset with
+    /// synthetic weights and scenes; summary table, report.json and pictures in --out.
+    Demo {
+        /// Output directory.
+        #[arg(long, default_value = "quadbev-demo")]
+        out: PathBuf,
+        /// Held-out frames.
+        #[arg(long, default_value_t = 4)]
+        frames: usize,
+    },
     /// Write the synthetic weights as safetensors.
     SaveWeights {
         #[command(flatten)]
@@ -432,6 +466,37 @@ fn run(cli: Cli) -> Result<()> {
             } else {
                 print!("{}", r.table());
             }
+        }
+        Cmd::Validate {
+            model,
+            mut recipe,
+            frames,
+            scene,
+            images,
+            per_tensor,
+            json,
+        } => {
+            if per_tensor && model.is_none() {
+                recipe.keep_all = true;
+            }
+            int8_cmds::validate(&int8_cmds::ValidateArgs {
+                model: model.as_deref(),
+                recipe: &recipe,
+                frames,
+                scene,
+                images: &images,
+                per_tensor,
+                json,
+            })?
+        }
+        Cmd::Demo { out, frames } => {
+            let r = quadbev_host::demo::run_demo(&out, frames, true)?;
+            print!("{}", r.table);
+            println!(
+                "\nwrote {} files to {} (report.json, model.qbev, cameras_NN.png, bev_NN.png)",
+                r.files.len(),
+                out.display()
+            );
         }
         Cmd::SaveWeights { net, seed, out } => {
             let (g, _) = load_net(&net)?;

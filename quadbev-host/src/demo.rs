@@ -1,0 +1,186 @@
+//! `quadbev demo`: the main job on the built-in `tiny` preset, no files needed. Synthetic
+//! weights, a synthetic calibration scene, quantization, the memory plan, then the float
+//! reference and the INT8 host simulation over held-out frames of another scene; a summary
+//! table (per-head agreement, arena against lower bound and naive, per-stage latency), and in
+//! the output directory `report.json`, `model.qbev` and per frame the camera mosaic and the
+//! BEV outputs of both sides (`cameras_NN.png`, `bev_NN.png`).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use serde_json::{json, Value};
+
+use crate::float::Executor;
+use crate::frames::scene_frames;
+use crate::graph::NetConfig;
+use crate::int8::build::Recipe;
+use crate::int8::plan_report::{plan_report, PlanReport};
+use crate::int8::sim::HostModel;
+use crate::outputs::DecodeSpec;
+use crate::validate::run::{validate, ValidationReport};
+use crate::{write_atomically, Error, Result};
+
+/// Seed of the demo's validation scene (the calibration scene is
+/// [`crate::int8::build::CALIB_SEED`]).
+pub const DEMO_SCENE_SEED: u64 = 1;
+
+/// What the demo measured and wrote.
+pub struct DemoReport {
+    /// Validation of INT8 against float.
+    pub validation: ValidationReport,
+    /// The memory plan.
+    pub plan: PlanReport,
+    /// Files written.
+    pub files: Vec<PathBuf>,
+    /// The JSON written as `report.json`.
+    pub json: Value,
+    /// The summary table.
+    pub table: String,
+}
+
+/// Runs the demo: `frames` held-out frames, pictures and reports into `out`, progress on
+/// stderr when `progress`.
+pub fn run_demo(out: &Path, frames: usize, progress: bool) -> Result<DemoReport> {
+    let t_all = Instant::now();
+    if frames == 0 {
+        return Err(Error::invalid("the demo needs at least one frame"));
+    }
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    let mut recipe = Recipe::builtin(NetConfig::tiny());
+    recipe.options.progress = progress;
+    let net = recipe.float_net()?;
+    let built = recipe.build(&net)?;
+    let model = HostModel::from_bytes(&built.blob)?;
+    let plan = plan_report(&net.graph.config.name, &built.graph.builder, &built.plan)?;
+    let held_out = scene_frames(DEMO_SCENE_SEED, frames, &net.rig)?;
+    let exec = Executor::new(&net.graph, &net.weights, &net.tables)?;
+    let spec = DecodeSpec::from_config(&net.graph.config)?;
+    let cfg = &net.graph.config;
+    let mut files = Vec::new();
+    let t_val = Instant::now();
+    let validation = validate(&net.graph, &exec, &model, &held_out, false, &mut |p| {
+        let written = crate::pictures::write_frame_pictures(
+            out,
+            p.index,
+            &p.frame.pixels_nchw,
+            cfg.cameras,
+            cfg.image_h,
+            cfg.image_w,
+            p.float,
+            p.int8,
+            &spec,
+        )?;
+        files.extend(written);
+        Ok(())
+    })?;
+    let validate_s = t_val.elapsed().as_secs_f64();
+    let model_path = out.join("model.qbev");
+    write_atomically(&model_path, &built.blob)?;
+    files.push(model_path);
+    let json = json!({
+        "network": cfg.name,
+        "weights": built.meta.weights,
+        "calibration": {
+            "method": built.meta.calibration.method,
+            "frames": built.meta.calibration.frames,
+            "source": built.meta.calibration.source,
+            "seconds": built.calibration_seconds,
+        },
+        "quantize_seconds": built.quantize_seconds,
+        "blob_bytes": built.blob.len(),
+        "validation_scene_seed": DEMO_SCENE_SEED,
+        "validation": validation.to_json(),
+        "heads": validation.to_json()["heads"].clone(),
+        "plan": serde_json::to_value(&plan).map_err(|e| Error::format("plan report", e))?,
+        "arena_bytes": plan.arena_bytes,
+        "lower_bound_bytes": plan.lower_bound_bytes,
+        "naive_bytes": plan.naive_bytes,
+        "persistent_bytes": plan.persistent_bytes,
+        "validate_seconds": validate_s,
+        "total_seconds": t_all.elapsed().as_secs_f64(),
+        "files": files.iter().filter_map(|p| p.file_name()).map(|n| n.to_string_lossy().to_string()).collect::<Vec<_>>(),
+    });
+    let report_path = out.join("report.json");
+    let text = serde_json::to_string_pretty(&json).map_err(|e| Error::format("report", e))?;
+    write_atomically(&report_path, text.as_bytes())?;
+    files.push(report_path);
+    let table = summary_table(&built, &validation, &plan, frames);
+    Ok(DemoReport {
+        validation,
+        plan,
+        files,
+        json,
+        table,
+    })
+}
+
+fn summary_table(
+    built: &crate::int8::build::BuiltModel,
+    v: &ValidationReport,
+    plan: &PlanReport,
+    frames: usize,
+) -> String {
+    let f = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.3}"));
+    let mut s = format!(
+        "QuadBEV demo: `{}` preset, weights {}, calibration {} on {} ({:.2} s), blob {} bytes\n",
+        v.network,
+        built.meta.weights,
+        built.meta.calibration.method,
+        built.meta.calibration.source,
+        built.calibration_seconds,
+        built.blob.len()
+    );
+    s += &format!(
+        "\nINT8 against float on {frames} held-out frames (synthetic scene seed {DEMO_SCENE_SEED}):\n"
+    );
+    s += &format!(
+        "  {:<5} {:>8} {:>9} {:>8}  task agreement\n",
+        "head", "SQNR dB", "cosine", "min dB"
+    );
+    for (name, a) in &v.heads {
+        let min = v
+            .outputs
+            .iter()
+            .filter(|(o, _)| o.split('.').next() == Some(name.as_str()))
+            .map(|(_, a)| a.sqnr_db())
+            .fold(f64::INFINITY, f64::min);
+        let task = match name.as_str() {
+            "det" => format!("F1 {} at 0.5 m, {} at 2 m", f(v.det.f1(0)), f(v.det.f1(1))),
+            "map" => format!("mIoU {}", f(v.map.miou())),
+            "lane" => format!("F-score {}", f(v.lane.f_score())),
+            "occ" => format!("mIoU {} (non-free classes)", f(v.occ.miou())),
+            _ => String::new(),
+        };
+        s += &format!(
+            "  {:<5} {:>8.2} {:>9.5} {:>8.2}  {}\n",
+            name,
+            a.sqnr_db(),
+            a.cosine(),
+            min,
+            task
+        );
+    }
+    s += &format!(
+        "\nMemory: arena {} bytes = {:.3}x the lower bound {}; naive {} ({:.1}x); separate arenas per part {}; persistent {}\n",
+        plan.arena_bytes,
+        plan.ratio_to_lower_bound,
+        plan.lower_bound_bytes,
+        plan.naive_bytes,
+        plan.naive_bytes as f64 / plan.arena_bytes.max(1) as f64,
+        plan.separate_arenas_bytes,
+        plan.persistent_bytes
+    );
+    s += "\nLatency per frame (ms, this host):\n";
+    s += &format!("  {:<12} {:>9} {:>9}\n", "stage", "float", "int8");
+    let rows = v.latency_rows();
+    for (stage, fl, q) in &rows {
+        s += &format!("  {:<12} {:>9.2} {:>9.2}\n", stage, fl * 1e3, q * 1e3);
+    }
+    s += &format!(
+        "  {:<12} {:>9.2} {:>9.2}\n",
+        "total",
+        v.float_seconds * 1e3,
+        v.int8_seconds * 1e3
+    );
+    s
+}
