@@ -243,16 +243,26 @@ pub struct Recipe {
     pub weights_seed: u64,
     /// Rig; `None`: [`Rig::nuscenes_like`] at the input size.
     pub rig: Option<Rig>,
-    /// Seed of the synthetic calibration scene (validation uses other seeds).
+    /// Seed of the first synthetic calibration scene (validation uses other seeds).
     pub calib_seed: u64,
-    /// Calibration frames.
+    /// Calibration scenes: seeds `calib_seed .. calib_seed + calib_scenes`.
+    pub calib_scenes: usize,
+    /// Calibration frames per scene.
     pub calib_frames: usize,
     /// Build options.
     pub options: BuildOptions,
 }
 
-/// Default seed of the calibration scene: kept apart from the validation scenes (seeds 1..).
+/// Default seed of the first calibration scene: kept apart from the validation scenes
+/// (seeds 1..).
 pub const CALIB_SEED: u64 = 1000;
+
+/// Default calibration scenes. One scene's ranges do not cover another's: with 8 frames of
+/// one scene the held-out scenes clipped often (local SQNR of `det.reg` 20.8 dB with min/max
+/// ranges); 6 scenes of 4 frames gave 37.5 dB, and percentile ranges became the best choice;
+/// 10 scenes raised the lowest head output on held-out scene 1 from 21.0 to 21.7 dB
+/// (measured on the tiny preset, scene 1 held out).
+pub const CALIB_SCENES: usize = 10;
 
 /// The float side of a recipe: graph, weights, tables and rig.
 pub struct FloatNet {
@@ -271,8 +281,8 @@ pub struct FloatNet {
 }
 
 impl Recipe {
-    /// The built-in recipe for `config`: synthetic weights (seed 0), 8 calibration frames of
-    /// scene [`CALIB_SEED`], default options.
+    /// The built-in recipe for `config`: synthetic weights (seed 0), 4 calibration frames of
+    /// each of [`CALIB_SCENES`] scenes from [`CALIB_SEED`], default options.
     pub fn builtin(config: crate::graph::NetConfig) -> Self {
         Self {
             config,
@@ -280,7 +290,8 @@ impl Recipe {
             weights_seed: 0,
             rig: None,
             calib_seed: CALIB_SEED,
-            calib_frames: 8,
+            calib_scenes: CALIB_SCENES,
+            calib_frames: 4,
             options: BuildOptions::default(),
         }
     }
@@ -316,10 +327,19 @@ impl Recipe {
 
     /// Calibrates on the recipe's synthetic scene and builds the model.
     pub fn build(&self, net: &FloatNet) -> Result<BuiltModel> {
-        let frames = crate::frames::scene_frames(self.calib_seed, self.calib_frames, &net.rig)?;
+        let mut frames = Vec::new();
+        for k in 0..self.calib_scenes.max(1) as u64 {
+            frames.extend(crate::frames::scene_frames(
+                self.calib_seed + k,
+                self.calib_frames,
+                &net.rig,
+            )?);
+        }
         let desc = format!(
-            "synthetic scene seed {}, frames 0..{}",
-            self.calib_seed, self.calib_frames
+            "synthetic scenes {}..{}, {} frames each",
+            self.calib_seed,
+            self.calib_seed + self.calib_scenes.max(1) as u64 - 1,
+            self.calib_frames
         );
         self.build_with_frames(net, &frames, &desc)
     }

@@ -212,9 +212,14 @@ impl<'e> FrameResult<'e> {
         self.tensor(self.meta.output(name)?)
     }
 
-    /// Tensor `i` dequantized into the float graph's `[N][C][H][W]` order.
+    /// Tensor `i` (an i8 activation) dequantized into the float graph's `[N][C][H][W]` order.
     pub fn dequantize_nchw(&self, i: usize) -> Result<Vec<f32>> {
         let (d, data) = self.tensor(i)?;
+        if d.elem != quadbev_core::exec::graph::Elem::I8 {
+            return Err(Error::invalid(format!(
+                "tensor {i} is not an i8 activation"
+            )));
+        }
         let s = d.shape;
         let real: Vec<f32> = data
             .iter()

@@ -177,6 +177,12 @@ pub fn validate(
                 }
             }
             for (i, (name, agg)) in tensors.iter_mut().enumerate() {
+                // Activations written this frame only: not the i32 warp grids, and not the
+                // history, which after the frame's carries already holds the next frame's.
+                let d = r.tensor(i)?.0;
+                if d.elem != quadbev_core::exec::graph::Elem::I8 || d.persistent {
+                    continue;
+                }
                 if let Some(fv) = out.values.get(name) {
                     let q = r.dequantize_nchw(i)?;
                     if q.len() == fv.len() {

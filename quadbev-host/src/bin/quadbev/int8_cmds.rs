@@ -26,10 +26,13 @@ pub struct RecipeArgs {
     pub net: Net,
     #[command(flatten)]
     pub w: WeightArgs,
-    /// Calibration frames of the synthetic scene.
-    #[arg(long, default_value_t = 8)]
+    /// Calibration frames per synthetic scene.
+    #[arg(long, default_value_t = 4)]
     pub calib_frames: usize,
-    /// Seed of the synthetic calibration scene.
+    /// Synthetic calibration scenes (seeds --calib-seed onwards).
+    #[arg(long, default_value_t = quadbev_host::int8::build::CALIB_SCENES)]
+    pub calib_scenes: usize,
+    /// Seed of the first synthetic calibration scene.
     #[arg(long, default_value_t = quadbev_host::int8::build::CALIB_SEED)]
     pub calib_seed: u64,
     /// Calibrate on these camera images instead (PNG/JPEG, one per rig camera per frame).
@@ -55,6 +58,7 @@ impl RecipeArgs {
         }
         r.calib_seed = self.calib_seed;
         r.calib_frames = self.calib_frames.max(1);
+        r.calib_scenes = self.calib_scenes.max(1);
         r.options = BuildOptions {
             method: self.method.parse::<CalibMethod>()?,
             keep_all: self.keep_all,
@@ -205,9 +209,22 @@ pub fn frames_for(
     Ok(f)
 }
 
+/// Errors when the user named a network (`--preset` / `--config`) the model was not built for.
+pub fn check_named_network(net: &Net, model: &HostModel, path: &Path) -> Result<()> {
+    if net.preset.is_none() && net.config.is_none() {
+        return Ok(());
+    }
+    let cfg = crate::load_config(net)?;
+    model
+        .meta
+        .check_config(&cfg)
+        .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))
+}
+
 /// Options of `quadbev run`.
 pub struct RunArgs<'a> {
     pub model: &'a Path,
+    pub net: &'a Net,
     pub images: &'a [PathBuf],
     pub frames: usize,
     pub scene: u64,
@@ -220,6 +237,7 @@ pub struct RunArgs<'a> {
 /// `quadbev run`: the host simulation.
 pub fn run(a: &RunArgs<'_>) -> Result<()> {
     let model = HostModel::read_file(a.model)?;
+    check_named_network(a.net, &model, a.model)?;
     let schedule = parse_heads(a.heads)?;
     let cfg = model.config().clone();
     let frames = frames_for(&cfg, &model.rig, a.images, a.frames, a.scene)?;
@@ -287,6 +305,7 @@ pub fn run(a: &RunArgs<'_>) -> Result<()> {
 pub fn plan_of(model: Option<&Path>, recipe: &RecipeArgs) -> Result<PlanReport> {
     let built = match model {
         Some(p) => {
+            check_named_network(&recipe.net, &HostModel::read_file(p)?, p)?;
             // The builder is not in the blob: rebuild the same graph from the model's config
             // (the plan depends on shapes only) and check it gives the blob's arena.
             let m = HostModel::read_file(p)?;
@@ -334,6 +353,7 @@ pub fn validate(a: &ValidateArgs<'_>) -> Result<()> {
     let (model, net) = match a.model {
         Some(p) => {
             let m = HostModel::read_file(p)?;
+            check_named_network(&a.recipe.net, &m, p)?;
             let mut r = Recipe::builtin(m.config().clone());
             r.rig = Some(m.rig.clone());
             match (&a.recipe.w.weights, m.meta.weights_seed) {

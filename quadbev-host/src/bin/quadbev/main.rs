@@ -30,9 +30,9 @@ struct Cli {
 
 #[derive(Args, Clone)]
 struct Net {
-    /// Preset: paper or tiny.
-    #[arg(long, default_value = "tiny")]
-    preset: String,
+    /// Preset: paper or tiny (default tiny; with --model: checked against the model's).
+    #[arg(long)]
+    preset: Option<String>,
     /// Config file (TOML or JSON) overriding the preset.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -127,6 +127,9 @@ enum Cmd {
         /// Model blob.
         #[arg(long)]
         model: PathBuf,
+        /// Check that the model was built for this preset (or config file).
+        #[command(flatten)]
+        net: Net,
         /// Camera images (one per rig camera per frame); default: the synthetic scene.
         #[arg(long, num_args = 1..)]
         images: Vec<PathBuf>,
@@ -214,8 +217,8 @@ fn load_net(net: &Net) -> Result<(Graph, PoolTables)> {
 
 fn load_config(net: &Net) -> Result<NetConfig> {
     match &net.config {
-        Some(p) => NetConfig::from_file(p, Some(&net.preset)),
-        None => NetConfig::preset(&net.preset),
+        Some(p) => NetConfig::from_file(p, Some(net.preset.as_deref().unwrap_or("tiny"))),
+        None => NetConfig::preset(net.preset.as_deref().unwrap_or("tiny")),
     }
 }
 
@@ -438,6 +441,7 @@ fn run(cli: Cli) -> Result<()> {
         } => int8_cmds::quantize(&recipe, &out, constants.as_deref())?,
         Cmd::Run {
             model,
+            net,
             images,
             frames,
             scene,
@@ -447,6 +451,7 @@ fn run(cli: Cli) -> Result<()> {
             json,
         } => int8_cmds::run(&int8_cmds::RunArgs {
             model: &model,
+            net: &net,
             images: &images,
             frames,
             scene,
