@@ -1,0 +1,231 @@
+//! The INT8 commands of the `quadbev` binary: `demo`, `quantize`, `run`, `validate`, `plan`.
+//! JSON is the only thing on stdout when asked for; bad input is a message naming the
+//! problem, a non-zero exit and no output file.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn quadbev(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_quadbev"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("qb-cli8-{name}-{}", std::process::id()));
+    std::fs::remove_dir_all(&d).ok();
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn json(out: &Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("stdout is one JSON value")
+}
+
+fn fails_with(out: &Output, needle: &str) {
+    assert!(!out.status.success(), "expected a failure");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(needle), "stderr `{err}` lacks `{needle}`");
+}
+
+fn names(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn demo_writes_the_report_the_model_and_the_pictures() {
+    let dir = temp_dir("demo");
+    let out_dir = dir.join("out");
+    let out = quadbev(&["demo", "--out", out_dir.to_str().unwrap(), "--frames", "2"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    for want in ["SQNR dB", "lower bound", "Latency per frame", "backbone"] {
+        assert!(text.contains(want), "summary lacks `{want}`:\n{text}");
+    }
+    assert_eq!(
+        names(&out_dir),
+        [
+            "bev_00.png",
+            "bev_01.png",
+            "cameras_00.png",
+            "cameras_01.png",
+            "model.qbev",
+            "report.json"
+        ]
+    );
+    let r: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out_dir.join("report.json")).unwrap()).unwrap();
+    for head in ["det", "map", "lane", "occ"] {
+        assert!(
+            r["heads"][head]["sqnr_db"].as_f64().unwrap() > 15.0,
+            "{head}"
+        );
+        assert!(r["heads"][head]["cosine"].as_f64().unwrap() > 0.9, "{head}");
+    }
+    assert!(r["heads"]["det"]["f1_0p5m"].is_number());
+    assert!(r["heads"]["map"]["miou"].is_number());
+    assert!(r["heads"]["occ"]["miou"].is_number());
+    assert!(r["heads"]["lane"].get("f_score").is_some());
+    let arena = r["arena_bytes"].as_u64().unwrap();
+    let lb = r["lower_bound_bytes"].as_u64().unwrap();
+    assert!(lb <= arena && arena < r["naive_bytes"].as_u64().unwrap());
+    assert!(r["persistent_bytes"].as_u64().unwrap() > 0);
+    let img = image::open(out_dir.join("bev_01.png")).unwrap();
+    assert!(img.width() > 500 && img.height() > 300);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn quantize_run_validate_and_plan_one_model() {
+    let dir = temp_dir("model");
+    let m = dir.join("m.qbev");
+    let c = dir.join("arena.rs");
+    let ms = m.to_str().unwrap();
+    let out = quadbev(&[
+        "quantize",
+        "--calib-scenes",
+        "1",
+        "--calib-frames",
+        "2",
+        "--out",
+        ms,
+        "--constants",
+        c.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let consts = std::fs::read_to_string(&c).unwrap();
+    let run = json(&quadbev(&[
+        "run",
+        "--model",
+        ms,
+        "--frames",
+        "2",
+        "--heads",
+        "round-robin",
+        "--json",
+    ]));
+    let arena = run["arena_bytes"].as_u64().unwrap();
+    assert!(consts.contains(&format!("QUADBEV_ARENA_BYTES: usize = {arena};")));
+    let frames = run["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 2);
+    assert_eq!(frames[0]["heads"], "det+map");
+    assert_eq!(frames[1]["heads"], "det+lane");
+    assert!(frames[0]["stage_seconds"].as_array().unwrap().len() > 5);
+
+    let v = json(&quadbev(&[
+        "validate", "--model", ms, "--frames", "1", "--json",
+    ]));
+    for head in ["det", "map", "lane", "occ"] {
+        assert!(v["heads"][head]["sqnr_db"].is_number(), "{head}");
+        assert!(v["heads"][head]["cosine"].is_number(), "{head}");
+    }
+    let p = json(&quadbev(&["plan", "--model", ms, "--json"]));
+    assert_eq!(p["arena_bytes"].as_u64().unwrap(), arena);
+    for k in ["lower_bound_bytes", "naive_bytes", "persistent_bytes"] {
+        assert!(p[k].as_u64().unwrap() > 0, "{k}");
+    }
+    let pp = json(&quadbev(&["plan", "--preset", "tiny", "--json"]));
+    assert_eq!(pp["arena_bytes"], p["arena_bytes"]);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn bad_input_is_a_clear_error_and_writes_nothing() {
+    let dir = temp_dir("bad");
+    let m = dir.join("m.qbev");
+    let ms = m.to_str().unwrap();
+    // Before any model exists.
+    fails_with(&quadbev(&["run", "--model", ms]), "m.qbev");
+    fails_with(
+        &quadbev(&["quantize", "--method", "best", "--out", ms]),
+        "minmax",
+    );
+    let nested = dir.join("no/such/dir/m.qbev");
+    fails_with(
+        &quadbev(&[
+            "quantize",
+            "--calib-scenes",
+            "1",
+            "--calib-frames",
+            "1",
+            "--out",
+            nested.to_str().unwrap(),
+        ]),
+        "no/such/dir",
+    );
+    assert!(names(&dir).is_empty(), "nothing written: {:?}", names(&dir));
+
+    let ok = quadbev(&[
+        "quantize",
+        "--calib-scenes",
+        "1",
+        "--calib-frames",
+        "1",
+        "--out",
+        ms,
+    ]);
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    fails_with(
+        &quadbev(&["run", "--model", ms, "--preset", "paper"]),
+        "built for network `tiny`, not `paper`",
+    );
+    fails_with(
+        &quadbev(&["run", "--model", ms, "--arena-bytes", "1000"]),
+        "needs an arena of",
+    );
+    fails_with(
+        &quadbev(&["run", "--model", ms, "--heads", "radar"]),
+        "radar",
+    );
+    // A truncated and a corrupted blob.
+    let bytes = std::fs::read(&m).unwrap();
+    let bad = dir.join("bad.qbev");
+    std::fs::write(&bad, &bytes[..bytes.len() / 2]).unwrap();
+    fails_with(
+        &quadbev(&["run", "--model", bad.to_str().unwrap()]),
+        "bad.qbev",
+    );
+    let mut flipped = bytes.clone();
+    flipped[bytes.len() / 3] ^= 1;
+    std::fs::write(&bad, &flipped).unwrap();
+    fails_with(
+        &quadbev(&["run", "--model", bad.to_str().unwrap()]),
+        "bad.qbev",
+    );
+    // Camera images of the wrong size.
+    let png = dir.join("cam.png");
+    image::RgbImage::new(10, 10).save(&png).unwrap();
+    let p = png.to_str().unwrap();
+    fails_with(
+        &quadbev(&["run", "--model", ms, "--images", p, p, p, p, p, p]),
+        "cam.png",
+    );
+    fails_with(
+        &quadbev(&["run", "--model", ms, "--images", p, p]),
+        "6 per frame",
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
