@@ -218,6 +218,7 @@ fn meta_of(
         bev_curr: q.bev_curr,
         tensor_names: q.names.clone(),
         op_stages: q.op_stages.clone(),
+        channel_gains: q.channel_gains.clone(),
         keep_all,
     }
 }

@@ -55,6 +55,10 @@ pub struct ModelMeta {
     pub tensor_names: Vec<String>,
     /// Stage of every INT8 op (the float graph's stage names, `input` for the normalization).
     pub op_stages: Vec<String>,
+    /// Equalized concatenations: INT8 tensor -> per-channel gain (real value = float value x
+    /// gain; the validation divides it out).
+    #[serde(default)]
+    pub channel_gains: std::collections::BTreeMap<usize, Vec<f32>>,
     /// Whether the blob uses the keep-all debug plan (every tensor readable after a frame).
     pub keep_all: bool,
 }

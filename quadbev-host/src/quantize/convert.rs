@@ -83,6 +83,9 @@ pub struct QuantizeOptions {
     pub rounding: Rounding,
     /// Give a concatenation's sole-reader inputs its output quantization (module doc).
     pub share_concat_scales: bool,
+    /// Largest branch gain of a concatenation read only by convolutions (module doc);
+    /// 1 turns the equalization off.
+    pub max_concat_gain: f64,
 }
 
 impl Default for QuantizeOptions {
@@ -90,6 +93,7 @@ impl Default for QuantizeOptions {
         Self {
             rounding: Rounding::Double,
             share_concat_scales: true,
+            max_concat_gain: 16.0,
         }
     }
 }
@@ -114,6 +118,9 @@ pub struct QuantizedGraph {
     pub bev_curr: usize,
     /// Stage of every INT8 op (the float node's stage; `input` for the normalization).
     pub op_stages: Vec<String>,
+    /// Equalized concatenations: INT8 tensor -> per-channel gain (its real values are the
+    /// float tensor's times the gain).
+    pub channel_gains: BTreeMap<usize, Vec<f32>>,
 }
 
 fn head_of(stage: &str) -> Head {
@@ -269,9 +276,66 @@ fn quant_of(q: &[Option<Quant>], t: TensorId, g: &Graph) -> Result<Quant> {
 
 /// The quantization of every float tensor: calibrated ranges, then the fixed ones (softmax,
 /// history), those that must equal their input's, and shared concatenation scales.
+/// Gain of each input of each equalized concatenation (by the concatenation's output tensor).
+type ConcatGains = BTreeMap<TensorId, Vec<f64>>;
+
+/// The branch gains of the concatenations whose every reader is a dense convolution or a
+/// linear layer (so that the readers can divide their input-channel weights by the gains):
+/// input `k` with calibrated magnitude `m_k` gets `sqrt(M / m_k)`, `M` the largest, at most
+/// `max_gain`. The square root splits the precision between the concatenation's shared
+/// activation scale (which a small branch would barely use) and the readers' per-channel
+/// weight scales (which weights divided by the full `M / m_k` would barely use), as
+/// cross-layer equalization does.
+fn concat_gains(
+    ctx: &Ctx<'_>,
+    ranges: &BTreeMap<String, (f32, f32)>,
+    max_gain: f64,
+) -> ConcatGains {
+    let g = ctx.g;
+    let mut out = ConcatGains::new();
+    if max_gain <= 1.0 {
+        return out;
+    }
+    for n in &g.nodes {
+        if !matches!(n.op, Op::Concat) || ctx.is_output[n.output] {
+            continue;
+        }
+        let readers = &ctx.readers[n.output];
+        let dense = !readers.is_empty()
+            && readers.iter().all(|&r| match &g.nodes[r].op {
+                Op::Conv2d(c) => c.groups == 1,
+                Op::Linear { .. } => true,
+                _ => false,
+            });
+        if !dense {
+            continue;
+        }
+        let mags: Option<Vec<f64>> = n
+            .inputs
+            .iter()
+            .map(|&t| {
+                ranges
+                    .get(&g.tensors[t].name)
+                    .map(|&(lo, hi)| (lo.abs().max(hi.abs()) as f64).max(1e-12))
+            })
+            .collect();
+        let Some(mags) = mags else { continue };
+        let big = mags.iter().cloned().fold(0.0, f64::max);
+        let gains: Vec<f64> = mags
+            .iter()
+            .map(|m| (big / m).sqrt().clamp(1.0, max_gain))
+            .collect();
+        if gains.iter().any(|&a| a > 1.0) {
+            out.insert(n.output, gains);
+        }
+    }
+    out
+}
+
 fn plan_quants(
     ctx: &Ctx<'_>,
     ranges: &BTreeMap<String, (f32, f32)>,
+    gains: &ConcatGains,
     opts: &QuantizeOptions,
 ) -> Result<Vec<Option<Quant>>> {
     let g = ctx.g;
@@ -284,6 +348,21 @@ fn plan_quants(
                 .map(|&(lo, hi)| super::calib::quant_for_range(lo, hi))
         })
         .collect();
+    // An equalized concatenation holds gain x value: its range is the union of the scaled
+    // input ranges.
+    for n in &g.nodes {
+        let Some(gk) = gains.get(&n.output) else {
+            continue;
+        };
+        let (mut lo, mut hi) = (0.0f64, 0.0f64);
+        for (&t, &a) in n.inputs.iter().zip(gk) {
+            if let Some(&(l, h)) = ranges.get(&g.tensors[t].name) {
+                lo = lo.min(a * l as f64);
+                hi = hi.max(a * h as f64);
+            }
+        }
+        q[n.output] = Some(super::calib::quant_for_range(lo as f32, hi as f32));
+    }
     // Shared scales first (they only replace calibrated quantizations of requantizing
     // producers), then the forced ones in schedule order.
     if opts.share_concat_scales {
@@ -291,11 +370,18 @@ fn plan_quants(
             if !matches!(n.op, Op::Concat) {
                 continue;
             }
-            let Some(out_q) = q[n.output] else { continue };
-            for &t in &n.inputs {
+            let Some(cat_q) = q[n.output] else { continue };
+            for (k, &t) in n.inputs.iter().enumerate() {
                 if ctx.sole_reader(t).is_none() {
                     continue;
                 }
+                // The input's codes are copied as they are: its real values are the
+                // concatenation's divided by the branch gain.
+                let a = gains.get(&n.output).map_or(1.0, |gk| gk[k]);
+                let out_q = Quant {
+                    scale: cat_q.scale / a,
+                    zero_point: cat_q.zero_point,
+                };
                 // Walk back through quantization-preserving ops with a single reader.
                 let mut chain = vec![t];
                 let mut cur = t;
@@ -373,7 +459,33 @@ pub fn quantize_graph(
         readers,
         is_output,
     };
-    let q = plan_quants(&ctx, ranges, opts)?;
+    let gains = concat_gains(&ctx, ranges, opts.max_concat_gain);
+    let q = plan_quants(&ctx, ranges, &gains, opts)?;
+    // Per input channel gains of the equalized concatenations, for their readers' weights.
+    let channel_gains: BTreeMap<TensorId, Vec<f64>> = g
+        .nodes
+        .iter()
+        .filter_map(|n| {
+            let gk = gains.get(&n.output)?;
+            let mut per = Vec::new();
+            for (&t, &a) in n.inputs.iter().zip(gk) {
+                per.extend(std::iter::repeat_n(a, g.tensors[t].shape[1]));
+            }
+            Some((n.output, per))
+        })
+        .collect();
+    // Divides input channel `i` of OIHW / `[out][in]` weights by the input's gain.
+    let ungain = |x: TensorId, w: &[f32], out: usize| -> Vec<f32> {
+        let mut w = w.to_vec();
+        if let Some(gc) = channel_gains.get(&x) {
+            let inp = gc.len();
+            let per = w.len() / (out * inp).max(1);
+            for (j, v) in w.iter_mut().enumerate() {
+                *v /= gc[(j / per) % inp] as f32;
+            }
+        }
+        w
+    };
     let mut b = GraphBuilder::new();
     b.rounding = opts.rounding;
     let mut tensor_of: Vec<Option<usize>> = vec![None; g.tensors.len()];
@@ -525,11 +637,15 @@ pub fn quantize_graph(
                 let x = input_of(&tensor_of, n.inputs[0])?;
                 let ip = c.in_ch / c.groups;
                 let (kh, kw) = (c.kernel[0], c.kernel[1]);
-                let w = weights.get(&c.weight, &[c.out_ch, ip, kh, kw])?;
+                let w = ungain(
+                    n.inputs[0],
+                    weights.get(&c.weight, &[c.out_ch, ip, kh, kw])?,
+                    c.out_ch,
+                );
                 let bias = weights.get(&c.bias, &[c.out_ch])?;
                 let s_in = quant_of(&q, n.inputs[0], g)?.scale;
                 let qc = quantize_conv(
-                    &oihw_to_ohwi(w, c.out_ch, ip, kh, kw),
+                    &oihw_to_ohwi(&w, c.out_ch, ip, kh, kw),
                     bias,
                     c.out_ch,
                     s_in,
@@ -604,10 +720,10 @@ pub fn quantize_graph(
                 bias,
             } => {
                 let x = input_of(&tensor_of, n.inputs[0])?;
-                let w = weights.get(weight, &[*out_f, *in_f])?;
+                let w = ungain(n.inputs[0], weights.get(weight, &[*out_f, *in_f])?, *out_f);
                 let bb = weights.get(bias, &[*out_f])?;
                 let s_in = quant_of(&q, n.inputs[0], g)?.scale;
-                let qc = quantize_conv(w, bb, *out_f, s_in, q_out()?.scale)?;
+                let qc = quantize_conv(&w, bb, *out_f, s_in, q_out()?.scale)?;
                 let y = new_tensor(&mut b, &mut names, &mut tensor_of, out_t)?;
                 b.conv2d(
                     head,
@@ -678,16 +794,22 @@ pub fn quantize_graph(
                 let qo = q_out()?;
                 let mut xs = Vec::new();
                 let mut rq = Vec::new();
-                for &t in &n.inputs {
+                for (k, &t) in n.inputs.iter().enumerate() {
                     xs.push(input_of(&tensor_of, t)?);
                     let qi = quant_of(&q, t, g)?;
-                    rq.push(
-                        ConcatRequant::from_scales(
-                            (qi.scale, qi.zero_point),
-                            (qo.scale, qo.zero_point),
-                        )
-                        .map_err(|e| Error::invalid(format!("{}: {e}", n.name)))?,
-                    );
+                    let a = gains.get(&n.output).map_or(1.0, |gk| gk[k]);
+                    let shared = qi.zero_point == qo.zero_point
+                        && ((qi.scale * a) / qo.scale - 1.0).abs() < 1e-12;
+                    rq.push(if shared {
+                        ConcatRequant::IDENTITY
+                    } else {
+                        ConcatRequant {
+                            identity: false,
+                            input_zero_point: qi.zero_point,
+                            multiplier: QuantizedMultiplier::from_real(a * qi.scale / qo.scale)
+                                .map_err(|e| Error::invalid(format!("{}: {e}", n.name)))?,
+                        }
+                    });
                 }
                 if xs.len() > 4 {
                     return Err(Error::invalid(format!(
@@ -774,6 +896,10 @@ pub fn quantize_graph(
     if let Some(&h1) = history.first() {
         b.carry(h1, bev);
     }
+    let int8_gains: BTreeMap<usize, Vec<f32>> = channel_gains
+        .iter()
+        .filter_map(|(t, gc)| Some((tensor_of[*t]?, gc.iter().map(|&a| a as f32).collect())))
+        .collect();
     let mut outputs = Vec::new();
     for name in HEAD_OUTPUTS {
         let t = g
@@ -792,6 +918,7 @@ pub fn quantize_graph(
         outputs,
         bev_curr: bev,
         op_stages,
+        channel_gains: int8_gains,
     })
 }
 

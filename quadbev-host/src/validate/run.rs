@@ -184,7 +184,15 @@ pub fn validate(
                     continue;
                 }
                 if let Some(fv) = out.values.get(name) {
-                    let q = r.dequantize_nchw(i)?;
+                    let mut q = r.dequantize_nchw(i)?;
+                    if let Some(gc) = model.meta.channel_gains.get(&i) {
+                        // NCHW with N = 1 on the BEV side, N cameras before: channel of
+                        // element j is (j / plane) % C.
+                        let plane = q.len() / (gc.len() * d.shape.n).max(1);
+                        for (j, v) in q.iter_mut().enumerate() {
+                            *v /= gc[(j / plane.max(1)) % gc.len()];
+                        }
+                    }
                     if q.len() == fv.len() {
                         agg.add(fv, &q)?;
                     }
