@@ -12,8 +12,9 @@ use crate::error::{check_len, Error, Result};
 use crate::fixed_point::QuantizedMultiplier;
 use crate::kernels::axis::AxisLayout;
 use crate::kernels::concat::{concat_channels, ConcatInput};
+use crate::kernels::conv::ConvGeometry;
 use crate::kernels::portable::conv::{
-    best_i16_path, ConvScratch, ConvStorage, ConvWeights, PackedConvWeights,
+    conv_scratch_len, ConvLayout, ConvPackedLen, ConvPath, ConvScratch, ConvStorage, ConvWeights,
 };
 use crate::kernels::resample::GridCoord;
 use crate::kernels::{self, portable, Nhwc};
@@ -27,7 +28,8 @@ use crate::kernels::x86_64 as fast;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum ExecPath {
-    /// The dispatch entry points (portable optimized kernels; AVX2 builds on an x86-64 host).
+    /// The dispatch entry points (the fastest exact kernels of the CPU: AVX-512 VNNI / AVX-VNNI
+    /// / AVX2 on an x86-64 host, the portable optimized ones elsewhere).
     #[default]
     Dispatch,
     /// The plain reference kernels (slow, obviously correct; for tests).
@@ -81,7 +83,8 @@ pub struct FrameStats {
 ///   plain sub-slice and no cast is needed; an argmax (u8) tensor holds its class indices as
 ///   the same bits.
 /// * `scratch`: at least [`Model::scratch_i16`] `i16`s for the dispatch path's convolutions
-///   (each conv packs its weights there and widens its input band; see [`crate::exec`]).
+///   (each conv packs its weights there for the path it runs and widens its input band; the
+///   `u8 x s8` path views the same memory as bytes; see [`crate::exec`]). Any alignment.
 ///
 /// Persistent tensors (the temporal history) hold real zero, i.e. their zero point, after
 /// [`Engine::new`] and [`Engine::reset`]: the first frames rule of the float executor (a
@@ -134,6 +137,111 @@ fn split(arena: &mut [i8], out: Range<usize>) -> Result<(Around<'_>, &mut [i8])>
             hi_start: out.end,
         },
         o,
+    ))
+}
+
+/// Bytes the `u8 x s8` carve may skip at the start of the scratch to align its `i32`s (the
+/// scratch is `i16`-aligned, so at most 2 are skipped; 3 is the general bound).
+const I32_ALIGN_SLACK: usize = 3;
+
+/// The paths [`ConvPath::best_for`] may pick for `geom` on some CPU: every `i16` path, and
+/// `u8 x s8` for a non-depthwise layer (it never runs depthwise ones).
+pub(crate) fn dispatch_candidates(geom: &ConvGeometry) -> impl Iterator<Item = ConvPath> {
+    let general = ConvLayout::of(geom) == ConvLayout::General;
+    ConvPath::ALL
+        .into_iter()
+        .filter(move |p| p.packs_i16() || general)
+}
+
+/// `i16`s of engine scratch a conv of `geom` needs on `path` with `band_rows` output rows per
+/// band: on an `i16` path its packed weights then its widened input band; on `u8 x s8` the
+/// same bytes viewed as `u8`: up to [`I32_ALIGN_SLACK`] bytes to align, the `i32`
+/// corrections, the `i8` weights, the `u8` band (rounded up to whole `i16`s). The same on
+/// every target.
+pub(crate) fn conv_scratch_i16s(
+    geom: &ConvGeometry,
+    path: ConvPath,
+    band_rows: usize,
+) -> Result<usize> {
+    let over = Error::SizeOverflow("conv scratch");
+    let packed = ConvWeights::packed_len(geom, path)?;
+    let band = conv_scratch_len(geom, path, band_rows)?;
+    if path.packs_i16() {
+        return packed.i16s.checked_add(band.i16s).ok_or(over);
+    }
+    let bytes = packed
+        .i32s
+        .checked_mul(4)
+        .and_then(|v| v.checked_add(I32_ALIGN_SLACK))
+        .and_then(|v| v.checked_add(packed.i8s))
+        .and_then(|v| v.checked_add(band.u8s))
+        .ok_or(over)?;
+    Ok(bytes.div_ceil(2))
+}
+
+/// Cuts the packing storage and the band scratch of a conv on `path` out of the engine's `i16`
+/// scratch (layout of [`conv_scratch_i16s`]; the band gets every element left, so the kernel
+/// runs as many rows per band as fit). Safe code: `bytemuck` views the `i16`s as bytes and
+/// the 4-aligned part of them as `i32`s.
+fn carve(
+    scratch: &mut [i16],
+    path: ConvPath,
+    need: ConvPackedLen,
+) -> Result<(ConvStorage<'_>, ConvScratch<'_>)> {
+    let short = |expected: usize, actual: usize| Error::BufferLength {
+        what: "conv scratch",
+        expected,
+        actual,
+    };
+    if path.packs_i16() {
+        if need.i16s > scratch.len() {
+            return Err(short(need.i16s, scratch.len()));
+        }
+        let (w, band) = scratch.split_at_mut(need.i16s);
+        return Ok((
+            ConvStorage {
+                i16s: w,
+                i8s: &mut [],
+                i32s: &mut [],
+            },
+            ConvScratch {
+                i16s: band,
+                u8s: &mut [],
+            },
+        ));
+    }
+    let cast = |_| Error::InvalidParameter("conv scratch byte view");
+    let bytes: &mut [u8] = bytemuck::try_cast_slice_mut(scratch).map_err(cast)?;
+    let skip = (4 - (bytes.as_ptr() as usize) % 4) % 4;
+    let corr_end = need
+        .i32s
+        .checked_mul(4)
+        .and_then(|v| v.checked_add(skip))
+        .ok_or(Error::SizeOverflow("conv scratch"))?;
+    let w_end = corr_end
+        .checked_add(need.i8s)
+        .ok_or(Error::SizeOverflow("conv scratch"))?;
+    if w_end > bytes.len() {
+        return Err(short(w_end, bytes.len()));
+    }
+    let (head, rest) = bytes.split_at_mut(corr_end);
+    let i32s: &mut [i32] =
+        bytemuck::try_cast_slice_mut(&mut head[skip..]).map_err(|_| Error::Misaligned {
+            what: "conv scratch i32s",
+            required: 4,
+        })?;
+    let (w, band) = rest.split_at_mut(need.i8s);
+    let i8s: &mut [i8] = bytemuck::try_cast_slice_mut(w).map_err(cast)?;
+    Ok((
+        ConvStorage {
+            i16s: &mut [],
+            i8s,
+            i32s,
+        },
+        ConvScratch {
+            i16s: &mut [],
+            u8s: band,
+        },
     ))
 }
 
@@ -352,28 +460,12 @@ impl<'m, 'a> Engine<'m, 'a> {
                     kernels::conv::conv2d_reference(&params, x.shape, xin, w, b, &rq, y.shape, out)
                 } else {
                     let geom = params.geometry(x.shape, y.shape)?;
-                    let plen = PackedConvWeights::packed_len(&geom)?;
-                    if plen > self.scratch.len() {
-                        return Err(Error::BufferLength {
-                            what: "conv scratch i16s",
-                            expected: plen,
-                            actual: self.scratch.len(),
-                        });
-                    }
-                    let (storage, band) = self.scratch.split_at_mut(plen);
-                    // The executor's scratch is i16 only, so it runs the fastest i16-packing path
-                    // (AVX-VNNI > AVX2 > portable); the AVX-512 VNNI u8s8 path needs i8/i32/u8
-                    // scratch and is not wired here yet.
-                    let storage = ConvStorage {
-                        i16s: storage,
-                        i8s: &mut [],
-                        i32s: &mut [],
-                    };
-                    let packed = ConvWeights::pack(&geom, best_i16_path(), w, storage)?;
-                    let scratch = ConvScratch {
-                        i16s: band,
-                        u8s: &mut [],
-                    };
+                    // The fastest exact path of this CPU for this layer: u8 x s8 (AVX-512
+                    // VNNI) for non-depthwise layers, else AVX-VNNI > AVX2 > portable.
+                    let path = ConvPath::best_for(&geom);
+                    let need = ConvWeights::packed_len(&geom, path)?;
+                    let (storage, scratch) = carve(self.scratch, path, need)?;
+                    let packed = ConvWeights::pack(&geom, path, w, storage)?;
                     portable::conv::conv2d(x.shape, xin, &packed, b, &rq, y.shape, out, scratch)
                 }
             }
@@ -519,6 +611,132 @@ impl<'m, 'a> Engine<'m, 'a> {
                     }
                 }
                 Ok(())
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fixed_point::Rounding;
+    use crate::kernels::conv::{conv2d_reference, Conv2dParams, Padding};
+    use crate::kernels::{Clamp, Requant};
+
+    /// A general (3 -> 20, 3x3, stride 2, padded) and a depthwise (5 channels) geometry with
+    /// data, bias and requantization.
+    fn cases() -> Vec<(Conv2dParams, Nhwc, usize)> {
+        let general = Conv2dParams {
+            stride_h: 2,
+            stride_w: 2,
+            padding: Padding {
+                top: 1,
+                bottom: 0,
+                left: 2,
+                right: 1,
+            },
+            input_zero_point: -3,
+            ..Conv2dParams::square(3)
+        };
+        let depthwise = Conv2dParams {
+            groups: 5,
+            padding: Padding {
+                top: 1,
+                bottom: 1,
+                left: 1,
+                right: 1,
+            },
+            input_zero_point: 7,
+            ..Conv2dParams::square(3)
+        };
+        vec![
+            (general, Nhwc::new(1, 7, 6, 3), 20),
+            (depthwise, Nhwc::new(1, 5, 4, 5), 5),
+        ]
+    }
+
+    #[test]
+    fn depthwise_layers_never_count_the_u8s8_path() {
+        for (p, is, oc) in cases() {
+            let os = p.output_shape(is, oc).unwrap();
+            let g = p.geometry(is, os).unwrap();
+            let got: Vec<_> = dispatch_candidates(&g).collect();
+            let general = ConvLayout::of(&g) == ConvLayout::General;
+            assert_eq!(got.contains(&ConvPath::Avx512VnniU8S8), general);
+            assert_eq!(got.iter().filter(|p| p.packs_i16()).count(), 3);
+            // What the dispatch picks on this CPU is always one of them.
+            assert!(got.contains(&ConvPath::best_for(&g)));
+        }
+    }
+
+    #[test]
+    fn carved_scratch_runs_every_path_bit_exact_at_any_alignment() {
+        for (p, is, oc) in cases() {
+            let os = p.output_shape(is, oc).unwrap();
+            let g = p.geometry(is, os).unwrap();
+            let x: Vec<i8> = (0..g.input_len).map(|i| (i * 37 % 255) as i8).collect();
+            let w: Vec<i8> = (0..g.weights_len)
+                .map(|i| ((i * 53 % 255) as i32 - 127) as i8)
+                .collect();
+            let bias: Vec<i32> = (0..oc as i32).map(|i| i * 100 - 1000).collect();
+            let m: Vec<_> = (0..oc)
+                .map(|i| QuantizedMultiplier::from_real(0.001 * (i + 1) as f64).unwrap())
+                .collect();
+            let r = Requant {
+                multipliers: &m,
+                output_zero_point: 5,
+                clamp: Clamp { min: -100, max: 90 },
+                rounding: Rounding::Double,
+            };
+            let mut want = vec![0i8; g.output_len];
+            conv2d_reference(&p, is, &x, &w, Some(&bias), &r, os, &mut want).unwrap();
+            for path in dispatch_candidates(&g) {
+                let need = ConvWeights::packed_len(&g, path).unwrap();
+                let n = conv_scratch_i16s(&g, path, 1).unwrap();
+                let mut buf = vec![0i16; n + 1];
+                // Offsets 0 and 1 start the view at both residues mod 4 of an i16 address.
+                for off in [0, 1] {
+                    let s = &mut buf[off..off + n];
+                    let (storage, band) = carve(s, path, need).unwrap();
+                    assert_eq!(storage.i16s.len(), need.i16s, "{path:?}");
+                    assert_eq!(storage.i8s.len(), need.i8s, "{path:?}");
+                    assert_eq!(storage.i32s.len(), need.i32s, "{path:?}");
+                    let sl = conv_scratch_len(&g, path, 1).unwrap();
+                    assert!(band.i16s.len() >= sl.i16s && band.u8s.len() >= sl.u8s);
+                    if !path.available() {
+                        continue;
+                    }
+                    let wts = ConvWeights::pack(&g, path, &w, storage).unwrap();
+                    let mut got = vec![0i8; g.output_len];
+                    portable::conv::conv2d(is, &x, &wts, Some(&bias), &r, os, &mut got, band)
+                        .unwrap();
+                    assert_eq!(got, want, "{path:?} offset {off}");
+                }
+                // The storage alone, without room for the band, still carves (the conv then
+                // errors); one element less than the storage does not.
+                let store_i16s = if path.packs_i16() {
+                    need.i16s
+                } else {
+                    (need.i32s * 4 + need.i8s + I32_ALIGN_SLACK).div_ceil(2)
+                };
+                assert!(carve(&mut buf[..store_i16s], path, need).is_ok());
+                if path.packs_i16() {
+                    assert!(matches!(
+                        carve(&mut buf[..store_i16s - 1], path, need),
+                        Err(Error::BufferLength { .. })
+                    ));
+                } else {
+                    // Exactly the i32s and i8s, at a 4-aligned start and at a 2 mod 4 one
+                    // (which needs 2 bytes more).
+                    let exact = (need.i32s * 4 + need.i8s).div_ceil(2);
+                    let aligned = (buf.as_ptr() as usize).is_multiple_of(4) as usize;
+                    let (a, b) = (1 - aligned, aligned);
+                    assert!(carve(&mut buf[a..a + exact], path, need).is_ok());
+                    assert!(matches!(
+                        carve(&mut buf[b..b + exact], path, need),
+                        Err(Error::BufferLength { .. })
+                    ));
+                }
             }
         }
     }

@@ -787,7 +787,8 @@ impl<'a> Model<'a> {
         self.check_clobber(t, p, until)
     }
 
-    /// Validates op `s`; returns the conv scratch (`i16`s) it needs on the dispatch path.
+    /// Validates op `s`; returns the conv scratch (`i16`s) it needs on the dispatch path (see
+    /// [`Self::scratch_i16`]).
     fn check_op(&self, s: usize, op: &OpRecord) -> Result<usize> {
         let out = self.tensor(op.output)?;
         if out.persistent {
@@ -879,12 +880,14 @@ impl<'a> Model<'a> {
                     check_weights(weights, geom.weights_len)?;
                     check_bias(bias, y.shape.c)?;
                     requant.check(y.shape.c)?;
-                    let packed =
-                        crate::kernels::portable::conv::PackedConvWeights::packed_len(&geom)?;
-                    let band = crate::kernels::portable::conv::scratch_len(&geom, self.band_rows)?;
-                    packed
-                        .checked_add(band)
-                        .ok_or(Error::SizeOverflow("conv scratch"))
+                    // The most any path the dispatch may pick on any CPU needs, so the
+                    // number is the same on every target (a firmware constant).
+                    let mut need = 0usize;
+                    for path in super::engine::dispatch_candidates(&geom) {
+                        let n = super::engine::conv_scratch_i16s(&geom, path, self.band_rows)?;
+                        need = need.max(n);
+                    }
+                    Ok(need)
                 } else {
                     let params = tconv_params(op, x.zero_point)?;
                     // The kernel's own `check`, minus the buffer lengths (the arena slices
@@ -1309,8 +1312,12 @@ impl<'a> Model<'a> {
         self.arena_align
     }
 
-    /// `i16`s of conv scratch the dispatch path needs (packed weights plus the widened input
-    /// band of the largest convolution; see the module doc of [`crate::exec`]).
+    /// `i16`s of conv scratch the dispatch path needs: the maximum over the convolutions and
+    /// over every conv path the dispatch may pick on any CPU (`i16` paths: packed `i16`
+    /// weights plus an `i16` input band; AVX-512 VNNI `u8 x s8`, non-depthwise layers only:
+    /// up to 3 alignment bytes, `i32` corrections, `i8` weights and a `u8` band, counted in
+    /// `i16`s), each band of [`Self::conv_band_rows`] rows. The same number on every target;
+    /// see the module doc of [`crate::exec`].
     pub fn scratch_i16(&self) -> usize {
         self.scratch_i16
     }

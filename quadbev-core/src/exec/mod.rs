@@ -4,17 +4,32 @@
 //! # Memory on the ECU
 //!
 //! * **Weights stay in flash.** The Weights section is OHWI `i8` and is read in place by every
-//!   kernel; nothing is copied at load. The optimized convolution wants its weights packed as
-//!   `i16` channel pairs ([`crate::kernels::portable::conv::PackedConvWeights`]), which is
-//!   twice the size of the `i8` weights: packing the whole model on the host into the blob
-//!   would double its flash footprint, packing it into RAM at load would cost twice the weight
-//!   bytes of RAM. Instead each convolution packs its own weights, just before it runs, into
-//!   the conv scratch region (`&mut [i16]` given to [`Engine::new`], of
-//!   [`Model::scratch_i16`] elements: the largest `packed_len + scratch_len(band)` over the
-//!   model's convolutions). RAM cost: one layer's packed weights (`2 x` that layer's weight
-//!   bytes) plus its widened input band, not the model's; time cost: one pass over the layer's
-//!   weights per frame, `1 / (output pixels)` of the layer's multiply-accumulates (0.14 % at
-//!   16 x 44, less on the BEV grid). The reference path needs no scratch.
+//!   kernel; nothing is copied at load. The optimized convolution wants its weights packed
+//!   for its path ([`crate::kernels::portable::conv::ConvWeights`]): `i16` channel pairs on
+//!   the portable / AVX2 / AVX-VNNI paths (twice the `i8` bytes), `s8` channel quads plus one
+//!   `i32` correction per output channel on AVX-512 VNNI `u8 x s8`. Packing the whole model on
+//!   the host into the blob would multiply its flash footprint, packing it into RAM at load
+//!   would cost as much RAM. Instead each convolution packs its own weights, just before it
+//!   runs, into the conv scratch region: RAM cost one layer's packed weights plus its widened
+//!   input band, not the model's; time cost one pass over the layer's weights per frame,
+//!   `1 / (output pixels)` of the layer's multiply-accumulates (0.14 % at 16 x 44, less on the
+//!   BEV grid). The reference path needs no scratch.
+//! * **Conv scratch** is one `&mut [i16]` given to [`Engine::new`], of [`Model::scratch_i16`]
+//!   elements. Each convolution runs the fastest exact path of the CPU for its layer
+//!   ([`ConvPath::best_for`]: `u8 x s8` for non-depthwise layers on AVX-512 VNNI, else the
+//!   best `i16` path; the portable one on the ECU) and carves what that path needs out of it,
+//!   in safe code (`bytemuck` views):
+//!   * `i16` paths: `[packed i16 weights][i16 input band (x - zp)]`;
+//!   * `u8 x s8`: the same memory as bytes, `[0..=3 bytes to align][i32 corrections][i8
+//!     weights][u8 input band (x + 128)]`.
+//!
+//!   The band gets the rest, so a larger scratch means more output rows per band. The size is
+//!   the largest, over the model's convolutions and over every path the dispatch may pick on
+//!   any CPU (all `i16` paths; `u8 x s8` for non-depthwise layers), of that path's storage
+//!   plus a band of [`Model::conv_band_rows`] rows, in `i16`s (checked arithmetic). It does
+//!   not depend on the target, so the host can emit it as a firmware constant; on the ECU the
+//!   `u8 x s8` term only matters when it is the larger one (a grouped conv with few channels
+//!   per group; for a dense layer the `s8` packing is about half the `i16` one).
 //! * **Activations** live in the arena (`&mut [i8]`, the activations' own type, so tensors
 //!   are plain sub-slices without any cast) at the offsets of the memory plan; the history
 //!   (persistent tensors) keeps its bytes across frames. The arena size and alignment are the
@@ -42,6 +57,8 @@
 //! [`Engine::new`]: engine::Engine::new
 //! [`Engine::reset`]: engine::Engine::reset
 //! [`Model::scratch_i16`]: graph::Model::scratch_i16
+//! [`Model::conv_band_rows`]: graph::Model::conv_band_rows
+//! [`ConvPath::best_for`]: crate::kernels::portable::conv::ConvPath::best_for
 //! [`Model::arena_bytes`]: graph::Model::arena_bytes
 //! [`Model::arena_align`]: graph::Model::arena_align
 

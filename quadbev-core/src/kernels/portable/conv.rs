@@ -147,6 +147,83 @@ pub fn scratch_len(geom: &ConvGeometry, band_rows: usize) -> Result<usize> {
     checked_product(&[in_rows, plan.row_len()?], "conv scratch")
 }
 
+/// Output channels per block of the `u8 x s8` packing (one `zmm` of `i32`).
+pub(crate) const U8S8_BLOCK: usize = 16;
+
+/// Sizes of the `u8 x s8` layout (`x86_64::conv_u8s8`): weights
+/// `[group][block of 16 oc][tap][channel quad][16 oc][4]` (`s8`), one `i32` correction per
+/// padded output channel, scratch `[row][padded col][group][in_c rounded up to 4]` (`u8`).
+/// Here, not in `x86_64`, so that every target computes the same sizes (the executor's
+/// scratch, [`crate::exec::Model::scratch_i16`], is the maximum over every path's needs).
+#[derive(Debug, Clone, Copy)]
+// Off x86-64 only the sizes are read (the kernel reading the rest is not built).
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+pub(crate) struct U8S8Plan {
+    /// Padded input columns.
+    pub padded_w: usize,
+    /// Input channels per group rounded up to a multiple of 4.
+    pub in_q: usize,
+    /// Channel quads per tap.
+    pub quads: usize,
+    /// `u8`s per padded pixel in the scratch, `groups * in_q`.
+    pub pixel_len: usize,
+    /// Output-channel blocks per group.
+    pub blocks: usize,
+    /// Taps, `kh * kw`.
+    pub taps: usize,
+    /// Packed `i8`s per block: `taps * quads * 64`.
+    pub block_len: usize,
+    /// Padded input rows the dilated kernel spans.
+    pub span_h: usize,
+    /// Total packed weight length (`i8`s).
+    pub packed_len: usize,
+    /// Corrections (`i32`s).
+    pub corr_len: usize,
+}
+
+impl U8S8Plan {
+    pub fn new(g: &ConvGeometry) -> Result<Self> {
+        let p = &g.params;
+        // The geometry checked these sums and products when it computed the output shape.
+        let padded_w = g.input.w + p.padding.left + p.padding.right;
+        let in_q = g
+            .in_per_group
+            .checked_next_multiple_of(4)
+            .ok_or(Error::SizeOverflow("conv channel pad"))?;
+        let quads = in_q / 4;
+        let taps = checked_product(&[p.kernel_h, p.kernel_w], "conv taps")?;
+        let blocks = g.out_per_group.div_ceil(U8S8_BLOCK);
+        let block_len = checked_product(&[taps, quads, 4 * U8S8_BLOCK], "conv block")?;
+        Ok(Self {
+            padded_w,
+            in_q,
+            quads,
+            pixel_len: checked_product(&[p.groups, in_q], "conv scratch pixel")?,
+            blocks,
+            taps,
+            block_len,
+            span_h: (p.kernel_h - 1) * p.dilation_h + 1,
+            packed_len: checked_product(&[p.groups, blocks, block_len], "packed weights")?,
+            corr_len: checked_product(&[p.groups, blocks, U8S8_BLOCK], "packed corrections")?,
+        })
+    }
+
+    pub fn row_len(&self) -> Result<usize> {
+        checked_product(&[self.padded_w, self.pixel_len], "conv scratch row")
+    }
+}
+
+/// Scratch `u8`s of the `u8 x s8` path for `band_rows` output rows per band.
+pub(crate) fn u8s8_scratch_len(geom: &ConvGeometry, band_rows: usize) -> Result<usize> {
+    let plan = U8S8Plan::new(geom)?;
+    let rows = band_rows.clamp(1, geom.output.h);
+    let in_rows = (rows - 1)
+        .checked_mul(geom.params.stride_h)
+        .and_then(|v| v.checked_add(plan.span_h))
+        .ok_or(Error::SizeOverflow("conv scratch rows"))?;
+    checked_product(&[in_rows, plan.row_len()?], "conv scratch")
+}
+
 /// Convolution weights packed for the optimized kernels (see the module doc), borrowing the
 /// caller's storage. Packing checks the OHWI weights (length, range `[-127, 127]`) once.
 #[derive(Debug, Clone, Copy)]
@@ -867,7 +944,8 @@ pub struct ConvWeights<'a> {
 const NOT_BUILT: Error = Error::InvalidParameter("conv path not built for this target");
 
 impl<'a> ConvWeights<'a> {
-    /// Storage [`Self::pack`] needs for `geom` on `path`.
+    /// Storage [`Self::pack`] needs for `geom` on `path` (the same on every target, whether
+    /// or not the path is built there).
     pub fn packed_len(geom: &ConvGeometry, path: ConvPath) -> Result<ConvPackedLen> {
         if path.packs_i16() {
             return Ok(ConvPackedLen {
@@ -875,14 +953,12 @@ impl<'a> ConvWeights<'a> {
                 ..ConvPackedLen::default()
             });
         }
-        #[cfg(target_arch = "x86_64")]
-        {
-            let (i8s, i32s) =
-                crate::kernels::x86_64::conv_u8s8::PackedConvWeightsU8S8::packed_len(geom)?;
-            Ok(ConvPackedLen { i16s: 0, i8s, i32s })
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        Err(NOT_BUILT)
+        let plan = U8S8Plan::new(geom)?;
+        Ok(ConvPackedLen {
+            i16s: 0,
+            i8s: plan.packed_len,
+            i32s: plan.corr_len,
+        })
     }
 
     /// Packs OHWI `weights` (checked: length, `[-127, 127]`) for `geom` on `path` into
@@ -929,7 +1005,7 @@ impl<'a> ConvWeights<'a> {
 }
 
 /// Scratch [`conv2d`] needs for `geom` on `path` with `band_rows` output rows per band
-/// (`geom.output.h`: the whole map in one band; 1 is the minimum).
+/// (`geom.output.h`: the whole map in one band; 1 is the minimum); the same on every target.
 pub fn conv_scratch_len(
     geom: &ConvGeometry,
     path: ConvPath,
@@ -941,15 +1017,10 @@ pub fn conv_scratch_len(
             u8s: 0,
         });
     }
-    #[cfg(target_arch = "x86_64")]
-    {
-        Ok(ConvScratchLen {
-            i16s: 0,
-            u8s: crate::kernels::x86_64::conv_u8s8::scratch_len(geom, band_rows)?,
-        })
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    Err(NOT_BUILT)
+    Ok(ConvScratchLen {
+        i16s: 0,
+        u8s: u8s8_scratch_len(geom, band_rows)?,
+    })
 }
 
 /// The dispatch entry point (what the executor calls): runs the path `weights` were packed

@@ -17,9 +17,11 @@
 //! 4]` (`u8`). Tile: up to 12 pixels x 32 output channels (24 `zmm` accumulators; each weight
 //! load serves 12 pixels, each broadcast 2 blocks).
 
-use crate::error::{check_len, checked_product, Error, Result};
+use crate::error::{check_len, Error, Result};
 use crate::kernels::conv::{check_bias, check_weights, ConvGeometry};
-use crate::kernels::portable::conv::{TileChannels, OC_TILE};
+use crate::kernels::portable::conv::{
+    u8s8_scratch_len, TileChannels, U8S8Plan as Plan, OC_TILE, U8S8_BLOCK,
+};
 use crate::kernels::{Nhwc, Requant};
 use core::arch::x86_64::{
     __m512i, _mm512_dpbusd_epi32, _mm512_loadu_si512, _mm512_set1_epi32, _mm512_setzero_si512,
@@ -27,7 +29,7 @@ use core::arch::x86_64::{
 };
 
 /// Output channels per block (one `zmm` of `i32`).
-const BLOCK: usize = 16;
+const BLOCK: usize = U8S8_BLOCK;
 /// Pixels per tile.
 const PIX: usize = 12;
 
@@ -50,60 +52,9 @@ pub fn available() -> bool {
     }
 }
 
-#[derive(Debug, Clone, Copy)]
-struct Plan {
-    padded_w: usize,
-    in_q: usize,
-    quads: usize,
-    pixel_len: usize,
-    blocks: usize,
-    taps: usize,
-    block_len: usize,
-    span_h: usize,
-    packed_len: usize,
-    corr_len: usize,
-}
-
-impl Plan {
-    fn new(g: &ConvGeometry) -> Result<Self> {
-        let p = &g.params;
-        let padded_w = g.input.w + p.padding.left + p.padding.right;
-        let in_q = g
-            .in_per_group
-            .checked_next_multiple_of(4)
-            .ok_or(Error::SizeOverflow("conv channel pad"))?;
-        let quads = in_q / 4;
-        let taps = checked_product(&[p.kernel_h, p.kernel_w], "conv taps")?;
-        let blocks = g.out_per_group.div_ceil(BLOCK);
-        let block_len = checked_product(&[taps, quads, 4 * BLOCK], "conv block")?;
-        Ok(Self {
-            padded_w,
-            in_q,
-            quads,
-            pixel_len: checked_product(&[p.groups, in_q], "conv scratch pixel")?,
-            blocks,
-            taps,
-            block_len,
-            span_h: (p.kernel_h - 1) * p.dilation_h + 1,
-            packed_len: checked_product(&[p.groups, blocks, block_len], "packed weights")?,
-            corr_len: checked_product(&[p.groups, blocks, BLOCK], "packed corrections")?,
-        })
-    }
-
-    fn row_len(&self) -> Result<usize> {
-        checked_product(&[self.padded_w, self.pixel_len], "conv scratch row")
-    }
-}
-
 /// Scratch bytes for `band_rows` output rows per band (see [`super::super::portable::conv`]).
 pub fn scratch_len(geom: &ConvGeometry, band_rows: usize) -> Result<usize> {
-    let plan = Plan::new(geom)?;
-    let rows = band_rows.clamp(1, geom.output.h);
-    let in_rows = (rows - 1)
-        .checked_mul(geom.params.stride_h)
-        .and_then(|v| v.checked_add(plan.span_h))
-        .ok_or(Error::SizeOverflow("conv scratch rows"))?;
-    checked_product(&[in_rows, plan.row_len()?], "conv scratch")
+    u8s8_scratch_len(geom, band_rows)
 }
 
 /// Weights packed for the `u8 x s8` path, in caller storage: `s8` data and one `i32`
