@@ -479,9 +479,12 @@ impl<'m, 'a> Engine<'m, 'a> {
                         &params, x.shape, xin, w, b, &rq, y.shape, out,
                     )
                 } else {
-                    kernels::transpose_conv::transpose_conv2d(
-                        &params, x.shape, xin, w, b, &rq, y.shape, out,
-                    )
+                    // The portable kernel, compiled with AVX2 when the CPU has it (x86-64).
+                    #[cfg(target_arch = "x86_64")]
+                    use crate::kernels::x86_64::transpose_conv::transpose_conv2d;
+                    #[cfg(not(target_arch = "x86_64"))]
+                    use kernels::transpose_conv::transpose_conv2d;
+                    transpose_conv2d(&params, x.shape, xin, w, b, &rq, y.shape, out)
                 }
             }
             OpKind::Add => {
