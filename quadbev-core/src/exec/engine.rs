@@ -673,6 +673,28 @@ mod tests {
     }
 
     #[test]
+    fn u8s8_can_need_more_scratch_than_the_i16_paths() {
+        // 4 groups of 2 channels in and out: the i16 packing pads each group's 2 output
+        // channels to a block of 8, the s8 one to 16 (plus one i32 correction per channel), so
+        // the s8 storage is the larger one and the model's scratch must count it.
+        let p = Conv2dParams {
+            groups: 4,
+            ..Conv2dParams::square(3)
+        };
+        let is = Nhwc::new(1, 6, 6, 8);
+        let g = p.geometry(is, p.output_shape(is, 8).unwrap()).unwrap();
+        assert_eq!(ConvLayout::of(&g), ConvLayout::General);
+        let i16s = conv_scratch_i16s(&g, ConvPath::Portable, 1).unwrap();
+        let u8s8 = conv_scratch_i16s(&g, ConvPath::Avx512VnniU8S8, 1).unwrap();
+        // i16: 4 groups x 1 block x 9 taps x 1 pair x 16 = 576 weights, band 3 rows x 6 cols x
+        // 8 channels = 144. u8s8: 4 x 1 x 9 x 1 quad x 64 = 2,304 bytes of weights, 4 x 16
+        // corrections (256 bytes), band 3 x 6 x 4 x 4 = 288 bytes, 3 slack: 2,851 bytes.
+        assert_eq!(i16s, 576 + 144);
+        assert_eq!(u8s8, 2851usize.div_ceil(2));
+        assert!(dispatch_candidates(&g).any(|p| p == ConvPath::Avx512VnniU8S8));
+    }
+
+    #[test]
     fn carved_scratch_runs_every_path_bit_exact_at_any_alignment() {
         for (p, is, oc) in cases() {
             let os = p.output_shape(is, oc).unwrap();
