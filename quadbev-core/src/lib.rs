@@ -4,6 +4,7 @@
 //! * [`kernels`]: INT8 kernels, each a plain reference and, where speed matters, an optimized
 //!   version held bit-exact to it by one shared test suite.
 //! * [`decode`]: decoders from head outputs to boxes, lanes, masks and voxels (no heap).
+//! * [`digest`]: FNV-1a digests of head outputs and decoded results (firmware vs host).
 //!
 //! Nothing here allocates (unless the `alloc` feature is asked for) or panics on bad input:
 //! every fallible function returns [`Error`].
@@ -13,6 +14,7 @@
 
 pub mod bev;
 pub mod decode;
+pub mod digest;
 pub mod error;
 pub mod exec;
 pub mod fixed_point;
