@@ -5,6 +5,7 @@
 pub mod bev;
 pub mod blob;
 pub mod error;
+pub mod firmware_case;
 pub mod float;
 pub mod graph;
 pub mod npy;
