@@ -1,0 +1,67 @@
+//! Reads the case directory from `QUADBEV_FW_CASE` (written by
+//! `quadbev_host::firmware_case::FirmwareCase::write_dir`), hands it to the crate as
+//! `QUADBEV_FW_CASE_DIR`, and writes the linker's `memory.x` for QEMU's `mps2-an500`.
+
+use std::env;
+use std::fs;
+use std::path::PathBuf;
+
+/// The value of `pub const NAME: usize = V;` in the generated constants.
+fn constant(src: &str, name: &str) -> usize {
+    let key = format!("pub const {name}: usize = ");
+    src.lines()
+        .find_map(|l| l.strip_prefix(&key))
+        .and_then(|v| v.trim_end_matches(';').trim().parse().ok())
+        .unwrap_or_else(|| panic!("generated.rs has no `{key}<number>;` line"))
+}
+
+fn main() {
+    println!("cargo:rerun-if-env-changed=QUADBEV_FW_CASE");
+    println!("cargo:rerun-if-changed=build.rs");
+    println!("cargo::rustc-check-cfg=cfg(quadbev_arena_psram)");
+    println!("cargo::rustc-check-cfg=cfg(quadbev_frames_psram)");
+    let Some(case) = env::var_os("QUADBEV_FW_CASE") else {
+        panic!(
+            "\n\nQUADBEV_FW_CASE is not set: point it at a case directory (blob.qbev, frames.bin, \
+             generated.rs) written by quadbev_host::firmware_case::FirmwareCase::write_dir, e.g. \
+             by the root test `cargo test --test firmware_qemu` (which builds this crate).\n\n"
+        );
+    };
+    let dir = fs::canonicalize(PathBuf::from(&case))
+        .unwrap_or_else(|e| panic!("QUADBEV_FW_CASE={}: {e}", PathBuf::from(&case).display()));
+    for f in ["blob.qbev", "frames.bin", "generated.rs"] {
+        let p = dir.join(f);
+        if !p.is_file() {
+            panic!("QUADBEV_FW_CASE={}: no {f}", dir.display());
+        }
+        println!("cargo:rerun-if-changed={}", p.display());
+    }
+    println!("cargo:rustc-env=QUADBEV_FW_CASE_DIR={}", dir.display());
+    let gen = fs::read_to_string(dir.join("generated.rs")).expect("read generated.rs");
+    // SSRAM2/3 (4 MiB at 0x2000_0000) holds .data, .bss and the stack; a larger arena goes to
+    // PSRAM. SSRAM1 (4 MiB at 0) holds code and rodata; large frames go to PSRAM.
+    let arena = constant(&gen, "QUADBEV_ARENA_BYTES");
+    if arena > 3 << 20 {
+        println!("cargo:rustc-cfg=quadbev_arena_psram");
+    }
+    let rodata = constant(&gen, "QUADBEV_BLOB_BYTES")
+        + constant(&gen, "FRAMES") * constant(&gen, "FRAME_BYTES");
+    if rodata > 3 << 20 {
+        println!("cargo:rustc-cfg=quadbev_frames_psram");
+    }
+    let out = PathBuf::from(env::var_os("OUT_DIR").expect("OUT_DIR"));
+    fs::write(
+        out.join("memory.x"),
+        "MEMORY\n{\n  FLASH : ORIGIN = 0x00000000, LENGTH = 4M\n  \
+         RAM : ORIGIN = 0x20000000, LENGTH = 4M\n  PSRAM : ORIGIN = 0x60000000, LENGTH = 16M\n}\n\
+         SECTIONS\n{\n  .psram_data : ALIGN(64) { KEEP(*(.psram_data .psram_data.*)); } > PSRAM\n  \
+         .psram_bss (NOLOAD) : ALIGN(64) { *(.psram_bss .psram_bss.*); } > PSRAM\n} \
+         INSERT AFTER .got;\n",
+    )
+    .expect("write memory.x");
+    println!("cargo:rustc-link-search={}", out.display());
+    println!("cargo:rustc-link-arg=-Tlink.x");
+    if env::var_os("CARGO_FEATURE_DEFMT").is_some() {
+        println!("cargo:rustc-link-arg=-Tdefmt.x");
+    }
+}

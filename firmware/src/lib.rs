@@ -1,0 +1,412 @@
+//! The firmware's runner, shared by both binaries: the embedded case (blob, frames, generated
+//! constants from `QUADBEV_FW_CASE`), the round-robin schedule, decoding of the heads that ran,
+//! the per-frame report, stack painting and the SysTick instruction clock.
+//!
+//! Report lines are the ones `quadbev_host::firmware_case::FrameReport` parses; digests are
+//! `quadbev_core::digest`'s, the same functions the host calls.
+#![no_std]
+
+use core::fmt::Write as _;
+use core::ptr::{addr_of, addr_of_mut};
+use core::sync::atomic::{AtomicU32, Ordering};
+
+use cortex_m::peripheral::syst::SystClkSource;
+use heapless::String;
+use memory_plan::{Placement, Tensor};
+use quadbev_core::decode::det::{Box3d, DetTask};
+use quadbev_core::decode::lane::{Lane, LaneHeads};
+use quadbev_core::decode::{lane, map, occ, HeadView, Quant};
+use quadbev_core::digest;
+use quadbev_core::exec::graph::{Elem, Head};
+use quadbev_core::exec::{blob::EXEC_REQUIRED, Engine, HeadMask, Input, Model};
+use quadbev_core::model::{Blob, LoadOptions};
+use quadbev_core::Error;
+
+/// The case's generated constants (`generated.rs` of `QUADBEV_FW_CASE`).
+#[allow(missing_docs, clippy::all)]
+pub mod case {
+    pub use quadbev_core::decode::det::DetConfig;
+    pub use quadbev_core::decode::lane::LaneConfig;
+    pub use quadbev_core::decode::occ::OccConfig;
+    pub use quadbev_core::decode::BevGrid;
+    pub use quadbev_core::digest::DetGroup;
+    include!(concat!(env!("QUADBEV_FW_CASE_DIR"), "/generated.rs"));
+}
+
+use case::*;
+
+/// The model blob, at its alignment, in flash.
+#[cfg_attr(quadbev_frames_psram, link_section = ".psram_data")]
+static BLOB: &QuadbevBlobAlign<[u8; QUADBEV_BLOB_BYTES]> = &QuadbevBlobAlign(*include_bytes!(
+    concat!(env!("QUADBEV_FW_CASE_DIR"), "/blob.qbev")
+));
+
+/// The frames: per frame every graph input's little-endian bytes, in input order.
+#[cfg_attr(quadbev_frames_psram, link_section = ".psram_data")]
+static FRAME_DATA: &[u8; FRAMES * FRAME_BYTES] =
+    include_bytes!(concat!(env!("QUADBEV_FW_CASE_DIR"), "/frames.bin"));
+
+/// Decoder and loader buffers (in `.bss`: every field starts as zero bytes).
+struct Buffers {
+    plan_placements: [Placement; QUADBEV_TENSORS],
+    scratch: [i16; QUADBEV_SCRATCH_I16],
+    heat: [i8; DET_HEATMAP_BYTES],
+    boxes: heapless::Vec<Box3d, MAX_BOXES>,
+    map_mask: [u8; MAP_CELLS],
+    labels: [u16; LANE_CELLS],
+    lanes: heapless::Vec<Lane<MAX_LANE_POINTS>, MAX_LANES>,
+    voxels: [u8; OCC_VOXELS],
+}
+
+/// The memory plan's tensor records at load (their initial value is not all zero: `.data`).
+static mut PLAN_TENSORS: [Tensor; QUADBEV_TENSORS] = [Tensor::new(0, 1, 0, 0); QUADBEV_TENSORS];
+
+static mut BUFFERS: Buffers = Buffers {
+    plan_placements: [Placement { offset: 0, pool: 0 }; QUADBEV_TENSORS],
+    scratch: [0; QUADBEV_SCRATCH_I16],
+    heat: [0; DET_HEATMAP_BYTES],
+    boxes: heapless::Vec::new(),
+    map_mask: [0; MAP_CELLS],
+    labels: [0; LANE_CELLS],
+    lanes: heapless::Vec::new(),
+    voxels: [0; OCC_VOXELS],
+};
+
+/// Writes one line to the host: semihosting text, or a defmt string with the `defmt` feature.
+pub fn emit(line: &str) {
+    #[cfg(feature = "defmt")]
+    defmt::println!("{=str}", line);
+    #[cfg(not(feature = "defmt"))]
+    semihosting::println!("{}", line);
+}
+
+/// Emits a formatted line (at most 1024 bytes; a longer one is cut and marked).
+#[macro_export]
+macro_rules! report {
+    ($($t:tt)*) => {{
+        let mut s: heapless::String<1024> = heapless::String::new();
+        if core::fmt::Write::write_fmt(&mut s, format_args!($($t)*)).is_err() {
+            s.clear();
+            let _ = core::fmt::Write::write_str(&mut s, "line too long");
+        }
+        $crate::emit(&s);
+    }};
+}
+
+/// The schedule: detection every frame, map, lane and occupancy in rotation (the same as
+/// `quadbev_host::firmware_case::round_robin_schedule`; the report carries the mask, so a
+/// difference would show in the comparison).
+pub fn schedule(k: u64) -> HeadMask {
+    let rotating = HeadMask::MAP.union(HeadMask::LANE).union(HeadMask::OCC);
+    HeadMask::DET.union(HeadMask::round_robin(rotating, k))
+}
+
+// ---- stack painting ----
+
+const PAINT: u32 = 0x5A5A_A5A5;
+
+extern "C" {
+    /// End of `.bss` / `.uninit` (cortex-m-rt): the lowest address the stack may reach.
+    static __sheap: u32;
+    /// Initial stack pointer (cortex-m-rt): the top of the stack.
+    static _stack_start: u32;
+}
+
+fn stack_bounds() -> (usize, usize) {
+    // Only the addresses of the linker symbols are taken, never their values.
+    (addr_of!(__sheap) as usize, addr_of!(_stack_start) as usize)
+}
+
+/// Paints the free stack region (from the end of `.bss` to 256 bytes below the current stack
+/// pointer) with a pattern; [`stack_peak`] later finds the lowest word overwritten.
+#[inline(never)]
+pub fn paint_stack() {
+    let (lo, _) = stack_bounds();
+    let sp = cortex_m::register::msp::read() as usize;
+    let mut a = (lo + 3) & !3;
+    while a + 4 <= sp.saturating_sub(256) {
+        // Safety: [lo, sp - 256) is RAM between the end of .bss and the live stack: nothing
+        // else uses it (no heap in this region; the heap variant's heap is a .bss static).
+        unsafe { core::ptr::write_volatile(a as *mut u32, PAINT) };
+        a += 4;
+    }
+}
+
+/// Bytes of stack used at the deepest point since [`paint_stack`]: top of the stack minus the
+/// lowest overwritten word.
+pub fn stack_peak() -> usize {
+    let (lo, top) = stack_bounds();
+    let mut a = (lo + 3) & !3;
+    while a < top {
+        // Safety: reads of RAM between the end of .bss and the stack top.
+        let v = unsafe { core::ptr::read_volatile(a as *const u32) };
+        if v != PAINT {
+            break;
+        }
+        a += 4;
+    }
+    top - a
+}
+
+/// Bytes between the end of `.bss` and the top of the stack (the stack's room).
+pub fn stack_room() -> usize {
+    let (lo, top) = stack_bounds();
+    top - lo
+}
+
+// ---- SysTick clock: with `-icount shift=0` one tick on the core clock is a fixed number of
+// instructions (40 on mps2-an500 at 25 MHz), without it it follows host time. ----
+
+static SYSTICK_WRAPS: AtomicU32 = AtomicU32::new(0);
+const SYSTICK_RELOAD: u32 = 0x00FF_FFFF;
+
+/// Counts a SysTick wrap (call from the SysTick exception handler).
+pub fn systick_wrapped() {
+    SYSTICK_WRAPS.fetch_add(1, Ordering::Relaxed);
+}
+
+/// Starts SysTick on the core clock with the largest reload and its interrupt on.
+pub fn start_clock(mut syst: cortex_m::peripheral::SYST) {
+    syst.set_clock_source(SystClkSource::Core);
+    syst.set_reload(SYSTICK_RELOAD);
+    syst.clear_current();
+    syst.enable_interrupt();
+    syst.enable_counter();
+    // The SYST is kept running; dropping the handle does not stop it.
+}
+
+/// SysTick ticks since [`start_clock`].
+pub fn ticks() -> u64 {
+    loop {
+        let w0 = SYSTICK_WRAPS.load(Ordering::Relaxed);
+        let cur = cortex_m::peripheral::SYST::get_current();
+        let w1 = SYSTICK_WRAPS.load(Ordering::Relaxed);
+        // A wrap between the reads: read again.
+        if w0 == w1 {
+            let into = u64::from(SYSTICK_RELOAD - cur);
+            return u64::from(w0) * (u64::from(SYSTICK_RELOAD) + 1) + into;
+        }
+    }
+}
+
+// ---- the run ----
+
+/// The view of graph output `k` with its tensor's quantization.
+fn output_view<'e>(engine: &'e Engine<'_, '_>, k: usize) -> Result<HeadView<'e>, Error> {
+    let m = engine.model();
+    let t = m.output(k)?;
+    let d = m.tensor(t)?;
+    if d.shape.n != 1 || d.elem == Elem::I32 {
+        return Err(Error::InvalidParameter(
+            "head output is not one 8-bit image",
+        ));
+    }
+    let quant = Quant {
+        scale: d.scale,
+        zero_point: d.zero_point,
+    };
+    HeadView::i8_hwc(engine.tensor(t)?, quant, d.shape.c, d.shape.h, d.shape.w)
+}
+
+/// The latest result of one head: frame, count, digest.
+#[derive(Clone, Copy)]
+struct Latest(Option<(u64, usize, u64)>);
+
+impl core::fmt::Display for Latest {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self.0 {
+            Some((k, n, d)) => write!(f, "{k}:{n}:{d:016x}"),
+            None => f.write_str("-"),
+        }
+    }
+}
+
+/// What a run measured.
+#[derive(Debug, Clone, Copy)]
+pub struct RunSummary {
+    /// Frames run.
+    pub frames: usize,
+    /// SysTick ticks of each frame's engine run (inference only, no decode).
+    pub infer_ticks_max: u64,
+    /// SysTick ticks of all frames, inference and decode.
+    pub total_ticks: u64,
+}
+
+/// Loads the blob, binds it to `arena` (at least `QUADBEV_ARENA_BYTES` bytes at
+/// `QUADBEV_ARENA_ALIGN`), runs every frame on the round-robin schedule, decodes the heads that
+/// ran, keeps each head's latest result and reports one line per frame. Call once.
+pub fn run(arena: &'static mut [i8]) -> Result<RunSummary, Error> {
+    // Safety: `run` is called once from the entry point; nothing else takes these references.
+    let (buf, plan_tensors): (&'static mut Buffers, &'static mut [Tensor]) = unsafe {
+        (
+            &mut *addr_of_mut!(BUFFERS),
+            &mut *addr_of_mut!(PLAN_TENSORS),
+        )
+    };
+    let opts = LoadOptions {
+        required: EXEC_REQUIRED,
+        allow_trailing: false,
+    };
+    let blob = Blob::parse_with(&BLOB.0, &opts)?;
+    let model = Model::from_blob(&blob, plan_tensors, &mut buf.plan_placements)?;
+    let n_out = model.output_count();
+    let mut heads = [Head::Shared; QUADBEV_OUTPUTS];
+    for (k, h) in heads.iter_mut().enumerate().take(n_out) {
+        let t = model.output(k)?;
+        *h = match model.producer(t)? {
+            Some(s) => model.op(s)?.head,
+            None => Head::Shared,
+        };
+    }
+    let n_in = model.input_count();
+    if n_in != INPUT_BYTES.len() {
+        return Err(Error::InvalidParameter(
+            "frame inputs differ from the graph's",
+        ));
+    }
+    report!(
+        "case={} arena={} scratch_i16={} blob={} frames={}",
+        CASE_NAME,
+        model.arena_bytes(),
+        model.scratch_i16(),
+        QUADBEV_BLOB_BYTES,
+        FRAMES
+    );
+    let mut engine = Engine::new(model, arena, &mut buf.scratch)?;
+    let (mut ldet, mut lmap, mut llane, mut locc) =
+        (Latest(None), Latest(None), Latest(None), Latest(None));
+    let mut infer_max = 0u64;
+    let t_all = ticks();
+    for k in 0..FRAMES {
+        let frame = FRAME_DATA
+            .get(k * FRAME_BYTES..(k + 1) * FRAME_BYTES)
+            .ok_or(Error::InvalidParameter("frame data"))?;
+        // The inputs are written in place: the frame holds each input's bytes as they sit in
+        // its tensor (an i32 grid little endian).
+        let mut at = 0usize;
+        for (i, &len) in INPUT_BYTES.iter().enumerate() {
+            let dst = engine.input_mut(i)?;
+            let src = frame
+                .get(at..at + len)
+                .ok_or(Error::InvalidParameter("frame input"))?;
+            if dst.len() != len {
+                return Err(Error::InvalidParameter("frame input length"));
+            }
+            for (d, s) in dst.iter_mut().zip(src) {
+                *d = *s as i8;
+            }
+            at += len;
+        }
+        let inputs = [Input::InPlace; INPUT_BYTES.len()];
+        let mask = schedule(k as u64);
+        let t0 = ticks();
+        let _stats = engine.run_frame(&inputs, mask)?;
+        let infer = ticks() - t0;
+        infer_max = infer_max.max(infer);
+        #[cfg(feature = "defmt")]
+        defmt::info!("frame {}: {} mask {}", k, _stats, mask);
+        let mut line: String<1024> = String::new();
+        let long = Error::InvalidParameter("report line too long");
+        write!(line, "frame={} mask={} out=", k, mask.bits()).map_err(|_| long)?;
+        let mut first = true;
+        for (i, &h) in heads.iter().enumerate().take(n_out) {
+            if mask.runs(h) {
+                let t = engine.model().output(i)?;
+                let d = digest::digest_i8(engine.tensor(t)?);
+                let sep = if first { "" } else { "," };
+                write!(line, "{sep}{i}:{d:016x}").map_err(|_| long)?;
+                first = false;
+            }
+        }
+        let kk = k as u64;
+        let v = |i| output_view(&engine, i);
+        if mask.runs(Head::Det) {
+            let all = DetTask {
+                heatmap: v(0)?,
+                reg: v(1)?,
+                height: v(2)?,
+                dim: v(3)?,
+                rot: v(4)?,
+                vel: v(5)?,
+                first_class: 0,
+                nms_radius: 0.0,
+            };
+            let _st = digest::decode_det_groups::<DET_TOP_K, MAX_BOXES>(
+                &all,
+                &DET_GROUPS,
+                &mut buf.heat,
+                &DET_GRID,
+                &DET_CONFIG,
+                &mut buf.boxes,
+            )?;
+            #[cfg(feature = "defmt")]
+            {
+                defmt::info!("det: {}", _st);
+                if let Some(b) = buf.boxes.first() {
+                    defmt::info!("best box: {}", b);
+                }
+            }
+            ldet = Latest(Some((
+                kk,
+                buf.boxes.len(),
+                digest::digest_boxes(&buf.boxes),
+            )));
+        }
+        if mask.runs(Head::Map) {
+            let st = map::decode_map(&v(6)?, &mut buf.map_mask)?;
+            #[cfg(feature = "defmt")]
+            defmt::info!("map: {}", st);
+            let cells = st.counts.iter().sum();
+            lmap = Latest(Some((kk, cells, digest::fnv1a64(&buf.map_mask))));
+        }
+        if mask.runs(Head::Lane) {
+            let heads = LaneHeads {
+                confidence: v(7)?,
+                offset: v(8)?,
+                embedding: v(9)?,
+                class: v(10)?,
+            };
+            let _st = lane::decode_lanes::<LANE_CLUSTERS, MAX_LANES, MAX_LANE_POINTS>(
+                &heads,
+                &LANE_GRID,
+                &LANE_CONFIG,
+                &mut buf.labels,
+                &mut buf.lanes,
+            )?;
+            #[cfg(feature = "defmt")]
+            defmt::info!("lane: {}", _st);
+            llane = Latest(Some((
+                kk,
+                buf.lanes.len(),
+                digest::digest_lanes(&buf.lanes),
+            )));
+        }
+        if mask.runs(Head::Occ) {
+            let st = occ::decode_occ(&v(11)?, &OCC_CONFIG, &mut buf.voxels)?;
+            #[cfg(feature = "defmt")]
+            defmt::info!("occ: {}", st);
+            locc = Latest(Some((kk, st.occupied, digest::fnv1a64(&buf.voxels))));
+        }
+        write!(line, " det={ldet} map={lmap} lane={llane} occ={locc}").map_err(|_| long)?;
+        emit(&line);
+        report!("frame_ticks={} infer={} total={}", k, infer, ticks() - t0);
+    }
+    Ok(RunSummary {
+        frames: FRAMES,
+        infer_ticks_max: infer_max,
+        total_ticks: ticks() - t_all,
+    })
+}
+
+/// Reports an error and exits with code 2.
+pub fn fail(e: Error) -> ! {
+    #[cfg(feature = "defmt")]
+    defmt::error!("engine error: {}", e);
+    report!("error={:?}", e);
+    semihosting::process::exit(2)
+}
+
+/// Exits with `code` through semihosting (QEMU's exit code).
+pub fn exit(code: i32) -> ! {
+    semihosting::process::exit(code)
+}

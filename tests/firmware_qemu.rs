@@ -1,0 +1,188 @@
+//! The firmware under QEMU, bit-exact with the host engine.
+//!
+//! Builds the case (`FirmwareCase::for_firmware`), writes it under `target/firmware-case/`,
+//! builds `firmware/` in release for `thumbv7em-none-eabihf` with `QUADBEV_FW_CASE` set (its own
+//! target dir `target/firmware`, so the outer cargo's lock is not contended), runs both binaries
+//! (static arena; arena from `embedded-alloc`) on QEMU's `mps2-an500` under `timeout`, and
+//! compares every frame's report line (mask, every head output's digest, the decoded results'
+//! counts and digests) with `FirmwareCase::host_digests` on the same bytes and schedule.
+//! The static-arena run uses `-icount shift=0`, so its SysTick counts are instruction counts
+//! (40 instructions per tick on the 25 MHz core clock).
+//!
+//! `#[ignore]`: the firmware's cold release build takes several minutes; CI runs it in its
+//! release `--ignored` step. Run it alone with
+//! `cargo test --release --test firmware_qemu -- --ignored --nocapture`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+use quadbev_host::firmware_case::{round_robin_schedule, FirmwareCase, FrameReport};
+
+const QEMU: &str = "qemu-system-arm";
+/// Seconds a QEMU run may take before it counts as hung.
+const QEMU_TIMEOUT_S: u32 = 600;
+/// Instructions per SysTick tick under `-icount shift=0` (1 ns per instruction, 25 MHz).
+const INSTRUCTIONS_PER_TICK: u64 = 40;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn require_qemu() {
+    let ok = Command::new(QEMU)
+        .arg("--version")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false);
+    assert!(
+        ok,
+        "`{QEMU}` not found: install it (Debian/Ubuntu: `apt-get install -y qemu-system-arm`) \
+         and the target (`rustup target add thumbv7em-none-eabihf`); CI's .ci/run does both"
+    );
+}
+
+fn build_firmware(case_dir: &Path, target_dir: &Path) {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let status = Command::new(cargo)
+        .current_dir(root().join("firmware"))
+        .args(["build", "--release", "--bins"])
+        .env("QUADBEV_FW_CASE", case_dir)
+        .env("CARGO_TARGET_DIR", target_dir)
+        .env_remove("RUSTFLAGS")
+        .env_remove("CARGO_ENCODED_RUSTFLAGS")
+        .env_remove("CARGO_BUILD_TARGET")
+        .status()
+        .expect("run cargo build for the firmware");
+    assert!(status.success(), "firmware build failed");
+}
+
+/// Runs `elf` under QEMU; returns its stdout lines (exit code 0 required).
+fn run_qemu(elf: &Path, icount: bool) -> Vec<String> {
+    let mut cmd = Command::new("timeout");
+    cmd.arg(QEMU_TIMEOUT_S.to_string()).arg(QEMU).args([
+        "-cpu",
+        "cortex-m7",
+        "-machine",
+        "mps2-an500",
+        "-display",
+        "none",
+        "-serial",
+        "none",
+        "-monitor",
+        "none",
+        "-semihosting-config",
+        "enable=on,target=native",
+    ]);
+    if icount {
+        cmd.args(["-icount", "shift=0"]);
+    }
+    let out = cmd
+        .arg("-kernel")
+        .arg(elf)
+        .stdin(Stdio::null())
+        .output()
+        .expect("run qemu-system-arm under timeout");
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success(),
+        "{} exited with {:?} (124 = timeout after {QEMU_TIMEOUT_S} s; 2 engine error, 3 \
+         HardFault, 4 allocation after start-up, 101 panic)\nstdout:\n{stdout}\nstderr:\n{stderr}",
+        elf.display(),
+        out.status.code()
+    );
+    stdout.lines().map(str::to_owned).collect()
+}
+
+/// The `key=value` fields of the line starting with `prefix`.
+fn fields(lines: &[String], prefix: &str) -> Vec<(String, String)> {
+    let line = lines
+        .iter()
+        .find(|l| l.starts_with(prefix))
+        .unwrap_or_else(|| panic!("no `{prefix}` line in:\n{}", lines.join("\n")));
+    line.split_whitespace()
+        .filter_map(|f| f.split_once('='))
+        .map(|(k, v)| (k.to_owned(), v.to_owned()))
+        .collect()
+}
+
+fn field(f: &[(String, String)], key: &str) -> u64 {
+    f.iter()
+        .find(|(k, _)| k == key)
+        .and_then(|(_, v)| v.parse().ok())
+        .unwrap_or_else(|| panic!("no numeric `{key}` in {f:?}"))
+}
+
+fn reports(lines: &[String]) -> Vec<FrameReport> {
+    lines
+        .iter()
+        .filter(|l| l.starts_with("frame="))
+        .map(|l| FrameReport::parse(l).unwrap_or_else(|| panic!("bad report line `{l}`")))
+        .collect()
+}
+
+fn compare(what: &str, got: &[FrameReport], want: &[FrameReport]) {
+    assert_eq!(got.len(), want.len(), "{what}: frames reported");
+    for (g, w) in got.iter().zip(want) {
+        assert_eq!(
+            g,
+            w,
+            "{what}: frame {} differs from the host\nfirmware: {}\nhost:     {}",
+            w.frame,
+            g.line(),
+            w.line()
+        );
+    }
+}
+
+#[test]
+#[ignore = "builds the firmware (minutes cold); CI runs it with --release --ignored"]
+fn firmware_under_qemu_is_bit_exact_with_the_host() {
+    require_qemu();
+    let case = FirmwareCase::for_firmware().expect("firmware case");
+    let want = case
+        .host_digests(round_robin_schedule)
+        .expect("host digests");
+    let target = root().join("target");
+    let case_dir = target.join("firmware-case").join(&case.name);
+    case.write_dir(&case_dir).expect("write the case");
+    let fw_target = target.join("firmware");
+    build_firmware(&case_dir, &fw_target);
+    let bin = fw_target.join("thumbv7em-none-eabihf").join("release");
+
+    // Static arena, with deterministic instruction timing.
+    let lines = run_qemu(&bin.join("quadbev-fw"), true);
+    compare("static arena", &reports(&lines), &want);
+    let s = fields(&lines, "summary variant=static");
+    let peak = field(&s, "stack_peak");
+    assert!(
+        peak > 0 && peak < field(&s, "stack_room"),
+        "stack peak {peak} within its room"
+    );
+    let frames = want.len() as u64;
+    let ticks = field(&s, "total_ticks");
+    eprintln!(
+        "firmware `{}`: {frames} frames, stack peak {peak} bytes, {} instructions per frame \
+         (inference + decode, mean; -icount shift=0, SysTick x {INSTRUCTIONS_PER_TICK}), \
+         heaviest inference {} instructions",
+        case.name,
+        ticks * INSTRUCTIONS_PER_TICK / frames.max(1),
+        field(&s, "infer_ticks_max") * INSTRUCTIONS_PER_TICK
+    );
+    for l in lines.iter().filter(|l| l.starts_with("frame_ticks=")) {
+        eprintln!("  {l}");
+    }
+
+    // Arena from embedded-alloc: the same digests, one allocation in all.
+    let lines = run_qemu(&bin.join("quadbev-fw-heap"), false);
+    compare("heap arena", &reports(&lines), &want);
+    let s = fields(&lines, "summary variant=heap");
+    assert_eq!(field(&s, "allocs_startup"), 1, "one allocation at start-up");
+    assert_eq!(
+        field(&s, "allocs_end"),
+        1,
+        "no allocation while running frames"
+    );
+}
