@@ -9,6 +9,11 @@
 //! The static-arena run uses `-icount shift=0`, so its SysTick counts are instruction counts
 //! (40 instructions per tick on the 25 MHz core clock).
 //!
+//! A second test builds the `defmt` feature, runs it, decodes the log with `defmt-print`
+//! (crates.io, `cargo install defmt-print --version 1.2.0 --locked`) and compares the same
+//! report lines (carried as defmt strings) with the host's; the engine's and decoders' stats
+//! are logged with their `defmt::Format` derives.
+//!
 //! `#[ignore]`: the firmware's cold release build takes several minutes; CI runs it in its
 //! release `--ignored` step. Run it alone with
 //! `cargo test --release --test firmware_qemu -- --ignored --nocapture`.
@@ -43,11 +48,19 @@ fn require_qemu() {
     );
 }
 
-fn build_firmware(case_dir: &Path, target_dir: &Path) {
+/// The two tests build into different target dirs but share the case dir and the cores: one
+/// at a time.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn build_firmware(case_dir: &Path, target_dir: &Path, defmt: bool) {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let status = Command::new(cargo)
-        .current_dir(root().join("firmware"))
-        .args(["build", "--release", "--bins"])
+    let mut cmd = Command::new(cargo);
+    cmd.current_dir(root().join("firmware"))
+        .args(["build", "--release", "--bins"]);
+    if defmt {
+        cmd.args(["--features", "defmt"]).env("DEFMT_LOG", "info");
+    }
+    let status = cmd
         .env("QUADBEV_FW_CASE", case_dir)
         .env("CARGO_TARGET_DIR", target_dir)
         .env_remove("RUSTFLAGS")
@@ -60,6 +73,12 @@ fn build_firmware(case_dir: &Path, target_dir: &Path) {
 
 /// Runs `elf` under QEMU; returns its stdout lines (exit code 0 required).
 fn run_qemu(elf: &Path, icount: bool) -> Vec<String> {
+    let stdout = String::from_utf8_lossy(&run_qemu_raw(elf, icount)).into_owned();
+    stdout.lines().map(str::to_owned).collect()
+}
+
+/// Runs `elf` under QEMU; returns its raw stdout (exit code 0 required).
+fn run_qemu_raw(elf: &Path, icount: bool) -> Vec<u8> {
     let mut cmd = Command::new("timeout");
     cmd.arg(QEMU_TIMEOUT_S.to_string()).arg(QEMU).args([
         "-cpu",
@@ -84,7 +103,7 @@ fn run_qemu(elf: &Path, icount: bool) -> Vec<String> {
         .stdin(Stdio::null())
         .output()
         .expect("run qemu-system-arm under timeout");
-    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
         out.status.success(),
@@ -93,7 +112,7 @@ fn run_qemu(elf: &Path, icount: bool) -> Vec<String> {
         elf.display(),
         out.status.code()
     );
-    stdout.lines().map(str::to_owned).collect()
+    out.stdout
 }
 
 /// The `key=value` fields of the line starting with `prefix`.
@@ -137,19 +156,25 @@ fn compare(what: &str, got: &[FrameReport], want: &[FrameReport]) {
     }
 }
 
-#[test]
-#[ignore = "builds the firmware (minutes cold); CI runs it with --release --ignored"]
-fn firmware_under_qemu_is_bit_exact_with_the_host() {
-    require_qemu();
+/// The case, the host's reports and the written case directory.
+fn prepare() -> (FirmwareCase, Vec<FrameReport>, PathBuf) {
     let case = FirmwareCase::for_firmware().expect("firmware case");
     let want = case
         .host_digests(round_robin_schedule)
         .expect("host digests");
-    let target = root().join("target");
-    let case_dir = target.join("firmware-case").join(&case.name);
+    let case_dir = root().join("target").join("firmware-case").join(&case.name);
     case.write_dir(&case_dir).expect("write the case");
-    let fw_target = target.join("firmware");
-    build_firmware(&case_dir, &fw_target);
+    (case, want, case_dir)
+}
+
+#[test]
+#[ignore = "builds the firmware (minutes cold); CI runs it with --release --ignored"]
+fn firmware_under_qemu_is_bit_exact_with_the_host() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    require_qemu();
+    let (case, want, case_dir) = prepare();
+    let fw_target = root().join("target").join("firmware");
+    build_firmware(&case_dir, &fw_target, false);
     let bin = fw_target.join("thumbv7em-none-eabihf").join("release");
 
     // Static arena, with deterministic instruction timing.
@@ -185,4 +210,64 @@ fn firmware_under_qemu_is_bit_exact_with_the_host() {
         1,
         "no allocation while running frames"
     );
+}
+
+#[test]
+#[ignore = "builds the firmware with defmt (minutes cold); CI runs it with --release --ignored"]
+fn firmware_defmt_log_decodes_to_the_host_reports() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    require_qemu();
+    let ok = Command::new("defmt-print")
+        .arg("--version")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false);
+    assert!(
+        ok,
+        "`defmt-print` not found: install it with \
+         `cargo install defmt-print --version 1.2.0 --locked` (CI's .ci/run does)"
+    );
+    let (_case, want, case_dir) = prepare();
+    let fw_target = root().join("target").join("firmware-defmt");
+    build_firmware(&case_dir, &fw_target, true);
+    let elf = fw_target
+        .join("thumbv7em-none-eabihf")
+        .join("release")
+        .join("quadbev-fw");
+    let raw = run_qemu_raw(&elf, false);
+    let mut child = Command::new("defmt-print")
+        .arg("-e")
+        .arg(&elf)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run defmt-print");
+    let mut stdin = child.stdin.take().expect("defmt-print stdin");
+    let writer = std::thread::spawn(move || std::io::Write::write_all(&mut stdin, &raw));
+    let out = child.wait_with_output().expect("defmt-print output");
+    writer
+        .join()
+        .expect("writer thread")
+        .expect("write to defmt-print");
+    assert!(
+        out.status.success(),
+        "defmt-print failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    let lines: Vec<String> = text.lines().map(str::to_owned).collect();
+    compare("defmt", &reports(&lines), &want);
+    // The engine's and the decoders' stats, formatted by their `defmt::Format` derives.
+    let stats = lines.iter().filter(|l| l.contains("FrameStats {")).count();
+    assert_eq!(stats, want.len(), "one FrameStats line per frame:\n{text}");
+    assert!(
+        text.contains("DetStats {") && text.contains("Box3d {"),
+        "{text}"
+    );
+    assert!(lines
+        .iter()
+        .any(|l| l.starts_with("summary variant=static")));
 }
