@@ -215,11 +215,6 @@ fn grid_lit(g: &BevGrid) -> String {
     )
 }
 
-/// Bytes of `i32`-aligned storage of `n` `i8`s, rounded up (the firmware's arena).
-fn load_blob(bytes: &[u8]) -> Result<AlignedBlob> {
-    Ok(AlignedBlob::from_bytes(bytes))
-}
-
 fn blob_tensor_count(blob: &Blob<'_>) -> Result<usize> {
     let section = blob.require(SectionKind::MemoryPlan)?;
     Ok(PlanSection::parse(section.bytes())?.tensor_count())
@@ -479,7 +474,7 @@ impl FirmwareCase {
     /// (created if missing).
     pub fn write_dir(&self, dir: &Path) -> Result<()> {
         std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-        let aligned = load_blob(&self.blob)?;
+        let aligned = AlignedBlob::from_bytes(&self.blob);
         let blob = Blob::parse_with(aligned.as_bytes(), &load_options())?;
         let n = blob_tensor_count(&blob)?;
         let mut pt = vec![Tensor::new(0, 1, 0, 0); n];
@@ -654,7 +649,7 @@ impl FirmwareCase {
     /// the heads that ran with the same decoders and settings as the firmware, keeps each
     /// head's latest result, and returns one report per frame.
     pub fn host_digests(&self, schedule: impl Fn(u64) -> HeadMask) -> Result<Vec<FrameReport>> {
-        let aligned = load_blob(&self.blob)?;
+        let aligned = AlignedBlob::from_bytes(&self.blob);
         let blob = Blob::parse_with(aligned.as_bytes(), &load_options())?;
         let n = blob_tensor_count(&blob)?;
         let mut pt = vec![Tensor::new(0, 1, 0, 0); n];
@@ -778,7 +773,7 @@ fn conv_op(
     (k, s, p): (usize, usize, usize),
     clamp: Clamp,
 ) -> Result<()> {
-    let (tx, ty) = (b.tensors[x].clone(), b.tensors[y].clone());
+    let (tx, ty) = (b.tensors[x], b.tensors[y]);
     let params = Conv2dParams {
         stride_h: s,
         stride_w: s,
