@@ -40,13 +40,16 @@ fn main() {
     let gen = fs::read_to_string(dir.join("generated.rs")).expect("read generated.rs");
     // SSRAM2/3 (4 MiB at 0x2000_0000) holds .data, .bss and the stack; a larger arena goes to
     // PSRAM. SSRAM1 (4 MiB at 0) holds code and rodata; large frames go to PSRAM.
+    // `QUADBEV_FW_PSRAM=1` forces both into PSRAM (to test that placement on a small case).
+    println!("cargo:rerun-if-env-changed=QUADBEV_FW_PSRAM");
+    let force = env::var_os("QUADBEV_FW_PSRAM").is_some_and(|v| v == "1");
     let arena = constant(&gen, "QUADBEV_ARENA_BYTES");
-    if arena > 3 << 20 {
+    if force || arena > 3 << 20 {
         println!("cargo:rustc-cfg=quadbev_arena_psram");
     }
     let rodata = constant(&gen, "QUADBEV_BLOB_BYTES")
         + constant(&gen, "FRAMES") * constant(&gen, "FRAME_BYTES");
-    if rodata > 3 << 20 {
+    if force || rodata > 3 << 20 {
         println!("cargo:rustc-cfg=quadbev_frames_psram");
     }
     let out = PathBuf::from(env::var_os("OUT_DIR").expect("OUT_DIR"));

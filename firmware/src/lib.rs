@@ -35,16 +35,16 @@ pub mod case {
 
 use case::*;
 
-/// The model blob, at its alignment, in flash.
+/// The model blob, at its alignment, in flash (PSRAM when blob and frames pass 3 MiB).
 #[cfg_attr(quadbev_frames_psram, link_section = ".psram_data")]
-static BLOB: &QuadbevBlobAlign<[u8; QUADBEV_BLOB_BYTES]> = &QuadbevBlobAlign(*include_bytes!(
+static BLOB: QuadbevBlobAlign<[u8; QUADBEV_BLOB_BYTES]> = QuadbevBlobAlign(*include_bytes!(
     concat!(env!("QUADBEV_FW_CASE_DIR"), "/blob.qbev")
 ));
 
 /// The frames: per frame every graph input's little-endian bytes, in input order.
 #[cfg_attr(quadbev_frames_psram, link_section = ".psram_data")]
-static FRAME_DATA: &[u8; FRAMES * FRAME_BYTES] =
-    include_bytes!(concat!(env!("QUADBEV_FW_CASE_DIR"), "/frames.bin"));
+static FRAME_DATA: [u8; FRAMES * FRAME_BYTES] =
+    *include_bytes!(concat!(env!("QUADBEV_FW_CASE_DIR"), "/frames.bin"));
 
 /// Decoder and loader buffers (in `.bss`: every field starts as zero bytes).
 struct Buffers {
