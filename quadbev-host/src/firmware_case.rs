@@ -43,9 +43,14 @@ use quadbev_core::kernels::transpose_conv::TransposeConv2dParams;
 use quadbev_core::kernels::{Clamp, Nhwc};
 use quadbev_core::model::{Blob, LoadOptions, PlanSection, SectionKind};
 
+use crate::bev::{motion_sample_grid, EgoPose};
 use crate::blob::graph_writer::{GraphBuilder, GridSource, TensorSpec};
 use crate::blob::{firmware_constants, AlignedBlob};
+use crate::graph::NetConfig;
 use crate::outputs::{DecodeSpec, LANE_CLUSTERS, MAX_BOXES, MAX_LANES, MAX_LANE_POINTS};
+use crate::rig::Rig;
+use crate::scene::input::to_u8_tensor;
+use crate::scene::{Scene, SceneConfig};
 use crate::{Error, Result};
 
 /// One graph input's data for one frame.
@@ -264,6 +269,66 @@ impl FirmwareCase {
     /// (change this one function to switch).
     pub fn for_firmware() -> Result<Self> {
         Self::stand_in()
+    }
+
+    /// The case of a `tiny` INT8 model blob (as the quantizer writes it: inputs `images` i8
+    /// NHWC `6 x 64 x 192 x 3` with zero point -128, then `warp_grid.1..3` i32 I16F16; the 12
+    /// head outputs first): `frames` frames of synthetic scene 3 rendered through the
+    /// `nuscenes_like` rig, pixels stored as `pixel - 128` (what `Input::Pixels` stores), the
+    /// warp grids of the history from the scene's ego poses as the host simulation computes
+    /// them (a slot without a frame yet gets the identity grid of the current pose), and the
+    /// `tiny` decoder settings ([`DecodeSpec::from_config`]).
+    pub fn tiny(blob: Vec<u8>, frames: usize) -> Result<Self> {
+        let cfg = NetConfig::tiny();
+        let rig = Rig::nuscenes_like(cfg.image_w as u32, cfg.image_h as u32);
+        let scene = Scene::generate(
+            3,
+            &SceneConfig {
+                frames: frames.max(1),
+                ..SceneConfig::default()
+            },
+        );
+        let grid = cfg.bev.bev_grid();
+        let mut poses: Vec<EgoPose> = Vec::new();
+        let mut out = Vec::with_capacity(frames);
+        for f in 0..frames {
+            let fr = scene.frame(f, &rig)?;
+            let nchw = to_u8_tensor(&fr.images)?;
+            let (n, h, w) = (fr.images.len(), cfg.image_h, cfg.image_w);
+            if nchw.len() != n * 3 * h * w {
+                return Err(Error::invalid("rendered frame is not the tiny input size"));
+            }
+            let mut image = vec![0i8; nchw.len()];
+            for b in 0..n {
+                for c in 0..3 {
+                    for y in 0..h {
+                        for x in 0..w {
+                            let p = nchw[((b * 3 + c) * h + y) * w + x];
+                            image[((b * h + y) * w + x) * 3 + c] = (i16::from(p) - 128) as i8;
+                        }
+                    }
+                }
+            }
+            let mut inputs = vec![InputData::I8(image)];
+            for k in 1..cfg.frames {
+                // poses[0] is the previous frame's pose, poses[1] the one before, ...
+                let prev = poses.get(k - 1).unwrap_or(&fr.pose);
+                let g = motion_sample_grid(&grid, prev, &fr.pose);
+                inputs.push(InputData::I32(
+                    g.iter()
+                        .map(|&v| GridCoord::from_num(v).to_bits())
+                        .collect(),
+                ));
+            }
+            poses.insert(0, fr.pose);
+            out.push(inputs);
+        }
+        Ok(Self {
+            name: "tiny".into(),
+            blob,
+            frames: out,
+            decode: DecodeSpec::from_config(&cfg)?,
+        })
     }
 
     /// A small hand-made graph with the firmware interface: an `i8` image input and an `i32`
@@ -860,6 +925,42 @@ mod tests {
     fn schedule_runs_det_every_frame_and_rotates_the_rest() {
         let bits: Vec<u8> = (0..6).map(|k| round_robin_schedule(k).bits()).collect();
         assert_eq!(bits, [1 | 2, 1 | 4, 1 | 8, 1 | 2, 1 | 4, 1 | 8]);
+    }
+
+    /// The tiny case's frames have the tiny interface (image, three warp grids), the first
+    /// frame's grids are the identity of the BEV grid, and a blob of another interface is
+    /// rejected before anything runs.
+    #[test]
+    fn tiny_frames_and_interface_check() {
+        let stand_in = FirmwareCase::stand_in().unwrap();
+        let case = FirmwareCase::tiny(stand_in.blob.clone(), 2).unwrap();
+        assert_eq!(case.frames.len(), 2);
+        for f in &case.frames {
+            assert_eq!(f.len(), 4);
+            assert!(matches!(&f[0], InputData::I8(v) if v.len() == 6 * 64 * 192 * 3));
+            for g in &f[1..] {
+                assert!(matches!(g, InputData::I32(v) if v.len() == 32 * 32 * 2));
+            }
+        }
+        // Frame 0: no history yet, every slot samples the current pose: the identity grid,
+        // (x, y) of cell (row r, column c) at (2c / 31 - 1, 2r / 31 - 1) (align_corners).
+        let InputData::I32(g) = &case.frames[0][1] else {
+            panic!("grid input")
+        };
+        for (i, p) in g.chunks(2).enumerate() {
+            let (r, c) = ((i / 32) as f64, (i % 32) as f64);
+            let x = GridCoord::from_bits(p[0]).to_num::<f64>();
+            let y = GridCoord::from_bits(p[1]).to_num::<f64>();
+            assert!((x - (2.0 * c / 31.0 - 1.0)).abs() < 1e-4, "cell {i}: x {x}");
+            assert!((y - (2.0 * r / 31.0 - 1.0)).abs() < 1e-4, "cell {i}: y {y}");
+        }
+        assert_eq!(case.frames[0][1], case.frames[0][3]);
+        // Frame 1: slot 1 holds frame 0's pose, slots 2 and 3 still the identity.
+        assert_eq!(case.frames[1][2], case.frames[1][3]);
+        assert_eq!(case.decode.det_size, (32, 32));
+        assert_eq!(case.decode.occ.nz, 8);
+        let e = case.host_digests(round_robin_schedule).unwrap_err();
+        assert!(e.to_string().contains("inputs"), "{e}");
     }
 
     /// The stand-in decodes to something on every head (else the comparison of decoded
