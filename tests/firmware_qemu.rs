@@ -79,6 +79,19 @@ fn run_qemu(elf: &Path, icount: bool) -> Vec<String> {
 
 /// Runs `elf` under QEMU; returns its raw stdout (exit code 0 required).
 fn run_qemu_raw(elf: &Path, icount: bool) -> Vec<u8> {
+    let (code, stdout, stderr) = run_qemu_status(elf, icount);
+    assert!(
+        code == Some(0),
+        "{} exited with {code:?} (124 = timeout after {QEMU_TIMEOUT_S} s; 2 engine error, 3 \
+         HardFault, 4 allocation after start-up, 101 panic)\nstdout:\n{}\nstderr:\n{stderr}",
+        elf.display(),
+        String::from_utf8_lossy(&stdout),
+    );
+    stdout
+}
+
+/// Runs `elf` under QEMU: exit code, stdout, stderr.
+fn run_qemu_status(elf: &Path, icount: bool) -> (Option<i32>, Vec<u8>, String) {
     let mut cmd = Command::new("timeout");
     cmd.arg(QEMU_TIMEOUT_S.to_string()).arg(QEMU).args([
         "-cpu",
@@ -103,16 +116,11 @@ fn run_qemu_raw(elf: &Path, icount: bool) -> Vec<u8> {
         .stdin(Stdio::null())
         .output()
         .expect("run qemu-system-arm under timeout");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        out.status.success(),
-        "{} exited with {:?} (124 = timeout after {QEMU_TIMEOUT_S} s; 2 engine error, 3 \
-         HardFault, 4 allocation after start-up, 101 panic)\nstdout:\n{stdout}\nstderr:\n{stderr}",
-        elf.display(),
-        out.status.code()
-    );
-    out.stdout
+    (
+        out.status.code(),
+        out.stdout,
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
 }
 
 /// The `key=value` fields of the line starting with `prefix`.
@@ -210,6 +218,27 @@ fn firmware_under_qemu_is_bit_exact_with_the_host() {
         1,
         "no allocation while running frames"
     );
+
+    // A load error is an exit code, not a hang: the same case with one blob byte flipped
+    // (its section checksum fails) exits 2 with an `error=` line and no frame.
+    let bad_dir = root()
+        .join("target")
+        .join("firmware-case")
+        .join(format!("{}-corrupt", case.name));
+    std::fs::create_dir_all(&bad_dir).expect("corrupt case dir");
+    for f in ["frames.bin", "generated.rs"] {
+        std::fs::copy(case_dir.join(f), bad_dir.join(f)).expect("copy case file");
+    }
+    let mut blob = case.blob.clone();
+    let mid = blob.len() / 2;
+    blob[mid] ^= 0x40;
+    std::fs::write(bad_dir.join("blob.qbev"), &blob).expect("write corrupt blob");
+    build_firmware(&bad_dir, &fw_target, false);
+    let (code, stdout, _) = run_qemu_status(&bin.join("quadbev-fw"), false);
+    let stdout = String::from_utf8_lossy(&stdout);
+    assert_eq!(code, Some(2), "corrupt blob: exit code\n{stdout}");
+    assert!(stdout.contains("error=Blob"), "{stdout}");
+    assert!(!stdout.contains("frame="), "{stdout}");
 }
 
 #[test]
