@@ -24,7 +24,7 @@ fn main() {
         panic!(
             "\n\nQUADBEV_FW_CASE is not set: point it at a case directory (blob.qbev, frames.bin, \
              generated.rs) written by quadbev_host::firmware_case::FirmwareCase::write_dir, e.g. \
-             by the root test `cargo test --test firmware_qemu` (which builds this crate).\n\n"
+             by the root test `cargo test --release --test firmware_qemu -- --ignored` (which builds this crate).\n\n"
         );
     };
     let dir = fs::canonicalize(PathBuf::from(&case))
