@@ -48,8 +48,8 @@ fn require_qemu() {
     );
 }
 
-/// The two tests build into different target dirs but share the case dir and the cores: one
-/// at a time.
+/// The two tests build into the same target dir (the final binaries differ by feature) and
+/// share the case dir: one at a time, each running what it just built.
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn build_firmware(case_dir: &Path, target_dir: &Path, defmt: bool) {
@@ -259,7 +259,9 @@ fn firmware_defmt_log_decodes_to_the_host_reports() {
          `cargo install defmt-print --version 1.2.0 --locked` (CI's .ci/run does)"
     );
     let (_case, want, case_dir) = prepare();
-    let fw_target = root().join("target").join("firmware-defmt");
+    // The same target dir as the other test (they run one at a time): the dependencies that
+    // do not depend on the feature are built once.
+    let fw_target = root().join("target").join("firmware");
     build_firmware(&case_dir, &fw_target, true);
     let elf = fw_target
         .join("thumbv7em-none-eabihf")
