@@ -226,7 +226,7 @@ impl core::fmt::Display for Latest {
 pub struct RunSummary {
     /// Frames run.
     pub frames: usize,
-    /// SysTick ticks of each frame's engine run (inference only, no decode).
+    /// The largest SysTick ticks of one frame's engine run (inference only, no decode).
     pub infer_ticks_max: u64,
     /// SysTick ticks of all frames, inference and decode.
     pub total_ticks: u64,
