@@ -6,6 +6,7 @@ pub mod bev;
 pub mod blob;
 pub mod demo;
 pub mod error;
+pub mod firmware_case;
 pub mod float;
 pub mod frames;
 pub mod graph;

@@ -1,0 +1,304 @@
+//! The firmware under QEMU, bit-exact with the host engine.
+//!
+//! Builds the case (`FirmwareCase::for_firmware`), writes it under `target/firmware-case/`,
+//! builds `firmware/` in release for `thumbv7em-none-eabihf` with `QUADBEV_FW_CASE` set (its own
+//! target dir `target/firmware`, so the outer cargo's lock is not contended), runs both binaries
+//! (static arena; arena from `embedded-alloc`) on QEMU's `mps2-an500` under `timeout`, and
+//! compares every frame's report line (mask, every head output's digest, the decoded results'
+//! counts and digests) with `FirmwareCase::host_digests` on the same bytes and schedule.
+//! The static-arena run uses `-icount shift=0`, so its SysTick counts are instruction counts
+//! (40 instructions per tick on the 25 MHz core clock).
+//!
+//! A second test builds the `defmt` feature, runs it, decodes the log with `defmt-print`
+//! (crates.io, `cargo install defmt-print --version 1.2.0 --locked`) and compares the same
+//! report lines (carried as defmt strings) with the host's; the engine's and decoders' stats
+//! are logged with their `defmt::Format` derives.
+//!
+//! `#[ignore]`: the firmware's cold release build takes several minutes; CI runs it in its
+//! release `--ignored` step. Run it alone with
+//! `cargo test --release --test firmware_qemu -- --ignored --nocapture`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+use quadbev_host::firmware_case::{round_robin_schedule, FirmwareCase, FrameReport};
+
+const QEMU: &str = "qemu-system-arm";
+/// Seconds a QEMU run may take before it counts as hung.
+const QEMU_TIMEOUT_S: u32 = 600;
+/// Instructions per SysTick tick under `-icount shift=0` (1 ns per instruction, 25 MHz).
+const INSTRUCTIONS_PER_TICK: u64 = 40;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn require_qemu() {
+    let ok = Command::new(QEMU)
+        .arg("--version")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false);
+    assert!(
+        ok,
+        "`{QEMU}` not found: install it (Debian/Ubuntu: `apt-get install -y qemu-system-arm`) \
+         and the target (`rustup target add thumbv7em-none-eabihf`); CI's .ci/run does both"
+    );
+}
+
+/// The two tests build into the same target dir (the final binaries differ by feature) and
+/// share the case dir: one at a time, each running what it just built.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn build_firmware(case_dir: &Path, target_dir: &Path, defmt: bool) {
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let mut cmd = Command::new(cargo);
+    cmd.current_dir(root().join("firmware"))
+        .args(["build", "--release", "--bins"]);
+    if defmt {
+        cmd.args(["--features", "defmt"]).env("DEFMT_LOG", "info");
+    }
+    let status = cmd
+        .env("QUADBEV_FW_CASE", case_dir)
+        .env("CARGO_TARGET_DIR", target_dir)
+        .env_remove("RUSTFLAGS")
+        .env_remove("CARGO_ENCODED_RUSTFLAGS")
+        .env_remove("CARGO_BUILD_TARGET")
+        .status()
+        .expect("run cargo build for the firmware");
+    assert!(status.success(), "firmware build failed");
+}
+
+/// Runs `elf` under QEMU; returns its stdout lines (exit code 0 required).
+fn run_qemu(elf: &Path, icount: bool) -> Vec<String> {
+    let stdout = String::from_utf8_lossy(&run_qemu_raw(elf, icount)).into_owned();
+    stdout.lines().map(str::to_owned).collect()
+}
+
+/// Runs `elf` under QEMU; returns its raw stdout (exit code 0 required).
+fn run_qemu_raw(elf: &Path, icount: bool) -> Vec<u8> {
+    let (code, stdout, stderr) = run_qemu_status(elf, icount);
+    assert!(
+        code == Some(0),
+        "{} exited with {code:?} (124 = timeout after {QEMU_TIMEOUT_S} s; 2 engine error, 3 \
+         HardFault, 4 allocation after start-up, 101 panic)\nstdout:\n{}\nstderr:\n{stderr}",
+        elf.display(),
+        String::from_utf8_lossy(&stdout),
+    );
+    stdout
+}
+
+/// Runs `elf` under QEMU: exit code, stdout, stderr.
+fn run_qemu_status(elf: &Path, icount: bool) -> (Option<i32>, Vec<u8>, String) {
+    let mut cmd = Command::new("timeout");
+    cmd.arg(QEMU_TIMEOUT_S.to_string()).arg(QEMU).args([
+        "-cpu",
+        "cortex-m7",
+        "-machine",
+        "mps2-an500",
+        "-display",
+        "none",
+        "-serial",
+        "none",
+        "-monitor",
+        "none",
+        "-semihosting-config",
+        "enable=on,target=native",
+    ]);
+    if icount {
+        cmd.args(["-icount", "shift=0"]);
+    }
+    let out = cmd
+        .arg("-kernel")
+        .arg(elf)
+        .stdin(Stdio::null())
+        .output()
+        .expect("run qemu-system-arm under timeout");
+    (
+        out.status.code(),
+        out.stdout,
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// The `key=value` fields of the line starting with `prefix`.
+fn fields(lines: &[String], prefix: &str) -> Vec<(String, String)> {
+    let line = lines
+        .iter()
+        .find(|l| l.starts_with(prefix))
+        .unwrap_or_else(|| panic!("no `{prefix}` line in:\n{}", lines.join("\n")));
+    line.split_whitespace()
+        .filter_map(|f| f.split_once('='))
+        .map(|(k, v)| (k.to_owned(), v.to_owned()))
+        .collect()
+}
+
+fn field(f: &[(String, String)], key: &str) -> u64 {
+    f.iter()
+        .find(|(k, _)| k == key)
+        .and_then(|(_, v)| v.parse().ok())
+        .unwrap_or_else(|| panic!("no numeric `{key}` in {f:?}"))
+}
+
+fn reports(lines: &[String]) -> Vec<FrameReport> {
+    lines
+        .iter()
+        .filter(|l| l.starts_with("frame="))
+        .map(|l| FrameReport::parse(l).unwrap_or_else(|| panic!("bad report line `{l}`")))
+        .collect()
+}
+
+fn compare(what: &str, got: &[FrameReport], want: &[FrameReport]) {
+    assert_eq!(got.len(), want.len(), "{what}: frames reported");
+    for (g, w) in got.iter().zip(want) {
+        assert_eq!(
+            g,
+            w,
+            "{what}: frame {} differs from the host\nfirmware: {}\nhost:     {}",
+            w.frame,
+            g.line(),
+            w.line()
+        );
+    }
+}
+
+/// The case, the host's reports and the written case directory.
+fn prepare() -> (FirmwareCase, Vec<FrameReport>, PathBuf) {
+    let case = FirmwareCase::for_firmware().expect("firmware case");
+    let want = case
+        .host_digests(round_robin_schedule)
+        .expect("host digests");
+    let case_dir = root().join("target").join("firmware-case").join(&case.name);
+    case.write_dir(&case_dir).expect("write the case");
+    (case, want, case_dir)
+}
+
+#[test]
+#[ignore = "builds the firmware (minutes cold); CI runs it with --release --ignored"]
+fn firmware_under_qemu_is_bit_exact_with_the_host() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    require_qemu();
+    let (case, want, case_dir) = prepare();
+    let fw_target = root().join("target").join("firmware");
+    build_firmware(&case_dir, &fw_target, false);
+    let bin = fw_target.join("thumbv7em-none-eabihf").join("release");
+
+    // Static arena, with deterministic instruction timing.
+    let lines = run_qemu(&bin.join("quadbev-fw"), true);
+    compare("static arena", &reports(&lines), &want);
+    let s = fields(&lines, "summary variant=static");
+    let peak = field(&s, "stack_peak");
+    assert!(
+        peak > 0 && peak < field(&s, "stack_room"),
+        "stack peak {peak} within its room"
+    );
+    let frames = want.len() as u64;
+    let ticks = field(&s, "total_ticks");
+    eprintln!(
+        "firmware `{}`: {frames} frames, stack peak {peak} bytes, {} instructions per frame \
+         (inference + decode, mean; -icount shift=0, SysTick x {INSTRUCTIONS_PER_TICK}), \
+         heaviest inference {} instructions",
+        case.name,
+        ticks * INSTRUCTIONS_PER_TICK / frames.max(1),
+        field(&s, "infer_ticks_max") * INSTRUCTIONS_PER_TICK
+    );
+    for l in lines.iter().filter(|l| l.starts_with("frame_ticks=")) {
+        eprintln!("  {l}");
+    }
+
+    // Arena from embedded-alloc: the same digests, one allocation in all.
+    let lines = run_qemu(&bin.join("quadbev-fw-heap"), false);
+    compare("heap arena", &reports(&lines), &want);
+    let s = fields(&lines, "summary variant=heap");
+    assert_eq!(field(&s, "allocs_startup"), 1, "one allocation at start-up");
+    assert_eq!(
+        field(&s, "allocs_end"),
+        1,
+        "no allocation while running frames"
+    );
+
+    // A load error is an exit code, not a hang: the same case with one blob byte flipped
+    // (its section checksum fails) exits 2 with an `error=` line and no frame.
+    let bad_dir = root()
+        .join("target")
+        .join("firmware-case")
+        .join(format!("{}-corrupt", case.name));
+    std::fs::create_dir_all(&bad_dir).expect("corrupt case dir");
+    for f in ["frames.bin", "generated.rs"] {
+        std::fs::copy(case_dir.join(f), bad_dir.join(f)).expect("copy case file");
+    }
+    let mut blob = case.blob.clone();
+    let mid = blob.len() / 2;
+    blob[mid] ^= 0x40;
+    std::fs::write(bad_dir.join("blob.qbev"), &blob).expect("write corrupt blob");
+    build_firmware(&bad_dir, &fw_target, false);
+    let (code, stdout, _) = run_qemu_status(&bin.join("quadbev-fw"), false);
+    let stdout = String::from_utf8_lossy(&stdout);
+    assert_eq!(code, Some(2), "corrupt blob: exit code\n{stdout}");
+    assert!(stdout.contains("error=Blob"), "{stdout}");
+    assert!(!stdout.contains("frame="), "{stdout}");
+}
+
+#[test]
+#[ignore = "builds the firmware with defmt (minutes cold); CI runs it with --release --ignored"]
+fn firmware_defmt_log_decodes_to_the_host_reports() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    require_qemu();
+    let ok = Command::new("defmt-print")
+        .arg("--version")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false);
+    assert!(
+        ok,
+        "`defmt-print` not found: install it with \
+         `cargo install defmt-print --version 1.2.0 --locked` (CI's .ci/run does)"
+    );
+    let (_case, want, case_dir) = prepare();
+    // The same target dir as the other test (they run one at a time): the dependencies that
+    // do not depend on the feature are built once.
+    let fw_target = root().join("target").join("firmware");
+    build_firmware(&case_dir, &fw_target, true);
+    let elf = fw_target
+        .join("thumbv7em-none-eabihf")
+        .join("release")
+        .join("quadbev-fw");
+    let raw = run_qemu_raw(&elf, false);
+    let mut child = Command::new("defmt-print")
+        .arg("-e")
+        .arg(&elf)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run defmt-print");
+    let mut stdin = child.stdin.take().expect("defmt-print stdin");
+    let writer = std::thread::spawn(move || std::io::Write::write_all(&mut stdin, &raw));
+    let out = child.wait_with_output().expect("defmt-print output");
+    writer
+        .join()
+        .expect("writer thread")
+        .expect("write to defmt-print");
+    assert!(
+        out.status.success(),
+        "defmt-print failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    let lines: Vec<String> = text.lines().map(str::to_owned).collect();
+    compare("defmt", &reports(&lines), &want);
+    // The engine's and the decoders' stats, formatted by their `defmt::Format` derives.
+    let stats = lines.iter().filter(|l| l.contains("FrameStats {")).count();
+    assert_eq!(stats, want.len(), "one FrameStats line per frame:\n{text}");
+    assert!(
+        text.contains("DetStats {") && text.contains("Box3d {"),
+        "{text}"
+    );
+    assert!(lines
+        .iter()
+        .any(|l| l.starts_with("summary variant=static")));
+}
