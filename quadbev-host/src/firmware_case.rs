@@ -265,10 +265,12 @@ fn output_head(model: &Model<'_>, k: usize) -> Result<Head> {
 }
 
 impl FirmwareCase {
-    /// The case the firmware check runs: the stand-in graph until the `tiny` blob replaces it
-    /// (change this one function to switch).
+    /// The case the firmware check runs: the built-in `tiny` model (the blob `quadbev
+    /// quantize --preset tiny` writes) over 4 frames of synthetic scene 3.
     pub fn for_firmware() -> Result<Self> {
-        Self::stand_in()
+        let r = crate::int8::build::Recipe::builtin(NetConfig::tiny());
+        let built = r.build(&r.float_net()?)?;
+        Self::tiny(built.blob, 4)
     }
 
     /// The case of a `tiny` INT8 model blob (as the quantizer writes it: inputs `images` i8
