@@ -35,6 +35,20 @@
 //! requantized. Adds keep TFLite's scheme (each input rescaled into a common 2^20 domain), which
 //! is already exact to well below one output LSB.
 //!
+//! # Branch equalization at concatenations
+//!
+//! One scale serves every channel of a concatenation, so a branch whose values are 10x
+//! smaller than the largest branch's uses a tenth of the codes (an ELAN's last 3x3 branch
+//! measured 16 dB on its own in `tiny`). When every reader of the concatenation is a dense
+//! convolution (or a linear layer), branch `k` is stored multiplied by a gain `a_k =
+//! sqrt(M / m_k)` (at most [`QuantizeOptions::max_concat_gain`]; `m_k` its calibrated
+//! magnitude, `M` the largest), through its producer's output scale or its requantization, and
+//! the readers divide those input channels' weights by `a_k`: the same real function, with the
+//! precision split between the activation scale and the readers' per-channel weight scales.
+//! [`QuantizedGraph::channel_gains`] records the gains so that validation compares like with
+//! like. Lowest head output of `tiny` on held-out scenes 1/2/3: 19.5/20.7/17.1 dB without,
+//! 21.0/20.0/19.0 with (gain `M / m_k`: 20.2/19.8/17.8).
+//!
 //! Graph inputs, in order: `images.u8` (i8 NHWC `N x H x W x 3`), then `warp_grid.k`
 //! (i32 NHWC `1 x ny x nx x 2`, I16F16) for k = 1 ... Head outputs: [`HEAD_OUTPUTS`] order.
 
@@ -274,8 +288,6 @@ fn quant_of(q: &[Option<Quant>], t: TensorId, g: &Graph) -> Result<Quant> {
     })
 }
 
-/// The quantization of every float tensor: calibrated ranges, then the fixed ones (softmax,
-/// history), those that must equal their input's, and shared concatenation scales.
 /// Gain of each input of each equalized concatenation (by the concatenation's output tensor).
 type ConcatGains = BTreeMap<TensorId, Vec<f64>>;
 
@@ -332,6 +344,9 @@ fn concat_gains(
     out
 }
 
+/// The quantization of every float tensor: calibrated ranges, the equalized concatenations,
+/// shared concatenation scales, then the fixed ones (softmax, history) and those that must
+/// equal their input's.
 fn plan_quants(
     ctx: &Ctx<'_>,
     ranges: &BTreeMap<String, (f32, f32)>,
