@@ -291,6 +291,46 @@ pub struct Decoded {
 }
 
 impl Decoded {
+    /// The same sizes with no result of any head: no boxes or lanes, empty map masks, every
+    /// voxel `free_class`.
+    pub fn blank(&self, free_class: u8) -> Decoded {
+        Decoded {
+            boxes: Vec::new(),
+            det_stats: det::DetStats::default(),
+            det_classes: self.det_classes,
+            lanes: Vec::new(),
+            lane_stats: lane::LaneStats::default(),
+            map_mask: vec![0; self.map_mask.len()],
+            map_size: self.map_size,
+            map_stats: map::MapStats::default(),
+            voxels: vec![free_class; self.voxels.len()],
+            occ_size: self.occ_size,
+            occ_stats: occ::OccStats::default(),
+        }
+    }
+
+    /// Takes `new`'s results of the heads that ran (`[det, map, lane, occ]`) and keeps this
+    /// one's for the others: the latest result of each head under a round-robin schedule
+    /// (a head's raw outputs do not survive the frames it skips: the arena reuses them).
+    pub fn update(&mut self, new: &Decoded, ran: [bool; 4]) {
+        if ran[0] {
+            self.boxes.clone_from(&new.boxes);
+            self.det_stats = new.det_stats;
+        }
+        if ran[1] {
+            self.map_mask.clone_from(&new.map_mask);
+            self.map_stats = new.map_stats;
+        }
+        if ran[2] {
+            self.lanes.clone_from(&new.lanes);
+            self.lane_stats = new.lane_stats;
+        }
+        if ran[3] {
+            self.voxels.clone_from(&new.voxels);
+            self.occ_stats = new.occ_stats;
+        }
+    }
+
     /// Boxes per class (`det_classes` entries).
     pub fn boxes_per_class(&self) -> Vec<usize> {
         let mut n = vec![0; self.det_classes];

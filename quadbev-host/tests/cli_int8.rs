@@ -130,6 +130,12 @@ fn quantize_run_validate_and_plan_one_model() {
     assert_eq!(frames[0]["heads"], "det+map");
     assert_eq!(frames[1]["heads"], "det+lane");
     assert!(frames[0]["stage_seconds"].as_array().unwrap().len() > 5);
+    // Map did not run in frame 1: its latest result is frame 0's, not the reused arena bytes.
+    assert_eq!(frames[1]["result_frames"]["map"], 0);
+    assert_eq!(frames[1]["result_frames"]["det"], 1);
+    assert!(frames[0]["result_frames"]["lane"].is_null());
+    assert_eq!(frames[1]["map_cells"], frames[0]["map_cells"]);
+    assert_eq!(frames[0]["lanes"], 0);
 
     let v = json(&quadbev(&[
         "validate", "--model", ms, "--frames", "1", "--json",

@@ -257,10 +257,23 @@ pub fn run(a: &RunArgs<'_>) -> Result<()> {
             frames.len()
         );
     }
+    // The latest result of each head, and the frame it came from.
+    let mut latest: Option<quadbev_host::outputs::Decoded> = None;
+    let mut from = [None::<usize>; 4];
     model.run(&frames, &*schedule, path, a.arena_bytes, &mut |r| {
         let t = std::time::Instant::now();
-        let d = decode(&r.head_views()?, &spec)?;
+        let new = decode(&r.head_views()?, &spec)?;
         let decode_s = t.elapsed().as_secs_f64();
+        let ran = [HeadMask::DET, HeadMask::MAP, HeadMask::LANE, HeadMask::OCC]
+            .map(|h| r.mask.bits() & h.bits() != 0);
+        let d = latest.get_or_insert_with(|| new.blank(spec.occ.free_class));
+        d.update(&new, ran);
+        for (f, &ran) in from.iter_mut().zip(&ran) {
+            if ran {
+                *f = Some(r.index);
+            }
+        }
+        let d = &*d;
         if a.json {
             let mut v = d.summary();
             v["frame"] = r.index.into();
@@ -268,6 +281,9 @@ pub fn run(a: &RunArgs<'_>) -> Result<()> {
             v["seconds"] = r.seconds.into();
             v["decode_seconds"] = decode_s.into();
             v["ops_run"] = r.stats.ops_run.into();
+            v["result_frames"] = serde_json::json!({
+                "det": from[0], "map": from[1], "lane": from[2], "occ": from[3],
+            });
             v["stage_seconds"] = r
                 .stage_seconds
                 .iter()
@@ -286,9 +302,18 @@ pub fn run(a: &RunArgs<'_>) -> Result<()> {
             for (s, secs) in &r.stage_seconds {
                 println!("  {s:<12} {:>8.3} ms", secs * 1e3);
             }
+            let src: Vec<String> = ["det", "map", "lane", "occ"]
+                .iter()
+                .zip(&from)
+                .map(|(h, f)| match f {
+                    Some(k) => format!("{h} frame {k}"),
+                    None => format!("{h} not run yet"),
+                })
+                .collect();
             println!(
-                "  decoded ({:.2} ms; heads that did not run show the last frame's outputs): {}",
+                "  decoded ({:.2} ms; latest result of each head: {}): {}",
                 decode_s * 1e3,
+                src.join(", "),
                 d.summary_line()
             );
         }
