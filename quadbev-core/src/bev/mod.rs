@@ -9,6 +9,7 @@
 //!   `kernels::x86_64::bev_pool` (that body compiled with AVX2). The shared suite
 //!   (`tests/suite/bev_pool.rs`) holds them bit-exact to the reference.
 
+pub mod ego;
 pub mod pool;
 
 pub use pool::{BevPoolParams, PoolShape, PoolTablesRef, ValidPoolTables, MAX_RUN};

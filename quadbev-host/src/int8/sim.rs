@@ -4,14 +4,15 @@
 //!
 //! Per frame the host supplies what an ECU's camera and odometry give: the raw pixels
 //! (`Input::Pixels`, NHWC u8) and the ego pose; the warp grids of the history are computed
-//! from the poses of the previous frames (f32 [`motion_sample_grid`], then I16F16), so the
-//! INT8 engine sees the same grids as the float reference up to 2^-16.
+//! from the poses of the previous frames by the core's [`motion_grid`] (f32, the bits the ECU
+//! computes; [`history_grids`]), within one I16F16 step of the float reference's f64
+//! [`crate::bev::motion_sample_grid`].
 
-use std::collections::VecDeque;
 use std::path::Path;
 use std::time::Instant;
 
 use memory_plan::{Placement, Tensor};
+use quadbev_core::bev::ego::{self, motion_grid, WarpGrid};
 use quadbev_core::decode::{HeadView, Quant};
 use quadbev_core::exec::{
     Engine, ExecPath, FrameStats, HeadMask, Input, Model, OpEvent, TensorDesc,
@@ -19,14 +20,54 @@ use quadbev_core::exec::{
 use quadbev_core::model::{Blob, PlanSection, SectionKind};
 
 use super::meta::ModelMeta;
-use crate::bev::{motion_sample_grid, EgoPose};
+use crate::bev::{BevGrid, EgoPose};
 use crate::blob::AlignedBlob;
 use crate::frames::{nhwc_to_nchw, FrameData};
 use crate::graph::NetConfig;
 use crate::outputs::{DetHeads, HeadViews};
-use crate::quantize::convert::grid_to_i32;
 use crate::rig::Rig;
 use crate::{Error, Result};
+
+/// The core's warp grid of a BEV grid: its lower bounds, cell and cell counts.
+pub fn warp_grid(bev: &BevGrid) -> WarpGrid {
+    WarpGrid {
+        x_min: bev.x_min,
+        y_min: bev.y_min,
+        cell: bev.cell,
+        nx: bev.nx(),
+        ny: bev.ny(),
+    }
+}
+
+/// A host pose as the core's.
+pub fn core_pose(p: &EgoPose) -> ego::EgoPose {
+    ego::EgoPose {
+        x: p.x,
+        y: p.y,
+        yaw: p.yaw,
+    }
+}
+
+/// The I16F16 warp grids of the `slots` history inputs (`warp_grid.1..=slots`) of a frame at
+/// pose `curr`, as the ECU computes them ([`motion_grid`]): slot `h` warps from `history[h - 1]`
+/// (`history` newest first), or from `curr` itself (the identity grid) while that frame does
+/// not exist yet.
+pub fn history_grids(
+    grid: &WarpGrid,
+    history: &[ego::EgoPose],
+    curr: &ego::EgoPose,
+    slots: usize,
+) -> Result<Vec<Vec<i32>>> {
+    let len = grid.len().map_err(core_err("warp grid"))?;
+    (1..=slots)
+        .map(|h| {
+            let prev = history.get(h - 1).unwrap_or(curr);
+            let mut g = vec![0i32; len];
+            motion_grid(grid, prev, curr, &mut g).map_err(core_err("warp grid"))?;
+            Ok(g)
+        })
+        .collect()
+}
 
 fn core_err(what: &str) -> impl Fn(quadbev_core::Error) -> Error + '_ {
     move |e| Error::invalid(format!("{what}: {e}"))
@@ -136,16 +177,14 @@ impl HostModel {
         })?;
         engine.set_path(path);
         let cfg = &self.meta.config;
-        let grid = cfg.bev.bev_grid();
-        let mut poses: VecDeque<EgoPose> = VecDeque::new();
+        let grid = warp_grid(&cfg.bev.bev_grid());
+        let slots = cfg.frames.saturating_sub(1);
+        let mut poses: Vec<ego::EgoPose> = Vec::with_capacity(slots + 1);
         let stages = &self.meta.op_stages;
         for (k, f) in frames.iter().enumerate() {
             f.check(cfg)?;
-            let mut grids = Vec::new();
-            for h in 1..cfg.frames {
-                let prev = poses.get(h - 1).unwrap_or(&f.pose);
-                grids.push(grid_to_i32(&motion_sample_grid(&grid, prev, &f.pose))?);
-            }
+            let pose = core_pose(&f.pose);
+            let grids = history_grids(&grid, &poses, &pose, slots)?;
             let mut inputs = vec![Input::Pixels(&f.pixels_nhwc)];
             inputs.extend(grids.iter().map(|g| Input::I32(g)));
             let mask = schedule(k);
@@ -167,8 +206,8 @@ impl HostModel {
                 })
                 .map_err(core_err("engine run"))?;
             let seconds = t0.elapsed().as_secs_f64();
-            poses.push_front(f.pose);
-            poses.truncate(cfg.frames.saturating_sub(1));
+            poses.insert(0, pose);
+            poses.truncate(slots);
             each(&FrameResult {
                 index: k,
                 mask,
