@@ -1,6 +1,7 @@
 //! The firmware's runner, shared by both binaries: the embedded case (blob, frames, generated
-//! constants from `QUADBEV_FW_CASE`), the round-robin schedule, decoding of the heads that ran,
-//! the per-frame report, stack painting and the SysTick instruction clock.
+//! constants from `QUADBEV_FW_CASE`), the warp grids of the history computed from the frames'
+//! ego poses, the round-robin schedule, decoding of the heads that ran, the per-frame report,
+//! stack painting and the SysTick instruction clock.
 //!
 //! Report lines are the ones `quadbev_host::firmware_case::FrameReport` parses; digests are
 //! `quadbev_core::digest`'s, the same functions the host calls.
@@ -13,6 +14,7 @@ use core::sync::atomic::{AtomicU32, Ordering};
 use cortex_m::peripheral::syst::SystClkSource;
 use heapless::String;
 use memory_plan::{Placement, Tensor};
+use quadbev_core::bev::ego::{motion_grid_bytes, EgoPose};
 use quadbev_core::decode::det::{Box3d, DetTask};
 use quadbev_core::decode::lane::{Lane, LaneHeads};
 use quadbev_core::decode::{lane, map, occ, HeadView, Quant};
@@ -25,6 +27,7 @@ use quadbev_core::Error;
 /// The case's generated constants (`generated.rs` of `QUADBEV_FW_CASE`).
 #[allow(missing_docs, clippy::all)]
 pub mod case {
+    pub use quadbev_core::bev::ego::WarpGrid;
     pub use quadbev_core::decode::det::DetConfig;
     pub use quadbev_core::decode::lane::LaneConfig;
     pub use quadbev_core::decode::occ::OccConfig;
@@ -41,7 +44,8 @@ static BLOB: QuadbevBlobAlign<[u8; QUADBEV_BLOB_BYTES]> = QuadbevBlobAlign(*incl
     concat!(env!("QUADBEV_FW_CASE_DIR"), "/blob.qbev")
 ));
 
-/// The frames: per frame every graph input's little-endian bytes, in input order.
+/// The frames: per frame every embedded graph input's little-endian bytes, in input order, then
+/// the ego pose (`x`, `y`, `yaw`: little-endian `f32`).
 #[cfg_attr(quadbev_frames_psram, link_section = ".psram_data")]
 static FRAME_DATA: [u8; FRAMES * FRAME_BYTES] =
     *include_bytes!(concat!(env!("QUADBEV_FW_CASE_DIR"), "/frames.bin"));
@@ -232,9 +236,25 @@ pub struct RunSummary {
     pub total_ticks: u64,
 }
 
+/// The pose stored at `at` in a frame: three little-endian `f32`.
+fn read_pose(frame: &[u8], at: usize) -> Result<EgoPose, Error> {
+    let f = |i: usize| -> Result<f32, Error> {
+        let b = frame
+            .get(at + 4 * i..at + 4 * i + 4)
+            .ok_or(Error::InvalidParameter("frame pose"))?;
+        Ok(f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+    };
+    Ok(EgoPose {
+        x: f(0)?,
+        y: f(1)?,
+        yaw: f(2)?,
+    })
+}
+
 /// Loads the blob, binds it to `arena` (at least `QUADBEV_ARENA_BYTES` bytes at
-/// `QUADBEV_ARENA_ALIGN`), runs every frame on the round-robin schedule, decodes the heads that
-/// ran, keeps each head's latest result and reports one line per frame. Call once.
+/// `QUADBEV_ARENA_ALIGN`), runs every frame on the round-robin schedule (the embedded inputs
+/// copied, the `HISTORY` warp grids computed from the poses, both in place), decodes the heads
+/// that ran, keeps each head's latest result and reports one line per frame. Call once.
 pub fn run(arena: &'static mut [i8]) -> Result<RunSummary, Error> {
     // Safety: `run` is called once from the entry point; nothing else takes these references.
     let (buf, plan_tensors): (&'static mut Buffers, &'static mut [Tensor]) = unsafe {
@@ -259,7 +279,7 @@ pub fn run(arena: &'static mut [i8]) -> Result<RunSummary, Error> {
         };
     }
     let n_in = model.input_count();
-    if n_in != INPUT_BYTES.len() {
+    if n_in != INPUT_BYTES.len() + HISTORY {
         return Err(Error::InvalidParameter(
             "frame inputs differ from the graph's",
         ));
@@ -276,6 +296,9 @@ pub fn run(arena: &'static mut [i8]) -> Result<RunSummary, Error> {
     let (mut ldet, mut lmap, mut llane, mut locc) =
         (Latest(None), Latest(None), Latest(None), Latest(None));
     let mut infer_max = 0u64;
+    // The poses of the previous frames, newest first; `seen` of them are valid.
+    let mut history = [EgoPose::default(); HISTORY];
+    let mut seen = 0usize;
     let t_all = ticks();
     for k in 0..FRAMES {
         let frame = FRAME_DATA
@@ -297,7 +320,22 @@ pub fn run(arena: &'static mut [i8]) -> Result<RunSummary, Error> {
             }
             at += len;
         }
-        let inputs = [Input::InPlace; INPUT_BYTES.len()];
+        // The warp grids of the history from the poses, written into their input tensors:
+        // slot h warps from the pose h frames back (the current one while there is none).
+        let pose = read_pose(frame, at)?;
+        for h in 1..=HISTORY {
+            let prev = if h <= seen { history[h - 1] } else { pose };
+            let dst = engine.input_mut(INPUT_BYTES.len() + h - 1)?;
+            motion_grid_bytes(&WARP_GRID, &prev, &pose, dst)?;
+        }
+        for i in (1..HISTORY).rev() {
+            history[i] = history[i - 1];
+        }
+        if let Some(newest) = history.first_mut() {
+            *newest = pose;
+        }
+        seen = (seen + 1).min(HISTORY);
+        let inputs = [Input::InPlace; INPUT_BYTES.len() + HISTORY];
         let mask = schedule(k as u64);
         let t0 = ticks();
         let _stats = engine.run_frame(&inputs, mask)?;

@@ -1,7 +1,11 @@
 //! The case the Cortex-M7 firmware (`firmware/`) runs under QEMU, and the host engine's run of
 //! the same case, for a bit-exact comparison.
 //!
-//! A [`FirmwareCase`] is a model blob, a few frames of graph inputs and the decoder settings.
+//! A [`FirmwareCase`] is a model blob, a few frames (the embedded graph inputs and the ego
+//! pose of each) and the decoder settings. The history's warp-grid inputs are not embedded:
+//! the firmware computes them from the poses with [`quadbev_core::bev::ego::motion_grid_bytes`]
+//! into the input tensors, the host with the same core function through
+//! [`crate::int8::sim::history_grids`] (the code path of the host simulation).
 //! [`FirmwareCase::write_dir`] writes what the firmware build embeds (`blob.qbev`,
 //! `frames.bin`, `generated.rs`); [`FirmwareCase::host_digests`] runs the host engine on the
 //! same bytes under the same head-mask schedule and returns the same [`FrameReport`]s the
@@ -11,8 +15,12 @@
 //!
 //! # Interface the firmware expects
 //!
-//! Graph inputs: any number of `i8`/`u8` and `i32` tensors (the frames give one data block per
-//! input). Graph outputs: the 12 head outputs in [`crate::outputs::HEAD_OUTPUTS`] order (INT8
+//! Graph inputs: first any number of `i8`/`u8` and `i32` tensors embedded per frame (one data
+//! block per input), then [`PoseWarp::slots`] `i32` warp grids `1 x ny x nx x 2` (I16F16),
+//! `warp_grid.1..=slots`, computed from the poses: slot `h` warps from the pose `h` frames back,
+//! or from the current pose (the identity grid) while that frame does not exist yet.
+//! `frames.bin` holds per frame the embedded inputs' little-endian bytes in input order, then
+//! the pose as three little-endian `f32` (`x`, `y`, `yaw`). Graph outputs: the 12 head outputs in [`crate::outputs::HEAD_OUTPUTS`] order (INT8
 //! NHWC, `occ.logits` with channel `z * classes + k`), then any further outputs (digested, not
 //! decoded). Every output belongs to the head of the op that produces it.
 //!
@@ -28,6 +36,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use memory_plan::{Placement, Tensor};
+use quadbev_core::bev::ego::{EgoPose, WarpGrid};
 use quadbev_core::decode::det::{DetConfig, DetTask, DEFAULT_TOP_K};
 use quadbev_core::decode::lane::{LaneConfig, LaneHeads};
 use quadbev_core::decode::occ::OccConfig;
@@ -43,10 +52,10 @@ use quadbev_core::kernels::transpose_conv::TransposeConv2dParams;
 use quadbev_core::kernels::{Clamp, Nhwc};
 use quadbev_core::model::{Blob, LoadOptions, PlanSection, SectionKind};
 
-use crate::bev::{motion_sample_grid, EgoPose};
 use crate::blob::graph_writer::{GraphBuilder, GridSource, TensorSpec};
 use crate::blob::{firmware_constants, AlignedBlob};
 use crate::graph::NetConfig;
+use crate::int8::sim::{core_pose, history_grids, warp_grid};
 use crate::outputs::{DecodeSpec, LANE_CLUSTERS, MAX_BOXES, MAX_LANES, MAX_LANE_POINTS};
 use crate::rig::Rig;
 use crate::scene::input::to_u8_tensor;
@@ -83,6 +92,20 @@ impl InputData {
 /// Number of graph outputs the decoders read ([`crate::outputs::HEAD_OUTPUTS`]).
 pub const DECODED_OUTPUTS: usize = 12;
 
+/// Bytes of one pose in `frames.bin` (three little-endian `f32`).
+pub const POSE_BYTES: usize = 12;
+
+/// The ego poses of a case's frames and the warp grids computed from them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PoseWarp {
+    /// The BEV grid of the warp grids.
+    pub grid: WarpGrid,
+    /// History slots: the graph's last `slots` inputs are the warp grids `1..=slots`.
+    pub slots: usize,
+    /// One pose per frame.
+    pub poses: Vec<EgoPose>,
+}
+
 /// A model, its frames and its decoder settings: what the firmware runs.
 #[derive(Debug, Clone)]
 pub struct FirmwareCase {
@@ -90,8 +113,10 @@ pub struct FirmwareCase {
     pub name: String,
     /// The model blob.
     pub blob: Vec<u8>,
-    /// Per frame, per graph input.
+    /// Per frame, the embedded graph inputs (the graph's first inputs, in order).
     pub frames: Vec<Vec<InputData>>,
+    /// The poses of the frames and the warp-grid inputs computed from them.
+    pub warp: PoseWarp,
     /// Decoder settings of the head outputs.
     pub decode: DecodeSpec,
 }
@@ -220,6 +245,17 @@ fn grid_lit(g: &BevGrid) -> String {
     )
 }
 
+fn warp_grid_lit(g: &WarpGrid) -> String {
+    format!(
+        "WarpGrid {{ x_min: {}, y_min: {}, cell: {}, nx: {}, ny: {} }}",
+        f32_lit(g.x_min),
+        f32_lit(g.y_min),
+        f32_lit(g.cell),
+        g.nx,
+        g.ny
+    )
+}
+
 fn blob_tensor_count(blob: &Blob<'_>) -> Result<usize> {
     let section = blob.require(SectionKind::MemoryPlan)?;
     Ok(PlanSection::parse(section.bytes())?.tensor_count())
@@ -277,9 +313,9 @@ impl FirmwareCase {
     /// NHWC `6 x 64 x 192 x 3` with zero point -128, then `warp_grid.1..3` i32 I16F16; the 12
     /// head outputs first): `frames` frames of synthetic scene 3 rendered through the
     /// `nuscenes_like` rig, pixels stored as `pixel - 128` (what `Input::Pixels` stores), the
-    /// warp grids of the history from the scene's ego poses as the host simulation computes
-    /// them (a slot without a frame yet gets the identity grid of the current pose), and the
-    /// `tiny` decoder settings ([`DecodeSpec::from_config`]).
+    /// scene's ego poses (the warp grids of the history computed from them on the BEV grid of
+    /// the `tiny` config, as the host simulation does), and the `tiny` decoder settings
+    /// ([`DecodeSpec::from_config`]).
     pub fn tiny(blob: Vec<u8>, frames: usize) -> Result<Self> {
         let cfg = NetConfig::tiny();
         let rig = Rig::nuscenes_like(cfg.image_w as u32, cfg.image_h as u32);
@@ -290,8 +326,7 @@ impl FirmwareCase {
                 ..SceneConfig::default()
             },
         );
-        let grid = cfg.bev.bev_grid();
-        let mut poses: Vec<EgoPose> = Vec::new();
+        let mut poses = Vec::with_capacity(frames);
         let mut out = Vec::with_capacity(frames);
         for f in 0..frames {
             let fr = scene.frame(f, &rig)?;
@@ -311,30 +346,25 @@ impl FirmwareCase {
                     }
                 }
             }
-            let mut inputs = vec![InputData::I8(image)];
-            for k in 1..cfg.frames {
-                // poses[0] is the previous frame's pose, poses[1] the one before, ...
-                let prev = poses.get(k - 1).unwrap_or(&fr.pose);
-                let g = motion_sample_grid(&grid, prev, &fr.pose);
-                inputs.push(InputData::I32(
-                    g.iter()
-                        .map(|&v| GridCoord::from_num(v).to_bits())
-                        .collect(),
-                ));
-            }
-            poses.insert(0, fr.pose);
-            out.push(inputs);
+            poses.push(core_pose(&fr.pose));
+            out.push(vec![InputData::I8(image)]);
         }
         Ok(Self {
             name: "tiny".into(),
             blob,
             frames: out,
+            warp: PoseWarp {
+                grid: warp_grid(&cfg.bev.bev_grid()),
+                slots: cfg.frames.saturating_sub(1),
+                poses,
+            },
             decode: DecodeSpec::from_config(&cfg)?,
         })
     }
 
     /// A small hand-made graph with the firmware interface: an `i8` image input and an `i32`
-    /// warp-grid input, a persistent history advanced by a carry, a shared extractor and the
+    /// warp-grid input (one history slot on an 8 x 8 grid of 2 m cells, computed from the
+    /// frames' poses: the ego drives about 0.9 m and turns 0.04 rad a frame), a persistent history advanced by a carry, a shared extractor and the
     /// 12 head outputs of the four heads at small sizes (detection 10 classes on 8 x 8, map
     /// 6 classes on 10 x 10, lanes on 16 x 16, occupancy 4 height bins x 5 classes on 8 x 8),
     /// and 6 frames of deterministic data.
@@ -431,9 +461,10 @@ impl FirmwareCase {
         let blob = b.to_blob()?;
 
         let mut frames = Vec::new();
+        let mut poses = Vec::new();
         for k in 0..6u64 {
             let mut fr = Rng(0x0f7a_3e00 ^ (k + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-            // A smooth image (a moving gradient plus noise) and a warp close to the identity.
+            // A smooth image (a moving gradient plus noise) and a slow curve of poses.
             let mut pixels = Vec::with_capacity(16 * 16 * 3);
             for y in 0..16u64 {
                 for x in 0..16u64 {
@@ -445,16 +476,13 @@ impl FirmwareCase {
                 }
             }
             let image: Vec<i8> = pixels.iter().map(|&v| v as i8).collect();
-            let mut grid = Vec::with_capacity(8 * 8 * 2);
-            for y in 0..8 {
-                for x in 0..8 {
-                    let g = |v: f64| GridCoord::from_num(v).to_bits();
-                    let jitter = |fr: &mut Rng| (fr.next() % 1000) as f64 / 1000.0 * 0.2 - 0.1;
-                    grid.push(g(-1.0 + x as f64 * 2.0 / 7.0 + jitter(&mut fr)));
-                    grid.push(g(-1.0 + y as f64 * 2.0 / 7.0 + jitter(&mut fr)));
-                }
-            }
-            frames.push(vec![InputData::I8(image), InputData::I32(grid)]);
+            frames.push(vec![InputData::I8(image)]);
+            let t = k as f32;
+            poses.push(EgoPose {
+                x: 100.0 + 0.9 * t,
+                y: -20.0 + 0.02 * t * t,
+                yaw: 0.3 + 0.04 * t,
+            });
         }
 
         let det_groups = det::NUSCENES_NMS_RADII
@@ -503,6 +531,17 @@ impl FirmwareCase {
             name: "stand-in".into(),
             blob,
             frames,
+            warp: PoseWarp {
+                grid: WarpGrid {
+                    x_min: -8.0,
+                    y_min: -8.0,
+                    cell: 2.0,
+                    nx: 8,
+                    ny: 8,
+                },
+                slots: 1,
+                poses,
+            },
             decode,
         })
     }
@@ -518,12 +557,37 @@ impl FirmwareCase {
             .collect()
     }
 
-    /// Bytes of one frame in `frames.bin` (every input's little-endian bytes, in input order).
+    /// Every graph input of frame `k`: the embedded ones, then the warp grids of the history
+    /// slots from the poses (as the firmware computes them).
+    pub fn frame_inputs(&self, k: usize) -> Result<Vec<InputData>> {
+        let w = &self.warp;
+        let (frame, pose) =
+            self.frames.get(k).zip(w.poses.get(k)).ok_or_else(|| {
+                Error::invalid(format!("firmware case has no frame {k} with a pose"))
+            })?;
+        // Newest first: the pose one frame back, two frames back, ...
+        let history: Vec<EgoPose> = w.poses[..k].iter().rev().take(w.slots).copied().collect();
+        let mut inputs = frame.clone();
+        for g in history_grids(&w.grid, &history, pose, w.slots)? {
+            inputs.push(InputData::I32(g));
+        }
+        Ok(inputs)
+    }
+
+    /// Bytes of one frame's embedded inputs in `frames.bin` (every input's little-endian bytes,
+    /// in input order; the pose follows).
     fn input_bytes(&self) -> Result<Vec<usize>> {
         let first = self
             .frames
             .first()
             .ok_or_else(|| Error::invalid("firmware case without frames"))?;
+        if self.warp.poses.len() != self.frames.len() {
+            return Err(Error::invalid(format!(
+                "{} frames, {} poses",
+                self.frames.len(),
+                self.warp.poses.len()
+            )));
+        }
         let sizes: Vec<usize> = first.iter().map(|d| d.le_bytes().len()).collect();
         for (k, f) in self.frames.iter().enumerate() {
             let s: Vec<usize> = f.iter().map(|d| d.le_bytes().len()).collect();
@@ -550,9 +614,12 @@ impl FirmwareCase {
         self.check_interface(&model)?;
         let sizes = self.input_bytes()?;
         let mut frames = Vec::new();
-        for f in &self.frames {
+        for (f, p) in self.frames.iter().zip(&self.warp.poses) {
             for d in f {
                 frames.extend(d.le_bytes());
+            }
+            for v in [p.x, p.y, p.yaw] {
+                frames.extend(v.to_le_bytes());
             }
         }
         let mut s = firmware_constants(&blob)?;
@@ -581,13 +648,35 @@ impl FirmwareCase {
              pub struct QuadbevBlobAlign<T: ?Sized>(pub T);"
         );
         c(w, "Frames.", "FRAMES", self.frames.len());
-        c(w, "Bytes of one frame.", "FRAME_BYTES", sizes.iter().sum());
+        c(
+            w,
+            "Bytes of one frame: the embedded inputs, then the pose.",
+            "FRAME_BYTES",
+            sizes.iter().sum::<usize>() + POSE_BYTES,
+        );
         let _ = writeln!(
             w,
-            "/// Bytes of each graph input within a frame, in input order.\n\
+            "/// Bytes of each embedded graph input within a frame, in input order.\n\
              pub const INPUT_BYTES: [usize; {}] = {:?};",
             sizes.len(),
             sizes
+        );
+        c(
+            w,
+            "Bytes of the pose after the inputs (x, y, yaw: little-endian f32).",
+            "POSE_BYTES",
+            POSE_BYTES,
+        );
+        c(
+            w,
+            "History slots: the graph inputs after the embedded ones are the warp grids 1..=HISTORY.",
+            "HISTORY",
+            self.warp.slots,
+        );
+        let _ = writeln!(
+            w,
+            "/// The BEV grid of the warp grids.\npub const WARP_GRID: WarpGrid = {};",
+            warp_grid_lit(&self.warp.grid)
         );
         let d = &self.decode;
         c(w, "Detection top-K per group.", "DET_TOP_K", DEFAULT_TOP_K);
@@ -664,13 +753,14 @@ impl FirmwareCase {
         write("generated.rs", s.as_bytes())
     }
 
-    /// Errors unless the model has the inputs of the frames and the 12 decoded outputs with
-    /// the decoder settings' grids.
+    /// Errors unless the model has the inputs of the frames (the embedded ones, then the warp
+    /// grids of the history slots) and the 12 decoded outputs with the decoder settings' grids.
     fn check_interface(&self, model: &Model<'_>) -> Result<()> {
         let sizes = self.input_bytes()?;
-        if sizes.len() != model.input_count() {
+        let slots = self.warp.slots;
+        if sizes.len() + slots != model.input_count() {
             return Err(Error::invalid(format!(
-                "frames have {} inputs, the graph {}",
+                "frames have {} inputs and {slots} warp grids, the graph {} inputs",
                 sizes.len(),
                 model.input_count()
             )));
@@ -681,6 +771,17 @@ impl FirmwareCase {
                 return Err(Error::invalid(format!(
                     "input {k}: {s} bytes per frame, the tensor has {}",
                     t.len
+                )));
+            }
+        }
+        let g = &self.warp.grid;
+        for k in sizes.len()..sizes.len() + slots {
+            let t = model.tensor(model.input(k)?)?;
+            let s = t.shape;
+            if t.elem != Elem::I32 || (s.n, s.h, s.w, s.c) != (1, g.ny, g.nx, 2) {
+                return Err(Error::invalid(format!(
+                    "input {k} is not an i32 warp grid 1 x {} x {} x 2: {:?} {:?}",
+                    g.ny, g.nx, t.elem, s
                 )));
             }
         }
@@ -742,8 +843,9 @@ impl FirmwareCase {
             .collect::<Result<_>>()?;
         let mut reports = Vec::new();
         let (mut ldet, mut lmap, mut llane, mut locc) = (None, None, None, None);
-        for (k, frame) in self.frames.iter().enumerate() {
-            let k = k as u64;
+        for f in 0..self.frames.len() {
+            let frame = self.frame_inputs(f)?;
+            let k = f as u64;
             let mask = schedule(k);
             let inputs: Vec<Input<'_>> = frame.iter().map(InputData::as_input).collect();
             engine.run_frame(&inputs, mask)?;
@@ -929,24 +1031,31 @@ mod tests {
         assert_eq!(bits, [1 | 2, 1 | 4, 1 | 8, 1 | 2, 1 | 4, 1 | 8]);
     }
 
-    /// The tiny case's frames have the tiny interface (image, three warp grids), the first
-    /// frame's grids are the identity of the BEV grid, and a blob of another interface is
-    /// rejected before anything runs.
+    /// The tiny case's frames have the tiny interface (the image embedded with the pose, three
+    /// warp grids computed), the first frame's grids are the identity of the BEV grid, and a
+    /// blob of another interface is rejected before anything runs.
     #[test]
     fn tiny_frames_and_interface_check() {
         let stand_in = FirmwareCase::stand_in().unwrap();
         let case = FirmwareCase::tiny(stand_in.blob.clone(), 2).unwrap();
         assert_eq!(case.frames.len(), 2);
-        for f in &case.frames {
-            assert_eq!(f.len(), 4);
+        assert_eq!(case.warp.poses.len(), 2);
+        assert_eq!(case.warp.slots, 3);
+        assert_ne!(case.warp.poses[0], case.warp.poses[1]);
+        let inputs: Vec<Vec<InputData>> = (0..2).map(|k| case.frame_inputs(k).unwrap()).collect();
+        for (f, all) in case.frames.iter().zip(&inputs) {
+            assert_eq!(f.len(), 1);
             assert!(matches!(&f[0], InputData::I8(v) if v.len() == 6 * 64 * 192 * 3));
-            for g in &f[1..] {
+            assert_eq!(all.len(), 4);
+            assert_eq!(all[0], f[0]);
+            for g in &all[1..] {
                 assert!(matches!(g, InputData::I32(v) if v.len() == 32 * 32 * 2));
             }
         }
+        assert!(case.frame_inputs(2).is_err());
         // Frame 0: no history yet, every slot samples the current pose: the identity grid,
         // (x, y) of cell (row r, column c) at (2c / 31 - 1, 2r / 31 - 1) (align_corners).
-        let InputData::I32(g) = &case.frames[0][1] else {
+        let InputData::I32(g) = &inputs[0][1] else {
             panic!("grid input")
         };
         for (i, p) in g.chunks(2).enumerate() {
@@ -956,9 +1065,10 @@ mod tests {
             assert!((x - (2.0 * c / 31.0 - 1.0)).abs() < 1e-4, "cell {i}: x {x}");
             assert!((y - (2.0 * r / 31.0 - 1.0)).abs() < 1e-4, "cell {i}: y {y}");
         }
-        assert_eq!(case.frames[0][1], case.frames[0][3]);
+        assert_eq!(inputs[0][1], inputs[0][3]);
         // Frame 1: slot 1 holds frame 0's pose, slots 2 and 3 still the identity.
-        assert_eq!(case.frames[1][2], case.frames[1][3]);
+        assert_eq!(inputs[1][2], inputs[1][3]);
+        assert_ne!(inputs[1][1], inputs[1][2]);
         assert_eq!(case.decode.det_size, (32, 32));
         assert_eq!(case.decode.occ.nz, 8);
         let e = case.host_digests(round_robin_schedule).unwrap_err();
@@ -995,8 +1105,17 @@ mod tests {
         let gen = std::fs::read_to_string(dir.join("generated.rs")).unwrap();
         assert!(gen.contains("pub const QUADBEV_SCRATCH_I16: usize"));
         assert!(gen.contains("pub const FRAMES: usize = 6;"));
+        assert!(gen.contains("pub const HISTORY: usize = 1;"));
+        assert!(gen.contains("pub const WARP_GRID: WarpGrid = WarpGrid {"));
         let frames = std::fs::read(dir.join("frames.bin")).unwrap();
-        assert_eq!(frames.len(), 6 * (16 * 16 * 3 + 8 * 8 * 2 * 4));
+        // Per frame the image, then the pose (three f32).
+        let frame = 16 * 16 * 3 + POSE_BYTES;
+        assert_eq!(frames.len(), 6 * frame);
+        let p = case.warp.poses[5];
+        let at = 5 * frame + 16 * 16 * 3;
+        let f =
+            |i: usize| f32::from_le_bytes(frames[at + 4 * i..at + 4 * i + 4].try_into().unwrap());
+        assert_eq!((f(0), f(1), f(2)), (p.x, p.y, p.yaw));
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
