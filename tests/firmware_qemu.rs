@@ -5,7 +5,8 @@
 //! target dir `target/firmware`, so the outer cargo's lock is not contended), runs both binaries
 //! (static arena; arena from `embedded-alloc`) on QEMU's `mps2-an500` under `timeout`, and
 //! compares every frame's report line (mask, every head output's digest, the decoded results'
-//! counts and digests) with `FirmwareCase::host_digests` on the same bytes and schedule.
+//! counts and digests) with `FirmwareCase::host_digests` on the same bytes and schedule, and
+//! the digests of the warp grids the firmware computed from the poses with the host's.
 //! The static-arena run uses `-icount shift=0`, so its SysTick counts are instruction counts
 //! (40 instructions per tick on the 25 MHz core clock).
 //!
@@ -188,6 +189,17 @@ fn firmware_under_qemu_is_bit_exact_with_the_host() {
     // Static arena, with deterministic instruction timing.
     let lines = run_qemu(&bin.join("quadbev-fw"), true);
     compare("static arena", &reports(&lines), &want);
+    // The warp grids the firmware computed from the poses are the host's, bit for bit.
+    let grids: Vec<u64> = (0..want.len())
+        .map(|k| {
+            let f = fields(&lines, &format!("warp_grids={k} "));
+            let d = &f.iter().find(|(k, _)| k == "digest").expect("digest").1;
+            u64::from_str_radix(d, 16).expect("hex digest")
+        })
+        .collect();
+    let host_grids = case.warp_digests().expect("host warp digests");
+    assert_eq!(grids, host_grids, "warp grids computed on the firmware");
+    assert_ne!(host_grids[0], host_grids[1], "frame 1 has a motion");
     let s = fields(&lines, "summary variant=static");
     let peak = field(&s, "stack_peak");
     assert!(

@@ -323,11 +323,15 @@ pub fn run(arena: &'static mut [i8]) -> Result<RunSummary, Error> {
         // The warp grids of the history from the poses, written into their input tensors:
         // slot h warps from the pose h frames back (the current one while there is none).
         let pose = read_pose(frame, at)?;
+        let mut grids = digest::Fnv64::new();
         for h in 1..=HISTORY {
             let prev = if h <= seen { history[h - 1] } else { pose };
             let dst = engine.input_mut(INPUT_BYTES.len() + h - 1)?;
             motion_grid_bytes(&WARP_GRID, &prev, &pose, dst)?;
+            grids.write_i8(dst);
         }
+        // The host checks these bits against its own (`FirmwareCase::warp_digests`).
+        report!("warp_grids={} digest={:016x}", k, grids.finish());
         for i in (1..HISTORY).rev() {
             history[i] = history[i - 1];
         }

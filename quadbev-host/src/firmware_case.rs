@@ -574,6 +574,21 @@ impl FirmwareCase {
         Ok(inputs)
     }
 
+    /// Per frame, the FNV-1a 64 of the warp-grid inputs' bytes (slot 1 first, little-endian
+    /// I16F16), as the firmware reports it on its `warp_grids=` line.
+    pub fn warp_digests(&self) -> Result<Vec<u64>> {
+        let embedded = self.frames.first().map_or(0, Vec::len);
+        (0..self.frames.len())
+            .map(|k| {
+                let mut h = digest::Fnv64::new();
+                for d in &self.frame_inputs(k)?[embedded..] {
+                    h.write(&d.le_bytes());
+                }
+                Ok(h.finish())
+            })
+            .collect()
+    }
+
     /// Bytes of one frame's embedded inputs in `frames.bin` (every input's little-endian bytes,
     /// in input order; the pose follows).
     fn input_bytes(&self) -> Result<Vec<usize>> {
