@@ -217,7 +217,7 @@ fn to_i16f16(v: f32) -> Result<i32> {
     // Scaling by a power of two is exact.
     let s = v * 65536.0;
     // 2^31 is exact in f32; every f32 below it is at most 2^31 - 128, so rounding stays in range.
-    if !(s >= -2_147_483_648.0 && s < 2_147_483_648.0) {
+    if !(-2_147_483_648.0..2_147_483_648.0).contains(&s) {
         return Err(Error::InvalidParameter(
             "warp grid coordinate outside the I16F16 range",
         ));
@@ -236,7 +236,7 @@ fn to_i16f16(v: f32) -> Result<i32> {
 /// `pi / 2` in two parts: `PIO2_HI` has 8 significant bits, so `k * PIO2_HI` is exact for
 /// `|k| < 2^16`; `PIO2_LO` is the rest.
 const PIO2_HI: f32 = 1.570_312_5;
-const PIO2_LO: f32 = 4.838_267_9e-4;
+const PIO2_LO: f32 = 4.838_268e-4;
 
 /// `(sin x, cos x)` for finite `|x| <=` [`MAX_ABS_YAW`], in plain `f32` arithmetic (identical
 /// bits on every IEEE target): reduction to `r = x - k pi/2` with `|r| <= pi/4` (two-part
