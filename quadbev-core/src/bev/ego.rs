@@ -26,9 +26,11 @@
 //!
 //! Why not `micromath`'s `sin`/`cos` (the core's other `f32` approximations,
 //! [`crate::decode::math`]): they are a parabolic approximation with a maximum error of `2e-3`
-//! (their documentation), which at a corner of the 102.4 m grid (72 m from the ego) moves a
-//! point by 14 cm, a sixth of a 0.8 m cell: about 180 I16F16 steps off the f64 grid. [`sin_cos`]
-//! is within `1.2e-7` of `std` for headings within 20 rad (test `sin_cos_against_std`).
+//! (their documentation; about `1.1e-3` on `[-pi, pi]`), which at a corner of the 102.4 m grid
+//! (72 m from the ego) moves a point by up to 8 cm, a tenth of a 0.8 m cell: about 80 I16F16
+//! steps off the f64 grid (an emulation of their formula in f64 over random headings).
+//! [`sin_cos`] is within `1.2e-7` of `std` for headings within 20 rad (test
+//! `sin_cos_against_std`).
 //!
 //! To stay exact where exactness is checkable, the point is kept as the *displacement* from the
 //! cell centre: `i = ix + (p.x - c.x) / cell` with `p.x - c.x = (cos d - 1) c.x - sin d c.y +
