@@ -117,9 +117,9 @@ pub fn quantize(args: &RecipeArgs, out: &Path, constants: Option<&Path>) -> Resu
     write_atomically(out, &m.blob)?;
     if let (Some(p), Some(c)) = (constants, consts) {
         write_atomically(p, c.as_bytes())?;
-        println!("wrote {}", p.display());
+        outln!("wrote {}", p.display());
     }
-    println!(
+    outln!(
         "wrote {}: {} bytes, network `{}`, weights {}, calibration {} over {} frames ({:.2} s), quantized in {:.2} s",
         out.display(),
         m.blob.len(),
@@ -130,7 +130,7 @@ pub fn quantize(args: &RecipeArgs, out: &Path, constants: Option<&Path>) -> Resu
         m.calibration_seconds,
         m.quantize_seconds
     );
-    println!(
+    outln!(
         "arena {} bytes (lower bound {}, naive {}), persistent {} bytes, conv scratch {} i16",
         m.plan.arena_bytes,
         m.plan.lower_bound,
@@ -249,7 +249,7 @@ pub fn run(a: &RunArgs<'_>) -> Result<()> {
     };
     let mut report = Vec::new();
     if !a.json {
-        println!(
+        outln!(
             "model {} (`{}`): arena {} bytes, {} frames",
             a.model.display(),
             cfg.name,
@@ -291,7 +291,7 @@ pub fn run(a: &RunArgs<'_>) -> Result<()> {
                 .collect();
             report.push(v);
         } else {
-            println!(
+            outln!(
                 "frame {}: heads {}, {:.2} ms ({} ops run, {} skipped)",
                 r.index,
                 mask_name(r.mask),
@@ -300,7 +300,7 @@ pub fn run(a: &RunArgs<'_>) -> Result<()> {
                 r.stats.ops_skipped
             );
             for (s, secs) in &r.stage_seconds {
-                println!("  {s:<12} {:>8.3} ms", secs * 1e3);
+                outln!("  {s:<12} {:>8.3} ms", secs * 1e3);
             }
             let src: Vec<String> = ["det", "map", "lane", "occ"]
                 .iter()
@@ -310,7 +310,7 @@ pub fn run(a: &RunArgs<'_>) -> Result<()> {
                     None => format!("{h} not run yet"),
                 })
                 .collect();
-            println!(
+            outln!(
                 "  decoded ({:.2} ms; latest result of each head: {}): {}",
                 decode_s * 1e3,
                 src.join(", "),
@@ -321,7 +321,7 @@ pub fn run(a: &RunArgs<'_>) -> Result<()> {
     })?;
     if a.json {
         let v = serde_json::json!({"network": cfg.name, "arena_bytes": model.arena_bytes(), "frames": report});
-        println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+        outln!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
     }
     Ok(())
 }
@@ -411,12 +411,12 @@ pub fn validate(a: &ValidateArgs<'_>) -> Result<()> {
         &mut |_| Ok(()),
     )?;
     if a.json {
-        println!(
+        outln!(
             "{}",
             serde_json::to_string_pretty(&report.to_json()).unwrap_or_default()
         );
     } else {
-        print!("{}", report.table());
+        out!("{}", report.table());
     }
     Ok(())
 }

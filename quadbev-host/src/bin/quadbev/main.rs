@@ -1,5 +1,37 @@
 //! The `quadbev` command line: parse, call into `quadbev_host`, print.
+
+/// `print!` to stdout that ends the program quietly when stdout is closed (`quadbev ... | head`)
+/// instead of panicking; other write errors are reported on stderr with a non-zero exit.
+macro_rules! out {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        if let Err(e) = write!(std::io::stdout(), $($t)*) {
+            crate::stdout_failed(e);
+        }
+    }};
+}
+
+/// `println!` to stdout, as [`out!`].
+macro_rules! outln {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        if let Err(e) = writeln!(std::io::stdout(), $($t)*) {
+            crate::stdout_failed(e);
+        }
+    }};
+}
+
 mod int8_cmds;
+
+/// Ends the program after a failed write to stdout: silently for a closed pipe (the reader
+/// has what it wanted), with a message otherwise.
+fn stdout_failed(e: std::io::Error) -> ! {
+    if e.kind() == std::io::ErrorKind::BrokenPipe {
+        std::process::exit(0);
+    }
+    eprintln!("quadbev: error: writing to stdout: {e}");
+    std::process::exit(1);
+}
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -271,12 +303,12 @@ fn run(cli: Cli) -> Result<()> {
                         Vec::new()
                     },
                 });
-                println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+                outln!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
             } else {
-                println!("network `{}`", g.config.name);
-                println!("{:<12} {:>10} {:>10}  output", "stage", "GMAC", "Mparams");
+                outln!("network `{}`", g.config.name);
+                outln!("{:<12} {:>10} {:>10}  output", "stage", "GMAC", "Mparams");
                 for s in &stages {
-                    println!(
+                    outln!(
                         "{:<12} {:>10.3} {:>10.3}  {:?}",
                         s.name,
                         s.macs as f64 / 1e9,
@@ -284,26 +316,26 @@ fn run(cli: Cli) -> Result<()> {
                         s.output_shape
                     );
                     for (n, sh) in &s.outputs {
-                        println!("{:<12} {:>10} {:>10}    -> {n} {sh:?}", "", "", "");
+                        outln!("{:<12} {:>10} {:>10}    -> {n} {sh:?}", "", "", "");
                     }
                 }
-                println!(
+                outln!(
                     "{:<12} {:>10.3} {:>10.3}",
                     "total",
                     g.macs_total(points) as f64 / 1e9,
                     g.params_total() as f64 / 1e6
                 );
-                println!(
+                outln!(
                     "weights {:.2} MiB f32; peak live activations {:.2} M elements (f32 executor, no reuse within a node)",
                     4.0 * g.params_total() as f64 / 1048576.0,
                     g.peak_live_elements() as f64 / 1e6
                 );
                 if weights {
                     for w in &g.weights {
-                        println!("weight {} {:?}", w.name, w.shape);
+                        outln!("weight {} {:?}", w.name, w.shape);
                     }
                 }
-                println!(
+                outln!(
                     "bev pool: {} of {} frustum points kept, {} intervals over {} cells, tables {} bytes (u32: {})",
                     st.kept_points, st.frustum_points, st.intervals, st.cells, st.compact_bytes, st.u32_bytes
                 );
@@ -313,7 +345,7 @@ fn run(cli: Cli) -> Result<()> {
             let (g, t) = load_net(&net)?;
             let weights = load_weights(&g, &w)?;
             quadbev_host::onnx::export_to_file(&out, &g, &weights, &t)?;
-            println!("wrote {}", out.display());
+            outln!("wrote {}", out.display());
         }
         Cmd::FloatRun {
             net,
@@ -398,14 +430,14 @@ fn run(cli: Cli) -> Result<()> {
                         .collect();
                     report.push(v);
                 } else {
-                    println!(
+                    outln!(
                         "frame {f}: {dt:.3} s ({:.2} GMAC/s)",
                         g.macs_total(t.kept_points() as u64) as f64 / dt / 1e9
                     );
                     for (s, secs) in &out.stage_seconds {
-                        println!("  {s:<12} {secs:>8.3} s");
+                        outln!("  {s:<12} {secs:>8.3} s");
                     }
-                    println!(
+                    outln!(
                         "  decoded ({:.1} ms): {}",
                         decode_s * 1e3,
                         decoded.summary_line()
@@ -414,7 +446,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             if json {
                 let v = serde_json::json!({"name": g.config.name, "frames": report});
-                println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+                outln!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
             }
         }
         Cmd::Scene {
@@ -431,7 +463,7 @@ fn run(cli: Cli) -> Result<()> {
             let scene = Scene::generate(seed, &cfg);
             for f in 0..cfg.frames {
                 let files = write_frame(&out, f, &scene.frame(f, &rig)?, &rig)?;
-                println!("frame {f}: {} files in {}", files.len(), out.display());
+                outln!("frame {f}: {} files in {}", files.len(), out.display());
             }
         }
         Cmd::Quantize {
@@ -467,9 +499,9 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let r = int8_cmds::plan_of(model.as_deref(), &recipe)?;
             if json {
-                println!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
+                outln!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
             } else {
-                print!("{}", r.table());
+                out!("{}", r.table());
             }
         }
         Cmd::Validate {
@@ -496,8 +528,8 @@ fn run(cli: Cli) -> Result<()> {
         }
         Cmd::Demo { out, frames } => {
             let r = quadbev_host::demo::run_demo(&out, frames, true)?;
-            print!("{}", r.table);
-            println!(
+            out!("{}", r.table);
+            outln!(
                 "\nwrote {} files to {} (report.json, model.qbev, cameras_NN.png, bev_NN.png)",
                 r.files.len(),
                 out.display()
@@ -506,7 +538,7 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::SaveWeights { net, seed, out } => {
             let (g, _) = load_net(&net)?;
             Weights::synthetic(&g, seed).save_safetensors(&out)?;
-            println!("wrote {}", out.display());
+            outln!("wrote {}", out.display());
         }
     }
     Ok(())
