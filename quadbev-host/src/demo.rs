@@ -77,6 +77,7 @@ pub fn run_demo(out: &Path, frames: usize, progress: bool) -> Result<DemoReport>
     let model_path = out.join("model.qbev");
     write_atomically(&model_path, &built.blob)?;
     files.push(model_path);
+    let validation_json = validation.to_json();
     let json = json!({
         "network": cfg.name,
         "weights": built.meta.weights,
@@ -89,8 +90,8 @@ pub fn run_demo(out: &Path, frames: usize, progress: bool) -> Result<DemoReport>
         "quantize_seconds": built.quantize_seconds,
         "blob_bytes": built.blob.len(),
         "validation_scene_seed": DEMO_SCENE_SEED,
-        "validation": validation.to_json(),
-        "heads": validation.to_json()["heads"].clone(),
+        "heads": validation_json["heads"].clone(),
+        "validation": validation_json,
         "plan": serde_json::to_value(&plan).map_err(|e| Error::format("plan report", e))?,
         "arena_bytes": plan.arena_bytes,
         "lower_bound_bytes": plan.lower_bound_bytes,

@@ -54,12 +54,11 @@ use quadbev_core::model::{Blob, LoadOptions, PlanSection, SectionKind};
 
 use crate::blob::graph_writer::{GraphBuilder, GridSource, TensorSpec};
 use crate::blob::{firmware_constants, AlignedBlob};
+use crate::frames::scene_frames;
 use crate::graph::NetConfig;
 use crate::int8::sim::{core_pose, history_grids, warp_grid};
 use crate::outputs::{DecodeSpec, LANE_CLUSTERS, MAX_BOXES, MAX_LANES, MAX_LANE_POINTS};
 use crate::rig::Rig;
-use crate::scene::input::to_u8_tensor;
-use crate::scene::{Scene, SceneConfig};
 use crate::{Error, Result};
 
 /// One graph input's data for one frame.
@@ -319,33 +318,12 @@ impl FirmwareCase {
     pub fn tiny(blob: Vec<u8>, frames: usize) -> Result<Self> {
         let cfg = NetConfig::tiny();
         let rig = Rig::nuscenes_like(cfg.image_w as u32, cfg.image_h as u32);
-        let scene = Scene::generate(
-            3,
-            &SceneConfig {
-                frames: frames.max(1),
-                ..SceneConfig::default()
-            },
-        );
         let mut poses = Vec::with_capacity(frames);
         let mut out = Vec::with_capacity(frames);
-        for f in 0..frames {
-            let fr = scene.frame(f, &rig)?;
-            let nchw = to_u8_tensor(&fr.images)?;
-            let (n, h, w) = (fr.images.len(), cfg.image_h, cfg.image_w);
-            if nchw.len() != n * 3 * h * w {
-                return Err(Error::invalid("rendered frame is not the tiny input size"));
-            }
-            let mut image = vec![0i8; nchw.len()];
-            for b in 0..n {
-                for c in 0..3 {
-                    for y in 0..h {
-                        for x in 0..w {
-                            let p = nchw[((b * 3 + c) * h + y) * w + x];
-                            image[((b * h + y) * w + x) * 3 + c] = (i16::from(p) - 128) as i8;
-                        }
-                    }
-                }
-            }
+        for fr in scene_frames(3, frames, &rig)? {
+            fr.check(&cfg)?;
+            // What `Input::Pixels` stores: pixel - 128.
+            let image = fr.pixels_nhwc.iter().map(|&p| (p ^ 0x80) as i8).collect();
             poses.push(core_pose(&fr.pose));
             out.push(vec![InputData::I8(image)]);
         }

@@ -116,6 +116,12 @@ impl<'a> HeadViews<'a> {
             HeadView::f32_chw(data, c, shape[k - 2], shape[k - 1])
                 .map_err(|e| Error::invalid(format!("head output `{name}` (shape {shape:?}): {e}")))
         };
+        Self::from_views(view)
+    }
+
+    /// The views from `view(name)` for each name of [`HEAD_OUTPUTS`] (any element type or
+    /// layout: the INT8 path builds its views from the engine's tensors the same way).
+    pub fn from_views(view: impl Fn(&str) -> Result<HeadView<'a>>) -> Result<Self> {
         Ok(HeadViews {
             det: DetHeads {
                 heatmap: view("det.heatmap")?,

@@ -5,14 +5,14 @@
 //!
 //! | scene | det dB | map dB | lane dB | occ dB | lowest output | det F1 2 m | map mIoU | lane F | occ mIoU |
 //! |---|---|---|---|---|---|---|---|---|---|
-//! | 1 | 35.9 | 22.6 | 25.5 | 30.3 | 19.5 | 0.33 | 0.74 | 1.0 | 0.85 |
-//! | 2 | 36.9 | 22.7 | 25.8 | 30.3 | 20.7 | 0.34 | 0.77 | 1.0 | 0.79 |
-//! | 3 | 33.8 | 22.1 | 25.3 | 26.3 | 17.1 | 0.37 | 0.75 | 1.0 | 0.82 |
+//! | 1 | 37.2 | 23.4 | 26.1 | 31.1 | 21.0 | 0.34 | 0.74 | 1.0 | 0.87 |
+//! | 2 | 36.4 | 22.8 | 25.8 | 30.1 | 20.0 | 0.36 | 0.77 | 1.0 | 0.77 |
+//! | 3 | 34.6 | 23.1 | 25.3 | 28.5 | 19.0 | 0.40 | 0.76 | 1.0 | 0.83 |
 //!
 //! Asserted: every head (its output tensors together) >= 20 dB SQNR, every single output
-//! tensor >= 15 dB (the weakest are the detection regression maps, 17-21 dB), cosine >= 0.99
-//! per head, det F1 at 2 m >= 0.25, map mIoU >= 0.65, occupancy mIoU >= 0.7, lane F-score
-//! >= 0.8 when lanes exist. Detection F1 is the weakest task: the synthetic weights leave the
+//! tensor >= 15 dB (the weakest are the detection regression maps, 19-21 dB), cosine >= 0.99
+//! per head, det F1 at 2 m >= 0.25, map mIoU >= 0.65, occupancy mIoU >= 0.7, and lane
+//! F-score >= 0.8 when lanes exist. Detection F1 is the weakest task: the synthetic weights leave the
 //! heatmap nearly flat around the score threshold (its bias is CenterPoint's -2.19), so INT8
 //! rounding moves peaks between 3.2 m cells.
 

@@ -148,10 +148,48 @@ pub fn build_model(
     let t0 = Instant::now();
     let cal = calibrate(&exec, frames, opts.progress)?;
     let calibration_seconds = t0.elapsed().as_secs_f64();
+    quantize_to_model(
+        &Source {
+            graph,
+            weights,
+            tables,
+            rig,
+            weights_desc,
+            weights_seed,
+        },
+        &cal.ranges(opts.method),
+        CalibrationInfo {
+            method: method_name(opts.method),
+            frames: frames.len(),
+            source: frames_desc.into(),
+        },
+        calibration_seconds,
+        opts,
+    )
+}
+
+/// What a model is quantized from.
+struct Source<'a> {
+    graph: &'a Graph,
+    weights: &'a Weights,
+    tables: &'a PoolTables,
+    rig: &'a Rig,
+    weights_desc: &'a str,
+    weights_seed: Option<u64>,
+}
+
+/// Quantizes `src` with `ranges`, plans the arena and writes the blob with its Meta and Rig
+/// sections.
+fn quantize_to_model(
+    src: &Source<'_>,
+    ranges: &BTreeMap<String, (f32, f32)>,
+    calibration: CalibrationInfo,
+    calibration_seconds: f64,
+    opts: &BuildOptions,
+) -> Result<BuiltModel> {
     let t1 = Instant::now();
-    let ranges = cal.ranges(opts.method);
-    let core = tables.to_core_layout()?;
-    let q = quantize_graph(graph, weights, &core, &ranges, &opts.quantize)?;
+    let core = src.tables.to_core_layout()?;
+    let q = quantize_graph(src.graph, src.weights, &core, ranges, &opts.quantize)?;
     let plan = if opts.keep_all {
         q.builder.keep_all_plan()?
     } else {
@@ -159,19 +197,17 @@ pub fn build_model(
     };
     let meta = meta_of(
         &q,
-        graph,
-        weights_desc,
-        weights_seed,
-        &method_name(opts.method),
-        frames.len(),
-        frames_desc,
+        src.graph,
+        src.weights_desc,
+        src.weights_seed,
+        calibration,
         opts.keep_all,
     );
     let blob = q.builder.to_blob_with(
         &plan,
         &[
             (SectionKind::Meta, meta.to_bytes()?, 4),
-            (SectionKind::Rig, rig.to_json().into_bytes(), 4),
+            (SectionKind::Rig, src.rig.to_json().into_bytes(), 4),
         ],
     )?;
     Ok(BuiltModel {
@@ -184,15 +220,12 @@ pub fn build_model(
     })
 }
 
-#[allow(clippy::too_many_arguments)]
 fn meta_of(
     q: &QuantizedGraph,
     graph: &Graph,
     weights_desc: &str,
     weights_seed: Option<u64>,
-    method: &str,
-    frames: usize,
-    source: &str,
+    calibration: CalibrationInfo,
     keep_all: bool,
 ) -> ModelMeta {
     let named = |v: &[(String, usize)]| {
@@ -208,11 +241,7 @@ fn meta_of(
         config: graph.config.clone(),
         weights: weights_desc.into(),
         weights_seed,
-        calibration: CalibrationInfo {
-            method: method.into(),
-            frames,
-            source: source.into(),
-        },
+        calibration,
         inputs: named(&q.inputs),
         outputs: named(&q.outputs),
         bev_curr: q.bev_curr,
@@ -375,37 +404,22 @@ pub fn uncalibrated_model(net: &FloatNet, opts: &BuildOptions) -> Result<BuiltMo
     for t in &g.tensors {
         ranges.insert(t.name.clone(), (-4.0f32, 4.0f32));
     }
-    let t1 = Instant::now();
-    let core = net.tables.to_core_layout()?;
-    let q = quantize_graph(g, &net.weights, &core, &ranges, &opts.quantize)?;
-    let plan = if opts.keep_all {
-        q.builder.keep_all_plan()?
-    } else {
-        q.builder.plan()?
-    };
-    let meta = meta_of(
-        &q,
-        g,
-        &net.weights_desc,
-        net.weights_seed,
-        "uncalibrated",
-        0,
-        "none",
-        opts.keep_all,
-    );
-    let blob = q.builder.to_blob_with(
-        &plan,
-        &[
-            (SectionKind::Meta, meta.to_bytes()?, 4),
-            (SectionKind::Rig, net.rig.to_json().into_bytes(), 4),
-        ],
-    )?;
-    Ok(BuiltModel {
-        blob,
-        plan,
-        graph: q,
-        meta,
-        calibration_seconds: 0.0,
-        quantize_seconds: t1.elapsed().as_secs_f64(),
-    })
+    quantize_to_model(
+        &Source {
+            graph: g,
+            weights: &net.weights,
+            tables: &net.tables,
+            rig: &net.rig,
+            weights_desc: &net.weights_desc,
+            weights_seed: net.weights_seed,
+        },
+        &ranges,
+        CalibrationInfo {
+            method: "uncalibrated".into(),
+            frames: 0,
+            source: "none".into(),
+        },
+        0.0,
+        opts,
+    )
 }

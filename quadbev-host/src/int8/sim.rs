@@ -24,7 +24,7 @@ use crate::bev::{BevGrid, EgoPose};
 use crate::blob::AlignedBlob;
 use crate::frames::{nhwc_to_nchw, FrameData};
 use crate::graph::NetConfig;
-use crate::outputs::{DetHeads, HeadViews};
+use crate::outputs::HeadViews;
 use crate::rig::Rig;
 use crate::{Error, Result};
 
@@ -278,23 +278,6 @@ impl<'e> FrameResult<'e> {
             HeadView::i8_hwc(data, q, d.shape.c, d.shape.h, d.shape.w)
                 .map_err(|e| Error::invalid(format!("head output `{name}`: {e}")))
         };
-        Ok(HeadViews {
-            det: DetHeads {
-                heatmap: view("det.heatmap")?,
-                reg: view("det.reg")?,
-                height: view("det.height")?,
-                dim: view("det.dim")?,
-                rot: view("det.rot")?,
-                vel: view("det.vel")?,
-            },
-            map: view("map.logits")?,
-            lane: quadbev_core::decode::lane::LaneHeads {
-                confidence: view("lane.confidence")?,
-                offset: view("lane.offset")?,
-                embedding: view("lane.embedding")?,
-                class: view("lane.class")?,
-            },
-            occ: view("occ.logits")?,
-        })
+        HeadViews::from_views(view)
     }
 }

@@ -256,6 +256,8 @@ pub fn grid_to_i32(g: &[f32]) -> Result<Vec<i32>> {
 struct Ctx<'g> {
     g: &'g Graph,
     readers: Vec<Vec<usize>>,
+    /// The node writing each tensor (`None`: graph inputs, constants).
+    producers: Vec<Option<usize>>,
     is_output: Vec<bool>,
 }
 
@@ -275,7 +277,7 @@ impl Ctx<'_> {
     }
 
     fn producer(&self, t: TensorId) -> Option<usize> {
-        self.g.nodes.iter().position(|n| n.output == t)
+        self.producers.get(t).copied().flatten()
     }
 }
 
@@ -465,6 +467,10 @@ pub fn quantize_graph(
             readers[t].push(i);
         }
     }
+    let mut producers = vec![None; g.tensors.len()];
+    for (i, n) in g.nodes.iter().enumerate() {
+        producers[n.output] = Some(i);
+    }
     let mut is_output = vec![false; g.tensors.len()];
     for &t in &g.outputs {
         is_output[t] = true;
@@ -472,6 +478,7 @@ pub fn quantize_graph(
     let ctx = Ctx {
         g,
         readers,
+        producers,
         is_output,
     };
     let gains = concat_gains(&ctx, ranges, opts.max_concat_gain);

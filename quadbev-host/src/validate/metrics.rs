@@ -21,12 +21,12 @@ use quadbev_core::decode::det::Box3d;
 use serde_json::{json, Value};
 
 /// `x` as a JSON number, or `null` when it is not finite.
-fn num(x: f64) -> Value {
+pub(crate) fn num(x: f64) -> Value {
     serde_json::Number::from_f64(x).map_or(Value::Null, Value::Number)
 }
 
 /// An optional metric as a JSON number or `null`.
-fn opt(x: Option<f64>) -> Value {
+pub(crate) fn opt(x: Option<f64>) -> Value {
     x.map_or(Value::Null, num)
 }
 

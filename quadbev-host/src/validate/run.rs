@@ -9,7 +9,9 @@ use std::time::Instant;
 use quadbev_core::exec::{ExecPath, HeadMask};
 use serde_json::{json, Value};
 
-use super::metrics::{DetAgreement, LaneAgreement, MapAgreement, OccAgreement, TensorAgreement};
+use super::metrics::{
+    num, opt, DetAgreement, LaneAgreement, MapAgreement, OccAgreement, TensorAgreement,
+};
 use crate::float::{Executor, Sequence};
 use crate::frames::FrameData;
 use crate::graph::Graph;
@@ -20,31 +22,8 @@ use crate::{Error, Result};
 /// Detection centre-distance thresholds, metres (DESIGN.md section 6).
 pub const DET_THRESHOLDS_M: [f32; 2] = [0.5, 2.0];
 
-/// The heads and their outputs.
-pub const HEADS: [(&str, &[&str]); 4] = [
-    (
-        "det",
-        &[
-            "det.heatmap",
-            "det.reg",
-            "det.height",
-            "det.dim",
-            "det.rot",
-            "det.vel",
-        ],
-    ),
-    ("map", &["map.logits"]),
-    (
-        "lane",
-        &[
-            "lane.confidence",
-            "lane.offset",
-            "lane.embedding",
-            "lane.class",
-        ],
-    ),
-    ("occ", &["occ.logits"]),
-];
+/// The heads, in report order; a head's outputs are the [`HEAD_OUTPUTS`] named `head.*`.
+pub const HEADS: [&str; 4] = ["det", "map", "lane", "occ"];
 
 /// One frame as both sides decoded it (for pictures).
 pub struct FramePair<'a> {
@@ -125,7 +104,7 @@ pub fn validate(
         .collect();
     let mut heads: Vec<(String, TensorAgreement)> = HEADS
         .iter()
-        .map(|(n, _)| (n.to_string(), TensorAgreement::new()))
+        .map(|n| (n.to_string(), TensorAgreement::new()))
         .collect();
     let mut tensors: Vec<(String, TensorAgreement)> = Vec::new();
     if per_tensor {
@@ -232,14 +211,6 @@ pub fn validate(
         int8_stage_seconds: stages,
         float_stage_seconds: float_stages,
     })
-}
-
-fn num(x: f64) -> Value {
-    serde_json::Number::from_f64(x).map_or(Value::Null, Value::Number)
-}
-
-fn opt(x: Option<f64>) -> Value {
-    x.map_or(Value::Null, num)
 }
 
 impl ValidationReport {

@@ -8,7 +8,7 @@ use quadbev_host::bev::EgoPose;
 use quadbev_host::blob::firmware_constants;
 use quadbev_host::frames::{scene_frames, FrameData};
 use quadbev_host::graph::NetConfig;
-use quadbev_host::int8::build::{uncalibrated_model, BuildOptions, BuiltModel, Recipe};
+use quadbev_host::int8::build::{uncalibrated_model, BuildOptions, BuiltModel, FloatNet, Recipe};
 use quadbev_host::int8::plan_report::{plan_report, PlanReport};
 use quadbev_host::int8::sim::HostModel;
 use quadbev_host::outputs::{decode, DecodeSpec};
@@ -68,8 +68,8 @@ impl RecipeArgs {
         Ok(r)
     }
 
-    /// Builds the model (calibrating on the images if given).
-    pub fn build(&self) -> Result<(Recipe, BuiltModel)> {
+    /// Builds the float network and the model (calibrating on the images if given).
+    pub fn build(&self) -> Result<(Recipe, FloatNet, BuiltModel)> {
         let r = self.recipe()?;
         let net = r.float_net()?;
         let m = if self.calib_images.is_empty() {
@@ -82,7 +82,7 @@ impl RecipeArgs {
                 &format!("{} camera image files", self.calib_images.len()),
             )?
         };
-        Ok((r, m))
+        Ok((r, net, m))
     }
 }
 
@@ -103,7 +103,7 @@ pub fn image_frames(paths: &[PathBuf], rig: &Rig) -> Result<Vec<FrameData>> {
 
 /// `quadbev quantize`.
 pub fn quantize(args: &RecipeArgs, out: &Path, constants: Option<&Path>) -> Result<()> {
-    let (r, m) = args.build()?;
+    let (r, _, m) = args.build()?;
     // Check what was built exactly as `run` will load it, before writing anything.
     let loaded = HostModel::from_bytes(&m.blob)?;
     let consts = match constants {
@@ -330,10 +330,10 @@ pub fn run(a: &RunArgs<'_>) -> Result<()> {
 pub fn plan_of(model: Option<&Path>, recipe: &RecipeArgs) -> Result<PlanReport> {
     let built = match model {
         Some(p) => {
-            check_named_network(&recipe.net, &HostModel::read_file(p)?, p)?;
+            let m = HostModel::read_file(p)?;
+            check_named_network(&recipe.net, &m, p)?;
             // The builder is not in the blob: rebuild the same graph from the model's config
             // (the plan depends on shapes only) and check it gives the blob's arena.
-            let m = HostModel::read_file(p)?;
             let mut r = Recipe::builtin(m.config().clone());
             r.rig = Some(m.rig.clone());
             let net = r.float_net()?;
@@ -395,8 +395,7 @@ pub fn validate(a: &ValidateArgs<'_>) -> Result<()> {
             (m, r.float_net()?)
         }
         None => {
-            let (r, built) = a.recipe.build()?;
-            let net = r.float_net()?;
+            let (_, net, built) = a.recipe.build()?;
             (HostModel::from_bytes(&built.blob)?, net)
         }
     };
