@@ -1,13 +1,15 @@
 //! The executor's overheads on a residual chain (conv 1x1 16 -> 16 on 32 x 32, then an add of
 //! the skip), built with `GraphBuilder` and planned with `memory-plan`:
 //!
-//! * `load/<ops>`: `Model::parse`, the full load-time validation (quadratic in the ops: each
-//!   input's producer and every op between them is checked).
+//! * `exec_load/<ops>`: `Model::parse`, the full load-time validation (`O(n log n)` in ops
+//!   and tensors: one pass to find producers and last readers, the kinds' checks, one sweep
+//!   over the schedule for the no-overwrite rule), up to the format's 4,096 ops.
 //! * `frame/<path>`: one `run_frame` of the 200-op chain; `kernels_direct` calls the same
 //!   dispatch kernels on the same buffers without the executor, for the executor's overhead.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
-use quadbev_core::exec::{Engine, ExecPath, HeadMask, Input, Model, Sections};
+use quadbev_core::exec::blob::LoadBuffers;
+use quadbev_core::exec::{Engine, ExecPath, HeadMask, Input, Sections};
 use quadbev_core::fixed_point::{QuantizedMultiplier, Rounding};
 use quadbev_core::kernels::add::AddParams;
 use quadbev_core::kernels::conv::Conv2dParams;
@@ -84,18 +86,25 @@ fn owned(c: &Chain) -> Owned {
 
 fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("exec_load");
-    for blocks in [25usize, 100, 200] {
+    // 2,047 blocks: 4,094 ops and 4,095 tensors, the format's limits (4,096 each).
+    for blocks in [25usize, 100, 200, 2047] {
         let ch = chain(blocks);
         let o = owned(&ch);
+        let mut lb = LoadBuffers::for_sections(&o.sections()).unwrap();
         g.bench_with_input(BenchmarkId::from_parameter(2 * blocks), &o, |bch, o| {
-            bch.iter(|| Model::parse(black_box(o.sections())).unwrap())
+            bch.iter(|| {
+                lb.parse(black_box(o.sections()))
+                    .map(|m| m.op_count())
+                    .unwrap()
+            })
         });
     }
     g.finish();
 
     let ch = chain(100);
     let o = owned(&ch);
-    let model = Model::parse(o.sections()).unwrap();
+    let mut lb = LoadBuffers::for_sections(&o.sections()).unwrap();
+    let model = lb.parse(o.sections()).unwrap();
     let mut arena = vec![0i8; model.arena_bytes() + 64];
     let start = arena.as_ptr().align_offset(64);
     let len = model.arena_bytes();

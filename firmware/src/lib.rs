@@ -21,6 +21,7 @@ use quadbev_core::decode::{lane, map, occ, HeadView, Quant};
 use quadbev_core::digest;
 use quadbev_core::exec::graph::{Elem, Head};
 use quadbev_core::exec::{blob::EXEC_REQUIRED, Engine, HeadMask, Input, Model};
+use quadbev_core::exec::{ModelStorage, TensorEntry};
 use quadbev_core::model::{Blob, LoadOptions};
 use quadbev_core::Error;
 
@@ -53,6 +54,7 @@ static FRAME_DATA: [u8; FRAMES * FRAME_BYTES] =
 /// Decoder and loader buffers (in `.bss`: every field starts as zero bytes).
 struct Buffers {
     plan_placements: [Placement; QUADBEV_TENSORS],
+    load_order: [u16; QUADBEV_TENSORS],
     scratch: [i16; QUADBEV_SCRATCH_I16],
     heat: [i8; DET_HEATMAP_BYTES],
     boxes: heapless::Vec<Box3d, MAX_BOXES>,
@@ -65,8 +67,12 @@ struct Buffers {
 /// The memory plan's tensor records at load (their initial value is not all zero: `.data`).
 static mut PLAN_TENSORS: [Tensor; QUADBEV_TENSORS] = [Tensor::new(0, 1, 0, 0); QUADBEV_TENSORS];
 
+/// The model's checked tensor records, decoded once at load (`.data`).
+static mut TENSOR_ENTRIES: [TensorEntry; QUADBEV_TENSORS] = [TensorEntry::EMPTY; QUADBEV_TENSORS];
+
 static mut BUFFERS: Buffers = Buffers {
     plan_placements: [Placement { offset: 0, pool: 0 }; QUADBEV_TENSORS],
+    load_order: [0; QUADBEV_TENSORS],
     scratch: [0; QUADBEV_SCRATCH_I16],
     heat: [0; DET_HEATMAP_BYTES],
     boxes: heapless::Vec::new(),
@@ -257,10 +263,15 @@ fn read_pose(frame: &[u8], at: usize) -> Result<EgoPose, Error> {
 /// that ran, keeps each head's latest result and reports one line per frame. Call once.
 pub fn run(arena: &'static mut [i8]) -> Result<RunSummary, Error> {
     // Safety: `run` is called once from the entry point; nothing else takes these references.
-    let (buf, plan_tensors): (&'static mut Buffers, &'static mut [Tensor]) = unsafe {
+    let (buf, plan_tensors, entries): (
+        &'static mut Buffers,
+        &'static mut [Tensor],
+        &'static mut [TensorEntry],
+    ) = unsafe {
         (
             &mut *addr_of_mut!(BUFFERS),
             &mut *addr_of_mut!(PLAN_TENSORS),
+            &mut *addr_of_mut!(TENSOR_ENTRIES),
         )
     };
     let opts = LoadOptions {
@@ -268,7 +279,11 @@ pub fn run(arena: &'static mut [i8]) -> Result<RunSummary, Error> {
         allow_trailing: false,
     };
     let blob = Blob::parse_with(&BLOB.0, &opts)?;
-    let model = Model::from_blob(&blob, plan_tensors, &mut buf.plan_placements)?;
+    let storage = ModelStorage {
+        tensors: entries,
+        order: &mut buf.load_order,
+    };
+    let model = Model::from_blob(&blob, storage, plan_tensors, &mut buf.plan_placements)?;
     let n_out = model.output_count();
     let mut heads = [Head::Shared; QUADBEV_OUTPUTS];
     for (k, h) in heads.iter_mut().enumerate().take(n_out) {

@@ -81,6 +81,141 @@ pub enum Error {
         /// Required alignment in bytes.
         required: usize,
     },
+    /// An op of the graph breaks a load rule, or its kernel failed while running.
+    Op {
+        /// Schedule position of the op.
+        index: usize,
+        /// Its kind.
+        kind: crate::exec::OpKind,
+        /// What is wrong.
+        cause: Cause,
+    },
+    /// A tensor record of the graph breaks a load rule.
+    Tensor {
+        /// Tensor index.
+        index: usize,
+        /// What is wrong.
+        cause: Cause,
+    },
+}
+
+/// The rule or failure behind an [`Error::Op`] or [`Error::Tensor`] (the located error's
+/// leaf, without a place).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[non_exhaustive]
+pub enum Cause {
+    /// A rule of the graph format is broken.
+    Rule(&'static str),
+    /// A dimension is zero.
+    ZeroDimension(&'static str),
+    /// A buffer's length is not the one its shape needs.
+    BufferLength {
+        /// Which buffer.
+        what: &'static str,
+        /// Length the shape requires.
+        expected: usize,
+        /// Length given.
+        actual: usize,
+    },
+    /// Size arithmetic overflows.
+    SizeOverflow(&'static str),
+    /// A parameter is out of range.
+    InvalidParameter(&'static str),
+    /// Operand shapes disagree.
+    ShapeMismatch(&'static str),
+    /// A multiplier is outside the Q31 contract.
+    MultiplierOutOfRange,
+    /// A buffer is misaligned.
+    Misaligned {
+        /// Which buffer.
+        what: &'static str,
+        /// Required alignment in bytes.
+        required: usize,
+    },
+    /// The memory-plan check failed.
+    Plan(memory_plan::Error),
+}
+
+impl From<Error> for Cause {
+    fn from(e: Error) -> Self {
+        match e {
+            Error::ZeroDimension(w) => Cause::ZeroDimension(w),
+            Error::BufferLength {
+                what,
+                expected,
+                actual,
+            } => Cause::BufferLength {
+                what,
+                expected,
+                actual,
+            },
+            Error::SizeOverflow(w) => Cause::SizeOverflow(w),
+            Error::InvalidParameter(w) => Cause::InvalidParameter(w),
+            Error::ShapeMismatch(w) => Cause::ShapeMismatch(w),
+            Error::MultiplierOutOfRange => Cause::MultiplierOutOfRange,
+            Error::Misaligned { what, required } => Cause::Misaligned { what, required },
+            Error::BlobSection { what, .. } | Error::BlobLayout(what) => Cause::Rule(what),
+            Error::Op { cause, .. } | Error::Tensor { cause, .. } => cause,
+            Error::BlobPlan(e) => Cause::Plan(e),
+            Error::BlobTruncated { .. } => Cause::Rule("blob truncated"),
+            Error::BlobBadMagic => Cause::Rule("bad blob magic"),
+            Error::BlobVersion { .. } => Cause::Rule("unsupported blob version"),
+            Error::BlobMisaligned { .. } => Cause::Rule("blob misaligned"),
+            Error::BlobChecksum { .. } => Cause::Rule("checksum mismatch"),
+            Error::BlobMissingSection { .. } => Cause::Rule("missing section"),
+        }
+    }
+}
+
+impl fmt::Display for Cause {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Cause::Rule(w) => f.write_str(w),
+            Cause::ZeroDimension(w) => write!(f, "{w} must not be zero"),
+            Cause::BufferLength {
+                what,
+                expected,
+                actual,
+            } => write!(f, "{what}: expected length {expected}, got {actual}"),
+            Cause::SizeOverflow(w) => write!(f, "size arithmetic overflows for {w}"),
+            Cause::InvalidParameter(w) => write!(f, "invalid parameter: {w}"),
+            Cause::ShapeMismatch(w) => write!(f, "shape mismatch: {w}"),
+            Cause::MultiplierOutOfRange => f.write_str(
+                "multiplier not a Q31 significand in [2^30, 2^31) (or 0) with shift in [-31, 30]",
+            ),
+            Cause::Misaligned { what, required } => {
+                write!(f, "{what}: start address not aligned to {required} bytes")
+            }
+            Cause::Plan(e) => write!(f, "memory plan: {e}"),
+        }
+    }
+}
+
+impl Error {
+    /// This error, placed at op `index` of kind `kind` (an error that already has a place
+    /// keeps its cause).
+    pub fn at_op(self, index: usize, kind: crate::exec::OpKind) -> Self {
+        match self {
+            Error::Op { .. } => self,
+            e => Error::Op {
+                index,
+                kind,
+                cause: e.into(),
+            },
+        }
+    }
+
+    /// This error, placed at tensor `index`.
+    pub fn at_tensor(self, index: usize) -> Self {
+        match self {
+            Error::Op { .. } | Error::Tensor { .. } => self,
+            e => Error::Tensor {
+                index,
+                cause: e.into(),
+            },
+        }
+    }
 }
 
 /// Result with the core's [`Error`].
@@ -141,6 +276,10 @@ impl fmt::Display for Error {
             Error::Misaligned { what, required } => {
                 write!(f, "{what}: start address not aligned to {required} bytes")
             }
+            Error::Op { index, kind, cause } => {
+                write!(f, "op {index} ({}): {cause}", kind.name())
+            }
+            Error::Tensor { index, cause } => write!(f, "tensor {index}: {cause}"),
         }
     }
 }

@@ -35,15 +35,15 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use memory_plan::{Placement, Tensor};
 use quadbev_core::bev::ego::{EgoPose, WarpGrid};
 use quadbev_core::decode::det::{DetConfig, DetTask, DEFAULT_TOP_K};
 use quadbev_core::decode::lane::{LaneConfig, LaneHeads};
 use quadbev_core::decode::occ::OccConfig;
 use quadbev_core::decode::{det, lane, map, occ, BevGrid, HeadView, Quant};
 use quadbev_core::digest::{self, DetGroup};
+use quadbev_core::exec::blob::{LoadBuffers, EXEC_REQUIRED};
 use quadbev_core::exec::graph::{Elem, Head};
-use quadbev_core::exec::{blob::EXEC_REQUIRED, Engine, HeadMask, Input, Model};
+use quadbev_core::exec::{Engine, HeadMask, Input, Model};
 use quadbev_core::fixed_point::QuantizedMultiplier;
 use quadbev_core::kernels::concat::ConcatRequant;
 use quadbev_core::kernels::conv::{Conv2dParams, Padding};
@@ -601,9 +601,8 @@ impl FirmwareCase {
         let aligned = AlignedBlob::from_bytes(&self.blob);
         let blob = Blob::parse_with(aligned.as_bytes(), &load_options())?;
         let n = blob_tensor_count(&blob)?;
-        let mut pt = vec![Tensor::new(0, 1, 0, 0); n];
-        let mut pp = vec![Placement::default(); n];
-        let model = Model::from_blob(&blob, &mut pt, &mut pp)?;
+        let mut buffers = LoadBuffers::for_blob(&blob)?;
+        let model = buffers.load(&blob)?;
         self.check_interface(&model)?;
         let sizes = self.input_bytes()?;
         let mut frames = Vec::new();
@@ -812,10 +811,8 @@ impl FirmwareCase {
     pub fn host_digests(&self, schedule: impl Fn(u64) -> HeadMask) -> Result<Vec<FrameReport>> {
         let aligned = AlignedBlob::from_bytes(&self.blob);
         let blob = Blob::parse_with(aligned.as_bytes(), &load_options())?;
-        let n = blob_tensor_count(&blob)?;
-        let mut pt = vec![Tensor::new(0, 1, 0, 0); n];
-        let mut pp = vec![Placement::default(); n];
-        let model = Model::from_blob(&blob, &mut pt, &mut pp)?;
+        let mut buffers = LoadBuffers::for_blob(&blob)?;
+        let model = buffers.load(&blob)?;
         self.check_interface(&model)?;
         let align = model.arena_align().max(1);
         let mut storage = vec![0i8; model.arena_bytes() + align];

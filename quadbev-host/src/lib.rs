@@ -10,6 +10,7 @@ pub mod firmware_case;
 pub mod float;
 pub mod frames;
 pub mod graph;
+pub mod inspect;
 pub mod int8;
 pub mod npy;
 pub mod onnx;

@@ -151,6 +151,32 @@ fn quantize_run_validate_and_plan_one_model() {
     }
     let pp = json(&quadbev(&["plan", "--preset", "tiny", "--json"]));
     assert_eq!(pp["arena_bytes"], p["arena_bytes"]);
+    // inspect: the same arena; every op with its kind, named parameters, in/outputs and a
+    // kernel; tensors with placements inside the arena; the twelve head outputs.
+    let i = json(&quadbev(&["inspect", "--model", ms, "--json"]));
+    assert_eq!(i["arena_bytes"].as_u64().unwrap(), arena);
+    assert!(i["scratch_bytes"].as_u64().unwrap() > 0);
+    let ops = i["ops"].as_array().unwrap();
+    assert!(ops.len() > 100, "{} ops", ops.len());
+    for (k, op) in ops.iter().enumerate() {
+        assert_eq!(op["index"].as_u64().unwrap() as usize, k);
+        assert!(op["kind"].is_string() && op["kernel"].is_string(), "{op}");
+        assert!(op["params"].is_object() && op["inputs"].is_array(), "{op}");
+        assert_eq!(op["outputs"].as_array().unwrap().len(), 1);
+    }
+    let conv = ops.iter().find(|o| o["kind"] == "conv2d").unwrap();
+    assert!(conv["params"]["kernel"].is_array() && conv["params"]["groups"].is_number());
+    for t in i["tensors"].as_array().unwrap() {
+        let end = t["offset"].as_u64().unwrap() + t["bytes"].as_u64().unwrap();
+        assert!(end <= arena, "{t}");
+    }
+    let heads = i["heads"].as_array().unwrap();
+    assert_eq!(heads.len(), 12);
+    assert_eq!(heads[0]["name"], "det.heatmap");
+    let text = String::from_utf8_lossy(&quadbev(&["inspect", "--model", ms]).stdout).to_string();
+    for want in ["sections:", "conv2d", "bev_pool", "lifetime", "heads:"] {
+        assert!(text.contains(want), "inspect table lacks `{want}`");
+    }
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -161,6 +187,7 @@ fn bad_input_is_a_clear_error_and_writes_nothing() {
     let ms = m.to_str().unwrap();
     // Before any model exists.
     fails_with(&quadbev(&["run", "--model", ms]), "m.qbev");
+    fails_with(&quadbev(&["inspect", "--model", ms]), "m.qbev");
     fails_with(
         &quadbev(&["quantize", "--method", "best", "--out", ms]),
         "minmax",
@@ -220,6 +247,10 @@ fn bad_input_is_a_clear_error_and_writes_nothing() {
     fails_with(
         &quadbev(&["run", "--model", bad.to_str().unwrap()]),
         "bad.qbev",
+    );
+    fails_with(
+        &quadbev(&["inspect", "--model", bad.to_str().unwrap()]),
+        "checksum mismatch",
     );
     // Camera images of the wrong size.
     let png = dir.join("cam.png");

@@ -5,8 +5,12 @@
 
 use proptest::prelude::*;
 use quadbev_core::bev::{BevPoolParams, PoolShape};
-use quadbev_core::exec::graph::{Elem, Head, OP_RECORD_LEN};
-use quadbev_core::exec::{Engine, ExecPath, HeadMask, Input, Model, Sections};
+use quadbev_core::exec::blob::LoadBuffers;
+use quadbev_core::exec::graph::{Elem, Head, GRAPH_HEADER_LEN, OP_RECORD_LEN};
+use quadbev_core::exec::op::{ArgmaxOp, ConvOp, OpParams, PARAMS_OFFSET};
+use quadbev_core::exec::{
+    Engine, ExecPath, HeadMask, Input, Model, ModelStorage, Sections, TensorEntry,
+};
 use quadbev_core::fixed_point::{QuantizedMultiplier, Rounding};
 use quadbev_core::kernels::add::AddParams;
 use quadbev_core::kernels::axis::AxisLayout;
@@ -396,23 +400,31 @@ fn golden(net: &Net, img: &[i8], grid: &[i32], hist: &[i8]) -> Vec<Vec<i8>> {
     v
 }
 
-/// Owned section bytes a [`Model`] borrows.
+/// Owned section bytes and load storage a [`Model`] borrows.
 struct Owned {
     p: GraphPayloads,
     quant: Vec<u8>,
     resample: Vec<u8>,
+    tensors: Vec<TensorEntry>,
+    order: Vec<u16>,
 }
 
 impl Owned {
     fn new(p: GraphPayloads) -> Self {
+        // Storage for up to the format's limit, so that corrupted counts reach the parser.
+        let n = quadbev_core::exec::graph::MAX_TENSORS;
         Self {
             quant: p.quant_bytes(),
             resample: p.resample_bytes(),
             p,
+            tensors: vec![TensorEntry::EMPTY; n],
+            order: vec![0; n],
         }
     }
-    fn sections(&self) -> Sections<'_> {
-        Sections {
+
+    /// The model of these payloads ([`Model::parse`]).
+    fn model(&mut self) -> quadbev_core::Result<Model<'_>> {
+        let s = Sections {
             graph: &self.p.graph,
             tensors: &self.p.tensors,
             weights: &self.p.weights,
@@ -421,8 +433,36 @@ impl Owned {
             luts: &self.p.luts,
             resample: &self.resample,
             bev_tables: &self.p.bev_tables,
-        }
+        };
+        let storage = ModelStorage {
+            tensors: &mut self.tensors,
+            order: &mut self.order,
+        };
+        Model::parse(s, storage)
     }
+}
+
+/// The typed parameters of conv op `k` of `b`.
+fn conv_of(b: &mut GraphBuilder, k: usize) -> &mut ConvOp {
+    match &mut b.ops[k].params {
+        OpParams::Conv2d(c) => c,
+        other => panic!("op {k} is {other:?}, not a conv"),
+    }
+}
+
+/// Rewrites parameter slot `slot` of op `op` in the encoded Graph payload (corruptions the
+/// typed parameters cannot express: negative sizes, unused slots, bad flags).
+fn patch_param(
+    b: &GraphBuilder,
+    p: &mut GraphPayloads,
+    op: usize,
+    slot: usize,
+    f: impl Fn(i32) -> i32,
+) {
+    let ops = GRAPH_HEADER_LEN + 4 * (b.inputs.len() + b.outputs.len()) + 8 * b.carries.len();
+    let at = ops + op * OP_RECORD_LEN + PARAMS_OFFSET + 4 * slot;
+    let v = i32::from_le_bytes(p.graph[at..at + 4].try_into().unwrap());
+    p.graph[at..at + 4].copy_from_slice(&f(v).to_le_bytes());
 }
 
 /// Planned payloads (memory-plan reuses buffers).
@@ -477,8 +517,8 @@ fn run(e: &mut Engine<'_, '_>, seed: u64, k: u64, mask: HeadMask) {
 fn every_tensor_equals_the_kernels_step_by_step_over_frames() {
     for seed in [1u64, 7, 99] {
         let net = build(seed);
-        let owned = keep_all(&net);
-        let model = Model::parse(owned.sections()).unwrap();
+        let mut owned = keep_all(&net);
+        let model = owned.model().unwrap();
         for path in [ExecPath::Reference, ExecPath::Dispatch] {
             let mut buf = Buffers::new(&model);
             let mut e = buf.engine(model);
@@ -515,8 +555,8 @@ fn planned_arena_gives_the_same_head_outputs_and_is_smaller() {
     let naive: usize = net.b.tensors.iter().map(|t| t.bytes()).sum();
     assert!(plan.arena_bytes < naive, "{} vs {naive}", plan.arena_bytes);
     assert!(plan.arena_bytes >= plan.lower_bound);
-    let owned = Owned::new(p);
-    let model = Model::parse(owned.sections()).unwrap();
+    let mut owned = Owned::new(p);
+    let model = owned.model().unwrap();
     assert_eq!(model.arena_bytes(), plan.arena_bytes);
     let mut buf = Buffers::new(&model);
     let mut e = buf.engine(model);
@@ -536,8 +576,8 @@ fn planned_arena_gives_the_same_head_outputs_and_is_smaller() {
 fn dispatch_equals_reference_bit_for_bit() {
     for seed in 10..16u64 {
         let net = build(seed);
-        let owned = keep_all(&net);
-        let model = Model::parse(owned.sections()).unwrap();
+        let mut owned = keep_all(&net);
+        let model = owned.model().unwrap();
         let (mut b1, mut b2) = (Buffers::new(&model), Buffers::new(&model));
         let mut r = b1.engine(model);
         r.set_path(ExecPath::Reference);
@@ -553,8 +593,8 @@ fn dispatch_equals_reference_bit_for_bit() {
 #[test]
 fn head_mask_skips_exactly_the_masked_heads() {
     let net = build(5);
-    let owned = keep_all(&net);
-    let model = Model::parse(owned.sections()).unwrap();
+    let mut owned = keep_all(&net);
+    let model = owned.model().unwrap();
     let heads = [
         (HeadMask::DET, Head::Det),
         (HeadMask::MAP, Head::Map),
@@ -629,8 +669,8 @@ fn round_robin_runs_each_head_in_turn() {
 #[test]
 fn history_resets_to_the_zero_point_and_is_deterministic() {
     let net = build(8);
-    let owned = planned(&net);
-    let model = Model::parse(owned.sections()).unwrap();
+    let mut owned = planned(&net);
+    let model = owned.model().unwrap();
     let outputs = |e: &Engine<'_, '_>| -> Vec<Vec<i8>> {
         net.b
             .outputs
@@ -670,8 +710,8 @@ fn history_resets_to_the_zero_point_and_is_deterministic() {
 #[test]
 fn arena_and_scratch_are_checked() {
     let net = build(2);
-    let owned = planned(&net);
-    let model = Model::parse(owned.sections()).unwrap();
+    let mut owned = planned(&net);
+    let model = owned.model().unwrap();
     let need = model.arena_bytes();
     let mut arena = vec![0i8; need + 64];
     let start = arena.as_ptr().align_offset(64);
@@ -725,12 +765,10 @@ fn blob_path_loads_checks_the_plan_and_runs() {
         allow_trailing: false,
     };
     let blob = Blob::parse_with(aligned.as_bytes(), &opts).unwrap();
-    let n = net.b.tensors.len();
-    let mut pt = vec![memory_plan::Tensor::new(0, 1, 0, 0); n];
-    let mut pp = vec![memory_plan::Placement::default(); n];
-    let model = Model::from_blob(&blob, &mut pt, &mut pp).unwrap();
-    let owned = planned(&net);
-    let model2 = Model::parse(owned.sections()).unwrap();
+    let mut lb = LoadBuffers::for_blob(&blob).unwrap();
+    let model = lb.load(&blob).unwrap();
+    let mut owned = planned(&net);
+    let model2 = owned.model().unwrap();
     let (mut b1, mut b2) = (Buffers::new(&model), Buffers::new(&model2));
     let (mut e1, mut e2) = (b1.engine(model), b2.engine(model2));
     for k in 0..2 {
@@ -763,10 +801,63 @@ fn blob_path_loads_checks_the_plan_and_runs() {
     .unwrap();
     let bad = AlignedBlob::from_bytes(&w.finish().unwrap());
     let blob = Blob::parse_with(bad.as_bytes(), &opts).unwrap();
-    assert!(matches!(
-        Model::from_blob(&blob, &mut pt, &mut pp),
-        Err(Error::BlobSection { .. })
-    ));
+    let mut lb = LoadBuffers::for_blob(&blob).unwrap();
+    assert!(matches!(lb.load(&blob), Err(Error::BlobSection { .. })));
+}
+
+/// A corrupted op parameter in a blob whose checksums are valid: the load error names the
+/// op (schedule index and kind) and the rule.
+#[test]
+fn a_corrupted_op_parameter_names_the_op() {
+    let net = build(4);
+    let (mut p, plan) = net.b.build().unwrap();
+    let conv = net
+        .b
+        .ops
+        .iter()
+        .rposition(|o| o.kind() == quadbev_core::exec::OpKind::Conv2d)
+        .unwrap();
+    patch_param(&net.b, &mut p, conv, 7, |_| -3); // bottom padding
+    let mut w = quadbev_host::blob::BlobWriter::new(Rounding::Double);
+    use quadbev_core::model::SectionKind as K;
+    w.add(K::Graph, p.graph.clone(), 4)
+        .add(K::Tensors, p.tensors.clone(), 4)
+        .add_array(K::Weights, &p.weights, 16)
+        .add_array(K::Biases, &p.biases, 16)
+        .add_array(K::QuantParams, &p.quant, 4)
+        .add_array(K::Luts, &p.luts, 4)
+        .add_array(K::Resample, &p.resample, 4);
+    let pools = [memory_plan::Pool {
+        capacity: plan.arena_bytes,
+    }];
+    w.add_plan(
+        &memory_plan::Problem {
+            tensors: &plan.tensors,
+            pools: &pools,
+        },
+        &plan.placements,
+    )
+    .unwrap();
+    let bytes = AlignedBlob::from_bytes(&w.finish().unwrap());
+    let opts = LoadOptions {
+        required: quadbev_core::exec::blob::EXEC_REQUIRED,
+        allow_trailing: false,
+    };
+    let blob = Blob::parse_with(bytes.as_bytes(), &opts).unwrap();
+    let mut lb = LoadBuffers::for_blob(&blob).unwrap();
+    let e = lb.load(&blob).unwrap_err();
+    assert_eq!(
+        e,
+        Error::Op {
+            index: conv,
+            kind: quadbev_core::exec::OpKind::Conv2d,
+            cause: quadbev_core::error::Cause::Rule("negative conv parameter"),
+        }
+    );
+    assert_eq!(
+        e.to_string(),
+        format!("op {conv} (conv2d): negative conv parameter")
+    );
 }
 
 /// Each corruption of a validated rule, applied to the builder, must fail to load.
@@ -790,10 +881,13 @@ fn every_validated_corruption_is_an_error() {
             "conv output rows differ",
             Box::new(move |b| b.tensors[id.c1].shape.h = 5),
         ),
-        ("conv stride zero", Box::new(|b| b.ops[CONV0].params[2] = 0)),
+        (
+            "conv stride zero",
+            Box::new(|b| conv_of(b, CONV0).stride_h = 0),
+        ),
         (
             "conv negative pad",
-            Box::new(|b| b.ops[CONV0].params[6] = -1),
+            Box::new(|b| conv_of(b, CONV0).padding.top = usize::MAX),
         ),
         (
             "weights out of bounds",
@@ -816,7 +910,7 @@ fn every_validated_corruption_is_an_error() {
         ),
         (
             "clamp min > max",
-            Box::new(|b| b.ops[CONV0].params[11] = 0x0010),
+            Box::new(|b| conv_of(b, CONV0).clamp = Clamp { min: 16, max: 0 }),
         ),
         (
             "zero point out of range",
@@ -865,7 +959,7 @@ fn every_validated_corruption_is_an_error() {
                 let k = b
                     .ops
                     .iter()
-                    .position(|o| o.kind == quadbev_core::exec::OpKind::Lut)
+                    .position(|o| o.kind() == quadbev_core::exec::OpKind::Lut)
                     .unwrap();
                 b.ops[k].aux.1 = 255;
             }),
@@ -876,7 +970,7 @@ fn every_validated_corruption_is_an_error() {
                 let k = b
                     .ops
                     .iter()
-                    .position(|o| o.kind == quadbev_core::exec::OpKind::Argmax)
+                    .position(|o| o.kind() == quadbev_core::exec::OpKind::Argmax)
                     .unwrap();
                 b.ops[k].weights = (0, 4);
             }),
@@ -925,8 +1019,8 @@ fn every_validated_corruption_is_an_error() {
             Box::new(move |b| b.outputs.push(id.hist)),
         ),
     ];
-    let good = keep_all(&net);
-    assert!(Model::parse(good.sections()).is_ok());
+    let mut good = keep_all(&net);
+    assert!(good.model().is_ok());
     for (what, edit) in &cases {
         let mut b = net.b.clone();
         edit(&mut b);
@@ -939,8 +1033,8 @@ fn every_validated_corruption_is_an_error() {
         let Ok(p) = b.payloads(&offsets, end) else {
             continue; // the builder itself refused it
         };
-        let o = Owned::new(p);
-        assert!(Model::parse(o.sections()).is_err(), "{what} was accepted");
+        let mut o = Owned::new(p);
+        assert!(o.model().is_err(), "{what} was accepted");
     }
     // Placement corruptions on the planned layout: outside the arena, overlapping live
     // tensors, an output sharing bytes with its input.
@@ -954,24 +1048,32 @@ fn every_validated_corruption_is_an_error() {
             .collect()
     };
     let base = offs(&net.b, &p);
-    let arena = Model::parse(Owned::new(p.clone()).sections())
-        .unwrap()
-        .arena_bytes();
+    let arena = Owned::new(p.clone()).model().unwrap().arena_bytes();
     let mut o = base.clone();
     o[id.c2] = arena; // past the end
-    assert!(Model::parse(Owned::new(net.b.payloads(&o, arena).unwrap()).sections()).is_err());
+    assert!(Owned::new(net.b.payloads(&o, arena).unwrap())
+        .model()
+        .is_err());
     let mut o = base.clone();
     o[id.c2] = o[id.c1]; // c1 is read by the add after c2 is written
-    assert!(Model::parse(Owned::new(net.b.payloads(&o, arena).unwrap()).sections()).is_err());
+    assert!(Owned::new(net.b.payloads(&o, arena).unwrap())
+        .model()
+        .is_err());
     let mut o = base.clone();
     o[id.l] = o[id.a]; // lut in place over its input
-    assert!(Model::parse(Owned::new(net.b.payloads(&o, arena).unwrap()).sections()).is_err());
+    assert!(Owned::new(net.b.payloads(&o, arena).unwrap())
+        .model()
+        .is_err());
     let mut o = base.clone();
     o[id.d2] = o[id.m3]; // two head outputs share bytes
-    assert!(Model::parse(Owned::new(net.b.payloads(&o, arena).unwrap()).sections()).is_err());
+    assert!(Owned::new(net.b.payloads(&o, arena).unwrap())
+        .model()
+        .is_err());
     let mut o = base;
     o[id.grid] += 1; // i32 tensor not aligned to 4
-    assert!(Model::parse(Owned::new(net.b.payloads(&o, arena).unwrap()).sections()).is_err());
+    assert!(Owned::new(net.b.payloads(&o, arena).unwrap())
+        .model()
+        .is_err());
 }
 
 #[test]
@@ -988,20 +1090,20 @@ fn truncated_or_extended_payloads_are_errors() {
     ] {
         let mut o = keep_all(&net);
         o.p.graph.truncate(cut);
-        assert!(Model::parse(o.sections()).is_err(), "graph cut at {cut}");
+        assert!(o.model().is_err(), "graph cut at {cut}");
     }
     let mut o = keep_all(&net);
     o.p.graph.push(0);
-    assert!(Model::parse(o.sections()).is_err());
+    assert!(o.model().is_err());
     let mut o = keep_all(&net);
     o.p.tensors.truncate(o.p.tensors.len() - 1);
-    assert!(Model::parse(o.sections()).is_err());
+    assert!(o.model().is_err());
     let mut o = keep_all(&net);
     o.p.weights.pop();
-    assert!(Model::parse(o.sections()).is_err());
+    assert!(o.model().is_err());
     let mut o = keep_all(&net);
     o.quant.truncate(o.quant.len() - 4);
-    assert!(Model::parse(o.sections()).is_err());
+    assert!(o.model().is_err());
 }
 
 /// Hand-made pooling tables: 2 cameras, 4 depth bins, 2 x 3 features, a 4 x 3 grid whose
@@ -1059,8 +1161,8 @@ fn bev_pool_op_equals_the_kernel_on_both_paths_and_checks_its_tables() {
         b.softmax(Head::Shared, logits, depth, &sm);
         let bp = BevPoolParams::from_scales((1.0 / 256.0, -128), (0.05, 3), (0.02, -2)).unwrap();
         b.bev_pool(Head::Shared, depth, feat, bev, &tables, &bp);
-        let o = Owned::new(b.build().unwrap().0);
-        let model = Model::parse(o.sections()).unwrap();
+        let mut o = Owned::new(b.build().unwrap().0);
+        let model = o.model().unwrap();
         let mut r = Rng(seed * 31 + 1);
         let x: Vec<i8> = (0..48).map(|_| r.i8()).collect();
         let f: Vec<i8> = (0..60).map(|_| r.i8()).collect();
@@ -1083,14 +1185,14 @@ fn bev_pool_op_equals_the_kernel_on_both_paths_and_checks_its_tables() {
         let mut bad = Owned::new(b.build().unwrap().0);
         let n = bad.p.bev_tables.len();
         bad.p.bev_tables[n - 2..].copy_from_slice(&12u16.to_le_bytes());
-        assert!(Model::parse(bad.sections()).is_err());
+        assert!(bad.model().is_err());
         let mut b2 = b.clone();
         b2.ops[1].aux.1 -= 2;
-        assert!(Model::parse(Owned::new(b2.build().unwrap().0).sections()).is_err());
+        assert!(Owned::new(b2.build().unwrap().0).model().is_err());
         let mut b3 = b.clone();
         b3.bev_tables.insert(0, 0);
         b3.ops[1].aux.0 += 1;
-        assert!(Model::parse(Owned::new(b3.build().unwrap().0).sections()).is_err());
+        assert!(Owned::new(b3.build().unwrap().0).model().is_err());
     }
 }
 
@@ -1108,8 +1210,8 @@ fn grouped_argmax_gives_one_class_per_height() {
     });
     b.input(x).output(y);
     b.argmax_groups(Head::Occ, x, y, 5);
-    let o = Owned::new(b.build().unwrap().0);
-    let model = Model::parse(o.sections()).unwrap();
+    let mut o = Owned::new(b.build().unwrap().0);
+    let model = o.model().unwrap();
     let mut r = Rng(77);
     let data: Vec<i8> = (0..120).map(|_| r.i8()).collect();
     // First maximum of each group of 5, computed here.
@@ -1126,8 +1228,8 @@ fn grouped_argmax_gives_one_class_per_height() {
     assert_eq!(e.tensor(y).unwrap(), &want[..]);
     for bad in [3usize, 300] {
         let mut b2 = b.clone();
-        b2.ops[0].params[0] = bad as i32;
-        assert!(Model::parse(Owned::new(b2.build().unwrap().0).sections()).is_err());
+        b2.ops[0].params = OpParams::Argmax(ArgmaxOp { classes: bad });
+        assert!(Owned::new(b2.build().unwrap().0).model().is_err());
     }
 }
 
@@ -1142,11 +1244,12 @@ proptest! {
     ) {
         let net = build(12);
         let mut b = net.b.clone();
+        let mut param_edits = Vec::new();
         for &(op, field, delta) in &edits {
             let n = b.ops.len();
             let o = &mut b.ops[op % n];
             match field {
-                0..=11 => o.params[field] = o.params[field].wrapping_add(delta),
+                0..=11 => param_edits.push((op % n, field, delta)),
                 12 => o.weights.0 = o.weights.0.saturating_add_signed(delta as isize),
                 13 => o.weights.1 = o.weights.1.saturating_add_signed(delta as isize),
                 14 => o.bias.0 = o.bias.0.saturating_add_signed(delta as isize),
@@ -1157,9 +1260,12 @@ proptest! {
                 _ => o.output = o.output.saturating_add_signed(delta as isize),
             }
         }
-        let Ok((p, _)) = b.build() else { return Ok(()); };
-        let o = Owned::new(p);
-        if let Ok(model) = Model::parse(o.sections()) {
+        let Ok((mut p, _)) = b.build() else { return Ok(()); };
+        for &(op, slot, delta) in &param_edits {
+            patch_param(&b, &mut p, op, slot, |v| v.wrapping_add(delta));
+        }
+        let mut o = Owned::new(p);
+        if let Ok(model) = o.model() {
             let (mut b1, mut b2) = (Buffers::new(&model), Buffers::new(&model));
             let mut e1 = b1.engine(model);
             let mut e2 = b2.engine(model);
@@ -1188,7 +1294,7 @@ proptest! {
             let n = buf.len();
             buf[at % n] = v;
         }
-        if let Ok(model) = Model::parse(o.sections()) {
+        if let Ok(model) = o.model() {
             if model.arena_bytes() < (1 << 22) && model.scratch_i16() < (1 << 22) {
                 let mut buf = Buffers::new(&model);
                 if let Ok(mut e) = Engine::new(model, &mut buf.arena[buf.start..buf.start + buf.len], &mut buf.scratch) {

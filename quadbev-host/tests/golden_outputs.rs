@@ -50,7 +50,10 @@ fn check(name: &str, model: &HostModel, frames: usize, with_reference: bool) {
     let dispatch = digests(model, frames, ExecPath::Dispatch);
     if with_reference {
         let reference = digests(model, frames, ExecPath::Reference);
-        assert_eq!(dispatch, reference, "{name}: dispatch and reference kernels differ");
+        assert_eq!(
+            dispatch, reference,
+            "{name}: dispatch and reference kernels differ"
+        );
     }
     // The tests of this file run in parallel and share one golden file.
     static FILE: std::sync::Mutex<()> = std::sync::Mutex::new(());

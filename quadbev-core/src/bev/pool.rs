@@ -239,6 +239,24 @@ impl<'a> PoolTablesRef<'a> {
             longest_run,
         })
     }
+
+    /// Tables that passed [`PoolTablesRef::validate`] for `shape` before (at blob load), taken
+    /// again without the pass over the points: only the longest run is recomputed (one pass
+    /// over the intervals). Only for tables a load has validated: the kernels rely on every
+    /// rule of `validate`.
+    pub(crate) fn trusted(self, shape: PoolShape) -> ValidPoolTables<'a> {
+        let longest_run = self
+            .interval_lens
+            .iter()
+            .map(|&l| l as usize)
+            .max()
+            .unwrap_or(0);
+        ValidPoolTables {
+            tables: self,
+            shape,
+            longest_run,
+        }
+    }
 }
 
 impl<'a> ValidPoolTables<'a> {

@@ -3,7 +3,7 @@
 
 use memory_plan::{Placement, Tensor};
 
-use super::graph::{Model, Sections};
+use super::graph::{Model, ModelStorage, Sections, StorageLen};
 use crate::error::{Error, Result};
 use crate::model::format::align_up;
 use crate::model::{Blob, ElemType, SectionKind};
@@ -24,18 +24,10 @@ fn perr(what: &'static str) -> Error {
 }
 
 impl<'a> Model<'a> {
-    /// The model of `blob`. Reads the Graph, Tensors, Weights (i8), Biases (i32, cast without
-    /// a copy: little-endian targets), QuantParams (i32), Luts (i8) Resample (i32) and BevPoolTables (bytes)
-    /// sections, validates the graph ([`Model::parse`]), decodes and verifies the memory plan
-    /// into `plan_tensors` / `plan_placements` (load-time scratch, one entry per tensor), and
-    /// checks that every tensor sits where the plan put it: pools are laid out one after the
-    /// other in the arena, each base aligned to the graph's arena alignment.
+    /// The section payloads [`Model::parse`] reads from `blob` (absent optional sections are
+    /// empty).
     #[cfg(target_endian = "little")]
-    pub fn from_blob(
-        blob: &Blob<'a>,
-        plan_tensors: &mut [Tensor],
-        plan_placements: &mut [Placement],
-    ) -> Result<Self> {
+    pub fn sections_of(blob: &Blob<'a>) -> Result<Sections<'a>> {
         let bytes = |k: SectionKind| -> Result<&'a [u8]> {
             let s = blob.require(k)?;
             if s.elem() != ElemType::Bytes {
@@ -62,7 +54,7 @@ impl<'a> Model<'a> {
             Some(s) => s.as_i32()?,
             None => &[],
         };
-        let model = Model::parse(Sections {
+        Ok(Sections {
             graph: bytes(SectionKind::Graph)?,
             tensors: bytes(SectionKind::Tensors)?,
             weights: i8s(SectionKind::Weights)?,
@@ -74,7 +66,29 @@ impl<'a> Model<'a> {
                 Some(s) => s.bytes(),
                 None => &[],
             },
-        })?;
+        })
+    }
+
+    /// The [`ModelStorage`] sizes `blob`'s graph needs.
+    #[cfg(target_endian = "little")]
+    pub fn storage_len_of(blob: &Blob<'a>) -> Result<StorageLen> {
+        Model::storage_len(&Self::sections_of(blob)?)
+    }
+
+    /// The model of `blob`. Reads the Graph, Tensors, Weights (i8), Biases (i32, cast without
+    /// a copy: little-endian targets), QuantParams (i32), Luts (i8) Resample (i32) and BevPoolTables (bytes)
+    /// sections, validates the graph ([`Model::parse`], tensors decoded into `storage`), decodes and verifies the memory plan
+    /// into `plan_tensors` / `plan_placements` (load-time scratch, one entry per tensor), and
+    /// checks that every tensor sits where the plan put it: pools are laid out one after the
+    /// other in the arena, each base aligned to the graph's arena alignment.
+    #[cfg(target_endian = "little")]
+    pub fn from_blob(
+        blob: &Blob<'a>,
+        storage: ModelStorage<'a>,
+        plan_tensors: &mut [Tensor],
+        plan_placements: &mut [Placement],
+    ) -> Result<Self> {
+        let model = Model::parse(Self::sections_of(blob)?, storage)?;
         if model.rounding() != blob.rounding() {
             return Err(Error::BlobSection {
                 kind: SectionKind::Graph as u32,
@@ -111,5 +125,67 @@ impl<'a> Model<'a> {
             }
         }
         Ok(model)
+    }
+}
+
+/// Owned load storage for a host (feature `std`): the [`ModelStorage`] and the memory-plan
+/// scratch [`Model::from_blob`] needs, sized for one blob.
+#[cfg(all(feature = "std", target_endian = "little"))]
+#[derive(Debug, Default)]
+pub struct LoadBuffers {
+    tensors: std::vec::Vec<super::graph::TensorEntry>,
+    order: std::vec::Vec<u16>,
+    plan_tensors: std::vec::Vec<Tensor>,
+    plan_placements: std::vec::Vec<Placement>,
+}
+
+#[cfg(all(feature = "std", target_endian = "little"))]
+impl LoadBuffers {
+    /// Buffers for the graph of `sections` (no memory plan).
+    pub fn for_sections(sections: &Sections<'_>) -> Result<Self> {
+        let n = Model::storage_len(sections)?;
+        Ok(Self {
+            tensors: std::vec![super::graph::TensorEntry::EMPTY; n.tensors],
+            order: std::vec![0; n.order],
+            plan_tensors: std::vec::Vec::new(),
+            plan_placements: std::vec::Vec::new(),
+        })
+    }
+
+    /// Buffers for `blob` (graph and memory plan).
+    pub fn for_blob(blob: &Blob<'_>) -> Result<Self> {
+        let mut b = Self::for_sections(&Model::sections_of(blob)?)?;
+        let plan = blob.require(SectionKind::MemoryPlan)?;
+        let count = crate::model::PlanSection::parse(plan.bytes())?.tensor_count();
+        b.plan_tensors = std::vec![Tensor::new(0, 1, 0, 0); count];
+        b.plan_placements = std::vec![Placement::default(); count];
+        Ok(b)
+    }
+
+    /// The model storage.
+    pub fn storage(&mut self) -> ModelStorage<'_> {
+        ModelStorage {
+            tensors: &mut self.tensors,
+            order: &mut self.order,
+        }
+    }
+
+    /// Loads `blob` ([`Model::from_blob`]) over these buffers.
+    pub fn load<'a>(&'a mut self, blob: &Blob<'a>) -> Result<Model<'a>> {
+        let storage = ModelStorage {
+            tensors: &mut self.tensors,
+            order: &mut self.order,
+        };
+        Model::from_blob(
+            blob,
+            storage,
+            &mut self.plan_tensors,
+            &mut self.plan_placements,
+        )
+    }
+
+    /// Parses `sections` ([`Model::parse`]) over these buffers.
+    pub fn parse<'a>(&'a mut self, sections: Sections<'a>) -> Result<Model<'a>> {
+        Model::parse(sections, self.storage())
     }
 }

@@ -3,26 +3,21 @@
 
 use core::ops::Range;
 
-use super::graph::{
-    argmax_classes, conv_params, pool_params, softmax_params, tconv_params, Elem, Head, Model,
-    OpKind, OpRecord, MAX_CHANNELS, MAX_GRID_ROW,
-};
+use super::graph::{Elem, Head, Model, TensorDesc};
+use super::op::{Op, OpKind};
 use super::HeadMask;
 use crate::error::{check_len, Error, Result};
-use crate::fixed_point::QuantizedMultiplier;
-use crate::kernels::axis::AxisLayout;
-use crate::kernels::concat::{concat_channels, ConcatInput};
 use crate::kernels::conv::ConvGeometry;
 use crate::kernels::portable::conv::{
     conv_scratch_len, ConvLayout, ConvPackedLen, ConvPath, ConvScratch, ConvStorage, ConvWeights,
 };
-use crate::kernels::resample::GridCoord;
-use crate::kernels::{self, portable, Nhwc};
 
+/// The optimized kernels of this target for the ops other than the convolution.
 #[cfg(not(target_arch = "x86_64"))]
-use crate::kernels::portable as fast;
+pub(crate) use crate::kernels::portable as fast;
+/// The optimized kernels of this target for the ops other than the convolution.
 #[cfg(target_arch = "x86_64")]
-use crate::kernels::x86_64 as fast;
+pub(crate) use crate::kernels::x86_64 as fast;
 
 /// Which kernels an [`Engine`] calls.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -99,7 +94,7 @@ pub struct Engine<'m, 'a> {
 }
 
 /// The arena split around one op's output: read-only views below and above it.
-struct Around<'x> {
+pub(crate) struct Around<'x> {
     lo: &'x [i8],
     hi: &'x [i8],
     hi_start: usize,
@@ -183,7 +178,7 @@ pub(crate) fn conv_scratch_i16s(
 /// scratch (layout of [`conv_scratch_i16s`]; the band gets every element left, so the kernel
 /// runs as many rows per band as fit). Safe code: `bytemuck` views the `i16`s as bytes and
 /// the 4-aligned part of them as `i32`s.
-fn carve(
+pub(crate) fn carve(
     scratch: &mut [i16],
     path: ConvPath,
     need: ConvPackedLen,
@@ -245,14 +240,69 @@ fn carve(
     ))
 }
 
-fn le_i32_at(bytes: &[i8], i: usize) -> Result<i32> {
-    let at = i.checked_mul(4).ok_or(Error::SizeOverflow("grid"))?;
-    let b = bytes
-        .get(at..at.checked_add(4).ok_or(Error::SizeOverflow("grid"))?)
-        .ok_or(Error::InvalidParameter("grid index"))?;
-    Ok(i32::from_le_bytes([
-        b[0] as u8, b[1] as u8, b[2] as u8, b[3] as u8,
-    ]))
+/// The kernel the dispatch path runs for `op` on this CPU, by name (for reports such as
+/// `quadbev inspect`).
+pub fn kernel_name(m: &Model<'_>, op: &Op) -> Result<&'static str> {
+    use super::op::OpParams;
+    let non_conv = if cfg!(target_arch = "x86_64") {
+        "x86_64 dispatch"
+    } else {
+        "portable"
+    };
+    Ok(match &op.params {
+        OpParams::Conv2d(c) => {
+            let x = m.tensor(op.inputs[0])?;
+            let y = m.tensor(op.output)?;
+            let geom = c.kernel(x.zero_point).geometry(x.shape, y.shape)?;
+            match ConvPath::best_for(&geom) {
+                ConvPath::Portable => "conv portable",
+                ConvPath::Avx2 => "conv avx2",
+                ConvPath::AvxVnni => "conv avx-vnni",
+                ConvPath::Avx512VnniU8S8 => "conv avx512-vnni u8s8",
+            }
+        }
+        OpParams::TransposeConv2d(_) => non_conv,
+        OpParams::Lut | OpParams::Concat | OpParams::AvgPool(_) | OpParams::Argmax(_) => "portable",
+        OpParams::Upsample(u) if !u.bilinear => "portable",
+        OpParams::Add(_)
+        | OpParams::MaxPool(_)
+        | OpParams::Upsample(_)
+        | OpParams::Resample(_)
+        | OpParams::Softmax(_)
+        | OpParams::BevPool(_) => non_conv,
+    })
+}
+
+/// What an op's kernel call sees: the model, the arena split around its output, the conv
+/// scratch and the kernel choice.
+pub(crate) struct RunCtx<'r, 'm> {
+    /// The model.
+    pub model: Model<'m>,
+    /// The arena below and above the output.
+    pub ro: Around<'r>,
+    /// The output tensor's bytes.
+    pub out: &'r mut [i8],
+    /// The conv scratch.
+    pub scratch: &'r mut [i16],
+    /// Run the reference kernels.
+    pub reference: bool,
+}
+
+impl<'r> RunCtx<'r, '_> {
+    /// Input `k` of `op`: its record and bytes.
+    pub fn input(&self, op: &Op, k: usize) -> Result<(TensorDesc, &'r [i8])> {
+        let i = *op
+            .input_list()
+            .get(k)
+            .ok_or(Error::InvalidParameter("op input index"))?;
+        let t = self.model.tensor(i)?;
+        Ok((t, self.ro.get(t.range())?))
+    }
+
+    /// The output's record.
+    pub fn output_desc(&self, op: &Op) -> Result<TensorDesc> {
+        self.model.tensor(op.output)
+    }
 }
 
 impl<'m, 'a> Engine<'m, 'a> {
@@ -409,16 +459,17 @@ impl<'m, 'a> Engine<'m, 'a> {
         for s in 0..self.model.op_count() {
             let op = self.model.op(s)?;
             if mask.runs(op.head) {
+                let kind = op.kind();
                 observer(OpEvent {
                     step: s,
-                    kind: op.kind,
+                    kind,
                     head: op.head,
                     done: false,
                 });
-                self.run_op(&op)?;
+                self.run_op(&op).map_err(|e| e.at_op(s, kind))?;
                 observer(OpEvent {
                     step: s,
-                    kind: op.kind,
+                    kind,
                     head: op.head,
                     done: true,
                 });
@@ -443,188 +494,27 @@ impl<'m, 'a> Engine<'m, 'a> {
         Ok(stats)
     }
 
-    fn run_op(&mut self, op: &OpRecord) -> Result<()> {
-        let m = self.model;
-        let y = m.tensor(op.output)?;
-        let x = m.tensor(op.inputs[0])?;
-        let reference = self.path == ExecPath::Reference;
+    fn run_op(&mut self, op: &Op) -> Result<()> {
+        let y = self.model.tensor(op.output)?;
         let (ro, out) = split(self.arena, y.range())?;
-        let xin = ro.get(x.range())?;
-        match op.kind {
-            OpKind::Conv2d => {
-                let mut qm = [QuantizedMultiplier::ZERO; MAX_CHANNELS];
-                let rq = m.requant(op, y.zero_point, &mut qm)?;
-                let params = conv_params(op, x.zero_point)?;
-                let (w, b) = (m.weights(op)?, m.bias(op)?);
-                if reference {
-                    kernels::conv::conv2d_reference(&params, x.shape, xin, w, b, &rq, y.shape, out)
-                } else {
-                    let geom = params.geometry(x.shape, y.shape)?;
-                    // The fastest exact path of this CPU for this layer: u8 x s8 (AVX-512
-                    // VNNI) for non-depthwise layers, else AVX-VNNI > AVX2 > portable.
-                    let path = ConvPath::best_for(&geom);
-                    let need = ConvWeights::packed_len(&geom, path)?;
-                    let (storage, scratch) = carve(self.scratch, path, need)?;
-                    let packed = ConvWeights::pack(&geom, path, w, storage)?;
-                    portable::conv::conv2d(x.shape, xin, &packed, b, &rq, y.shape, out, scratch)
-                }
-            }
-            OpKind::TransposeConv2d => {
-                let mut qm = [QuantizedMultiplier::ZERO; MAX_CHANNELS];
-                let rq = m.requant(op, y.zero_point, &mut qm)?;
-                let params = tconv_params(op, x.zero_point)?;
-                let (w, b) = (m.weights(op)?, m.bias(op)?);
-                if reference {
-                    kernels::transpose_conv::transpose_conv2d_reference(
-                        &params, x.shape, xin, w, b, &rq, y.shape, out,
-                    )
-                } else {
-                    // The portable kernel, compiled with AVX2 when the CPU has it (x86-64).
-                    #[cfg(target_arch = "x86_64")]
-                    use crate::kernels::x86_64::transpose_conv::transpose_conv2d;
-                    #[cfg(not(target_arch = "x86_64"))]
-                    use kernels::transpose_conv::transpose_conv2d;
-                    transpose_conv2d(&params, x.shape, xin, w, b, &rq, y.shape, out)
-                }
-            }
-            OpKind::Add => {
-                let bt = m.tensor(op.inputs[1])?;
-                let bin = ro.get(bt.range())?;
-                let p = m.add_params(op, x.zero_point, bt.zero_point, y.zero_point)?;
-                if reference {
-                    kernels::add::add(xin, bin, &p, out)
-                } else {
-                    fast::add::add(xin, bin, &p, out)
-                }
-            }
-            OpKind::Lut => kernels::lut::apply_lut(xin, m.lut(op)?, out),
-            OpKind::MaxPool => {
-                let p = pool_params(op)?;
-                if reference {
-                    kernels::pool::max_pool(xin, x.shape, &p, out)
-                } else {
-                    fast::pool::max_pool(xin, x.shape, &p, out)
-                }
-            }
-            OpKind::AvgPool => kernels::pool::avg_pool(xin, x.shape, &pool_params(op)?, out),
-            OpKind::Concat => {
-                let mut parts = [ConcatInput {
-                    data: &[],
-                    axis_len: 1,
-                    requant: kernels::concat::ConcatRequant::IDENTITY,
-                }; super::graph::MAX_OP_INPUTS];
-                let n = op.n_inputs.min(parts.len());
-                for (k, part) in parts.iter_mut().enumerate().take(n) {
-                    let t = m.tensor(op.inputs[k])?;
-                    *part = ConcatInput {
-                        data: ro.get(t.range())?,
-                        axis_len: t.shape.c,
-                        requant: m.concat_requant(op, k)?,
-                    };
-                }
-                let pixels = y.shape.n * y.shape.h * y.shape.w; // bounded by y.len (load)
-                concat_channels(&parts[..n], pixels, y.zero_point, m.rounding(), out)
-            }
-            OpKind::Upsample => {
-                let (fh, fw) = (op.params[0] as usize, op.params[1] as usize);
-                let align = op.params[3] == 1;
-                match (op.params[2], reference) {
-                    (0, _) => kernels::upsample::upsample_nearest(xin, x.shape, fh, fw, out),
-                    (_, true) => {
-                        kernels::upsample::upsample_bilinear(xin, x.shape, fh, fw, align, out)
-                    }
-                    (_, false) => {
-                        fast::upsample::upsample_bilinear(xin, x.shape, fh, fw, align, out)
-                    }
-                }
-            }
-            OpKind::Resample => {
-                let p = m.resample_params(op, x.zero_point, y.zero_point)?;
-                let grid_in = if op.n_inputs == 2 {
-                    Some(ro.get(m.tensor(op.inputs[1])?.range())?)
-                } else {
-                    None
-                };
-                let (oh, ow, c) = (y.shape.h, y.shape.w, y.shape.c);
-                if ow > MAX_GRID_ROW {
-                    return Err(Error::InvalidParameter("resample row too long"));
-                }
-                let image = x.shape.h * x.shape.w * c; // bounded by x.len (load)
-                let in_shape = Nhwc::new(1, x.shape.h, x.shape.w, c);
-                let mut grid = [[GridCoord::ZERO; 2]; MAX_GRID_ROW];
-                let mut row = 0usize;
-                for n in 0..y.shape.n {
-                    let img = xin
-                        .get(n * image..(n + 1) * image)
-                        .ok_or(Error::InvalidParameter("resample input"))?;
-                    for _ in 0..oh {
-                        for (j, g) in grid.iter_mut().enumerate().take(ow) {
-                            let i = 2 * (row * ow + j);
-                            let (gx, gy) = match grid_in {
-                                Some(b) => (le_i32_at(b, i)?, le_i32_at(b, i + 1)?),
-                                None => (m.grid_raw(op, i)?, m.grid_raw(op, i + 1)?),
-                            };
-                            *g = [GridCoord::from_bits(gx), GridCoord::from_bits(gy)];
-                        }
-                        let o = out
-                            .get_mut(row * ow * c..(row + 1) * ow * c)
-                            .ok_or(Error::InvalidParameter("resample output"))?;
-                        let g = &grid[..ow];
-                        if reference {
-                            kernels::resample::resample_bilinear(img, in_shape, g, 1, ow, &p, o)?;
-                        } else {
-                            fast::resample::resample_bilinear(img, in_shape, g, 1, ow, &p, o)?;
-                        }
-                        row += 1;
-                    }
-                }
-                Ok(())
-            }
-            OpKind::Softmax => {
-                let layout = AxisLayout::nhwc_channels(x.shape)?;
-                let p = softmax_params(op);
-                if reference {
-                    kernels::softmax::softmax(xin, layout, &p, out)
-                } else {
-                    fast::softmax::softmax(xin, layout, &p, out)
-                }
-            }
-            OpKind::BevPool => {
-                let f = m.tensor(op.inputs[1])?;
-                let fin = ro.get(f.range())?;
-                let (_, tables) = m.bev_tables(op)?;
-                let p = m.bev_params(op, x.zero_point, f.zero_point, y.zero_point)?;
-                let c = f.shape.c;
-                if reference {
-                    crate::bev::pool::bev_pool(&tables, xin, fin, c, &p, out)
-                } else {
-                    fast::bev_pool::bev_pool(&tables, xin, fin, c, &p, out)
-                }
-            }
-            OpKind::Argmax => {
-                const CHUNK: usize = 256;
-                let k = argmax_classes(op, x.shape.c)?;
-                let mut buf = [0u8; CHUNK];
-                for (xs, os) in xin.chunks(CHUNK * k).zip(out.chunks_mut(CHUNK)) {
-                    let groups = os.len();
-                    let b = &mut buf[..groups];
-                    kernels::argmax::argmax_u8(xs, AxisLayout::new(groups, k, 1), b)?;
-                    for (o, &v) in os.iter_mut().zip(b.iter()) {
-                        *o = v as i8;
-                    }
-                }
-                Ok(())
-            }
-        }
+        let mut ctx = RunCtx {
+            model: self.model,
+            ro,
+            out,
+            scratch: self.scratch,
+            reference: self.path == ExecPath::Reference,
+        };
+        super::op::run(&mut ctx, op)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::fixed_point::QuantizedMultiplier;
     use crate::fixed_point::Rounding;
     use crate::kernels::conv::{conv2d_reference, Conv2dParams, Padding};
-    use crate::kernels::{Clamp, Requant};
+    use crate::kernels::{portable, Clamp, Nhwc, Requant};
 
     /// A general (3 -> 20, 3x3, stride 2, padded) and a depthwise (5 channels) geometry with
     /// data, bias and requantization.

@@ -40,12 +40,16 @@
 //!
 //! # Load and run costs
 //!
-//! [`Model::parse`] checks every rule of [`graph`]; the schedule checks (each input's
-//! producer, no op between them overwriting it) are quadratic in the ops, with no storage:
-//! measured 37 us / 0.42 ms / 1.6 ms for 50 / 200 / 400 ops on the host (`benches/exec.rs`).
-//! A run re-decodes each 104-byte op record (no parsed copy is kept) and re-validates a BEV
-//! pool's tables (one pass over the points, `1 / C` of the pooling's own work); on a 200-op
-//! residual chain the executor measured no overhead over calling the same kernels directly.
+//! [`Model::parse`] checks every rule of [`graph`] and of each op's kind ([`op`]) in
+//! `O((ops + tensors) log tensors)`: tensor records are decoded once into caller storage
+//! ([`ModelStorage`]: one [`TensorEntry`] per tensor, plus a `u16` per tensor of load
+//! scratch; on a Cortex-M7 an entry is 48 bytes), producers and last readers come from one
+//! pass over the ops, and the no-overwrite rule from one sweep over the schedule (see
+//! `graph::schedule`). Measured in `benches/exec.rs`. A run decodes each 104-byte op record
+//! from flash into its typed [`Op`] (no re-validation: the kinds' checks ran at load; a BEV
+//! pool's tables and a conv's multipliers are taken as the load checked them). Errors name the
+//! op or tensor: [`crate::Error::Op`] (index, kind, rule) at load and for a kernel failing
+//! at run, [`crate::Error::Tensor`] for a tensor record.
 //!
 //! # Frames and history
 //!
@@ -56,6 +60,7 @@
 //!
 //! [`Engine::new`]: engine::Engine::new
 //! [`Engine::reset`]: engine::Engine::reset
+//! [`Model::parse`]: graph::Model::parse
 //! [`Model::scratch_i16`]: graph::Model::scratch_i16
 //! [`Model::conv_band_rows`]: graph::Model::conv_band_rows
 //! [`ConvPath::best_for`]: crate::kernels::portable::conv::ConvPath::best_for
@@ -65,9 +70,11 @@
 pub mod blob;
 pub mod engine;
 pub mod graph;
+pub mod op;
 
 pub use engine::{Engine, ExecPath, FrameStats, Input, OpEvent};
-pub use graph::{Head, Model, OpKind, Sections, TensorDesc};
+pub use graph::{Head, Model, ModelStorage, Sections, StorageLen, TensorDesc, TensorEntry};
+pub use op::{Op, OpKind, OpParams};
 
 /// Which heads run in a frame (the shared extractor always runs).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

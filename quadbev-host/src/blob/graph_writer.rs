@@ -7,8 +7,11 @@
 use memory_plan::{Options, Placement, Pool, Problem, Tensor};
 use quadbev_core::bev::BevPoolParams;
 use quadbev_core::exec::graph::{
-    encode_clamp, Elem, Head, OpKind, GRAPH_MAGIC, GRAPH_VERSION, MAX_OP_INPUTS, NO_TENSOR,
-    OP_RECORD_LEN, TENSOR_RECORD_LEN,
+    Elem, Head, GRAPH_MAGIC, GRAPH_VERSION, MAX_OP_INPUTS, TENSOR_RECORD_LEN,
+};
+use quadbev_core::exec::op::{
+    AddOp, ArgmaxOp, BevPoolOp, ConvOp, DataRef, Op, OpKind, OpParams, PoolOp, ResampleOp,
+    TransposeConvOp, UpsampleOp,
 };
 use quadbev_core::fixed_point::{QuantizedMultiplier, Rounding};
 use quadbev_core::kernels::add::AddParams;
@@ -40,6 +43,13 @@ pub struct TensorSpec {
     pub persistent: bool,
 }
 
+impl OpSpec {
+    /// The kind.
+    pub fn kind(&self) -> OpKind {
+        self.params.kind()
+    }
+}
+
 impl TensorSpec {
     /// Bytes of the tensor.
     pub fn bytes(&self) -> usize {
@@ -48,18 +58,18 @@ impl TensorSpec {
 }
 
 /// One op of a [`GraphBuilder`] as it will be encoded (public so that tests can corrupt it).
+/// The parameters are the core's typed definition ([`OpParams`]), encoded by the core's
+/// [`Op::encode_record`]: the writer and the reader share one definition.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct OpSpec {
-    /// Kind.
-    pub kind: OpKind,
     /// Head.
     pub head: Head,
     /// Inputs.
     pub inputs: Vec<usize>,
     /// Output.
     pub output: usize,
-    /// Parameters.
-    pub params: [i32; 12],
+    /// Parameters (their variant is the kind).
+    pub params: OpParams,
     /// Weights `(offset, len)`.
     pub weights: (usize, usize),
     /// Bias `(offset, len)`.
@@ -240,13 +250,12 @@ impl GraphBuilder {
         self.ops.len() - 1
     }
 
-    fn blank(kind: OpKind, head: Head, inputs: &[usize], output: usize) -> OpSpec {
+    fn blank(params: OpParams, head: Head, inputs: &[usize], output: usize) -> OpSpec {
         OpSpec {
-            kind,
             head,
             inputs: inputs.to_vec(),
             output,
-            params: [0; 12],
+            params,
             weights: (0, 0),
             bias: (0, 0),
             quant: (0, 0),
@@ -290,22 +299,8 @@ impl GraphBuilder {
         multipliers: &[QuantizedMultiplier],
         clamp: Clamp,
     ) -> usize {
-        let mut op = Self::blank(OpKind::Conv2d, head, &[x], y);
-        let p = params;
-        op.params = [
-            p.kernel_h as i32,
-            p.kernel_w as i32,
-            p.stride_h as i32,
-            p.stride_w as i32,
-            p.dilation_h as i32,
-            p.dilation_w as i32,
-            p.padding.top as i32,
-            p.padding.bottom as i32,
-            p.padding.left as i32,
-            p.padding.right as i32,
-            p.groups as i32,
-            encode_clamp(clamp),
-        ];
+        let params = OpParams::Conv2d(ConvOp::new(params, clamp));
+        let mut op = Self::blank(params, head, &[x], y);
         [op.weights, op.bias, op.quant] = self.add_weights(weights, bias, multipliers);
         self.push_op(op)
     }
@@ -323,31 +318,19 @@ impl GraphBuilder {
         multipliers: &[QuantizedMultiplier],
         clamp: Clamp,
     ) -> usize {
-        let mut op = Self::blank(OpKind::TransposeConv2d, head, &[x], y);
-        let p = params;
-        op.params = [
-            p.kernel_h as i32,
-            p.kernel_w as i32,
-            p.stride_h as i32,
-            p.stride_w as i32,
-            0,
-            0,
-            p.padding.top as i32,
-            p.padding.bottom as i32,
-            p.padding.left as i32,
-            p.padding.right as i32,
-            0,
-            encode_clamp(clamp),
-        ];
+        let params = OpParams::TransposeConv2d(TransposeConvOp::new(params, clamp));
+        let mut op = Self::blank(params, head, &[x], y);
         [op.weights, op.bias, op.quant] = self.add_weights(weights, bias, multipliers);
         self.push_op(op)
     }
 
     /// An elementwise add (zero points in `params` are ignored: the tensors' are used).
     pub fn add(&mut self, head: Head, a: usize, b: usize, y: usize, params: &AddParams) -> usize {
-        let mut op = Self::blank(OpKind::Add, head, &[a, b], y);
-        op.params[0] = params.left_shift;
-        op.params[11] = encode_clamp(params.clamp);
+        let add = AddOp {
+            left_shift: params.left_shift,
+            clamp: params.clamp,
+        };
+        let mut op = Self::blank(OpParams::Add(add), head, &[a, b], y);
         op.quant = (self.quant.len(), 6);
         for m in [
             params.input1_multiplier,
@@ -361,7 +344,7 @@ impl GraphBuilder {
 
     /// A 256-entry table.
     pub fn lut(&mut self, head: Head, x: usize, y: usize, table: &[i8; 256]) -> usize {
-        let mut op = Self::blank(OpKind::Lut, head, &[x], y);
+        let mut op = Self::blank(OpParams::Lut, head, &[x], y);
         op.aux = (self.luts.len(), 256);
         self.luts.extend_from_slice(table);
         self.push_op(op)
@@ -369,23 +352,12 @@ impl GraphBuilder {
 
     /// A max (or, with `average`, average) pool.
     pub fn pool(&mut self, head: Head, x: usize, y: usize, p: &PoolParams, average: bool) -> usize {
-        let kind = if average {
-            OpKind::AvgPool
+        let params = if average {
+            OpParams::AvgPool(PoolOp(*p))
         } else {
-            OpKind::MaxPool
+            OpParams::MaxPool(PoolOp(*p))
         };
-        let mut op = Self::blank(kind, head, &[x], y);
-        op.params[..8].copy_from_slice(&[
-            p.kernel_h as i32,
-            p.kernel_w as i32,
-            p.stride_h as i32,
-            p.stride_w as i32,
-            p.pad_top as i32,
-            p.pad_bottom as i32,
-            p.pad_left as i32,
-            p.pad_right as i32,
-        ]);
-        op.params[11] = encode_clamp(p.clamp);
+        let op = Self::blank(params, head, &[x], y);
         self.push_op(op)
     }
 
@@ -397,7 +369,7 @@ impl GraphBuilder {
         y: usize,
         requants: &[ConcatRequant],
     ) -> usize {
-        let mut op = Self::blank(OpKind::Concat, head, inputs, y);
+        let mut op = Self::blank(OpParams::Concat, head, inputs, y);
         op.quant = (self.quant.len(), 4 * requants.len());
         for r in requants {
             self.quant.extend_from_slice(&[
@@ -420,13 +392,13 @@ impl GraphBuilder {
         bilinear: bool,
         align_corners: bool,
     ) -> usize {
-        let mut op = Self::blank(OpKind::Upsample, head, &[x], y);
-        op.params[..4].copy_from_slice(&[
-            factors.0 as i32,
-            factors.1 as i32,
-            i32::from(bilinear),
-            i32::from(align_corners),
-        ]);
+        let params = OpParams::Upsample(UpsampleOp {
+            factor_h: factors.0,
+            factor_w: factors.1,
+            bilinear,
+            align_corners,
+        });
+        let op = Self::blank(params, head, &[x], y);
         self.push_op(op)
     }
 
@@ -443,8 +415,10 @@ impl GraphBuilder {
             GridSource::Tensor(g) => vec![x, g],
             GridSource::Static(_) => vec![x],
         };
-        let mut op = Self::blank(OpKind::Resample, head, &inputs, y);
-        op.params[0] = i32::from(params.align_corners);
+        let resample = ResampleOp {
+            align_corners: params.align_corners,
+        };
+        let mut op = Self::blank(OpParams::Resample(resample), head, &inputs, y);
         op.quant = (self.quant.len(), 2);
         self.quant
             .extend_from_slice(&[params.multiplier.multiplier, params.multiplier.shift]);
@@ -459,12 +433,7 @@ impl GraphBuilder {
 
     /// A softmax over channels.
     pub fn softmax(&mut self, head: Head, x: usize, y: usize, p: &SoftmaxParams) -> usize {
-        let mut op = Self::blank(OpKind::Softmax, head, &[x], y);
-        op.params[..3].copy_from_slice(&[
-            p.input_beta_multiplier,
-            p.input_beta_left_shift,
-            p.diff_min,
-        ]);
+        let op = Self::blank(OpParams::Softmax(*p), head, &[x], y);
         self.push_op(op)
     }
 
@@ -479,13 +448,15 @@ impl GraphBuilder {
         tables: &CoreTables,
         params: &BevPoolParams,
     ) -> usize {
-        let mut op = Self::blank(OpKind::BevPool, head, &[depth, feat], y);
+        let pool = BevPoolOp {
+            kept: tables.ranks_depth.len(),
+            intervals: tables.interval_starts.len(),
+        };
+        let mut op = Self::blank(OpParams::BevPool(pool), head, &[depth, feat], y);
         while !self.bev_tables.len().is_multiple_of(4) {
             self.bev_tables.push(0);
         }
         let bytes = tables.to_le_bytes();
-        op.params[0] = tables.ranks_depth.len() as i32;
-        op.params[1] = tables.interval_starts.len() as i32;
         op.aux = (self.bev_tables.len(), bytes.len());
         self.bev_tables.extend_from_slice(&bytes);
         op.quant = (self.quant.len(), 2);
@@ -502,8 +473,7 @@ impl GraphBuilder {
     /// An argmax over each group of `classes` consecutive channels (0 = all channels): the
     /// occupancy head's channel-to-height, `16 x 18` channels to 16 class indices per cell.
     pub fn argmax_groups(&mut self, head: Head, x: usize, y: usize, classes: usize) -> usize {
-        let mut op = Self::blank(OpKind::Argmax, head, &[x], y);
-        op.params[0] = classes as i32;
+        let op = Self::blank(OpParams::Argmax(ArgmaxOp { classes }), head, &[x], y);
         self.push_op(op)
     }
 
@@ -597,27 +567,27 @@ impl GraphBuilder {
             put(&mut g, u32_of(d, "tensor index")?);
             put(&mut g, u32_of(s, "tensor index")?);
         }
-        for op in &self.ops {
-            let start = g.len();
+        for (k, op) in self.ops.iter().enumerate() {
             if op.inputs.is_empty() || op.inputs.len() > MAX_OP_INPUTS {
-                return Err(Error::invalid("op input count not in [1, 4]"));
+                return Err(Error::invalid(format!("op {k}: input count not in [1, 4]")));
             }
-            g.extend_from_slice(&[op.kind as u8, op.head as u8, op.inputs.len() as u8, 0]);
-            put(&mut g, u32_of(op.output, "tensor index")?);
-            for k in 0..MAX_OP_INPUTS {
-                match op.inputs.get(k) {
-                    Some(&i) => put(&mut g, u32_of(i, "tensor index")?),
-                    None => put(&mut g, NO_TENSOR),
-                }
+            let mut inputs = [0usize; MAX_OP_INPUTS];
+            inputs[..op.inputs.len()].copy_from_slice(&op.inputs);
+            let dref = |(offset, len): (usize, usize)| DataRef { offset, len };
+            let record = Op {
+                params: op.params,
+                head: op.head,
+                n_inputs: op.inputs.len(),
+                inputs,
+                output: op.output,
+                weights: dref(op.weights),
+                bias: dref(op.bias),
+                quant: dref(op.quant),
+                aux: dref(op.aux),
             }
-            for p in op.params {
-                put(&mut g, p as u32);
-            }
-            for (o, l) in [op.weights, op.bias, op.quant, op.aux] {
-                put(&mut g, u32_of(o, "data offset")?);
-                put(&mut g, u32_of(l, "data length")?);
-            }
-            debug_assert_eq!(g.len() - start, OP_RECORD_LEN);
+            .encode_record()
+            .map_err(|e| Error::invalid(format!("op {k} ({}): {e}", op.kind().name())))?;
+            g.extend_from_slice(&record);
         }
         let mut t = Vec::with_capacity(4 + TENSOR_RECORD_LEN * self.tensors.len());
         put(&mut t, u32_of(self.tensors.len(), "tensor count")?);

@@ -11,13 +11,11 @@
 use std::path::Path;
 use std::time::Instant;
 
-use memory_plan::{Placement, Tensor};
 use quadbev_core::bev::ego::{self, motion_grid, WarpGrid};
 use quadbev_core::decode::{HeadView, Quant};
-use quadbev_core::exec::{
-    Engine, ExecPath, FrameStats, HeadMask, Input, Model, OpEvent, TensorDesc,
-};
-use quadbev_core::model::{Blob, PlanSection, SectionKind};
+use quadbev_core::exec::blob::LoadBuffers;
+use quadbev_core::exec::{Engine, ExecPath, FrameStats, HeadMask, Input, OpEvent, TensorDesc};
+use quadbev_core::model::Blob;
 
 use super::meta::ModelMeta;
 use crate::bev::{BevGrid, EgoPose};
@@ -81,7 +79,6 @@ pub struct HostModel {
     pub meta: ModelMeta,
     /// The rig of the BEV-pool tables.
     pub rig: Rig,
-    tensors: usize,
     arena_bytes: usize,
     arena_align: usize,
     scratch_i16: usize,
@@ -93,15 +90,8 @@ impl HostModel {
         let blob = AlignedBlob::from_bytes(bytes);
         let b = Blob::parse(blob.as_bytes()).map_err(core_err("model blob"))?;
         let (meta, rig) = ModelMeta::from_blob(&b)?;
-        let plan = b
-            .require(SectionKind::MemoryPlan)
-            .map_err(core_err("model blob"))?;
-        let tensors = PlanSection::parse(plan.bytes())
-            .map_err(core_err("model blob memory plan"))?
-            .tensor_count();
-        let mut pt = vec![Tensor::new(0, 1, 0, 0); tensors];
-        let mut pp = vec![Placement::default(); tensors];
-        let m = Model::from_blob(&b, &mut pt, &mut pp).map_err(core_err("model blob"))?;
+        let mut buffers = LoadBuffers::for_blob(&b).map_err(core_err("model blob"))?;
+        let m = buffers.load(&b).map_err(core_err("model blob"))?;
         let (arena_bytes, arena_align, scratch_i16) =
             (m.arena_bytes(), m.arena_align(), m.scratch_i16());
         if meta.inputs.len() != m.input_count() || meta.outputs.len() != m.output_count() {
@@ -113,7 +103,6 @@ impl HostModel {
             blob,
             meta,
             rig,
-            tensors,
             arena_bytes,
             arena_align,
             scratch_i16,
@@ -158,9 +147,8 @@ impl HostModel {
         each: &mut dyn FnMut(&FrameResult<'_>) -> Result<()>,
     ) -> Result<()> {
         let b = Blob::parse(self.blob.as_bytes()).map_err(core_err("model blob"))?;
-        let mut pt = vec![Tensor::new(0, 1, 0, 0); self.tensors];
-        let mut pp = vec![Placement::default(); self.tensors];
-        let model = Model::from_blob(&b, &mut pt, &mut pp).map_err(core_err("model blob"))?;
+        let mut buffers = LoadBuffers::for_blob(&b).map_err(core_err("model blob"))?;
+        let model = buffers.load(&b).map_err(core_err("model blob"))?;
         let len = arena_bytes.unwrap_or(self.arena_bytes);
         let mut storage = vec![0i8; len + self.arena_align];
         let start = storage

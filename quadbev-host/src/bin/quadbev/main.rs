@@ -195,6 +195,17 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// What a model blob holds: sections, every op with its named parameters, quantization and
+    /// the kernel it takes on this CPU, every tensor with its arena placement and lifetime,
+    /// the head outputs, and the arena and scratch sizes.
+    Inspect {
+        /// Model blob.
+        #[arg(long)]
+        model: PathBuf,
+        /// Print only JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// INT8 against float: per head SQNR / cosine / max error, task agreement (detection F1,
     /// map mIoU, lane F-score, occupancy mIoU), per tensor with --per-tensor.
     Validate {
@@ -502,6 +513,19 @@ fn run(cli: Cli) -> Result<()> {
                 outln!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
             } else {
                 out!("{}", r.table());
+            }
+        }
+        Cmd::Inspect { model, json } => {
+            let bytes = std::fs::read(&model).map_err(|e| quadbev_host::Error::io(&model, e))?;
+            let i = quadbev_host::inspect::Inspection::of_bytes(&bytes)
+                .map_err(|e| quadbev_host::Error::invalid(format!("{}: {e}", model.display())))?;
+            if json {
+                outln!(
+                    "{}",
+                    serde_json::to_string_pretty(&i.to_json()).unwrap_or_default()
+                );
+            } else {
+                out!("{}", i.table());
             }
         }
         Cmd::Validate {

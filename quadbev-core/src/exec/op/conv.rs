@@ -1,0 +1,146 @@
+//! [`OpKind::Conv2d`](super::OpKind::Conv2d): 2D convolution (1x1 over `n = rows` is the fully
+//! connected layer) with per-channel requantization and a fused clamp.
+
+use super::{decode_clamp, encode_clamp, size_slot, slot_usize, Op, RawParams, Refs, SlotResult};
+use crate::error::Result;
+use crate::exec::engine::{carve, conv_scratch_i16s, dispatch_candidates, RunCtx};
+use crate::exec::graph::{rule, Model, MAX_CHANNELS};
+use crate::fixed_point::QuantizedMultiplier;
+use crate::kernels::conv::{check_bias, check_weights, Conv2dParams, Padding};
+use crate::kernels::portable::conv::{ConvPath, ConvWeights};
+use crate::kernels::{self, portable, Clamp};
+
+/// Convolution parameters as stored (slots: kh, kw, sh, sw, dh, dw, pad t, b, l, r, groups,
+/// clamp).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct ConvOp {
+    /// Kernel rows.
+    pub kernel_h: usize,
+    /// Kernel columns.
+    pub kernel_w: usize,
+    /// Vertical stride.
+    pub stride_h: usize,
+    /// Horizontal stride.
+    pub stride_w: usize,
+    /// Vertical dilation.
+    pub dilation_h: usize,
+    /// Horizontal dilation.
+    pub dilation_w: usize,
+    /// Explicit padding.
+    pub padding: Padding,
+    /// Channel groups.
+    pub groups: usize,
+    /// Fused activation.
+    pub clamp: Clamp,
+}
+
+impl ConvOp {
+    /// The stored parameters of a kernel's [`Conv2dParams`] (its zero point is the tensor's).
+    pub fn new(p: &Conv2dParams, clamp: Clamp) -> Self {
+        Self {
+            kernel_h: p.kernel_h,
+            kernel_w: p.kernel_w,
+            stride_h: p.stride_h,
+            stride_w: p.stride_w,
+            dilation_h: p.dilation_h,
+            dilation_w: p.dilation_w,
+            padding: p.padding,
+            groups: p.groups,
+            clamp,
+        }
+    }
+
+    /// The kernel's parameters for an input with `input_zero_point`.
+    pub fn kernel(&self, input_zero_point: i32) -> Conv2dParams {
+        Conv2dParams {
+            kernel_h: self.kernel_h,
+            kernel_w: self.kernel_w,
+            stride_h: self.stride_h,
+            stride_w: self.stride_w,
+            dilation_h: self.dilation_h,
+            dilation_w: self.dilation_w,
+            padding: self.padding,
+            groups: self.groups,
+            input_zero_point,
+        }
+    }
+
+    pub(super) fn encode(&self) -> RawParams {
+        let p = &self.padding;
+        [
+            size_slot(self.kernel_h),
+            size_slot(self.kernel_w),
+            size_slot(self.stride_h),
+            size_slot(self.stride_w),
+            size_slot(self.dilation_h),
+            size_slot(self.dilation_w),
+            size_slot(p.top),
+            size_slot(p.bottom),
+            size_slot(p.left),
+            size_slot(p.right),
+            size_slot(self.groups),
+            encode_clamp(self.clamp),
+        ]
+    }
+
+    pub(super) fn decode(p: &RawParams) -> SlotResult<Self> {
+        let u = |k| slot_usize(p, k, "negative conv parameter");
+        Ok(Self {
+            kernel_h: u(0)?,
+            kernel_w: u(1)?,
+            stride_h: u(2)?,
+            stride_w: u(3)?,
+            dilation_h: u(4)?,
+            dilation_w: u(5)?,
+            padding: Padding {
+                top: u(6)?,
+                bottom: u(7)?,
+                left: u(8)?,
+                right: u(9)?,
+            },
+            groups: u(10)?,
+            clamp: decode_clamp(p[11])?,
+        })
+    }
+
+    pub(super) fn check(&self, m: &Model<'_>, op: &Op) -> Result<usize> {
+        op.want_inputs(1, 1).map_err(rule)?;
+        op.want_refs(Refs::CONV).map_err(rule)?;
+        let x = m.i8_tensor(op.inputs[0])?;
+        let y = m.i8_tensor(op.output)?;
+        let mut qm = [QuantizedMultiplier::ZERO; MAX_CHANNELS];
+        let requant = m.requant(op, self.clamp, y.zero_point, &mut qm, true)?;
+        let geom = self.kernel(x.zero_point).geometry(x.shape, y.shape)?;
+        check_weights(m.weights(op)?, geom.weights_len)?;
+        check_bias(m.bias(op)?, y.shape.c)?;
+        requant.check(y.shape.c)?;
+        // The most any path the dispatch may pick needs.
+        let mut need = 0usize;
+        for path in dispatch_candidates(&geom) {
+            need = need.max(conv_scratch_i16s(&geom, path, m.conv_band_rows())?);
+        }
+        Ok(need)
+    }
+
+    pub(super) fn run(&self, r: &mut RunCtx<'_, '_>, op: &Op) -> Result<()> {
+        let m = r.model;
+        let (x, xin) = r.input(op, 0)?;
+        let y = r.output_desc(op)?;
+        let mut qm = [QuantizedMultiplier::ZERO; MAX_CHANNELS];
+        let rq = m.requant(op, self.clamp, y.zero_point, &mut qm, false)?;
+        let params = self.kernel(x.zero_point);
+        let (w, b) = (m.weights(op)?, m.bias(op)?);
+        if r.reference {
+            kernels::conv::conv2d_reference(&params, x.shape, xin, w, b, &rq, y.shape, r.out)
+        } else {
+            let geom = params.geometry(x.shape, y.shape)?;
+            // The fastest exact path of this CPU for this layer.
+            let path = ConvPath::best_for(&geom);
+            let need = ConvWeights::packed_len(&geom, path)?;
+            let (storage, scratch) = carve(r.scratch, path, need)?;
+            let packed = ConvWeights::pack(&geom, path, w, storage)?;
+            portable::conv::conv2d(x.shape, xin, &packed, b, &rq, y.shape, r.out, scratch)
+        }
+    }
+}

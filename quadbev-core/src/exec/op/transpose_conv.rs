@@ -1,0 +1,144 @@
+//! [`OpKind::TransposeConv2d`](super::OpKind::TransposeConv2d): transposed 2D convolution with
+//! per-channel requantization and a fused clamp.
+
+use super::{
+    decode_clamp, encode_clamp, size_slot, slot_usize, slots_zero, Op, RawParams, Refs, SlotResult,
+};
+use crate::error::{checked_product, Error, Result};
+use crate::exec::engine::RunCtx;
+use crate::exec::graph::{rule, Model, MAX_CHANNELS};
+use crate::fixed_point::QuantizedMultiplier;
+use crate::kernels::conv::{check_bias, check_weights, Padding, MAX_KERNEL_DEPTH};
+use crate::kernels::transpose_conv::TransposeConv2dParams;
+use crate::kernels::{self, Clamp};
+
+/// Transposed convolution parameters as stored (slots: kh, kw, sh, sw, 0, 0, pad t, b, l, r,
+/// 0, clamp).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct TransposeConvOp {
+    /// Kernel rows.
+    pub kernel_h: usize,
+    /// Kernel columns.
+    pub kernel_w: usize,
+    /// Vertical stride.
+    pub stride_h: usize,
+    /// Horizontal stride.
+    pub stride_w: usize,
+    /// Padding removed from the full output.
+    pub padding: Padding,
+    /// Fused activation.
+    pub clamp: Clamp,
+}
+
+impl TransposeConvOp {
+    /// The stored parameters of a kernel's [`TransposeConv2dParams`].
+    pub fn new(p: &TransposeConv2dParams, clamp: Clamp) -> Self {
+        Self {
+            kernel_h: p.kernel_h,
+            kernel_w: p.kernel_w,
+            stride_h: p.stride_h,
+            stride_w: p.stride_w,
+            padding: p.padding,
+            clamp,
+        }
+    }
+
+    /// The kernel's parameters for an input with `input_zero_point`.
+    pub fn kernel(&self, input_zero_point: i32) -> TransposeConv2dParams {
+        TransposeConv2dParams {
+            kernel_h: self.kernel_h,
+            kernel_w: self.kernel_w,
+            stride_h: self.stride_h,
+            stride_w: self.stride_w,
+            padding: self.padding,
+            input_zero_point,
+        }
+    }
+
+    pub(super) fn encode(&self) -> RawParams {
+        let p = &self.padding;
+        [
+            size_slot(self.kernel_h),
+            size_slot(self.kernel_w),
+            size_slot(self.stride_h),
+            size_slot(self.stride_w),
+            0,
+            0,
+            size_slot(p.top),
+            size_slot(p.bottom),
+            size_slot(p.left),
+            size_slot(p.right),
+            0,
+            encode_clamp(self.clamp),
+        ]
+    }
+
+    pub(super) fn decode(p: &RawParams) -> SlotResult<Self> {
+        slots_zero(p, 4, 6).map_err(|_| "transpose conv dilation slots not zero")?;
+        slots_zero(p, 10, 11).map_err(|_| "transpose conv groups slot not zero")?;
+        let u = |k| slot_usize(p, k, "negative transpose conv parameter");
+        Ok(Self {
+            kernel_h: u(0)?,
+            kernel_w: u(1)?,
+            stride_h: u(2)?,
+            stride_w: u(3)?,
+            padding: Padding {
+                top: u(6)?,
+                bottom: u(7)?,
+                left: u(8)?,
+                right: u(9)?,
+            },
+            clamp: decode_clamp(p[11])?,
+        })
+    }
+
+    pub(super) fn check(&self, m: &Model<'_>, op: &Op) -> Result<usize> {
+        op.want_inputs(1, 1).map_err(rule)?;
+        op.want_refs(Refs::CONV).map_err(rule)?;
+        let x = m.i8_tensor(op.inputs[0])?;
+        let y = m.i8_tensor(op.output)?;
+        let mut qm = [QuantizedMultiplier::ZERO; MAX_CHANNELS];
+        let requant = m.requant(op, self.clamp, y.zero_point, &mut qm, true)?;
+        let params = self.kernel(x.zero_point);
+        // The kernel's own `check`, minus the buffer lengths (the arena slices are cut from
+        // the validated tensor records).
+        if params.output_shape(x.shape, y.shape.c)? != y.shape {
+            return Err(Error::ShapeMismatch("transpose conv output shape"));
+        }
+        let depth = checked_product(
+            &[params.kernel_h, params.kernel_w, x.shape.c],
+            "transpose conv kernel depth",
+        )?;
+        if depth > MAX_KERNEL_DEPTH {
+            return Err(Error::InvalidParameter("transpose conv kernel depth"));
+        }
+        let len = checked_product(&[y.shape.c, depth], "transpose conv weights")?;
+        check_weights(m.weights(op)?, len)?;
+        check_bias(m.bias(op)?, y.shape.c)?;
+        requant.check(y.shape.c)?;
+        Ok(0)
+    }
+
+    pub(super) fn run(&self, r: &mut RunCtx<'_, '_>, op: &Op) -> Result<()> {
+        let m = r.model;
+        let (x, xin) = r.input(op, 0)?;
+        let y = r.output_desc(op)?;
+        let mut qm = [QuantizedMultiplier::ZERO; MAX_CHANNELS];
+        let rq = m.requant(op, self.clamp, y.zero_point, &mut qm, false)?;
+        let params = self.kernel(x.zero_point);
+        let (w, b) = (m.weights(op)?, m.bias(op)?);
+        if r.reference {
+            kernels::transpose_conv::transpose_conv2d_reference(
+                &params, x.shape, xin, w, b, &rq, y.shape, r.out,
+            )
+        } else {
+            // The portable kernel, compiled with AVX2 when the CPU has it (x86-64).
+            #[cfg(target_arch = "x86_64")]
+            use crate::kernels::x86_64::transpose_conv::transpose_conv2d;
+            #[cfg(not(target_arch = "x86_64"))]
+            use kernels::transpose_conv::transpose_conv2d;
+            transpose_conv2d(&params, x.shape, xin, w, b, &rq, y.shape, r.out)
+        }
+    }
+}
