@@ -6,10 +6,17 @@
 //! * [`decode`]: decoders from head outputs to boxes, lanes, masks and voxels (no heap).
 //! * [`digest`]: FNV-1a digests of head outputs and decoded results (firmware vs host).
 //!
-//! Nothing here allocates (unless the `alloc` feature is asked for) or panics on bad input:
-//! every fallible function returns [`Error`].
+//! Nothing here allocates or panics on bad input: every fallible function returns [`Error`]
+//! (the crate builds without `std` and without `alloc`; feature `std` adds the
+//! `std::error::Error` impls and run-time CPU feature detection for the x86-64 kernels,
+//! feature `defmt` the `defmt::Format` derives).
+//!
+//! No `unsafe` outside `kernels::x86_64` (the `core::arch` intrinsics and their
+//! `#[target_feature]` functions): `unsafe_code` is denied everywhere else; byte views go
+//! through `bytemuck`.
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![deny(missing_docs)]
+#![deny(unsafe_code)]
 #![deny(unsafe_op_in_unsafe_fn)]
 
 pub mod bev;

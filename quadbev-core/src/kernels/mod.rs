@@ -121,4 +121,5 @@ pub mod softmax;
 pub mod transpose_conv;
 pub mod upsample;
 #[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)] // the only `unsafe` of the crate: `core::arch` intrinsics
 pub mod x86_64;

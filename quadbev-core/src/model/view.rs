@@ -3,8 +3,8 @@
 //! * [`LeSlice`]: a safe reader that decodes element `i` with `from_le_bytes` on demand; works
 //!   on any endianness and any alignment.
 //! * [`cast_slice`]: on little-endian targets, the bytes reinterpreted as `&[T]` after checking
-//!   alignment and length (one `unsafe` block; the safe path is [`LeSlice`]). `i8` needs no
-//!   byte order and is available everywhere ([`as_i8`]).
+//!   alignment and length (`bytemuck`, no `unsafe` here; the decoding path is [`LeSlice`]).
+//!   `i8` needs no byte order and is available everywhere ([`as_i8`]).
 
 use core::marker::PhantomData;
 
@@ -15,8 +15,8 @@ mod sealed {
 }
 
 /// An integer type a section may hold. Sealed: only `i8`, `u8`, `i16`, `u16`, `i32`, `u32`,
-/// types with no padding for which every bit pattern is a value.
-pub trait LeElem: Copy + 'static + sealed::Sealed {
+/// types with no padding for which every bit pattern is a value (`bytemuck::Pod`).
+pub trait LeElem: bytemuck::Pod + sealed::Sealed {
     /// The element type in a section entry.
     const ELEM: ElemType;
     /// Bytes per element.
@@ -115,9 +115,9 @@ impl<'a, T: LeElem> LeSlice<'a, T> {
 
 /// The bytes as `&[i8]` (same size and alignment as `u8`; valid on every target).
 pub fn as_i8(bytes: &[u8]) -> &[i8] {
-    // Safety: i8 and u8 have the same size (1) and alignment (1) and every bit pattern is a
-    // valid i8, so the same memory, length and lifetime make a valid `&[i8]`.
-    unsafe { core::slice::from_raw_parts(bytes.as_ptr().cast::<i8>(), bytes.len()) }
+    // Same size and alignment: bytemuck's size and alignment checks are decided at compile
+    // time and cannot fail.
+    bytemuck::cast_slice(bytes)
 }
 
 /// On little-endian targets: the bytes as `&[T]`, `None` when the start is not aligned to
@@ -126,18 +126,11 @@ pub fn as_i8(bytes: &[u8]) -> &[i8] {
 /// own element type. The safe equivalent, on any target, is [`LeSlice`].
 #[cfg(target_endian = "little")]
 pub fn cast_slice<T: LeElem>(bytes: &[u8]) -> Option<&[T]> {
-    let ptr = bytes.as_ptr();
-    if !(ptr as usize).is_multiple_of(core::mem::align_of::<T>())
-        || !bytes.len().is_multiple_of(T::SIZE)
-    {
-        return None;
-    }
-    // Safety: `T` is one of the sealed primitive integers: no padding, every bit pattern is a
-    // value, and on a little-endian target its memory representation is its little-endian
-    // encoding. `ptr` is aligned to `align_of::<T>()` (checked above), `len / SIZE` elements
-    // span exactly the `bytes.len()` bytes of `bytes` (length checked to be a multiple), and
-    // the result borrows `bytes` for the same lifetime, immutably.
-    Some(unsafe { core::slice::from_raw_parts(ptr.cast::<T>(), bytes.len() / T::SIZE) })
+    // `T` is one of the sealed primitive integers (`Pod`: no padding, every bit pattern is a
+    // value); on a little-endian target its memory representation is its little-endian
+    // encoding. bytemuck checks the start's alignment and that the length is a whole number
+    // of elements.
+    bytemuck::try_cast_slice(bytes).ok()
 }
 
 #[cfg(test)]
