@@ -1,9 +1,10 @@
-//! Decoded outputs of the four heads, for the float reference and (later) the INT8 engine.
+//! Decoded outputs of the four heads, for the float reference and the INT8 engine.
 //!
 //! [`HeadViews`] borrows the raw head outputs as [`HeadView`]s (float CHW from the f32 executor
-//! through [`HeadViews::from_f32_outputs`]; the INT8 path builds the same struct from its
-//! HWC views), [`DecodeSpec`] holds the heads' BEV grids and decoder settings taken from the
-//! [`NetConfig`], and [`decode`] runs the `quadbev_core::decode` decoders on them into a
+//! through [`HeadViews::from_f32_outputs`]; the INT8 host simulation builds the same struct
+//! from the engine's HWC output tensors through [`HeadViews::from_views`], in
+//! [`FrameResult::head_views`](crate::int8::sim::FrameResult::head_views)), [`DecodeSpec`]
+//! holds the heads' BEV grids and decoder settings taken from the [`NetConfig`], and [`decode`] runs the `quadbev_core::decode` decoders on them into a
 //! [`Decoded`]. Nothing here depends on the element type of the views, so both paths decode
 //! with exactly the same code.
 //!

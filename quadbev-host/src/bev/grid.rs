@@ -12,10 +12,14 @@
 //! `index = floor((p - lower) / cell)`, kept when `0 <= index < n`. BEVDet converts with
 //! `.long()`, which truncates toward zero, so a point up to one cell *below* the lower bound
 //! (`-cell < p - lower < 0`) lands in cell 0 too; with floor it is dropped, and every cell
-//! collects exactly the points in `[lower + i * cell, lower + (i + 1) * cell)`. The difference
-//! only touches the first row/column (and for the single z bin: points up to 8 m below
-//! `z_min`, which the frustum hardly reaches). [`CellRule::TruncateTowardZero`] reproduces
-//! BEVDet's choice for comparison.
+//! collects exactly the points in `[lower + i * cell, lower + (i + 1) * cell)`. In x and y the
+//! difference only touches the first row/column; the single z bin is 8 m high, so truncation
+//! also keeps every point up to 8 m below `z_min`, and those are most of the difference: on
+//! the paper preset (nuScenes-like rig, 118 depth bins, 16 x 44 features, 498,432 frustum
+//! points) floor keeps 301,886 points and truncation 88,412 more, 87,528 of them below
+//! `z_min` (rays below the horizon, at the depth bins from 19.5 m on; the test
+//! `truncation_rule_keeps_exactly_the_points_within_one_cell_below_a_bound` counts them).
+//! [`CellRule::TruncateTowardZero`] reproduces BEVDet's choice for comparison.
 
 use serde::{Deserialize, Serialize};
 

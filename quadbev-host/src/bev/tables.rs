@@ -606,7 +606,7 @@ mod tests {
             build_pool_tables_with(&rig, &d, &g, 16, 44, CellRule::TruncateTowardZero).unwrap();
         // Count, over the frustum, the points that truncation keeps and floor drops; each must
         // lie less than one cell (or one z bin) below a lower bound.
-        let mut extra = 0;
+        let (mut extra, mut below_z) = (0, 0);
         for p in frustum_points(&rig, &d, 16, 44).unwrap() {
             let f = g.cell_of(p, CellRule::Floor);
             let t = g.cell_of(p, CellRule::TruncateTowardZero);
@@ -615,6 +615,7 @@ mod tests {
                     Some(fc) => assert_eq!(fc, tc),
                     None => {
                         extra += 1;
+                        below_z += usize::from(p[2] < g.z_min);
                         let tx = (p[0] - g.x_min) / g.cell;
                         let ty = (p[1] - g.y_min) / g.cell;
                         let tz = (p[2] - g.z_min) / (g.z_max - g.z_min);
@@ -625,10 +626,9 @@ mod tests {
                 assert_eq!(f, None);
             }
         }
-        assert!(
-            extra > 0,
-            "the default rig sees the ground below z_min far away"
-        );
+        // The figures of the `grid` module doc: nearly all of the difference is the z bin (the
+        // ground rays below z_min from 19.5 m on), not the first row or column.
+        assert_eq!((extra, below_z), (88_412, 87_528));
         assert_eq!(trunc.kept_points(), floor.kept_points() + extra);
     }
 

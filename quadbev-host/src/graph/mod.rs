@@ -1,6 +1,8 @@
 //! The one description of the QuadBEV network: tensors with names and shapes, ops with their
-//! parameters, and named weights. The float executor, the ONNX exporter and (later) the quantizer
-//! and blob writer all walk this same plain data.
+//! parameters, and named weights. The float executor ([`crate::float`]), the synthetic weights
+//! ([`crate::weights`]), the ONNX exporter ([`crate::onnx`]) and the quantizer
+//! ([`crate::quantize`], whose INT8 graph the blob writer serializes) all walk this same plain
+//! data.
 //!
 //! Layouts: camera stages are NCHW with the cameras as the batch (`[N][C][H][W]`); BEV tensors are
 //! `[1][C][ny][nx]` (row = y index, column = x index); sample grids are `[1][Ho][Wo][2]` holding
