@@ -28,19 +28,13 @@ struct Data {
 }
 
 fn data(input_len: usize, weights_len: usize, oc: usize) -> Data {
-    let mut s = 0x1234_5678u32;
-    let mut next = move || {
-        s ^= s << 13;
-        s ^= s >> 17;
-        s ^= s << 5;
-        s
-    };
+    let mut r = quadbev_rng::XorShift32::new(0x1234_5678);
     Data {
-        x: (0..input_len).map(|_| next() as i8).collect(),
-        w: (0..weights_len)
-            .map(|_| ((next() % 255) as i32 - 127) as i8)
+        x: (0..input_len).map(|_| r.code_i8()).collect(),
+        w: (0..weights_len).map(|_| r.weight_i8()).collect(),
+        bias: (0..oc)
+            .map(|_| (r.next_u32() % 2001) as i32 - 1000)
             .collect(),
-        bias: (0..oc).map(|_| (next() % 2001) as i32 - 1000).collect(),
         mults: (0..oc)
             .map(|_| QuantizedMultiplier::from_real(2e-4).unwrap())
             .collect(),

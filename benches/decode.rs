@@ -18,13 +18,10 @@ const Q: Quant = Quant {
 
 /// Deterministic pseudo-random codes in `[lo, hi]`.
 fn codes(n: usize, seed: u32, lo: i8, hi: i8) -> Vec<i8> {
-    let mut s = seed;
+    let mut r = quadbev_rng::Lcg32::numerical_recipes(seed);
     let span = (i32::from(hi) - i32::from(lo) + 1) as u32;
     (0..n)
-        .map(|_| {
-            s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
-            (i32::from(lo) + ((s >> 8) % span) as i32) as i8
-        })
+        .map(|_| (i32::from(lo) + ((r.next_u32() >> 8) % span) as i32) as i8)
         .collect()
 }
 

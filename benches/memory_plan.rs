@@ -7,15 +7,10 @@ use memory_plan::{plan, scratch_len, verify, Options, Placement, Pool, Problem, 
 use std::hint::black_box;
 
 /// A random DAG of `n` ops (each reads one or two of the last four tensors, 30 % elementwise
-/// in place), from a fixed xorshift seed.
+/// in place), from a fixed xorshift64* seed.
 fn random_dag(n: usize) -> Vec<Tensor> {
-    let mut x = 0x1234_5678_9ABC_DEF1u64;
-    let mut rnd = |m: usize| {
-        x ^= x >> 12;
-        x ^= x << 25;
-        x ^= x >> 27;
-        (x.wrapping_mul(0x2545_F491_4F6C_DD1D) % m as u64) as usize
-    };
+    let mut r = quadbev_rng::XorShift64Star::new(0x1234_5678_9ABC_DEF1);
+    let mut rnd = |m: usize| r.below(m);
     let mut sizes = vec![];
     let mut inputs: Vec<Vec<usize>> = vec![];
     let mut elementwise = vec![];

@@ -56,21 +56,16 @@ fn main() {
     let g = params.geometry(is, os).expect("geometry");
     let macs = (os.h * os.w * c * 9 * c) as f64;
     // Deterministic pseudo-random data.
-    let mut state = 0x9e37_79b9_u32;
-    let mut next = move || {
-        state ^= state << 13;
-        state ^= state >> 17;
-        state ^= state << 5;
-        state
-    };
-    let x: Vec<i8> = (0..g.input_len).map(|_| next() as i8).collect();
-    let wts: Vec<i8> = (0..g.weights_len)
-        .map(|_| ((next() % 255) as i32 - 127) as i8)
+    let mut r = quadbev_rng::XorShift32::new(0x9e37_79b9);
+    let x: Vec<i8> = (0..g.input_len).map(|_| r.code_i8()).collect();
+    let wts: Vec<i8> = (0..g.weights_len).map(|_| r.weight_i8()).collect();
+    let bias: Vec<i32> = (0..c)
+        .map(|_| (r.next_u32() % 20001) as i32 - 10000)
         .collect();
-    let bias: Vec<i32> = (0..c).map(|_| (next() % 20001) as i32 - 10000).collect();
     let mults: Vec<QuantizedMultiplier> = (0..c)
         .map(|_| {
-            QuantizedMultiplier::from_real(1e-4 * (1.0 + (next() % 100) as f64 / 50.0)).unwrap()
+            QuantizedMultiplier::from_real(1e-4 * (1.0 + (r.next_u32() % 100) as f64 / 50.0))
+                .unwrap()
         })
         .collect();
     let rq = Requant {

@@ -24,25 +24,8 @@ use memory_plan::schedule::{lifetimes, peak, reorder, schedule_scratch_len, Grap
 use memory_plan::{plan, scratch_len, verify, Options, Placement, Pool, Problem, Tensor};
 use std::time::Instant;
 
-/// xorshift64*: deterministic, no dependency.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        let mut x = self.0;
-        x ^= x >> 12;
-        x ^= x << 25;
-        x ^= x >> 27;
-        self.0 = x;
-        x.wrapping_mul(0x2545_F491_4F6C_DD1D)
-    }
-    fn below(&mut self, n: usize) -> usize {
-        (self.next() % n as u64) as usize
-    }
-    fn chance(&mut self, p: f64) -> bool {
-        (self.next() >> 11) as f64 / (1u64 << 53) as f64 <= p
-    }
-}
+/// xorshift64* (the planner's own search generator), deterministic.
+type Rng = quadbev_rng::XorShift64Star;
 
 /// One op of a graph: it reads `inputs` (earlier op indices) and writes one tensor of `size`.
 struct Op {
@@ -91,7 +74,7 @@ fn random_dag(rng: &mut Rng, n: usize, window: usize) -> Vec<Op> {
             continue;
         }
         let pick = |rng: &mut Rng| k - 1 - rng.below(window.min(k));
-        if rng.chance(0.3) {
+        if rng.next_f64() <= 0.3 {
             let i = pick(rng);
             ops.push(Op {
                 size: ops[i].size,
@@ -100,7 +83,7 @@ fn random_dag(rng: &mut Rng, n: usize, window: usize) -> Vec<Op> {
             });
         } else {
             let mut inputs = vec![pick(rng)];
-            if rng.chance(0.4) {
+            if rng.next_f64() <= 0.4 {
                 let j = pick(rng);
                 if j != inputs[0] {
                     inputs.push(j);
@@ -436,7 +419,7 @@ fn measure(family: &'static str, instances: Vec<Vec<Tensor>>) -> Row {
 }
 
 fn main() {
-    let mut rng = Rng(0x5EED_1234_ABCD_0001);
+    let mut rng = Rng::new(0x5EED_1234_ABCD_0001);
     let per = 20;
     let mut rows = Vec::new();
     for &n in &[30usize, 100, 300] {

@@ -26,25 +26,7 @@
 
 use crate::greedy::{GapRule, Nodes};
 use crate::problem::Result;
-
-/// A small deterministic generator (xorshift64*), so that the same problem gives the same plan.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        let mut x = self.0;
-        x ^= x >> 12;
-        x ^= x << 25;
-        x ^= x >> 27;
-        self.0 = x;
-        x.wrapping_mul(0x2545_F491_4F6C_DD1D)
-    }
-
-    fn below(&mut self, n: usize) -> usize {
-        // n is at most the node count, far below 2^32; the modulo bias is irrelevant here.
-        (self.next() % (n as u64)) as usize
-    }
-}
+use quadbev_rng::{XorShift64Star, GOLDEN_GAMMA};
 
 /// Local search over the order: `evaluations` random moves (move one node to another position,
 /// or swap two), each accepted when the plan is no worse (sideways moves cross plateaus).
@@ -65,7 +47,9 @@ pub(crate) fn improve(
     if n < 2 {
         return Ok(arena);
     }
-    let mut rng = Rng(0x9E37_79B9_7F4A_7C15 ^ (n as u64));
+    // Seeded by the problem size, so that the same problem gives the same plan (the modulo
+    // bias of `below` is irrelevant: n is at most the node count, far below 2^32).
+    let mut rng = XorShift64Star::new(GOLDEN_GAMMA ^ (n as u64));
     for e in 0..evaluations {
         if arena <= bound {
             break;

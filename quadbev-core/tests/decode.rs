@@ -440,11 +440,8 @@ fn det_f32_chw_and_int8_hwc_views_agree() {
     // A busy fixture: pseudo-random logits and regressions, then quantized.
     let (c, h, w) = (3, 14, 17);
     let mut f = DetFixture::new(c, h, w);
-    let mut s = 7u32;
-    let mut rnd = move || {
-        s = s.wrapping_mul(1_103_515_245).wrapping_add(12_345);
-        ((s >> 8) & 0xffff) as f32 / 65535.0
-    };
+    let mut lcg = quadbev_rng::Lcg32::ansi_c(7);
+    let mut rnd = move || ((lcg.next_u32() >> 8) & 0xffff) as f32 / 65535.0;
     for t in [
         &mut f.heat,
         &mut f.reg,

@@ -5,15 +5,17 @@
 //! transposed convolutions are `[in][out][kh][kw]`; `nn.Linear` weights are `[out][in]`.
 //! Safetensors files hold F32 tensors under exactly these names.
 //!
-//! Synthetic weights (`synthetic`): each tensor from its own stream, seeded by (seed, name), so
-//! adding a layer does not change the others. Kaiming-uniform weights (variance 2 / fan_in,
-//! He-style for ReLU), then a synthetic batch norm folded in: per output channel
+//! Synthetic weights (`synthetic`): each tensor from its own [`SplitMix64`] stream, seeded by
+//! (seed, name), so adding a layer does not change the others. Kaiming-uniform weights
+//! (variance 2 / fan_in, He-style for ReLU), then a synthetic batch norm folded in: per output channel
 //! gamma in [0.9, 1.1], beta and running mean in [-0.1, 0.1], running var in [0.8, 1.2], eps 1e-5:
 //! w' = w * gamma / sqrt(var + eps), b' = beta - mean * gamma / sqrt(var + eps).
 //! Plain biases are uniform in [-0.05, 0.05]; CenterPoint's heatmap bias is -2.19.
 
 use std::collections::BTreeMap;
 use std::path::Path;
+
+use quadbev_rng::{SplitMix64, GOLDEN_GAMMA};
 
 use crate::graph::{BiasInit, Graph, Op};
 use crate::{Error, Result};
@@ -34,36 +36,20 @@ pub struct Weights {
     pub tensors: BTreeMap<String, WeightTensor>,
 }
 
-/// SplitMix64: a small, well-mixed generator; enough for synthetic weights.
-struct Rng(u64);
-
-impl Rng {
-    fn new(seed: u64, name: &str) -> Self {
-        // FNV-1a of the name, mixed with the seed.
-        let mut h = 0xcbf2_9ce4_8422_2325u64;
-        for b in name.bytes() {
-            h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
-        }
-        Rng(h ^ seed.wrapping_mul(0x9e37_79b9_7f4a_7c15))
+/// The stream of weight tensor `name`: [`SplitMix64`] seeded with the FNV-1a 64 hash of the
+/// name XOR `seed` times the golden-ratio constant, so that each tensor has its own stream.
+fn stream(seed: u64, name: &str) -> SplitMix64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    for b in name.bytes() {
+        h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
     }
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [lo, hi).
-    fn uniform(&mut self, lo: f32, hi: f32) -> f32 {
-        let u = (self.next() >> 40) as f32 / (1u64 << 24) as f32;
-        lo + (hi - lo) * u
-    }
+    SplitMix64::new(h ^ seed.wrapping_mul(GOLDEN_GAMMA))
 }
 
 fn kaiming(seed: u64, name: &str, len: usize, fan_in: usize) -> Vec<f32> {
     let bound = (6.0 / fan_in.max(1) as f32).sqrt();
-    let mut r = Rng::new(seed, name);
-    (0..len).map(|_| r.uniform(-bound, bound)).collect()
+    let mut r = stream(seed, name);
+    (0..len).map(|_| r.range(-bound, bound)).collect()
 }
 
 impl Weights {
@@ -81,8 +67,8 @@ impl Weights {
                     bias,
                 } => {
                     let w = kaiming(seed, weight, in_f * out_f, *in_f);
-                    let mut r = Rng::new(seed, bias);
-                    let b = (0..*out_f).map(|_| r.uniform(-0.05, 0.05)).collect();
+                    let mut r = stream(seed, bias);
+                    let b = (0..*out_f).map(|_| r.range(-0.05, 0.05)).collect();
                     tensors.insert(
                         weight.clone(),
                         WeightTensor {
@@ -114,17 +100,17 @@ impl Weights {
                 (vec![c.out_ch, cig, c.kernel[0], c.kernel[1]], cig * k)
             };
             let mut w = kaiming(seed, &c.weight, shape.iter().product(), fan_in);
-            let mut r = Rng::new(seed, &c.bias);
+            let mut r = stream(seed, &c.bias);
             let bias: Vec<f32> = match c.bias_init {
                 BiasInit::Const(v) => vec![v; c.out_ch],
-                BiasInit::Plain => (0..c.out_ch).map(|_| r.uniform(-0.05, 0.05)).collect(),
+                BiasInit::Plain => (0..c.out_ch).map(|_| r.range(-0.05, 0.05)).collect(),
                 BiasInit::FoldedBn => {
                     let mut b = Vec::with_capacity(c.out_ch);
                     for oc in 0..c.out_ch {
-                        let gamma = r.uniform(0.9, 1.1);
-                        let beta = r.uniform(-0.1, 0.1);
-                        let mean = r.uniform(-0.1, 0.1);
-                        let var = r.uniform(0.8, 1.2);
+                        let gamma = r.range(0.9, 1.1);
+                        let beta = r.range(-0.1, 0.1);
+                        let mean = r.range(-0.1, 0.1);
+                        let var = r.range(0.8, 1.2);
                         let s = gamma / (var + 1e-5).sqrt();
                         if transposed {
                             for ic in 0..c.in_ch {

@@ -9,7 +9,7 @@ use quadbev_host::bev::{motion_sample_grid, BevGrid, EgoPose};
 use quadbev_host::graph::NetConfig;
 use quadbev_host::int8::sim::{core_pose, history_grids, warp_grid};
 use quadbev_host::quantize::convert::grid_to_i32;
-use quadbev_host::scene::rng::SplitMix64;
+use quadbev_rng::SplitMix64;
 
 /// Largest |core - host| in I16F16 steps over `cases` random pose pairs on `g`: the second
 /// pose is the first moved by at most `step` metres and `turn` radians.

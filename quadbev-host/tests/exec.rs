@@ -23,25 +23,10 @@ use quadbev_core::Error;
 use quadbev_host::bev::CoreTables;
 use quadbev_host::blob::graph_writer::{GraphBuilder, GraphPayloads, GridSource, TensorSpec};
 use quadbev_host::blob::AlignedBlob;
+use quadbev_rng::XorShift64;
 
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        self.0
-    }
-    fn i8(&mut self) -> i8 {
-        self.next() as i8
-    }
-    fn w(&mut self) -> i8 {
-        ((self.next() % 255) as i32 - 127) as i8 // [-127, 127]
-    }
-    fn f(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * ((self.next() >> 11) as f64 / (1u64 << 53) as f64)
-    }
-}
+/// Test data: xorshift64 (13, 7, 17).
+type Rng = XorShift64;
 
 fn q(t: &TensorSpec) -> (f64, i32) {
     (t.scale as f64, t.zero_point)
@@ -55,11 +40,13 @@ fn conv_data(
     oc: usize,
     d: usize,
 ) -> (Vec<i8>, Vec<i32>, Vec<QuantizedMultiplier>) {
-    let w: Vec<i8> = (0..oc * d).map(|_| r.w()).collect();
-    let b: Vec<i32> = (0..oc).map(|_| (r.next() % 2001) as i32 - 1000).collect();
+    let w: Vec<i8> = (0..oc * d).map(|_| r.weight_i8()).collect();
+    let b: Vec<i32> = (0..oc)
+        .map(|_| (r.next_u64() % 2001) as i32 - 1000)
+        .collect();
     let m = (0..oc)
         .map(|_| {
-            let sw = r.f(0.002, 0.01);
+            let sw = r.range_f64(0.002, 0.01);
             QuantizedMultiplier::from_real(xs * sw / ys).unwrap()
         })
         .collect();
@@ -119,7 +106,7 @@ const RELU: fn(i32) -> Clamp = |zp| Clamp {
 };
 
 fn build(seed: u64) -> Net {
-    let mut r = Rng(seed | 1);
+    let mut r = Rng::new(seed | 1);
     let mut b = GraphBuilder::new();
     let sp = |s: f64| s as f32;
     let img = b.tensor(Nhwc::new(1, 6, 6, 3), sp(0.05), -3);
@@ -276,14 +263,14 @@ fn build(seed: u64) -> Net {
 
 /// Frame `k`'s inputs: an image and a warp grid close to the identity.
 fn frame_inputs(seed: u64, k: u64) -> (Vec<i8>, Vec<i32>) {
-    let mut r = Rng((seed ^ (k * 0x9E37_79B9)) | 1);
-    let img: Vec<i8> = (0..6 * 6 * 3).map(|_| r.i8()).collect();
+    let mut r = Rng::new((seed ^ (k * 0x9E37_79B9)) | 1);
+    let img: Vec<i8> = (0..6 * 6 * 3).map(|_| r.code_i8()).collect();
     let mut grid = Vec::new();
     for y in 0..3 {
         for x in 0..3 {
             let g = |v: f64| GridCoord::from_num(v).to_bits();
-            grid.push(g(-1.0 + x as f64 + r.f(-0.3, 0.3)));
-            grid.push(g(-1.0 + y as f64 + r.f(-0.3, 0.3)));
+            grid.push(g(-1.0 + x as f64 + r.range_f64(-0.3, 0.3)));
+            grid.push(g(-1.0 + y as f64 + r.range_f64(-0.3, 0.3)));
         }
     }
     (img, grid)
@@ -1007,12 +994,12 @@ fn truncated_or_extended_payloads_are_errors() {
 /// Hand-made pooling tables: 2 cameras, 4 depth bins, 2 x 3 features, a 4 x 3 grid whose
 /// last two cells no point reaches.
 fn bev_tables(seed: u64) -> CoreTables {
-    let mut r = Rng(seed | 1);
+    let mut r = Rng::new(seed | 1);
     let mut pts: Vec<(u16, u32, u16)> = Vec::new(); // (cell, ranks_depth, ranks_feat)
     for pix in 0..12u32 {
         for d in 0..4u32 {
-            if !r.next().is_multiple_of(4) {
-                pts.push(((r.next() % 10) as u16, pix * 4 + d, pix as u16));
+            if !r.next_u64().is_multiple_of(4) {
+                pts.push(((r.next_u64() % 10) as u16, pix * 4 + d, pix as u16));
             }
         }
     }
@@ -1061,9 +1048,9 @@ fn bev_pool_op_equals_the_kernel_on_both_paths_and_checks_its_tables() {
         b.bev_pool(Head::Shared, depth, feat, bev, &tables, &bp);
         let o = Owned::new(b.build().unwrap().0);
         let model = Model::parse(o.sections()).unwrap();
-        let mut r = Rng(seed * 31 + 1);
-        let x: Vec<i8> = (0..48).map(|_| r.i8()).collect();
-        let f: Vec<i8> = (0..60).map(|_| r.i8()).collect();
+        let mut r = Rng::new(seed * 31 + 1);
+        let x: Vec<i8> = (0..48).map(|_| r.code_i8()).collect();
+        let f: Vec<i8> = (0..60).map(|_| r.code_i8()).collect();
         let mut d = vec![0i8; 48];
         softmax(&x, AxisLayout::new(12, 4, 1), &sm, &mut d).unwrap();
         let mut want = vec![0i8; 60];
@@ -1110,8 +1097,8 @@ fn grouped_argmax_gives_one_class_per_height() {
     b.argmax_groups(Head::Occ, x, y, 5);
     let o = Owned::new(b.build().unwrap().0);
     let model = Model::parse(o.sections()).unwrap();
-    let mut r = Rng(77);
-    let data: Vec<i8> = (0..120).map(|_| r.i8()).collect();
+    let mut r = Rng::new(77);
+    let data: Vec<i8> = (0..120).map(|_| r.code_i8()).collect();
     // First maximum of each group of 5, computed here.
     let want: Vec<i8> = data
         .chunks(5)

@@ -158,12 +158,9 @@ fn every_single_flipped_byte_of_the_header_and_a_sample_of_the_rest_is_an_error(
     let f = fixture();
     let blob = &f.planned.blob;
     let mut positions: Vec<usize> = (0..256.min(blob.len())).collect();
-    let mut x = 0x9e37_79b9_7f4a_7c15u64;
+    let mut r = quadbev_rng::XorShift64::new(quadbev_rng::GOLDEN_GAMMA);
     for _ in 0..300 {
-        x ^= x << 13;
-        x ^= x >> 7;
-        x ^= x << 17;
-        positions.push((x % blob.len() as u64) as usize);
+        positions.push(r.below(blob.len()));
     }
     for p in positions {
         let mut b = blob.clone();

@@ -16,29 +16,29 @@ use quadbev_core::kernels::transpose_conv::{
 };
 use quadbev_core::kernels::{Clamp, Nhwc, Requant};
 use quadbev_core::{Error, Result};
+use quadbev_rng::XorShift64Star;
 
-/// xorshift64*, for filling tensors from one proptest-drawn seed.
-struct Rng(u64);
+/// xorshift64* ([`XorShift64Star`]), for filling tensors from one proptest-drawn seed.
+struct Rng(XorShift64Star);
 impl Rng {
+    fn new(seed: u64) -> Self {
+        Rng(XorShift64Star::new(seed))
+    }
     fn next(&mut self) -> u64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
+        self.0.next_u64()
     }
     fn i8s(&mut self, n: usize) -> Vec<i8> {
-        (0..n).map(|_| self.next() as i8).collect()
+        (0..n).map(|_| self.0.code_i8()).collect()
     }
     fn weights(&mut self, n: usize) -> Vec<i8> {
-        (0..n)
-            .map(|_| ((self.next() % 255) as i32 - 127) as i8)
-            .collect()
+        (0..n).map(|_| self.0.weight_i8()).collect()
     }
+    /// Uniform in `lo ..= hi`.
     fn range(&mut self, lo: i64, hi: i64) -> i64 {
         lo + (self.next() % (hi - lo + 1) as u64) as i64
     }
     fn unit(&mut self) -> f64 {
-        (self.next() >> 11) as f64 / (1u64 << 53) as f64
+        self.0.next_f64()
     }
 }
 
@@ -127,7 +127,7 @@ fn conv_case() -> impl Strategy<Value = ConvCase> {
         any::<u64>(),
     )
         .prop_map(|(kind, seed)| {
-            let mut r = Rng(seed | 1);
+            let mut r = Rng::new(seed | 1);
             let mut pick = |lo: i64, hi: i64| r.range(lo, hi) as usize;
             let (kh, kw) = match kind {
                 Kind::Pointwise => (1, 1),
@@ -448,7 +448,7 @@ struct TconvCase {
 
 fn tconv_case() -> impl Strategy<Value = TconvCase> {
     any::<u64>().prop_map(|seed| {
-        let mut r = Rng(seed | 1);
+        let mut r = Rng::new(seed | 1);
         let stride_h = r.range(1, 4) as usize;
         let stride_w = r.range(1, 4) as usize;
         let kh = r.range(1, 5) as usize;
@@ -581,7 +581,7 @@ struct FcCase {
 
 fn fc_case() -> impl Strategy<Value = FcCase> {
     any::<u64>().prop_map(|seed| {
-        let mut r = Rng(seed | 1);
+        let mut r = Rng::new(seed | 1);
         let shape = FcShape {
             rows: r.range(1, 12) as usize,
             in_features: r.range(1, 70) as usize,
@@ -758,7 +758,7 @@ fn conv2d_quantized_against_float() {
     let mut runner = proptest::test_runner::TestRunner::new(ProptestConfig::with_cases(300));
     runner
         .run(&(conv_case(), any::<u64>()), |(c, seed)| {
-            let mut r = Rng(seed | 1);
+            let mut r = Rng::new(seed | 1);
             let g = c.params.geometry(c.is, c.os).unwrap();
             let q = FloatQuant::random(&mut r, c.os.c, g.depth);
             let params = Conv2dParams {
@@ -838,7 +838,7 @@ fn fully_connected_quantized_against_float() {
     let mut runner = proptest::test_runner::TestRunner::new(ProptestConfig::with_cases(500));
     runner
         .run(&(fc_case(), any::<u64>()), |(c, seed)| {
-            let mut r = Rng(seed | 1);
+            let mut r = Rng::new(seed | 1);
             let s = c.shape;
             let q = FloatQuant::random(&mut r, s.out_features, s.in_features);
             let m = q.multipliers();

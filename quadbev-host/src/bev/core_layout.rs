@@ -148,9 +148,9 @@ mod tests {
     use crate::bev::pool::bev_pool;
     use crate::bev::tables::build_pool_tables;
     use crate::rig::Rig;
-    use crate::scene::rng::SplitMix64;
     use quadbev_core::bev::pool::{self as core_pool, BevPoolParams};
     use quadbev_core::kernels::portable;
+    use quadbev_rng::SplitMix64;
 
     fn tiny_tables() -> PoolTables {
         let depth = DepthBins {

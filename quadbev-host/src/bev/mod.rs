@@ -19,7 +19,7 @@ pub use warp::{motion_sample_grid, warp_bev, EgoPose};
 #[cfg(test)]
 pub(crate) mod test_util {
     use crate::rig::{rotation_from_ypr, Camera, ImageTransform, Rig};
-    use crate::scene::rng::SplitMix64;
+    use quadbev_rng::SplitMix64;
 
     /// A random but valid rig: 3 to 5 cameras with random yaw, pitch, roll, intrinsics and
     /// positions, a random resize and crop, input a multiple of 16.

@@ -71,7 +71,7 @@ mod tests {
     use crate::bev::tables::{build_pool_tables, frustum_points};
     use crate::bev::test_util::random_rig;
     use crate::rig::Rig;
-    use crate::scene::rng::SplitMix64;
+    use quadbev_rng::SplitMix64;
 
     /// The naive Lift-Splat: materialize every frustum point, find its cell with its own
     /// floor arithmetic, scatter-add `depth * feat` into the cell.

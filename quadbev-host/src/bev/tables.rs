@@ -375,7 +375,7 @@ mod tests {
     use super::*;
     use crate::bev::test_util::random_rig;
     use crate::rig::Camera;
-    use crate::scene::rng::SplitMix64 as SplitMix;
+    use quadbev_rng::SplitMix64 as SplitMix;
 
     fn paper_depth() -> DepthBins {
         DepthBins {

@@ -93,7 +93,7 @@ pub fn warp_bev(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::scene::rng::SplitMix64;
+    use quadbev_rng::SplitMix64;
 
     fn square(n: usize, cell: f32) -> BevGrid {
         let half = n as f32 * cell / 2.0;

@@ -607,20 +607,14 @@ pub fn quant_for_range(lo: f32, hi: f32) -> Quant {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use quadbev_rng::SplitMix64;
 
-    /// splitmix64: a small deterministic generator for test data.
-    struct Rng(u64);
+    /// Test data: SplitMix64, uniform in (0, 1) by `next_f64_open`.
+    struct Rng(SplitMix64);
     impl Rng {
-        fn next_u64(&mut self) -> u64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
-        }
         /// Uniform in (0, 1).
         fn uniform(&mut self) -> f64 {
-            ((self.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+            self.0.next_f64_open()
         }
         /// Standard normal (Box-Muller).
         fn gauss(&mut self) -> f64 {
@@ -698,7 +692,7 @@ mod tests {
 
     #[test]
     fn rebinning_keeps_counts_and_matches_one_shot() {
-        let mut rng = Rng(7);
+        let mut rng = Rng(SplitMix64::new(7));
         let mut o = RangeObserver::new();
         let mut all = Vec::new();
         // Growing ranges in both directions force several re-binnings.
@@ -752,7 +746,7 @@ mod tests {
 
     #[test]
     fn mse_clips_rare_outliers_and_beats_min_max() {
-        let mut rng = Rng(42);
+        let mut rng = Rng(SplitMix64::new(42));
         let n = 1_000_000;
         let mut v: Vec<f32> = (0..n).map(|_| rng.gauss() as f32).collect();
         // Two outliers at +-50. Clipping both at +-c costs 2 (50 - c)^2 in total; rounding over
@@ -782,7 +776,7 @@ mod tests {
 
     #[test]
     fn mse_on_uniform_is_about_min_max() {
-        let mut rng = Rng(3);
+        let mut rng = Rng(SplitMix64::new(3));
         let v: Vec<f32> = (0..200_000)
             .map(|_| (rng.uniform() * 2.0 - 1.0) as f32)
             .collect();
@@ -798,7 +792,7 @@ mod tests {
 
     #[test]
     fn relu_outputs_keep_zero_lower_bound() {
-        let mut rng = Rng(11);
+        let mut rng = Rng(SplitMix64::new(11));
         // Half exact zeros, half exponential: a ReLU-like tensor.
         let v: Vec<f32> = (0..100_000)
             .map(|i| {

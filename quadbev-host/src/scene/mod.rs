@@ -32,7 +32,7 @@ use crate::rig::Rig;
 use crate::Result;
 use classes::ObjectClass;
 use gt::{GroundTruth, VoxelGrid};
-use rng::SplitMix64;
+use quadbev_rng::SplitMix64;
 use road::{Carpark, Road};
 
 /// What to generate, and on which grids to write the ground truth.
