@@ -85,7 +85,17 @@ impl Weights {
                     );
                     continue;
                 }
-                _ => continue,
+                // No weights.
+                Op::Act(_)
+                | Op::MaxPool { .. }
+                | Op::AvgPool { .. }
+                | Op::Add
+                | Op::Concat
+                | Op::Upsample { .. }
+                | Op::GridSample { .. }
+                | Op::Softmax
+                | Op::Reshape
+                | Op::BevPool => continue,
             };
             let k = c.kernel[0] * c.kernel[1];
             let cog = c.out_ch / c.groups;

@@ -114,8 +114,8 @@ impl<'a> Executor<'a> {
             }
             let dt = t0.elapsed().as_secs_f64();
             match out.stage_seconds.last_mut() {
-                Some((s, acc)) if *s == node.stage => *acc += dt,
-                _ => out.stage_seconds.push((node.stage.clone(), dt)),
+                Some((s, acc)) if *s == node.stage.name() => *acc += dt,
+                _ => out.stage_seconds.push((node.stage.name().to_string(), dt)),
             }
         }
         for (t, v) in vals {
@@ -394,7 +394,7 @@ mod tests {
         ];
         g.nodes = vec![Node {
             name: "pool".into(),
-            stage: "view".into(),
+            stage: crate::graph::Stage::View,
             op: Op::BevPool,
             inputs: vec![0, 1],
             output: 2,

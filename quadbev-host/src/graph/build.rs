@@ -13,13 +13,14 @@
 
 use super::config::{BackboneAct, GridSpec, NetConfig};
 use super::{
-    Activation, BiasInit, Constant, Conv, Graph, Node, Op, Tensor, TensorId, UpsampleMode, Weight,
+    Activation, BiasInit, Constant, Conv, Graph, Node, Op, Stage, Tensor, TensorId, UpsampleMode,
+    Weight,
 };
 use crate::{Error, Result};
 
 struct Builder {
     g: Graph,
-    stage: String,
+    stage: Stage,
 }
 
 impl Builder {
@@ -39,7 +40,7 @@ impl Builder {
         let out = self.tensor(name, shape);
         self.g.nodes.push(Node {
             name: name.to_string(),
-            stage: self.stage.clone(),
+            stage: self.stage,
             op,
             inputs,
             output: out,
@@ -290,7 +291,7 @@ pub fn build(cfg: &NetConfig) -> Result<Graph> {
             inputs: Vec::new(),
             outputs: Vec::new(),
         },
-        stage: String::new(),
+        stage: Stage::Backbone,
     };
     let n = cfg.cameras;
     let c = cfg.context_channels;
@@ -314,7 +315,7 @@ pub fn build(cfg: &NetConfig) -> Result<Graph> {
     let ac = UpsampleMode::BilinearAlignCorners;
 
     // 1. Backbone: ELAN (YOLOv7), stride 16 and 32 outputs.
-    b.stage = "backbone".into();
+    b.stage = Stage::Backbone;
     let mut x = img;
     for (i, (&ch, s)) in cfg.stem.iter().zip([1, 2, 1, 2]).enumerate() {
         x = b.conv_act(&format!("backbone.stem.{i}"), x, ch, 3, s, act);
@@ -343,14 +344,14 @@ pub fn build(cfg: &NetConfig) -> Result<Graph> {
     let (c4, c5) = (feats[1], feats[2]);
 
     // 2. Image neck: LSS-FPN.
-    b.stage = "neck".into();
+    b.stage = Stage::Neck;
     let up = b.upsample("neck.up", c5, 2, ac);
     let cat = b.concat("neck.cat", vec![c4, up]);
     let y = b.conv_act("neck.conv.0", cat, cfg.neck_channels, 3, 1, relu);
     let feat = b.conv_act("neck.conv.1", y, cfg.neck_channels, 3, 1, relu);
 
     // 3. Depth net: BEVDepth layout, all CNN.
-    b.stage = "depth".into();
+    b.stage = Stage::Depth;
     let r = b.conv_act("depth.reduce_conv", feat, cfg.depth_mid, 3, 1, relu);
     let ctx = b.conv_act("depth.context_conv.0", r, cfg.depth_mid, 3, 1, relu);
     let ctx = b.conv_full("depth.context_conv.1", ctx, c, 1, 1, 1, BiasInit::Plain);
@@ -378,7 +379,7 @@ pub fn build(cfg: &NetConfig) -> Result<Graph> {
     let depth = b.node("depth.softmax", Op::Softmax, vec![logits], ds);
 
     // 4. View transformer: BEVPoolV2 over the precomputed tables.
-    b.stage = "view".into();
+    b.stage = Stage::View;
     let bev = b.node(
         "view.bev_pool",
         Op::BevPool,
@@ -388,7 +389,7 @@ pub fn build(cfg: &NetConfig) -> Result<Graph> {
     b.output(bev, "bev_curr");
 
     // 5. Temporal fusion: BEVDet4D, warp the history and concatenate.
-    b.stage = "temporal".into();
+    b.stage = Stage::Temporal;
     let mut cat = vec![bev];
     for (k, &(prev, grid)) in history.iter().enumerate() {
         cat.push(b.grid_sample(&format!("temporal.warp.{}", k + 1), prev, grid));
@@ -400,7 +401,7 @@ pub fn build(cfg: &NetConfig) -> Result<Graph> {
     };
 
     // 6. BEV encoder: ResNet stages with stride 2, then FPN_LSS back to the full grid.
-    b.stage = "bev_encoder".into();
+    b.stage = Stage::BevEncoder;
     let mut x = fused;
     let mut outs = Vec::new();
     for s in 0..3 {
@@ -415,7 +416,7 @@ pub fn build(cfg: &NetConfig) -> Result<Graph> {
         }
         outs.push(x);
     }
-    b.stage = "bev_neck".into();
+    b.stage = Stage::BevNeck;
     let inner = 2 * cfg.bev_neck_channels;
     let up = b.upsample("bev_neck.up1", outs[2], 4, ac);
     let cat = b.concat("bev_neck.cat", vec![outs[0], up]);
@@ -439,7 +440,7 @@ pub fn build(cfg: &NetConfig) -> Result<Graph> {
     }
 
     // 7a. Detection: CenterPoint separate heads on the BEV grid.
-    b.stage = "det".into();
+    b.stage = Stage::Det;
     let e = b.task_encoder("det", shared, cfg.det.encoder);
     for (head, out) in [
         ("heatmap", cfg.det.classes),
@@ -460,7 +461,7 @@ pub fn build(cfg: &NetConfig) -> Result<Graph> {
     }
 
     // 7b. Map: BEVFusion segmentation head at its own grid.
-    b.stage = "map".into();
+    b.stage = Stage::Map;
     let e = b.task_encoder("map", shared, cfg.map.encoder);
     let (mx, my) = (cfg.map.grid.nx(), cfg.map.grid.ny());
     let g = b.constant(
@@ -483,7 +484,7 @@ pub fn build(cfg: &NetConfig) -> Result<Graph> {
     b.output(o, "map.logits");
 
     // 7c. Lane: BEVLaneDet, transposed-conv upsampling then 1x1 heads.
-    b.stage = "lane".into();
+    b.stage = Stage::Lane;
     let e = b.task_encoder("lane", shared, cfg.lane.encoder);
     let s = cfg.lane.upsample;
     let y = if s > 1 {
@@ -529,7 +530,7 @@ pub fn build(cfg: &NetConfig) -> Result<Graph> {
     }
 
     // 7d. Occupancy: FlashOcc, channel-to-height.
-    b.stage = "occ".into();
+    b.stage = Stage::Occ;
     let e = b.task_encoder("occ", shared, cfg.occ.encoder);
     let (ox, oy) = (cfg.occ.grid.nx(), cfg.occ.grid.ny());
     let g = b.constant(
@@ -593,6 +594,16 @@ mod tests {
         assert_eq!(shape(&g, "map.logits"), vec![1, 6, 40, 40]);
         assert_eq!(shape(&g, "lane.embedding"), vec![1, 2, 64, 64]);
         assert_eq!(shape(&g, "occ.logits"), vec![1, 8, 18, 40, 40]);
+    }
+
+    #[test]
+    fn every_stage_once_in_execution_order() {
+        for cfg in [NetConfig::tiny(), NetConfig::paper()] {
+            let g = build(&cfg).unwrap();
+            let names: Vec<String> = g.stages(0).into_iter().map(|s| s.name).collect();
+            let want: Vec<&str> = Stage::ALL.iter().map(|s| s.name()).collect();
+            assert_eq!(names, want);
+        }
     }
 
     #[test]

@@ -4,6 +4,12 @@
 //! ([`crate::quantize`], whose INT8 graph the blob writer serializes) all walk this same plain
 //! data.
 //!
+//! Adding an [`Op`]: its definition here, its float kernel (`float::exec` and `float::ops`),
+//! its INT8 lowering (`quantize/lower/`); every other match over `Op` (ONNX export, synthetic
+//! weights, [`Graph::node_macs`], [`Graph::node_params`], the quantizer's per-op properties) is
+//! exhaustive, so the compiler names each place that has to say something about it. The same
+//! holds for a new [`Stage`] (its name and its INT8 head).
+//!
 //! Layouts: camera stages are NCHW with the cameras as the batch (`[N][C][H][W]`); BEV tensors are
 //! `[1][C][ny][nx]` (row = y index, column = x index); sample grids are `[1][Ho][Wo][2]` holding
 //! normalized (x, y). Every op reads its inputs in the order of [`Node::inputs`] and writes one
@@ -182,13 +188,82 @@ pub enum Op {
     BevPool,
 }
 
+/// The stage of the network a node belongs to, in execution order: the shared extractor
+/// (backbone to BEV neck), then the four heads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Stage {
+    /// The image backbone (ELAN, YOLOv7), stride 16 and 32 outputs.
+    Backbone,
+    /// The image neck (LSS-FPN).
+    Neck,
+    /// The depth net (BEVDepth layout): depth distribution and context.
+    Depth,
+    /// The view transformer (BEVPoolV2 over the precomputed tables).
+    View,
+    /// Temporal fusion (BEVDet4D: the warped history concatenated with the current BEV).
+    Temporal,
+    /// The BEV encoder (ResNet stages with stride 2).
+    BevEncoder,
+    /// The BEV neck (FPN_LSS back to the full grid).
+    BevNeck,
+    /// The detection head (CenterPoint).
+    Det,
+    /// The map segmentation head (BEVFusion).
+    Map,
+    /// The lane head (BEVLaneDet).
+    Lane,
+    /// The occupancy head (FlashOcc).
+    Occ,
+}
+
+impl Stage {
+    /// Every stage, in execution order.
+    pub const ALL: [Stage; 11] = [
+        Stage::Backbone,
+        Stage::Neck,
+        Stage::Depth,
+        Stage::View,
+        Stage::Temporal,
+        Stage::BevEncoder,
+        Stage::BevNeck,
+        Stage::Det,
+        Stage::Map,
+        Stage::Lane,
+        Stage::Occ,
+    ];
+
+    /// The name in reports and timings (and the first component of its nodes' names), e.g.
+    /// `bev_encoder`.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Stage::Backbone => "backbone",
+            Stage::Neck => "neck",
+            Stage::Depth => "depth",
+            Stage::View => "view",
+            Stage::Temporal => "temporal",
+            Stage::BevEncoder => "bev_encoder",
+            Stage::BevNeck => "bev_neck",
+            Stage::Det => "det",
+            Stage::Map => "map",
+            Stage::Lane => "lane",
+            Stage::Occ => "occ",
+        }
+    }
+}
+
+impl std::fmt::Display for Stage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// One node: an op, its inputs and its output.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Node {
     /// Unique name, e.g. `backbone.stage1.cv1`.
     pub name: String,
-    /// Stage it belongs to (reporting and timing), e.g. `backbone`.
-    pub stage: String,
+    /// Stage it belongs to (reporting, timing, and the head of its INT8 ops).
+    pub stage: Stage,
     /// The op.
     pub op: Op,
     /// Input tensors.
@@ -268,7 +343,15 @@ impl Graph {
             }
             Op::Linear { in_f, .. } => out.numel() as u64 * *in_f as u64,
             Op::BevPool => bev_points * out.shape[1] as u64,
-            _ => 0,
+            Op::Act(_)
+            | Op::MaxPool { .. }
+            | Op::AvgPool { .. }
+            | Op::Add
+            | Op::Concat
+            | Op::Upsample { .. }
+            | Op::GridSample { .. }
+            | Op::Softmax
+            | Op::Reshape => 0,
         }
     }
 
@@ -281,7 +364,16 @@ impl Graph {
         match &node.op {
             Op::Conv2d(c) | Op::ConvTranspose2d(c) => n(&c.weight) + n(&c.bias),
             Op::Linear { weight, bias, .. } => n(weight) + n(bias),
-            _ => 0,
+            Op::Act(_)
+            | Op::MaxPool { .. }
+            | Op::AvgPool { .. }
+            | Op::Add
+            | Op::Concat
+            | Op::Upsample { .. }
+            | Op::GridSample { .. }
+            | Op::Softmax
+            | Op::Reshape
+            | Op::BevPool => 0,
         }
     }
 
@@ -289,9 +381,9 @@ impl Graph {
     pub fn stages(&self, bev_points: u64) -> Vec<StageInfo> {
         let mut out: Vec<StageInfo> = Vec::new();
         for node in &self.nodes {
-            if out.last().is_none_or(|s| s.name != node.stage) {
+            if out.last().is_none_or(|s| s.name != node.stage.name()) {
                 out.push(StageInfo {
-                    name: node.stage.clone(),
+                    name: node.stage.name().to_string(),
                     macs: 0,
                     params: 0,
                     output_shape: Vec::new(),

@@ -3,4 +3,5 @@
 
 pub mod calib;
 pub mod convert;
+mod lower;
 pub mod lut;
