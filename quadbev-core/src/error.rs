@@ -10,7 +10,8 @@ use core::fmt;
 pub enum Error {
     /// A dimension that must be non-zero (channels, stride, kernel size, ...) is zero.
     ZeroDimension(&'static str),
-    /// A slice's length does not match the shape it is declared with.
+    /// A slice's length does not match the shape it is declared with (in the slice's own
+    /// units: elements of a typed slice, bytes of a byte buffer such as the arena).
     BufferLength {
         /// Which buffer.
         what: &'static str,
@@ -229,7 +230,7 @@ impl fmt::Display for Error {
                 what,
                 expected,
                 actual,
-            } => write!(f, "{what}: expected {expected} elements, got {actual}"),
+            } => write!(f, "{what}: expected length {expected}, got {actual}"),
             Error::SizeOverflow(what) => write!(f, "size arithmetic overflows for {what}"),
             Error::InvalidParameter(what) => write!(f, "invalid parameter: {what}"),
             Error::ShapeMismatch(what) => write!(f, "shape mismatch: {what}"),
@@ -304,5 +305,20 @@ pub fn check_len(what: &'static str, expected: usize, actual: usize) -> Result<(
             expected,
             actual,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn buffer_length_says_length_not_elements() {
+        // The arena is a byte buffer: its length error must not claim to count elements.
+        let e = check_len("arena bytes", 1024, 1000).unwrap_err();
+        let s = std::format!("{e}");
+        assert_eq!(s, "arena bytes: expected length 1024, got 1000");
+        let c: Cause = e.into();
+        assert_eq!(std::format!("{c}"), s);
     }
 }
