@@ -12,6 +12,7 @@ pub mod frames;
 pub mod graph;
 pub mod inspect;
 pub mod int8;
+pub mod limits;
 pub mod npy;
 pub mod onnx;
 pub mod outputs;

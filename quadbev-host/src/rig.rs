@@ -90,6 +90,9 @@ pub struct Rig {
     pub transform: ImageTransform,
 }
 
+/// Longest camera name, bytes.
+pub const MAX_CAMERA_NAME: usize = 64;
+
 /// nuScenes sensor size.
 const NUSC_W: u32 = 1600;
 const NUSC_H: u32 = 900;
@@ -134,8 +137,9 @@ impl ImageTransform {
         )
     }
 
-    /// Checks the transform: positive sizes, finite positive resize, crop window inside the
-    /// resized image.
+    /// Checks the transform: positive sizes, finite positive resize, sensor and resized image
+    /// at most [`crate::limits::MAX_SENSOR_SIDE`] a side, output at most
+    /// [`crate::limits::MAX_IMAGE_SIDE`], crop window inside the resized image.
     pub fn validate(&self) -> Result<()> {
         if self.sensor_w == 0 || self.sensor_h == 0 {
             return Err(Error::invalid(format!(
@@ -153,6 +157,31 @@ impl ImageTransform {
             return Err(Error::invalid(format!(
                 "image transform: resize {} must be finite and positive",
                 self.resize
+            )));
+        }
+        let max = crate::limits::MAX_SENSOR_SIDE;
+        if self.sensor_w > max || self.sensor_h > max {
+            return Err(Error::invalid(format!(
+                "image transform: sensor size {}x{} is above the limit of {max} pixels a side",
+                self.sensor_w, self.sensor_h
+            )));
+        }
+        // Computed in f64 before the cast to u32 saturates.
+        let (rw, rh) = (
+            (self.sensor_w as f64 * self.resize as f64).round(),
+            (self.sensor_h as f64 * self.resize as f64).round(),
+        );
+        if rw > max as f64 || rh > max as f64 {
+            return Err(Error::invalid(format!(
+                "image transform: resize {} makes the {}x{} sensor image {rw}x{rh}, above the limit of {max} pixels a side",
+                self.resize, self.sensor_w, self.sensor_h
+            )));
+        }
+        let out_max = crate::limits::MAX_IMAGE_SIDE;
+        if self.out_w as usize > out_max || self.out_h as usize > out_max {
+            return Err(Error::invalid(format!(
+                "image transform: output size {}x{} is above the limit of {out_max} pixels a side",
+                self.out_w, self.out_h
             )));
         }
         let (rw, rh) = (self.resized_w() as u64, self.resized_h() as u64);
@@ -261,6 +290,18 @@ impl Camera {
         let who = format!("camera {index} ({:?})", self.name);
         if self.name.is_empty() {
             return Err(Error::invalid(format!("camera {index}: empty name")));
+        }
+        // Names become parts of file names (`scene --out`): no separators, no leading dot.
+        if self.name.len() > MAX_CAMERA_NAME
+            || self.name.starts_with('.')
+            || !self
+                .name
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b"_-.".contains(&b))
+        {
+            return Err(Error::invalid(format!(
+                "{who}: a camera name is 1..={MAX_CAMERA_NAME} characters of A-Z, a-z, 0-9, `_`, `-` and `.`, not starting with `.` (it names output files)"
+            )));
         }
         for (what, v) in [("fx", self.fx), ("fy", self.fy)] {
             if !(v.is_finite() && v > 0.0) {
@@ -456,7 +497,7 @@ impl Rig {
 
     /// Reads a rig file (JSON, format in the module doc) and validates it.
     pub fn from_file(path: &Path) -> Result<Rig> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = crate::limits::read_text_file(path)?;
         Rig::from_json(&text).map_err(|e| match e {
             Error::Format { msg, .. } | Error::Invalid(msg) => {
                 Error::format(path.display().to_string(), msg)
@@ -528,11 +569,18 @@ impl Rig {
         serde_json::to_string_pretty(&file).unwrap_or_default()
     }
 
-    /// Checks the whole rig: at least one camera, unique names, each camera valid, transform
-    /// valid.
+    /// Checks the whole rig: 1..=[`crate::limits::MAX_CAMERAS`] cameras, unique names, each
+    /// camera valid, transform valid.
     pub fn validate(&self) -> Result<()> {
         if self.cameras.is_empty() {
             return Err(Error::invalid("rig has no cameras"));
+        }
+        if self.cameras.len() > crate::limits::MAX_CAMERAS {
+            return Err(Error::invalid(format!(
+                "rig has {} cameras, the limit is {}",
+                self.cameras.len(),
+                crate::limits::MAX_CAMERAS
+            )));
         }
         for (i, c) in self.cameras.iter().enumerate() {
             c.validate(i)?;
@@ -544,6 +592,29 @@ impl Rig {
             }
         }
         self.transform.validate()
+    }
+}
+
+impl Rig {
+    /// Errors unless the rig feeds `cfg`: one camera per network camera, and the transform's
+    /// output exactly the network input size.
+    pub fn check_for(&self, cfg: &crate::graph::NetConfig) -> Result<()> {
+        if self.cameras.len() != cfg.cameras {
+            return Err(Error::invalid(format!(
+                "the rig has {} cameras, the network `{}` takes {}",
+                self.cameras.len(),
+                cfg.name,
+                cfg.cameras
+            )));
+        }
+        let t = &self.transform;
+        if (t.out_w as usize, t.out_h as usize) != (cfg.image_w, cfg.image_h) {
+            return Err(Error::invalid(format!(
+                "the rig's output size {}x{} is not the network `{}` input size {}x{}",
+                t.out_w, t.out_h, cfg.name, cfg.image_w, cfg.image_h
+            )));
+        }
+        Ok(())
     }
 }
 
@@ -674,5 +745,59 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("rig.json"), "{e}");
+    }
+
+    #[test]
+    fn rig_sizes_and_names_are_bounded() {
+        let over = |f: &dyn Fn(&mut Rig)| {
+            let mut rig = Rig::nuscenes_like(704, 256);
+            f(&mut rig);
+            err_of(&rig.to_json())
+        };
+        // A sensor that would make a 30 GB image, a resize that would, an output larger than
+        // any network input, more cameras than any network.
+        let e = over(&|r| r.transform.sensor_w = 100_000);
+        assert!(e.contains("sensor size") && e.contains("8192"), "{e}");
+        let e = over(&|r| r.transform.resize = 1000.0);
+        assert!(e.contains("resize 1000"), "{e}");
+        let e = over(&|r| {
+            r.transform = ImageTransform {
+                sensor_w: 8192,
+                sensor_h: 8192,
+                resize: 1.0,
+                crop_x: 0,
+                crop_y: 0,
+                out_w: 8192,
+                out_h: 256,
+            }
+        });
+        assert!(e.contains("output size 8192x256"), "{e}");
+        let e = over(&|r| {
+            let c = r.cameras[0].clone();
+            r.cameras = (0..17)
+                .map(|i| Camera {
+                    name: format!("C{i}"),
+                    ..c.clone()
+                })
+                .collect();
+        });
+        assert!(e.contains("17 cameras"), "{e}");
+        // Camera names become file names: no path separators or hidden names.
+        for name in ["../../x", "a/b", ".hidden", "CAM FRONT", &"C".repeat(65)] {
+            let e = over(&|r| r.cameras[1].name = name.to_string());
+            assert!(e.contains("camera name"), "{name}: {e}");
+        }
+        // A rig for another network.
+        let cfg = crate::graph::NetConfig::tiny();
+        let e = Rig::nuscenes_like(704, 256)
+            .check_for(&cfg)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("704x256") && e.contains("192x64"), "{e}");
+        let mut rig = Rig::nuscenes_like(192, 64);
+        rig.cameras.pop();
+        let e = rig.check_for(&cfg).unwrap_err().to_string();
+        assert!(e.contains("5 cameras"), "{e}");
+        Rig::nuscenes_like(192, 64).check_for(&cfg).unwrap();
     }
 }

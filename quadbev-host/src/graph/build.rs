@@ -278,7 +278,8 @@ pub fn resample_grid(from: &GridSpec, to: &GridSpec) -> Vec<f32> {
     g
 }
 
-/// Builds the network described by `cfg`.
+/// Builds the network described by `cfg` (checked by [`NetConfig::validate`] first and by
+/// [`crate::limits::check_graph`] last).
 pub fn build(cfg: &NetConfig) -> Result<Graph> {
     cfg.validate()?;
     let mut b = Builder {
@@ -551,6 +552,7 @@ pub fn build(cfg: &NetConfig) -> Result<Graph> {
     );
     b.output(o, "occ.logits");
 
+    crate::limits::check_graph(&b.g)?;
     Ok(b.g)
 }
 

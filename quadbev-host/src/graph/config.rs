@@ -335,7 +335,7 @@ impl NetConfig {
 
     /// `preset` (default `tiny`) overridden by a TOML (`.toml`) or JSON (anything else) file.
     pub fn from_file(path: &Path, preset: Option<&str>) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = crate::limits::read_text_file(path)?;
         let what = path.display().to_string();
         let value: serde_json::Value = if path.extension().is_some_and(|e| e == "toml") {
             toml::from_str(&text).map_err(|e| Error::format(&what, e))?
@@ -368,11 +368,27 @@ impl NetConfig {
         Ok(cfg)
     }
 
-    /// Checks the sizes the graph builder relies on.
+    /// Checks the sizes the graph builder relies on and the per-field bounds of
+    /// [`crate::limits`] (every error names the field); the structural limits that need the
+    /// built graph are [`crate::limits::check_graph`].
     pub fn validate(&self) -> Result<()> {
+        use crate::limits::{self as l, check_range};
         let bad = |m: String| Err(Error::invalid(m));
-        if self.cameras == 0 || self.image_h == 0 || self.image_w == 0 {
-            return bad("cameras, image_h and image_w must be positive".into());
+        check_range(
+            "cameras",
+            self.cameras,
+            1,
+            l::MAX_CAMERAS,
+            "cameras of a rig",
+        )?;
+        for (field, v) in [("image_h", self.image_h), ("image_w", self.image_w)] {
+            check_range(
+                field,
+                v,
+                32,
+                l::MAX_IMAGE_SIDE,
+                "network input side, pixels",
+            )?;
         }
         if !self.image_h.is_multiple_of(32) || !self.image_w.is_multiple_of(32) {
             return bad(format!(
@@ -380,47 +396,99 @@ impl NetConfig {
                 self.image_h, self.image_w
             ));
         }
-        let widths = self
-            .stem
-            .iter()
-            .chain(&self.elan_hidden)
-            .chain(&self.elan_out)
-            .chain(&self.bev_channels)
-            .chain([
-                &self.neck_channels,
-                &self.depth_mid,
-                &self.depth_aspp,
-                &self.context_channels,
-                &self.bev_neck_channels,
-                &self.det.encoder,
-                &self.det.head_conv,
-                &self.det.classes,
-                &self.map.encoder,
-                &self.map.channels,
-                &self.map.classes,
-                &self.lane.encoder,
-                &self.lane.channels,
-                &self.lane.classes,
-                &self.occ.encoder,
-                &self.occ.channels,
-                &self.occ.z_bins,
-                &self.occ.classes,
-            ]);
-        for &w in widths {
-            if w == 0 || w > 1 << 16 {
-                return bad(format!("channel count {w} out of range 1..=65536"));
+        let mut widths: Vec<(String, usize)> = Vec::new();
+        for (name, arr) in [
+            ("stem", &self.stem[..]),
+            ("elan_hidden", &self.elan_hidden[..]),
+            ("elan_out", &self.elan_out[..]),
+            ("bev_channels", &self.bev_channels[..]),
+        ] {
+            widths.extend(
+                arr.iter()
+                    .enumerate()
+                    .map(|(i, &w)| (format!("{name}[{i}]"), w)),
+            );
+        }
+        for (name, w) in [
+            ("neck_channels", self.neck_channels),
+            ("depth_mid", self.depth_mid),
+            ("depth_aspp", self.depth_aspp),
+            ("context_channels", self.context_channels),
+            ("bev_neck_channels", self.bev_neck_channels),
+            ("det.encoder", self.det.encoder),
+            ("det.head_conv", self.det.head_conv),
+            ("det.classes", self.det.classes),
+            ("map.encoder", self.map.encoder),
+            ("map.channels", self.map.channels),
+            ("map.classes", self.map.classes),
+            ("lane.encoder", self.lane.encoder),
+            ("lane.channels", self.lane.channels),
+            ("lane.classes", self.lane.classes),
+            ("occ.encoder", self.occ.encoder),
+            ("occ.channels", self.occ.channels),
+            ("occ.z_bins", self.occ.z_bins),
+            ("occ.classes", self.occ.classes),
+        ] {
+            widths.push((name.to_string(), w));
+        }
+        for (name, w) in &widths {
+            check_range(
+                name,
+                *w,
+                1,
+                l::MAX_CHANNELS,
+                "channels: the engine's conv output limit",
+            )?;
+        }
+        // Widths the builder derives from two fields.
+        for (name, w) in [
+            (
+                "2 x bev_neck_channels (the BEV neck's inner width)",
+                2 * self.bev_neck_channels,
+            ),
+            (
+                "2 x occ.channels (the occupancy MLP's hidden width)",
+                2 * self.occ.channels,
+            ),
+            (
+                "occ.z_bins x occ.classes (the occupancy MLP's output)",
+                self.occ.z_bins * self.occ.classes,
+            ),
+        ] {
+            if w > l::MAX_CHANNELS {
+                return bad(format!(
+                    "{name} = {w} is above the engine's {} output channels",
+                    l::MAX_CHANNELS
+                ));
             }
         }
         if self.stem.iter().chain(&self.elan_out).any(|c| c % 2 != 0) {
             return bad("stem and ELAN output channels must be even".into());
         }
-        if self.elan_depth == 0 || !self.elan_depth.is_multiple_of(2) {
+        check_range(
+            "elan_depth",
+            self.elan_depth,
+            2,
+            l::MAX_ELAN_DEPTH,
+            "chained convs per ELAN block",
+        )?;
+        if !self.elan_depth.is_multiple_of(2) {
             return bad("elan_depth must be a positive even number".into());
         }
-        if self.frames == 0 || self.frames > 16 {
-            return bad("frames must be in 1..=16".into());
+        if self.frames == 0 || self.frames > l::MAX_FRAMES_FUSED {
+            return bad(format!("frames must be in 1..={}", l::MAX_FRAMES_FUSED));
         }
-        self.depth.bins().validate()?;
+        self.depth
+            .bins()
+            .validate()
+            .map_err(|e| Error::invalid(format!("depth: {e}")))?;
+        check_range(
+            "depth (bin count)",
+            self.depth.count(),
+            1,
+            l::MAX_DEPTH_BINS,
+            "depth bins",
+        )?;
         for (what, g) in [
             ("bev", &self.bev),
             ("map.grid", &self.map.grid),
@@ -429,8 +497,14 @@ impl NetConfig {
             g.bev_grid()
                 .validate()
                 .map_err(|e| Error::invalid(format!("{what}: {e}")))?;
-            if g.nx() < 2 || g.ny() < 2 || g.nx() > 4096 || g.ny() > 4096 {
-                return bad(format!("{what}: need cell > 0 and 2..=4096 cells per side"));
+            if g.nx() < 2 || g.ny() < 2 || g.nx() > l::MAX_GRID_SIDE || g.ny() > l::MAX_GRID_SIDE {
+                return bad(format!(
+                    "{what}: {} x {} cells; need cell > 0 and 2..={} cells per side (the engine resamples a row of at most {} cells)",
+                    g.nx(),
+                    g.ny(),
+                    l::MAX_GRID_SIDE,
+                    l::MAX_GRID_SIDE
+                ));
             }
         }
         if !self.bev.nx().is_multiple_of(8) || !self.bev.ny().is_multiple_of(8) {
@@ -443,8 +517,14 @@ impl NetConfig {
         if ![1, 2, 4].contains(&self.lane.upsample) {
             return bad("lane.upsample must be 1, 2 or 4".into());
         }
-        if self.bev_blocks.contains(&0) {
-            return bad("bev_blocks must be at least 1 per stage".into());
+        for (i, &b) in self.bev_blocks.iter().enumerate() {
+            check_range(
+                &format!("bev_blocks[{i}]"),
+                b,
+                1,
+                l::MAX_BEV_BLOCKS,
+                "basic blocks per BEV encoder stage",
+            )?;
         }
         Ok(())
     }
@@ -512,5 +592,75 @@ mod tests {
         let c = NetConfig::from_file(&j, Some("tiny")).unwrap();
         assert_eq!((c.frames, c.image_w), (2, 192));
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    fn err_of(overrides: serde_json::Value) -> String {
+        match NetConfig::from_overrides(overrides, Some("tiny")) {
+            Ok(cfg) => match crate::graph::build(&cfg) {
+                Ok(_) => panic!("accepted"),
+                Err(e) => e.to_string(),
+            },
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn every_size_has_an_upper_bound_naming_the_field() {
+        use serde_json::json;
+        for (over, field) in [
+            (json!({"context_channels": 65536}), "context_channels"),
+            (json!({"elan_hidden": [8, 16, 65536, 24]}), "elan_hidden[2]"),
+            (json!({"occ": {"classes": 2000}}), "occ.classes"),
+            (json!({"elan_depth": 1000}), "elan_depth"),
+            (json!({"bev_blocks": [1, 100000, 1]}), "bev_blocks[1]"),
+            (json!({"cameras": 1000}), "cameras"),
+            (json!({"image_w": 1 << 20}), "image_w"),
+            (json!({"image_h": 4096}), "image_h"),
+            (
+                json!({"depth": {"min": 1.0, "max": 60.0, "step": 1e-6}}),
+                "depth",
+            ),
+            (json!({"frames": 1000000}), "frames"),
+            (json!({"bev": {"cell": 0.001}}), "bev"),
+            (json!({"map": {"grid": {"cell": 0.01}}}), "map.grid"),
+            (
+                json!({"occ": {"z_bins": 64, "classes": 18}}),
+                "occ.z_bins x occ.classes",
+            ),
+            (json!({"bev_neck_channels": 1024}), "2 x bev_neck_channels"),
+        ] {
+            let e = err_of(over.clone());
+            assert!(e.contains(field), "{over}: `{e}` does not name `{field}`");
+        }
+    }
+
+    #[test]
+    fn structural_limits_are_checked_when_the_graph_is_built() {
+        use serde_json::json;
+        // Each field in range, but the temporal concat (context x frames) is too deep a kernel.
+        let e = err_of(json!({"context_channels": 1024, "frames": 16}));
+        assert!(
+            e.contains("kernel depth") && e.contains("bev_encoder"),
+            "{e}"
+        );
+        // A tensor larger than a u32 arena offset can address.
+        let e = err_of(
+            json!({"preset": "paper", "cameras": 16, "image_w": 2048, "image_h": 2048,
+            "stem": [1024, 64, 64, 128]}),
+        );
+        assert!(e.contains("backbone.stem.0") && e.contains("u32"), "{e}");
+        // Within every tensor limit, but hours of compute a frame.
+        let e = err_of(json!({"preset": "paper", "cameras": 16, "image_w": 2048, "image_h": 1024}));
+        assert!(e.contains("GMAC"), "{e}");
+    }
+
+    #[test]
+    fn a_65536_channel_config_never_reaches_the_weights() {
+        // `Weights::synthetic` takes a built graph; the config that asked it for 154 GB is
+        // refused before any graph (or weight) exists.
+        let mut c = NetConfig::paper();
+        c.elan_out[3] = 65536;
+        let e = crate::graph::build(&c).unwrap_err().to_string();
+        assert!(e.contains("elan_out[3]") && e.contains("1024"), "{e}");
     }
 }
