@@ -24,6 +24,9 @@ pub enum Error {
     Invalid(String),
     /// The no_std core rejected something.
     Core(quadbev_core::Error),
+    /// The core rejected a model blob (its bytes, not the caller): displayed once prefixed
+    /// with "model blob" (the core's blob errors already start so).
+    Blob(quadbev_core::Error),
 }
 
 /// Result with the host's [`Error`].
@@ -43,6 +46,11 @@ impl Error {
         }
     }
 
+    /// An [`Error::Blob`]: `e` came from checking a model blob's bytes.
+    pub fn blob(e: quadbev_core::Error) -> Self {
+        Error::Blob(e)
+    }
+
     /// An [`Error::Format`] for `what`.
     pub fn format(what: impl Into<String>, msg: impl fmt::Display) -> Self {
         Error::Format {
@@ -59,6 +67,14 @@ impl fmt::Display for Error {
             Error::Format { what, msg } => write!(f, "{what}: {msg}"),
             Error::Invalid(msg) => write!(f, "{msg}"),
             Error::Core(e) => write!(f, "{e}"),
+            Error::Blob(e) => {
+                let s = e.to_string();
+                if s.starts_with("model blob") || s.starts_with("not a model blob") {
+                    f.write_str(&s)
+                } else {
+                    write!(f, "model blob: {s}")
+                }
+            }
         }
     }
 }
@@ -67,7 +83,7 @@ impl std::error::Error for Error {
     fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
         match self {
             Error::Io { source, .. } => Some(source),
-            Error::Core(e) => Some(e),
+            Error::Core(e) | Error::Blob(e) => Some(e),
             _ => None,
         }
     }
@@ -76,5 +92,24 @@ impl std::error::Error for Error {
 impl From<quadbev_core::Error> for Error {
     fn from(e: quadbev_core::Error) -> Self {
         Error::Core(e)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn blob_errors_say_model_blob_once() {
+        let e = Error::blob(quadbev_core::Error::BlobBadMagic).to_string();
+        assert_eq!(e, "not a model blob: magic is not QBEV");
+        let e = Error::blob(quadbev_core::Error::BlobTruncated { needed: 9, len: 3 }).to_string();
+        assert_eq!(e, "model blob truncated: needs 9 bytes, has 3");
+        let e = Error::blob(quadbev_core::Error::Tensor {
+            index: 4,
+            cause: quadbev_core::error::Cause::Rule("offset not aligned"),
+        })
+        .to_string();
+        assert_eq!(e, "model blob: tensor 4: offset not aligned");
     }
 }

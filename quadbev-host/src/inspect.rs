@@ -261,14 +261,14 @@ impl Inspection {
             let what = what.to_string();
             move |e: quadbev_core::Error| Error::invalid(format!("{what}: {e}"))
         };
-        let blob = Blob::parse(aligned.as_bytes()).map_err(err("model blob"))?;
+        let blob = Blob::parse(aligned.as_bytes()).map_err(Error::blob)?;
         let meta = ModelMeta::from_blob(&blob).ok().map(|(m, _)| m);
         let sections = blob
             .sections()
             .map(|s| (format::kind_name(s.kind_raw()).to_string(), s.bytes().len()))
             .collect();
-        let mut lb = LoadBuffers::for_blob(&blob).map_err(err("model blob"))?;
-        let m = lb.load(&blob).map_err(err("model blob"))?;
+        let mut lb = LoadBuffers::for_blob(&blob).map_err(Error::blob)?;
+        let m = lb.load(&blob).map_err(Error::blob)?;
         let mut ops = Vec::with_capacity(m.op_count());
         for k in 0..m.op_count() {
             let op = m.op(k).map_err(err("op"))?;

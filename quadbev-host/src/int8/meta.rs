@@ -2,12 +2,24 @@
 //! of its graph inputs and head outputs) and Rig section (the rig JSON the BEV-pool tables
 //! were computed from). Firmware ignores both; the host checks them before it runs a blob.
 
+use quadbev_core::exec::graph::{Elem, Model};
+use quadbev_core::kernels::Nhwc;
 use quadbev_core::model::{Blob, SectionKind};
 use serde::{Deserialize, Serialize};
 
 use crate::graph::NetConfig;
+use crate::outputs::HEAD_OUTPUTS;
 use crate::rig::Rig;
 use crate::{Error, Result};
+
+/// An error in the blob's Meta section.
+fn meta_err(msg: String) -> Error {
+    Error::format("model blob Meta section", msg)
+}
+
+fn shape(s: Nhwc) -> String {
+    format!("{} x {} x {} x {}", s.n, s.h, s.w, s.c)
+}
 
 /// Value of [`ModelMeta::format`].
 pub const META_FORMAT: &str = "quadbev-int8-model";
@@ -69,7 +81,10 @@ impl ModelMeta {
         serde_json::to_vec(self).map_err(|e| Error::format("model metadata", e))
     }
 
-    /// Reads the Meta and Rig sections of `blob`.
+    /// Reads the Meta and Rig sections of `blob` and checks them on their own: the config
+    /// within [`NetConfig::validate`]'s bounds, the rig valid and feeding that config. Errors
+    /// say which section they come from; [`ModelMeta::check_graph`] checks both against the
+    /// blob's graph.
     pub fn from_blob(blob: &Blob<'_>) -> Result<(Self, Rig)> {
         let meta = blob.get(SectionKind::Meta).ok_or_else(|| {
             Error::invalid("model blob has no Meta section (not made by `quadbev quantize`?)")
@@ -82,12 +97,175 @@ impl ModelMeta {
                 m.format
             )));
         }
+        m.config
+            .validate()
+            .map_err(|e| meta_err(format!("config: {e}")))?;
         let rig = blob
             .get(SectionKind::Rig)
             .ok_or_else(|| Error::invalid("model blob has no Rig section"))?;
         let text = std::str::from_utf8(rig.bytes())
             .map_err(|e| Error::format("model blob Rig section", e))?;
-        Ok((m, Rig::from_json(text)?))
+        let rig = Rig::from_json(text).map_err(|e| Error::format("model blob Rig section", e))?;
+        rig.check_for(&m.config).map_err(|e| {
+            Error::format(
+                "model blob Rig section",
+                format!("disagrees with the Meta section's config: {e}"),
+            )
+        })?;
+        Ok((m, rig))
+    }
+
+    /// Checks the Meta section against the blob's loaded graph `g`, field by field, before
+    /// anything is sized from it: the named inputs and outputs are the graph's, in order; the
+    /// image input is `cameras x image_h x image_w x 3`; there is one warp-grid input and one
+    /// carry per history frame (`frames - 1`), each `1 x ny x nx x 2` i32 on the `bev` grid;
+    /// `bev_curr` is `1 x ny x nx x context_channels`; the head outputs have the config's
+    /// grids and class counts; one tensor name per tensor, one stage per op; every channel
+    /// gain vector as long as its tensor's channels, finite and non-zero.
+    pub fn check_graph(&self, g: &Model<'_>) -> Result<()> {
+        let cfg = &self.config;
+        let desc = |t: usize, what: &str| {
+            g.tensor(t)
+                .map_err(|e| meta_err(format!("{what} names tensor {t}: {e}")))
+        };
+        let want = |field: &str, got: Nhwc, want: Nhwc, tensor: &str| -> Result<()> {
+            if got == want {
+                return Ok(());
+            }
+            Err(meta_err(format!(
+                "`{field}` disagrees with the graph: tensor `{tensor}` is {}, the config makes it {}",
+                shape(got),
+                shape(want)
+            )))
+        };
+        // Inputs: the images, then the warp grids.
+        let history = cfg.frames - 1; // frames >= 1 (validated)
+        if g.input_count() != 1 + history || g.carry_count() != history {
+            return Err(meta_err(format!(
+                "`config.frames` = {} needs {history} warp-grid inputs and history carries; the graph has {} and {}",
+                cfg.frames,
+                g.input_count().saturating_sub(1),
+                g.carry_count()
+            )));
+        }
+        if self.inputs.len() != g.input_count() {
+            return Err(meta_err(format!(
+                "`inputs` lists {} tensors, the graph has {} inputs",
+                self.inputs.len(),
+                g.input_count()
+            )));
+        }
+        for (k, named) in self.inputs.iter().enumerate() {
+            let t = g.input(k).map_err(Error::blob)?;
+            let expect = if k == 0 {
+                "images.u8".to_string()
+            } else {
+                format!("warp_grid.{k}")
+            };
+            if named.tensor != t || named.name != expect {
+                return Err(meta_err(format!(
+                    "`inputs[{k}]` is `{}` (tensor {}), the graph's input {k} is tensor {t} (`{expect}`)",
+                    named.name, named.tensor
+                )));
+            }
+            let d = desc(t, &format!("inputs[{k}]"))?;
+            if k == 0 {
+                let w = Nhwc::new(cfg.cameras, cfg.image_h, cfg.image_w, 3);
+                for (field, ok) in [
+                    ("config.cameras", d.shape.n == w.n),
+                    ("config.image_h", d.shape.h == w.h),
+                    ("config.image_w", d.shape.w == w.w),
+                ] {
+                    if !ok {
+                        want(field, d.shape, w, &expect)?;
+                    }
+                }
+                want("config (images)", d.shape, w, &expect)?;
+            } else {
+                let w = Nhwc::new(1, cfg.bev.ny(), cfg.bev.nx(), 2);
+                want("config.bev", d.shape, w, &expect)?;
+                if d.elem != Elem::I32 {
+                    return Err(meta_err(format!("`{expect}` is not an i32 tensor")));
+                }
+            }
+        }
+        // The BEV feature the history keeps.
+        let d = desc(self.bev_curr, "bev_curr")?;
+        let w = Nhwc::new(1, cfg.bev.ny(), cfg.bev.nx(), cfg.context_channels);
+        if d.shape.c != w.c {
+            want("config.context_channels", d.shape, w, "bev_curr")?;
+        }
+        want("config.bev", d.shape, w, "bev_curr")?;
+        // Head outputs, in order, with the config's grids and classes.
+        if self.outputs.len() != g.output_count() || g.output_count() != HEAD_OUTPUTS.len() {
+            return Err(meta_err(format!(
+                "`outputs` lists {} tensors, the graph has {} head outputs, the decoders read {}",
+                self.outputs.len(),
+                g.output_count(),
+                HEAD_OUTPUTS.len()
+            )));
+        }
+        let (nx, ny) = (cfg.bev.nx(), cfg.bev.ny());
+        let up = cfg.lane.upsample;
+        for (k, named) in self.outputs.iter().enumerate() {
+            let t = g.output(k).map_err(Error::blob)?;
+            if named.tensor != t || named.name != HEAD_OUTPUTS[k] {
+                return Err(meta_err(format!(
+                    "`outputs[{k}]` is `{}` (tensor {}), the graph's head output {k} is tensor {t} (`{}`)",
+                    named.name, named.tensor, HEAD_OUTPUTS[k]
+                )));
+            }
+            let d = desc(t, &format!("outputs[{k}]"))?;
+            let (field, w) = match named.name.as_str() {
+                "det.heatmap" => ("config.det.classes", Nhwc::new(1, ny, nx, cfg.det.classes)),
+                "det.reg" | "det.rot" | "det.vel" => ("config.bev", Nhwc::new(1, ny, nx, 2)),
+                "det.height" => ("config.bev", Nhwc::new(1, ny, nx, 1)),
+                "det.dim" => ("config.bev", Nhwc::new(1, ny, nx, 3)),
+                "map.logits" => (
+                    "config.map",
+                    Nhwc::new(1, cfg.map.grid.ny(), cfg.map.grid.nx(), cfg.map.classes),
+                ),
+                "lane.confidence" | "lane.offset" => {
+                    ("config.lane.upsample", Nhwc::new(1, ny * up, nx * up, 1))
+                }
+                "lane.embedding" => ("config.lane.upsample", Nhwc::new(1, ny * up, nx * up, 2)),
+                "lane.class" => (
+                    "config.lane",
+                    Nhwc::new(1, ny * up, nx * up, cfg.lane.classes),
+                ),
+                "occ.logits" => (
+                    "config.occ",
+                    Nhwc::new(
+                        1,
+                        cfg.occ.grid.ny(),
+                        cfg.occ.grid.nx(),
+                        cfg.occ.z_bins * cfg.occ.classes,
+                    ),
+                ),
+                other => return Err(meta_err(format!("unknown head output `{other}`"))),
+            };
+            want(field, d.shape, w, &named.name)?;
+        }
+        if self.tensor_names.len() != g.tensor_count() || self.op_stages.len() != g.op_count() {
+            return Err(meta_err(format!(
+                "`tensor_names` has {} names and `op_stages` {} stages; the graph has {} tensors and {} ops",
+                self.tensor_names.len(),
+                self.op_stages.len(),
+                g.tensor_count(),
+                g.op_count()
+            )));
+        }
+        for (&t, gains) in &self.channel_gains {
+            let d = desc(t, "channel_gains")?;
+            if gains.len() != d.shape.c || gains.iter().any(|v| !v.is_finite() || *v == 0.0) {
+                return Err(meta_err(format!(
+                    "`channel_gains` of tensor {t}: {} gains for {} channels, each must be finite and non-zero",
+                    gains.len(),
+                    d.shape.c
+                )));
+            }
+        }
+        Ok(())
     }
 
     /// Errors unless the model was built for `cfg` (same preset name and sizes).

@@ -88,17 +88,14 @@ impl HostModel {
     /// Parses and validates a blob completely (every check the firmware's load does).
     pub fn from_bytes(bytes: &[u8]) -> Result<Self> {
         let blob = AlignedBlob::from_bytes(bytes);
-        let b = Blob::parse(blob.as_bytes()).map_err(core_err("model blob"))?;
+        let b = Blob::parse(blob.as_bytes()).map_err(Error::blob)?;
         let (meta, rig) = ModelMeta::from_blob(&b)?;
-        let mut buffers = LoadBuffers::for_blob(&b).map_err(core_err("model blob"))?;
-        let m = buffers.load(&b).map_err(core_err("model blob"))?;
+        let mut buffers = LoadBuffers::for_blob(&b).map_err(Error::blob)?;
+        let m = buffers.load(&b).map_err(Error::blob)?;
         let (arena_bytes, arena_align, scratch_i16) =
             (m.arena_bytes(), m.arena_align(), m.scratch_i16());
-        if meta.inputs.len() != m.input_count() || meta.outputs.len() != m.output_count() {
-            return Err(Error::invalid(
-                "model blob: Meta section's inputs/outputs do not match the graph",
-            ));
-        }
+        // Meta and Rig against the graph, before anything is sized from them.
+        meta.check_graph(&m)?;
         Ok(Self {
             blob,
             meta,
@@ -146,11 +143,21 @@ impl HostModel {
         arena_bytes: Option<usize>,
         each: &mut dyn FnMut(&FrameResult<'_>) -> Result<()>,
     ) -> Result<()> {
-        let b = Blob::parse(self.blob.as_bytes()).map_err(core_err("model blob"))?;
-        let mut buffers = LoadBuffers::for_blob(&b).map_err(core_err("model blob"))?;
-        let model = buffers.load(&b).map_err(core_err("model blob"))?;
+        let b = Blob::parse(self.blob.as_bytes()).map_err(Error::blob)?;
+        let mut buffers = LoadBuffers::for_blob(&b).map_err(Error::blob)?;
+        let model = buffers.load(&b).map_err(Error::blob)?;
         let len = arena_bytes.unwrap_or(self.arena_bytes);
-        let mut storage = vec![0i8; len + self.arena_align];
+        let total = len.checked_add(self.arena_align).ok_or_else(|| {
+            Error::invalid(format!(
+                "arena of {len} bytes: adding the alignment of {} overflows",
+                self.arena_align
+            ))
+        })?;
+        let mut storage: Vec<i8> = Vec::new();
+        storage.try_reserve_exact(total).map_err(|e| {
+            Error::invalid(format!("arena of {len} bytes cannot be allocated: {e}"))
+        })?;
+        storage.resize(total, 0);
         let start = storage
             .as_ptr()
             .align_offset(self.arena_align)
