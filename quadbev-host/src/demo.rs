@@ -39,13 +39,17 @@ pub struct DemoReport {
 }
 
 /// Runs the demo: `frames` held-out frames, pictures and reports into `out`, progress on
-/// stderr when `progress`.
+/// stderr when `progress`. The files appear in `out` only when all are written (staged in a
+/// [`crate::StagedDir`]); a failure leaves `out` as it was.
 pub fn run_demo(out: &Path, frames: usize, progress: bool) -> Result<DemoReport> {
     let t_all = Instant::now();
     if frames == 0 {
         return Err(Error::invalid("the demo needs at least one frame"));
     }
-    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    // Everything is written into a staging directory and moved into `out` at the end.
+    let staged = crate::StagedDir::new(out)?;
+    let final_out = out;
+    let out = staged.path();
     let mut recipe = Recipe::builtin(NetConfig::tiny());
     recipe.options.progress = progress;
     let net = recipe.float_net()?;
@@ -106,6 +110,13 @@ pub fn run_demo(out: &Path, frames: usize, progress: bool) -> Result<DemoReport>
     write_atomically(&report_path, text.as_bytes())?;
     files.push(report_path);
     let table = summary_table(&built, &validation, &plan, frames);
+    let files = files.iter().map(|p| staged.final_path(p)).collect();
+    staged.commit().map_err(|e| {
+        Error::invalid(format!(
+            "{}: moving the outputs in: {e}",
+            final_out.display()
+        ))
+    })?;
     Ok(DemoReport {
         validation,
         plan,
