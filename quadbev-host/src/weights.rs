@@ -176,10 +176,16 @@ impl Weights {
 
     /// Reads a safetensors file and checks it against `graph` (every weight present, F32, with
     /// the graph's shape; the error names the tensor). Extra tensors are ignored.
+    ///
+    /// Every error names the file, and the tensor where one is at fault; errors of the
+    /// `safetensors` reader itself (a malformed header) say so.
     pub fn load_safetensors(path: &Path, graph: &Graph) -> Result<Self> {
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
         Self::from_safetensors_bytes(&bytes, graph).map_err(|e| match e {
             Error::Invalid(m) => Error::format(path.display().to_string(), m),
+            Error::Format { what, msg } => {
+                Error::format(path.display().to_string(), format!("{what}: {msg}"))
+            }
             other => other,
         })
     }
@@ -187,12 +193,15 @@ impl Weights {
     /// [`Weights::load_safetensors`] from bytes.
     pub fn from_safetensors_bytes(bytes: &[u8], graph: &Graph) -> Result<Self> {
         let st = safetensors::SafeTensors::deserialize(bytes)
-            .map_err(|e| Error::format("safetensors", e))?;
+            .map_err(|e| Error::format("safetensors header", e))?;
         let mut tensors = BTreeMap::new();
         for w in &graph.weights {
-            let view = st
-                .tensor(&w.name)
-                .map_err(|_| Error::invalid(format!("weight `{}` is missing", w.name)))?;
+            let view = st.tensor(&w.name).map_err(|e| match e {
+                safetensors::SafeTensorError::TensorNotFound(_) => {
+                    Error::invalid(format!("weight `{}` is missing", w.name))
+                }
+                e => Error::invalid(format!("weight `{}`: safetensors: {e}", w.name)),
+            })?;
             if view.dtype() != safetensors::Dtype::F32 {
                 return Err(Error::invalid(format!(
                     "weight `{}` is {:?}, expected F32",
@@ -206,6 +215,16 @@ impl Weights {
                     w.name,
                     view.shape(),
                     w.shape
+                )));
+            }
+            let want = w.shape.iter().product::<usize>().checked_mul(4);
+            if want != Some(view.data().len()) {
+                return Err(Error::invalid(format!(
+                    "weight `{}` has {} data bytes, its shape {:?} needs {}",
+                    w.name,
+                    view.data().len(),
+                    w.shape,
+                    want.map_or_else(|| "more than 2^64".into(), |n| n.to_string())
                 )));
             }
             let data = view

@@ -32,6 +32,37 @@ pub fn load_image(path: &Path) -> Result<RgbImage> {
     Ok(img.to_rgb8())
 }
 
+/// Reads a camera image that must be exactly `width x height`: the size is read from the
+/// header and checked before anything is decoded, and the decoder runs with that size as its
+/// limit (and an allocation limit of twice the RGBA image), so a huge or lying image is an
+/// error naming the file, not a large allocation.
+pub fn load_image_sized(path: &Path, width: u32, height: u32) -> Result<RgbImage> {
+    let what = || path.display().to_string();
+    let open = || -> Result<image::ImageReader<std::io::BufReader<std::fs::File>>> {
+        image::ImageReader::open(path)
+            .map_err(|e| Error::io(path, e))?
+            .with_guessed_format()
+            .map_err(|e| Error::io(path, e))
+    };
+    let (w, h) = open()?
+        .into_dimensions()
+        .map_err(|e| Error::format(what(), e))?;
+    if (w, h) != (width, height) {
+        return Err(Error::format(
+            what(),
+            format!("image is {w}x{h}, the rig's sensor is {width}x{height} (checked from the header, not decoded)"),
+        ));
+    }
+    let mut reader = open()?;
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(width);
+    limits.max_image_height = Some(height);
+    limits.max_alloc = Some(u64::from(width) * u64::from(height) * 8 + (1 << 20));
+    reader.limits(limits);
+    let img = reader.decode().map_err(|e| Error::format(what(), e))?;
+    Ok(img.to_rgb8())
+}
+
 /// Applies the rig's transform (resize, then crop) to a sensor image; `what` names the image
 /// in errors.
 pub fn apply_transform(img: &RgbImage, t: &ImageTransform, what: &str) -> Result<RgbImage> {
@@ -57,7 +88,9 @@ pub fn apply_transform(img: &RgbImage, t: &ImageTransform, what: &str) -> Result
     Ok(image::imageops::crop_imm(&resized, t.crop_x, t.crop_y, t.out_w, t.out_h).to_image())
 }
 
-/// Loads one image per rig camera (in rig order) and transforms each to the network input.
+/// Loads one image per rig camera (in rig order; each checked against the rig's sensor size
+/// from its header before it is decoded, [`load_image_sized`]) and transforms each to the
+/// network input.
 pub fn load_camera_images<P: AsRef<Path>>(paths: &[P], rig: &Rig) -> Result<Vec<RgbImage>> {
     if paths.len() != rig.cameras.len() {
         return Err(Error::invalid(format!(
@@ -70,8 +103,9 @@ pub fn load_camera_images<P: AsRef<Path>>(paths: &[P], rig: &Rig) -> Result<Vec<
         .iter()
         .map(|p| {
             let p = p.as_ref();
-            let img = load_image(p)?;
-            apply_transform(&img, &rig.transform, &p.display().to_string())
+            let t = &rig.transform;
+            let img = load_image_sized(p, t.sensor_w, t.sensor_h)?;
+            apply_transform(&img, t, &p.display().to_string())
         })
         .collect()
 }
