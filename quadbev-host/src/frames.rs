@@ -114,7 +114,9 @@ impl FrameData {
 }
 
 /// `frames` frames of the synthetic scene of `seed`, rendered for `rig`.
+/// At most [`crate::limits::MAX_SEQUENCE_FRAMES`], checked before the scene is generated.
 pub fn scene_frames(seed: u64, frames: usize, rig: &Rig) -> Result<Vec<FrameData>> {
+    crate::limits::check_sequence_frames("frames of a synthetic scene", frames)?;
     let cfg = SceneConfig {
         frames: frames.max(1),
         ..SceneConfig::default()

@@ -108,7 +108,7 @@ pub fn read_text_file(path: &std::path::Path) -> Result<String> {
         .map_err(|e| Error::format(path.display().to_string(), e))
 }
 
-/// Errors unless `1 <= value <= max`, naming `field`.
+/// Errors unless `min <= value <= max`, naming `field` and saying `why`.
 pub fn check_range(field: &str, value: usize, min: usize, max: usize, why: &str) -> Result<()> {
     if value < min || value > max {
         return Err(Error::invalid(format!(
@@ -119,12 +119,12 @@ pub fn check_range(field: &str, value: usize, min: usize, max: usize, why: &str)
 }
 
 /// Errors unless a sequence of `frames` frames (named `what`) is within
-/// [`MAX_SEQUENCE_FRAMES`].
+/// [`MAX_SEQUENCE_FRAMES`] (0 is left to the caller, which usually means one frame).
 pub fn check_sequence_frames(what: &str, frames: usize) -> Result<()> {
     check_range(
         what,
         frames,
-        1,
+        0,
         MAX_SEQUENCE_FRAMES,
         "frames are rendered and held in memory; the synthetic scene grows with its length",
     )

@@ -11,11 +11,12 @@ use quadbev_host::graph::NetConfig;
 use quadbev_host::int8::build::{uncalibrated_model, BuildOptions, BuiltModel, FloatNet, Recipe};
 use quadbev_host::int8::plan_report::{plan_report, PlanReport};
 use quadbev_host::int8::sim::HostModel;
+use quadbev_host::limits::{check_sequence_frames, Footprint};
 use quadbev_host::outputs::{decode, DecodeSpec};
 use quadbev_host::quantize::calib::CalibMethod;
 use quadbev_host::rig::Rig;
 use quadbev_host::scene::input::load_camera_images;
-use quadbev_host::{write_atomically, Error, Result};
+use quadbev_host::{write_atomically, write_files_atomically, Error, Result};
 
 use crate::{Net, WeightArgs};
 
@@ -53,8 +54,22 @@ impl RecipeArgs {
         let mut r = Recipe::builtin(cfg);
         r.weights_file = self.w.weights.clone();
         r.weights_seed = self.w.seed;
-        if let Some(p) = &self.net.rig {
-            r.rig = Some(Rig::from_file(p)?);
+        if self.net.rig.is_some() {
+            r.rig = Some(crate::load_rig(&self.net, &r.config)?);
+        }
+        check_sequence_frames("--calib-frames", self.calib_frames)?;
+        check_sequence_frames("--calib-scenes", self.calib_scenes)?;
+        let total = self.calib_frames.max(1) * self.calib_scenes.max(1);
+        check_sequence_frames("--calib-scenes x --calib-frames", total)?;
+        if self
+            .calib_seed
+            .checked_add(self.calib_scenes as u64)
+            .is_none()
+        {
+            return Err(Error::invalid(format!(
+                "--calib-seed {} + --calib-scenes {} overflows a 64-bit seed",
+                self.calib_seed, self.calib_scenes
+            )));
         }
         r.calib_seed = self.calib_seed;
         r.calib_frames = self.calib_frames.max(1);
@@ -68,9 +83,44 @@ impl RecipeArgs {
         Ok(r)
     }
 
+    /// The calibration frames of the recipe (image files or synthetic scenes).
+    fn calib_frame_count(&self, r: &Recipe) -> usize {
+        if self.calib_images.is_empty() {
+            r.calib_frames * r.calib_scenes
+        } else {
+            self.calib_images.len() / r.config.cameras.max(1)
+        }
+    }
+
+    /// Checks the memory budget for building the model of `r` and then running `frames`
+    /// frames through it and its float network (`keep_all`: every float tensor kept).
+    pub fn check_memory(&self, r: &Recipe, what: &str, extra_frames: usize) -> Result<()> {
+        let g = quadbev_host::graph::build(&r.config)?;
+        let sensor = (!self.calib_images.is_empty()).then(|| {
+            let t = r.rig.as_ref().map_or_else(
+                || Rig::nuscenes_like(r.config.image_w as u32, r.config.image_h as u32).transform,
+                |rig| rig.transform,
+            );
+            (t.sensor_w, t.sensor_h)
+        });
+        let frames = (self.calib_frame_count(r) + extra_frames) as u64;
+        crate::check_memory(
+            what,
+            crate::float_footprint(&g, true, self.w.weights.as_deref())
+                .with(Footprint::frames(&g.config, frames, sensor))
+                .with(Footprint::int8_model(&g)),
+        )
+    }
+
     /// Builds the float network and the model (calibrating on the images if given).
     pub fn build(&self) -> Result<(Recipe, FloatNet, BuiltModel)> {
+        self.build_then_run(0)
+    }
+
+    /// [`RecipeArgs::build`], the budget checked for `extra_frames` more frames held after it.
+    pub fn build_then_run(&self, extra_frames: usize) -> Result<(Recipe, FloatNet, BuiltModel)> {
         let r = self.recipe()?;
+        self.check_memory(&r, "building the model", extra_frames)?;
         let net = r.float_net()?;
         let m = if self.calib_images.is_empty() {
             r.build(&net)?
@@ -108,16 +158,18 @@ pub fn quantize(args: &RecipeArgs, out: &Path, constants: Option<&Path>) -> Resu
     let loaded = HostModel::from_bytes(&m.blob)?;
     let consts = match constants {
         Some(_) => {
-            let blob = quadbev_core::model::Blob::parse(loaded.bytes())
-                .map_err(|e| Error::invalid(format!("model blob: {e}")))?;
+            let blob = quadbev_core::model::Blob::parse(loaded.bytes()).map_err(Error::blob)?;
             Some(firmware_constants(&blob)?)
         }
         None => None,
     };
-    write_atomically(out, &m.blob)?;
-    if let (Some(p), Some(c)) = (constants, consts) {
-        write_atomically(p, c.as_bytes())?;
-        outln!("wrote {}", p.display());
+    // The blob and the constants together or neither.
+    match (constants, &consts) {
+        (Some(p), Some(c)) => {
+            write_files_atomically(&[(out, &m.blob[..]), (p, c.as_bytes())])?;
+            outln!("wrote {}", p.display());
+        }
+        _ => write_atomically(out, &m.blob)?,
     }
     outln!(
         "wrote {}: {} bytes, network `{}`, weights {}, calibration {} over {} frames ({:.2} s), quantized in {:.2} s",
@@ -234,11 +286,56 @@ pub struct RunArgs<'a> {
     pub json: bool,
 }
 
+/// Reads and checks a model blob file (its size checked against the memory budget first).
+pub fn read_model(path: &Path) -> Result<HostModel> {
+    let bytes = quadbev_host::limits::read_bounded(path, crate::budget().bytes())?;
+    HostModel::from_bytes(&bytes).map_err(|e| Error::invalid(format!("{}: {e}", path.display())))
+}
+
+/// Checks the memory budget for running `model` over `frames` frames (`images`: from image
+/// files) with an arena of `arena` bytes (default the model's), plus `more`.
+fn check_run_memory(
+    model: &HostModel,
+    images: &[PathBuf],
+    frames: usize,
+    arena: Option<usize>,
+    more: Footprint,
+) -> Result<()> {
+    let cfg = model.config();
+    let t = &model.rig.transform;
+    let (n, sensor) = if images.is_empty() {
+        (frames.max(1), None)
+    } else {
+        (
+            images.len() / cfg.cameras.max(1),
+            Some((t.sensor_w, t.sensor_h)),
+        )
+    };
+    let slots = cfg.frames.saturating_sub(1) as u64;
+    let grids = (cfg.bev.nx() as u64)
+        .checked_mul(cfg.bev.ny() as u64)
+        .and_then(|c| c.checked_mul(8 * slots));
+    crate::check_memory(
+        "the run",
+        Footprint::engine_run(
+            model.bytes().len() as u64,
+            arena.unwrap_or(model.arena_bytes()) as u64,
+            64,
+            model.scratch_i16() as u64,
+        )
+        .add("warp grids", grids)
+        .with(Footprint::frames(cfg, n as u64, sensor))
+        .with(more),
+    )
+}
+
 /// `quadbev run`: the host simulation.
 pub fn run(a: &RunArgs<'_>) -> Result<()> {
-    let model = HostModel::read_file(a.model)?;
+    check_sequence_frames("--frames", a.frames)?;
+    let model = read_model(a.model)?;
     check_named_network(a.net, &model, a.model)?;
     let schedule = parse_heads(a.heads)?;
+    check_run_memory(&model, a.images, a.frames, a.arena_bytes, Footprint::new())?;
     let cfg = model.config().clone();
     let frames = frames_for(&cfg, &model.rig, a.images, a.frames, a.scene)?;
     let spec = DecodeSpec::from_config(&cfg)?;
@@ -330,12 +427,18 @@ pub fn run(a: &RunArgs<'_>) -> Result<()> {
 pub fn plan_of(model: Option<&Path>, recipe: &RecipeArgs) -> Result<PlanReport> {
     let built = match model {
         Some(p) => {
-            let m = HostModel::read_file(p)?;
+            let m = read_model(p)?;
             check_named_network(&recipe.net, &m, p)?;
             // The builder is not in the blob: rebuild the same graph from the model's config
-            // (the plan depends on shapes only) and check it gives the blob's arena.
+            // (checked against the blob's graph at load; the plan depends on shapes only) and
+            // check it gives the blob's arena.
             let mut r = Recipe::builtin(m.config().clone());
             r.rig = Some(m.rig.clone());
+            let g = quadbev_host::graph::build(&r.config)?;
+            crate::check_memory(
+                "planning the model's graph",
+                Footprint::float_network(&g, false, false).with(Footprint::int8_model(&g)),
+            )?;
             let net = r.float_net()?;
             let b = uncalibrated_model(
                 &net,
@@ -356,6 +459,12 @@ pub fn plan_of(model: Option<&Path>, recipe: &RecipeArgs) -> Result<PlanReport> 
         }
         None => {
             let r = recipe.recipe()?;
+            let g = quadbev_host::graph::build(&r.config)?;
+            crate::check_memory(
+                "planning",
+                crate::float_footprint(&g, false, recipe.w.weights.as_deref())
+                    .with(Footprint::int8_model(&g)),
+            )?;
             uncalibrated_model(&r.float_net()?, &r.options)?
         }
     };
@@ -375,9 +484,10 @@ pub struct ValidateArgs<'a> {
 
 /// `quadbev validate`.
 pub fn validate(a: &ValidateArgs<'_>) -> Result<()> {
+    check_sequence_frames("--frames", a.frames)?;
     let (model, net) = match a.model {
         Some(p) => {
-            let m = HostModel::read_file(p)?;
+            let m = read_model(p)?;
             check_named_network(&a.recipe.net, &m, p)?;
             let mut r = Recipe::builtin(m.config().clone());
             r.rig = Some(m.rig.clone());
@@ -392,10 +502,25 @@ pub fn validate(a: &ValidateArgs<'_>) -> Result<()> {
                     )))
                 }
             }
+            // The float network is rebuilt from the Meta config, which the load checked
+            // against the blob's graph; its size is checked against the budget first.
+            let g = quadbev_host::graph::build(&r.config)?;
+            check_run_memory(
+                &m,
+                a.images,
+                a.frames,
+                None,
+                crate::float_footprint(&g, a.per_tensor, r.weights_file.as_deref()),
+            )?;
             (m, r.float_net()?)
         }
         None => {
-            let (_, net, built) = a.recipe.build()?;
+            let held_out = if a.images.is_empty() {
+                a.frames.max(1)
+            } else {
+                a.images.len()
+            };
+            let (_, net, built) = a.recipe.build_then_run(held_out)?;
             (HostModel::from_bytes(&built.blob)?, net)
         }
     };

@@ -42,6 +42,7 @@ use quadbev_host::bev::{EgoPose, PoolTables};
 use quadbev_host::float::exec::{pool_tables, test_images};
 use quadbev_host::float::{Executor, Sequence};
 use quadbev_host::graph::{build, Graph, NetConfig};
+use quadbev_host::limits::{check_sequence_frames, Footprint, MemoryBudget};
 use quadbev_host::outputs::{decode, DecodeSpec, HeadViews};
 use quadbev_host::rig::Rig;
 use quadbev_host::scene::input::{load_camera_images, to_input_tensor};
@@ -58,6 +59,31 @@ use quadbev_host::Result;
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
+    /// Memory budget: the estimated peak of the work is checked against it before anything
+    /// large is allocated. Bytes with an optional K, M, G or T suffix (powers of 1024), or a
+    /// percentage of the RAM; default 50%.
+    #[arg(long, global = true, value_name = "BYTES")]
+    max_memory: Option<String>,
+}
+
+/// The memory budget of this run (`--max-memory`), set once in [`main`].
+static BUDGET: std::sync::OnceLock<MemoryBudget> = std::sync::OnceLock::new();
+
+/// The memory budget of this run.
+fn budget() -> MemoryBudget {
+    *BUDGET.get_or_init(MemoryBudget::host_default)
+}
+
+/// Errors unless the work described by `need` fits the memory budget.
+fn check_memory(what: &str, need: Footprint) -> Result<()> {
+    budget().check(what, &need)
+}
+
+/// The footprint of the float network of `g` with its weights from `w` (the weights file's
+/// size counted when one is given).
+fn float_footprint(g: &Graph, keep_all: bool, weights: Option<&std::path::Path>) -> Footprint {
+    let file = weights.map(|p| std::fs::metadata(p).map_or(0, |m| m.len()));
+    Footprint::float_network(g, keep_all, weights.is_some()).add("weights file", file)
 }
 
 #[derive(Args, Clone)]
@@ -265,15 +291,40 @@ fn load_config(net: &Net) -> Result<NetConfig> {
     }
 }
 
-fn load_net_rig(net: &Net) -> Result<(Graph, PoolTables, Rig)> {
+/// The network's config, rig (checked against it) and graph, before anything large exists.
+fn load_graph_rig(net: &Net) -> Result<(Graph, Rig)> {
     let cfg = load_config(net)?;
     let graph = build(&cfg)?;
+    let rig = load_rig(net, &cfg)?;
+    Ok((graph, rig))
+}
+
+/// The `--rig` file (or the default rig of `cfg`), checked against `cfg`.
+fn load_rig(net: &Net, cfg: &NetConfig) -> Result<Rig> {
     let rig = match &net.rig {
         Some(p) => Rig::from_file(p)?,
         None => Rig::nuscenes_like(cfg.image_w as u32, cfg.image_h as u32),
     };
-    let tables = pool_tables(&cfg, &rig)?;
+    rig.check_for(cfg).map_err(|e| match &net.rig {
+        Some(p) => quadbev_host::Error::invalid(format!("{}: {e}", p.display())),
+        None => e,
+    })?;
+    Ok(rig)
+}
+
+fn load_net_rig(net: &Net) -> Result<(Graph, PoolTables, Rig)> {
+    let (graph, rig) = load_graph_rig(net)?;
+    let tables = tables_for(&graph, &rig)?;
     Ok((graph, tables, rig))
+}
+
+/// The BEV-pool tables of `graph` for `rig`, after a check of their size against the budget.
+fn tables_for(graph: &Graph, rig: &Rig) -> Result<PoolTables> {
+    check_memory(
+        "building the BEV-pool tables",
+        Footprint::pool_tables(&graph.config),
+    )?;
+    pool_tables(&graph.config, rig)
 }
 
 fn load_weights(graph: &Graph, w: &WeightArgs) -> Result<Weights> {
@@ -353,7 +404,13 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Cmd::ExportOnnx { net, w, out } => {
-            let (g, t) = load_net(&net)?;
+            let (g, rig) = load_graph_rig(&net)?;
+            check_memory(
+                "export-onnx",
+                float_footprint(&g, false, w.weights.as_deref())
+                    .add("ONNX model", g.params_total().checked_mul(8)),
+            )?;
+            let t = tables_for(&g, &rig)?;
             let weights = load_weights(&g, &w)?;
             quadbev_host::onnx::export_to_file(&out, &g, &weights, &t)?;
             outln!("wrote {}", out.display());
@@ -366,7 +423,24 @@ fn run(cli: Cli) -> Result<()> {
             images,
             json,
         } => {
-            let (g, t, rig) = load_net_rig(&net)?;
+            check_sequence_frames("--frames", frames)?;
+            let (g, rig) = load_graph_rig(&net)?;
+            let batches = if images.is_empty() {
+                frames.max(1)
+            } else {
+                images.len() / rig.cameras.len()
+            };
+            let sensor =
+                (!images.is_empty()).then_some((rig.transform.sensor_w, rig.transform.sensor_h));
+            check_memory(
+                "float-run",
+                float_footprint(&g, false, w.weights.as_deref()).with(Footprint::frames(
+                    &g.config,
+                    if images.is_empty() { 1 } else { batches as u64 },
+                    sensor,
+                )),
+            )?;
+            let t = tables_for(&g, &rig)?;
             // Real images are read and checked before the network is set up.
             let real = if images.is_empty() {
                 None
@@ -466,15 +540,24 @@ fn run(cli: Cli) -> Result<()> {
             frames,
             out,
         } => {
-            let (_, _, rig) = load_net_rig(&net)?;
+            check_sequence_frames("--frames", frames)?;
+            let (g, rig) = load_graph_rig(&net)?;
+            check_memory("scene", Footprint::frames(&g.config, 1, None))?;
             let cfg = SceneConfig {
                 frames: frames.max(1),
                 ..SceneConfig::default()
             };
             let scene = Scene::generate(seed, &cfg);
+            // Every frame's files into a staging directory, moved into --out when all are
+            // written.
+            let staged = quadbev_host::StagedDir::new(&out)?;
+            let mut counts = Vec::with_capacity(cfg.frames);
             for f in 0..cfg.frames {
-                let files = write_frame(&out, f, &scene.frame(f, &rig)?, &rig)?;
-                outln!("frame {f}: {} files in {}", files.len(), out.display());
+                counts.push(write_frame(staged.path(), f, &scene.frame(f, &rig)?, &rig)?.len());
+            }
+            staged.commit()?;
+            for (f, n) in counts.iter().enumerate() {
+                outln!("frame {f}: {n} files in {}", out.display());
             }
         }
         Cmd::Quantize {
@@ -516,7 +599,7 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Cmd::Inspect { model, json } => {
-            let bytes = std::fs::read(&model).map_err(|e| quadbev_host::Error::io(&model, e))?;
+            let bytes = quadbev_host::limits::read_bounded(&model, budget().bytes())?;
             let i = quadbev_host::inspect::Inspection::of_bytes(&bytes)
                 .map_err(|e| quadbev_host::Error::invalid(format!("{}: {e}", model.display())))?;
             if json {
@@ -551,6 +634,18 @@ fn run(cli: Cli) -> Result<()> {
             })?
         }
         Cmd::Demo { out, frames } => {
+            check_sequence_frames("--frames", frames)?;
+            let g = build(&NetConfig::tiny())?;
+            check_memory(
+                "demo",
+                Footprint::float_network(&g, true, false)
+                    .with(Footprint::frames(
+                        &g.config,
+                        (quadbev_host::int8::build::CALIB_SCENES * 4 + frames) as u64,
+                        None,
+                    ))
+                    .with(Footprint::int8_model(&g)),
+            )?;
             let r = quadbev_host::demo::run_demo(&out, frames, true)?;
             out!("{}", r.table);
             outln!(
@@ -560,7 +655,14 @@ fn run(cli: Cli) -> Result<()> {
             );
         }
         Cmd::SaveWeights { net, seed, out } => {
-            let (g, _) = load_net(&net)?;
+            let (g, _) = load_graph_rig(&net)?;
+            check_memory(
+                "save-weights",
+                Footprint::new().add(
+                    "weights, their bytes and the safetensors file",
+                    g.params_total().checked_mul(12),
+                ),
+            )?;
             Weights::synthetic(&g, seed).save_safetensors(&out)?;
             outln!("wrote {}", out.display());
         }
@@ -569,7 +671,17 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn main() -> ExitCode {
-    match run(Cli::parse()) {
+    let cli = Cli::parse();
+    let budget = match cli.max_memory.as_deref().map(MemoryBudget::parse) {
+        None => MemoryBudget::host_default(),
+        Some(Ok(b)) => b,
+        Some(Err(e)) => {
+            eprintln!("quadbev: error: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let _ = BUDGET.set(budget);
+    match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("quadbev: error: {e}");
