@@ -82,8 +82,8 @@ fn check_memory(what: &str, need: Footprint) -> Result<()> {
 /// The footprint of the float network of `g` with its weights from `w` (the weights file's
 /// size counted when one is given).
 fn float_footprint(g: &Graph, keep_all: bool, weights: Option<&std::path::Path>) -> Footprint {
-    let file = weights.map(|p| std::fs::metadata(p).map_or(0, |m| m.len()));
-    Footprint::float_network(g, keep_all, weights.is_some()).add("weights file", file)
+    let file = weights.map_or(0, |p| std::fs::metadata(p).map_or(0, |m| m.len()));
+    Footprint::float_network(g, keep_all, weights.is_some()).add("weights file", Some(file))
 }
 
 #[derive(Args, Clone)]
