@@ -125,8 +125,13 @@ impl ModelMeta {
     pub fn check_graph(&self, g: &Model<'_>) -> Result<()> {
         let cfg = &self.config;
         let desc = |t: usize, what: &str| {
-            g.tensor(t)
-                .map_err(|e| meta_err(format!("{what} names tensor {t}: {e}")))
+            if t >= g.tensor_count() {
+                return Err(meta_err(format!(
+                    "`{what}` names tensor {t}, the graph has {} tensors",
+                    g.tensor_count()
+                )));
+            }
+            g.tensor(t).map_err(Error::blob)
         };
         let want = |field: &str, got: Nhwc, want: Nhwc, tensor: &str| -> Result<()> {
             if got == want {
