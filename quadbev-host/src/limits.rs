@@ -169,16 +169,9 @@ pub fn check_graph(g: &Graph) -> Result<()> {
         let (out, depth) = match &n.op {
             Op::Conv2d(c) => (
                 c.out_ch,
-                (c.in_ch / c.groups.max(1))
-                    .checked_mul(c.kernel[0] * c.kernel[1])
-                    .unwrap_or(usize::MAX),
+                (c.in_ch / c.groups.max(1)).saturating_mul(c.kernel[0] * c.kernel[1]),
             ),
-            Op::ConvTranspose2d(c) => (
-                c.out_ch,
-                c.in_ch
-                    .checked_mul(c.kernel[0] * c.kernel[1])
-                    .unwrap_or(usize::MAX),
-            ),
+            Op::ConvTranspose2d(c) => (c.out_ch, c.in_ch.saturating_mul(c.kernel[0] * c.kernel[1])),
             Op::Linear { in_f, out_f, .. } => (*out_f, *in_f),
             Op::Act(_)
             | Op::MaxPool { .. }
@@ -392,7 +385,7 @@ impl Footprint {
             .filter_map(|(w, b)| Some((w.as_str(), (*b)?)))
             .filter(|(_, b)| *b > 0)
             .collect();
-        v.sort_by(|a, b| b.1.cmp(&a.1));
+        v.sort_by_key(|p| std::cmp::Reverse(p.1));
         v.iter()
             .take(3)
             .map(|(w, b)| format!("{w} {}", human(*b)))
@@ -414,7 +407,8 @@ impl Footprint {
     /// The float network of `g`: f32 weights (twice when read from a file: the file's bytes
     /// and the tensors), the pooling tables, the resampling constants, the activations (every
     /// tensor when `keep_all`, as calibration and per-tensor validation keep them; else the
-    /// executor's peak) and the convolutions' largest im2col and packing buffers per thread.
+    /// executor's peak) and the convolutions' largest im2col and packing buffers (per worker
+    /// thread when a batch of camera images runs in parallel).
     pub fn float_network(g: &Graph, keep_all: bool, weights_file: bool) -> Self {
         let params = g.params_total();
         let weights = params
@@ -432,36 +426,35 @@ impl Footprint {
         }
         .and_then(|n| n.checked_mul(4));
         let threads = std::thread::available_parallelism().map_or(1, |n| n.get().min(8)) as u64;
-        let scratch = g
-            .nodes
-            .iter()
-            .try_fold(0u64, |a, n| {
-                let plane = |t: usize| -> Option<u64> {
-                    let s = &g.tensors[t].shape;
-                    Some(u64::try_from(s.get(2)? * s.get(3)?).ok()?)
-                };
-                let taps = |c: &crate::graph::Conv| (c.kernel[0] * c.kernel[1]) as u64;
-                let b = match &n.op {
-                    // im2col and packed panels: 2 x (in / groups x taps) x output pixels.
-                    Op::Conv2d(c) => mul(&[
-                        2,
-                        (c.in_ch / c.groups.max(1)) as u64,
-                        taps(c),
-                        plane(n.output)?,
-                        4,
-                    ])?,
-                    // Columns (out / groups x taps) x input pixels, and the transposed weights.
-                    Op::ConvTranspose2d(c) => mul(&[
-                        (c.out_ch / c.groups.max(1)) as u64,
-                        taps(c),
-                        plane(*n.inputs.first()?)?.checked_add(c.in_ch as u64)?,
-                        4,
-                    ])?,
-                    _ => 0,
-                };
-                Some(a.max(b))
-            })
-            .and_then(|s| s.checked_mul(threads));
+        let scratch = g.nodes.iter().try_fold(0u64, |a, n| {
+            let plane = |t: usize| -> Option<u64> {
+                let s = &g.tensors[t].shape;
+                u64::try_from(s.get(2)? * s.get(3)?).ok()
+            };
+            let taps = |c: &crate::graph::Conv| (c.kernel[0] * c.kernel[1]) as u64;
+            let b = match &n.op {
+                // im2col and packed panels: 2 x (in / groups x taps) x output pixels.
+                Op::Conv2d(c) => mul(&[
+                    2,
+                    (c.in_ch / c.groups.max(1)) as u64,
+                    taps(c),
+                    plane(n.output)?,
+                    4,
+                ])?,
+                // Columns (out / groups x taps) x input pixels, and the transposed weights.
+                Op::ConvTranspose2d(c) => mul(&[
+                    (c.out_ch / c.groups.max(1)) as u64,
+                    taps(c),
+                    plane(*n.inputs.first()?)?.checked_add(c.in_ch as u64)?,
+                    4,
+                ])?,
+                _ => 0,
+            };
+            // Several images run one per worker, each with its own buffers; one image
+            // shares one set of buffers between the threads.
+            let images = g.tensors[n.output].shape.first().copied().unwrap_or(1) as u64;
+            Some(a.max(b.checked_mul(threads.min(images.max(1)))?))
+        });
         Self::new()
             .add("float weights", weights)
             .add("float activations", activations)
@@ -471,21 +464,24 @@ impl Footprint {
     }
 
     /// The INT8 model built from `g`: int8 weights and i32 biases in the quantized graph, the
-    /// blob and its checked copy (each with the core's pooling tables), and the arena of a run
-    /// (at most every tensor's bytes, the keep-all plan).
+    /// blob and its checked copy (each with the core's pooling tables).
     pub fn int8_model(g: &Graph) -> Self {
         let params = g.params_total();
         let tables = frustum_points_bound(&g.config).and_then(|p| p.checked_mul(12));
         let model = params
             .checked_add(tables.unwrap_or(u64::MAX))
             .and_then(|b| b.checked_mul(4));
+        Self::new().add("INT8 model and blob", model)
+    }
+
+    /// The arena of a run of `g`'s INT8 model before its plan is known: at most every
+    /// tensor's bytes (the keep-all plan).
+    pub fn int8_arena(g: &Graph) -> Self {
         let arena = g
             .tensors
             .iter()
             .try_fold(0u64, |a, t| a.checked_add(numel(&t.shape)?));
-        Self::new()
-            .add("INT8 model and blob", model)
-            .add("INT8 arena", arena)
+        Self::new().add("INT8 arena", arena)
     }
 
     /// `frames` frames of `cfg`'s input held in memory (normalized f32, NCHW and NHWC pixels,
@@ -563,7 +559,9 @@ mod tests {
         for cfg in [NetConfig::tiny(), NetConfig::paper()] {
             let g = crate::graph::build(&cfg).unwrap();
             check_graph(&g).unwrap();
-            let f = Footprint::float_network(&g, true, false).with(Footprint::int8_model(&g));
+            let f = Footprint::float_network(&g, true, false)
+                .with(Footprint::int8_model(&g))
+                .with(Footprint::int8_arena(&g));
             // Paper with every activation kept (calibration): a few GB, not more.
             let t = f.total().unwrap();
             assert!(t < 8 << 30, "{}: {}", cfg.name, human(t));

@@ -57,7 +57,8 @@ fn the_unchanged_reblob_loads() {
 
 #[test]
 fn a_meta_that_disagrees_with_the_graph_is_an_error_naming_the_field() {
-    let cases: Vec<(Box<dyn Fn(&mut Value)>, Option<Rig>, &[&str])> = vec![
+    type Edit = Box<dyn Fn(&mut Value)>;
+    let cases: Vec<(Edit, Option<Rig>, &[&str])> = vec![
         // Out of bounds: refused before anything is sized from it (a million warp grids, an
         // 8 TB history grid, 6.6 GB of float network).
         (

@@ -104,12 +104,13 @@ impl RecipeArgs {
             (t.sensor_w, t.sensor_h)
         });
         let frames = (self.calib_frame_count(r) + extra_frames) as u64;
-        crate::check_memory(
-            what,
-            crate::float_footprint(&g, true, self.w.weights.as_deref())
-                .with(Footprint::frames(&g.config, frames, sensor))
-                .with(Footprint::int8_model(&g)),
-        )
+        let mut need = crate::float_footprint(&g, true, self.w.weights.as_deref())
+            .with(Footprint::frames(&g.config, frames, sensor))
+            .with(Footprint::int8_model(&g));
+        if extra_frames > 0 {
+            need = need.with(Footprint::int8_arena(&g));
+        }
+        crate::check_memory(what, need)
     }
 
     /// Builds the float network and the model (calibrating on the images if given).

@@ -644,7 +644,8 @@ fn run(cli: Cli) -> Result<()> {
                         (quadbev_host::int8::build::CALIB_SCENES * 4 + frames) as u64,
                         None,
                     ))
-                    .with(Footprint::int8_model(&g)),
+                    .with(Footprint::int8_model(&g))
+                    .with(Footprint::int8_arena(&g)),
             )?;
             let r = quadbev_host::demo::run_demo(&out, frames, true)?;
             out!("{}", r.table);
