@@ -312,3 +312,12 @@ fn safetensors_errors_name_the_file_and_the_tensor() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+#[ignore = "paper preset: seconds and ~1 GB"]
+fn the_paper_blob_passes_its_meta_checks() {
+    let net = Recipe::builtin(NetConfig::paper()).float_net().unwrap();
+    let b = uncalibrated_model(&net, &BuildOptions::default()).unwrap();
+    let m = HostModel::from_bytes(&b.blob).unwrap();
+    assert_eq!(m.config(), &NetConfig::paper());
+}
