@@ -219,6 +219,12 @@ fn firmware_under_qemu_is_bit_exact_with_the_host() {
     for l in lines.iter().filter(|l| l.starts_with("frame_ticks=")) {
         eprintln!("  {l}");
     }
+    let load = fields(&lines, "load_ticks ");
+    eprintln!(
+        "  load: blob checks {} instructions, model checks {} instructions",
+        field(&load, "blob") * INSTRUCTIONS_PER_TICK,
+        field(&load, "model") * INSTRUCTIONS_PER_TICK
+    );
 
     // Arena from embedded-alloc: the same digests, one allocation in all.
     let lines = run_qemu(&bin.join("quadbev-fw-heap"), false);

@@ -182,6 +182,9 @@ pub fn start_clock(mut syst: cortex_m::peripheral::SYST) {
     syst.clear_current();
     syst.enable_interrupt();
     syst.enable_counter();
+    // The cleared counter reads 0 until its first reload: wait for it, so that the first
+    // `ticks()` is not a full period off.
+    while cortex_m::peripheral::SYST::get_current() == 0 {}
     // The SYST is kept running; dropping the handle does not stop it.
 }
 
@@ -278,12 +281,21 @@ pub fn run(arena: &'static mut [i8]) -> Result<RunSummary, Error> {
         required: EXEC_REQUIRED,
         allow_trailing: false,
     };
+    // Load time in SysTick ticks: the blob's checks (checksums, section table), then the
+    // model's (graph rules, op checks, schedule sweep, memory plan).
+    let t_load = ticks();
     let blob = Blob::parse_with(&BLOB.0, &opts)?;
+    let t_blob = ticks();
     let storage = ModelStorage {
         tensors: entries,
         order: &mut buf.load_order,
     };
     let model = Model::from_blob(&blob, storage, plan_tensors, &mut buf.plan_placements)?;
+    report!(
+        "load_ticks blob={} model={}",
+        t_blob - t_load,
+        ticks() - t_blob
+    );
     let n_out = model.output_count();
     let mut heads = [Head::Shared; QUADBEV_OUTPUTS];
     for (k, h) in heads.iter_mut().enumerate().take(n_out) {
