@@ -1,38 +1,34 @@
 //! The firmware's runner, shared by both binaries: the embedded case (blob, frames, generated
-//! constants from `QUADBEV_FW_CASE`), the warp grids of the history computed from the frames'
-//! ego poses, the round-robin schedule, decoding of the heads that ran, the per-frame report,
-//! stack painting and the SysTick instruction clock.
+//! sizes from `QUADBEV_FW_CASE`), the warp grids of the history computed from the frames'
+//! ego poses, the round-robin schedule, the core's frame decoder (digests of the outputs of
+//! the heads that ran, their decode, each head's latest result, the report line), stack
+//! painting and the SysTick instruction clock.
 //!
-//! Report lines are the ones `quadbev_host::firmware_case::FrameReport` parses; digests are
-//! `quadbev_core::digest`'s, the same functions the host calls.
+//! Nothing here knows the model: which output feeds which decoder and with which settings is
+//! the blob's Heads section (`quadbev_core::model::heads`), read and checked against the graph
+//! at start-up; `generated.rs` only sizes the buffers. Report lines are the `Display` of
+//! `quadbev_core::decode::frame::FrameReport`, which `quadbev_host::firmware_case::FrameReport`
+//! parses; the host computes its reports with the same decoder.
 #![no_std]
 
-use core::fmt::Write as _;
 use core::ptr::{addr_of, addr_of_mut};
 use core::sync::atomic::{AtomicU32, Ordering};
 
 use cortex_m::peripheral::syst::SystClkSource;
-use heapless::String;
 use memory_plan::{Placement, Tensor};
 use quadbev_core::bev::ego::{motion_grid_bytes, EgoPose};
-use quadbev_core::decode::det::{Box3d, DetTask};
-use quadbev_core::decode::lane::{Lane, LaneHeads};
-use quadbev_core::decode::{lane, map, occ, HeadView, Quant};
+use quadbev_core::decode::det::Box3d;
+use quadbev_core::decode::frame::{self, DecodeBuffers, FrameDecoder, DECODE_REQUIRED};
+use quadbev_core::decode::lane::Lane;
 use quadbev_core::digest;
-use quadbev_core::exec::graph::{Elem, Head};
-use quadbev_core::exec::{blob::EXEC_REQUIRED, Engine, HeadMask, Input, Model};
-use quadbev_core::model::{Blob, LoadOptions};
+use quadbev_core::exec::{Engine, HeadMask, Input, Model};
+use quadbev_core::model::{Blob, Heads, LoadOptions};
 use quadbev_core::Error;
 
-/// The case's generated constants (`generated.rs` of `QUADBEV_FW_CASE`).
+/// The case's generated sizes (`generated.rs` of `QUADBEV_FW_CASE`).
 #[allow(missing_docs, clippy::all)]
 pub mod case {
     pub use quadbev_core::bev::ego::WarpGrid;
-    pub use quadbev_core::decode::det::DetConfig;
-    pub use quadbev_core::decode::lane::LaneConfig;
-    pub use quadbev_core::decode::occ::OccConfig;
-    pub use quadbev_core::decode::BevGrid;
-    pub use quadbev_core::digest::DetGroup;
     include!(concat!(env!("QUADBEV_FW_CASE_DIR"), "/generated.rs"));
 }
 
@@ -54,7 +50,6 @@ static FRAME_DATA: [u8; FRAMES * FRAME_BYTES] =
 struct Buffers {
     plan_placements: [Placement; QUADBEV_TENSORS],
     scratch: [i16; QUADBEV_SCRATCH_I16],
-    heat: [i8; DET_HEATMAP_BYTES],
     boxes: heapless::Vec<Box3d, MAX_BOXES>,
     map_mask: [u8; MAP_CELLS],
     labels: [u16; LANE_CELLS],
@@ -68,7 +63,6 @@ static mut PLAN_TENSORS: [Tensor; QUADBEV_TENSORS] = [Tensor::new(0, 1, 0, 0); Q
 static mut BUFFERS: Buffers = Buffers {
     plan_placements: [Placement { offset: 0, pool: 0 }; QUADBEV_TENSORS],
     scratch: [0; QUADBEV_SCRATCH_I16],
-    heat: [0; DET_HEATMAP_BYTES],
     boxes: heapless::Vec::new(),
     map_mask: [0; MAP_CELLS],
     labels: [0; LANE_CELLS],
@@ -84,6 +78,15 @@ pub fn emit(line: &str) {
     semihosting::println!("{}", line);
 }
 
+/// Writes `v`'s `Display` as one line, streamed (no buffer): semihosting text, or a defmt
+/// message with the `defmt` feature.
+pub fn emit_display(v: &impl core::fmt::Display) {
+    #[cfg(feature = "defmt")]
+    defmt::println!("{}", defmt::Display2Format(v));
+    #[cfg(not(feature = "defmt"))]
+    semihosting::println!("{}", v);
+}
+
 /// Emits a formatted line (at most 1024 bytes; a longer one is cut and marked).
 #[macro_export]
 macro_rules! report {
@@ -97,12 +100,10 @@ macro_rules! report {
     }};
 }
 
-/// The schedule: detection every frame, map, lane and occupancy in rotation (the same as
-/// `quadbev_host::firmware_case::round_robin_schedule`; the report carries the mask, so a
-/// difference would show in the comparison).
+/// The schedule: detection every frame, map, lane and occupancy in rotation (the core's
+/// `round_robin_schedule`, which the host's comparison runs too; the report carries the mask).
 pub fn schedule(k: u64) -> HeadMask {
-    let rotating = HeadMask::MAP.union(HeadMask::LANE).union(HeadMask::OCC);
-    HeadMask::DET.union(HeadMask::round_robin(rotating, k))
+    frame::round_robin_schedule(k)
 }
 
 // ---- stack painting ----
@@ -195,36 +196,6 @@ pub fn ticks() -> u64 {
 
 // ---- the run ----
 
-/// The view of graph output `k` with its tensor's quantization.
-fn output_view<'e>(engine: &'e Engine<'_, '_>, k: usize) -> Result<HeadView<'e>, Error> {
-    let m = engine.model();
-    let t = m.output(k)?;
-    let d = m.tensor(t)?;
-    if d.shape.n != 1 || d.elem == Elem::I32 {
-        return Err(Error::InvalidParameter(
-            "head output is not one 8-bit image",
-        ));
-    }
-    let quant = Quant {
-        scale: d.scale,
-        zero_point: d.zero_point,
-    };
-    HeadView::i8_hwc(engine.tensor(t)?, quant, d.shape.c, d.shape.h, d.shape.w)
-}
-
-/// The latest result of one head: frame, count, digest.
-#[derive(Clone, Copy)]
-struct Latest(Option<(u64, usize, u64)>);
-
-impl core::fmt::Display for Latest {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        match self.0 {
-            Some((k, n, d)) => write!(f, "{k}:{n}:{d:016x}"),
-            None => f.write_str("-"),
-        }
-    }
-}
-
 /// What a run measured.
 #[derive(Debug, Clone, Copy)]
 pub struct RunSummary {
@@ -251,10 +222,14 @@ fn read_pose(frame: &[u8], at: usize) -> Result<EgoPose, Error> {
     })
 }
 
-/// Loads the blob, binds it to `arena` (at least `QUADBEV_ARENA_BYTES` bytes at
-/// `QUADBEV_ARENA_ALIGN`), runs every frame on the round-robin schedule (the embedded inputs
-/// copied, the `HISTORY` warp grids computed from the poses, both in place), decodes the heads
-/// that ran, keeps each head's latest result and reports one line per frame. Call once.
+/// The frame decoder at the case's capacities.
+type Decoder<'b> = FrameDecoder<'b, DET_TOP_K, LANE_CLUSTERS, MAX_BOXES, MAX_LANES, MAX_LANE_POINTS>;
+
+/// Loads the blob and its Heads section, binds the model to `arena` (at least
+/// `QUADBEV_ARENA_BYTES` bytes at `QUADBEV_ARENA_ALIGN`), runs every frame on the round-robin
+/// schedule (the embedded inputs copied, the `HISTORY` warp grids computed from the poses,
+/// both in place), decodes the heads that ran with the core's frame decoder (which keeps each
+/// head's latest result) and reports one line per frame. Call once.
 pub fn run(arena: &'static mut [i8]) -> Result<RunSummary, Error> {
     // Safety: `run` is called once from the entry point; nothing else takes these references.
     let (buf, plan_tensors): (&'static mut Buffers, &'static mut [Tensor]) = unsafe {
@@ -264,20 +239,23 @@ pub fn run(arena: &'static mut [i8]) -> Result<RunSummary, Error> {
         )
     };
     let opts = LoadOptions {
-        required: EXEC_REQUIRED,
+        required: DECODE_REQUIRED,
         allow_trailing: false,
     };
     let blob = Blob::parse_with(&BLOB.0, &opts)?;
+    let heads = Heads::from_blob(&blob)?;
     let model = Model::from_blob(&blob, plan_tensors, &mut buf.plan_placements)?;
-    let n_out = model.output_count();
-    let mut heads = [Head::Shared; QUADBEV_OUTPUTS];
-    for (k, h) in heads.iter_mut().enumerate().take(n_out) {
-        let t = model.output(k)?;
-        *h = match model.producer(t)? {
-            Some(s) => model.op(s)?.head,
-            None => Head::Shared,
-        };
-    }
+    let mut decoder: Decoder<'_> = FrameDecoder::new(
+        &heads,
+        &model,
+        DecodeBuffers {
+            boxes: &mut buf.boxes,
+            map_mask: &mut buf.map_mask,
+            lane_labels: &mut buf.labels,
+            lanes: &mut buf.lanes,
+            voxels: &mut buf.voxels,
+        },
+    )?;
     let n_in = model.input_count();
     if n_in != INPUT_BYTES.len() + HISTORY {
         return Err(Error::InvalidParameter(
@@ -293,8 +271,6 @@ pub fn run(arena: &'static mut [i8]) -> Result<RunSummary, Error> {
         FRAMES
     );
     let mut engine = Engine::new(model, arena, &mut buf.scratch)?;
-    let (mut ldet, mut lmap, mut llane, mut locc) =
-        (Latest(None), Latest(None), Latest(None), Latest(None));
     let mut infer_max = 0u64;
     // The poses of the previous frames, newest first; `seen` of them are valid.
     let mut history = [EgoPose::default(); HISTORY];
@@ -347,90 +323,27 @@ pub fn run(arena: &'static mut [i8]) -> Result<RunSummary, Error> {
         infer_max = infer_max.max(infer);
         #[cfg(feature = "defmt")]
         defmt::info!("frame {}: {} mask {}", k, _stats, mask);
-        let mut line: String<1024> = String::new();
-        let long = Error::InvalidParameter("report line too long");
-        write!(line, "frame={} mask={} out=", k, mask.bits()).map_err(|_| long)?;
-        let mut first = true;
-        for (i, &h) in heads.iter().enumerate().take(n_out) {
-            if mask.runs(h) {
-                let t = engine.model().output(i)?;
-                let d = digest::digest_i8(engine.tensor(t)?);
-                let sep = if first { "" } else { "," };
-                write!(line, "{sep}{i}:{d:016x}").map_err(|_| long)?;
-                first = false;
-            }
-        }
-        let kk = k as u64;
-        let v = |i| output_view(&engine, i);
-        if mask.runs(Head::Det) {
-            let all = DetTask {
-                heatmap: v(0)?,
-                reg: v(1)?,
-                height: v(2)?,
-                dim: v(3)?,
-                rot: v(4)?,
-                vel: v(5)?,
-                first_class: 0,
-                nms_radius: 0.0,
-            };
-            let _st = digest::decode_det_groups::<DET_TOP_K, MAX_BOXES>(
-                &all,
-                &DET_GROUPS,
-                &mut buf.heat,
-                &DET_GRID,
-                &DET_CONFIG,
-                &mut buf.boxes,
-            )?;
-            #[cfg(feature = "defmt")]
-            {
-                defmt::info!("det: {}", _st);
-                if let Some(b) = buf.boxes.first() {
+        let r = decoder.decode_frame(&engine, k as u64, mask)?;
+        #[cfg(feature = "defmt")]
+        {
+            if let Some(st) = r.stats.det {
+                defmt::info!("det: {}", st);
+                if let Some(b) = decoder.boxes().first() {
                     defmt::info!("best box: {}", b);
                 }
             }
-            ldet = Latest(Some((
-                kk,
-                buf.boxes.len(),
-                digest::digest_boxes(&buf.boxes),
-            )));
+            if let Some(st) = r.stats.map {
+                defmt::info!("map: {}", st);
+            }
+            if let Some(st) = r.stats.lane {
+                defmt::info!("lane: {}", st);
+            }
+            if let Some(st) = r.stats.occ {
+                defmt::info!("occ: {}", st);
+            }
         }
-        if mask.runs(Head::Map) {
-            let st = map::decode_map(&v(6)?, &mut buf.map_mask)?;
-            #[cfg(feature = "defmt")]
-            defmt::info!("map: {}", st);
-            let cells = st.counts.iter().sum();
-            lmap = Latest(Some((kk, cells, digest::fnv1a64(&buf.map_mask))));
-        }
-        if mask.runs(Head::Lane) {
-            let heads = LaneHeads {
-                confidence: v(7)?,
-                offset: v(8)?,
-                embedding: v(9)?,
-                class: v(10)?,
-            };
-            let _st = lane::decode_lanes::<LANE_CLUSTERS, MAX_LANES, MAX_LANE_POINTS>(
-                &heads,
-                &LANE_GRID,
-                &LANE_CONFIG,
-                &mut buf.labels,
-                &mut buf.lanes,
-            )?;
-            #[cfg(feature = "defmt")]
-            defmt::info!("lane: {}", _st);
-            llane = Latest(Some((
-                kk,
-                buf.lanes.len(),
-                digest::digest_lanes(&buf.lanes),
-            )));
-        }
-        if mask.runs(Head::Occ) {
-            let st = occ::decode_occ(&v(11)?, &OCC_CONFIG, &mut buf.voxels)?;
-            #[cfg(feature = "defmt")]
-            defmt::info!("occ: {}", st);
-            locc = Latest(Some((kk, st.occupied, digest::fnv1a64(&buf.voxels))));
-        }
-        write!(line, " det={ldet} map={lmap} lane={llane} occ={locc}").map_err(|_| long)?;
-        emit(&line);
+        // Streamed, not buffered: any number of outputs.
+        emit_display(&r);
         report!("frame_ticks={} infer={} total={}", k, infer, ticks() - t0);
     }
     Ok(RunSummary {

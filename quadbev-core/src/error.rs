@@ -81,6 +81,13 @@ pub enum Error {
         /// Required alignment in bytes.
         required: usize,
     },
+    /// The Heads section ([`crate::model::heads`]) is malformed or does not fit the graph.
+    BlobHeads {
+        /// The record the error is in.
+        at: crate::model::heads::HeadsPlace,
+        /// What is wrong.
+        what: &'static str,
+    },
 }
 
 /// Result with the core's [`Error`].
@@ -140,6 +147,9 @@ impl fmt::Display for Error {
             Error::BlobPlan(e) => write!(f, "model blob memory plan rejected: {e}"),
             Error::Misaligned { what, required } => {
                 write!(f, "{what}: start address not aligned to {required} bytes")
+            }
+            Error::BlobHeads { at, what } => {
+                write!(f, "model blob heads section, {at}: {what}")
             }
         }
     }

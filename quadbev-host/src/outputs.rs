@@ -26,11 +26,23 @@
 //! cone) with the radii [`det::NUSCENES_NMS_RADII`], all groups sharing the regression maps,
 //! so a pedestrian next to a car is not suppressed by it. Any other class count is one group
 //! with the car radius. Each group keeps at most `max_per_task` (83) boxes.
+//! Each group reads its classes of the heatmap in place (`det::decode_groups`, the core's one
+//! grouped decode, the firmware's too).
+//!
+//! The Heads section of a model blob ([`heads_section`], `quadbev_core::model::heads`) holds
+//! these settings ([`DecodeSpec::head_settings`]) and each output's role by its name
+//! ([`HEAD_OUTPUTS`]), so the firmware decodes from the blob alone.
 
 use std::collections::BTreeMap;
 
-use quadbev_core::decode::{det, lane, map, occ, BevGrid, HeadView, Layout, ViewData};
+use quadbev_core::decode::det::DetGroup;
+use quadbev_core::decode::{det, lane, map, occ, BevGrid, HeadView};
+use quadbev_core::exec::graph::Head;
+use quadbev_core::model::heads::{
+    self, DetHead, HeadGrid, HeadSettings, LaneHead, MapHead, OccHead, OutputRole, Role,
+};
 
+use crate::blob::graph_writer::GraphBuilder;
 use crate::graph::config::GridSpec;
 use crate::graph::NetConfig;
 use crate::{Error, Result};
@@ -143,17 +155,6 @@ impl<'a> HeadViews<'a> {
     }
 }
 
-/// A detection NMS group: consecutive heatmap classes sharing one circle-NMS radius.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct DetGroup {
-    /// First class of the group.
-    pub first_class: u8,
-    /// Number of classes.
-    pub classes: usize,
-    /// Circle-NMS radius value (compared with the squared centre distance).
-    pub nms_radius: f32,
-}
-
 /// Where each head's grid lies and how its outputs are decoded.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DecodeSpec {
@@ -165,16 +166,22 @@ pub struct DecodeSpec {
     pub det_groups: Vec<DetGroup>,
     /// Detection decoder settings.
     pub det: det::DetConfig,
+    /// Detection top-K candidates per group.
+    pub det_top_k: usize,
     /// Map grid.
     pub map_grid: BevGrid,
     /// Map grid rows and columns.
     pub map_size: (usize, usize),
+    /// Map classes (logit channels).
+    pub map_classes: usize,
     /// Lane grid.
     pub lane_grid: BevGrid,
     /// Lane grid rows and columns.
     pub lane_size: (usize, usize),
     /// Lane decoder settings.
     pub lane: lane::LaneConfig,
+    /// Lane classes (class-branch channels).
+    pub lane_classes: usize,
     /// Occupancy grid (x, y).
     pub occ_grid: BevGrid,
     /// Occupancy grid rows and columns.
@@ -232,8 +239,10 @@ impl DecodeSpec {
             det_size: (cfg.bev.ny(), cfg.bev.nx()),
             det_groups,
             det: det::DetConfig::default(),
+            det_top_k: det::DEFAULT_TOP_K,
             map_grid: core_grid(&cfg.map.grid),
             map_size: (cfg.map.grid.ny(), cfg.map.grid.nx()),
+            map_classes: cfg.map.classes,
             lane_grid: BevGrid {
                 x_min: cfg.bev.x_min,
                 y_min: cfg.bev.y_min,
@@ -241,6 +250,7 @@ impl DecodeSpec {
             },
             lane_size: (cfg.bev.ny() * s, cfg.bev.nx() * s),
             lane: lane::LaneConfig::default(),
+            lane_classes: cfg.lane.classes,
             occ_grid: core_grid(&cfg.occ.grid),
             occ_size: (cfg.occ.grid.ny(), cfg.occ.grid.nx()),
             occ: occ::OccConfig {
@@ -254,6 +264,104 @@ impl DecodeSpec {
             ),
         })
     }
+}
+
+fn head_grid(grid: BevGrid, (rows, cols): (usize, usize)) -> HeadGrid {
+    HeadGrid { grid, rows, cols }
+}
+
+impl DecodeSpec {
+    /// The settings of the four heads as the Heads section holds them.
+    pub fn head_settings(&self) -> Result<HeadSettings> {
+        let groups = heapless::Vec::from_slice(&self.det_groups).map_err(|_| {
+            Error::invalid(format!(
+                "{} detection groups, the Heads section holds at most {}",
+                self.det_groups.len(),
+                det::MAX_DET_GROUPS
+            ))
+        })?;
+        let (z_min, z_step) = self.occ_z;
+        Ok(HeadSettings {
+            det: Some(DetHead {
+                grid: head_grid(self.det_grid, self.det_size),
+                config: self.det,
+                top_k: self.det_top_k,
+                groups,
+            }),
+            map: Some(MapHead {
+                grid: head_grid(self.map_grid, self.map_size),
+                classes: self.map_classes,
+            }),
+            lane: Some(LaneHead {
+                grid: head_grid(self.lane_grid, self.lane_size),
+                config: self.lane,
+                classes: self.lane_classes,
+            }),
+            occ: Some(OccHead {
+                grid: head_grid(self.occ_grid, self.occ_size),
+                config: self.occ,
+                z_min,
+                z_step,
+            }),
+        })
+    }
+
+    /// The spec of a Heads section's settings (every head must be decoded).
+    pub fn from_head_settings(s: &HeadSettings) -> Result<Self> {
+        let missing = |h: &str| Error::invalid(format!("the Heads section has no {h} record"));
+        let d = s.det.as_ref().ok_or_else(|| missing("det"))?;
+        let m = s.map.as_ref().ok_or_else(|| missing("map"))?;
+        let l = s.lane.as_ref().ok_or_else(|| missing("lane"))?;
+        let o = s.occ.as_ref().ok_or_else(|| missing("occ"))?;
+        let size = |g: &HeadGrid| (g.rows, g.cols);
+        Ok(DecodeSpec {
+            det_grid: d.grid.grid,
+            det_size: size(&d.grid),
+            det_groups: d.groups.to_vec(),
+            det: d.config,
+            det_top_k: d.top_k,
+            map_grid: m.grid.grid,
+            map_size: size(&m.grid),
+            map_classes: m.classes,
+            lane_grid: l.grid.grid,
+            lane_size: size(&l.grid),
+            lane: l.config,
+            lane_classes: l.classes,
+            occ_grid: o.grid.grid,
+            occ_size: size(&o.grid),
+            occ: o.config,
+            occ_z: (o.z_min, o.z_step),
+        })
+    }
+}
+
+/// The Heads section payload of the graph `b`: output `k` has the role named `names[k]`
+/// ([`Role::from_name`]: the names of [`HEAD_OUTPUTS`] are decoded, any other name is not)
+/// and the head of the op writing it (shared for a graph input), the heads the settings of
+/// `spec`.
+pub fn heads_section(b: &GraphBuilder, names: &[&str], spec: &DecodeSpec) -> Result<Vec<u8>> {
+    if names.len() != b.outputs.len() {
+        return Err(Error::invalid(format!(
+            "{} output names for {} graph outputs",
+            names.len(),
+            b.outputs.len()
+        )));
+    }
+    let roles: Vec<OutputRole> = (b.outputs.iter().zip(names))
+        .map(|(&t, name)| OutputRole {
+            role: Role::from_name(name),
+            head: b
+                .ops
+                .iter()
+                .find(|o| o.output == t)
+                .map_or(Head::Shared, |o| o.head),
+        })
+        .collect();
+    let settings = spec.head_settings()?;
+    let mut out = vec![0u8; heads::encoded_len(roles.len(), &settings)?];
+    let n = heads::encode(&roles, &settings, &mut out)?;
+    out.truncate(n);
+    Ok(out)
 }
 
 /// One decoded lane: a polyline in the ego frame (metres), one point per lane-grid row.
@@ -454,55 +562,6 @@ fn expect_grid(v: &HeadView<'_>, size: (usize, usize), what: &str) -> Result<()>
     Ok(())
 }
 
-/// Owned elements of a channel subset, in the source view's element type and layout.
-enum Owned {
-    F32(Vec<f32>),
-    I8(Vec<i8>, quadbev_core::decode::Quant),
-}
-
-/// Copies channels `first..first + n` of `v` into an owned buffer of the same layout.
-fn channel_subset(v: &HeadView<'_>, first: usize, n: usize) -> Result<(Owned, Layout)> {
-    let (c, h, w) = (v.channels(), v.rows(), v.cols());
-    if n == 0 || first + n > c {
-        return Err(Error::invalid(format!(
-            "detection group channels {first}..{} outside the heatmap's {c}",
-            first + n
-        )));
-    }
-    let layout = v.layout();
-    let src_index = |ch: usize, p: usize| match layout {
-        Layout::Chw => ch * h * w + p,
-        Layout::Hwc => p * c + ch,
-    };
-    let dst_index = |ch: usize, p: usize| match layout {
-        Layout::Chw => ch * h * w + p,
-        Layout::Hwc => p * n + ch,
-    };
-    fn gather<T: Copy + Default>(
-        src: &[T],
-        n: usize,
-        first: usize,
-        pixels: usize,
-        si: impl Fn(usize, usize) -> usize,
-        di: impl Fn(usize, usize) -> usize,
-    ) -> Vec<T> {
-        let mut out = vec![T::default(); n * pixels];
-        for ch in 0..n {
-            for p in 0..pixels {
-                out[di(ch, p)] = src[si(first + ch, p)];
-            }
-        }
-        out
-    }
-    let owned = match v.data() {
-        ViewData::F32(d) => Owned::F32(gather(d, n, first, h * w, src_index, dst_index)),
-        ViewData::I8 { data, quant } => {
-            Owned::I8(gather(data, n, first, h * w, src_index, dst_index), quant)
-        }
-    };
-    Ok((owned, layout))
-}
-
 /// Decodes all four heads of one frame.
 pub fn decode(heads: &HeadViews<'_>, spec: &DecodeSpec) -> Result<Decoded> {
     // Detection.
@@ -524,40 +583,23 @@ pub fn decode(heads: &HeadViews<'_>, spec: &DecodeSpec) -> Result<Decoded> {
             "detection groups cover {covered} classes, the heatmap has {classes}"
         )));
     }
-    let (h, w) = (d.heatmap.rows(), d.heatmap.cols());
-    let mut subsets = Vec::with_capacity(spec.det_groups.len());
-    for g in &spec.det_groups {
-        subsets.push(channel_subset(
-            &d.heatmap,
-            usize::from(g.first_class),
-            g.classes,
-        )?);
-    }
-    let mut tasks = Vec::with_capacity(subsets.len());
-    for (g, (owned, layout)) in spec.det_groups.iter().zip(&subsets) {
-        let data = match owned {
-            Owned::F32(v) => ViewData::F32(v),
-            Owned::I8(v, quant) => ViewData::I8 {
-                data: v,
-                quant: *quant,
-            },
-        };
-        tasks.push(det::DetTask {
-            heatmap: HeadView::new(data, *layout, g.classes, h, w)?,
-            reg: d.reg,
-            height: d.height,
-            dim: d.dim,
-            rot: d.rot,
-            vel: d.vel,
-            first_class: g.first_class,
-            nms_radius: g.nms_radius,
-        });
-    }
-    let mut boxes: heapless::Vec<det::Box3d, MAX_BOXES> = heapless::Vec::new();
-    let det_stats = det::decode_boxes::<{ det::DEFAULT_TOP_K }, MAX_BOXES>(
-        &tasks,
+    let all = det::DetTask {
+        heatmap: d.heatmap,
+        reg: d.reg,
+        height: d.height,
+        dim: d.dim,
+        rot: d.rot,
+        vel: d.vel,
+        first_class: 0,
+        nms_radius: 0.0,
+    };
+    let mut boxes: Box<heapless::Vec<det::Box3d, MAX_BOXES>> = Box::default();
+    let det_stats = det::decode_groups::<{ det::DEFAULT_TOP_K }, MAX_BOXES>(
+        &all,
+        &spec.det_groups,
         &spec.det_grid,
         &spec.det,
+        spec.det_top_k,
         &mut boxes,
     )?;
 

@@ -42,7 +42,14 @@
 //!    83), the best ones.
 //!
 //! Boxes are appended group by group to the caller's `heapless::Vec<Box3d, N>`; boxes that do
-//! not fit are counted in [`DetStats::overflow`], never a panic. A `NaN` heatmap logit is never a
+//! not fit are counted in [`DetStats::overflow`], never a panic.
+//!
+//! **One heatmap, several groups** ([`decode_groups`]): a head with one heatmap of all
+//! classes and one set of regression maps is decoded in NMS groups of consecutive classes
+//! ([`DetGroup`], e.g. CenterPoint's six nuScenes groups). Each group's task reads its classes
+//! straight from the heatmap through a channel window ([`HeadView::select_channels`]: no copy,
+//! no scratch), all groups sharing the regression maps; the result is bit for bit the one of
+//! [`decode_boxes`] over copies of each group's channels. A `NaN` heatmap logit is never a
 //! peak and never blocks a neighbour's peak (it counts as `-inf`).
 //!
 //! Stack use: `K` candidates (16 bytes each on 32-bit targets) and `K` kept centres (8 bytes):
@@ -63,6 +70,20 @@ pub const NUSCENES_NMS_RADII: [f32; 6] = [4.0, 12.0, 10.0, 1.0, 0.85, 0.175];
 pub const DEFAULT_SCORE_THRESHOLD: f32 = 0.1;
 /// CenterPoint's `post_max_size`: boxes kept per task group after NMS.
 pub const DEFAULT_MAX_PER_TASK: usize = 83;
+/// Most NMS groups [`decode_groups`] takes.
+pub const MAX_DET_GROUPS: usize = 8;
+
+/// A detection NMS group: consecutive heatmap classes sharing one circle-NMS radius.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct DetGroup {
+    /// First class of the group.
+    pub first_class: u8,
+    /// Number of classes.
+    pub classes: usize,
+    /// Circle-NMS radius value (compared with the squared centre distance).
+    pub nms_radius: f32,
+}
 
 /// The head outputs of one task group, all over the same BEV grid.
 #[derive(Debug, Clone, Copy)]
@@ -210,6 +231,74 @@ pub fn decode_boxes<const K: usize, const N: usize>(
     cfg: &DetConfig,
     out: &mut Vec<Box3d, N>,
 ) -> Result<DetStats> {
+    decode_top::<K, N>(tasks, grid, cfg, K, out)
+}
+
+/// Decodes the boxes of `all` (the heatmap of every class and the shared regression maps; its
+/// `first_class` and `nms_radius` are ignored) in `groups`, which must tile the heatmap's
+/// classes in order (group `g` starts where group `g - 1` ends, the first at class 0, none
+/// empty; at most [`MAX_DET_GROUPS`]), with the top-K `top_k` per group (`1..=K`; `K` is the
+/// capacity, on the stack). Each group reads its channels of the heatmap in place (module
+/// doc); then the rules of [`decode_boxes`] apply, groups in order, into `out`.
+pub fn decode_groups<const K: usize, const N: usize>(
+    all: &DetTask<'_>,
+    groups: &[DetGroup],
+    grid: &BevGrid,
+    cfg: &DetConfig,
+    top_k: usize,
+    out: &mut Vec<Box3d, N>,
+) -> Result<DetStats> {
+    if groups.is_empty() || groups.len() > MAX_DET_GROUPS {
+        return Err(Error::InvalidParameter("det group count not in 1..=8"));
+    }
+    if top_k == 0 || top_k > K {
+        return Err(Error::InvalidParameter(
+            "det top-K not in 1..=K (the decoder's capacity)",
+        ));
+    }
+    let mut next = 0usize;
+    let mut tasks: Vec<DetTask<'_>, MAX_DET_GROUPS> = Vec::new();
+    for g in groups {
+        if usize::from(g.first_class) != next || g.classes == 0 {
+            return Err(Error::InvalidParameter(
+                "det groups must cover the classes in order",
+            ));
+        }
+        next = next
+            .checked_add(g.classes)
+            .ok_or(Error::SizeOverflow("det groups"))?;
+        if next > all.heatmap.channels() {
+            return Err(Error::InvalidParameter(
+                "det groups cover more classes than the heatmap has",
+            ));
+        }
+        let task = DetTask {
+            heatmap: all.heatmap.select_channels(usize::from(g.first_class), g.classes)?,
+            first_class: g.first_class,
+            nms_radius: g.nms_radius,
+            ..*all
+        };
+        tasks
+            .push(task)
+            .map_err(|_| Error::InvalidParameter("det group count not in 1..=8"))?;
+    }
+    if next != all.heatmap.channels() {
+        return Err(Error::InvalidParameter(
+            "det groups do not cover the heatmap's classes",
+        ));
+    }
+    decode_top::<K, N>(&tasks, grid, cfg, top_k, out)
+}
+
+/// [`decode_boxes`] keeping the `top_k <= K` best candidates per group.
+fn decode_top<const K: usize, const N: usize>(
+    tasks: &[DetTask<'_>],
+    grid: &BevGrid,
+    cfg: &DetConfig,
+    top_k: usize,
+    out: &mut Vec<Box3d, N>,
+) -> Result<DetStats> {
+    let limit = top_k.min(K);
     out.clear();
     grid.check()?;
     if cfg.score_threshold.is_nan() {
@@ -250,11 +339,11 @@ pub fn decode_boxes<const K: usize, const N: usize>(
                         class: ch,
                     };
                     let pos = top.partition_point(|e| before(e, &cand));
-                    if pos >= K {
+                    if pos >= limit {
                         stats.beyond_top_k += 1;
                         continue;
                     }
-                    if top.is_full() {
+                    if top.len() >= limit {
                         top.pop();
                         stats.beyond_top_k += 1;
                     }

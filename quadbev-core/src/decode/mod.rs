@@ -9,6 +9,9 @@
 //! * [`map`]: BEVFusion map segmentation masks (one bit per class per cell).
 //! * [`lane`]: BEVLaneDet lanes (confidence, embedding clustering, per-row polylines, class).
 //! * [`occ`]: FlashOcc voxels (channel-to-height, argmax to `u8`).
+//! * [`frame`]: the frame decoder the firmware and the host share: digests of the outputs of
+//!   the heads that ran, their decode as the model's Heads section says, each head's latest
+//!   result and the per-frame report.
 //! * [`math`]: the `micromath` functions used (`exp`, `sigmoid`, `atan2`) and their measured
 //!   error against `std`.
 //!
@@ -20,6 +23,7 @@
 //! lengths, `NaN`, infinities) makes a decoder panic; each documents what `NaN` does.
 
 pub mod det;
+pub mod frame;
 pub mod lane;
 pub mod map;
 pub mod math;

@@ -15,6 +15,13 @@
 //! to the slice length, `scale` finite and `> 0`, `zero_point` in `[-128, 127]`. A positive
 //! scale makes dequantization strictly increasing, which lets decoders compare raw `i8` codes
 //! instead of dequantizing (see [`HeadView::at_least`]).
+//!
+//! [`HeadView::select_channels`] narrows a view to consecutive channels without copying (the
+//! detection decoder reads each NMS group's classes this way): a CHW window is a sub-slice of
+//! whole planes, an HWC window keeps the full tensor's channel stride between cells. Element
+//! `(ch, row, col)` of a window is element `(first + ch, row, col)` of the view it came from,
+//! the same bits, so a decoder gives the same result on a window as on a copy of those
+//! channels.
 
 use crate::error::{check_len, checked_product, Error, Result};
 
@@ -88,6 +95,9 @@ pub struct HeadView<'a> {
     c: usize,
     h: usize,
     w: usize,
+    /// Elements from one cell's channel 0 to the next cell's ([`Layout::Hwc`]; `c` unless the
+    /// view is a channel window of a wider tensor). Always `c` for [`Layout::Chw`].
+    stride: usize,
 }
 
 /// A precomputed test `value >= t` for one view (see [`HeadView::at_least`]).
@@ -127,6 +137,60 @@ impl<'a> HeadView<'a> {
             c,
             h,
             w,
+            stride: c,
+        })
+    }
+
+    /// The view of channels `first..first + count` of this one, without copying (module doc).
+    /// Errors when `count` is zero or the channels are not all in the view.
+    pub fn select_channels(&self, first: usize, count: usize) -> Result<Self> {
+        if count == 0 {
+            return Err(Error::ZeroDimension("head view window channels"));
+        }
+        let end = first
+            .checked_add(count)
+            .ok_or(Error::SizeOverflow("head view window"))?;
+        if end > self.c {
+            return Err(Error::InvalidParameter(
+                "head view window outside the view's channels",
+            ));
+        }
+        let overflow = Error::SizeOverflow("head view window");
+        let cells = self.h.checked_mul(self.w).ok_or(overflow)?;
+        let (start, len, stride) = match self.layout {
+            // Whole planes: channels first..end are contiguous.
+            Layout::Chw => (
+                first.checked_mul(cells).ok_or(overflow)?,
+                count.checked_mul(cells).ok_or(overflow)?,
+                count,
+            ),
+            // From channel `first` of cell 0 to channel `end - 1` of the last cell.
+            Layout::Hwc => (
+                first,
+                cells
+                    .checked_sub(1)
+                    .and_then(|v| v.checked_mul(self.stride))
+                    .and_then(|v| v.checked_add(count))
+                    .ok_or(overflow)?,
+                self.stride,
+            ),
+        };
+        let stop = start.checked_add(len).ok_or(overflow)?;
+        let short = Error::InvalidParameter("head view window outside the data");
+        let data = match self.data {
+            ViewData::F32(d) => ViewData::F32(d.get(start..stop).ok_or(short)?),
+            ViewData::I8 { data, quant } => ViewData::I8 {
+                data: data.get(start..stop).ok_or(short)?,
+                quant,
+            },
+        };
+        Ok(Self {
+            data,
+            layout: self.layout,
+            c: count,
+            h: self.h,
+            w: self.w,
+            stride,
         })
     }
 
@@ -161,17 +225,20 @@ impl<'a> HeadView<'a> {
         self.layout
     }
 
-    /// The borrowed elements.
+    /// The borrowed elements: `c * h * w` of them, except for an HWC channel window of a wider
+    /// tensor ([`HeadView::select_channels`]), whose slice runs from its first channel of cell 0
+    /// to its last channel of the last cell with the wider tensor's channels in between.
     pub fn data(&self) -> ViewData<'a> {
         self.data
     }
 
-    /// The codes when this is an INT8 view in [`Layout::Hwc`] (the cells' channels are then
-    /// contiguous `c`-element chunks, which decoders' fast paths walk directly).
+    /// The codes when this is an INT8 view in [`Layout::Hwc`] whose cells' channels are
+    /// contiguous `c`-element chunks (not a window of a wider tensor), which decoders' fast
+    /// paths walk directly.
     #[inline]
     pub(crate) fn i8_hwc_codes(&self) -> Option<&'a [i8]> {
         match (self.data, self.layout) {
-            (ViewData::I8 { data, .. }, Layout::Hwc) => Some(data),
+            (ViewData::I8 { data, .. }, Layout::Hwc) if self.stride == self.c => Some(data),
             _ => None,
         }
     }
@@ -205,12 +272,13 @@ impl<'a> HeadView<'a> {
     }
 
     /// Element index of `(ch, row, col)`; the caller guarantees the coordinates are in range
-    /// (then the index is below `c * h * w`, which did not overflow at construction).
+    /// (then the index is below the data's length, which did not overflow at construction or
+    /// windowing; every read goes through `get` anyway).
     #[inline]
     fn index(&self, ch: usize, row: usize, col: usize) -> usize {
         match self.layout {
             Layout::Chw => (ch * self.h + row) * self.w + col,
-            Layout::Hwc => (row * self.w + col) * self.c + ch,
+            Layout::Hwc => (row * self.w + col) * self.stride + ch,
         }
     }
 
@@ -368,6 +436,63 @@ mod tests {
         assert_eq!(a.get(3, 0, 0), None);
         assert_eq!(a.get(0, 2, 0), None);
         assert_eq!(b.get(0, 0, 4), None);
+    }
+
+    /// A channel window reads the same bits as the wider view at `first + ch`, in both
+    /// layouts and element types; the HWC window keeps the stride (no fast path), the CHW one
+    /// is whole planes; windows of windows compose; bad windows are errors.
+    #[test]
+    fn channel_windows_read_the_wider_view() {
+        let (c, h, w) = (5, 3, 4);
+        let chw: [f32; 60] = core::array::from_fn(|i| i as f32 * 0.5 - 7.0);
+        let hwc: [i8; 60] = core::array::from_fn(|i| (i as i32 * 3 - 90) as i8);
+        let quant = Quant {
+            scale: 0.25,
+            zero_point: 3,
+        };
+        let hwc_f: [f32; 60] = core::array::from_fn(|i| i as f32 - 20.0);
+        let views = [
+            HeadView::f32_chw(&chw, c, h, w).unwrap(),
+            HeadView::i8_hwc(&hwc, quant, c, h, w).unwrap(),
+            HeadView::new(ViewData::F32(&hwc_f), Layout::Hwc, c, h, w).unwrap(),
+        ];
+        for v in &views {
+            for first in 0..c {
+                for n in 1..=c - first {
+                    let win = v.select_channels(first, n).unwrap();
+                    assert_eq!((win.channels(), win.rows(), win.cols()), (n, h, w));
+                    for ch in 0..n {
+                        for r in 0..h {
+                            for x in 0..w {
+                                let (a, b) = (win.get(ch, r, x), v.get(first + ch, r, x));
+                                assert_eq!(a.map(f32::to_bits), b.map(f32::to_bits));
+                                assert_eq!(win.code(ch, r, x), v.code(first + ch, r, x));
+                            }
+                        }
+                    }
+                    assert_eq!(win.get(n, 0, 0), None);
+                    if n >= 2 {
+                        let inner = win.select_channels(1, n - 1).unwrap();
+                        assert_eq!(
+                            inner.get(0, h - 1, w - 1).map(f32::to_bits),
+                            v.get(first + 1, h - 1, w - 1).map(f32::to_bits)
+                        );
+                    }
+                }
+            }
+            assert!(matches!(
+                v.select_channels(2, 0),
+                Err(Error::ZeroDimension(_))
+            ));
+            assert!(v.select_channels(3, 3).is_err());
+            assert!(v.select_channels(usize::MAX, 2).is_err());
+        }
+        // The HWC window of a wider tensor has no contiguous fast path; the full one has.
+        assert!(views[1].i8_hwc_codes().is_some());
+        assert!(views[1].select_channels(1, 2).unwrap().i8_hwc_codes().is_none());
+        assert!(views[1].select_channels(0, c).unwrap().i8_hwc_codes().is_some());
+        let w0 = views[0].select_channels(2, 2).unwrap();
+        assert_eq!(w0.f32_chw_values(), Some(&chw[24..48]));
     }
 
     #[test]

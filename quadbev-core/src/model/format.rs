@@ -116,11 +116,14 @@ pub enum SectionKind {
     Resample = 11,
     /// Tensor and op names, for debugging and validation reports.
     Names = 12,
+    /// The role of every graph output and each head's decoder settings (see
+    /// [`crate::model::heads`]).
+    Heads = 13,
 }
 
 impl SectionKind {
     /// Every kind this reader knows, in value order.
-    pub const ALL: [SectionKind; 12] = [
+    pub const ALL: [SectionKind; 13] = [
         SectionKind::Meta,
         SectionKind::Rig,
         SectionKind::Graph,
@@ -133,6 +136,7 @@ impl SectionKind {
         SectionKind::MemoryPlan,
         SectionKind::Resample,
         SectionKind::Names,
+        SectionKind::Heads,
     ];
 
     /// The stable numeric value.
@@ -160,6 +164,7 @@ impl SectionKind {
             SectionKind::MemoryPlan => "memory-plan",
             SectionKind::Resample => "resample",
             SectionKind::Names => "names",
+            SectionKind::Heads => "heads",
         }
     }
 }

@@ -8,6 +8,8 @@
 //!   anything reads a section; then [`Blob::get`] / [`Blob::section`] give typed views.
 //! * [`view`]: [`LeSlice`] (safe, any endianness) and checked casts to `&[i32]`, `&[u16]`, ...
 //! * [`plan`]: the memory-plan section, decoded and verified with `memory_plan::verify`.
+//! * [`heads`]: the Heads section, what each graph output is for and each head's decoder
+//!   settings, checked field by field and against the graph.
 //!
 //! ```
 //! use quadbev_core::fixed_point::Rounding;
@@ -32,12 +34,14 @@
 
 pub mod crc;
 pub mod format;
+pub mod heads;
 pub mod layout;
 pub mod plan;
 pub mod reader;
 pub mod view;
 
 pub use format::{ElemType, SectionKind};
+pub use heads::{HeadSettings, Heads, Role};
 pub use layout::SectionSpec;
 pub use plan::{LoadedPlan, PlanSection};
 pub use reader::{Blob, LoadOptions, Section, REQUIRED_KINDS};

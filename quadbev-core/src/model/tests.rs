@@ -914,13 +914,13 @@ fn error_messages_say_what_is_wrong() {
 #[test]
 fn kinds_have_stable_values_and_round_trip() {
     let values: Vec<u32> = SectionKind::ALL.iter().map(|k| k.value()).collect();
-    assert_eq!(values, (1..=12).collect::<Vec<_>>());
+    assert_eq!(values, (1..=13).collect::<Vec<_>>());
     for k in SectionKind::ALL {
         assert_eq!(SectionKind::from_u32(k.value()), Some(k));
         assert_ne!(kind_name(k.value()), "unknown");
     }
     assert_eq!(SectionKind::from_u32(0), None);
-    assert_eq!(SectionKind::from_u32(13), None);
+    assert_eq!(SectionKind::from_u32(14), None);
     for v in 0..7 {
         assert_eq!(ElemType::from_u32(v).map(|e| e as u32), Some(v));
     }

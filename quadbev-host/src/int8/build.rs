@@ -1,5 +1,7 @@
 //! From the float network to an INT8 model blob: calibration over frames, quantization
-//! ([`crate::quantize::convert`]), the memory plan, and the Meta and Rig sections.
+//! ([`crate::quantize::convert`]), the memory plan, and the Meta, Rig and Heads sections (the
+//! Heads section: each output's role by its name and the decoder settings of the network,
+//! [`crate::outputs::heads_section`], what firmware decodes with).
 
 use std::collections::BTreeMap;
 use std::time::Instant;
@@ -13,6 +15,7 @@ use crate::blob::graph_writer::GraphPlan;
 use crate::float::{Executor, Sequence};
 use crate::frames::FrameData;
 use crate::graph::Graph;
+use crate::outputs::{heads_section, DecodeSpec};
 use crate::quantize::calib::{CalibMethod, Calibrator};
 use crate::quantize::convert::{quantize_graph, QuantizeOptions, QuantizedGraph};
 use crate::rig::Rig;
@@ -127,7 +130,7 @@ pub fn calibrate(exec: &Executor<'_>, frames: &[FrameData], progress: bool) -> R
     Ok(cal)
 }
 
-/// Calibrates on `frames`, quantizes, plans and writes the blob (with Meta and Rig sections).
+/// Calibrates on `frames`, quantizes, plans and writes the blob (with Meta, Rig and Heads sections).
 /// `weights_desc` says where the weights came from (stored in the Meta section).
 #[allow(clippy::too_many_arguments)]
 pub fn build_model(
@@ -178,8 +181,8 @@ struct Source<'a> {
     weights_seed: Option<u64>,
 }
 
-/// Quantizes `src` with `ranges`, plans the arena and writes the blob with its Meta and Rig
-/// sections.
+/// Quantizes `src` with `ranges`, plans the arena and writes the blob with its Meta, Rig and
+/// Heads sections.
 fn quantize_to_model(
     src: &Source<'_>,
     ranges: &BTreeMap<String, (f32, f32)>,
@@ -203,11 +206,15 @@ fn quantize_to_model(
         calibration,
         opts.keep_all,
     );
+    let names: Vec<&str> = q.outputs.iter().map(|(n, _)| n.as_str()).collect();
+    let spec = DecodeSpec::from_config(&src.graph.config)?;
+    let heads = heads_section(&q.builder, &names, &spec)?;
     let blob = q.builder.to_blob_with(
         &plan,
         &[
             (SectionKind::Meta, meta.to_bytes()?, 4),
             (SectionKind::Rig, src.rig.to_json().into_bytes(), 4),
+            (SectionKind::Heads, heads, 4),
         ],
     )?;
     Ok(BuiltModel {

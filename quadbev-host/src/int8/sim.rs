@@ -7,24 +7,32 @@
 //! from the poses of the previous frames by the core's [`motion_grid`] (f32, the bits the ECU
 //! computes; [`history_grids`]), within one I16F16 step of the float reference's f64
 //! [`crate::bev::motion_sample_grid`].
+//!
+//! The digest path ([`HostModel::frame_reports`], and `FirmwareCase::host_digests` on a
+//! firmware case) decodes each frame with the core's frame decoder
+//! ([`quadbev_core::decode::frame::FrameDecoder`], driven by the blob's Heads section), the
+//! firmware's own loop, over heap buffers ([`HostDecodeBuffers`]) at the host's capacities.
 
 use std::path::Path;
 use std::time::Instant;
 
 use memory_plan::{Placement, Tensor};
 use quadbev_core::bev::ego::{self, motion_grid, WarpGrid};
+use quadbev_core::decode::det::{Box3d, DEFAULT_TOP_K};
+use quadbev_core::decode::frame::{BufferSizes, DecodeBuffers, FrameDecoder, FrameReport};
+use quadbev_core::decode::lane::Lane;
 use quadbev_core::decode::{HeadView, Quant};
 use quadbev_core::exec::{
     Engine, ExecPath, FrameStats, HeadMask, Input, Model, OpEvent, TensorDesc,
 };
-use quadbev_core::model::{Blob, PlanSection, SectionKind};
+use quadbev_core::model::{Blob, HeadSettings, Heads, PlanSection, SectionKind};
 
 use super::meta::ModelMeta;
 use crate::bev::{BevGrid, EgoPose};
 use crate::blob::AlignedBlob;
 use crate::frames::{nhwc_to_nchw, FrameData};
 use crate::graph::NetConfig;
-use crate::outputs::HeadViews;
+use crate::outputs::{HeadViews, LANE_CLUSTERS, MAX_BOXES, MAX_LANES, MAX_LANE_POINTS};
 use crate::rig::Rig;
 use crate::{Error, Result};
 
@@ -71,6 +79,79 @@ pub fn history_grids(
 
 fn core_err(what: &str) -> impl Fn(quadbev_core::Error) -> Error + '_ {
     move |e| Error::invalid(format!("{what}: {e}"))
+}
+
+/// The core frame decoder at the host's capacities: top-K [`DEFAULT_TOP_K`], lane clusters
+/// [`LANE_CLUSTERS`], boxes [`MAX_BOXES`], lanes [`MAX_LANES`] of [`MAX_LANE_POINTS`] points.
+pub type HostFrameDecoder<'b> =
+    FrameDecoder<'b, DEFAULT_TOP_K, LANE_CLUSTERS, MAX_BOXES, MAX_LANES, MAX_LANE_POINTS>;
+
+/// The buffers of a [`HostFrameDecoder`], on the heap, sized for a model's Heads settings.
+#[derive(Debug)]
+pub struct HostDecodeBuffers {
+    boxes: Box<heapless::Vec<Box3d, MAX_BOXES>>,
+    map_mask: Vec<u8>,
+    lane_labels: Vec<u16>,
+    lanes: Box<heapless::Vec<Lane<MAX_LANE_POINTS>, MAX_LANES>>,
+    voxels: Vec<u8>,
+}
+
+impl HostDecodeBuffers {
+    /// Buffers of the sizes `settings` need ([`BufferSizes::of`]).
+    pub fn new(settings: &HeadSettings) -> Result<Self> {
+        let s = BufferSizes::of(settings)?;
+        Ok(Self {
+            boxes: Box::default(),
+            map_mask: vec![0; s.map_cells],
+            lane_labels: vec![0; s.lane_cells],
+            lanes: Box::default(),
+            voxels: vec![0; s.occ_voxels],
+        })
+    }
+
+    /// The frame decoder of `model` (checked against `heads`) over these buffers.
+    pub fn decoder<'b>(
+        &'b mut self,
+        heads: &Heads<'_>,
+        model: &Model<'_>,
+    ) -> Result<HostFrameDecoder<'b>> {
+        let bufs = DecodeBuffers {
+            boxes: &mut self.boxes,
+            map_mask: &mut self.map_mask,
+            lane_labels: &mut self.lane_labels,
+            lanes: &mut self.lanes,
+            voxels: &mut self.voxels,
+        };
+        Ok(FrameDecoder::new(heads, model, bufs)?)
+    }
+}
+
+/// An arena of `len` bytes at `align` on the heap (the engine's arena of a host run).
+#[derive(Debug)]
+pub struct HostArena {
+    storage: Vec<i8>,
+    start: usize,
+    len: usize,
+}
+
+impl HostArena {
+    /// `len` zero bytes whose first one is aligned to `align` (a power of two; 0 counts as 1).
+    pub fn new(len: usize, align: usize) -> Self {
+        let align = align.max(1);
+        let storage = vec![0i8; len + align];
+        // The heap buffer never moves: `storage` is not resized after this.
+        let start = storage.as_ptr().align_offset(align).min(align);
+        Self {
+            storage,
+            start,
+            len,
+        }
+    }
+
+    /// The arena.
+    pub fn bytes_mut(&mut self) -> &mut [i8] {
+        &mut self.storage[self.start..self.start + self.len]
+    }
 }
 
 /// A loaded INT8 model: the blob bytes (aligned), its metadata and rig.
@@ -162,14 +243,9 @@ impl HostModel {
         let mut pp = vec![Placement::default(); self.tensors];
         let model = Model::from_blob(&b, &mut pt, &mut pp).map_err(core_err("model blob"))?;
         let len = arena_bytes.unwrap_or(self.arena_bytes);
-        let mut storage = vec![0i8; len + self.arena_align];
-        let start = storage
-            .as_ptr()
-            .align_offset(self.arena_align)
-            .min(self.arena_align);
-        let arena = &mut storage[start..start + len];
+        let mut arena = HostArena::new(len, self.arena_align);
         let mut scratch = vec![0i16; self.scratch_i16];
-        let mut engine = Engine::new(model, arena, &mut scratch).map_err(|e| {
+        let mut engine = Engine::new(model, arena.bytes_mut(), &mut scratch).map_err(|e| {
             Error::invalid(format!(
                 "engine: {e} (the model needs an arena of {} bytes, aligned to {})",
                 self.arena_bytes, self.arena_align
@@ -222,6 +298,32 @@ impl HostModel {
     }
 }
 
+impl HostModel {
+    /// The digest path of the host simulation: [`HostModel::run`] (dispatch kernels) over
+    /// `frames` under `schedule`, each frame decoded by the core's frame decoder from the
+    /// blob's Heads section, as the firmware decodes: one report per frame (the firmware's
+    /// report line is its `Display`).
+    pub fn frame_reports(
+        &self,
+        frames: &[FrameData],
+        schedule: &dyn Fn(usize) -> HeadMask,
+    ) -> Result<Vec<FrameReport>> {
+        let b = Blob::parse(self.blob.as_bytes()).map_err(core_err("model blob"))?;
+        let heads = Heads::from_blob(&b).map_err(core_err("model blob"))?;
+        let mut pt = vec![Tensor::new(0, 1, 0, 0); self.tensors];
+        let mut pp = vec![Placement::default(); self.tensors];
+        let model = Model::from_blob(&b, &mut pt, &mut pp).map_err(core_err("model blob"))?;
+        let mut bufs = HostDecodeBuffers::new(heads.settings())?;
+        let mut decoder = bufs.decoder(&heads, &model)?;
+        let mut reports = Vec::with_capacity(frames.len());
+        self.run(frames, schedule, ExecPath::Dispatch, None, &mut |r| {
+            reports.push(decoder.decode_frame(r.engine, r.index as u64, r.mask)?);
+            Ok(())
+        })?;
+        Ok(reports)
+    }
+}
+
 /// One frame's result: the engine's tensors right after the frame.
 pub struct FrameResult<'e> {
     /// Frame index in the sequence.
@@ -239,6 +341,11 @@ pub struct FrameResult<'e> {
 }
 
 impl<'e> FrameResult<'e> {
+    /// The engine right after the frame.
+    pub fn engine(&self) -> &'e Engine<'e, 'e> {
+        self.engine
+    }
+
     /// Descriptor and bytes of INT8 tensor `i`.
     pub fn tensor(&self, i: usize) -> Result<(TensorDesc, &'e [i8])> {
         let d = self.engine.model().tensor(i).map_err(core_err("tensor"))?;
