@@ -3,7 +3,9 @@
 
 use heapless::Vec as HVec;
 use proptest::prelude::*;
-use quadbev_core::decode::det::{decode_boxes, Box3d, DetConfig, DetStats, DetTask};
+use quadbev_core::decode::det::{
+    decode_boxes, decode_groups, Box3d, DetConfig, DetGroup, DetStats, DetTask, NUSCENES_NMS_RADII,
+};
 use quadbev_core::decode::lane::{decode_lanes, Lane, LaneConfig, LaneHeads};
 use quadbev_core::decode::map::decode_map;
 use quadbev_core::decode::occ::{decode_occ, OccConfig};
@@ -495,6 +497,210 @@ fn det_f32_chw_and_int8_hwc_views_agree() {
     assert!(sa.suppressed > 0, "and exercise NMS");
     assert_eq!(a, b);
     assert_eq!(sa, sb);
+}
+
+/// The six nuScenes NMS groups over 10 classes.
+fn nuscenes_groups() -> Vec<DetGroup> {
+    [(0u8, 1usize), (1, 2), (3, 2), (5, 1), (6, 2), (8, 2)]
+        .iter()
+        .zip(NUSCENES_NMS_RADII)
+        .map(|(&(first_class, classes), nms_radius)| DetGroup {
+            first_class,
+            classes,
+            nms_radius,
+        })
+        .collect()
+}
+
+/// A busy 10-class fixture (pseudo-random logits and regressions) quantized to int8 HWC:
+/// the codes of each tensor and their quantization.
+fn busy_int8(h: usize, w: usize, seed: u32) -> (DetFixture, Vec<(Vec<i8>, Quant)>) {
+    let mut f = DetFixture::new(10, h, w);
+    let mut s = seed;
+    let mut rnd = move || {
+        s = s.wrapping_mul(1_103_515_245).wrapping_add(12_345);
+        ((s >> 8) & 0xffff) as f32 / 65535.0
+    };
+    for t in [
+        &mut f.heat,
+        &mut f.reg,
+        &mut f.height,
+        &mut f.dim,
+        &mut f.rot,
+        &mut f.vel,
+    ] {
+        for v in t.d.iter_mut() {
+            *v = rnd() * 6.0 - 3.0;
+        }
+    }
+    let qs = [Q_HEAT, Q_REG, Q_WIDE, Q_WIDE, Q_WIDE, Q_WIDE];
+    let tensors = [&f.heat, &f.reg, &f.height, &f.dim, &f.rot, &f.vel];
+    let q = tensors
+        .iter()
+        .zip(qs)
+        .map(|(t, q)| (t.quantize(q).0, q))
+        .collect();
+    (f, q)
+}
+
+/// Channels `first..first + n` of an HWC tensor of `c` channels, copied (what the decode of a
+/// group read before the in-place windows).
+fn gather_hwc<T: Copy>(d: &[T], c: usize, first: usize, n: usize) -> Vec<T> {
+    d.chunks_exact(c)
+        .flat_map(|px| px[first..first + n].iter().copied())
+        .collect()
+}
+
+/// The grouped decode over in-place channel windows gives exactly the boxes and counts of the
+/// plain decoder over copies of each group's channels: int8 HWC (the ECU's layout, windows
+/// with the full tensor's stride) and float CHW (the host's, windows of whole planes).
+#[test]
+fn det_groups_in_place_equal_the_decode_of_copied_channels() {
+    let (h, w) = (12, 14);
+    let groups = nuscenes_groups();
+    let cfg = DetConfig {
+        score_threshold: 0.2,
+        max_per_task: 5,
+    };
+    let mut checked = 0;
+    for seed in [3u32, 11, 29] {
+        let (f, q) = busy_int8(h, w, seed);
+        let chans = [10usize, 2, 1, 3, 2, 2];
+        let iv = |i: usize| HeadView::i8_hwc(&q[i].0, q[i].1, chans[i], h, w).unwrap();
+        let all = DetTask {
+            heatmap: iv(0),
+            reg: iv(1),
+            height: iv(2),
+            dim: iv(3),
+            rot: iv(4),
+            vel: iv(5),
+            first_class: 0,
+            nms_radius: 0.0,
+        };
+        let mut in_place: HVec<Box3d, 64> = HVec::new();
+        let si = decode_groups::<500, 64>(&all, &groups, &GRID, &cfg, 500, &mut in_place).unwrap();
+        let copies: Vec<Vec<i8>> = groups
+            .iter()
+            .map(|g| gather_hwc(&q[0].0, 10, usize::from(g.first_class), g.classes))
+            .collect();
+        let tasks: Vec<DetTask<'_>> = groups
+            .iter()
+            .zip(&copies)
+            .map(|(g, d)| DetTask {
+                heatmap: HeadView::i8_hwc(d, q[0].1, g.classes, h, w).unwrap(),
+                first_class: g.first_class,
+                nms_radius: g.nms_radius,
+                ..all
+            })
+            .collect();
+        let (copied, sc) = decode::<500, 64>(&tasks, &cfg);
+        assert_eq!(in_place, copied, "seed {seed}");
+        assert_eq!(si, sc, "seed {seed}");
+        assert!(in_place.len() > 10 && si.suppressed > 0, "busy: {si:?}");
+        let classes: std::collections::BTreeSet<u8> = in_place.iter().map(|b| b.class).collect();
+        assert!(classes.len() >= 6, "boxes from many groups: {classes:?}");
+        // Float CHW: the same over the float fixture's planes.
+        let all_f = f.task(0, 0.0);
+        let mut chw: HVec<Box3d, 64> = HVec::new();
+        let sf = decode_groups::<500, 64>(&all_f, &groups, &GRID, &cfg, 500, &mut chw).unwrap();
+        let planes = h * w;
+        let tasks_f: Vec<DetTask<'_>> = groups
+            .iter()
+            .map(|g| {
+                let a = usize::from(g.first_class) * planes;
+                DetTask {
+                    heatmap: HeadView::f32_chw(&f.heat.d[a..a + g.classes * planes], g.classes, h, w)
+                        .unwrap(),
+                    first_class: g.first_class,
+                    nms_radius: g.nms_radius,
+                    ..all_f
+                }
+            })
+            .collect();
+        let (copied_f, scf) = decode::<500, 64>(&tasks_f, &cfg);
+        assert_eq!(chw, copied_f);
+        assert_eq!(sf, scf);
+        checked += in_place.len() + chw.len();
+    }
+    assert!(checked > 60);
+}
+
+/// A runtime top-K below the capacity `K` keeps exactly what a decoder of capacity top-K keeps.
+#[test]
+fn det_groups_top_k_below_the_capacity() {
+    let (h, w) = (12, 14);
+    let (_, q) = busy_int8(h, w, 5);
+    let chans = [10usize, 2, 1, 3, 2, 2];
+    let iv = |i: usize| HeadView::i8_hwc(&q[i].0, q[i].1, chans[i], h, w).unwrap();
+    let all = DetTask {
+        heatmap: iv(0),
+        reg: iv(1),
+        height: iv(2),
+        dim: iv(3),
+        rot: iv(4),
+        vel: iv(5),
+        first_class: 0,
+        nms_radius: 0.0,
+    };
+    let groups = nuscenes_groups();
+    let cfg = DetConfig {
+        score_threshold: 0.05,
+        max_per_task: 83,
+    };
+    let mut a: HVec<Box3d, 64> = HVec::new();
+    let sa = decode_groups::<500, 64>(&all, &groups, &GRID, &cfg, 3, &mut a).unwrap();
+    let mut b: HVec<Box3d, 64> = HVec::new();
+    let sb = decode_groups::<3, 64>(&all, &groups, &GRID, &cfg, 3, &mut b).unwrap();
+    assert_eq!(a, b);
+    assert_eq!(sa, sb);
+    assert!(sa.beyond_top_k > 0, "{sa:?}");
+    // The top-K must be in 1..=K.
+    for bad in [0, 4] {
+        assert!(decode_groups::<3, 64>(&all, &groups, &GRID, &cfg, bad, &mut b).is_err());
+    }
+}
+
+/// One group over all classes is the plain decoder; two groups differ from one only by their
+/// NMS (a class-1 peak next to a class-0 one survives); groups that do not tile the classes
+/// are errors.
+#[test]
+fn det_groups_match_the_plain_decoder_and_must_tile_the_classes() {
+    let (h, w) = (6, 6);
+    let mut f = DetFixture::new(2, h, w);
+    f.peak(0, 2, 2, 5.0);
+    f.peak(1, 2, 3, 4.0);
+    let all = f.task(0, 4.0);
+    let cfg = DetConfig::default();
+    let g = |first_class, classes| DetGroup {
+        first_class,
+        classes,
+        nms_radius: 4.0,
+    };
+    let mut one: HVec<Box3d, 16> = HVec::new();
+    decode_groups::<16, 16>(&all, &[g(0, 2)], &GRID, &cfg, 16, &mut one).unwrap();
+    let (plain, _) = decode::<16, 16>(&[all], &cfg);
+    assert_eq!(one, plain);
+    assert_eq!(one.len(), 1, "one group: the class-1 box is suppressed");
+    let mut two: HVec<Box3d, 16> = HVec::new();
+    decode_groups::<16, 16>(&all, &[g(0, 1), g(1, 1)], &GRID, &cfg, 16, &mut two).unwrap();
+    assert_eq!(two.len(), 2);
+    assert_eq!((two[0].class, two[1].class), (0, 1));
+    assert_eq!(two[1].cell, 2 * w + 3);
+    let nine = [g(0, 1); 9];
+    for bad in [
+        &[g(1, 1)][..],
+        &[g(0, 1)],
+        &[g(0, 3)],
+        &[g(0, 1), g(1, 0), g(1, 1)],
+        &[g(0, 1), g(2, 1)],
+        &[],
+        &nine,
+    ] {
+        assert!(
+            decode_groups::<16, 16>(&all, bad, &GRID, &cfg, 16, &mut two).is_err(),
+            "{bad:?}"
+        );
+    }
 }
 
 // ---------------------------------------------------------------------------------------------

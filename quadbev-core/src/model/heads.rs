@@ -970,3 +970,7 @@ pub fn encode(outputs: &[OutputRole], settings: &HeadSettings, out: &mut [u8]) -
     Heads::parse(out)?;
     Ok(len)
 }
+
+#[cfg(test)]
+#[path = "heads_tests.rs"]
+mod tests;

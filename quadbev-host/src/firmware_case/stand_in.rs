@@ -336,3 +336,155 @@ impl Rng {
     }
 }
 
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::firmware_case::{round_robin_schedule, FrameReport, POSE_BYTES};
+    use quadbev_core::digest::fnv1a64;
+
+    /// The stand-in decodes to something on every head (else the comparison of decoded
+    /// results would compare empty sets), its reports are deterministic, and they are the
+    /// ones measured before the Heads section existed (the firmware then decoded outputs by
+    /// position with its own copy of the loop): FNV-1a 64 of the six report lines.
+    #[test]
+    fn stand_in_decodes_non_trivially_and_as_before() {
+        let case = FirmwareCase::stand_in().unwrap();
+        let a = case.host_digests(round_robin_schedule).unwrap();
+        assert_eq!(a.len(), 6);
+        let last = a.last().unwrap();
+        for (name, l) in [
+            ("det", last.det),
+            ("map", last.map),
+            ("lane", last.lane),
+            ("occ", last.occ),
+        ] {
+            let l = l.unwrap_or_else(|| panic!("{name} never ran"));
+            assert!(l.count > 0, "{name}: nothing decoded ({a:?})");
+        }
+        // Outputs listed are exactly the ones of the heads that ran: 6 det + map 1 / lane 4 /
+        // occ 1.
+        let counts: Vec<usize> = a.iter().map(|r| r.outputs.len()).collect();
+        assert_eq!(counts, [7, 10, 7, 7, 10, 7]);
+        // The history changes the result: frame 3 and frame 0 run the same heads on different
+        // data, and their detection digests differ.
+        assert_ne!(a[0].det.unwrap().digest, a[3].det.unwrap().digest);
+        assert_eq!(case.host_digests(round_robin_schedule).unwrap(), a);
+        let lines: Vec<String> = a.iter().map(FrameReport::line).collect();
+        let text = lines.join("\n");
+        assert_eq!(
+            fnv1a64(text.as_bytes()),
+            0x6841_2166_b614_44ca,
+            "stand-in reports changed:\n{text}"
+        );
+        assert!(lines[5].ends_with(
+            "det=5:46:67f48ed273a2b4b9 map=3:323:7c5570604450ec23 \
+             lane=4:1:cfceba654f6a7847 occ=5:253:91d37f7b078ce76d"
+        ));
+    }
+
+    /// `generated.rs` holds sizes and capacities only: no decoder settings, no output
+    /// positions; the buffers are sized from the Heads section.
+    #[test]
+    fn generated_constants_are_sizes_only() {
+        let case = FirmwareCase::stand_in().unwrap();
+        let dir = std::env::temp_dir().join(format!("quadbev-fw-case-{}", std::process::id()));
+        case.write_dir(&dir).unwrap();
+        let gen = std::fs::read_to_string(dir.join("generated.rs")).unwrap();
+        for want in [
+            "pub const QUADBEV_SCRATCH_I16: usize",
+            "pub const FRAMES: usize = 6;",
+            "pub const HISTORY: usize = 1;",
+            "pub const WARP_GRID: WarpGrid = WarpGrid {",
+            "pub const DET_TOP_K: usize = 500;",
+            // Six groups of at most 83 boxes; one point per lane row (16 rows).
+            "pub const MAX_BOXES: usize = 498;",
+            "pub const MAX_LANE_POINTS: usize = 16;",
+            "pub const MAP_CELLS: usize = 100;",
+            "pub const LANE_CELLS: usize = 256;",
+            "pub const OCC_VOXELS: usize = 256;",
+        ] {
+            assert!(gen.contains(want), "{want}:\n{gen}");
+        }
+        for gone in [
+            "DetConfig",
+            "LaneConfig",
+            "OccConfig",
+            "BevGrid",
+            "DetGroup",
+            "DET_GRID",
+            "DET_HEATMAP_BYTES",
+            "QUADBEV_OUTPUTS",
+        ] {
+            assert!(!gen.contains(gone), "{gone}:\n{gen}");
+        }
+        // Every constant is a `usize`, but the warp grid, the input sizes, the name and the
+        // blob's storage type.
+        for l in gen.lines().filter(|l| l.starts_with("pub const ")) {
+            assert!(
+                l.contains(": usize = ")
+                    || l.starts_with("pub const WARP_GRID")
+                    || l.starts_with("pub const INPUT_BYTES")
+                    || l.starts_with("pub const CASE_NAME"),
+                "{l}"
+            );
+        }
+        let frames = std::fs::read(dir.join("frames.bin")).unwrap();
+        // Per frame the image, then the pose (three f32).
+        let frame = 16 * 16 * 3 + POSE_BYTES;
+        assert_eq!(frames.len(), 6 * frame);
+        let p = case.warp.poses[5];
+        let at = 5 * frame + 16 * 16 * 3;
+        let f =
+            |i: usize| f32::from_le_bytes(frames[at + 4 * i..at + 4 * i + 4].try_into().unwrap());
+        assert_eq!((f(0), f(1), f(2)), (p.x, p.y, p.yaw));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// The same graph with its outputs in another order and the shared BEV tensor as an extra,
+    /// undecoded output decodes to the same results: the decoder finds its inputs by role.
+    /// The output digests are the same bytes under the new indices, and the shared output is
+    /// digested every frame.
+    #[test]
+    fn another_output_order_decodes_by_role() {
+        let want = FirmwareCase::stand_in()
+            .unwrap()
+            .host_digests(round_robin_schedule)
+            .unwrap();
+        let order = [
+            "occ.logits",
+            "lane.class",
+            "det.vel",
+            "bev",
+            "map.logits",
+            "det.heatmap",
+            "lane.confidence",
+            "det.dim",
+            "lane.embedding",
+            "det.reg",
+            "det.rot",
+            "lane.offset",
+            "det.height",
+        ];
+        let s = StandIn::with_outputs(&order).unwrap();
+        let got = s.case().unwrap().host_digests(round_robin_schedule).unwrap();
+        assert_eq!(got.len(), want.len());
+        for (g, w) in got.iter().zip(&want) {
+            assert_eq!((g.det, g.map, g.lane, g.occ), (w.det, w.map, w.lane, w.occ));
+            assert_eq!(g.mask, w.mask);
+            let mut moved: Vec<(usize, u64)> = (w.outputs.iter())
+                .map(|&(k, d)| (order.iter().position(|n| *n == HEAD_OUTPUTS[k]).unwrap(), d))
+                .collect();
+            let bev = g.outputs.iter().find(|(k, _)| *k == 3).expect("bev digested");
+            moved.push(*bev);
+            moved.sort();
+            assert_eq!(g.outputs, moved, "frame {}", w.frame);
+        }
+        // Undecoded outputs and the order are the Heads section's business only.
+        let heads = s.heads_section().unwrap();
+        let h = quadbev_core::model::Heads::parse(&heads).unwrap();
+        assert_eq!(h.output(3).unwrap().role, quadbev_core::model::Role::Other);
+        assert_eq!(h.output(3).unwrap().head, Head::Shared);
+        assert_eq!(h.settings(), &s.decode.head_settings().unwrap());
+    }
+}
