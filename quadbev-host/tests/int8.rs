@@ -1,8 +1,9 @@
 //! The tiny INT8 model end to end on the host: built by the quantizer, loaded and run by the
 //! core engine exactly as firmware does. Properties: determinism, the dispatch kernels equal
 //! the reference kernels bit for bit over a whole model, the keep-all debug plan gives the
-//! same head outputs as the planned arena, the history makes frames depend on the past, and
-//! bad blobs are errors.
+//! same head outputs as the planned arena, the history makes frames depend on the past, bad
+//! blobs are errors, the blob carries its Heads section, and the host simulation's digest path
+//! is the firmware case's.
 
 use std::sync::OnceLock;
 
@@ -11,7 +12,8 @@ use quadbev_host::frames::{scene_frames, FrameData};
 use quadbev_host::graph::NetConfig;
 use quadbev_host::int8::build::{BuildOptions, BuiltModel, Recipe};
 use quadbev_host::int8::sim::HostModel;
-use quadbev_host::outputs::HEAD_OUTPUTS;
+use quadbev_host::firmware_case::{round_robin_schedule, FirmwareCase, FrameReport};
+use quadbev_host::outputs::{decode, DecodeSpec, HEAD_OUTPUTS};
 
 struct Fixture {
     planned: BuiltModel,
@@ -206,4 +208,63 @@ fn wrong_sized_images_are_an_error() {
         )
         .unwrap_err();
     assert!(e.to_string().contains("cameras"), "{e}");
+}
+
+/// The quantizer writes the Heads section: each output's role is its name's, its head the
+/// head of the op writing it, the settings those of the network (`DecodeSpec::from_config`);
+/// the keep-all build has the same.
+#[test]
+fn the_blob_has_the_heads_section_of_its_network() {
+    let f = fixture();
+    for built in [&f.planned, &f.keep_all] {
+        let aligned = quadbev_host::blob::AlignedBlob::from_bytes(&built.blob);
+        let blob = quadbev_core::model::Blob::parse(aligned.as_bytes()).unwrap();
+        let heads = quadbev_core::model::Heads::from_blob(&blob).unwrap();
+        assert_eq!(heads.output_count(), HEAD_OUTPUTS.len());
+        for (k, name) in HEAD_OUTPUTS.iter().enumerate() {
+            let o = heads.output(k).unwrap();
+            assert_eq!(o.role.name(), *name);
+            assert_eq!(Some(o.head), o.role.head());
+        }
+        assert_eq!(
+            DecodeSpec::from_head_settings(heads.settings()).unwrap(),
+            DecodeSpec::from_config(&NetConfig::tiny()).unwrap()
+        );
+    }
+}
+
+/// The host simulation's digest path (`HostModel::frame_reports`) and the firmware case's
+/// (`FirmwareCase::host_digests`, what the QEMU run is compared with) are the same core frame
+/// decoder over the same engine bytes: the same reports, frame by frame, under the firmware's
+/// schedule; and the decoded results are those of the host's own decode of the same frames.
+#[test]
+fn host_simulation_and_firmware_case_report_the_same() {
+    let f = fixture();
+    let m = HostModel::from_bytes(&f.planned.blob).unwrap();
+    let schedule = |k: usize| round_robin_schedule(k as u64);
+    let sim: Vec<FrameReport> = (m.frame_reports(&f.frames, &schedule).unwrap().iter())
+        .map(FrameReport::from)
+        .collect();
+    let case = FirmwareCase::tiny(f.planned.blob.clone(), f.frames.len()).unwrap();
+    let fw = case.host_digests(round_robin_schedule).unwrap();
+    assert_eq!(sim, fw);
+    assert_eq!(sim.len(), 3);
+    // Frame 2 ran detection and occupancy: their results are the host decode's.
+    let spec = DecodeSpec::from_config(&NetConfig::tiny()).unwrap();
+    let mut decoded = Vec::new();
+    m.run(&f.frames, &schedule, ExecPath::Dispatch, None, &mut |r| {
+        decoded.push(decode(&r.head_views()?, &spec)?);
+        Ok(())
+    })
+    .unwrap();
+    let d = &decoded[2];
+    let det = sim[2].det.unwrap();
+    assert_eq!((det.frame, det.count), (2, d.boxes.len()));
+    assert_eq!(det.digest, quadbev_core::digest::digest_boxes(&d.boxes));
+    let occ = sim[2].occ.unwrap();
+    assert_eq!((occ.frame, occ.count), (2, d.occ_stats.occupied));
+    assert_eq!(occ.digest, quadbev_core::digest::fnv1a64(&d.voxels));
+    let map = sim[2].map.unwrap();
+    assert_eq!(map.frame, 0);
+    assert_eq!(map.digest, quadbev_core::digest::fnv1a64(&decoded[0].map_mask));
 }
