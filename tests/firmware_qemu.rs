@@ -8,7 +8,9 @@
 //! counts and digests) with `FirmwareCase::host_digests` on the same bytes and schedule, and
 //! the digests of the warp grids the firmware computed from the poses with the host's.
 //! The static-arena run uses `-icount shift=0`, so its SysTick counts are instruction counts
-//! (40 instructions per tick on the 25 MHz core clock).
+//! (40 instructions per tick on the 25 MHz core clock). The firmware knows no model: it
+//! decodes from the blob's Heads section, so it also runs, bit-exact, the stand-in graph with
+//! its outputs in another order and an extra, undecoded output.
 //!
 //! A second test builds the `defmt` feature, runs it, decodes the log with `defmt-print`
 //! (crates.io, `cargo install defmt-print --version 1.2.0 --locked`) and compares the same
@@ -22,6 +24,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
+use quadbev_host::firmware_case::stand_in::StandIn;
 use quadbev_host::firmware_case::{round_robin_schedule, FirmwareCase, FrameReport};
 
 const QEMU: &str = "qemu-system-arm";
@@ -230,6 +233,37 @@ fn firmware_under_qemu_is_bit_exact_with_the_host() {
         1,
         "no allocation while running frames"
     );
+
+    // Any blob whose Heads section it understands: the stand-in with its outputs shuffled and
+    // the shared BEV tensor as an extra output (digested, not decoded).
+    let order = [
+        "occ.logits",
+        "lane.class",
+        "det.vel",
+        "bev",
+        "map.logits",
+        "det.heatmap",
+        "lane.confidence",
+        "det.dim",
+        "lane.embedding",
+        "det.reg",
+        "det.rot",
+        "lane.offset",
+        "det.height",
+    ];
+    let mut other = StandIn::with_outputs(&order)
+        .and_then(|s| s.case())
+        .expect("reordered stand-in");
+    other.name = "stand-in-reordered".into();
+    let other_want = other
+        .host_digests(round_robin_schedule)
+        .expect("host digests");
+    let other_dir = root().join("target").join("firmware-case").join(&other.name);
+    other.write_dir(&other_dir).expect("write the case");
+    build_firmware(&other_dir, &fw_target, false);
+    let lines = run_qemu(&bin.join("quadbev-fw"), false);
+    compare("reordered stand-in", &reports(&lines), &other_want);
+    assert!(other_want.iter().all(|r| r.outputs.iter().any(|o| o.0 == 3)));
 
     // A load error is an exit code, not a hang: the same case with one blob byte flipped
     // (its section checksum fails) exits 2 with an `error=` line and no frame.

@@ -12,6 +12,9 @@ pub extern "C" fn _start() -> ! {
     let q = QuantizedMultiplier::from_real(0.25).unwrap_or_default();
     let v = q.apply(core::hint::black_box(7), Default::default());
     core::hint::black_box(v);
+    // The Heads section parser (the firmware's model description) links without alloc too.
+    let heads = quadbev_core::model::Heads::parse(core::hint::black_box(&[0u8; 16]));
+    core::hint::black_box(heads.is_ok());
     loop {}
 }
 
