@@ -258,12 +258,17 @@ fn firmware_under_qemu_is_bit_exact_with_the_host() {
     let other_want = other
         .host_digests(round_robin_schedule)
         .expect("host digests");
-    let other_dir = root().join("target").join("firmware-case").join(&other.name);
+    let other_dir = root()
+        .join("target")
+        .join("firmware-case")
+        .join(&other.name);
     other.write_dir(&other_dir).expect("write the case");
     build_firmware(&other_dir, &fw_target, false);
     let lines = run_qemu(&bin.join("quadbev-fw"), false);
     compare("reordered stand-in", &reports(&lines), &other_want);
-    assert!(other_want.iter().all(|r| r.outputs.iter().any(|o| o.0 == 3)));
+    assert!(other_want
+        .iter()
+        .all(|r| r.outputs.iter().any(|o| o.0 == 3)));
 
     // A load error is an exit code, not a hang: the same case with one blob byte flipped
     // (its section checksum fails) exits 2 with an `error=` line and no frame.

@@ -223,7 +223,8 @@ fn read_pose(frame: &[u8], at: usize) -> Result<EgoPose, Error> {
 }
 
 /// The frame decoder at the case's capacities.
-type Decoder<'b> = FrameDecoder<'b, DET_TOP_K, LANE_CLUSTERS, MAX_BOXES, MAX_LANES, MAX_LANE_POINTS>;
+type Decoder<'b> =
+    FrameDecoder<'b, DET_TOP_K, LANE_CLUSTERS, MAX_BOXES, MAX_LANES, MAX_LANE_POINTS>;
 
 /// Loads the blob and its Heads section, binds the model to `arena` (at least
 /// `QUADBEV_ARENA_BYTES` bytes at `QUADBEV_ARENA_ALIGN`), runs every frame on the round-robin

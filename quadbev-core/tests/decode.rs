@@ -609,8 +609,13 @@ fn det_groups_in_place_equal_the_decode_of_copied_channels() {
             .map(|g| {
                 let a = usize::from(g.first_class) * planes;
                 DetTask {
-                    heatmap: HeadView::f32_chw(&f.heat.d[a..a + g.classes * planes], g.classes, h, w)
-                        .unwrap(),
+                    heatmap: HeadView::f32_chw(
+                        &f.heat.d[a..a + g.classes * planes],
+                        g.classes,
+                        h,
+                        w,
+                    )
+                    .unwrap(),
                     first_class: g.first_class,
                     nms_radius: g.nms_radius,
                     ..all_f

@@ -69,7 +69,11 @@ fn a_section_that_does_not_fit_the_graph_is_rejected() {
     let mut names = s.names.clone();
     names.swap(1, 3);
     let swapped = heads_section(&s.builder, &names, &s.decode).unwrap();
-    heads_error(&case_with(&s, Some(swapped)), out(1), "det.dim must have 3 channels");
+    heads_error(
+        &case_with(&s, Some(swapped)),
+        out(1),
+        "det.dim must have 3 channels",
+    );
     // Grid of a head: one column more than the outputs have.
     let wide = with_spec(&s, |d| d.det_size.1 += 1);
     heads_error(&case_with(&s, Some(wide)), out(0), "grid differs");

@@ -8,11 +8,11 @@
 use std::sync::OnceLock;
 
 use quadbev_core::exec::{ExecPath, HeadMask};
+use quadbev_host::firmware_case::{round_robin_schedule, FirmwareCase, FrameReport};
 use quadbev_host::frames::{scene_frames, FrameData};
 use quadbev_host::graph::NetConfig;
 use quadbev_host::int8::build::{BuildOptions, BuiltModel, Recipe};
 use quadbev_host::int8::sim::HostModel;
-use quadbev_host::firmware_case::{round_robin_schedule, FirmwareCase, FrameReport};
 use quadbev_host::outputs::{decode, DecodeSpec, HEAD_OUTPUTS};
 
 struct Fixture {
@@ -266,5 +266,8 @@ fn host_simulation_and_firmware_case_report_the_same() {
     assert_eq!(occ.digest, quadbev_core::digest::fnv1a64(&d.voxels));
     let map = sim[2].map.unwrap();
     assert_eq!(map.frame, 0);
-    assert_eq!(map.digest, quadbev_core::digest::fnv1a64(&decoded[0].map_mask));
+    assert_eq!(
+        map.digest,
+        quadbev_core::digest::fnv1a64(&decoded[0].map_mask)
+    );
 }

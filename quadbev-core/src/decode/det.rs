@@ -273,7 +273,9 @@ pub fn decode_groups<const K: usize, const N: usize>(
             ));
         }
         let task = DetTask {
-            heatmap: all.heatmap.select_channels(usize::from(g.first_class), g.classes)?,
+            heatmap: all
+                .heatmap
+                .select_channels(usize::from(g.first_class), g.classes)?,
             first_class: g.first_class,
             nms_radius: g.nms_radius,
             ..*all

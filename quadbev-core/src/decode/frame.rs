@@ -282,7 +282,11 @@ impl<'b, const K: usize, const C: usize, const N: usize, const L: usize, const P
         let settings = heads.settings().clone();
         let sizes = BufferSizes::of(&settings)?;
         check_buffer("map mask buffer", sizes.map_cells, bufs.map_mask.len())?;
-        check_buffer("lane labels buffer", sizes.lane_cells, bufs.lane_labels.len())?;
+        check_buffer(
+            "lane labels buffer",
+            sizes.lane_cells,
+            bufs.lane_labels.len(),
+        )?;
         check_buffer("voxel buffer", sizes.occ_voxels, bufs.voxels.len())?;
         if sizes.top_k > K {
             return Err(Error::InvalidParameter(
@@ -389,8 +393,7 @@ impl<'b, const K: usize, const C: usize, const N: usize, const L: usize, const P
             };
             let labels = prefix(self.bufs.lane_labels, sizes.lane_cells)?;
             let lanes = &mut *self.bufs.lanes;
-            let st =
-                lane::decode_lanes::<C, L, P>(&heads, &l.grid.grid, &l.config, labels, lanes)?;
+            let st = lane::decode_lanes::<C, L, P>(&heads, &l.grid.grid, &l.config, labels, lanes)?;
             self.latest[2] = Some(Latest {
                 frame,
                 count: lanes.len(),
@@ -464,10 +467,7 @@ impl<'b, const K: usize, const C: usize, const N: usize, const L: usize, const P
 
     /// The latest voxels (`rows * cols * nz` bytes).
     pub fn voxels(&self) -> &[u8] {
-        self.bufs
-            .voxels
-            .get(..self.sizes.occ_voxels)
-            .unwrap_or(&[])
+        self.bufs.voxels.get(..self.sizes.occ_voxels).unwrap_or(&[])
     }
 }
 

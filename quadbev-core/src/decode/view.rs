@@ -489,8 +489,16 @@ mod tests {
         }
         // The HWC window of a wider tensor has no contiguous fast path; the full one has.
         assert!(views[1].i8_hwc_codes().is_some());
-        assert!(views[1].select_channels(1, 2).unwrap().i8_hwc_codes().is_none());
-        assert!(views[1].select_channels(0, c).unwrap().i8_hwc_codes().is_some());
+        assert!(views[1]
+            .select_channels(1, 2)
+            .unwrap()
+            .i8_hwc_codes()
+            .is_none());
+        assert!(views[1]
+            .select_channels(0, c)
+            .unwrap()
+            .i8_hwc_codes()
+            .is_some());
         let w0 = views[0].select_channels(2, 2).unwrap();
         assert_eq!(w0.f32_chw_values(), Some(&chw[24..48]));
     }

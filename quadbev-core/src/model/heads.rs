@@ -698,7 +698,10 @@ impl<'a> Heads<'a> {
             let head = match Head::from_u8(byte) {
                 Some(Head::Shared) | None => {
                     let j = u32::try_from(j).unwrap_or(u32::MAX);
-                    return Err(herr(HeadsPlace::Record(j), "head is not det, map, lane or occ"));
+                    return Err(herr(
+                        HeadsPlace::Record(j),
+                        "head is not det, map, lane or occ",
+                    ));
                 }
                 Some(head) => head,
             };
@@ -821,7 +824,10 @@ impl<'a> Heads<'a> {
                 None => Head::Shared,
             };
             if o.head != head {
-                return Err(herr(at, "head differs from the head of the op writing the output"));
+                return Err(herr(
+                    at,
+                    "head differs from the head of the op writing the output",
+                ));
             }
             let Some(g) = o.role.head().and_then(|h| self.settings.grid(h)) else {
                 continue;
@@ -872,7 +878,11 @@ fn put_f32(out: &mut [u8], at: usize, v: f32) -> Result<()> {
 }
 
 fn put_usize(out: &mut [u8], at: usize, v: usize, what: &'static str) -> Result<()> {
-    put_u32(out, at, u32::try_from(v).map_err(|_| Error::SizeOverflow(what))?)
+    put_u32(
+        out,
+        at,
+        u32::try_from(v).map_err(|_| Error::SizeOverflow(what))?,
+    )
 }
 
 fn put_grid(r: &mut [u8], head: Head, g: &HeadGrid) -> Result<()> {
@@ -930,7 +940,12 @@ pub fn encode(outputs: &[OutputRole], settings: &HeadSettings, out: &mut [u8]) -
         let r = record(out, &mut at)?;
         put_grid(r, Head::Det, &d.grid)?;
         put_f32(r, SETTINGS_AT, d.config.score_threshold)?;
-        put_usize(r, SETTINGS_AT + 4, d.config.max_per_task, "det boxes per group")?;
+        put_usize(
+            r,
+            SETTINGS_AT + 4,
+            d.config.max_per_task,
+            "det boxes per group",
+        )?;
         put_usize(r, SETTINGS_AT + 8, d.top_k, "det top-K")?;
         put_usize(r, SETTINGS_AT + 12, d.groups.len(), "det groups")?;
         for (g, grp) in d.groups.iter().enumerate() {

@@ -21,8 +21,7 @@ fn grid(rows: usize, cols: usize, cell: f32) -> HeadGrid {
 /// Every head decoded: detection in three groups, map 6 classes, lanes 4, occupancy 4 x 5.
 fn settings() -> HeadSettings {
     let mut groups = Vec::new();
-    for (first_class, classes, nms_radius) in [(0u8, 1usize, 4.0f32), (1, 2, 12.0), (3, 7, 0.175)]
-    {
+    for (first_class, classes, nms_radius) in [(0u8, 1usize, 4.0f32), (1, 2, 12.0), (3, 7, 0.175)] {
         groups
             .push(DetGroup {
                 first_class,
@@ -73,7 +72,8 @@ fn outputs() -> std::vec::Vec<OutputRole> {
         role,
         head: role.head().unwrap(),
     };
-    let mut v: std::vec::Vec<OutputRole> = Role::DECODED.iter().rev().map(|&r| decoded(r)).collect();
+    let mut v: std::vec::Vec<OutputRole> =
+        Role::DECODED.iter().rev().map(|&r| decoded(r)).collect();
     v.swap(0, 7);
     v.insert(
         3,
@@ -319,7 +319,10 @@ fn roles_and_records_fit_together() {
     let mut no_lane = s.clone();
     no_lane.lane = None;
     let mut b = vec![0u8; encoded_len(o.len(), &no_lane).unwrap()];
-    let first_lane = o.iter().position(|r| r.role.head() == Some(Head::Lane)).unwrap();
+    let first_lane = o
+        .iter()
+        .position(|r| r.role.head() == Some(Head::Lane))
+        .unwrap();
     assert_eq!(
         encode(&o, &no_lane, &mut b).unwrap_err(),
         Error::BlobHeads {

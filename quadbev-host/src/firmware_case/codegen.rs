@@ -78,7 +78,12 @@ impl FirmwareCase {
             "/// Case name.\npub const CASE_NAME: &str = {:?};",
             self.name
         );
-        c(w, "i16s of conv scratch.", "QUADBEV_SCRATCH_I16", scratch_i16);
+        c(
+            w,
+            "i16s of conv scratch.",
+            "QUADBEV_SCRATCH_I16",
+            scratch_i16,
+        );
         c(
             w,
             "Tensors (plan scratch entries).",

@@ -159,10 +159,10 @@ impl FirmwareCase {
     /// The case of a `tiny` INT8 model blob (as the quantizer writes it: inputs `images` i8
     /// NHWC `6 x 64 x 192 x 3` with zero point -128, then `warp_grid.1..3` i32 I16F16; the 12
     /// head outputs first): `frames` frames of synthetic scene 3 rendered through the
-    /// `nuscenes_like` rig, pixels stored as `pixel - 128` (what `Input::Pixels` stores), the
-    /// scene's ego poses (the warp grids of the history computed from them on the BEV grid of
-    /// the `tiny` config, as the host simulation does), and the `tiny` decoder settings
-    /// ([`DecodeSpec::from_config`]).
+    /// `nuscenes_like` rig, pixels stored as `pixel - 128` (what `Input::Pixels` stores), and
+    /// the scene's ego poses (the warp grids of the history computed from them on the BEV grid
+    /// of the `tiny` config, as the host simulation does). The decoder settings are the blob's
+    /// Heads section (the quantizer writes the `tiny` ones, `DecodeSpec::from_config`).
     pub fn tiny(blob: Vec<u8>, frames: usize) -> Result<Self> {
         let cfg = NetConfig::tiny();
         let rig = Rig::nuscenes_like(cfg.image_w as u32, cfg.image_h as u32);

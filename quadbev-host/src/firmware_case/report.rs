@@ -188,6 +188,9 @@ mod tests {
         none.ran = 0;
         none.det = None;
         none.occ = None;
-        assert_eq!(none.to_string(), "frame=7 mask=9 out= det=- map=- lane=- occ=-");
+        assert_eq!(
+            none.to_string(),
+            "frame=7 mask=9 out= det=- map=- lane=- occ=-"
+        );
     }
 }

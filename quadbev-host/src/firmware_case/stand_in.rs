@@ -336,7 +336,6 @@ impl Rng {
     }
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -467,7 +466,11 @@ mod tests {
             "det.height",
         ];
         let s = StandIn::with_outputs(&order).unwrap();
-        let got = s.case().unwrap().host_digests(round_robin_schedule).unwrap();
+        let got = s
+            .case()
+            .unwrap()
+            .host_digests(round_robin_schedule)
+            .unwrap();
         assert_eq!(got.len(), want.len());
         for (g, w) in got.iter().zip(&want) {
             assert_eq!((g.det, g.map, g.lane, g.occ), (w.det, w.map, w.lane, w.occ));
@@ -475,7 +478,11 @@ mod tests {
             let mut moved: Vec<(usize, u64)> = (w.outputs.iter())
                 .map(|&(k, d)| (order.iter().position(|n| *n == HEAD_OUTPUTS[k]).unwrap(), d))
                 .collect();
-            let bev = g.outputs.iter().find(|(k, _)| *k == 3).expect("bev digested");
+            let bev = g
+                .outputs
+                .iter()
+                .find(|(k, _)| *k == 3)
+                .expect("bev digested");
             moved.push(*bev);
             moved.sort();
             assert_eq!(g.outputs, moved, "frame {}", w.frame);

@@ -130,7 +130,8 @@ pub fn calibrate(exec: &Executor<'_>, frames: &[FrameData], progress: bool) -> R
     Ok(cal)
 }
 
-/// Calibrates on `frames`, quantizes, plans and writes the blob (with Meta, Rig and Heads sections).
+/// Calibrates on `frames`, quantizes, plans and writes the blob (with Meta, Rig and Heads
+/// sections).
 /// `weights_desc` says where the weights came from (stored in the Meta section).
 #[allow(clippy::too_many_arguments)]
 pub fn build_model(
