@@ -342,7 +342,10 @@ impl<'b, const K: usize, const C: usize, const N: usize, const L: usize, const P
             }
         }
         let roles = self.role_output;
-        let view = |r: Role| output_view(engine, r.decoded_index().and_then(|i| roles[i]));
+        let view = |r: Role| {
+            let k = r.decoded_index().and_then(|i| roles.get(i).copied().flatten());
+            output_view(engine, k)
+        };
         let mut stats = DecodeStats::default();
         let s = &self.settings;
         let sizes = self.sizes;
