@@ -343,7 +343,9 @@ impl<'b, const K: usize, const C: usize, const N: usize, const L: usize, const P
         }
         let roles = self.role_output;
         let view = |r: Role| {
-            let k = r.decoded_index().and_then(|i| roles.get(i).copied().flatten());
+            let k = r
+                .decoded_index()
+                .and_then(|i| roles.get(i).copied().flatten());
             output_view(engine, k)
         };
         let mut stats = DecodeStats::default();

@@ -350,7 +350,7 @@ pub struct DetHead {
 impl DetHead {
     /// Heatmap classes (the groups' classes summed).
     pub fn classes(&self) -> usize {
-        self.groups.iter().map(|g| g.classes).sum()
+        (self.groups.iter()).fold(0usize, |n, g| n.saturating_add(g.classes))
     }
 
     /// The most boxes a decode can keep: per group the smaller of the top-K and the boxes kept
