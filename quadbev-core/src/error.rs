@@ -81,6 +81,13 @@ pub enum Error {
         /// Required alignment in bytes.
         required: usize,
     },
+    /// The Heads section ([`crate::model::heads`]) is malformed or does not fit the graph.
+    BlobHeads {
+        /// The record the error is in.
+        at: crate::model::heads::HeadsPlace,
+        /// What is wrong.
+        what: &'static str,
+    },
     /// An op of the graph breaks a load rule, or its kernel failed while running.
     Op {
         /// Schedule position of the op.
@@ -164,6 +171,7 @@ impl From<Error> for Cause {
             Error::BlobMisaligned { .. } => Cause::Rule("blob misaligned"),
             Error::BlobChecksum { .. } => Cause::Rule("checksum mismatch"),
             Error::BlobMissingSection { .. } => Cause::Rule("missing section"),
+            Error::BlobHeads { what, .. } => Cause::Rule(what),
         }
     }
 }
@@ -275,6 +283,9 @@ impl fmt::Display for Error {
             Error::BlobPlan(e) => write!(f, "model blob memory plan rejected: {e}"),
             Error::Misaligned { what, required } => {
                 write!(f, "{what}: start address not aligned to {required} bytes")
+            }
+            Error::BlobHeads { at, what } => {
+                write!(f, "model blob heads section, {at}: {what}")
             }
             Error::Op { index, kind, cause } => {
                 write!(f, "op {index} ({}): {cause}", kind.name())
