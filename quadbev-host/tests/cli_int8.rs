@@ -178,7 +178,7 @@ fn quantize_run_validate_and_plan_one_model() {
         assert_eq!(h["role"], h["name"], "{h}");
     }
     assert_eq!(heads[11]["head"], "occ");
-    assert!(i["decoders"]["det"]["groups"].as_array().unwrap().len() >= 1);
+    assert!(!i["decoders"]["det"]["groups"].as_array().unwrap().is_empty());
     assert!(i["decoders"]["occ"]["height_bins"].as_u64().unwrap() > 0);
     let text = String::from_utf8_lossy(&quadbev(&["inspect", "--model", ms]).stdout).to_string();
     for want in [

@@ -25,7 +25,9 @@ use quadbev_core::kernels::{argmax::argmax_u8, lut::apply_lut, Clamp, Nhwc, Requ
 use quadbev_core::model::{Blob, LoadOptions};
 use quadbev_core::Error;
 use quadbev_host::bev::CoreTables;
-use quadbev_host::blob::graph_writer::{GraphBuilder, GraphPayloads, GridSource, TensorSpec};
+use quadbev_host::blob::graph_writer::{
+    GraphBuilder, GraphPayloads, GraphPlan, GridSource, TensorSpec,
+};
 use quadbev_host::blob::AlignedBlob;
 use quadbev_rng::XorShift64;
 
@@ -766,45 +768,15 @@ fn blob_path_loads_checks_the_plan_and_runs() {
     // Tensor records that disagree with the blob's plan are rejected.
     let ka = keep_all(&net).p;
     let (_, plan) = net.b.build().unwrap();
-    let mut w = quadbev_host::blob::BlobWriter::new(Rounding::Double);
-    use quadbev_core::model::SectionKind as K;
-    w.add(K::Graph, ka.graph.clone(), 4)
-        .add(K::Tensors, ka.tensors.clone(), 4)
-        .add_array(K::Weights, &ka.weights, 16)
-        .add_array(K::Biases, &ka.biases, 16)
-        .add_array(K::QuantParams, &ka.quant, 4)
-        .add_array(K::Luts, &ka.luts, 4)
-        .add_array(K::Resample, &ka.resample, 4);
-    let pools = [memory_plan::Pool {
-        capacity: plan.arena_bytes,
-    }];
-    w.add_plan(
-        &memory_plan::Problem {
-            tensors: &plan.tensors,
-            pools: &pools,
-        },
-        &plan.placements,
-    )
-    .unwrap();
-    let bad = AlignedBlob::from_bytes(&w.finish().unwrap());
+    let bad = blob_of(&ka, &plan);
     let blob = Blob::parse_with(bad.as_bytes(), &opts).unwrap();
     let mut lb = LoadBuffers::for_blob(&blob).unwrap();
     assert!(matches!(lb.load(&blob), Err(Error::BlobSection { .. })));
 }
 
-/// A corrupted op parameter in a blob whose checksums are valid: the load error names the
-/// op (schedule index and kind) and the rule.
-#[test]
-fn a_corrupted_op_parameter_names_the_op() {
-    let net = build(4);
-    let (mut p, plan) = net.b.build().unwrap();
-    let conv = net
-        .b
-        .ops
-        .iter()
-        .rposition(|o| o.kind() == quadbev_core::exec::OpKind::Conv2d)
-        .unwrap();
-    patch_param(&net.b, &mut p, conv, 7, |_| -3); // bottom padding
+/// A blob (valid checksums) of payloads `p` with the memory plan `plan`, whatever the
+/// payloads hold.
+fn blob_of(p: &GraphPayloads, plan: &GraphPlan) -> AlignedBlob {
     let mut w = quadbev_host::blob::BlobWriter::new(Rounding::Double);
     use quadbev_core::model::SectionKind as K;
     w.add(K::Graph, p.graph.clone(), 4)
@@ -825,7 +797,23 @@ fn a_corrupted_op_parameter_names_the_op() {
         &plan.placements,
     )
     .unwrap();
-    let bytes = AlignedBlob::from_bytes(&w.finish().unwrap());
+    AlignedBlob::from_bytes(&w.finish().unwrap())
+}
+
+/// A corrupted op parameter in a blob whose checksums are valid: the load error names the
+/// op (schedule index and kind) and the rule.
+#[test]
+fn a_corrupted_op_parameter_names_the_op() {
+    let net = build(4);
+    let (mut p, plan) = net.b.build().unwrap();
+    let conv = net
+        .b
+        .ops
+        .iter()
+        .rposition(|o| o.kind() == quadbev_core::exec::OpKind::Conv2d)
+        .unwrap();
+    patch_param(&net.b, &mut p, conv, 7, |_| -3); // bottom padding
+    let bytes = blob_of(&p, &plan);
     let opts = LoadOptions {
         required: quadbev_core::exec::blob::EXEC_REQUIRED,
         allow_trailing: false,

@@ -1,10 +1,12 @@
 //! [`OpKind::Conv2d`](super::OpKind::Conv2d): 2D convolution (1x1 over `n = rows` is the fully
 //! connected layer) with per-channel requantization and a fused clamp.
 
-use super::{decode_clamp, encode_clamp, size_slot, slot_usize, Op, RawParams, Refs, SlotResult};
+use super::{
+    conv_operands, decode_clamp, encode_clamp, size_slot, slot_usize, Op, RawParams, SlotResult,
+};
 use crate::error::Result;
 use crate::exec::engine::{carve, conv_scratch_i16s, dispatch_candidates, RunCtx};
-use crate::exec::graph::{rule, Model, MAX_CHANNELS};
+use crate::exec::graph::{Model, MAX_CHANNELS};
 use crate::fixed_point::QuantizedMultiplier;
 use crate::kernels::conv::{check_bias, check_weights, Conv2dParams, Padding};
 use crate::kernels::portable::conv::{ConvPath, ConvWeights};
@@ -105,16 +107,12 @@ impl ConvOp {
     }
 
     pub(super) fn check(&self, m: &Model<'_>, op: &Op) -> Result<usize> {
-        op.want_inputs(1, 1).map_err(rule)?;
-        op.want_refs(Refs::CONV).map_err(rule)?;
-        let x = m.i8_tensor(op.inputs[0])?;
-        let y = m.i8_tensor(op.output)?;
         let mut qm = [QuantizedMultiplier::ZERO; MAX_CHANNELS];
-        let requant = m.requant(op, self.clamp, y.zero_point, &mut qm, true)?;
-        let geom = self.kernel(x.zero_point).geometry(x.shape, y.shape)?;
-        check_weights(m.weights(op)?, geom.weights_len)?;
-        check_bias(m.bias(op)?, y.shape.c)?;
-        requant.check(y.shape.c)?;
+        let c = conv_operands(m, op, self.clamp, &mut qm, true)?;
+        let geom = self.kernel(c.x.zero_point).geometry(c.x.shape, c.y.shape)?;
+        check_weights(c.weights, geom.weights_len)?;
+        check_bias(c.bias, c.y.shape.c)?;
+        c.requant.check(c.y.shape.c)?;
         // The most any path the dispatch may pick needs.
         let mut need = 0usize;
         for path in dispatch_candidates(&geom) {
@@ -124,23 +122,21 @@ impl ConvOp {
     }
 
     pub(super) fn run(&self, r: &mut RunCtx<'_, '_>, op: &Op) -> Result<()> {
-        let m = r.model;
-        let (x, xin) = r.input(op, 0)?;
-        let y = r.output_desc(op)?;
         let mut qm = [QuantizedMultiplier::ZERO; MAX_CHANNELS];
-        let rq = m.requant(op, self.clamp, y.zero_point, &mut qm, false)?;
-        let params = self.kernel(x.zero_point);
-        let (w, b) = (m.weights(op)?, m.bias(op)?);
+        let c = conv_operands(&r.model, op, self.clamp, &mut qm, false)?;
+        let xin = r.input(op, 0)?.1;
+        let params = self.kernel(c.x.zero_point);
+        let (x, y, w, b, rq) = (c.x.shape, c.y.shape, c.weights, c.bias, &c.requant);
         if r.reference {
-            kernels::conv::conv2d_reference(&params, x.shape, xin, w, b, &rq, y.shape, r.out)
+            kernels::conv::conv2d_reference(&params, x, xin, w, b, rq, y, r.out)
         } else {
-            let geom = params.geometry(x.shape, y.shape)?;
+            let geom = params.geometry(x, y)?;
             // The fastest exact path of this CPU for this layer.
             let path = ConvPath::best_for(&geom);
             let need = ConvWeights::packed_len(&geom, path)?;
             let (storage, scratch) = carve(r.scratch, path, need)?;
             let packed = ConvWeights::pack(&geom, path, w, storage)?;
-            portable::conv::conv2d(x.shape, xin, &packed, b, &rq, y.shape, r.out, scratch)
+            portable::conv::conv2d(x, xin, &packed, b, rq, y, r.out, scratch)
         }
     }
 }

@@ -512,6 +512,45 @@ impl Op {
     }
 }
 
+/// The checked operands of a convolution-like op (conv, transposed conv): one `i8` input and
+/// output, weights, optional bias, per-channel multipliers decoded into the caller's storage.
+pub(crate) struct ConvOperands<'a, 'm> {
+    /// Input record.
+    pub x: crate::exec::TensorDesc,
+    /// Output record.
+    pub y: crate::exec::TensorDesc,
+    /// OHWI weights.
+    pub weights: &'a [i8],
+    /// Bias.
+    pub bias: Option<&'a [i32]>,
+    /// Requantization.
+    pub requant: crate::kernels::Requant<'m>,
+}
+
+/// [`ConvOperands`] of `op`; `validate` at load (kinds, references, multipliers), not at run.
+pub(crate) fn conv_operands<'a, 'm>(
+    m: &Model<'a>,
+    op: &Op,
+    clamp: Clamp,
+    storage: &'m mut [crate::fixed_point::QuantizedMultiplier; super::graph::MAX_CHANNELS],
+    validate: bool,
+) -> Result<ConvOperands<'a, 'm>> {
+    if validate {
+        op.want_inputs(1, 1).map_err(super::graph::rule)?;
+        op.want_refs(Refs::CONV).map_err(super::graph::rule)?;
+    }
+    let x = m.i8_tensor(op.inputs[0])?;
+    let y = m.i8_tensor(op.output)?;
+    let requant = m.requant(op, clamp, y.zero_point, storage, validate)?;
+    Ok(ConvOperands {
+        x,
+        y,
+        weights: m.weights(op)?,
+        bias: m.bias(op)?,
+        requant,
+    })
+}
+
 /// Checks op `op` against the graph (shapes, element types, references, quantization): the
 /// kind's own rules. Returns the conv scratch (`i16`s) it needs on the dispatch path.
 pub(crate) fn check(m: &Model<'_>, op: &Op) -> Result<usize> {

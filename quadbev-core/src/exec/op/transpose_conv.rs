@@ -2,11 +2,12 @@
 //! per-channel requantization and a fused clamp.
 
 use super::{
-    decode_clamp, encode_clamp, size_slot, slot_usize, slots_zero, Op, RawParams, Refs, SlotResult,
+    conv_operands, decode_clamp, encode_clamp, size_slot, slot_usize, slots_zero, Op, RawParams,
+    SlotResult,
 };
 use crate::error::{checked_product, Error, Result};
 use crate::exec::engine::RunCtx;
-use crate::exec::graph::{rule, Model, MAX_CHANNELS};
+use crate::exec::graph::{Model, MAX_CHANNELS};
 use crate::fixed_point::QuantizedMultiplier;
 use crate::kernels::conv::{check_bias, check_weights, Padding, MAX_KERNEL_DEPTH};
 use crate::kernels::transpose_conv::TransposeConv2dParams;
@@ -94,51 +95,43 @@ impl TransposeConvOp {
     }
 
     pub(super) fn check(&self, m: &Model<'_>, op: &Op) -> Result<usize> {
-        op.want_inputs(1, 1).map_err(rule)?;
-        op.want_refs(Refs::CONV).map_err(rule)?;
-        let x = m.i8_tensor(op.inputs[0])?;
-        let y = m.i8_tensor(op.output)?;
         let mut qm = [QuantizedMultiplier::ZERO; MAX_CHANNELS];
-        let requant = m.requant(op, self.clamp, y.zero_point, &mut qm, true)?;
-        let params = self.kernel(x.zero_point);
+        let c = conv_operands(m, op, self.clamp, &mut qm, true)?;
+        let (x, y) = (c.x.shape, c.y.shape);
         // The kernel's own `check`, minus the buffer lengths (the arena slices are cut from
         // the validated tensor records).
-        if params.output_shape(x.shape, y.shape.c)? != y.shape {
+        if self.kernel(c.x.zero_point).output_shape(x, y.c)? != y {
             return Err(Error::ShapeMismatch("transpose conv output shape"));
         }
         let depth = checked_product(
-            &[params.kernel_h, params.kernel_w, x.shape.c],
+            &[self.kernel_h, self.kernel_w, x.c],
             "transpose conv kernel depth",
         )?;
         if depth > MAX_KERNEL_DEPTH {
             return Err(Error::InvalidParameter("transpose conv kernel depth"));
         }
-        let len = checked_product(&[y.shape.c, depth], "transpose conv weights")?;
-        check_weights(m.weights(op)?, len)?;
-        check_bias(m.bias(op)?, y.shape.c)?;
-        requant.check(y.shape.c)?;
+        let len = checked_product(&[y.c, depth], "transpose conv weights")?;
+        check_weights(c.weights, len)?;
+        check_bias(c.bias, y.c)?;
+        c.requant.check(y.c)?;
         Ok(0)
     }
 
     pub(super) fn run(&self, r: &mut RunCtx<'_, '_>, op: &Op) -> Result<()> {
-        let m = r.model;
-        let (x, xin) = r.input(op, 0)?;
-        let y = r.output_desc(op)?;
         let mut qm = [QuantizedMultiplier::ZERO; MAX_CHANNELS];
-        let rq = m.requant(op, self.clamp, y.zero_point, &mut qm, false)?;
-        let params = self.kernel(x.zero_point);
-        let (w, b) = (m.weights(op)?, m.bias(op)?);
+        let c = conv_operands(&r.model, op, self.clamp, &mut qm, false)?;
+        let xin = r.input(op, 0)?.1;
+        let params = self.kernel(c.x.zero_point);
+        let (x, y, w, b, rq) = (c.x.shape, c.y.shape, c.weights, c.bias, &c.requant);
         if r.reference {
-            kernels::transpose_conv::transpose_conv2d_reference(
-                &params, x.shape, xin, w, b, &rq, y.shape, r.out,
-            )
+            kernels::transpose_conv::transpose_conv2d_reference(&params, x, xin, w, b, rq, y, r.out)
         } else {
             // The portable kernel, compiled with AVX2 when the CPU has it (x86-64).
             #[cfg(target_arch = "x86_64")]
             use crate::kernels::x86_64::transpose_conv::transpose_conv2d;
             #[cfg(not(target_arch = "x86_64"))]
             use kernels::transpose_conv::transpose_conv2d;
-            transpose_conv2d(&params, x.shape, xin, w, b, &rq, y.shape, r.out)
+            transpose_conv2d(&params, x, xin, w, b, rq, y, r.out)
         }
     }
 }
