@@ -14,7 +14,8 @@ use quadbev_core::exec::op::{Op, OpParams};
 use quadbev_core::exec::{Model, TensorDesc};
 use quadbev_core::kernels::conv::Padding;
 use quadbev_core::kernels::Clamp;
-use quadbev_core::model::{format, Blob};
+use quadbev_core::model::heads::{HeadGrid, HeadSettings};
+use quadbev_core::model::{format, Blob, Heads, SectionKind};
 
 use crate::blob::AlignedBlob;
 use crate::int8::meta::ModelMeta;
@@ -67,10 +68,13 @@ pub struct TensorInfo {
 /// One head output.
 #[derive(Debug, Clone)]
 pub struct HeadInfo {
-    /// Output name.
+    /// Output name (the Meta section's, else the role's).
     pub name: String,
-    /// Its role: head and decoder input.
+    /// Its role in the Heads section: the decoder input it is (`det.heatmap`, ...) or
+    /// `other` (digested, not decoded); `none` without a Heads section.
     pub role: String,
+    /// The head it runs with.
+    pub head: &'static str,
     /// Tensor index.
     pub output: usize,
 }
@@ -90,6 +94,8 @@ pub struct Inspection {
     pub tensors: Vec<TensorInfo>,
     /// Head outputs.
     pub heads: Vec<HeadInfo>,
+    /// The decoder settings of the Heads section, per decoded head.
+    pub decoders: Value,
     /// Arena bytes.
     pub arena_bytes: usize,
     /// Arena alignment.
@@ -142,6 +148,59 @@ pub fn params_json(p: &OpParams) -> Value {
         OpParams::Argmax(a) => json!({"classes_per_group": a.classes}),
         OpParams::BevPool(b) => json!({"kept_points": b.kept, "intervals": b.intervals}),
     }
+}
+
+fn grid_json(g: &HeadGrid) -> Value {
+    json!({"x_min": g.grid.x_min, "y_min": g.grid.y_min, "cell": g.grid.cell,
+           "rows": g.rows, "cols": g.cols})
+}
+
+/// The Heads section's decoder settings, per decoded head.
+fn decoders_json(h: &HeadSettings) -> Value {
+    let mut v = serde_json::Map::new();
+    if let Some(d) = &h.det {
+        let groups: Vec<Value> = d
+            .groups
+            .iter()
+            .map(|g| {
+                json!({"first_class": g.first_class, "classes": g.classes,
+                            "nms_radius": g.nms_radius})
+            })
+            .collect();
+        v.insert(
+            "det".into(),
+            json!({
+                "grid": grid_json(&d.grid), "score_threshold": d.config.score_threshold,
+                "max_per_group": d.config.max_per_task, "top_k": d.top_k, "groups": groups,
+            }),
+        );
+    }
+    if let Some(m) = &h.map {
+        v.insert(
+            "map".into(),
+            json!({"grid": grid_json(&m.grid), "classes": m.classes}),
+        );
+    }
+    if let Some(l) = &h.lane {
+        v.insert(
+            "lane".into(),
+            json!({
+                "grid": grid_json(&l.grid), "confidence_threshold": l.config.confidence_threshold,
+                "cluster_distance": l.config.cluster_distance, "min_cells": l.config.min_cells,
+                "classes": l.classes,
+            }),
+        );
+    }
+    if let Some(o) = &h.occ {
+        v.insert(
+            "occ".into(),
+            json!({
+                "grid": grid_json(&o.grid), "height_bins": o.config.nz, "classes": o.config.classes,
+                "free_class": o.config.free_class, "z_min": o.z_min, "z_step": o.z_step,
+            }),
+        );
+    }
+    Value::Object(v)
 }
 
 /// A short one-line form of the parameters for the table.
@@ -297,20 +356,34 @@ impl Inspection {
                 input: m.is_input(i).map_err(err("tensor"))?,
             });
         }
+        let section = match blob.get(SectionKind::Heads) {
+            Some(_) => Some(Heads::from_blob(&blob).map_err(Error::blob)?),
+            None => None,
+        };
+        if let Some(h) = &section {
+            h.check_model(&m).map_err(Error::blob)?;
+        }
         let mut heads = Vec::with_capacity(m.output_count());
         for k in 0..m.output_count() {
             let t = m.output(k).map_err(err("output"))?;
+            let role = match &section {
+                Some(h) => h.output(k).map_err(err("heads"))?.role.name(),
+                None => "none",
+            };
             let name = meta
                 .as_ref()
                 .and_then(|mm| mm.outputs.get(k).map(|o| o.name.clone()))
-                .unwrap_or_else(|| format!("output {k}"));
-            let head = m.head_of(t).map_err(err("output"))?.name();
+                .unwrap_or_else(|| role.to_string());
             heads.push(HeadInfo {
-                role: format!("{head} output {k}"),
                 name,
+                role: role.to_string(),
+                head: m.head_of(t).map_err(err("output"))?.name(),
                 output: t,
             });
         }
+        let decoders = section
+            .as_ref()
+            .map_or(Value::Null, |h| decoders_json(h.settings()));
         Ok(Self {
             blob_bytes: bytes.len(),
             sections,
@@ -318,6 +391,7 @@ impl Inspection {
             ops,
             tensors,
             heads,
+            decoders,
             arena_bytes: m.arena_bytes(),
             arena_align: m.arena_align(),
             scratch_bytes: 2 * m.scratch_i16(),
@@ -355,7 +429,7 @@ impl Inspection {
         let heads: Vec<Value> = self
             .heads
             .iter()
-            .map(|h| json!({"name": h.name, "role": h.role, "output": h.output}))
+            .map(|h| json!({"name": h.name, "role": h.role, "head": h.head, "output": h.output}))
             .collect();
         let sections: Vec<Value> = self
             .sections
@@ -366,6 +440,7 @@ impl Inspection {
             "network": self.network, "blob_bytes": self.blob_bytes, "sections": sections,
             "arena_bytes": self.arena_bytes, "arena_align": self.arena_align,
             "scratch_bytes": self.scratch_bytes, "ops": ops, "tensors": tensors, "heads": heads,
+            "decoders": self.decoders,
         })
     }
 
@@ -453,9 +528,19 @@ impl Inspection {
                 life
             );
         }
-        let _ = writeln!(s, "\nheads:");
+        let _ = writeln!(s, "\nheads (output, role, head, tensor):");
         for h in &self.heads {
-            let _ = writeln!(s, "  {:<20} {:<24} tensor {}", h.name, h.role, h.output);
+            let _ = writeln!(
+                s,
+                "  {:<20} {:<16} {:<5} tensor {}",
+                h.name, h.role, h.head, h.output
+            );
+        }
+        if let Some(d) = self.decoders.as_object() {
+            let _ = writeln!(s, "\ndecoders (Heads section):");
+            for (head, v) in d {
+                let _ = writeln!(s, "  {head:<5} {v}");
+            }
         }
         s
     }

@@ -173,8 +173,22 @@ fn quantize_run_validate_and_plan_one_model() {
     let heads = i["heads"].as_array().unwrap();
     assert_eq!(heads.len(), 12);
     assert_eq!(heads[0]["name"], "det.heatmap");
+    // Roles and decoder settings come from the blob's Heads section.
+    for h in heads {
+        assert_eq!(h["role"], h["name"], "{h}");
+    }
+    assert_eq!(heads[11]["head"], "occ");
+    assert!(!i["decoders"]["det"]["groups"].as_array().unwrap().is_empty());
+    assert!(i["decoders"]["occ"]["height_bins"].as_u64().unwrap() > 0);
     let text = String::from_utf8_lossy(&quadbev(&["inspect", "--model", ms]).stdout).to_string();
-    for want in ["sections:", "conv2d", "bev_pool", "lifetime", "heads:"] {
+    for want in [
+        "sections:",
+        "conv2d",
+        "bev_pool",
+        "lifetime",
+        "heads (",
+        "decoders (",
+    ] {
         assert!(text.contains(want), "inspect table lacks `{want}`");
     }
     std::fs::remove_dir_all(&dir).ok();
