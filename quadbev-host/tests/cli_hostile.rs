@@ -239,6 +239,11 @@ fn a_blob_whose_meta_disagrees_is_refused_by_every_command() {
         .float_net()
         .unwrap();
     let b = uncalibrated_model(&net, &BuildOptions::default()).unwrap();
+    let heads = {
+        let aligned = quadbev_host::blob::AlignedBlob::from_bytes(&b.blob);
+        let blob = quadbev_core::model::Blob::parse(aligned.as_bytes()).unwrap();
+        blob.get(SectionKind::Heads).unwrap().bytes().to_vec()
+    };
     let write = |name: &str, edit: &dyn Fn(&mut serde_json::Value)| {
         let mut meta = serde_json::to_value(&b.meta).unwrap();
         edit(&mut meta);
@@ -250,6 +255,7 @@ fn a_blob_whose_meta_disagrees_is_refused_by_every_command() {
                 &[
                     (SectionKind::Meta, serde_json::to_vec(&meta).unwrap(), 4),
                     (SectionKind::Rig, net.rig.to_json().into_bytes(), 4),
+                    (SectionKind::Heads, heads.clone(), 4),
                 ],
             )
             .unwrap();

@@ -38,9 +38,17 @@ fn reblob(edit: &dyn Fn(&mut Value), rig: Option<Rig>) -> Vec<u8> {
             &[
                 (SectionKind::Meta, serde_json::to_vec(&meta).unwrap(), 4),
                 (SectionKind::Rig, rig.to_json().into_bytes(), 4),
+                (SectionKind::Heads, heads_of(&b.blob), 4),
             ],
         )
         .unwrap()
+}
+
+/// The Heads section of `blob`, copied unchanged.
+fn heads_of(blob: &[u8]) -> Vec<u8> {
+    let aligned = quadbev_host::blob::AlignedBlob::from_bytes(blob);
+    let b = quadbev_core::model::Blob::parse(aligned.as_bytes()).unwrap();
+    b.get(SectionKind::Heads).unwrap().bytes().to_vec()
 }
 
 fn load_err(blob: &[u8]) -> String {
