@@ -1,21 +1,22 @@
 //! Convolution family throughput. Criterion's `Throughput::Elements` is set to the layer's
 //! multiply-accumulates, so its "elem/s" reads as MAC/s (Gelem/s = GMAC/s); each bench also
 //! prints a best-of-5 GMAC/s line. First the reference, then the dispatch entry point `conv2d`
-//! on the path `ConvPath::best_for` picks (what the executor calls; the row name says the
-//! path), then portable, AVX2, AVX-VNNI and (not depthwise) AVX-512 VNNI u8s8 forced, where
-//! each exists (depthwise on AVX2 / AVX-VNNI: the channel loop with the vector requantization).
+//! on the path the detected kernel table picks (`KernelTable::detect().conv_path`, what the
+//! executor runs; the row name says the path), then every conv path of this target forced
+//! (portable, AVX2, AVX-VNNI and, not depthwise, AVX-512 VNNI u8s8 on x86-64), where this CPU
+//! has it (depthwise on AVX2 / AVX-VNNI: the channel loop with the vector requantization); a
+//! path the CPU lacks is reported as skipped.
 //!
 //! `cargo bench --bench conv -- --warm-up-time 1 --measurement-time 3`
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use quadbev_core::fixed_point::{QuantizedMultiplier, Rounding};
 use quadbev_core::kernels::conv::{conv2d_reference, Conv2dParams, ConvGeometry, Padding};
-use quadbev_core::kernels::portable::conv::{
-    conv2d, conv_scratch_len, ConvLayout, ConvPath, ConvScratch, ConvStorage, ConvWeights,
+use quadbev_core::kernels::conv_dispatch::{
+    conv2d, conv_scratch_len, ConvScratch, ConvStorage, ConvWeights,
 };
-use quadbev_core::kernels::transpose_conv::{
-    transpose_conv2d, transpose_conv2d_reference, TransposeConv2dParams,
-};
+use quadbev_core::kernels::table::{Family, KernelTable, Target};
+use quadbev_core::kernels::transpose_conv::{transpose_conv2d_reference, TransposeConv2dParams};
 use quadbev_core::kernels::{Clamp, Nhwc, Requant};
 use std::hint::black_box;
 use std::time::Instant;
@@ -91,19 +92,17 @@ fn conv_group(c: &mut Criterion, name: &str, params: Conv2dParams, is: Nhwc, oc:
     // The dispatch rule's path (the row name says which), then each path forced through the
     // same entry point with weights packed for it, where the CPU has it (u8s8 only for
     // non-depthwise layers, whose layout it packs).
-    let dispatch = ConvPath::best_for(&g);
-    let forced = [
-        ("portable", ConvPath::Portable),
-        ("avx2", ConvPath::Avx2),
-        ("avx_vnni", ConvPath::AvxVnni),
-        ("avx512_vnni_u8s8", ConvPath::Avx512VnniU8S8),
-    ];
+    let dispatch = KernelTable::detect().conv_path(&g);
     let mut rows = vec![(format!("dispatch_{dispatch:?}"), dispatch)];
-    rows.extend(forced.iter().map(|&(l, p)| (l.to_string(), p)));
+    rows.extend(
+        Target::current()
+            .conv_candidates(&g)
+            .map(|p| (p.name().to_string(), p)),
+    );
     for (label, path) in rows {
-        let u8s8_unfit =
-            path == ConvPath::Avx512VnniU8S8 && ConvLayout::of(&g) != ConvLayout::General;
-        if !path.available() || u8s8_unfit {
+        if !path.available() {
+            let why = path.kernel().requires().unwrap_or("?");
+            println!("{name}/{label}: skipped: CPU lacks {why}");
             continue;
         }
         let len = ConvWeights::packed_len(&g, path).unwrap();
@@ -209,30 +208,24 @@ fn transpose_x2(c: &mut Criterion) {
     group.bench_function(BenchmarkId::new("reference", macs), |b| {
         b.iter(|| run_ref(black_box(&mut out)))
     });
-    let run_opt =
-        |out: &mut [i8]| transpose_conv2d(&p, is, &d.x, &d.w, Some(&d.bias), &rq, os, out).unwrap();
-    report("transpose_conv_x2/portable", macs, || run_opt(&mut out));
-    group.bench_function(BenchmarkId::new("portable", macs), |b| {
-        b.iter(|| run_opt(black_box(&mut out)))
-    });
-    #[cfg(target_arch = "x86_64")]
-    if quadbev_core::kernels::x86_64::avx2_available() {
-        let run_avx2 = |out: &mut [i8]| {
-            quadbev_core::kernels::x86_64::transpose_conv::transpose_conv2d(
-                &p,
-                is,
-                &d.x,
-                &d.w,
-                Some(&d.bias),
-                &rq,
-                os,
-                out,
-            )
-            .unwrap()
+    // Every transposed conv of this target's kernel table where the CPU has it.
+    for &k in Target::current().kernels(Family::TransposeConv2d) {
+        let label = k.name();
+        let Ok(table) = KernelTable::portable().with(Family::TransposeConv2d, k) else {
+            let why = k.requires().unwrap_or("?");
+            println!("transpose_conv_x2/{label}: skipped: CPU lacks {why}");
+            continue;
         };
-        report("transpose_conv_x2/avx2", macs, || run_avx2(&mut out));
-        group.bench_function(BenchmarkId::new("avx2", macs), |b| {
-            b.iter(|| run_avx2(black_box(&mut out)))
+        let run = |out: &mut [i8]| {
+            table
+                .transpose_conv2d(&p, is, &d.x, &d.w, Some(&d.bias), &rq, os, out)
+                .unwrap()
+        };
+        report(&format!("transpose_conv_x2/{label}"), macs, || {
+            run(&mut out)
+        });
+        group.bench_function(BenchmarkId::new(label, macs), |b| {
+            b.iter(|| run(black_box(&mut out)))
         });
     }
     group.finish();

@@ -11,9 +11,10 @@ use quadbev_core::exec::{Engine, ExecPath, HeadMask, Input, Model, Sections};
 use quadbev_core::fixed_point::{QuantizedMultiplier, Rounding};
 use quadbev_core::kernels::add::AddParams;
 use quadbev_core::kernels::conv::Conv2dParams;
-use quadbev_core::kernels::portable::conv::{
-    best_i16_path, conv2d, scratch_len, ConvScratch, ConvStorage, ConvWeights, PackedConvWeights,
+use quadbev_core::kernels::conv_dispatch::{
+    conv2d, conv_scratch_len, ConvScratch, ConvStorage, ConvWeights,
 };
+use quadbev_core::kernels::table::KernelTable;
 use quadbev_core::kernels::{Clamp, Nhwc, Requant};
 use quadbev_host::blob::graph_writer::{GraphBuilder, GraphPayloads};
 use std::hint::black_box;
@@ -115,8 +116,17 @@ fn bench(c: &mut Criterion) {
     // The same kernels called directly on two ping-pong buffers (packing included).
     let shape = Nhwc::new(1, HW, HW, C);
     let geom = Conv2dParams::square(1).geometry(shape, shape).unwrap();
-    let mut storage = vec![0i16; PackedConvWeights::packed_len(&geom).unwrap()];
-    let mut band = vec![0i16; scratch_len(&geom, 4).unwrap()];
+    // The engine's kernel table and the conv path it gives this layer.
+    let table = KernelTable::detect();
+    let path = table.conv_path(&geom);
+    let len = ConvWeights::packed_len(&geom, path).unwrap();
+    let (mut s16, mut s8, mut s32) = (
+        vec![0i16; len.i16s],
+        vec![0i8; len.i8s],
+        vec![0i32; len.i32s],
+    );
+    let sl = conv_scratch_len(&geom, path, 4).unwrap();
+    let (mut b16, mut b8) = (vec![0i16; sl.i16s], vec![0u8; sl.u8s]);
     let rq = Requant {
         multipliers: &ch.m,
         output_zero_point: 0,
@@ -128,22 +138,19 @@ fn bench(c: &mut Criterion) {
         bch.iter(|| {
             x.copy_from_slice(&img);
             for _ in 0..100 {
-                // The path the engine's dispatch runs (i16 packing), packed per call as there.
+                // The path the engine's table runs, packed per call as there.
                 let storage = ConvStorage {
-                    i16s: &mut storage,
-                    i8s: &mut [],
-                    i32s: &mut [],
+                    i16s: &mut s16,
+                    i8s: &mut s8,
+                    i32s: &mut s32,
                 };
-                let packed = ConvWeights::pack(&geom, best_i16_path(), &ch.w, storage).unwrap();
+                let packed = ConvWeights::pack(&geom, path, &ch.w, storage).unwrap();
                 let scratch = ConvScratch {
-                    i16s: &mut band,
-                    u8s: &mut [],
+                    i16s: &mut b16,
+                    u8s: &mut b8,
                 };
                 conv2d(shape, &x, &packed, None, &rq, shape, &mut y, scratch).unwrap();
-                #[cfg(target_arch = "x86_64")]
-                quadbev_core::kernels::x86_64::add::add(&x, &y, &ch.add, &mut z).unwrap();
-                #[cfg(not(target_arch = "x86_64"))]
-                quadbev_core::kernels::portable::add::add(&x, &y, &ch.add, &mut z).unwrap();
+                table.add(&x, &y, &ch.add, &mut z).unwrap();
                 std::mem::swap(&mut x, &mut z);
             }
         })

@@ -1,8 +1,9 @@
 //! Measures the int8 conv 3x3 64->64 (padding 1) on a 1x128x128 map, the layer of the
 //! onnxruntime comparison (`tools/ort_conv_compare.sh`), and prints one JSON object:
-//! GMAC/s of the dispatch entry point `conv2d` on the path `ConvPath::best_for` picks (what
-//! the executor calls), then of each path forced: reference, portable, AVX2, AVX-VNNI and
-//! AVX-512 VNNI `u8 x s8` (best of `--repeats`, default 7).
+//! GMAC/s of the dispatch entry point `conv2d` on the path the detected kernel table picks
+//! (`KernelTable::detect().conv_path`, what the executor runs), then of each path forced:
+//! reference, portable, AVX2, AVX-VNNI and AVX-512 VNNI `u8 x s8` (best of `--repeats`,
+//! default 7; `null` for a path this CPU lacks).
 //!
 //! `cargo run --release --example conv_gmacs -- [--repeats N] [--size HxW] [--band ROWS] [--skip-reference]`
 //!
@@ -11,9 +12,10 @@
 
 use quadbev_core::fixed_point::{QuantizedMultiplier, Rounding};
 use quadbev_core::kernels::conv::{conv2d_reference, Conv2dParams, Padding};
-use quadbev_core::kernels::portable::conv::{
+use quadbev_core::kernels::conv_dispatch::{
     conv2d, conv_scratch_len, ConvPath, ConvScratch, ConvStorage, ConvWeights,
 };
+use quadbev_core::kernels::table::KernelTable;
 use quadbev_core::kernels::{Clamp, Nhwc, Requant};
 use std::time::Instant;
 
@@ -142,7 +144,7 @@ fn main() {
         Some(gmacs)
     };
     // The dispatch rule's path (what the executor calls), then each path forced (one band).
-    let path = ConvPath::best_for(&g);
+    let path = KernelTable::detect().conv_path(&g);
     let dispatch = measure(path, band.unwrap_or(os.h)).expect("the dispatch path is available");
     let portable = measure(ConvPath::Portable, os.h).expect("portable is always available");
     let avx2 = measure(ConvPath::Avx2, os.h);

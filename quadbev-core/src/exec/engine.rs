@@ -12,24 +12,18 @@ use crate::error::{check_len, Error, Result};
 use crate::fixed_point::QuantizedMultiplier;
 use crate::kernels::axis::AxisLayout;
 use crate::kernels::concat::{concat_channels, ConcatInput};
-use crate::kernels::conv::ConvGeometry;
-use crate::kernels::portable::conv::{
-    conv_scratch_len, ConvLayout, ConvPackedLen, ConvPath, ConvScratch, ConvStorage, ConvWeights,
-};
+use crate::kernels::conv_dispatch::{carve, conv2d, ConvWeights};
 use crate::kernels::resample::GridCoord;
-use crate::kernels::{self, portable, Nhwc};
-
-#[cfg(not(target_arch = "x86_64"))]
-use crate::kernels::portable as fast;
-#[cfg(target_arch = "x86_64")]
-use crate::kernels::x86_64 as fast;
+use crate::kernels::table::KernelTable;
+use crate::kernels::{self, Nhwc};
 
 /// Which kernels an [`Engine`] calls.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum ExecPath {
-    /// The dispatch entry points (the fastest exact kernels of the CPU: AVX-512 VNNI / AVX-VNNI
-    /// / AVX2 on an x86-64 host, the portable optimized ones elsewhere).
+    /// The engine's kernel table ([`Engine::kernels`]; by default the fastest exact kernels of
+    /// the CPU, [`KernelTable::detect`]: AVX-512 VNNI / AVX-VNNI / AVX2 on an x86-64 host, the
+    /// portable optimized ones elsewhere).
     #[default]
     Dispatch,
     /// The plain reference kernels (slow, obviously correct; for tests).
@@ -95,6 +89,7 @@ pub struct Engine<'m, 'a> {
     arena: &'a mut [i8],
     scratch: &'a mut [i16],
     path: ExecPath,
+    kernels: KernelTable,
     frames: u64,
 }
 
@@ -140,111 +135,6 @@ fn split(arena: &mut [i8], out: Range<usize>) -> Result<(Around<'_>, &mut [i8])>
     ))
 }
 
-/// Bytes the `u8 x s8` carve may skip at the start of the scratch to align its `i32`s (the
-/// scratch is `i16`-aligned, so at most 2 are skipped; 3 is the general bound).
-const I32_ALIGN_SLACK: usize = 3;
-
-/// The paths [`ConvPath::best_for`] may pick for `geom` on some CPU: every `i16` path, and
-/// `u8 x s8` for a non-depthwise layer (it never runs depthwise ones).
-pub(crate) fn dispatch_candidates(geom: &ConvGeometry) -> impl Iterator<Item = ConvPath> {
-    let general = ConvLayout::of(geom) == ConvLayout::General;
-    ConvPath::ALL
-        .into_iter()
-        .filter(move |p| p.packs_i16() || general)
-}
-
-/// `i16`s of engine scratch a conv of `geom` needs on `path` with `band_rows` output rows per
-/// band: on an `i16` path its packed weights then its widened input band; on `u8 x s8` the
-/// same bytes viewed as `u8`: up to [`I32_ALIGN_SLACK`] bytes to align, the `i32`
-/// corrections, the `i8` weights, the `u8` band (rounded up to whole `i16`s). The same on
-/// every target.
-pub(crate) fn conv_scratch_i16s(
-    geom: &ConvGeometry,
-    path: ConvPath,
-    band_rows: usize,
-) -> Result<usize> {
-    let over = Error::SizeOverflow("conv scratch");
-    let packed = ConvWeights::packed_len(geom, path)?;
-    let band = conv_scratch_len(geom, path, band_rows)?;
-    if path.packs_i16() {
-        return packed.i16s.checked_add(band.i16s).ok_or(over);
-    }
-    let bytes = packed
-        .i32s
-        .checked_mul(4)
-        .and_then(|v| v.checked_add(I32_ALIGN_SLACK))
-        .and_then(|v| v.checked_add(packed.i8s))
-        .and_then(|v| v.checked_add(band.u8s))
-        .ok_or(over)?;
-    Ok(bytes.div_ceil(2))
-}
-
-/// Cuts the packing storage and the band scratch of a conv on `path` out of the engine's `i16`
-/// scratch (layout of [`conv_scratch_i16s`]; the band gets every element left, so the kernel
-/// runs as many rows per band as fit). Safe code: `bytemuck` views the `i16`s as bytes and
-/// the 4-aligned part of them as `i32`s.
-fn carve(
-    scratch: &mut [i16],
-    path: ConvPath,
-    need: ConvPackedLen,
-) -> Result<(ConvStorage<'_>, ConvScratch<'_>)> {
-    let short = |expected: usize, actual: usize| Error::BufferLength {
-        what: "conv scratch",
-        expected,
-        actual,
-    };
-    if path.packs_i16() {
-        if need.i16s > scratch.len() {
-            return Err(short(need.i16s, scratch.len()));
-        }
-        let (w, band) = scratch.split_at_mut(need.i16s);
-        return Ok((
-            ConvStorage {
-                i16s: w,
-                i8s: &mut [],
-                i32s: &mut [],
-            },
-            ConvScratch {
-                i16s: band,
-                u8s: &mut [],
-            },
-        ));
-    }
-    let cast = |_| Error::InvalidParameter("conv scratch byte view");
-    let bytes: &mut [u8] = bytemuck::try_cast_slice_mut(scratch).map_err(cast)?;
-    let skip = (4 - (bytes.as_ptr() as usize) % 4) % 4;
-    let corr_end = need
-        .i32s
-        .checked_mul(4)
-        .and_then(|v| v.checked_add(skip))
-        .ok_or(Error::SizeOverflow("conv scratch"))?;
-    let w_end = corr_end
-        .checked_add(need.i8s)
-        .ok_or(Error::SizeOverflow("conv scratch"))?;
-    if w_end > bytes.len() {
-        return Err(short(w_end, bytes.len()));
-    }
-    let (head, rest) = bytes.split_at_mut(corr_end);
-    let i32s: &mut [i32] =
-        bytemuck::try_cast_slice_mut(&mut head[skip..]).map_err(|_| Error::Misaligned {
-            what: "conv scratch i32s",
-            required: 4,
-        })?;
-    let (w, band) = rest.split_at_mut(need.i8s);
-    let i8s: &mut [i8] = bytemuck::try_cast_slice_mut(w).map_err(cast)?;
-    Ok((
-        ConvStorage {
-            i16s: &mut [],
-            i8s,
-            i32s,
-        },
-        ConvScratch {
-            i16s: &mut [],
-            u8s: band,
-        },
-    ))
-}
-
 fn le_i32_at(bytes: &[i8], i: usize) -> Result<i32> {
     let at = i.checked_mul(4).ok_or(Error::SizeOverflow("grid"))?;
     let b = bytes
@@ -286,6 +176,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             arena,
             scratch,
             path: ExecPath::Dispatch,
+            kernels: KernelTable::detect(),
             frames: 0,
         };
         e.reset()?;
@@ -312,6 +203,19 @@ impl<'m, 'a> Engine<'m, 'a> {
     /// Selects the kernels (default [`ExecPath::Dispatch`]).
     pub fn set_path(&mut self, path: ExecPath) {
         self.path = path;
+    }
+
+    /// The kernel table [`ExecPath::Dispatch`] runs ([`KernelTable::detect`] from
+    /// [`Engine::new`] on).
+    pub fn kernels(&self) -> &KernelTable {
+        &self.kernels
+    }
+
+    /// Replaces the kernel table (e.g. [`KernelTable::portable`] to run the ECU's kernels on
+    /// the host). Any table fits the model's conv scratch: its entries are paths of the compile
+    /// target, all of which [`Model::scratch_i16`] counts.
+    pub fn set_kernels(&mut self, kernels: KernelTable) {
+        self.kernels = kernels;
     }
 
     /// The model.
@@ -448,6 +352,7 @@ impl<'m, 'a> Engine<'m, 'a> {
         let y = m.tensor(op.output)?;
         let x = m.tensor(op.inputs[0])?;
         let reference = self.path == ExecPath::Reference;
+        let k = self.kernels;
         let (ro, out) = split(self.arena, y.range())?;
         let xin = ro.get(x.range())?;
         match op.kind {
@@ -460,13 +365,13 @@ impl<'m, 'a> Engine<'m, 'a> {
                     kernels::conv::conv2d_reference(&params, x.shape, xin, w, b, &rq, y.shape, out)
                 } else {
                     let geom = params.geometry(x.shape, y.shape)?;
-                    // The fastest exact path of this CPU for this layer: u8 x s8 (AVX-512
-                    // VNNI) for non-depthwise layers, else AVX-VNNI > AVX2 > portable.
-                    let path = ConvPath::best_for(&geom);
+                    // The table's path for this layer (KernelTable::detect: the fastest exact
+                    // one of this CPU).
+                    let path = k.conv_path(&geom);
                     let need = ConvWeights::packed_len(&geom, path)?;
                     let (storage, scratch) = carve(self.scratch, path, need)?;
                     let packed = ConvWeights::pack(&geom, path, w, storage)?;
-                    portable::conv::conv2d(x.shape, xin, &packed, b, &rq, y.shape, out, scratch)
+                    conv2d(x.shape, xin, &packed, b, &rq, y.shape, out, scratch)
                 }
             }
             OpKind::TransposeConv2d => {
@@ -479,12 +384,7 @@ impl<'m, 'a> Engine<'m, 'a> {
                         &params, x.shape, xin, w, b, &rq, y.shape, out,
                     )
                 } else {
-                    // The portable kernel, compiled with AVX2 when the CPU has it (x86-64).
-                    #[cfg(target_arch = "x86_64")]
-                    use crate::kernels::x86_64::transpose_conv::transpose_conv2d;
-                    #[cfg(not(target_arch = "x86_64"))]
-                    use kernels::transpose_conv::transpose_conv2d;
-                    transpose_conv2d(&params, x.shape, xin, w, b, &rq, y.shape, out)
+                    k.transpose_conv2d(&params, x.shape, xin, w, b, &rq, y.shape, out)
                 }
             }
             OpKind::Add => {
@@ -494,7 +394,7 @@ impl<'m, 'a> Engine<'m, 'a> {
                 if reference {
                     kernels::add::add(xin, bin, &p, out)
                 } else {
-                    fast::add::add(xin, bin, &p, out)
+                    k.add(xin, bin, &p, out)
                 }
             }
             OpKind::Lut => kernels::lut::apply_lut(xin, m.lut(op)?, out),
@@ -503,7 +403,7 @@ impl<'m, 'a> Engine<'m, 'a> {
                 if reference {
                     kernels::pool::max_pool(xin, x.shape, &p, out)
                 } else {
-                    fast::pool::max_pool(xin, x.shape, &p, out)
+                    k.max_pool(xin, x.shape, &p, out)
                 }
             }
             OpKind::AvgPool => kernels::pool::avg_pool(xin, x.shape, &pool_params(op)?, out),
@@ -533,9 +433,7 @@ impl<'m, 'a> Engine<'m, 'a> {
                     (_, true) => {
                         kernels::upsample::upsample_bilinear(xin, x.shape, fh, fw, align, out)
                     }
-                    (_, false) => {
-                        fast::upsample::upsample_bilinear(xin, x.shape, fh, fw, align, out)
-                    }
+                    (_, false) => k.upsample_bilinear(xin, x.shape, fh, fw, align, out),
                 }
             }
             OpKind::Resample => {
@@ -573,7 +471,7 @@ impl<'m, 'a> Engine<'m, 'a> {
                         if reference {
                             kernels::resample::resample_bilinear(img, in_shape, g, 1, ow, &p, o)?;
                         } else {
-                            fast::resample::resample_bilinear(img, in_shape, g, 1, ow, &p, o)?;
+                            k.resample_bilinear(img, in_shape, g, 1, ow, &p, o)?;
                         }
                         row += 1;
                     }
@@ -586,7 +484,7 @@ impl<'m, 'a> Engine<'m, 'a> {
                 if reference {
                     kernels::softmax::softmax(xin, layout, &p, out)
                 } else {
-                    fast::softmax::softmax(xin, layout, &p, out)
+                    k.softmax(xin, layout, &p, out)
                 }
             }
             OpKind::BevPool => {
@@ -598,7 +496,7 @@ impl<'m, 'a> Engine<'m, 'a> {
                 if reference {
                     crate::bev::pool::bev_pool(&tables, xin, fin, c, &p, out)
                 } else {
-                    fast::bev_pool::bev_pool(&tables, xin, fin, c, &p, out)
+                    k.bev_pool(&tables, xin, fin, c, &p, out)
                 }
             }
             OpKind::Argmax => {
@@ -614,154 +512,6 @@ impl<'m, 'a> Engine<'m, 'a> {
                     }
                 }
                 Ok(())
-            }
-        }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::fixed_point::Rounding;
-    use crate::kernels::conv::{conv2d_reference, Conv2dParams, Padding};
-    use crate::kernels::{Clamp, Requant};
-
-    /// A general (3 -> 20, 3x3, stride 2, padded) and a depthwise (5 channels) geometry with
-    /// data, bias and requantization.
-    fn cases() -> Vec<(Conv2dParams, Nhwc, usize)> {
-        let general = Conv2dParams {
-            stride_h: 2,
-            stride_w: 2,
-            padding: Padding {
-                top: 1,
-                bottom: 0,
-                left: 2,
-                right: 1,
-            },
-            input_zero_point: -3,
-            ..Conv2dParams::square(3)
-        };
-        let depthwise = Conv2dParams {
-            groups: 5,
-            padding: Padding {
-                top: 1,
-                bottom: 1,
-                left: 1,
-                right: 1,
-            },
-            input_zero_point: 7,
-            ..Conv2dParams::square(3)
-        };
-        vec![
-            (general, Nhwc::new(1, 7, 6, 3), 20),
-            (depthwise, Nhwc::new(1, 5, 4, 5), 5),
-        ]
-    }
-
-    #[test]
-    fn depthwise_layers_never_count_the_u8s8_path() {
-        for (p, is, oc) in cases() {
-            let os = p.output_shape(is, oc).unwrap();
-            let g = p.geometry(is, os).unwrap();
-            let got: Vec<_> = dispatch_candidates(&g).collect();
-            let general = ConvLayout::of(&g) == ConvLayout::General;
-            assert_eq!(got.contains(&ConvPath::Avx512VnniU8S8), general);
-            assert_eq!(got.iter().filter(|p| p.packs_i16()).count(), 3);
-            // What the dispatch picks on this CPU is always one of them.
-            assert!(got.contains(&ConvPath::best_for(&g)));
-        }
-    }
-
-    #[test]
-    fn u8s8_can_need_more_scratch_than_the_i16_paths() {
-        // 4 groups of 2 channels in and out: the i16 packing pads each group's 2 output
-        // channels to a block of 8, the s8 one to 16 (plus one i32 correction per channel), so
-        // the s8 storage is the larger one and the model's scratch must count it.
-        let p = Conv2dParams {
-            groups: 4,
-            ..Conv2dParams::square(3)
-        };
-        let is = Nhwc::new(1, 6, 6, 8);
-        let g = p.geometry(is, p.output_shape(is, 8).unwrap()).unwrap();
-        assert_eq!(ConvLayout::of(&g), ConvLayout::General);
-        let i16s = conv_scratch_i16s(&g, ConvPath::Portable, 1).unwrap();
-        let u8s8 = conv_scratch_i16s(&g, ConvPath::Avx512VnniU8S8, 1).unwrap();
-        // i16: 4 groups x 1 block x 9 taps x 1 pair x 16 = 576 weights, band 3 rows x 6 cols x
-        // 8 channels = 144. u8s8: 4 x 1 x 9 x 1 quad x 64 = 2,304 bytes of weights, 4 x 16
-        // corrections (256 bytes), band 3 x 6 x 4 x 4 = 288 bytes, 3 slack: 2,851 bytes.
-        assert_eq!(i16s, 576 + 144);
-        assert_eq!(u8s8, 2851usize.div_ceil(2));
-        assert!(dispatch_candidates(&g).any(|p| p == ConvPath::Avx512VnniU8S8));
-    }
-
-    #[test]
-    fn carved_scratch_runs_every_path_bit_exact_at_any_alignment() {
-        for (p, is, oc) in cases() {
-            let os = p.output_shape(is, oc).unwrap();
-            let g = p.geometry(is, os).unwrap();
-            let x: Vec<i8> = (0..g.input_len).map(|i| (i * 37 % 255) as i8).collect();
-            let w: Vec<i8> = (0..g.weights_len)
-                .map(|i| ((i * 53 % 255) as i32 - 127) as i8)
-                .collect();
-            let bias: Vec<i32> = (0..oc as i32).map(|i| i * 100 - 1000).collect();
-            let m: Vec<_> = (0..oc)
-                .map(|i| QuantizedMultiplier::from_real(0.001 * (i + 1) as f64).unwrap())
-                .collect();
-            let r = Requant {
-                multipliers: &m,
-                output_zero_point: 5,
-                clamp: Clamp { min: -100, max: 90 },
-                rounding: Rounding::Double,
-            };
-            let mut want = vec![0i8; g.output_len];
-            conv2d_reference(&p, is, &x, &w, Some(&bias), &r, os, &mut want).unwrap();
-            for path in dispatch_candidates(&g) {
-                let need = ConvWeights::packed_len(&g, path).unwrap();
-                let n = conv_scratch_i16s(&g, path, 1).unwrap();
-                let mut buf = vec![0i16; n + 1];
-                // Offsets 0 and 1 start the view at both residues mod 4 of an i16 address.
-                for off in [0, 1] {
-                    let s = &mut buf[off..off + n];
-                    let (storage, band) = carve(s, path, need).unwrap();
-                    assert_eq!(storage.i16s.len(), need.i16s, "{path:?}");
-                    assert_eq!(storage.i8s.len(), need.i8s, "{path:?}");
-                    assert_eq!(storage.i32s.len(), need.i32s, "{path:?}");
-                    let sl = conv_scratch_len(&g, path, 1).unwrap();
-                    assert!(band.i16s.len() >= sl.i16s && band.u8s.len() >= sl.u8s);
-                    if !path.available() {
-                        continue;
-                    }
-                    let wts = ConvWeights::pack(&g, path, &w, storage).unwrap();
-                    let mut got = vec![0i8; g.output_len];
-                    portable::conv::conv2d(is, &x, &wts, Some(&bias), &r, os, &mut got, band)
-                        .unwrap();
-                    assert_eq!(got, want, "{path:?} offset {off}");
-                }
-                // The storage alone, without room for the band, still carves (the conv then
-                // errors); one element less than the storage does not.
-                let store_i16s = if path.packs_i16() {
-                    need.i16s
-                } else {
-                    (need.i32s * 4 + need.i8s + I32_ALIGN_SLACK).div_ceil(2)
-                };
-                assert!(carve(&mut buf[..store_i16s], path, need).is_ok());
-                if path.packs_i16() {
-                    assert!(matches!(
-                        carve(&mut buf[..store_i16s - 1], path, need),
-                        Err(Error::BufferLength { .. })
-                    ));
-                } else {
-                    // Exactly the i32s and i8s, at a 4-aligned start and at a 2 mod 4 one
-                    // (which needs 2 bytes more).
-                    let exact = (need.i32s * 4 + need.i8s).div_ceil(2);
-                    let aligned = (buf.as_ptr() as usize).is_multiple_of(4) as usize;
-                    let (a, b) = (1 - aligned, aligned);
-                    assert!(carve(&mut buf[a..a + exact], path, need).is_ok());
-                    assert!(matches!(
-                        carve(&mut buf[b..b + exact], path, need),
-                        Err(Error::BufferLength { .. })
-                    ));
-                }
             }
         }
     }

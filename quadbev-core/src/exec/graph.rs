@@ -880,14 +880,8 @@ impl<'a> Model<'a> {
                     check_weights(weights, geom.weights_len)?;
                     check_bias(bias, y.shape.c)?;
                     requant.check(y.shape.c)?;
-                    // The most any path the dispatch may pick on any CPU needs, so the
-                    // number is the same on every target (a firmware constant).
-                    let mut need = 0usize;
-                    for path in super::engine::dispatch_candidates(&geom) {
-                        let n = super::engine::conv_scratch_i16s(&geom, path, self.band_rows)?;
-                        need = need.max(n);
-                    }
-                    Ok(need)
+                    // The most any conv path of the compile target may need on some CPU.
+                    crate::kernels::table::conv_scratch_i16(&geom, self.band_rows)
                 } else {
                     let params = tconv_params(op, x.zero_point)?;
                     // The kernel's own `check`, minus the buffer lengths (the arena slices
@@ -1313,11 +1307,12 @@ impl<'a> Model<'a> {
     }
 
     /// `i16`s of conv scratch the dispatch path needs: the maximum over the convolutions and
-    /// over every conv path the dispatch may pick on any CPU (`i16` paths: packed `i16`
-    /// weights plus an `i16` input band; AVX-512 VNNI `u8 x s8`, non-depthwise layers only:
-    /// up to 3 alignment bytes, `i32` corrections, `i8` weights and a `u8` band, counted in
-    /// `i16`s), each band of [`Self::conv_band_rows`] rows. The same number on every target;
-    /// see the module doc of [`crate::exec`].
+    /// over every conv path the compile target builds and the layer may take on some CPU
+    /// (`i16` paths: packed `i16` weights plus an `i16` input band; on x86-64 also AVX-512
+    /// VNNI `u8 x s8`, non-depthwise layers only: up to 3 alignment bytes, `i32` corrections,
+    /// `i8` weights and a `u8` band, counted in `i16`s), each band of
+    /// [`Self::conv_band_rows`] rows. Another target's number:
+    /// [`crate::exec::scratch_i16_for`]; see the module doc of [`crate::exec`].
     pub fn scratch_i16(&self) -> usize {
         self.scratch_i16
     }

@@ -5,7 +5,7 @@
 //!
 //! * **Weights stay in flash.** The Weights section is OHWI `i8` and is read in place by every
 //!   kernel; nothing is copied at load. The optimized convolution wants its weights packed
-//!   for its path ([`crate::kernels::portable::conv::ConvWeights`]): `i16` channel pairs on
+//!   for its path ([`crate::kernels::conv_dispatch::ConvWeights`]): `i16` channel pairs on
 //!   the portable / AVX2 / AVX-VNNI paths (twice the `i8` bytes), `s8` channel quads plus one
 //!   `i32` correction per output channel on AVX-512 VNNI `u8 x s8`. Packing the whole model on
 //!   the host into the blob would multiply its flash footprint, packing it into RAM at load
@@ -15,21 +15,23 @@
 //!   `1 / (output pixels)` of the layer's multiply-accumulates (0.14 % at 16 x 44, less on the
 //!   BEV grid). The reference path needs no scratch.
 //! * **Conv scratch** is one `&mut [i16]` given to [`Engine::new`], of [`Model::scratch_i16`]
-//!   elements. Each convolution runs the fastest exact path of the CPU for its layer
-//!   ([`ConvPath::best_for`]: `u8 x s8` for non-depthwise layers on AVX-512 VNNI, else the
-//!   best `i16` path; the portable one on the ECU) and carves what that path needs out of it,
-//!   in safe code (`bytemuck` views):
+//!   elements. Each convolution runs the path the engine's kernel table gives its layer
+//!   ([`KernelTable::conv_path`]; [`KernelTable::detect`]: `u8 x s8` for non-depthwise layers
+//!   on AVX-512 VNNI, else the best `i16` path; the portable one on the ECU) and carves what
+//!   that path needs out of it, in safe code (`bytemuck` views):
 //!   * `i16` paths: `[packed i16 weights][i16 input band (x - zp)]`;
 //!   * `u8 x s8`: the same memory as bytes, `[0..=3 bytes to align][i32 corrections][i8
 //!     weights][u8 input band (x + 128)]`.
 //!
 //!   The band gets the rest, so a larger scratch means more output rows per band. The size is
-//!   the largest, over the model's convolutions and over every path the dispatch may pick on
-//!   any CPU (all `i16` paths; `u8 x s8` for non-depthwise layers), of that path's storage
-//!   plus a band of [`Model::conv_band_rows`] rows, in `i16`s (checked arithmetic). It does
-//!   not depend on the target, so the host can emit it as a firmware constant; on the ECU the
-//!   `u8 x s8` term only matters when it is the larger one (a grouped conv with few channels
-//!   per group; for a dense layer the `s8` packing is about half the `i16` one).
+//!   the largest, over the model's convolutions and over every path the compile target builds
+//!   and the layer may take on some CPU ([`Target::conv_candidates`]: on x86-64 all `i16`
+//!   paths and `u8 x s8` for non-depthwise layers, the CPU being known at run time only; on
+//!   every other target, the ECU's included, the portable path alone), of that path's storage
+//!   plus a band of [`Model::conv_band_rows`] rows, in `i16`s (checked arithmetic). So the ECU
+//!   reserves nothing for layouts it cannot run. The host computes another target's number
+//!   with [`scratch_i16_for`] (the firmware constant `QUADBEV_SCRATCH_I16` is
+//!   `scratch_i16_for(&model, Target::Portable)`).
 //! * **Activations** live in the arena (`&mut [i8]`, the activations' own type, so tensors
 //!   are plain sub-slices without any cast) at the offsets of the memory plan; the history
 //!   (persistent tensors) keeps its bytes across frames. The arena size and alignment are the
@@ -58,14 +60,18 @@
 //! [`Engine::reset`]: engine::Engine::reset
 //! [`Model::scratch_i16`]: graph::Model::scratch_i16
 //! [`Model::conv_band_rows`]: graph::Model::conv_band_rows
-//! [`ConvPath::best_for`]: crate::kernels::portable::conv::ConvPath::best_for
+//! [`KernelTable::conv_path`]: crate::kernels::table::KernelTable::conv_path
+//! [`KernelTable::detect`]: crate::kernels::table::KernelTable::detect
+//! [`Target::conv_candidates`]: crate::kernels::table::Target::conv_candidates
 //! [`Model::arena_bytes`]: graph::Model::arena_bytes
 //! [`Model::arena_align`]: graph::Model::arena_align
 
 pub mod blob;
+pub mod dispatch;
 pub mod engine;
 pub mod graph;
 
+pub use dispatch::{op_kernel, scratch_i16_for};
 pub use engine::{Engine, ExecPath, FrameStats, Input, OpEvent};
 pub use graph::{Head, Model, OpKind, Sections, TensorDesc};
 

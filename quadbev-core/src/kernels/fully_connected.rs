@@ -5,7 +5,8 @@
 //!
 //! A fully connected layer over `rows` vectors is the 1x1 convolution over an NHWC tensor
 //! `rows x 1 x 1 x in` ([`FcShape::as_conv`]): the optimized path is the convolution's
-//! ([`super::portable::conv`] and its dispatch), so both share one bit-exact suite.
+//! ([`super::conv_dispatch::conv2d`] on the kernel table's path), so both share one bit-exact
+//! suite.
 
 use super::conv::{check_bias, check_weights, Conv2dParams, MAX_KERNEL_DEPTH};
 use super::transpose_conv::dot_offset;

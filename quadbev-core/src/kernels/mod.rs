@@ -8,6 +8,10 @@
 //!
 //! Every kernel validates its parameters and buffer lengths and returns [`crate::Error`]
 //! instead of panicking; once validated, its inner loops index within the checked bounds.
+//!
+//! The references are the files of this module; the optimized kernels live per arch
+//! ([`portable`] on every target, `x86_64` on the host) and [`table`] says which one each
+//! family runs on this CPU (the layout of the folders is described there).
 
 use crate::error::{checked_product, Error, Result};
 use crate::fixed_point::{QuantizedMultiplier, Rounding};
@@ -112,12 +116,16 @@ pub mod argmax;
 pub mod axis;
 pub mod concat;
 pub mod conv;
+pub mod conv_dispatch;
+pub(crate) mod conv_driver;
+pub mod conv_layout;
 pub mod fully_connected;
 pub mod lut;
 pub mod pool;
 pub mod portable;
 pub mod resample;
 pub mod softmax;
+pub mod table;
 pub mod transpose_conv;
 pub mod upsample;
 #[cfg(target_arch = "x86_64")]

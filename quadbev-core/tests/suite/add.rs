@@ -1,12 +1,13 @@
 //! Add: the portable kernel (out of place and in place) against the reference, and the
 //! quantized result against the float add.
 
-use crate::harness::{self, check_bit_exact, Impl};
+use crate::harness::{self, check_bit_exact, table_candidates, Candidate, Impl};
 use crate::strategies::{clamp, data, rounding, scale, zero_point};
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
 use quadbev_core::fixed_point::Rounding;
 use quadbev_core::kernels::add::{self, AddParams};
+use quadbev_core::kernels::table::Family;
 use quadbev_core::kernels::{portable, Clamp};
 use quadbev_core::Result;
 
@@ -65,38 +66,35 @@ fn in_place(
     Ok(())
 }
 
-/// The AVX2 build of the portable kernel when the CPU has AVX2 (else the portable kernel).
-#[cfg(target_arch = "x86_64")]
-fn avx2(c: &AddCase, o: &mut [i8]) -> Result<()> {
-    if std::is_x86_feature_detected!("avx2") {
-        // Safety: AVX2 support was just detected.
-        unsafe { quadbev_core::kernels::x86_64::add::add_avx2(&c.a, &c.b, &c.params()?, o) }
-    } else {
-        portable::add::add(&c.a, &c.b, &c.params()?, o)
-    }
-}
-
-#[cfg(not(target_arch = "x86_64"))]
-fn avx2(c: &AddCase, o: &mut [i8]) -> Result<()> {
-    portable::add::add(&c.a, &c.b, &c.params()?, o)
-}
-
 const REFERENCE: Impl<AddCase, i8> = ("reference", |c, o| add::add(&c.a, &c.b, &c.params()?, o));
-const CANDIDATES: &[Impl<AddCase, i8>] = &[
-    ("portable", |c, o| {
-        portable::add::add(&c.a, &c.b, &c.params()?, o)
-    }),
+const IN_PLACE: &[Impl<AddCase, i8>] = &[
     ("reference_in_place", |c, o| {
         in_place(add::add_in_place, c, o)
     }),
     ("portable_in_place", |c, o| {
         in_place(portable::add::add_in_place, c, o)
     }),
-    ("avx2", avx2),
 ];
 
+/// Every add of the kernel table (portable, AVX2 on x86-64), then the in-place forms.
+fn candidates() -> Vec<Candidate<AddCase, i8>> {
+    let mut v = table_candidates("add", Family::Add, |t, c: &AddCase, o| {
+        t.add(&c.a, &c.b, &c.params()?, o)
+    });
+    v.extend(IN_PLACE.iter().map(|&i| Candidate::from(i)));
+    v
+}
+
 fn run(cases: u32) {
-    check_bit_exact("add", case(), cases, out_len, 0x55, REFERENCE, CANDIDATES);
+    check_bit_exact(
+        "add",
+        case(),
+        cases,
+        out_len,
+        0x55,
+        REFERENCE,
+        &candidates(),
+    );
 }
 
 #[test]

@@ -2,13 +2,14 @@
 //! (and occasionally corrupted) tables; the int8 result against f64 pooling of the dequantized
 //! inputs; and table validation against an independent oracle on random garbage.
 
-use crate::harness::{self, check_bit_exact, Impl};
+use crate::harness::{self, check_bit_exact, table_candidates, Candidate, Impl};
 use crate::strategies::{data, rounding, scale, zero_point};
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
 use quadbev_core::bev::pool::{self, BevPoolParams, PoolShape, PoolTablesRef, MAX_RUN};
 use quadbev_core::fixed_point::{QuantizedMultiplier, Rounding};
 use quadbev_core::kernels::portable;
+use quadbev_core::kernels::table::Family;
 use quadbev_core::Result;
 
 /// Owned tables in the core's widths.
@@ -159,45 +160,14 @@ fn run_kernel(f: Kernel, c: &BevCase, o: &mut [i8]) -> Result<()> {
     f(&t, &c.depth, &c.feat, c.channels, &c.params, o)
 }
 
-/// The AVX2 build of the portable kernel when the CPU has AVX2 (else the portable kernel).
-#[cfg(target_arch = "x86_64")]
-fn avx2(c: &BevCase, o: &mut [i8]) -> Result<()> {
-    if std::is_x86_feature_detected!("avx2") {
-        let t = c.tables.as_ref().validate(c.shape)?;
-        // Safety: AVX2 support was just detected.
-        unsafe {
-            quadbev_core::kernels::x86_64::bev_pool::bev_pool_avx2(
-                &t, &c.depth, &c.feat, c.channels, &c.params, o,
-            )
-        }
-    } else {
-        run_kernel(portable::bev_pool::bev_pool, c, o)
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-fn dispatch(c: &BevCase, o: &mut [i8]) -> Result<()> {
-    run_kernel(quadbev_core::kernels::x86_64::bev_pool::bev_pool, c, o)
-}
-
-#[cfg(not(target_arch = "x86_64"))]
-fn avx2(c: &BevCase, o: &mut [i8]) -> Result<()> {
-    run_kernel(portable::bev_pool::bev_pool, c, o)
-}
-
-#[cfg(not(target_arch = "x86_64"))]
-fn dispatch(c: &BevCase, o: &mut [i8]) -> Result<()> {
-    run_kernel(portable::bev_pool::bev_pool, c, o)
-}
-
 const REFERENCE: Impl<BevCase, i8> = ("reference", |c, o| run_kernel(pool::bev_pool, c, o));
-const CANDIDATES: &[Impl<BevCase, i8>] = &[
-    ("portable", |c, o| {
-        run_kernel(portable::bev_pool::bev_pool, c, o)
-    }),
-    ("avx2", avx2),
-    ("dispatch", dispatch),
-];
+/// Every implementation of the kernel table (portable, AVX2 on x86-64).
+fn candidates() -> Vec<Candidate<BevCase, i8>> {
+    table_candidates("bev_pool", Family::BevPool, |t, c: &BevCase, o| {
+        let v = c.tables.as_ref().validate(c.shape)?;
+        t.bev_pool(&v, &c.depth, &c.feat, c.channels, &c.params, o)
+    })
+}
 
 fn run(cases: u32) {
     check_bit_exact(
@@ -207,7 +177,7 @@ fn run(cases: u32) {
         out_len,
         0x55,
         REFERENCE,
-        CANDIDATES,
+        &candidates(),
     );
 }
 

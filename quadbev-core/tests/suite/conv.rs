@@ -2,18 +2,18 @@
 //! asymmetric padding), transposed conv and fully connected, optimized paths bit-exact with
 //! their references; quantized-against-float bounds; bad parameters.
 
-use super::harness::{self, check_bit_exact, Impl};
+use super::harness::{self, check_bit_exact, skipped, table_candidates, Candidate};
 use proptest::prelude::*;
 use quadbev_core::fixed_point::{QuantizedMultiplier, Rounding};
 use quadbev_core::kernels::conv::{conv2d_reference, Conv2dParams, Padding};
+use quadbev_core::kernels::conv_dispatch::{
+    conv2d, conv_scratch_len, ConvPath, ConvScratch, ConvScratchLen, ConvStorage, ConvWeights,
+};
+use quadbev_core::kernels::conv_layout::{scratch_len, ConvLayout, PackedConvWeights};
 use quadbev_core::kernels::fully_connected::{fully_connected_reference, FcShape};
-use quadbev_core::kernels::portable::conv::{
-    conv2d, conv2d_portable, conv_scratch_len, scratch_len, ConvLayout, ConvPath, ConvScratch,
-    ConvScratchLen, ConvStorage, ConvWeights, PackedConvWeights,
-};
-use quadbev_core::kernels::transpose_conv::{
-    transpose_conv2d, transpose_conv2d_reference, TransposeConv2dParams,
-};
+use quadbev_core::kernels::portable::conv::conv2d_portable;
+use quadbev_core::kernels::table::{Family, KernelTable, Target};
+use quadbev_core::kernels::transpose_conv::{transpose_conv2d_reference, TransposeConv2dParams};
 use quadbev_core::kernels::{Clamp, Nhwc, Requant};
 use quadbev_core::{Error, Result};
 
@@ -237,11 +237,10 @@ fn conv_portable(c: &ConvCase, out: &mut [i8]) -> Result<()> {
     conv_opt(c, out, conv2d_portable)
 }
 
-/// Packs the case's weights for `path` (`None`: the dispatch rule, [`ConvPath::best_for`])
-/// and runs the dispatch entry point [`conv2d`] with a scratch of the case's band.
-fn conv_via_dispatch(c: &ConvCase, out: &mut [i8], path: Option<ConvPath>) -> Result<()> {
+/// Packs the case's weights for `path` and runs the dispatch entry point [`conv2d`] with a
+/// scratch of the case's band.
+fn conv_via_dispatch(c: &ConvCase, out: &mut [i8], path: ConvPath) -> Result<()> {
     let g = c.params.geometry(c.is, c.os)?;
-    let path = path.unwrap_or_else(|| ConvPath::best_for(&g));
     let len = ConvWeights::packed_len(&g, path)?;
     let (mut s16, mut s8, mut s32) = (
         vec![0i16; len.i16s],
@@ -271,97 +270,52 @@ fn conv_via_dispatch(c: &ConvCase, out: &mut [i8], path: Option<ConvPath>) -> Re
     )
 }
 
-/// The dispatch entry point on the path the dispatch rule picks (what the executor runs).
-fn conv_dispatch(c: &ConvCase, out: &mut [i8]) -> Result<()> {
-    conv_via_dispatch(c, out, None)
+/// Every conv path of the compile target through the dispatch entry point, each forced on
+/// every case (`path/<name>`; `u8 x s8` on depthwise layers too, where it is exact but never
+/// chosen), the ones this CPU lacks reported as skipped; then `detect/<name>`, the path the
+/// detected kernel table picks per layer (what the engine runs). `to_conv` turns a case into
+/// a conv case.
+fn path_candidates<C: 'static>(kernel: &str, to_conv: fn(&C) -> ConvCase) -> Vec<Candidate<C, i8>> {
+    let mut v = Vec::new();
+    for &path in Target::current().conv_paths() {
+        let name = format!("path/{}", path.name());
+        if !path.available() {
+            skipped(kernel, &name, path.kernel());
+            continue;
+        }
+        v.push(Candidate {
+            name,
+            run: Box::new(move |c: &C, o: &mut [i8]| conv_via_dispatch(&to_conv(c), o, path)),
+        });
+    }
+    let table = KernelTable::detect();
+    let general = table.kernel(Family::Conv2d(ConvLayout::General)).name();
+    let depthwise = table.kernel(Family::Conv2d(ConvLayout::Depthwise)).name();
+    v.push(Candidate {
+        name: format!("detect/{general}+dw:{depthwise}"),
+        run: Box::new(move |c: &C, o: &mut [i8]| {
+            let c = to_conv(c);
+            let path = table.conv_path(&c.params.geometry(c.is, c.os)?);
+            conv_via_dispatch(&c, o, path)
+        }),
+    });
+    v
 }
 
-/// The dispatch entry point with each path forced (when this CPU has it).
-fn dispatch_forced() -> Vec<Impl<ConvCase, i8>> {
-    let all: [Impl<ConvCase, i8>; 4] = [
-        ("dispatch/portable", |c, o| {
-            conv_via_dispatch(c, o, Some(ConvPath::Portable))
-        }),
-        ("dispatch/avx2", |c, o| {
-            conv_via_dispatch(c, o, Some(ConvPath::Avx2))
-        }),
-        ("dispatch/avx_vnni", |c, o| {
-            conv_via_dispatch(c, o, Some(ConvPath::AvxVnni))
-        }),
-        ("dispatch/avx512_vnni_u8s8", |c, o| {
-            conv_via_dispatch(c, o, Some(ConvPath::Avx512VnniU8S8))
-        }),
-    ];
-    all.into_iter()
-        .zip(ConvPath::ALL)
-        .filter(|(_, p)| p.available())
-        .map(|(i, _)| i)
-        .collect()
-}
-
-#[cfg(target_arch = "x86_64")]
-fn conv_avx2(c: &ConvCase, out: &mut [i8]) -> Result<()> {
-    conv_opt(c, out, quadbev_core::kernels::x86_64::conv::conv2d_avx2)
-}
-
-/// The AVX-512 VNNI `u8 x s8` path, with its own packing and scratch.
-#[cfg(target_arch = "x86_64")]
-fn conv_avx512_vnni(c: &ConvCase, out: &mut [i8]) -> Result<()> {
-    use quadbev_core::kernels::x86_64::conv_u8s8 as v;
-    let g = c.params.geometry(c.is, c.os)?;
-    let (wl, cl) = v::PackedConvWeightsU8S8::packed_len(&g)?;
-    let (mut ws, mut cs) = (vec![0i8; wl], vec![0i32; cl]);
-    let packed = v::PackedConvWeightsU8S8::pack(&g, &c.w, &mut ws, &mut cs)?;
-    let mut scratch = vec![0u8; v::scratch_len(&g, c.band_rows)?];
-    v::conv2d_avx512_vnni(
-        c.is,
-        &c.x,
-        &packed,
-        c.bias.as_deref(),
-        &c.rq.get(),
-        c.os,
-        out,
-        &mut scratch,
+/// Every optimized conv this target builds: the portable entry point called directly, then
+/// [`path_candidates`].
+fn conv_candidates() -> Vec<Candidate<ConvCase, i8>> {
+    let mut v: Vec<Candidate<ConvCase, i8>> = vec![(
+        "portable_direct",
+        conv_portable as fn(&ConvCase, &mut [i8]) -> Result<()>,
     )
-}
-
-#[cfg(target_arch = "x86_64")]
-fn conv_avx_vnni(c: &ConvCase, out: &mut [i8]) -> Result<()> {
-    conv_opt(c, out, quadbev_core::kernels::x86_64::conv::conv2d_avx_vnni)
-}
-
-/// Every optimized conv path this machine can run.
-fn conv_candidates() -> Vec<Impl<ConvCase, i8>> {
-    let mut v: Vec<Impl<ConvCase, i8>> = vec![
-        (
-            "portable",
-            conv_portable as fn(&ConvCase, &mut [i8]) -> Result<()>,
-        ),
-        ("dispatch", conv_dispatch),
-    ];
-    #[cfg(target_arch = "x86_64")]
-    if quadbev_core::kernels::x86_64::avx2_available() {
-        v.push(("avx2", conv_avx2));
-    } else if std::is_x86_feature_detected!("avx2") {
-        eprintln!(
-            "note: this CPU has AVX2 but quadbev-core was built without `std` (no run-time \
-             detection): the AVX2 conv is not checked; use --features std"
-        );
-    }
-    #[cfg(target_arch = "x86_64")]
-    if quadbev_core::kernels::x86_64::avx_vnni_available() {
-        v.push(("avx_vnni", conv_avx_vnni));
-    }
-    #[cfg(target_arch = "x86_64")]
-    if quadbev_core::kernels::x86_64::conv_u8s8::available() {
-        v.push(("avx512_vnni_u8s8", conv_avx512_vnni));
-    }
-    v.extend(dispatch_forced());
+        .into()];
+    v.extend(path_candidates("conv2d", ConvCase::clone));
     v
 }
 
 #[test]
-fn dispatch_rule_picks_an_available_path_per_layout() {
+fn detected_table_picks_an_available_path_per_layout() {
     let dw = Conv2dParams {
         groups: 8,
         padding: Padding::same(1),
@@ -383,10 +337,11 @@ fn dispatch_rule_picks_an_available_path_per_layout() {
         .find(|p| p.available())
         .unwrap();
     let u8s8 = ConvPath::Avx512VnniU8S8.available();
+    let table = KernelTable::detect();
     for (params, oc) in [(dw, 8), (std3, 16), (pw, 24), (strided, 16)] {
         let os = params.output_shape(is, oc).unwrap();
         let g = params.geometry(is, os).unwrap();
-        let path = ConvPath::best_for(&g);
+        let path = table.conv_path(&g);
         assert!(path.available(), "{path:?}");
         let want = if ConvLayout::of(&g) == ConvLayout::General && u8s8 {
             ConvPath::Avx512VnniU8S8
@@ -405,7 +360,7 @@ fn dispatch_rule_picks_an_available_path_per_layout() {
     }
     let g = dw.geometry(is, dw.output_shape(is, 8).unwrap()).unwrap();
     assert_eq!(ConvLayout::of(&g), ConvLayout::Depthwise);
-    assert_ne!(ConvPath::best_for(&g), ConvPath::Avx512VnniU8S8);
+    assert_ne!(table.conv_path(&g), ConvPath::Avx512VnniU8S8);
 }
 
 #[test]
@@ -508,41 +463,24 @@ fn tconv_ref(c: &TconvCase, out: &mut [i8]) -> Result<()> {
     )
 }
 
-fn tconv_portable(c: &TconvCase, out: &mut [i8]) -> Result<()> {
-    transpose_conv2d(
-        &c.params,
-        c.is,
-        &c.x,
-        &c.w,
-        c.bias.as_deref(),
-        &c.rq.get(),
-        c.os,
-        out,
+/// Every transposed conv of the kernel table (portable, AVX2 on x86-64).
+fn tconv_candidates() -> Vec<Candidate<TconvCase, i8>> {
+    table_candidates(
+        "transpose_conv2d",
+        Family::TransposeConv2d,
+        |t, c: &TconvCase, o| {
+            t.transpose_conv2d(
+                &c.params,
+                c.is,
+                &c.x,
+                &c.w,
+                c.bias.as_deref(),
+                &c.rq.get(),
+                c.os,
+                o,
+            )
+        },
     )
-}
-
-/// The x86-64 dispatch entry (the AVX2 build when the CPU has AVX2).
-#[cfg(target_arch = "x86_64")]
-fn tconv_x86(c: &TconvCase, out: &mut [i8]) -> Result<()> {
-    quadbev_core::kernels::x86_64::transpose_conv::transpose_conv2d(
-        &c.params,
-        c.is,
-        &c.x,
-        &c.w,
-        c.bias.as_deref(),
-        &c.rq.get(),
-        c.os,
-        out,
-    )
-}
-
-fn tconv_candidates() -> Vec<Impl<TconvCase, i8>> {
-    let mut v: Vec<Impl<TconvCase, i8>> = vec![("portable", tconv_portable)];
-    #[cfg(target_arch = "x86_64")]
-    if quadbev_core::kernels::x86_64::avx2_available() {
-        v.push(("avx2", tconv_x86));
-    }
-    v
 }
 
 fn tconv_check(name: &str, cases: u32) {
@@ -611,10 +549,10 @@ fn fc_ref(c: &FcCase, out: &mut [i8]) -> Result<()> {
     )
 }
 
-/// A fully connected layer through an optimized conv entry point, as a 1x1 convolution.
-fn fc_as_conv(c: &FcCase, out: &mut [i8], f: OptConv) -> Result<()> {
+/// A fully connected layer as a 1x1 convolution case.
+fn fc_as_conv(c: &FcCase) -> ConvCase {
     let (params, is, os) = c.shape.as_conv(c.zp);
-    let case = ConvCase {
+    ConvCase {
         params,
         is,
         os,
@@ -623,57 +561,17 @@ fn fc_as_conv(c: &FcCase, out: &mut [i8], f: OptConv) -> Result<()> {
         bias: c.bias.clone(),
         rq: c.rq.clone(),
         band_rows: c.band_rows,
-    };
-    conv_opt(&case, out, f)
+    }
 }
 
-fn fc_candidates() -> Vec<Impl<FcCase, i8>> {
-    let mut v: Vec<Impl<FcCase, i8>> = vec![
-        ("portable", |c, o| fc_as_conv(c, o, conv2d_portable)),
-        ("dispatch", |c, o| {
-            let (params, is, os) = c.shape.as_conv(c.zp);
-            let case = ConvCase {
-                params,
-                is,
-                os,
-                x: c.x.clone(),
-                w: c.w.clone(),
-                bias: c.bias.clone(),
-                rq: c.rq.clone(),
-                band_rows: c.band_rows,
-            };
-            conv_dispatch(&case, o)
-        }),
-    ];
-    #[cfg(target_arch = "x86_64")]
-    if quadbev_core::kernels::x86_64::avx2_available() {
-        v.push(("avx2", |c, o| {
-            fc_as_conv(c, o, quadbev_core::kernels::x86_64::conv::conv2d_avx2)
-        }));
-    }
-    #[cfg(target_arch = "x86_64")]
-    if quadbev_core::kernels::x86_64::conv_u8s8::available() {
-        v.push(("avx512_vnni_u8s8", |c, o| {
-            let (params, is, os) = c.shape.as_conv(c.zp);
-            let case = ConvCase {
-                params,
-                is,
-                os,
-                x: c.x.clone(),
-                w: c.w.clone(),
-                bias: c.bias.clone(),
-                rq: c.rq.clone(),
-                band_rows: c.band_rows,
-            };
-            conv_avx512_vnni(&case, o)
-        }));
-    }
-    #[cfg(target_arch = "x86_64")]
-    if quadbev_core::kernels::x86_64::avx_vnni_available() {
-        v.push(("avx_vnni", |c, o| {
-            fc_as_conv(c, o, quadbev_core::kernels::x86_64::conv::conv2d_avx_vnni)
-        }));
-    }
+/// Every conv path of this target on the 1x1 convolution of a fully connected layer.
+fn fc_candidates() -> Vec<Candidate<FcCase, i8>> {
+    let mut v: Vec<Candidate<FcCase, i8>> = vec![(
+        "portable_direct",
+        (|c, o| conv_portable(&fc_as_conv(c), o)) as fn(&FcCase, &mut [i8]) -> Result<()>,
+    )
+        .into()];
+    v.extend(path_candidates("fully_connected", fc_as_conv));
     v
 }
 
@@ -768,7 +666,7 @@ fn conv2d_quantized_against_float() {
             let g = params.geometry(c.is, c.os).unwrap();
             let m = q.multipliers();
             let mut out = vec![0i8; g.output_len];
-            // Through the dispatch entry point, on the path the dispatch rule picks.
+            // Through the dispatch entry point, on the path the detected table picks.
             let case = ConvCase {
                 params,
                 bias: Some(q.bias_q.clone()),
@@ -781,7 +679,8 @@ fn conv2d_quantized_against_float() {
                 band_rows: c.os.h,
                 ..c.clone()
             };
-            conv_dispatch(&case, &mut out).unwrap();
+            let path = KernelTable::detect().conv_path(&g);
+            conv_via_dispatch(&case, &mut out, path).unwrap();
             // Float convolution on the dequantized operands, written independently of the
             // kernels: signed padded coordinates.
             let p = &params;
@@ -964,7 +863,12 @@ fn optimized_conv_rejects_bad_operands() {
     }
     // The dispatch entry point on every available path: the same bad operands, plus storage
     // and scratch of the wrong length.
-    for path in ConvPath::ALL.into_iter().filter(|p| p.available()) {
+    for path in Target::current()
+        .conv_paths()
+        .iter()
+        .copied()
+        .filter(|p| p.available())
+    {
         let len = ConvWeights::packed_len(&g, path).unwrap();
         let (mut s16, mut s8, mut s32) = (
             vec![0i16; len.i16s],

@@ -1,11 +1,11 @@
 //! Max pool: the portable kernel against the reference.
 
-use crate::harness::{self, check_bit_exact, Impl};
+use crate::harness::{self, check_bit_exact, table_candidates, Candidate, Impl};
 use crate::strategies::{clamp, data};
 use proptest::prelude::*;
 use quadbev_core::kernels::pool::{self, PoolParams};
+use quadbev_core::kernels::table::Family;
 use quadbev_core::kernels::{portable, Clamp, Nhwc};
-use quadbev_core::Result;
 
 #[derive(Debug, Clone)]
 pub struct PoolCase {
@@ -62,33 +62,15 @@ fn out_len(c: &PoolCase) -> usize {
         .unwrap_or(0)
 }
 
-/// The AVX2 build of the portable kernel when the CPU has AVX2 (else the portable kernel).
-#[cfg(target_arch = "x86_64")]
-fn avx2(c: &PoolCase, o: &mut [i8]) -> Result<()> {
-    if std::is_x86_feature_detected!("avx2") {
-        // Safety: AVX2 support was just detected.
-        unsafe {
-            quadbev_core::kernels::x86_64::pool::max_pool_avx2(&c.input, c.shape, &c.params, o)
-        }
-    } else {
-        portable::pool::max_pool(&c.input, c.shape, &c.params, o)
-    }
-}
-
-#[cfg(not(target_arch = "x86_64"))]
-fn avx2(c: &PoolCase, o: &mut [i8]) -> Result<()> {
-    portable::pool::max_pool(&c.input, c.shape, &c.params, o)
-}
-
 const REFERENCE: Impl<PoolCase, i8> = ("reference", |c, o| {
     pool::max_pool(&c.input, c.shape, &c.params, o)
 });
-const CANDIDATES: &[Impl<PoolCase, i8>] = &[
-    ("portable", |c, o| {
-        portable::pool::max_pool(&c.input, c.shape, &c.params, o)
-    }),
-    ("avx2", avx2),
-];
+/// Every implementation of the kernel table (portable, AVX2 on x86-64).
+fn candidates() -> Vec<Candidate<PoolCase, i8>> {
+    table_candidates("max_pool", Family::MaxPool, |t, c: &PoolCase, o| {
+        t.max_pool(&c.input, c.shape, &c.params, o)
+    })
+}
 
 fn run(cases: u32) {
     check_bit_exact(
@@ -98,7 +80,7 @@ fn run(cases: u32) {
         out_len,
         0x55,
         REFERENCE,
-        CANDIDATES,
+        &candidates(),
     );
 }
 

@@ -1,10 +1,11 @@
 //! Bilinear grid resampling: the portable kernel against the reference.
 
-use crate::harness::{self, check_bit_exact, Impl};
+use crate::harness::{self, check_bit_exact, table_candidates, Candidate, Impl};
 use crate::strategies::{data, rounding, scale, zero_point};
 use proptest::prelude::*;
 use quadbev_core::fixed_point::Rounding;
 use quadbev_core::kernels::resample::{self, GridCoord, ResampleParams};
+use quadbev_core::kernels::table::Family;
 use quadbev_core::kernels::{portable, Nhwc};
 use quadbev_core::Result;
 
@@ -70,48 +71,6 @@ fn out_len(c: &ResampleCase) -> usize {
     c.shape.n * c.out_hw.0 * c.out_hw.1 * c.shape.c
 }
 
-/// The AVX2 build of the portable kernel when the CPU has AVX2 (else the portable kernel).
-#[cfg(target_arch = "x86_64")]
-fn avx2(c: &ResampleCase, o: &mut [i8]) -> Result<()> {
-    if std::is_x86_feature_detected!("avx2") {
-        // Safety: AVX2 support was just detected.
-        unsafe {
-            quadbev_core::kernels::x86_64::resample::resample_bilinear_avx2(
-                &c.input,
-                c.shape,
-                &c.grid,
-                c.out_hw.0,
-                c.out_hw.1,
-                &c.params()?,
-                o,
-            )
-        }
-    } else {
-        portable::resample::resample_bilinear(
-            &c.input,
-            c.shape,
-            &c.grid,
-            c.out_hw.0,
-            c.out_hw.1,
-            &c.params()?,
-            o,
-        )
-    }
-}
-
-#[cfg(not(target_arch = "x86_64"))]
-fn avx2(c: &ResampleCase, o: &mut [i8]) -> Result<()> {
-    portable::resample::resample_bilinear(
-        &c.input,
-        c.shape,
-        &c.grid,
-        c.out_hw.0,
-        c.out_hw.1,
-        &c.params()?,
-        o,
-    )
-}
-
 const REFERENCE: Impl<ResampleCase, i8> = ("reference", |c, o| {
     resample::resample_bilinear(
         &c.input,
@@ -123,20 +82,24 @@ const REFERENCE: Impl<ResampleCase, i8> = ("reference", |c, o| {
         o,
     )
 });
-const CANDIDATES: &[Impl<ResampleCase, i8>] = &[
-    ("portable", |c, o| {
-        portable::resample::resample_bilinear(
-            &c.input,
-            c.shape,
-            &c.grid,
-            c.out_hw.0,
-            c.out_hw.1,
-            &c.params()?,
-            o,
-        )
-    }),
-    ("avx2", avx2),
-];
+/// Every implementation of the kernel table (portable, AVX2 on x86-64).
+fn candidates() -> Vec<Candidate<ResampleCase, i8>> {
+    table_candidates(
+        "resample_bilinear",
+        Family::Resample,
+        |t, c: &ResampleCase, o| {
+            t.resample_bilinear(
+                &c.input,
+                c.shape,
+                &c.grid,
+                c.out_hw.0,
+                c.out_hw.1,
+                &c.params()?,
+                o,
+            )
+        },
+    )
+}
 
 fn run(cases: u32) {
     check_bit_exact(
@@ -146,7 +109,7 @@ fn run(cases: u32) {
         out_len,
         0x55,
         REFERENCE,
-        CANDIDATES,
+        &candidates(),
     );
 }
 

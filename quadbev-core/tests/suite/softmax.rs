@@ -1,11 +1,12 @@
 //! Softmax: the portable kernel against the reference.
 
-use crate::harness::{self, check_bit_exact, Impl};
+use crate::harness::{self, check_bit_exact, table_candidates, Candidate, Impl};
 use crate::strategies::data;
 use proptest::prelude::*;
 use quadbev_core::kernels::axis::AxisLayout;
 use quadbev_core::kernels::portable;
 use quadbev_core::kernels::softmax::{self, SoftmaxParams};
+use quadbev_core::kernels::table::Family;
 use quadbev_core::Result;
 
 #[derive(Debug, Clone)]
@@ -48,38 +49,15 @@ fn out_len(c: &SoftmaxCase) -> usize {
     c.input.len()
 }
 
-/// The AVX2 build of the portable kernel when the CPU has AVX2 (else the portable kernel).
-#[cfg(target_arch = "x86_64")]
-fn avx2(c: &SoftmaxCase, o: &mut [i8]) -> Result<()> {
-    if std::is_x86_feature_detected!("avx2") {
-        // Safety: AVX2 support was just detected.
-        unsafe {
-            quadbev_core::kernels::x86_64::softmax::softmax_avx2(
-                &c.input,
-                c.layout,
-                &c.params()?,
-                o,
-            )
-        }
-    } else {
-        portable::softmax::softmax(&c.input, c.layout, &c.params()?, o)
-    }
-}
-
-#[cfg(not(target_arch = "x86_64"))]
-fn avx2(c: &SoftmaxCase, o: &mut [i8]) -> Result<()> {
-    portable::softmax::softmax(&c.input, c.layout, &c.params()?, o)
-}
-
 const REFERENCE: Impl<SoftmaxCase, i8> = ("reference", |c, o| {
     softmax::softmax(&c.input, c.layout, &c.params()?, o)
 });
-const CANDIDATES: &[Impl<SoftmaxCase, i8>] = &[
-    ("portable", |c, o| {
-        portable::softmax::softmax(&c.input, c.layout, &c.params()?, o)
-    }),
-    ("avx2", avx2),
-];
+/// Every implementation of the kernel table (portable, AVX2 on x86-64).
+fn candidates() -> Vec<Candidate<SoftmaxCase, i8>> {
+    table_candidates("softmax", Family::Softmax, |t, c: &SoftmaxCase, o| {
+        t.softmax(&c.input, c.layout, &c.params()?, o)
+    })
+}
 
 fn run(cases: u32) {
     check_bit_exact(
@@ -89,7 +67,7 @@ fn run(cases: u32) {
         out_len,
         0x55,
         REFERENCE,
-        CANDIDATES,
+        &candidates(),
     );
 }
 

@@ -1,11 +1,11 @@
 //! Bilinear upsampling: the portable kernel against the reference.
 
-use crate::harness::{self, check_bit_exact, Impl};
+use crate::harness::{self, check_bit_exact, table_candidates, Candidate, Impl};
 use crate::strategies::data;
 use proptest::prelude::*;
+use quadbev_core::kernels::table::Family;
 use quadbev_core::kernels::upsample::{self, upsample_shape};
 use quadbev_core::kernels::{portable, Nhwc};
-use quadbev_core::Result;
 
 #[derive(Debug, Clone)]
 pub struct UpsampleCase {
@@ -43,45 +43,6 @@ fn out_len(c: &UpsampleCase) -> usize {
         .unwrap_or(0)
 }
 
-/// The AVX2 build of the portable kernel when the CPU has AVX2 (else the portable kernel).
-#[cfg(target_arch = "x86_64")]
-fn avx2(c: &UpsampleCase, o: &mut [i8]) -> Result<()> {
-    if std::is_x86_feature_detected!("avx2") {
-        // Safety: AVX2 support was just detected.
-        unsafe {
-            quadbev_core::kernels::x86_64::upsample::upsample_bilinear_avx2(
-                &c.input,
-                c.shape,
-                c.factor.0,
-                c.factor.1,
-                c.align_corners,
-                o,
-            )
-        }
-    } else {
-        portable::upsample::upsample_bilinear(
-            &c.input,
-            c.shape,
-            c.factor.0,
-            c.factor.1,
-            c.align_corners,
-            o,
-        )
-    }
-}
-
-#[cfg(not(target_arch = "x86_64"))]
-fn avx2(c: &UpsampleCase, o: &mut [i8]) -> Result<()> {
-    portable::upsample::upsample_bilinear(
-        &c.input,
-        c.shape,
-        c.factor.0,
-        c.factor.1,
-        c.align_corners,
-        o,
-    )
-}
-
 const REFERENCE: Impl<UpsampleCase, i8> = ("reference", |c, o| {
     upsample::upsample_bilinear(
         &c.input,
@@ -92,19 +53,23 @@ const REFERENCE: Impl<UpsampleCase, i8> = ("reference", |c, o| {
         o,
     )
 });
-const CANDIDATES: &[Impl<UpsampleCase, i8>] = &[
-    ("portable", |c, o| {
-        portable::upsample::upsample_bilinear(
-            &c.input,
-            c.shape,
-            c.factor.0,
-            c.factor.1,
-            c.align_corners,
-            o,
-        )
-    }),
-    ("avx2", avx2),
-];
+/// Every implementation of the kernel table (portable, AVX2 on x86-64).
+fn candidates() -> Vec<Candidate<UpsampleCase, i8>> {
+    table_candidates(
+        "upsample_bilinear",
+        Family::UpsampleBilinear,
+        |t, c: &UpsampleCase, o| {
+            t.upsample_bilinear(
+                &c.input,
+                c.shape,
+                c.factor.0,
+                c.factor.1,
+                c.align_corners,
+                o,
+            )
+        },
+    )
+}
 
 fn run(cases: u32) {
     check_bit_exact(
@@ -114,7 +79,7 @@ fn run(cases: u32) {
         out_len,
         0x55,
         REFERENCE,
-        CANDIDATES,
+        &candidates(),
     );
 }
 

@@ -1,4 +1,6 @@
-//! AVX2 convolution: the register tile of [`crate::kernels::portable::conv`] in `core::arch`.
+//! AVX2 convolution: the register tile of the generic `i16` driver
+//! (`kernels::conv_driver`, the one [`crate::kernels::portable::conv`] runs too) in
+//! `core::arch`.
 //!
 //! Exactness: the widened input holds `x - zp` in `[-255, 255]` as `i16` and the packed weights
 //! are in `[-127, 127]`, so `vpmaddwd` (two `i16 x i16` products summed into an `i32` lane) is
@@ -16,10 +18,11 @@
 use crate::error::{Error, Result};
 use crate::fixed_point::Rounding;
 use crate::kernels::conv::ConvGeometry;
-use crate::kernels::portable::conv::{
-    conv2d_with, depthwise_chunk, depthwise_row, requant_portable, Kernels, PackedConvWeights,
-    Plan, TileAcc, TileArgs, TileChannels, OC_BLOCK, OC_TILE,
+use crate::kernels::conv_driver::{
+    conv2d_with, depthwise_chunk, depthwise_row, requant_scalar, Kernels, TileAcc, TileArgs,
+    TileChannels,
 };
+use crate::kernels::conv_layout::{PackedConvWeights, Plan, OC_BLOCK, OC_TILE};
 use crate::kernels::{Nhwc, Requant};
 use core::arch::x86_64::{
     __m128i, _mm256_castsi256_si128, _mm256_extracti128_si256, _mm256_packs_epi32,
@@ -61,7 +64,7 @@ pub(crate) fn requant_avx2(
     out: &mut [i8],
 ) {
     if !ch.no_left_shift || requant.rounding != Rounding::Double || !super::avx2_available() {
-        return requant_portable(ch, acc, requant, out);
+        return requant_scalar(ch, acc, requant, out);
     }
     let mut bytes = [0i8; OC_TILE];
     // Safety: AVX2 is available (checked above).
@@ -171,7 +174,7 @@ pub(crate) fn requant_block_avx2<const P: usize, const B: usize>(
             if let Some(a) = am.get(block) {
                 let start = first + m * stride;
                 if let Some(o) = out.get_mut(start..start + ch.n_oc) {
-                    requant_portable(ch, a, requant, o);
+                    requant_scalar(ch, a, requant, o);
                 }
             }
         }

@@ -1,8 +1,9 @@
 //! AVX-512 VNNI convolution: `u8 x s8` dot products of four channels (`vpdpbusd` on `zmm`),
 //! bit-exact with [`crate::kernels::conv::conv2d_reference`].
 //!
-//! The dispatch entry point [`crate::kernels::portable::conv::conv2d`] runs this path for
-//! every non-depthwise layer when the CPU has it ([`ConvPath::best_for`](crate::kernels::portable::conv::ConvPath::best_for)).
+//! The dispatch entry point [`crate::kernels::conv_dispatch::conv2d`] runs this path for
+//! every non-depthwise layer when the CPU has it (the conv entries of
+//! [`KernelTable::detect`](crate::kernels::table::KernelTable::detect)).
 //!
 //! Exactness: the input is widened to `xu = x + 128` in `[0, 255]` (padding holds
 //! `zp + 128`, the zero point), weights stay `s8` in `[-127, 127]`. `vpdpbusd` adds the four
@@ -19,9 +20,8 @@
 
 use crate::error::{check_len, Error, Result};
 use crate::kernels::conv::{check_bias, check_weights, ConvGeometry};
-use crate::kernels::portable::conv::{
-    u8s8_scratch_len, TileChannels, U8S8Plan as Plan, OC_TILE, U8S8_BLOCK,
-};
+use crate::kernels::conv_driver::TileChannels;
+use crate::kernels::conv_layout::{u8s8_scratch_len, U8S8Plan as Plan, OC_TILE, U8S8_BLOCK};
 use crate::kernels::{Nhwc, Requant};
 use core::arch::x86_64::{
     __m512i, _mm512_dpbusd_epi32, _mm512_loadu_si512, _mm512_set1_epi32, _mm512_setzero_si512,
@@ -52,7 +52,7 @@ pub fn available() -> bool {
     }
 }
 
-/// Scratch bytes for `band_rows` output rows per band (see [`super::super::portable::conv`]).
+/// Scratch bytes for `band_rows` output rows per band (see [`crate::kernels::conv_layout`]).
 pub fn scratch_len(geom: &ConvGeometry, band_rows: usize) -> Result<usize> {
     u8s8_scratch_len(geom, band_rows)
 }

@@ -1,6 +1,8 @@
-//! x86-64 kernels (host only), bit-exact with their references and chosen at run time with
-//! `is_x86_feature_detected!` when `std` is on, at compile time from `cfg(target_feature)`
-//! without it.
+//! x86-64 kernels (host only), bit-exact with their references. Which one each family runs
+//! is the kernel table's choice ([`crate::kernels::table::KernelTable::detect`]), from the
+//! availability checks here: `is_x86_feature_detected!` when `std` is on, `cfg(target_feature)`
+//! at compile time without it. Nothing outside `kernels::table` and
+//! `kernels::conv_dispatch` refers to this module.
 //!
 //! * `conv`, `conv_u8s8`: `core::arch` AVX2 / AVX-VNNI / AVX-512 VNNI convolution tiles.
 //! * `add`, `bev_pool`, `pool`, `resample`, `softmax`, `transpose_conv`, `upsample`: the
