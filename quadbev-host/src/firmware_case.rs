@@ -43,11 +43,12 @@ use quadbev_core::decode::occ::OccConfig;
 use quadbev_core::decode::{det, lane, map, occ, BevGrid, HeadView, Quant};
 use quadbev_core::digest::{self, DetGroup};
 use quadbev_core::exec::graph::{Elem, Head};
-use quadbev_core::exec::{blob::EXEC_REQUIRED, Engine, HeadMask, Input, Model};
+use quadbev_core::exec::{blob::EXEC_REQUIRED, scratch_i16_for, Engine, HeadMask, Input, Model};
 use quadbev_core::fixed_point::QuantizedMultiplier;
 use quadbev_core::kernels::concat::ConcatRequant;
 use quadbev_core::kernels::conv::{Conv2dParams, Padding};
 use quadbev_core::kernels::resample::{GridCoord, ResampleParams};
+use quadbev_core::kernels::table::Target;
 use quadbev_core::kernels::transpose_conv::TransposeConv2dParams;
 use quadbev_core::kernels::{Clamp, Nhwc};
 use quadbev_core::model::{Blob, LoadOptions, PlanSection, SectionKind};
@@ -628,9 +629,9 @@ impl FirmwareCase {
         );
         c(
             w,
-            "i16s of conv scratch.",
+            "i16s of conv scratch (the ECU's conv path only).",
             "QUADBEV_SCRATCH_I16",
-            model.scratch_i16(),
+            scratch_i16_for(&model, Target::Portable)?,
         );
         c(w, "Tensors (plan scratch entries).", "QUADBEV_TENSORS", n);
         c(w, "Graph outputs.", "QUADBEV_OUTPUTS", model.output_count());

@@ -1,0 +1,114 @@
+//! The kernel table over the built-in `tiny` INT8 model: the kernel every op runs on this CPU
+//! (`op 17 conv2d -> avx2`, printed with `--nocapture`), the conv scratch per target (the
+//! ECU's counts its own path only, the host's every x86 path as well), and the same bytes from
+//! the detected table and the portable one (the ECU's choice) over a whole frame.
+
+use memory_plan::{Placement, Tensor};
+use quadbev_core::exec::graph::Elem;
+use quadbev_core::exec::{op_kernel, scratch_i16_for, Engine, HeadMask, Input, Model};
+use quadbev_core::kernels::table::{Family, Kernel, KernelTable, Target};
+use quadbev_core::model::{Blob, PlanSection, SectionKind};
+use quadbev_host::blob::AlignedBlob;
+use quadbev_host::frames::scene_frames;
+use quadbev_host::graph::NetConfig;
+use quadbev_host::int8::build::Recipe;
+
+/// The tiny model's blob (one calibration frame: the geometry, which is all the scratch and
+/// the kernel choice depend on, is the quantizer's default one).
+fn tiny_blob() -> AlignedBlob {
+    let mut r = Recipe::builtin(NetConfig::tiny());
+    r.calib_scenes = 1;
+    r.calib_frames = 1;
+    let net = r.float_net().unwrap();
+    AlignedBlob::from_bytes(&r.build(&net).unwrap().blob)
+}
+
+/// Tensor and placement storage for the model of `blob`.
+fn plan_storage(blob: &Blob<'_>) -> (Vec<Tensor>, Vec<Placement>) {
+    let plan = blob.require(SectionKind::MemoryPlan).unwrap();
+    let n = PlanSection::parse(plan.bytes()).unwrap().tensor_count();
+    (
+        vec![Tensor::new(0, 1, 0, 0); n],
+        vec![Placement::default(); n],
+    )
+}
+
+#[test]
+fn tiny_model_kernels_scratch_and_bytes_per_table() {
+    let aligned = tiny_blob();
+    let blob = Blob::parse(aligned.as_bytes()).unwrap();
+    let (mut pt, mut pp) = plan_storage(&blob);
+    let model = Model::from_blob(&blob, &mut pt, &mut pp).unwrap();
+
+    // Scratch: the model's own number is its compile target's; the ECU's counts the portable
+    // path only and is never larger.
+    let ecu = scratch_i16_for(&model, Target::Portable).unwrap();
+    let x86 = scratch_i16_for(&model, Target::X86_64).unwrap();
+    assert_eq!(
+        scratch_i16_for(&model, Target::current()).unwrap(),
+        model.scratch_i16()
+    );
+    assert!(0 < ecu && ecu <= x86, "ecu {ecu} x86 {x86}");
+    eprintln!(
+        "tiny conv scratch: ECU (portable) {ecu} i16 = {} bytes, x86-64 {x86} i16 = {} bytes",
+        2 * ecu,
+        2 * x86
+    );
+
+    // Every op's kernel, with the detected table and the portable one.
+    let detected = KernelTable::detect();
+    let portable = KernelTable::portable();
+    let mut convs = 0;
+    for s in 0..model.op_count() {
+        let (family, kernel) = op_kernel(&model, &detected, s).unwrap();
+        assert!(kernel.available(), "op {s}");
+        assert!(
+            Target::current().kernels(family).contains(&kernel),
+            "op {s}"
+        );
+        let (f2, k2) = op_kernel(&model, &portable, s).unwrap();
+        assert_eq!(f2, family);
+        assert!(matches!(k2, Kernel::Portable | Kernel::Generic), "op {s}");
+        convs += matches!(family, Family::Conv2d(_)) as usize;
+        eprintln!("op {s} {} -> {}", family.name(), kernel.name());
+    }
+    assert!(convs > 0);
+
+    // One frame through both tables: the same bytes in every head output.
+    let frame = &scene_frames(
+        3,
+        1,
+        &quadbev_host::rig::Rig::nuscenes_like(
+            NetConfig::tiny().image_w as u32,
+            NetConfig::tiny().image_h as u32,
+        ),
+    )
+    .unwrap()[0];
+    let run = |table: KernelTable| -> Vec<Vec<i8>> {
+        let (mut pt, mut pp) = plan_storage(&blob);
+        let model = Model::from_blob(&blob, &mut pt, &mut pp).unwrap();
+        let align = model.arena_align();
+        let mut storage = vec![0i8; model.arena_bytes() + align];
+        let start = storage.as_ptr().align_offset(align).min(align);
+        let arena = &mut storage[start..start + model.arena_bytes()];
+        let mut scratch = vec![0i16; model.scratch_i16()];
+        let mut e = Engine::new(model, arena, &mut scratch).unwrap();
+        e.set_kernels(table);
+        assert_eq!(e.kernels(), &table);
+        // The camera pixels, then all-zero warp grids: deterministic inputs.
+        let grids: Vec<Vec<i32>> = (1..model.input_count())
+            .map(|k| {
+                let t = model.tensor(model.input(k).unwrap()).unwrap();
+                assert_eq!(t.elem, Elem::I32);
+                vec![0i32; t.len / 4]
+            })
+            .collect();
+        let mut inputs = vec![Input::Pixels(&frame.pixels_nhwc)];
+        inputs.extend(grids.iter().map(|g| Input::I32(g)));
+        e.run_frame(&inputs, HeadMask::ALL).unwrap();
+        (0..model.output_count())
+            .map(|k| e.tensor(model.output(k).unwrap()).unwrap().to_vec())
+            .collect()
+    };
+    assert_eq!(run(detected), run(portable));
+}
