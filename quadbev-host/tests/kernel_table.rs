@@ -3,11 +3,11 @@
 //! ECU's counts its own path only, the host's every x86 path as well), and the same bytes from
 //! the detected table and the portable one (the ECU's choice) over a whole frame.
 
-use memory_plan::{Placement, Tensor};
+use quadbev_core::exec::blob::LoadBuffers;
 use quadbev_core::exec::graph::Elem;
-use quadbev_core::exec::{op_kernel, scratch_i16_for, Engine, HeadMask, Input, Model};
+use quadbev_core::exec::{op_kernel, scratch_i16_for, Engine, HeadMask, Input};
 use quadbev_core::kernels::table::{Family, Kernel, KernelTable, Target};
-use quadbev_core::model::{Blob, PlanSection, SectionKind};
+use quadbev_core::model::Blob;
 use quadbev_host::blob::AlignedBlob;
 use quadbev_host::frames::scene_frames;
 use quadbev_host::graph::NetConfig;
@@ -23,22 +23,12 @@ fn tiny_blob() -> AlignedBlob {
     AlignedBlob::from_bytes(&r.build(&net).unwrap().blob)
 }
 
-/// Tensor and placement storage for the model of `blob`.
-fn plan_storage(blob: &Blob<'_>) -> (Vec<Tensor>, Vec<Placement>) {
-    let plan = blob.require(SectionKind::MemoryPlan).unwrap();
-    let n = PlanSection::parse(plan.bytes()).unwrap().tensor_count();
-    (
-        vec![Tensor::new(0, 1, 0, 0); n],
-        vec![Placement::default(); n],
-    )
-}
-
 #[test]
 fn tiny_model_kernels_scratch_and_bytes_per_table() {
     let aligned = tiny_blob();
     let blob = Blob::parse(aligned.as_bytes()).unwrap();
-    let (mut pt, mut pp) = plan_storage(&blob);
-    let model = Model::from_blob(&blob, &mut pt, &mut pp).unwrap();
+    let mut buffers = LoadBuffers::for_blob(&blob).unwrap();
+    let model = buffers.load(&blob).unwrap();
 
     // Scratch: the model's own number is its compile target's; the ECU's counts the portable
     // path only and is never larger.
@@ -85,8 +75,8 @@ fn tiny_model_kernels_scratch_and_bytes_per_table() {
     )
     .unwrap()[0];
     let run = |table: KernelTable| -> Vec<Vec<i8>> {
-        let (mut pt, mut pp) = plan_storage(&blob);
-        let model = Model::from_blob(&blob, &mut pt, &mut pp).unwrap();
+        let mut buffers = LoadBuffers::for_blob(&blob).unwrap();
+        let model = buffers.load(&blob).unwrap();
         let align = model.arena_align();
         let mut storage = vec![0i8; model.arena_bytes() + align];
         let start = storage.as_ptr().align_offset(align).min(align);
