@@ -1,7 +1,8 @@
 //! The kernel table over the built-in `tiny` INT8 model: the kernel every op runs on this CPU
 //! (`op 17 conv2d -> avx2`, printed with `--nocapture`), the conv scratch per target (the
-//! ECU's counts its own path only, the host's every x86 path as well), and the same bytes from
-//! the detected table and the portable one (the ECU's choice) over a whole frame.
+//! ECU's counts its own path only, the host's every x86 path as well; the firmware stand-in's
+//! too), and the same bytes from the detected table and the portable one (the ECU's choice)
+//! over a whole frame.
 
 use quadbev_core::exec::blob::LoadBuffers;
 use quadbev_core::exec::graph::Elem;
@@ -101,4 +102,25 @@ fn tiny_model_kernels_scratch_and_bytes_per_table() {
             .collect()
     };
     assert_eq!(run(detected), run(portable));
+}
+
+#[test]
+fn stand_in_conv_scratch_per_target() {
+    let case = quadbev_host::firmware_case::FirmwareCase::stand_in().unwrap();
+    let aligned = AlignedBlob::from_bytes(&case.blob);
+    let blob = Blob::parse(aligned.as_bytes()).unwrap();
+    let mut buffers = LoadBuffers::for_blob(&blob).unwrap();
+    let model = buffers.load(&blob).unwrap();
+    let ecu = scratch_i16_for(&model, Target::Portable).unwrap();
+    let x86 = scratch_i16_for(&model, Target::X86_64).unwrap();
+    assert_eq!(
+        scratch_i16_for(&model, Target::current()).unwrap(),
+        model.scratch_i16()
+    );
+    assert!(0 < ecu && ecu <= x86, "ecu {ecu} x86 {x86}");
+    eprintln!(
+        "stand-in conv scratch: ECU (portable) {ecu} i16 = {} bytes, x86-64 {x86} i16 = {} bytes",
+        2 * ecu,
+        2 * x86
+    );
 }
