@@ -22,6 +22,8 @@ use std::path::Path;
 
 use quadbev_core::bev::ego::WarpGrid;
 use quadbev_core::decode::frame::BufferSizes;
+use quadbev_core::exec::scratch_i16_for;
+use quadbev_core::kernels::table::Target;
 
 use super::{FirmwareCase, Loaded, POSE_BYTES};
 use crate::blob::{firmware_constants, AlignedBlob};
@@ -54,7 +56,8 @@ impl FirmwareCase {
         let scratch_i16 = loaded.with_model(|model| {
             self.check_interface(&model)?;
             loaded.heads.check_model(&model)?;
-            Ok(model.scratch_i16())
+            // The ECU's own number: its conv path only (what its `Model::scratch_i16` is).
+            Ok(scratch_i16_for(&model, Target::Portable)?)
         })?;
         let bufs = BufferSizes::of(loaded.heads.settings())?;
         let sizes = self.input_bytes()?;
@@ -80,7 +83,7 @@ impl FirmwareCase {
         );
         c(
             w,
-            "i16s of conv scratch.",
+            "i16s of conv scratch (the ECU's conv path only).",
             "QUADBEV_SCRATCH_I16",
             scratch_i16,
         );

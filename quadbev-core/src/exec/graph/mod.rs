@@ -804,11 +804,12 @@ impl<'a> Model<'a> {
     }
 
     /// `i16`s of conv scratch the dispatch path needs: the maximum over the convolutions and
-    /// over every conv path the dispatch may pick on any CPU (`i16` paths: packed `i16`
-    /// weights plus an `i16` input band; AVX-512 VNNI `u8 x s8`, non-depthwise layers only:
-    /// up to 3 alignment bytes, `i32` corrections, `i8` weights and a `u8` band, counted in
-    /// `i16`s), each band of [`Self::conv_band_rows`] rows. See the module doc of
-    /// [`crate::exec`].
+    /// over every conv path the compile target builds and the layer may take on some CPU
+    /// (`i16` paths: packed `i16` weights plus an `i16` input band; on x86-64 also AVX-512
+    /// VNNI `u8 x s8`, non-depthwise layers only: up to 3 alignment bytes, `i32` corrections,
+    /// `i8` weights and a `u8` band, counted in `i16`s), each band of
+    /// [`Self::conv_band_rows`] rows. Another target's number:
+    /// [`crate::exec::scratch_i16_for`]; see the module doc of [`crate::exec`].
     pub fn scratch_i16(&self) -> usize {
         self.scratch_i16
     }

@@ -3,7 +3,7 @@
 
 use super::{decode_clamp, encode_clamp, slots_zero, Op, RawParams, Refs, SlotResult};
 use crate::error::{Error, Result};
-use crate::exec::engine::{fast, RunCtx};
+use crate::exec::engine::RunCtx;
 use crate::exec::graph::{rule, Model};
 use crate::kernels::{self, Clamp};
 
@@ -58,7 +58,7 @@ impl AddOp {
         if r.reference {
             kernels::add::add(ain, bin, &p, r.out)
         } else {
-            fast::add::add(ain, bin, &p, r.out)
+            r.kernels.add(ain, bin, &p, r.out)
         }
     }
 }

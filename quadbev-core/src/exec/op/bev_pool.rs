@@ -3,7 +3,7 @@
 
 use super::{size_slot, slot_usize, slots_zero, Op, RawParams, Refs, SlotResult};
 use crate::error::{Error, Result};
-use crate::exec::engine::{fast, RunCtx};
+use crate::exec::engine::RunCtx;
 use crate::exec::graph::{rule, Model};
 use crate::kernels::Nhwc;
 
@@ -63,7 +63,7 @@ impl BevPoolOp {
         if r.reference {
             crate::bev::pool::bev_pool(&tables, din, fin, c, &p, r.out)
         } else {
-            fast::bev_pool::bev_pool(&tables, din, fin, c, &p, r.out)
+            r.kernels.bev_pool(&tables, din, fin, c, &p, r.out)
         }
     }
 }

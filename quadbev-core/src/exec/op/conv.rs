@@ -5,12 +5,12 @@ use super::{
     conv_operands, decode_clamp, encode_clamp, size_slot, slot_usize, Op, RawParams, SlotResult,
 };
 use crate::error::Result;
-use crate::exec::engine::{carve, conv_scratch_i16s, dispatch_candidates, RunCtx};
+use crate::exec::engine::RunCtx;
 use crate::exec::graph::{Model, MAX_CHANNELS};
 use crate::fixed_point::QuantizedMultiplier;
 use crate::kernels::conv::{check_bias, check_weights, Conv2dParams, Padding};
-use crate::kernels::portable::conv::{ConvPath, ConvWeights};
-use crate::kernels::{self, portable, Clamp};
+use crate::kernels::conv_dispatch::{carve, conv2d, ConvWeights};
+use crate::kernels::{self, Clamp};
 
 /// Convolution parameters as stored (slots: kh, kw, sh, sw, dh, dw, pad t, b, l, r, groups,
 /// clamp).
@@ -113,12 +113,8 @@ impl ConvOp {
         check_weights(c.weights, geom.weights_len)?;
         check_bias(c.bias, c.y.shape.c)?;
         c.requant.check(c.y.shape.c)?;
-        // The most any path the dispatch may pick needs.
-        let mut need = 0usize;
-        for path in dispatch_candidates(&geom) {
-            need = need.max(conv_scratch_i16s(&geom, path, m.conv_band_rows())?);
-        }
-        Ok(need)
+        // The most any conv path of the compile target may need on some CPU.
+        crate::kernels::table::conv_scratch_i16(&geom, m.conv_band_rows())
     }
 
     pub(super) fn run(&self, r: &mut RunCtx<'_, '_>, op: &Op) -> Result<()> {
@@ -131,12 +127,13 @@ impl ConvOp {
             kernels::conv::conv2d_reference(&params, x, xin, w, b, rq, y, r.out)
         } else {
             let geom = params.geometry(x, y)?;
-            // The fastest exact path of this CPU for this layer.
-            let path = ConvPath::best_for(&geom);
+            // The table's path for this layer (KernelTable::detect: the fastest exact one of
+            // this CPU).
+            let path = r.kernels.conv_path(&geom);
             let need = ConvWeights::packed_len(&geom, path)?;
             let (storage, scratch) = carve(r.scratch, path, need)?;
             let packed = ConvWeights::pack(&geom, path, w, storage)?;
-            portable::conv::conv2d(x, xin, &packed, b, rq, y, r.out, scratch)
+            conv2d(x, xin, &packed, b, rq, y, r.out, scratch)
         }
     }
 }

@@ -4,7 +4,7 @@
 use super::{decode_clamp, encode_clamp, size_slot, slot_usize, slots_zero, Op, RawParams};
 use super::{Refs, SlotResult};
 use crate::error::{Error, Result};
-use crate::exec::engine::{fast, RunCtx};
+use crate::exec::engine::RunCtx;
 use crate::exec::graph::{rule, Model};
 use crate::kernels::{self, pool::PoolParams};
 
@@ -68,7 +68,7 @@ impl PoolOp {
         if r.reference {
             kernels::pool::max_pool(xin, x.shape, &self.0, r.out)
         } else {
-            fast::pool::max_pool(xin, x.shape, &self.0, r.out)
+            r.kernels.max_pool(xin, x.shape, &self.0, r.out)
         }
     }
 

@@ -4,7 +4,7 @@
 
 use super::{slot_flag, slots_zero, Op, RawParams, Refs, SlotResult};
 use crate::error::{checked_product, Error, Result};
-use crate::exec::engine::{fast, RunCtx};
+use crate::exec::engine::RunCtx;
 use crate::exec::graph::{le_i32, rule, Elem, Model};
 use crate::kernels::resample::GridCoord;
 use crate::kernels::{self, Nhwc};
@@ -115,7 +115,8 @@ impl ResampleOp {
                 if r.reference {
                     kernels::resample::resample_bilinear(img, in_shape, g, 1, ow, &p, o)?;
                 } else {
-                    fast::resample::resample_bilinear(img, in_shape, g, 1, ow, &p, o)?;
+                    r.kernels
+                        .resample_bilinear(img, in_shape, g, 1, ow, &p, o)?;
                 }
                 row += 1;
             }

@@ -3,7 +3,7 @@
 
 use super::{slots_zero, Op, RawParams, Refs, SlotResult};
 use crate::error::{Error, Result};
-use crate::exec::engine::{fast, RunCtx};
+use crate::exec::engine::RunCtx;
 use crate::exec::graph::{rule, Model};
 use crate::kernels;
 use crate::kernels::axis::AxisLayout;
@@ -49,6 +49,6 @@ pub(super) fn run(p: &SoftmaxParams, r: &mut RunCtx<'_, '_>, op: &Op) -> Result<
     if r.reference {
         kernels::softmax::softmax(xin, layout, p, r.out)
     } else {
-        fast::softmax::softmax(xin, layout, p, r.out)
+        r.kernels.softmax(xin, layout, p, r.out)
     }
 }

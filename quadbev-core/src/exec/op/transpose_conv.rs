@@ -126,12 +126,8 @@ impl TransposeConvOp {
         if r.reference {
             kernels::transpose_conv::transpose_conv2d_reference(&params, x, xin, w, b, rq, y, r.out)
         } else {
-            // The portable kernel, compiled with AVX2 when the CPU has it (x86-64).
-            #[cfg(target_arch = "x86_64")]
-            use crate::kernels::x86_64::transpose_conv::transpose_conv2d;
-            #[cfg(not(target_arch = "x86_64"))]
-            use kernels::transpose_conv::transpose_conv2d;
-            transpose_conv2d(&params, x, xin, w, b, rq, y, r.out)
+            let k = r.kernels;
+            k.transpose_conv2d(&params, x, xin, w, b, rq, y, r.out)
         }
     }
 }

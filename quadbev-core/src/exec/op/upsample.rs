@@ -3,7 +3,7 @@
 
 use super::{size_slot, slot_flag, slot_usize, slots_zero, Op, RawParams, Refs, SlotResult};
 use crate::error::{Error, Result};
-use crate::exec::engine::{fast, RunCtx};
+use crate::exec::engine::RunCtx;
 use crate::exec::graph::{rule, Model};
 use crate::kernels::{self, upsample::upsample_shape};
 
@@ -64,7 +64,9 @@ impl UpsampleOp {
             (true, true) => {
                 kernels::upsample::upsample_bilinear(xin, x.shape, fh, fw, align, r.out)
             }
-            (true, false) => fast::upsample::upsample_bilinear(xin, x.shape, fh, fw, align, r.out),
+            (true, false) => r
+                .kernels
+                .upsample_bilinear(xin, x.shape, fh, fw, align, r.out),
         }
     }
 }
