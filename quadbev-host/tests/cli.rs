@@ -1,14 +1,8 @@
 //! The `quadbev` binary: JSON info, errors exit non-zero with a message, export writes whole
 //! files only.
 
-use std::process::Command;
-
-fn quadbev(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_quadbev"))
-        .args(args)
-        .output()
-        .unwrap()
-}
+mod common;
+use common::quadbev;
 
 #[test]
 fn info_json_is_only_json_with_totals_and_stages() {

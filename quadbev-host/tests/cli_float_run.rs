@@ -1,23 +1,12 @@
 //! `quadbev float-run`: decoded summaries per frame, real images through the rig's transform,
 //! errors that name the bad file.
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod common;
+use common::{quadbev, temp_dir};
+
+use std::path::Path;
 
 use image::{Rgb, RgbImage};
-
-fn quadbev(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_quadbev"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("qb-float-run-{name}-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
 
 /// Six camera PNGs at the default rig's 1600 x 900 sensor size.
 fn write_cameras(dir: &Path) -> Vec<String> {
@@ -53,7 +42,7 @@ fn check_frame(f: &serde_json::Value) {
 
 #[test]
 fn images_run_and_bad_files_are_named() {
-    let dir = temp_dir("img");
+    let dir = temp_dir("float-run", "img");
     let paths = write_cameras(&dir);
     let mut args = vec!["float-run", "--json", "--images"];
     args.extend(paths.iter().map(String::as_str));
@@ -147,7 +136,7 @@ fn synthetic_scene_run_decodes_every_frame() {
 
 #[test]
 fn scene_command_writes_images_and_ground_truth() {
-    let dir = temp_dir("scene");
+    let dir = temp_dir("float-run", "scene");
     let out = quadbev(&[
         "scene",
         "--seed",

@@ -2,23 +2,11 @@
 //! paths. Every case exits non-zero with one clear message (never a panic, an abort or a long
 //! run) and leaves no new file; outputs that succeed are complete.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
+use common::{names, quadbev, temp_dir};
+
+use std::process::Output;
 use std::time::{Duration, Instant};
-
-fn quadbev(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_quadbev"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("qb-hostile-{name}-{}", std::process::id()));
-    std::fs::remove_dir_all(&d).ok();
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
 
 /// Fails with exit code 1 (not a panic's 101 or a signal), a message containing every
 /// `needle`, quickly.
@@ -39,15 +27,6 @@ fn refused(args: &[&str], needles: &[&str]) {
     );
 }
 
-fn names(dir: &Path) -> Vec<String> {
-    let mut v: Vec<String> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
-        .collect();
-    v.sort();
-    v
-}
-
 fn ok(out: &Output) {
     assert!(
         out.status.success(),
@@ -60,7 +39,7 @@ const MAX: &str = "18446744073709551615";
 
 #[test]
 fn huge_numbers_are_refused_before_anything_is_allocated() {
-    let dir = temp_dir("numbers");
+    let dir = temp_dir("hostile", "numbers");
     let m = dir.join("m.qbev");
     let ms = m.to_str().unwrap();
     let d = dir.join("scene");
@@ -134,7 +113,7 @@ fn huge_numbers_are_refused_before_anything_is_allocated() {
 
 #[test]
 fn the_memory_budget_is_checked_before_building() {
-    let dir = temp_dir("budget");
+    let dir = temp_dir("hostile", "budget");
     let m = dir.join("m.qbev");
     let ms = m.to_str().unwrap();
     refused(
@@ -181,7 +160,7 @@ fn the_memory_budget_is_checked_before_building() {
 
 #[test]
 fn configs_and_rigs_out_of_bounds_are_refused_naming_the_field() {
-    let dir = temp_dir("config");
+    let dir = temp_dir("hostile", "config");
     let out = dir.join("w.safetensors");
     let os = out.to_str().unwrap();
     for (text, field) in [
@@ -234,7 +213,7 @@ fn configs_and_rigs_out_of_bounds_are_refused_naming_the_field() {
 fn a_blob_whose_meta_disagrees_is_refused_by_every_command() {
     use quadbev_core::model::SectionKind;
     use quadbev_host::int8::build::{uncalibrated_model, BuildOptions, Recipe};
-    let dir = temp_dir("meta");
+    let dir = temp_dir("hostile", "meta");
     let net = Recipe::builtin(quadbev_host::graph::NetConfig::tiny())
         .float_net()
         .unwrap();
@@ -306,7 +285,7 @@ fn a_blob_whose_meta_disagrees_is_refused_by_every_command() {
 
 #[test]
 fn multi_file_outputs_are_all_or_nothing() {
-    let dir = temp_dir("outputs");
+    let dir = temp_dir("hostile", "outputs");
     let m = dir.join("m.qbev");
     let missing = dir.join("missing/dir/arena.rs");
     refused(
@@ -366,7 +345,7 @@ fn multi_file_outputs_are_all_or_nothing() {
 
 #[test]
 fn long_and_symlinked_output_paths() {
-    let dir = temp_dir("paths");
+    let dir = temp_dir("hostile", "paths");
     // A legal 250-byte file name: its temporary name must still be legal.
     let long = dir.join(format!("{}.safetensors", "w".repeat(238)));
     assert_eq!(long.file_name().unwrap().len(), 250);
@@ -402,7 +381,7 @@ fn long_and_symlinked_output_paths() {
 
 #[test]
 fn images_with_a_huge_header_are_refused_before_decoding() {
-    let dir = temp_dir("png");
+    let dir = temp_dir("hostile", "png");
     // 16000 x 9000 in the header, a few bytes of data.
     let mut ihdr = b"IHDR".to_vec();
     ihdr.extend(16000u32.to_be_bytes());

@@ -2,22 +2,10 @@
 //! JSON is the only thing on stdout when asked for; bad input is a message naming the
 //! problem, a non-zero exit and no output file.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
+use common::{names, quadbev, temp_dir};
 
-fn quadbev(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_quadbev"))
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("qb-cli8-{name}-{}", std::process::id()));
-    std::fs::remove_dir_all(&d).ok();
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+use std::process::Output;
 
 fn json(out: &Output) -> serde_json::Value {
     assert!(
@@ -34,18 +22,9 @@ fn fails_with(out: &Output, needle: &str) {
     assert!(err.contains(needle), "stderr `{err}` lacks `{needle}`");
 }
 
-fn names(dir: &Path) -> Vec<String> {
-    let mut v: Vec<String> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
-        .collect();
-    v.sort();
-    v
-}
-
 #[test]
 fn demo_writes_the_report_the_model_and_the_pictures() {
-    let dir = temp_dir("demo");
+    let dir = temp_dir("cli8", "demo");
     let out_dir = dir.join("out");
     let out = quadbev(&["demo", "--out", out_dir.to_str().unwrap(), "--frames", "2"]);
     assert!(
@@ -92,7 +71,7 @@ fn demo_writes_the_report_the_model_and_the_pictures() {
 
 #[test]
 fn quantize_run_validate_and_plan_one_model() {
-    let dir = temp_dir("model");
+    let dir = temp_dir("cli8", "model");
     let m = dir.join("m.qbev");
     let c = dir.join("arena.rs");
     let ms = m.to_str().unwrap();
@@ -199,7 +178,7 @@ fn quantize_run_validate_and_plan_one_model() {
 
 #[test]
 fn bad_input_is_a_clear_error_and_writes_nothing() {
-    let dir = temp_dir("bad");
+    let dir = temp_dir("cli8", "bad");
     let m = dir.join("m.qbev");
     let ms = m.to_str().unwrap();
     // Before any model exists.

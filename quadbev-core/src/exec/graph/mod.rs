@@ -392,15 +392,17 @@ impl<'a> Model<'a> {
             rounding: h.rounding,
             scratch_i16: 0,
         };
+        // The kinds' checks and the no-overwrite sweep in one pass over the ops.
+        let mut sweep = schedule::Sweep::new(m.tensors, order)?;
         let mut scratch = 0usize;
         for k in 0..m.op_count {
             let op = m.op(k)?;
             let need = super::op::check(&m, &op).map_err(|e| e.at_op(k, op.kind()))?;
             scratch = scratch.max(need);
+            sweep.output(k, &op)?;
         }
         m.scratch_i16 = scratch;
         m.check_carries()?;
-        schedule::sweep(&m, order)?;
         Ok(m)
     }
 
@@ -534,10 +536,7 @@ impl<'a> Model<'a> {
             .graph
             .get(at..at + OP_RECORD_LEN)
             .ok_or(rule("op record out of range"))?;
-        Op::decode_record(r, self.tensors.len()).map_err(|what| {
-            let kind = OpKind::from_u8(r[0]).unwrap_or(OpKind::Conv2d);
-            rule(what).at_op(s, kind)
-        })
+        Op::decode_at(r, self.tensors.len(), s)
     }
 
     /// The section payloads.

@@ -1,6 +1,6 @@
 //! The schedule rules of a graph, checked at load in `O((ops + tensors) log tensors)`:
 //! [`trace`] finds each tensor's producer and last reader in one pass over the ops (and the
-//! rules about who may write and read what); [`sweep`] proves that no op writes a byte of a
+//! rules about who may write and read what); [`Sweep`] proves that no op writes a byte of a
 //! tensor that is still to be read.
 //!
 //! The sweep walks the schedule keeping the tensors that may still be live in a set ordered
@@ -11,7 +11,7 @@
 //! leaves the set at most once.
 
 use super::tensor::{TensorEntry, NONE};
-use super::{rd, rule, us, Head, Header, Model, Sections, GRAPH_HEADER_LEN, MAX_TENSORS};
+use super::{rd, rule, us, Head, Header, Sections, GRAPH_HEADER_LEN, MAX_TENSORS};
 use crate::error::Result;
 use crate::exec::op::{Op, OP_RECORD_LEN};
 
@@ -53,11 +53,7 @@ pub(super) fn trace(s: &Sections<'_>, h: &Header, t: &mut [TensorEntry]) -> Resu
             .graph
             .get(at..at + OP_RECORD_LEN)
             .ok_or(rule("op record out of range"))?;
-        let kind = crate::exec::op::OpKind::from_u8(r[0]);
-        let op = Op::decode_record(r, n).map_err(|what| match kind {
-            Some(k) => rule(what).at_op(step, k),
-            None => rule(what),
-        })?;
+        let op = Op::decode_at(r, n, step)?;
         let place = |what| rule(what).at_op(step, op.kind());
         let s32 = step as u32;
         for &i in op.input_list() {
@@ -202,58 +198,67 @@ fn live_at(e: &TensorEntry, step: u32) -> bool {
     e.desc.persistent || (e.last != NONE && e.last >= step)
 }
 
-/// Puts tensor `i` into the set at `step`; `false` when it overlaps a tensor still live.
-fn enter(set: &mut LiveSet, t: &[TensorEntry], order: &[u16], i: usize, step: u32) -> bool {
-    let me = &t[i];
-    let r = usize::from(me.rank);
-    while let Some(p) = set.below(r) {
-        let o = &t[usize::from(order[p])];
-        if !o.desc.overlaps(&me.desc) {
-            break;
+impl LiveSet {
+    /// Puts tensor `i` into the set at `step`; `false` when it overlaps a tensor still live.
+    fn enter(&mut self, t: &[TensorEntry], order: &[u16], i: usize, step: u32) -> bool {
+        let me = &t[i];
+        let r = usize::from(me.rank);
+        for side in [LiveSet::below, LiveSet::above] {
+            while let Some(q) = side(self, r) {
+                let o = &t[usize::from(order[q])];
+                if !o.desc.overlaps(&me.desc) {
+                    break;
+                }
+                if live_at(o, step) {
+                    return false;
+                }
+                self.remove(q);
+            }
         }
-        if live_at(o, step) {
-            return false;
-        }
-        set.remove(p);
+        self.insert(r);
+        true
     }
-    while let Some(q) = set.above(r) {
-        let o = &t[usize::from(order[q])];
-        if !o.desc.overlaps(&me.desc) {
-            break;
-        }
-        if live_at(o, step) {
-            return false;
-        }
-        set.remove(q);
-    }
-    set.insert(r);
-    true
 }
 
-/// Proves that no op overwrites a tensor that is still to be read (see the module doc):
-/// history and graph inputs enter first, then each op's output at its step.
-pub(super) fn sweep(m: &Model<'_>, order: &[u16]) -> Result<()> {
-    let t = m.tensors;
-    let mut set = LiveSet {
-        words: [0; WORDS],
-        summary: 0,
-    };
-    for (i, e) in t.iter().enumerate() {
-        if (e.desc.persistent || e.input) && !enter(&mut set, t, order, i, 0) {
-            return Err(
-                rule("history or graph input overlaps another history or input tensor")
-                    .at_tensor(i),
-            );
+/// The sweep that proves that no op overwrites a tensor that is still to be read (see the
+/// module doc): history and graph inputs enter first ([`Sweep::new`]), then each op's output
+/// at its step ([`Sweep::output`]).
+pub(super) struct Sweep<'t> {
+    set: LiveSet,
+    t: &'t [TensorEntry],
+    order: &'t [u16],
+}
+
+impl<'t> Sweep<'t> {
+    /// The set with the history and the graph inputs in it (`order`: the tensors by rank).
+    pub(super) fn new(t: &'t [TensorEntry], order: &'t [u16]) -> Result<Self> {
+        let mut s = Sweep {
+            set: LiveSet {
+                words: [0; WORDS],
+                summary: 0,
+            },
+            t,
+            order,
+        };
+        for (i, e) in t.iter().enumerate() {
+            if (e.desc.persistent || e.input) && !s.set.enter(t, order, i, 0) {
+                return Err(rule(
+                    "history or graph input overlaps another history or input tensor",
+                )
+                .at_tensor(i));
+            }
         }
+        Ok(s)
     }
-    for step in 0..m.op_count {
-        let op = m.op(step)?;
-        if !enter(&mut set, t, order, op.output, step as u32) {
-            return Err(rule(
-                "op output overlaps a tensor that is still to be read (one of its inputs, a later op's input, a head output or a carry source)",
-            )
-            .at_op(step, op.kind()));
+
+    /// Enters the output of `op`, the op at `step`.
+    pub(super) fn output(&mut self, step: usize, op: &Op) -> Result<()> {
+        if self.set.enter(self.t, self.order, op.output, step as u32) {
+            return Ok(());
         }
+        Err(rule(
+            "op output overlaps a tensor that is still to be read (one of its inputs, a later op's input, a head output or a carry source)",
+        )
+        .at_op(step, op.kind()))
     }
-    Ok(())
 }

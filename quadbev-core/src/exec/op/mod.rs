@@ -452,6 +452,18 @@ impl Op {
         Ok(r)
     }
 
+    /// [`Op::decode_record`] of the record at schedule position `step`, its error placed at
+    /// the op (or, for an unknown kind byte, a plain graph rule: there is no kind to name).
+    pub(crate) fn decode_at(r: &[u8], tensor_count: usize, step: usize) -> Result<Self> {
+        Op::decode_record(r, tensor_count).map_err(|what| {
+            let e = super::graph::rule(what);
+            match r.first().and_then(|&k| OpKind::from_u8(k)) {
+                Some(kind) => e.at_op(step, kind),
+                None => e,
+            }
+        })
+    }
+
     /// Decodes an op record of a graph with `tensor_count` tensors: known kind and head,
     /// input count in range, indices in range, unused input slots `0xFFFF_FFFF`, parameter
     /// slots per [`OpParams::decode`]. References are bounds-checked by the kind's check.
