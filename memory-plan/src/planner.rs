@@ -458,12 +458,21 @@ fn assign_pools(problem: &Problem<'_>, w: &mut Work<'_>) -> Result<()> {
             }
         }
         // Benefit per byte, highest first: a before b when w_a / s_a > w_b / s_b, compared
-        // exactly as w_a * s_b > w_b * s_a.
+        // exactly as w_a * s_b > w_b * s_a. Zero-size tensors cost no byte and go first, by
+        // index: their ratio w / 0 is no number, and cross-multiplying with it is no total
+        // order (the sort panicked on one; found by fuzzing).
         w.cand[..c].sort_unstable_by(|&a, &b| {
             let (ta, tb) = (&tensors[a], &tensors[b]);
-            let ka = u128::from(ta.weight) * tb.size as u128;
-            let kb = u128::from(tb.weight) * ta.size as u128;
-            kb.cmp(&ka).then(a.cmp(&b))
+            match (ta.size == 0, tb.size == 0) {
+                (true, true) => a.cmp(&b),
+                (true, false) => core::cmp::Ordering::Less,
+                (false, true) => core::cmp::Ordering::Greater,
+                (false, false) => {
+                    let ka = u128::from(ta.weight) * tb.size as u128;
+                    let kb = u128::from(tb.weight) * ta.size as u128;
+                    kb.cmp(&ka).then(a.cmp(&b))
+                }
+            }
         });
         for i in 0..c {
             let t = w.cand[i];

@@ -360,3 +360,29 @@ fn resnet50_like_chain_is_pinned() {
     assert_eq!(report.greedy_bytes, 2_408_448);
     assert!(report.optimal);
 }
+
+/// Zero-size tensors among weighted ones in a two-pool problem: the fast-pool order (benefit
+/// per byte) once compared `w / 0` by cross-multiplication, which is no total order, and the
+/// sort panicked (a fuzz finding: `fuzz/regressions/memory_plan/`). Now they go first, and the
+/// plan is valid with every zero-size tensor in the fast pool.
+#[test]
+fn zero_size_tensors_among_weighted_ones_plan_in_two_pools() {
+    let mut tensors = Vec::new();
+    for i in 0..40u32 {
+        let size = if i % 3 == 0 { 0 } else { 16 * (i as usize % 5) };
+        let mut t = Tensor::new(size, 4, i % 7, i % 7 + 2);
+        t.weight = [0, 5, 0, 9, 1][i as usize % 5];
+        tensors.push(t);
+    }
+    let pools = [Pool { capacity: 64 }, Pool { capacity: 1 << 20 }];
+    let p = problem(&tensors, &pools);
+    let mut out = vec![Placement::default(); tensors.len()];
+    let mut scratch = vec![0; scratch_len(tensors.len())];
+    plan(&p, &Options::default(), &mut out, &mut scratch).unwrap();
+    verify(&p, &out).unwrap();
+    for (t, o) in tensors.iter().zip(&out) {
+        if t.size == 0 {
+            assert_eq!(o.pool, 0, "a zero-size tensor left the fast pool");
+        }
+    }
+}

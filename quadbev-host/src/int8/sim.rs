@@ -25,7 +25,7 @@ use quadbev_core::exec::blob::LoadBuffers;
 use quadbev_core::exec::{
     Engine, ExecPath, FrameStats, HeadMask, Input, Model, OpEvent, TensorDesc,
 };
-use quadbev_core::model::{Blob, HeadSettings, Heads};
+use quadbev_core::model::{Blob, HeadSettings, Heads, SectionKind};
 
 use super::meta::ModelMeta;
 use crate::bev::{BevGrid, EgoPose};
@@ -203,6 +203,13 @@ impl HostModel {
             (m.arena_bytes(), m.arena_align(), m.scratch_i16());
         // Meta and Rig against the graph, before anything is sized from them.
         meta.check_graph(&m)?;
+        // The Heads section, which `run` decodes by, against the graph (found by fuzzing:
+        // a corrupt one loaded and failed only at the first decode).
+        if b.get(SectionKind::Heads).is_some() {
+            Heads::from_blob(&b)
+                .and_then(|h| h.check_model(&m))
+                .map_err(Error::blob)?;
+        }
         Ok(Self {
             blob,
             meta,

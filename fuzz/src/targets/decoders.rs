@@ -1,0 +1,274 @@
+//! The core decoders on arbitrary head outputs: the first byte picks the decoder (boxes by
+//! NMS groups, lanes, map, occupancy), the next bytes the grid, layout (`i8` HWC with a
+//! quantization, or `f32` CHW), channel counts (mostly the expected ones), settings and buffer
+//! lengths; the rest fills the outputs. Every decoded result is checked against the rules its
+//! module documents.
+
+use heapless::Vec as HVec;
+use quadbev_core::decode::det::{
+    decode_groups, Box3d, DetConfig, DetGroup, DetTask, DEFAULT_TOP_K,
+};
+use quadbev_core::decode::lane::{decode_lanes, Lane, LaneConfig, LaneHeads};
+use quadbev_core::decode::map::decode_map;
+use quadbev_core::decode::occ::{decode_occ, OccConfig};
+use quadbev_core::decode::{BevGrid, HeadView, Quant};
+
+use super::Outcome;
+use crate::bytes::{fill, Reader};
+
+/// Largest grid side of a case.
+const MAX_SIDE: usize = 24;
+
+/// The storage of one head output.
+enum Data {
+    I8(Vec<i8>, Quant),
+    F32(Vec<f32>),
+}
+
+struct Shape {
+    c: usize,
+    h: usize,
+    w: usize,
+}
+
+impl Data {
+    fn new(r: &mut Reader<'_>, f32s: bool, quant: Quant, shape: &Shape, src: &[u8]) -> Self {
+        let n = shape.c * shape.h * shape.w;
+        let offset = r.in_range(0, src.len());
+        let src = src.get(offset..).unwrap_or(&[]);
+        if f32s {
+            let bytes = fill(src, n * 4);
+            Data::F32(
+                bytes
+                    .chunks_exact(4)
+                    .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                    .collect(),
+            )
+        } else {
+            Data::I8(fill(src, n).into_iter().map(|b| b as i8).collect(), quant)
+        }
+    }
+
+    fn view(&self, shape: &Shape) -> Option<HeadView<'_>> {
+        match self {
+            Data::I8(d, q) => HeadView::i8_hwc(d, *q, shape.c, shape.h, shape.w).ok(),
+            Data::F32(d) => HeadView::f32_chw(d, shape.c, shape.h, shape.w).ok(),
+        }
+    }
+}
+
+/// The target body.
+pub fn run(data: &[u8]) -> Outcome {
+    let mut r = Reader::new(data);
+    let which = r.u8() % 4;
+    let f32s = r.u8() & 1 != 0;
+    let h = r.in_range(0, MAX_SIDE);
+    let w = r.in_range(0, MAX_SIDE);
+    let grid = BevGrid {
+        x_min: r.f32_mostly(-60.0, 0.0),
+        y_min: r.f32_mostly(-60.0, 0.0),
+        cell: r.f32_mostly(0.05, 4.0),
+    };
+    let quant = Quant {
+        scale: r.f32_mostly(0.001, 1.0),
+        zero_point: r.in_range(0, 300) as i32 - 150,
+    };
+    // A channel count: mostly `want`, sometimes anything small.
+    let mut channels = |r: &mut Reader<'_>, want: usize| {
+        if r.u8() < 224 {
+            want
+        } else {
+            r.in_range(0, 5)
+        }
+    };
+    match which {
+        0 => det(&mut r, f32s, quant, h, w, &grid, &mut channels),
+        1 => lanes(&mut r, f32s, quant, h, w, &grid, &mut channels),
+        2 => {
+            let c = r.in_range(0, 10);
+            let shape = Shape { c, h, w };
+            let src = r.rest();
+            let d = Data::new(&mut r, f32s, quant, &shape, src);
+            let Some(v) = d.view(&shape) else {
+                return Outcome::Rejected;
+            };
+            let len = if r.u8() < 240 {
+                h * w
+            } else {
+                r.in_range(0, 700)
+            };
+            let mut mask = vec![0u8; len];
+            match decode_map(&v, &mut mask) {
+                Ok(s) => {
+                    let cells: usize = s.counts.iter().sum();
+                    assert!(
+                        cells <= s.classes * h * w,
+                        "map counts above the cells: {s:?}"
+                    );
+                    Outcome::Accepted
+                }
+                Err(_) => Outcome::Rejected,
+            }
+        }
+        _ => {
+            let cfg = OccConfig {
+                nz: r.in_range(0, 6),
+                classes: r.in_range(0, 20),
+                free_class: r.u8() % 24,
+            };
+            let c = channels(&mut r, cfg.nz * cfg.classes);
+            let shape = Shape { c, h, w };
+            let src = r.rest();
+            let d = Data::new(&mut r, f32s, quant, &shape, src);
+            let Some(v) = d.view(&shape) else {
+                return Outcome::Rejected;
+            };
+            let len = if r.u8() < 240 {
+                h * w * cfg.nz
+            } else {
+                r.in_range(0, 3000)
+            };
+            let mut voxels = vec![0u8; len];
+            match decode_occ(&v, &cfg, &mut voxels) {
+                Ok(_) => {
+                    assert!(
+                        voxels.iter().all(|&k| usize::from(k) < cfg.classes),
+                        "a voxel class outside the config's classes"
+                    );
+                    Outcome::Accepted
+                }
+                Err(_) => Outcome::Rejected,
+            }
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn det(
+    r: &mut Reader<'_>,
+    f32s: bool,
+    quant: Quant,
+    h: usize,
+    w: usize,
+    grid: &BevGrid,
+    channels: &mut dyn FnMut(&mut Reader<'_>, usize) -> usize,
+) -> Outcome {
+    let classes = r.in_range(0, 12);
+    let wants = [classes, 2, 1, 3, 2, 2];
+    let shapes: Vec<Shape> = wants
+        .iter()
+        .map(|&c| Shape {
+            c: channels(r, c),
+            h,
+            w,
+        })
+        .collect();
+    let src = r.rest();
+    let datas: Vec<Data> = shapes
+        .iter()
+        .map(|s| Data::new(r, f32s, quant, s, src))
+        .collect();
+    let views: Option<Vec<HeadView<'_>>> =
+        datas.iter().zip(&shapes).map(|(d, s)| d.view(s)).collect();
+    let Some(v) = views else {
+        return Outcome::Rejected;
+    };
+    let all = DetTask {
+        heatmap: v[0],
+        reg: v[1],
+        height: v[2],
+        dim: v[3],
+        rot: v[4],
+        vel: v[5],
+        first_class: 0,
+        nms_radius: 0.0,
+    };
+    let groups: Vec<DetGroup> = (0..r.in_range(0, 9))
+        .map(|_| DetGroup {
+            first_class: r.u8() % 16,
+            classes: r.in_range(0, classes + 1),
+            nms_radius: r.f32_mostly(0.0, 4.0),
+        })
+        .collect();
+    let cfg = DetConfig {
+        score_threshold: r.f32_mostly(0.0, 1.0),
+        max_per_task: r.in_range(0, 600),
+    };
+    let top_k = r.in_range(0, DEFAULT_TOP_K + 20);
+    let mut out: HVec<Box3d, 512> = HVec::new();
+    match decode_groups::<DEFAULT_TOP_K, 512>(&all, &groups, grid, &cfg, top_k, &mut out) {
+        Ok(_) => {
+            for b in &out {
+                assert!(
+                    (0.0..=1.0).contains(&b.score) && b.score > cfg.score_threshold,
+                    "box score {} outside (threshold {}, 1]",
+                    b.score,
+                    cfg.score_threshold
+                );
+                assert!(
+                    usize::from(b.class) < classes,
+                    "box class {} of {classes}",
+                    b.class
+                );
+            }
+            Outcome::Accepted
+        }
+        Err(_) => Outcome::Rejected,
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn lanes(
+    r: &mut Reader<'_>,
+    f32s: bool,
+    quant: Quant,
+    h: usize,
+    w: usize,
+    grid: &BevGrid,
+    channels: &mut dyn FnMut(&mut Reader<'_>, usize) -> usize,
+) -> Outcome {
+    let classes = r.in_range(0, 18);
+    let shapes: Vec<Shape> = [1, 1, 2, classes]
+        .iter()
+        .map(|&c| Shape {
+            c: channels(r, c),
+            h,
+            w,
+        })
+        .collect();
+    let src = r.rest();
+    let datas: Vec<Data> = shapes
+        .iter()
+        .map(|s| Data::new(r, f32s, quant, s, src))
+        .collect();
+    let views: Option<Vec<HeadView<'_>>> =
+        datas.iter().zip(&shapes).map(|(d, s)| d.view(s)).collect();
+    let Some(v) = views else {
+        return Outcome::Rejected;
+    };
+    let heads = LaneHeads {
+        confidence: v[0],
+        offset: v[1],
+        embedding: v[2],
+        class: v[3],
+    };
+    let cfg = LaneConfig {
+        confidence_threshold: r.f32_mostly(-4.0, 4.0),
+        cluster_distance: r.f32_mostly(0.0, 3.0),
+        min_cells: r.in_range(0, 40),
+    };
+    let len = if r.u8() < 240 {
+        h * w
+    } else {
+        r.in_range(0, 700)
+    };
+    let mut labels = vec![0u16; len];
+    let mut out: HVec<Lane<32>, 32> = HVec::new();
+    match decode_lanes::<64, 32, 32>(&heads, grid, &cfg, &mut labels, &mut out) {
+        Ok(s) => {
+            assert!(out.len() <= 32, "{s:?}");
+            Outcome::Accepted
+        }
+        Err(_) => Outcome::Rejected,
+    }
+}
