@@ -20,6 +20,9 @@
 //! | [`MAX_MACS_PER_FRAME`] | 2.5 T | multiply-accumulates of one frame (paper: 260 G), so no config makes a frame run for hours |
 //! | [`MAX_SEQUENCE_FRAMES`] | 10,000 | `--frames`, `--calib-frames`, `--calib-scenes` and their product (the synthetic scene grows with its length and every frame is held in memory) |
 //! | [`MAX_TEXT_FILE_BYTES`] | 1 MiB | a config or rig file, checked before it is read |
+//! | [`MAX_BLOB_FILE_BYTES`] | 4 GiB - 1 | a model blob file (the format's `u32` total length), checked before it is read |
+//! | [`MAX_WEIGHTS_FILE_BYTES`] | 8 GiB | a safetensors file (the paper preset's f32 weights: 0.2 GiB) |
+//! | [`MAX_IMAGE_FILE_BYTES`] | 256 MiB | a camera image file (an 8K PNG without compression: 200 MB) |
 //! | `exec::graph::MAX_OPS`, `MAX_TENSORS` | 4,096 | ops and tensors of a graph (the bounds above keep the largest config near 500) |
 //!
 //! [`NetConfig::validate`](crate::graph::NetConfig::validate) checks the per-field bounds,
@@ -73,8 +76,14 @@ pub const MAX_TENSORS: usize = quadbev_core::exec::graph::MAX_TENSORS;
 
 /// Largest config or rig file, bytes (both are a few KB).
 pub const MAX_TEXT_FILE_BYTES: u64 = 1 << 20;
+/// Largest model blob file, bytes: a blob's total length is a `u32`.
+pub const MAX_BLOB_FILE_BYTES: u64 = u32::MAX as u64;
+/// Largest safetensors weights file, bytes.
+pub const MAX_WEIGHTS_FILE_BYTES: u64 = 8 << 30;
+/// Largest camera image file, bytes.
+pub const MAX_IMAGE_FILE_BYTES: u64 = 256 << 20;
 
-/// Reads a UTF-8 file of at most `max` bytes (the size is checked from the metadata first, and
+/// Reads a file of at most `max` bytes (the size is checked from the metadata first, and
 /// the read stops at `max + 1` bytes, so a file that grows meanwhile is still refused).
 pub fn read_bounded(path: &std::path::Path, max: u64) -> Result<Vec<u8>> {
     use std::io::Read as _;

@@ -180,7 +180,7 @@ impl Weights {
     /// Every error names the file, and the tensor where one is at fault; errors of the
     /// `safetensors` reader itself (a malformed header) say so.
     pub fn load_safetensors(path: &Path, graph: &Graph) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let bytes = crate::limits::read_bounded(path, crate::limits::MAX_WEIGHTS_FILE_BYTES)?;
         Self::from_safetensors_bytes(&bytes, graph).map_err(|e| match e {
             Error::Invalid(m) => Error::format(path.display().to_string(), m),
             Error::Format { what, msg } => {

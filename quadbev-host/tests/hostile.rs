@@ -329,3 +329,36 @@ fn the_paper_blob_passes_its_meta_checks() {
     let m = HostModel::from_bytes(&b.blob).unwrap();
     assert_eq!(m.config(), &NetConfig::paper());
 }
+
+#[test]
+fn files_above_their_kind_limit_are_refused_before_they_are_read() {
+    use quadbev_host::limits::{MAX_BLOB_FILE_BYTES, MAX_WEIGHTS_FILE_BYTES};
+    let dir = std::env::temp_dir().join(format!("qb-hostile-big-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // Sparse files: the size is in the metadata, no byte is written or read.
+    let sparse = |name: &str, len: u64| {
+        let p = dir.join(name);
+        std::fs::File::create(&p).unwrap().set_len(len).unwrap();
+        p
+    };
+    let blob = sparse("huge.qbev", MAX_BLOB_FILE_BYTES + 1);
+    let e = HostModel::read_file(&blob).unwrap_err().to_string();
+    assert!(
+        e.contains("huge.qbev") && e.contains("above the limit"),
+        "{e}"
+    );
+    let e = quadbev_host::blob::AlignedBlob::read_file(&blob)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("above the limit"), "{e}");
+    let st = sparse("huge.safetensors", MAX_WEIGHTS_FILE_BYTES + 1);
+    let g = quadbev_host::graph::build(&NetConfig::tiny()).unwrap();
+    let e = quadbev_host::weights::Weights::load_safetensors(&st, &g)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("huge.safetensors") && e.contains("above the limit"),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

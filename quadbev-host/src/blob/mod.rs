@@ -5,7 +5,6 @@
 //! (arena size and alignment) that firmware declares its static buffers with.
 
 use std::fmt::Write as _;
-use std::fs;
 use std::path::Path;
 
 use memory_plan::{Placement, Problem, Tensor};
@@ -15,7 +14,7 @@ use quadbev_core::model::{
     layout, plan, Blob, ElemType, LeElem, LoadOptions, PlanSection, SectionKind, SectionSpec,
 };
 
-use crate::error::{Error, Result};
+use crate::error::Result;
 
 pub mod graph_writer;
 
@@ -193,7 +192,7 @@ impl AlignedBlob {
 
     /// Reads a blob file (the bytes only; parse them with [`Blob::parse`]).
     pub fn read_file(path: &Path) -> Result<Self> {
-        let bytes = fs::read(path).map_err(|e| Error::io(path, e))?;
+        let bytes = crate::limits::read_bounded(path, crate::limits::MAX_BLOB_FILE_BYTES)?;
         Ok(Self::from_bytes(&bytes))
     }
 

@@ -222,7 +222,7 @@ impl HostModel {
 
     /// Reads and validates a blob file.
     pub fn read_file(path: &Path) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let bytes = crate::limits::read_bounded(path, crate::limits::MAX_BLOB_FILE_BYTES)?;
         Self::from_bytes(&bytes).map_err(|e| Error::invalid(format!("{}: {e}", path.display())))
     }
 

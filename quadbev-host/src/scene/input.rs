@@ -26,7 +26,7 @@ pub const IMAGENET_STD: [f32; 3] = [58.395, 57.12, 57.375];
 
 /// Reads a PNG or JPEG as RGB.
 pub fn load_image(path: &Path) -> Result<RgbImage> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::limits::read_bounded(path, crate::limits::MAX_IMAGE_FILE_BYTES)?;
     let img = image::load_from_memory(&bytes)
         .map_err(|e| Error::format(path.display().to_string(), e))?;
     Ok(img.to_rgb8())
