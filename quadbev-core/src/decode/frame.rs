@@ -430,6 +430,13 @@ impl<'b, const K: usize, const C: usize, const N: usize, const L: usize, const P
         })
     }
 
+    /// Forgets every head's latest result (a new sequence, e.g. after
+    /// [`Engine::reset`]): [`FrameDecoder::latest`] is `None` for each head until it is
+    /// decoded again. The buffers keep their bytes.
+    pub fn clear_latest(&mut self) {
+        self.latest = [None; 4];
+    }
+
     /// The decoder settings (from the Heads section).
     pub fn settings(&self) -> &HeadSettings {
         &self.settings
