@@ -27,6 +27,8 @@ use crate::QB_ABI_VERSION;
 const ENGINE_MAGIC: u32 = u32::from_le_bytes(*b"QENG");
 
 /// The frame decoder at this library's capacities.
+///
+/// cbindgen:ignore
 pub(crate) type Decoder = FrameDecoder<
     'static,
     QB_MAX_TOP_K,

@@ -54,9 +54,9 @@ const PLAN_TENSOR_SLOT: usize = 64;
 const PLACEMENT_SLOT: usize = 16;
 /// Bytes per tensor of sort scratch (`u16`).
 const ORDER_SLOT: usize = 2;
-/// Bytes of model storage per tensor of the graph.
-pub const QB_MODEL_BYTES_PER_TENSOR: usize =
-    ENTRY_SLOT + PLAN_TENSOR_SLOT + PLACEMENT_SLOT + ORDER_SLOT;
+/// Bytes of model storage per tensor of the graph (the four slots above; a literal so that
+/// the generated header can state it).
+pub const QB_MODEL_BYTES_PER_TENSOR: usize = 178;
 
 /// Bytes of the engine state's header slot (the engine handle).
 const ENGINE_HEADER_SLOT: usize = 8192;
@@ -64,16 +64,25 @@ const ENGINE_HEADER_SLOT: usize = 8192;
 const BOXES_SLOT: usize = 32 * 1024 + 64;
 /// Bytes of the lanes buffer's slot.
 const LANES_SLOT: usize = QB_MAX_LANES * (QB_MAX_LANE_POINTS * 8 + 64) + 64;
-/// Bytes of the engine state that do not depend on the model.
-pub const QB_ENGINE_FIXED_BYTES: usize = ENGINE_HEADER_SLOT + BOXES_SLOT + LANES_SLOT;
+/// Bytes of the engine state that do not depend on the model (the three slots above; a
+/// literal so that the generated header can state it).
+pub const QB_ENGINE_FIXED_BYTES: usize = 108_672;
 
 /// The decoder's box buffer.
+///
+/// cbindgen:ignore
 pub(crate) type Boxes = Vec<Box3d, QB_MAX_BOXES>;
 /// The decoder's lane buffer.
+///
+/// cbindgen:ignore
 pub(crate) type Lanes = Vec<Lane<QB_MAX_LANE_POINTS>, QB_MAX_LANES>;
 
 // Every object fits its slot and every slot keeps the next region aligned.
 const _: () = {
+    assert!(
+        QB_MODEL_BYTES_PER_TENSOR == ENTRY_SLOT + PLAN_TENSOR_SLOT + PLACEMENT_SLOT + ORDER_SLOT
+    );
+    assert!(QB_ENGINE_FIXED_BYTES == ENGINE_HEADER_SLOT + BOXES_SLOT + LANES_SLOT);
     assert!(size_of::<QbModel>() <= QB_MODEL_HEADER_BYTES);
     assert!(align_of::<QbModel>() <= QB_STATE_ALIGN);
     assert!(size_of::<TensorEntry>() <= ENTRY_SLOT && align_of::<TensorEntry>() <= 16);
