@@ -17,6 +17,7 @@ use quadbev_core::model::{
 
 use crate::error::{Error, Result};
 
+pub mod constants_c;
 pub mod graph_writer;
 
 /// One section held by a [`BlobWriter`].
@@ -203,20 +204,46 @@ impl AlignedBlob {
     }
 }
 
+/// What a blob's verified memory plan says about the arena.
+pub(crate) struct PlanFigures {
+    /// Tensor records.
+    pub tensors: usize,
+    /// Arena bytes (every pool).
+    pub arena: usize,
+    /// Arena alignment.
+    pub align: usize,
+    /// Persistent bytes.
+    pub persistent: usize,
+    /// Bytes of each pool.
+    pub pools: Vec<usize>,
+}
+
+/// The plan of `blob`, decoded and verified.
+pub(crate) fn plan_figures(blob: &Blob<'_>) -> Result<PlanFigures> {
+    let section = blob.require(SectionKind::MemoryPlan)?;
+    let n = PlanSection::parse(section.bytes())?.tensor_count();
+    let mut tensors = vec![Tensor::new(0, 1, 0, 0); n];
+    let mut placements = vec![Placement::default(); n];
+    let loaded = blob.memory_plan(&mut tensors, &mut placements)?;
+    Ok(PlanFigures {
+        tensors: n,
+        arena: loaded.required_arena_bytes()?,
+        align: loaded.required_arena_align(),
+        persistent: loaded.persistent_bytes()?,
+        pools: (0..loaded.pools().len())
+            .map(|p| loaded.pool_bytes(p))
+            .collect(),
+    })
+}
+
 /// Rust source for firmware with the arena's size and alignment, from a parsed blob (whose
 /// memory plan is decoded and verified here): `QUADBEV_ARENA_BYTES`, `QUADBEV_ARENA_ALIGN`,
 /// `QUADBEV_PERSISTENT_BYTES`, one `QUADBEV_POOL_<i>_BYTES` per pool, `QUADBEV_BLOB_BYTES`,
 /// `QUADBEV_BLOB_ALIGN`, and a `QuadbevArena` type of that size and alignment that firmware
 /// declares its static arena with.
 pub fn firmware_constants(blob: &Blob<'_>) -> Result<String> {
-    let section = blob.require(SectionKind::MemoryPlan)?;
-    let n = PlanSection::parse(section.bytes())?.tensor_count();
-    let mut tensors = vec![Tensor::new(0, 1, 0, 0); n];
-    let mut placements = vec![Placement::default(); n];
-    let loaded = blob.memory_plan(&mut tensors, &mut placements)?;
-    let arena = loaded.required_arena_bytes()?;
-    let align = loaded.required_arena_align();
-    let persistent = loaded.persistent_bytes()?;
+    let p = plan_figures(blob)?;
+    let (n, arena, align, persistent) = (p.tensors, p.arena, p.align, p.persistent);
     let h = blob.header();
     let mut s = String::new();
     let w = |s: &mut String, line: String| {
@@ -236,7 +263,7 @@ pub fn firmware_constants(blob: &Blob<'_>) -> Result<String> {
             h.total_len,
             h.header_crc,
             n,
-            loaded.pools().len()
+            p.pools.len()
         ),
     );
     let konst = |s: &mut String, doc: &str, name: String, v: usize| {
@@ -260,12 +287,12 @@ pub fn firmware_constants(blob: &Blob<'_>) -> Result<String> {
         "QUADBEV_PERSISTENT_BYTES".into(),
         persistent,
     );
-    for p in 0..loaded.pools().len() {
+    for (i, &b) in p.pools.iter().enumerate() {
         konst(
             &mut s,
-            &format!("Bytes pool {p} needs."),
-            format!("QUADBEV_POOL_{p}_BYTES"),
-            loaded.pool_bytes(p),
+            &format!("Bytes pool {i} needs."),
+            format!("QUADBEV_POOL_{i}_BYTES"),
+            b,
         );
     }
     konst(

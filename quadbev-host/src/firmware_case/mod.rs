@@ -43,6 +43,7 @@ use crate::rig::Rig;
 use crate::{Error, Result};
 
 pub mod codegen;
+pub mod codegen_c;
 pub mod report;
 pub mod stand_in;
 

@@ -5,11 +5,13 @@ use std::path::{Path, PathBuf};
 use clap::Args;
 use quadbev_core::exec::{ExecPath, HeadMask};
 use quadbev_host::bev::EgoPose;
+use quadbev_host::blob::constants_c::{firmware_constants_c, WarpConstants};
 use quadbev_host::blob::firmware_constants;
 use quadbev_host::frames::{scene_frames, FrameData};
 use quadbev_host::graph::NetConfig;
 use quadbev_host::int8::build::{uncalibrated_model, BuildOptions, BuiltModel, FloatNet, Recipe};
 use quadbev_host::int8::plan_report::{plan_report, PlanReport};
+use quadbev_host::int8::sim::warp_grid;
 use quadbev_host::int8::sim::HostModel;
 use quadbev_host::limits::{check_sequence_frames, Footprint};
 use quadbev_host::outputs::{decode, DecodeSpec};
@@ -158,9 +160,18 @@ pub fn quantize(args: &RecipeArgs, out: &Path, constants: Option<&Path>) -> Resu
     // Check what was built exactly as `run` will load it, before writing anything.
     let loaded = HostModel::from_bytes(&m.blob)?;
     let consts = match constants {
-        Some(_) => {
+        Some(path) => {
             let blob = quadbev_core::model::Blob::parse(loaded.bytes()).map_err(Error::blob)?;
-            Some(firmware_constants(&blob)?)
+            // A `.h` file gets the C header (for the C API), any other the Rust source.
+            if path.extension().is_some_and(|e| e == "h") {
+                let warp = WarpConstants {
+                    grid: warp_grid(&r.config.bev.bev_grid()),
+                    slots: r.config.frames.saturating_sub(1),
+                };
+                Some(firmware_constants_c(&blob, Some(&warp))?)
+            } else {
+                Some(firmware_constants(&blob)?)
+            }
         }
         None => None,
     };

@@ -175,7 +175,8 @@ enum Cmd {
         /// Output model blob.
         #[arg(long)]
         out: PathBuf,
-        /// Also write the firmware constants (arena size and alignment) as Rust source.
+        /// Also write the firmware constants (arena size and alignment) as Rust source, or,
+        /// for a file ending in `.h`, as a C header for the C API (`quadbev-capi`).
         #[arg(long)]
         constants: Option<PathBuf>,
     },
