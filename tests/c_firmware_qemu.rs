@@ -185,7 +185,11 @@ fn c_firmware_under_qemu_is_bit_exact_with_the_host() {
     let elf = build_firmware(&case_dir, &lib, &out);
 
     let (code, text) = run_qemu(&elf);
-    assert_eq!(code, Some(0), "C firmware exit code (124 timeout, 2 API error, 3 fault, 4 report lines differ)\n{text}");
+    assert_eq!(
+        code,
+        Some(0),
+        "C firmware exit code (124 timeout, 2 API error, 3 fault, 4 report lines differ)\n{text}"
+    );
     let got: Vec<FrameReport> = text
         .lines()
         .filter(|l| l.starts_with("frame="))
@@ -210,7 +214,10 @@ fn c_firmware_under_qemu_is_bit_exact_with_the_host() {
     }
     let s = fields(&text, "summary variant=c");
     let peak = field(&s, "stack_peak");
-    assert!(peak > 0 && peak < field(&s, "stack_room"), "stack peak {peak}");
+    assert!(
+        peak > 0 && peak < field(&s, "stack_room"),
+        "stack peak {peak}"
+    );
     let head = fields(&text, "case=");
     let frames = want.len() as u64;
     eprintln!(
