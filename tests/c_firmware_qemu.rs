@@ -12,6 +12,8 @@
 //! every head output's digest, each head's latest decoded count and digest) with
 //! `FirmwareCase::host_digests`. The firmware formats the line itself from the
 //! `QbFrameReport` numbers and exits 4 if the library's `qb_engine_report_line` differs.
+//! The firmware also checks that `model.h`'s sizes (computed on the host) are the ones the
+//! library asks for on the Cortex-M7 (exit 5 otherwise).
 //! Also: the boxes copied out of the C API are as many as the report counts, and a corrupted
 //! blob makes the firmware exit 2 with the status message, before any frame.
 //!
@@ -188,7 +190,7 @@ fn c_firmware_under_qemu_is_bit_exact_with_the_host() {
     assert_eq!(
         code,
         Some(0),
-        "C firmware exit code (124 timeout, 2 API error, 3 fault, 4 report lines differ)\n{text}"
+        "C firmware exit code (124 timeout, 2 API error, 3 fault, 4 report lines differ, 5 model.h sizes differ)\n{text}"
     );
     let got: Vec<FrameReport> = text
         .lines()

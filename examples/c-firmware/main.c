@@ -5,7 +5,7 @@
  * (detection every frame, map, lane and occupancy in rotation) and printing, per frame, the
  * Rust firmware's report line (formatted here from the QbFrameReport numbers, and checked
  * against the library's own line). Exit codes: 0 done, 2 an API error, 3 a fault, 4 the two
- * report lines differ.
+ * report lines differ, 5 model.h's sizes are not the library's.
  */
 #include <stddef.h>
 #include <stdint.h>
@@ -219,6 +219,13 @@ int main(void) {
 
     /* 2. The engine over the static arena, scratch and state (checked against the model). */
     CHECK(qb_model_requirements(model, &req));
+    /* The host's constants (model.h) are exactly what the library asks for on this target. */
+    if (need != QUADBEV_MODEL_STORAGE_BYTES || req.engine_state_bytes != QUADBEV_ENGINE_STATE_BYTES ||
+        req.arena_bytes != QUADBEV_ARENA_BYTES || req.arena_align != QUADBEV_ARENA_ALIGN ||
+        req.scratch_bytes != QUADBEV_SCRATCH_BYTES) {
+        sh_write("error=model.h constants differ from qb_model_requirements\n");
+        return 5;
+    }
     warp.first_input = QUADBEV_WARP_FIRST_INPUT;
     warp.slots = QUADBEV_HISTORY;
     warp.x_min = QUADBEV_WARP_X_MIN;

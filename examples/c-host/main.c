@@ -90,6 +90,12 @@ int main(int argc, char **argv) {
 
     /* The engine over memory of the sizes the model asks for. */
     check(qb_model_requirements(model, &req), "qb_model_requirements");
+    /* The storage formulas of quadbev.h give the same bytes on this 64-bit host as on the ECU. */
+    if (storage_bytes != QUADBEV_MODEL_STORAGE_BYTES ||
+        req.engine_state_bytes != QUADBEV_ENGINE_STATE_BYTES || req.arena_bytes != QUADBEV_ARENA_BYTES) {
+        printf("error=model.h sizes differ from qb_model_requirements\n");
+        return 2;
+    }
     arena = alloc(req.arena_bytes, req.arena_align);
     scratch = alloc(req.scratch_bytes, req.scratch_align);
     state = alloc(req.engine_state_bytes, req.state_align);

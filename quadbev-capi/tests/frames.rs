@@ -3,6 +3,11 @@
 //! bit, what the host engine reports (`FirmwareCase::host_digests`, the loop the Rust
 //! firmware runs); the copy-out arrays agree with the report's counts, the raw output views
 //! with its digests, and a reset replays the same frames.
+//!
+//! Safety of the `unsafe` blocks below: each calls the C ABI with pointers to buffers this test
+//! owns and keeps alive, of the lengths passed (`Buf`, vectors, locals), or with deliberately
+//! bad arguments the call must reject before dereferencing anything (NULL, misaligned,
+//! too short, overlapping, never-initialised or released handles over readable memory).
 
 mod common;
 

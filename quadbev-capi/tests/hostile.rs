@@ -3,6 +3,11 @@
 //! uninitialised, released, copied or wrong-kind handle, overlapping regions, corrupted,
 //! truncated and misaligned blobs, out-of-range indices, roles, heads and masks, calls out of
 //! order; and every status code has its own message.
+//!
+//! Safety of the `unsafe` blocks below: each calls the C ABI with pointers to buffers this test
+//! owns and keeps alive, of the lengths passed (`Buf`, vectors, locals), or with deliberately
+//! bad arguments the call must reject before dereferencing anything (NULL, misaligned,
+//! too short, overlapping, never-initialised or released handles over readable memory).
 
 mod common;
 

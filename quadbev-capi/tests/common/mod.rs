@@ -1,5 +1,6 @@
 //! Shared by the API tests: aligned caller memory and a loaded model with a bound engine,
-//! all through the C ABI.
+//! all through the C ABI. The `unsafe` calls pass pointers to the buffers a `Session` owns,
+//! with their lengths; the buffers outlive the handles (released on drop, before the fields).
 #![allow(dead_code)]
 
 use std::ptr;
