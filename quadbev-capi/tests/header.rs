@@ -6,6 +6,8 @@
 //! offset of fields whose place is easy to get wrong: they are Rust's (`size_of`, `align_of`,
 //! `offset_of`), and the header's constants are the crate's.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -302,4 +304,79 @@ fn c_layouts_and_constants_are_rusts() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let out = Command::new(&exe).output().expect("run the layout program");
     assert_eq!(String::from_utf8_lossy(&out.stdout), want);
+}
+
+/// The C constants of a blob (`quadbev quantize --constants FILE.h`, written here through
+/// `FirmwareCase::write_c_dir` for the stand-in) compile with `quadbev.h` and are what the
+/// library asks for: arena, model storage, engine state, counts, decoder buffer sizes.
+#[test]
+fn model_constants_header_is_the_librarys_requirements() {
+    use quadbev_host::firmware_case::FirmwareCase;
+    let case = FirmwareCase::stand_in().expect("stand-in case");
+    let dir = work_dir("model-constants");
+    case.write_c_dir(&dir).expect("write the C case");
+    let s = common::Session::new(&case);
+    let r = s.req;
+    let names = [
+        ("QUADBEV_ARENA_BYTES", r.arena_bytes),
+        ("QUADBEV_ARENA_ALIGN", r.arena_align),
+        ("QUADBEV_MODEL_STORAGE_BYTES", s.storage.len()),
+        ("QUADBEV_ENGINE_STATE_BYTES", r.engine_state_bytes),
+        ("QUADBEV_INPUTS", r.input_count as usize),
+        ("QUADBEV_OUTPUTS", r.output_count as usize),
+        ("QUADBEV_MAP_CELLS", r.map_cells),
+        ("QUADBEV_LANE_CELLS", r.lane_cells),
+        ("QUADBEV_OCC_VOXELS", r.occ_voxels),
+        ("QUADBEV_BLOB_BYTES", case.blob.len()),
+        ("QUADBEV_HISTORY", case.warp.slots),
+        (
+            "QUADBEV_WARP_FIRST_INPUT",
+            r.input_count as usize - case.warp.slots,
+        ),
+        ("QUADBEV_WARP_NX", case.warp.grid.nx),
+        ("QUADBEV_WARP_NY", case.warp.grid.ny),
+    ];
+    let mut c = String::from(
+        "#include <stdio.h>\n#include \"quadbev.h\"\n#include \"model.h\"\nint main(void) {\n",
+    );
+    let mut want = String::new();
+    for (k, v) in names {
+        c += &format!("  printf(\"{k} %zu\\n\", (size_t)({k}));\n");
+        want += &format!("{k} {v}\n");
+    }
+    // Floats: the bits of the grid's origin and cell.
+    for (k, v) in [
+        ("QUADBEV_WARP_X_MIN", case.warp.grid.x_min),
+        ("QUADBEV_WARP_Y_MIN", case.warp.grid.y_min),
+        ("QUADBEV_WARP_CELL", case.warp.grid.cell),
+    ] {
+        c += &format!(
+            "  {{ float f = {k}; unsigned u; memcpy(&u, &f, 4); printf(\"{k} %08x\\n\", u); }}\n"
+        );
+        want += &format!("{k} {:08x}\n", v.to_bits());
+    }
+    c = c.replace(
+        "#include <stdio.h>\n",
+        "#include <stdio.h>\n#include <string.h>\n",
+    );
+    c += "  return 0;\n}\n";
+    let src = dir.join("constants.c");
+    let exe = dir.join("constants");
+    std::fs::write(&src, c).expect("write constants.c");
+    let o = Command::new("gcc")
+        .args(["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-I"])
+        .arg(crate_dir().join("include"))
+        .arg("-I")
+        .arg(&dir)
+        .arg(&src)
+        .arg("-o")
+        .arg(&exe)
+        .output()
+        .expect("run gcc");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = Command::new(&exe)
+        .output()
+        .expect("run the constants program");
+    assert_eq!(String::from_utf8_lossy(&out.stdout), want);
+    drop(s);
 }
