@@ -170,7 +170,7 @@ typedef int32_t QbStatus;
 #endif // __cplusplus
 
 /*
- What a graph output is for ([`Role`] codes of the blob's Heads section).
+ What a graph output is for (`Role` codes of the blob's Heads section).
  */
 enum QbRole
 #if defined(__cplusplus) || __STDC_VERSION__ >= 202311L
@@ -235,7 +235,7 @@ typedef uint32_t QbRole;
 #endif // __cplusplus
 
 /*
- Head bits of a head mask and head numbers of [`qb_model_head_grid`].
+ Head bits of a head mask and head numbers of `qb_model_head_grid`.
  */
 enum QbHead
 #if defined(__cplusplus) || __STDC_VERSION__ >= 202311L
@@ -268,7 +268,7 @@ typedef uint32_t QbHead;
 #endif // __cplusplus
 
 /*
- Element type of a tensor in [`QbTensorInfo::elem`].
+ Element type of a tensor in `QbTensorInfo.elem`.
  */
 enum QbElem
 #if defined(__cplusplus) || __STDC_VERSION__ >= 202311L
@@ -337,7 +337,7 @@ typedef struct QbFrameReport {
    */
   uint64_t frame;
   /*
-   Heads that ran ([`crate::model::QbHead`] bits).
+   Heads that ran (`QbHead` bits).
    */
   uint32_t mask;
   /*
@@ -499,7 +499,7 @@ typedef struct QbWarpConfig {
    */
   uint32_t first_input;
   /*
-   History slots (graph inputs that are warp grids), at most [`QB_MAX_HISTORY`].
+   History slots (graph inputs that are warp grids), at most `QB_MAX_HISTORY`.
    */
   uint32_t slots;
   /*
@@ -567,7 +567,7 @@ typedef struct QbTensorInfo {
    */
   uint32_t c;
   /*
-   Element type ([`QbElem`]).
+   Element type (`QbElem`).
    */
   uint32_t elem;
   /*
@@ -624,12 +624,12 @@ typedef struct QbRequirements {
    */
   size_t scratch_align;
   /*
-   Bytes of engine state ([`crate::layout::QB_ENGINE_FIXED_BYTES`] + 2 x lane cells +
+   Bytes of engine state (`QB_ENGINE_FIXED_BYTES` + 2 x lane cells +
    map cells + occupancy voxels).
    */
   size_t engine_state_bytes;
   /*
-   Alignment of the engine state's start ([`QB_STATE_ALIGN`]).
+   Alignment of the engine state's start (`QB_STATE_ALIGN`).
    */
   size_t state_align;
   /*
@@ -641,7 +641,7 @@ typedef struct QbRequirements {
    */
   uint32_t output_count;
   /*
-   Heads the Heads section decodes ([`QbHead`] bits).
+   Heads the Heads section decodes (`QbHead` bits).
    */
   uint32_t decoded_heads;
   /*
@@ -722,7 +722,7 @@ extern "C" {
 #endif // __cplusplus
 
 /*
- [`QB_ABI_VERSION`] of the linked library (compare with the header's).
+ `QB_ABI_VERSION` of the linked library (compare with the header's).
 
  Thread safety: reentrant.
  */
@@ -735,13 +735,13 @@ uint32_t qb_abi_version(void);
  again gives the same report.
 
  Errors: a handle that is not a live engine, a misaligned `out`, no frame run since init
- or reset ([`QbStatus::QbErrNoFrame`]), a decoder failure ([`QbStatus::QbErrRun`]).
+ or reset (`QB_ERR_NO_FRAME`), a decoder failure (`QB_ERR_RUN`).
 
  Thread safety: not thread-safe with any other call on the same engine.
 
  # Safety
 
- `engine` is NULL or the engine state; `out` is NULL or a writable [`QbFrameReport`].
+ `engine` is NULL or the engine state; `out` is NULL or a writable `QbFrameReport`.
  */
 QbStatus qb_engine_decode(struct QbEngine *engine, struct QbFrameReport *out);
 
@@ -749,14 +749,14 @@ QbStatus qb_engine_decode(struct QbEngine *engine, struct QbFrameReport *out);
  Copies the latest decoded boxes (copy-out convention of the module doc).
 
  Errors: a handle that is not a live engine, NULL `count`, a NULL (with `capacity > 0`) or
- misaligned array, no decoded detection yet ([`QbStatus::QbErrNoFrame`]), more boxes than
- `capacity` ([`QbStatus::QbErrBufferTooSmall`]).
+ misaligned array, no decoded detection yet (`QB_ERR_NO_FRAME`), more boxes than
+ `capacity` (`QB_ERR_BUFFER_TOO_SMALL`).
 
  Thread safety: not thread-safe with any other call on the same engine.
 
  # Safety
 
- `engine` is NULL or the engine state; `out` is NULL or `capacity` writable [`QbBox`]es;
+ `engine` is NULL or the engine state; `out` is NULL or `capacity` writable `QbBox`es;
  `count` is NULL or a writable `size_t`.
  */
 QbStatus qb_engine_boxes(struct QbEngine *engine,
@@ -767,11 +767,11 @@ QbStatus qb_engine_boxes(struct QbEngine *engine,
 /*
  Copies the latest decoded lanes and their points: lane `i` is `lanes[i]`, its points
  `points[lanes[i].first_point ..][.. lanes[i].point_count]`. Writes the totals to
- `*lane_count` and `*point_count`; [`QbStatus::QbErrBufferTooSmall`] when either array is
+ `*lane_count` and `*point_count`; `QB_ERR_BUFFER_TOO_SMALL` when either array is
  too small (the lanes and points that fit are written; a lane's `first_point` may then
  point past the written points).
 
- Errors: as [`qb_engine_boxes`] (no decoded lanes yet: [`QbStatus::QbErrNoFrame`]).
+ Errors: as `qb_engine_boxes` (no decoded lanes yet: `QB_ERR_NO_FRAME`).
 
  Thread safety: not thread-safe with any other call on the same engine.
 
@@ -792,14 +792,14 @@ QbStatus qb_engine_lanes(struct QbEngine *engine,
  Copies the cells of the latest decoded map that have at least one class, in row-major
  order (copy-out convention of the module doc).
 
- Errors: as [`qb_engine_boxes`] (no decoded map yet: [`QbStatus::QbErrNoFrame`]).
+ Errors: as `qb_engine_boxes` (no decoded map yet: `QB_ERR_NO_FRAME`).
 
  Thread safety: not thread-safe with any other call on the same engine.
 
  # Safety
 
  `engine` is NULL or the engine state; `out` is NULL or `capacity` writable
- [`QbMapCell`]s; `count` is NULL or a writable `size_t`.
+ `QbMapCell`s; `count` is NULL or a writable `size_t`.
  */
 QbStatus qb_engine_map_cells(struct QbEngine *engine,
                              struct QbMapCell *out,
@@ -811,14 +811,14 @@ QbStatus qb_engine_map_cells(struct QbEngine *engine,
  occupancy, in index order (row, column, height bin; copy-out convention of the module
  doc).
 
- Errors: as [`qb_engine_boxes`] (no decoded occupancy yet: [`QbStatus::QbErrNoFrame`]).
+ Errors: as `qb_engine_boxes` (no decoded occupancy yet: `QB_ERR_NO_FRAME`).
 
  Thread safety: not thread-safe with any other call on the same engine.
 
  # Safety
 
  `engine` is NULL or the engine state; `out` is NULL or `capacity` writable
- [`QbVoxel`]s; `count` is NULL or a writable `size_t`.
+ `QbVoxel`s; `count` is NULL or a writable `size_t`.
  */
 QbStatus qb_engine_voxels(struct QbEngine *engine,
                           struct QbVoxel *out,
@@ -832,8 +832,8 @@ QbStatus qb_engine_voxels(struct QbEngine *engine,
  1,400 bytes hold any line (64 outputs).
 
  Errors: a handle that is not a live engine, a NULL `buf`, no decoded frame
- ([`QbStatus::QbErrNoFrame`]), a buffer too small for the line and its NUL
- ([`QbStatus::QbErrBufferTooSmall`]; `buf` then holds an empty string when `len > 0`).
+ (`QB_ERR_NO_FRAME`), a buffer too small for the line and its NUL
+ (`QB_ERR_BUFFER_TOO_SMALL`; `buf` then holds an empty string when `len > 0`).
 
  Thread safety: not thread-safe with any other call on the same engine.
 
@@ -849,20 +849,20 @@ QbStatus qb_engine_report_line(struct QbEngine *engine, char *buf, size_t len, s
  history starts empty (real zero).
 
  * `warp`: NULL when the caller writes the history's warp-grid inputs itself (or the model
-   has none), else where they are and their BEV grid; then [`qb_engine_set_ego_pose`]
+   has none), else where they are and their BEV grid; then `qb_engine_set_ego_pose`
    computes them from the ego poses (the firmware's rule: slot `h` warps from the pose `h`
    frames back, the current pose while there is none).
- * `arena`: `arena_bytes` of [`crate::model::QbRequirements`] at `arena_align`;
+ * `arena`: `arena_bytes` of `QbRequirements` at `arena_align`;
  * `scratch`: `scratch_bytes` at `scratch_align` (NULL when 0 bytes are needed);
  * `state`: `engine_state_bytes` at `state_align`; may hold anything but a live engine
-   ([`QbStatus::QbErrBusy`]). The handle points into it.
+   (`QB_ERR_BUSY`). The handle points into it.
 
  The regions must not overlap each other, the blob or the model storage
- ([`QbStatus::QbErrOverlap`]). Larger regions are fine (only the prefix is used).
+ (`QB_ERR_OVERLAP`). Larger regions are fine (only the prefix is used).
 
  Errors: NULL, misaligned or too-small regions, overlap, a handle that is not a live
- model, a bad warp configuration ([`QbStatus::QbErrInvalidArgument`]), a model needing more
- than the library's decoder capacities ([`QbStatus::QbErrCapacity`]). On an error
+ model, a bad warp configuration (`QB_ERR_INVALID_ARGUMENT`), a model needing more
+ than the library's decoder capacities (`QB_ERR_CAPACITY`). On an error
  `*out_engine` is not written.
 
  Thread safety: not thread-safe with any other call on the same model or state.
@@ -870,9 +870,9 @@ QbStatus qb_engine_report_line(struct QbEngine *engine, char *buf, size_t len, s
  # Safety
 
  `model` is NULL or a readable, writable model storage; `warp` is NULL or a readable
- [`QbWarpConfig`]; `arena`, `scratch` and `state` point to that many writable bytes (or
+ `QbWarpConfig`; `arena`, `scratch` and `state` point to that many writable bytes (or
  are NULL) and stay valid and in place, used by nothing else, until
- [`qb_engine_release`]; `out_engine` is NULL or a writable pointer.
+ `qb_engine_release`; `out_engine` is NULL or a writable pointer.
  */
 QbStatus qb_engine_init(struct QbModel *model,
                         const struct QbWarpConfig *warp,
@@ -887,8 +887,8 @@ QbStatus qb_engine_init(struct QbModel *model,
 /*
  Copies `len` bytes into graph input `index`, as the tensor holds them (`int8` values;
  `int32` inputs little endian). `len` must be the input's byte count
- ([`crate::model::qb_model_input_info`]): shorter is [`QbStatus::QbErrBufferTooSmall`],
- longer [`QbStatus::QbErrInvalidArgument`].
+ (`qb_model_input_info`): shorter is `QB_ERR_BUFFER_TOO_SMALL`,
+ longer `QB_ERR_INVALID_ARGUMENT`.
 
  Thread safety: not thread-safe with any other call on the same engine.
 
@@ -902,14 +902,14 @@ QbStatus qb_engine_set_input(struct QbEngine *engine, uint32_t index, const void
 /*
  Writes camera pixels (`uint8_t`, interleaved channels in the input's NHWC order: camera,
  row, column, channel) into graph input `index`, which must be an `int8` input with zero
- point -128 ([`QbStatus::QbErrInvalidArgument`] otherwise): stored as `pixel - 128`.
- Length rules as [`qb_engine_set_input`].
+ point -128 (`QB_ERR_INVALID_ARGUMENT` otherwise): stored as `pixel - 128`.
+ Length rules as `qb_engine_set_input`.
 
  Thread safety: not thread-safe with any other call on the same engine.
 
  # Safety
 
- As [`qb_engine_set_input`].
+ As `qb_engine_set_input`.
  */
 QbStatus qb_engine_set_pixels(struct QbEngine *engine,
                               uint32_t index,
@@ -920,11 +920,11 @@ QbStatus qb_engine_set_pixels(struct QbEngine *engine,
  Sets the ego pose of the frame about to run: writes the warp grid of every history slot
  into its input (slot `h` from the pose `h` frames back; the current pose while the
  engine has seen fewer than `h` frames since init or reset). The pose joins the history
- when the frame runs ([`qb_engine_run`]); calling again before that replaces it.
+ when the frame runs (`qb_engine_run`); calling again before that replaces it.
 
  Errors: a handle that is not a live engine, an engine without warp configuration
- ([`QbStatus::QbErrNoWarp`]), a pose that is not finite or `|yaw| > 65536`, or grid
- coordinates outside the I16F16 range ([`QbStatus::QbErrInvalidArgument`]; the grid inputs
+ (`QB_ERR_NO_WARP`), a pose that is not finite or `|yaw| > 65536`, or grid
+ coordinates outside the I16F16 range (`QB_ERR_INVALID_ARGUMENT`; the grid inputs
  are then unspecified and the pose is not kept).
 
  Thread safety: not thread-safe with any other call on the same engine.
@@ -937,12 +937,12 @@ QbStatus qb_engine_set_ego_pose(struct QbEngine *engine, struct QbEgoPose pose);
 
 /*
  Runs one frame over the inputs as they are now: every op of the shared extractor and of
- the heads in `head_mask` ([`crate::model::QbHead`] bits; 0 runs the extractor only), then
+ the heads in `head_mask` (`QbHead` bits; 0 runs the extractor only), then
  the history update. The outputs of the heads that ran are valid until the next run or
- reset; decode them with [`crate::decode::qb_engine_decode`].
+ reset; decode them with `qb_engine_decode`.
 
- Errors: a handle that is not a live engine, mask bits above [`QB_HEAD_ALL`]
- ([`QbStatus::QbErrInvalidArgument`]), a kernel failure ([`QbStatus::QbErrRun`]; the engine
+ Errors: a handle that is not a live engine, mask bits above `QB_HEAD_ALL`
+ (`QB_ERR_INVALID_ARGUMENT`), a kernel failure (`QB_ERR_RUN`; the engine
  stays usable, the frame's outputs and the history are unspecified: reset to restart).
 
  Thread safety: not thread-safe with any other call on the same engine; engines over the
@@ -969,24 +969,24 @@ QbStatus qb_engine_run(struct QbEngine *engine, uint32_t head_mask);
 QbStatus qb_engine_reset(struct QbEngine *engine);
 
 /*
- Writes a view of the graph output with `role` (a [`crate::model::QbRole`]) to `*out`.
+ Writes a view of the graph output with `role` (a `QbRole`) to `*out`.
 
  Errors: a handle that is not a live engine, NULL or misaligned `out`, a role the model
- has no output for ([`QbStatus::QbErrInvalidArgument`]), no frame run yet
- ([`QbStatus::QbErrNoFrame`]), the role's head not in the last frame's mask
- ([`QbStatus::QbErrHeadNotRun`]).
+ has no output for (`QB_ERR_INVALID_ARGUMENT`), no frame run yet
+ (`QB_ERR_NO_FRAME`), the role's head not in the last frame's mask
+ (`QB_ERR_HEAD_NOT_RUN`).
 
  Thread safety: not thread-safe with any other call on the same engine.
 
  # Safety
 
- `engine` is NULL or the engine state; `out` is NULL or a writable [`QbTensorView`].
+ `engine` is NULL or the engine state; `out` is NULL or a writable `QbTensorView`.
  */
 QbStatus qb_engine_output(struct QbEngine *engine, uint32_t role, struct QbTensorView *out);
 
 /*
  Releases the engine: its state holds no live engine afterwards (a later call with the
- handle is [`QbStatus::QbErrBadHandle`]); arena, scratch and state may be reused, and the
+ handle is `QB_ERR_BAD_HANDLE`); arena, scratch and state may be reused, and the
  model released once no engine is bound to it.
 
  Errors: a handle that is not a live engine.
@@ -1012,7 +1012,7 @@ const char *qb_error_message(int32_t code);
  writes the bytes of model storage its model needs to `*out_bytes`
  (`QB_MODEL_HEADER_BYTES + tensors * QB_MODEL_BYTES_PER_TENSOR`, the same on every target).
 
- `blob` must be aligned as the blob requires (at least 16; [`QbStatus::QbErrBlobMisaligned`]).
+ `blob` must be aligned as the blob requires (at least 16; `QB_ERR_BLOB_MISALIGNED`).
  Errors: NULL `blob` or `out_bytes`, a corrupted, misaligned or unsupported blob.
 
  Thread safety: reentrant (reads the blob only).
@@ -1029,12 +1029,12 @@ QbStatus qb_model_storage_size(const uint8_t *blob, size_t blob_len, size_t *out
  Heads section, in release builds too) into `storage`, and writes the model handle to
  `*out_model`. Nothing is copied: the weights stay in the blob, read in place.
 
- `storage`: at least [`qb_model_storage_size`] bytes aligned to [`QB_STATE_ALIGN`], not
+ `storage`: at least `qb_model_storage_size` bytes aligned to `QB_STATE_ALIGN`, not
  overlapping the blob; it may hold anything before the call (a zeroed static, a released
- model) but not a live model ([`QbStatus::QbErrBusy`]). The handle points into it.
+ model) but not a live model (`QB_ERR_BUSY`). The handle points into it.
 
  Errors: NULL pointers, a misaligned or too-small storage, overlap, a corrupted,
- misaligned or unsupported blob, a model breaking a rule ([`QbStatus::QbErrModelInvalid`]).
+ misaligned or unsupported blob, a model breaking a rule (`QB_ERR_MODEL_INVALID`).
  On an error `*out_model` is not written and the storage holds no live model.
 
  Thread safety: not thread-safe for the same storage; distinct storages may be loaded
@@ -1044,7 +1044,7 @@ QbStatus qb_model_storage_size(const uint8_t *blob, size_t blob_len, size_t *out
 
  `blob` points to `blob_len` readable bytes and `storage` to `storage_len` writable bytes
  (or they are NULL); both stay valid, in place and (the blob) unchanged until
- [`qb_model_release`]. `out_model` is NULL or points to a writable pointer.
+ `qb_model_release`. `out_model` is NULL or points to a writable pointer.
  */
 QbStatus qb_model_load(const uint8_t *blob,
                        size_t blob_len,
@@ -1066,7 +1066,7 @@ QbStatus qb_model_load(const uint8_t *blob,
  # Safety
 
  `model` is NULL or points to readable storage of at least a model handle's size;
- `out` is NULL or points to a writable [`QbRequirements`].
+ `out` is NULL or points to a writable `QbRequirements`.
  */
 QbStatus qb_model_requirements(const struct QbModel *model, struct QbRequirements *out);
 
@@ -1074,50 +1074,50 @@ QbStatus qb_model_requirements(const struct QbModel *model, struct QbRequirement
  Writes the shape and quantization of graph input `index` to `*out`.
 
  Errors: NULL or misaligned pointers, a handle that is not a live model, an index out of
- range ([`QbStatus::QbErrInvalidArgument`]).
+ range (`QB_ERR_INVALID_ARGUMENT`).
 
- Thread safety: as [`qb_model_requirements`].
+ Thread safety: as `qb_model_requirements`.
 
  # Safety
 
- As [`qb_model_requirements`], `out` a writable [`QbTensorInfo`].
+ As `qb_model_requirements`, `out` a writable `QbTensorInfo`.
  */
 QbStatus qb_model_input_info(const struct QbModel *model, uint32_t index, struct QbTensorInfo *out);
 
 /*
- Writes the shape and quantization of the graph output with `role` (a [`QbRole`]) to
+ Writes the shape and quantization of the graph output with `role` (a `QbRole`) to
  `*out`.
 
- Errors: as [`qb_model_input_info`]; a role the model has no output for is
- [`QbStatus::QbErrInvalidArgument`].
+ Errors: as `qb_model_input_info`; a role the model has no output for is
+ `QB_ERR_INVALID_ARGUMENT`.
 
- Thread safety: as [`qb_model_requirements`].
+ Thread safety: as `qb_model_requirements`.
 
  # Safety
 
- As [`qb_model_input_info`].
+ As `qb_model_input_info`.
  */
 QbStatus qb_model_output_info(const struct QbModel *model, uint32_t role, struct QbTensorInfo *out);
 
 /*
- Writes the grid and classes of `head` (one [`QbHead`] value) to `*out`.
+ Writes the grid and classes of `head` (one `QbHead` value) to `*out`.
 
- Errors: as [`qb_model_input_info`]; a head value that is not one head, or a head the
- model does not decode, is [`QbStatus::QbErrInvalidArgument`].
+ Errors: as `qb_model_input_info`; a head value that is not one head, or a head the
+ model does not decode, is `QB_ERR_INVALID_ARGUMENT`.
 
- Thread safety: as [`qb_model_requirements`].
+ Thread safety: as `qb_model_requirements`.
 
  # Safety
 
- As [`qb_model_requirements`], `out` a writable [`QbHeadGrid`].
+ As `qb_model_requirements`, `out` a writable `QbHeadGrid`.
  */
 QbStatus qb_model_head_grid(const struct QbModel *model, uint32_t head, struct QbHeadGrid *out);
 
 /*
  Releases the model: its storage holds no live model afterwards (a later call with the
- handle is [`QbStatus::QbErrBadHandle`]) and may be reused; the blob is no longer read.
+ handle is `QB_ERR_BAD_HANDLE`) and may be reused; the blob is no longer read.
 
- Errors: NULL, misaligned or not-live handles; [`QbStatus::QbErrBusy`] while engines are
+ Errors: NULL, misaligned or not-live handles; `QB_ERR_BUSY` while engines are
  bound to it (release them first).
 
  Thread safety: not thread-safe with any other call on the same model.

@@ -4,7 +4,7 @@
 //!
 //! Copy-out convention: each `qb_engine_<result>` writes at most `capacity` elements and the
 //! total to `*count`; when the total exceeds the capacity the first `capacity` are written
-//! and the call returns [`QbStatus::QbErrBufferTooSmall`] (so `*count` sizes a retry).
+//! and the call returns `QB_ERR_BUFFER_TOO_SMALL` (so `*count` sizes a retry).
 
 use core::ffi::c_char;
 use core::fmt::Write as _;
@@ -37,7 +37,7 @@ pub struct QbLatest {
 pub struct QbFrameReport {
     /// Frame index (0 is the first frame after init or reset).
     pub frame: u64,
-    /// Heads that ran ([`crate::model::QbHead`] bits).
+    /// Heads that ran (`QbHead` bits).
     pub mask: u32,
     /// Graph outputs (entries of `digests` that may be set).
     pub output_count: u32,
@@ -163,13 +163,13 @@ fn c_report(r: &FrameReport, outputs: usize) -> QbFrameReport {
 /// again gives the same report.
 ///
 /// Errors: a handle that is not a live engine, a misaligned `out`, no frame run since init
-/// or reset ([`QbStatus::QbErrNoFrame`]), a decoder failure ([`QbStatus::QbErrRun`]).
+/// or reset (`QB_ERR_NO_FRAME`), a decoder failure (`QB_ERR_RUN`).
 ///
 /// Thread safety: not thread-safe with any other call on the same engine.
 ///
 /// # Safety
 ///
-/// `engine` is NULL or the engine state; `out` is NULL or a writable [`QbFrameReport`].
+/// `engine` is NULL or the engine state; `out` is NULL or a writable `QbFrameReport`.
 #[no_mangle]
 pub unsafe extern "C" fn qb_engine_decode(
     engine: *mut QbEngine,
@@ -226,7 +226,7 @@ fn finish(count: *mut usize, total: usize, cap: usize) -> QbResult<()> {
 ///
 /// # Safety
 ///
-/// As [`engine_mut`].
+/// As `engine_mut`.
 unsafe fn decoded<'a>(engine: *mut QbEngine, head: Head) -> QbResult<&'a mut QbEngine> {
     // Safety: the contract is the caller's.
     let e = unsafe { engine_mut(engine)? };
@@ -239,14 +239,14 @@ unsafe fn decoded<'a>(engine: *mut QbEngine, head: Head) -> QbResult<&'a mut QbE
 /// Copies the latest decoded boxes (copy-out convention of the module doc).
 ///
 /// Errors: a handle that is not a live engine, NULL `count`, a NULL (with `capacity > 0`) or
-/// misaligned array, no decoded detection yet ([`QbStatus::QbErrNoFrame`]), more boxes than
-/// `capacity` ([`QbStatus::QbErrBufferTooSmall`]).
+/// misaligned array, no decoded detection yet (`QB_ERR_NO_FRAME`), more boxes than
+/// `capacity` (`QB_ERR_BUFFER_TOO_SMALL`).
 ///
 /// Thread safety: not thread-safe with any other call on the same engine.
 ///
 /// # Safety
 ///
-/// `engine` is NULL or the engine state; `out` is NULL or `capacity` writable [`QbBox`]es;
+/// `engine` is NULL or the engine state; `out` is NULL or `capacity` writable `QbBox`es;
 /// `count` is NULL or a writable `size_t`.
 #[no_mangle]
 pub unsafe extern "C" fn qb_engine_boxes(
@@ -279,11 +279,11 @@ pub unsafe extern "C" fn qb_engine_boxes(
 
 /// Copies the latest decoded lanes and their points: lane `i` is `lanes[i]`, its points
 /// `points[lanes[i].first_point ..][.. lanes[i].point_count]`. Writes the totals to
-/// `*lane_count` and `*point_count`; [`QbStatus::QbErrBufferTooSmall`] when either array is
+/// `*lane_count` and `*point_count`; `QB_ERR_BUFFER_TOO_SMALL` when either array is
 /// too small (the lanes and points that fit are written; a lane's `first_point` may then
 /// point past the written points).
 ///
-/// Errors: as [`qb_engine_boxes`] (no decoded lanes yet: [`QbStatus::QbErrNoFrame`]).
+/// Errors: as `qb_engine_boxes` (no decoded lanes yet: `QB_ERR_NO_FRAME`).
 ///
 /// Thread safety: not thread-safe with any other call on the same engine.
 ///
@@ -351,14 +351,14 @@ pub unsafe extern "C" fn qb_engine_lanes(
 /// Copies the cells of the latest decoded map that have at least one class, in row-major
 /// order (copy-out convention of the module doc).
 ///
-/// Errors: as [`qb_engine_boxes`] (no decoded map yet: [`QbStatus::QbErrNoFrame`]).
+/// Errors: as `qb_engine_boxes` (no decoded map yet: `QB_ERR_NO_FRAME`).
 ///
 /// Thread safety: not thread-safe with any other call on the same engine.
 ///
 /// # Safety
 ///
 /// `engine` is NULL or the engine state; `out` is NULL or `capacity` writable
-/// [`QbMapCell`]s; `count` is NULL or a writable `size_t`.
+/// `QbMapCell`s; `count` is NULL or a writable `size_t`.
 #[no_mangle]
 pub unsafe extern "C" fn qb_engine_map_cells(
     engine: *mut QbEngine,
@@ -403,14 +403,14 @@ pub unsafe extern "C" fn qb_engine_map_cells(
 /// occupancy, in index order (row, column, height bin; copy-out convention of the module
 /// doc).
 ///
-/// Errors: as [`qb_engine_boxes`] (no decoded occupancy yet: [`QbStatus::QbErrNoFrame`]).
+/// Errors: as `qb_engine_boxes` (no decoded occupancy yet: `QB_ERR_NO_FRAME`).
 ///
 /// Thread safety: not thread-safe with any other call on the same engine.
 ///
 /// # Safety
 ///
 /// `engine` is NULL or the engine state; `out` is NULL or `capacity` writable
-/// [`QbVoxel`]s; `count` is NULL or a writable `size_t`.
+/// `QbVoxel`s; `count` is NULL or a writable `size_t`.
 #[no_mangle]
 pub unsafe extern "C" fn qb_engine_voxels(
     engine: *mut QbEngine,
@@ -486,8 +486,8 @@ impl core::fmt::Write for Cursor<'_> {
 /// 1,400 bytes hold any line (64 outputs).
 ///
 /// Errors: a handle that is not a live engine, a NULL `buf`, no decoded frame
-/// ([`QbStatus::QbErrNoFrame`]), a buffer too small for the line and its NUL
-/// ([`QbStatus::QbErrBufferTooSmall`]; `buf` then holds an empty string when `len > 0`).
+/// (`QB_ERR_NO_FRAME`), a buffer too small for the line and its NUL
+/// (`QB_ERR_BUFFER_TOO_SMALL`; `buf` then holds an empty string when `len > 0`).
 ///
 /// Thread safety: not thread-safe with any other call on the same engine.
 ///

@@ -1,9 +1,9 @@
 //! The engine handle: a model bound to the caller's arena, conv scratch and engine state;
 //! inputs, ego pose, one frame with a head mask, head outputs by role.
 //!
-//! A [`QbEngine`] lives at the start of the caller's engine state (size and alignment from
-//! [`crate::model::qb_model_requirements`]); the frame decoder's buffers follow it. Arena,
-//! scratch and state must stay in place until [`qb_engine_release`].
+//! A `QbEngine` lives at the start of the caller's engine state (size and alignment from
+//! `qb_model_requirements`); the frame decoder's buffers follow it. Arena,
+//! scratch and state must stay in place until `qb_engine_release`.
 
 use core::ffi::c_void;
 use core::mem::{align_of, size_of};
@@ -45,7 +45,7 @@ pub struct QbWarpConfig {
     /// Graph input of history slot 1 (the previous frame); slot `h` is input
     /// `first_input + h - 1`.
     pub first_input: u32,
-    /// History slots (graph inputs that are warp grids), at most [`QB_MAX_HISTORY`].
+    /// History slots (graph inputs that are warp grids), at most `QB_MAX_HISTORY`.
     pub slots: u32,
     /// Lower x bound of the BEV grid (metres, ego x forward).
     pub x_min: f32,
@@ -125,7 +125,7 @@ pub(crate) fn scratch_bytes(m: &Model<'_>) -> QbResult<usize> {
 ///
 /// # Safety
 ///
-/// `h` is non-NULL, aligned for [`QbEngine`] and `size_of::<QbEngine>()` bytes from it are
+/// `h` is non-NULL, aligned for `QbEngine` and `size_of::<QbEngine>()` bytes from it are
 /// readable.
 unsafe fn is_live(h: *const QbEngine) -> bool {
     // Safety: raw-pointer reads of plain integer fields (any bit pattern is a value); no
@@ -191,20 +191,20 @@ fn check_warp(m: &Model<'_>, w: &QbWarpConfig) -> QbResult<Warp> {
 /// history starts empty (real zero).
 ///
 /// * `warp`: NULL when the caller writes the history's warp-grid inputs itself (or the model
-///   has none), else where they are and their BEV grid; then [`qb_engine_set_ego_pose`]
+///   has none), else where they are and their BEV grid; then `qb_engine_set_ego_pose`
 ///   computes them from the ego poses (the firmware's rule: slot `h` warps from the pose `h`
 ///   frames back, the current pose while there is none).
-/// * `arena`: `arena_bytes` of [`crate::model::QbRequirements`] at `arena_align`;
+/// * `arena`: `arena_bytes` of `QbRequirements` at `arena_align`;
 /// * `scratch`: `scratch_bytes` at `scratch_align` (NULL when 0 bytes are needed);
 /// * `state`: `engine_state_bytes` at `state_align`; may hold anything but a live engine
-///   ([`QbStatus::QbErrBusy`]). The handle points into it.
+///   (`QB_ERR_BUSY`). The handle points into it.
 ///
 /// The regions must not overlap each other, the blob or the model storage
-/// ([`QbStatus::QbErrOverlap`]). Larger regions are fine (only the prefix is used).
+/// (`QB_ERR_OVERLAP`). Larger regions are fine (only the prefix is used).
 ///
 /// Errors: NULL, misaligned or too-small regions, overlap, a handle that is not a live
-/// model, a bad warp configuration ([`QbStatus::QbErrInvalidArgument`]), a model needing more
-/// than the library's decoder capacities ([`QbStatus::QbErrCapacity`]). On an error
+/// model, a bad warp configuration (`QB_ERR_INVALID_ARGUMENT`), a model needing more
+/// than the library's decoder capacities (`QB_ERR_CAPACITY`). On an error
 /// `*out_engine` is not written.
 ///
 /// Thread safety: not thread-safe with any other call on the same model or state.
@@ -212,9 +212,9 @@ fn check_warp(m: &Model<'_>, w: &QbWarpConfig) -> QbResult<Warp> {
 /// # Safety
 ///
 /// `model` is NULL or a readable, writable model storage; `warp` is NULL or a readable
-/// [`QbWarpConfig`]; `arena`, `scratch` and `state` point to that many writable bytes (or
+/// `QbWarpConfig`; `arena`, `scratch` and `state` point to that many writable bytes (or
 /// are NULL) and stay valid and in place, used by nothing else, until
-/// [`qb_engine_release`]; `out_engine` is NULL or a writable pointer.
+/// `qb_engine_release`; `out_engine` is NULL or a writable pointer.
 #[no_mangle]
 #[allow(clippy::too_many_arguments)]
 pub unsafe extern "C" fn qb_engine_init(
@@ -356,8 +356,8 @@ fn input_slot(e: &mut QbEngine, index: u32) -> QbResult<&mut [i8]> {
 
 /// Copies `len` bytes into graph input `index`, as the tensor holds them (`int8` values;
 /// `int32` inputs little endian). `len` must be the input's byte count
-/// ([`crate::model::qb_model_input_info`]): shorter is [`QbStatus::QbErrBufferTooSmall`],
-/// longer [`QbStatus::QbErrInvalidArgument`].
+/// (`qb_model_input_info`): shorter is `QB_ERR_BUFFER_TOO_SMALL`,
+/// longer `QB_ERR_INVALID_ARGUMENT`.
 ///
 /// Thread safety: not thread-safe with any other call on the same engine.
 ///
@@ -396,14 +396,14 @@ pub unsafe extern "C" fn qb_engine_set_input(
 
 /// Writes camera pixels (`uint8_t`, interleaved channels in the input's NHWC order: camera,
 /// row, column, channel) into graph input `index`, which must be an `int8` input with zero
-/// point -128 ([`QbStatus::QbErrInvalidArgument`] otherwise): stored as `pixel - 128`.
-/// Length rules as [`qb_engine_set_input`].
+/// point -128 (`QB_ERR_INVALID_ARGUMENT` otherwise): stored as `pixel - 128`.
+/// Length rules as `qb_engine_set_input`.
 ///
 /// Thread safety: not thread-safe with any other call on the same engine.
 ///
 /// # Safety
 ///
-/// As [`qb_engine_set_input`].
+/// As `qb_engine_set_input`.
 #[no_mangle]
 pub unsafe extern "C" fn qb_engine_set_pixels(
     engine: *mut QbEngine,
@@ -446,11 +446,11 @@ pub unsafe extern "C" fn qb_engine_set_pixels(
 /// Sets the ego pose of the frame about to run: writes the warp grid of every history slot
 /// into its input (slot `h` from the pose `h` frames back; the current pose while the
 /// engine has seen fewer than `h` frames since init or reset). The pose joins the history
-/// when the frame runs ([`qb_engine_run`]); calling again before that replaces it.
+/// when the frame runs (`qb_engine_run`); calling again before that replaces it.
 ///
 /// Errors: a handle that is not a live engine, an engine without warp configuration
-/// ([`QbStatus::QbErrNoWarp`]), a pose that is not finite or `|yaw| > 65536`, or grid
-/// coordinates outside the I16F16 range ([`QbStatus::QbErrInvalidArgument`]; the grid inputs
+/// (`QB_ERR_NO_WARP`), a pose that is not finite or `|yaw| > 65536`, or grid
+/// coordinates outside the I16F16 range (`QB_ERR_INVALID_ARGUMENT`; the grid inputs
 /// are then unspecified and the pose is not kept).
 ///
 /// Thread safety: not thread-safe with any other call on the same engine.
@@ -496,12 +496,12 @@ pub unsafe extern "C" fn qb_engine_set_ego_pose(
 }
 
 /// Runs one frame over the inputs as they are now: every op of the shared extractor and of
-/// the heads in `head_mask` ([`crate::model::QbHead`] bits; 0 runs the extractor only), then
+/// the heads in `head_mask` (`QbHead` bits; 0 runs the extractor only), then
 /// the history update. The outputs of the heads that ran are valid until the next run or
-/// reset; decode them with [`crate::decode::qb_engine_decode`].
+/// reset; decode them with `qb_engine_decode`.
 ///
-/// Errors: a handle that is not a live engine, mask bits above [`QB_HEAD_ALL`]
-/// ([`QbStatus::QbErrInvalidArgument`]), a kernel failure ([`QbStatus::QbErrRun`]; the engine
+/// Errors: a handle that is not a live engine, mask bits above `QB_HEAD_ALL`
+/// (`QB_ERR_INVALID_ARGUMENT`), a kernel failure (`QB_ERR_RUN`; the engine
 /// stays usable, the frame's outputs and the history are unspecified: reset to restart).
 ///
 /// Thread safety: not thread-safe with any other call on the same engine; engines over the
@@ -563,18 +563,18 @@ pub unsafe extern "C" fn qb_engine_reset(engine: *mut QbEngine) -> QbStatus {
     })())
 }
 
-/// Writes a view of the graph output with `role` (a [`crate::model::QbRole`]) to `*out`.
+/// Writes a view of the graph output with `role` (a `QbRole`) to `*out`.
 ///
 /// Errors: a handle that is not a live engine, NULL or misaligned `out`, a role the model
-/// has no output for ([`QbStatus::QbErrInvalidArgument`]), no frame run yet
-/// ([`QbStatus::QbErrNoFrame`]), the role's head not in the last frame's mask
-/// ([`QbStatus::QbErrHeadNotRun`]).
+/// has no output for (`QB_ERR_INVALID_ARGUMENT`), no frame run yet
+/// (`QB_ERR_NO_FRAME`), the role's head not in the last frame's mask
+/// (`QB_ERR_HEAD_NOT_RUN`).
 ///
 /// Thread safety: not thread-safe with any other call on the same engine.
 ///
 /// # Safety
 ///
-/// `engine` is NULL or the engine state; `out` is NULL or a writable [`QbTensorView`].
+/// `engine` is NULL or the engine state; `out` is NULL or a writable `QbTensorView`.
 #[no_mangle]
 pub unsafe extern "C" fn qb_engine_output(
     engine: *mut QbEngine,
@@ -619,7 +619,7 @@ pub unsafe extern "C" fn qb_engine_output(
 }
 
 /// Releases the engine: its state holds no live engine afterwards (a later call with the
-/// handle is [`QbStatus::QbErrBadHandle`]); arena, scratch and state may be reused, and the
+/// handle is `QB_ERR_BAD_HANDLE`); arena, scratch and state may be reused, and the
 /// model released once no engine is bound to it.
 ///
 /// Errors: a handle that is not a live engine.

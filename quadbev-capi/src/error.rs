@@ -1,6 +1,6 @@
-//! Status codes: every `qb_` function returns a [`QbStatus`]; [`qb_error_message`] names each.
+//! Status codes: every `qb_` function returns a `QbStatus`; `qb_error_message` names each.
 //!
-//! The core's [`Error`] is mapped to a code by what the integrator can do about it (fix a
+//! The core's `Error` is mapped to a code by what the integrator can do about it (fix a
 //! pointer, give more memory, ship another blob); the detail of a core error is dropped at the
 //! boundary (a static message per code, no formatting, no allocation).
 

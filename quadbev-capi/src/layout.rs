@@ -6,12 +6,12 @@
 //! So the host (`quadbev quantize --constants-c`) computes the exact byte counts an ECU build
 //! needs, and C code can reserve them statically:
 //!
-//! * model storage: [`QB_MODEL_HEADER_BYTES`] + tensors x [`QB_MODEL_BYTES_PER_TENSOR`]
+//! * model storage: `QB_MODEL_HEADER_BYTES` + tensors x `QB_MODEL_BYTES_PER_TENSOR`
 //!   (the checked tensor records for the model's life, the memory plan's load scratch);
-//! * engine state: [`QB_ENGINE_FIXED_BYTES`] + 2 x lane cells + map cells + occupancy voxels
+//! * engine state: `QB_ENGINE_FIXED_BYTES` + 2 x lane cells + map cells + occupancy voxels
 //!   (the engine, the frame decoder and its buffers at this library's capacities).
 //!
-//! Each region starts at a multiple of [`QB_STATE_ALIGN`] from the storage's start, which
+//! Each region starts at a multiple of `QB_STATE_ALIGN` from the storage's start, which
 //! must itself be aligned to it.
 
 use core::mem::{align_of, size_of};
@@ -46,7 +46,7 @@ pub const QB_MAX_HISTORY: usize = 16;
 
 /// Bytes of the model storage's header slot (the model handle).
 pub const QB_MODEL_HEADER_BYTES: usize = 2048;
-/// Bytes reserved per tensor record ([`TensorEntry`]).
+/// Bytes reserved per tensor record (`TensorEntry`).
 const ENTRY_SLOT: usize = 96;
 /// Bytes reserved per memory-plan tensor (load scratch).
 const PLAN_TENSOR_SLOT: usize = 64;
@@ -106,11 +106,11 @@ const _: () = {
 /// Byte offsets of the model storage's regions for `tensors` tensors.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct ModelLayout {
-    /// [`TensorEntry`] array.
+    /// `TensorEntry` array.
     pub entries: usize,
-    /// Plan [`Tensor`] array.
+    /// Plan `Tensor` array.
     pub plan_tensors: usize,
-    /// Plan [`Placement`] array.
+    /// Plan `Placement` array.
     pub placements: usize,
     /// `u16` sort scratch.
     pub order: usize,
@@ -147,9 +147,9 @@ impl ModelLayout {
 /// Byte offsets of the engine state's regions.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct EngineLayout {
-    /// [`Boxes`].
+    /// `Boxes`.
     pub boxes: usize,
-    /// [`Lanes`].
+    /// `Lanes`.
     pub lanes: usize,
     /// Lane labels (`u16` per lane cell).
     pub labels: usize,

@@ -2,20 +2,20 @@
 //!
 //! A `no_std` static library (no allocation, no OS) with the header `include/quadbev.h`,
 //! generated from this crate by cbindgen (`tests/header.rs` keeps it in step). Every function
-//! has the prefix `qb_` and returns a [`QbStatus`] (`QB_OK` = 0); [`qb_error_message`] names
+//! has the prefix `qb_` and returns a `QbStatus` (`QB_OK` = 0); `qb_error_message` names
 //! every code.
 //!
 //! # The calls
 //!
-//! 1. [`qb_model_storage_size`] then [`qb_model_load`]: the blob checked in place (every
+//! 1. `qb_model_storage_size` then `qb_model_load`: the blob checked in place (every
 //!    checksum and load rule of `quadbev-core`, in release builds too) over caller storage;
 //!    the weights are read from the blob, never copied.
-//! 2. [`qb_model_requirements`]: arena bytes and alignment, conv scratch bytes, engine-state
-//!    bytes; then [`qb_engine_init`] over the caller's arena, scratch and state.
-//! 3. Per frame: [`qb_engine_set_pixels`] / [`qb_engine_set_input`] and
-//!    [`qb_engine_set_ego_pose`]; [`qb_engine_run`] with a head mask; [`qb_engine_decode`]
-//!    (the frame report), then [`qb_engine_boxes`], [`qb_engine_lanes`],
-//!    [`qb_engine_map_cells`], [`qb_engine_voxels`] or [`qb_engine_output`] (raw head
+//! 2. `qb_model_requirements`: arena bytes and alignment, conv scratch bytes, engine-state
+//!    bytes; then `qb_engine_init` over the caller's arena, scratch and state.
+//! 3. Per frame: `qb_engine_set_pixels` / `qb_engine_set_input` and
+//!    `qb_engine_set_ego_pose`; `qb_engine_run` with a head mask; `qb_engine_decode`
+//!    (the frame report), then `qb_engine_boxes`, `qb_engine_lanes`,
+//!    `qb_engine_map_cells`, `qb_engine_voxels` or `qb_engine_output` (raw head
 //!    outputs by role).
 //!
 //! # No undefined behaviour from bad arguments
@@ -25,7 +25,7 @@
 //! against the model, before any becomes a Rust reference. Handles point into caller
 //! storage and carry a magic, an ABI version and their own address: storage that was never
 //! initialised (a zeroed static or stale bytes), a released handle, a moved or copied state,
-//! or a model handle passed as an engine is [`QbStatus::QbErrBadHandle`], not undefined
+//! or a model handle passed as an engine is `QB_ERR_BAD_HANDLE`, not undefined
 //! behaviour. What cannot be checked is the caller's contract, stated per function: a
 //! non-NULL pointer points to the memory it claims, which stays valid while a handle uses it.
 //!
@@ -43,9 +43,9 @@
 //!
 //! # Memory
 //!
-//! Caller memory only ([`layout`] gives the formulas): the blob (flash, read in place), model
+//! Caller memory only (`layout` gives the formulas): the blob (flash, read in place), model
 //! storage, arena, conv scratch and engine state. Stack: the core's (a convolution's
-//! multipliers, 8 KiB) plus the decoder's top-K candidates of [`QB_MAX_TOP_K`] entries.
+//! multipliers, 8 KiB) plus the decoder's top-K candidates of `QB_MAX_TOP_K` entries.
 //!
 //! # Thread safety
 //!
@@ -81,7 +81,7 @@ pub use model::*;
 /// Version of this ABI: structs, handles and codes (part of every handle).
 pub const QB_ABI_VERSION: u32 = 1;
 
-/// [`QB_ABI_VERSION`] of the linked library (compare with the header's).
+/// `QB_ABI_VERSION` of the linked library (compare with the header's).
 ///
 /// Thread safety: reentrant.
 #[no_mangle]

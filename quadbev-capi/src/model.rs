@@ -1,10 +1,10 @@
 //! The model handle: a blob loaded and checked in place over caller storage, and what an
 //! engine over it needs.
 //!
-//! A [`QbModel`] lives at the start of the caller's model storage (size from
-//! [`qb_model_storage_size`], alignment [`QB_STATE_ALIGN`]); the checked tensor records follow
+//! A `QbModel` lives at the start of the caller's model storage (size from
+//! `qb_model_storage_size`, alignment `QB_STATE_ALIGN`); the checked tensor records follow
 //! it. The handle borrows the blob: blob and storage must stay in place, unchanged, until
-//! [`qb_model_release`].
+//! `qb_model_release`.
 
 use core::ffi::c_void;
 use core::mem::{align_of, size_of};
@@ -46,7 +46,7 @@ pub struct QbModel {
     pub(crate) sizes: BufferSizes,
 }
 
-/// Element type of a tensor in [`QbTensorInfo::elem`].
+/// Element type of a tensor in `QbTensorInfo.elem`.
 #[repr(u32)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum QbElem {
@@ -58,7 +58,7 @@ pub enum QbElem {
     QbElemI32 = 2,
 }
 
-/// What a graph output is for ([`Role`] codes of the blob's Heads section).
+/// What a graph output is for (`Role` codes of the blob's Heads section).
 #[repr(u32)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum QbRole {
@@ -88,7 +88,7 @@ pub enum QbRole {
     QbRoleOccLogits = 12,
 }
 
-/// Head bits of a head mask and head numbers of [`qb_model_head_grid`].
+/// Head bits of a head mask and head numbers of `qb_model_head_grid`.
 #[repr(u32)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum QbHead {
@@ -119,7 +119,7 @@ pub struct QbTensorInfo {
     pub w: u32,
     /// Channels (innermost).
     pub c: u32,
-    /// Element type ([`QbElem`]).
+    /// Element type (`QbElem`).
     pub elem: u32,
     /// Non-zero: kept across frames (history).
     pub persistent: u32,
@@ -141,16 +141,16 @@ pub struct QbRequirements {
     pub scratch_bytes: usize,
     /// Alignment of the scratch's start (bytes).
     pub scratch_align: usize,
-    /// Bytes of engine state ([`crate::layout::QB_ENGINE_FIXED_BYTES`] + 2 x lane cells +
+    /// Bytes of engine state (`QB_ENGINE_FIXED_BYTES` + 2 x lane cells +
     /// map cells + occupancy voxels).
     pub engine_state_bytes: usize,
-    /// Alignment of the engine state's start ([`QB_STATE_ALIGN`]).
+    /// Alignment of the engine state's start (`QB_STATE_ALIGN`).
     pub state_align: usize,
     /// Graph inputs.
     pub input_count: u32,
     /// Graph outputs.
     pub output_count: u32,
-    /// Heads the Heads section decodes ([`QbHead`] bits).
+    /// Heads the Heads section decodes (`QbHead` bits).
     pub decoded_heads: u32,
     /// Map cells (rows x cols of the map head; 0 without one).
     pub map_cells: usize,
@@ -229,7 +229,7 @@ fn tensor_count(blob: &Blob<'_>) -> QbResult<usize> {
 /// writes the bytes of model storage its model needs to `*out_bytes`
 /// (`QB_MODEL_HEADER_BYTES + tensors * QB_MODEL_BYTES_PER_TENSOR`, the same on every target).
 ///
-/// `blob` must be aligned as the blob requires (at least 16; [`QbStatus::QbErrBlobMisaligned`]).
+/// `blob` must be aligned as the blob requires (at least 16; `QB_ERR_BLOB_MISALIGNED`).
 /// Errors: NULL `blob` or `out_bytes`, a corrupted, misaligned or unsupported blob.
 ///
 /// Thread safety: reentrant (reads the blob only).
@@ -271,12 +271,12 @@ unsafe fn fill<T: Copy>(base: *mut T, n: usize, v: T) {
 /// Heads section, in release builds too) into `storage`, and writes the model handle to
 /// `*out_model`. Nothing is copied: the weights stay in the blob, read in place.
 ///
-/// `storage`: at least [`qb_model_storage_size`] bytes aligned to [`QB_STATE_ALIGN`], not
+/// `storage`: at least `qb_model_storage_size` bytes aligned to `QB_STATE_ALIGN`, not
 /// overlapping the blob; it may hold anything before the call (a zeroed static, a released
-/// model) but not a live model ([`QbStatus::QbErrBusy`]). The handle points into it.
+/// model) but not a live model (`QB_ERR_BUSY`). The handle points into it.
 ///
 /// Errors: NULL pointers, a misaligned or too-small storage, overlap, a corrupted,
-/// misaligned or unsupported blob, a model breaking a rule ([`QbStatus::QbErrModelInvalid`]).
+/// misaligned or unsupported blob, a model breaking a rule (`QB_ERR_MODEL_INVALID`).
 /// On an error `*out_model` is not written and the storage holds no live model.
 ///
 /// Thread safety: not thread-safe for the same storage; distinct storages may be loaded
@@ -286,7 +286,7 @@ unsafe fn fill<T: Copy>(base: *mut T, n: usize, v: T) {
 ///
 /// `blob` points to `blob_len` readable bytes and `storage` to `storage_len` writable bytes
 /// (or they are NULL); both stay valid, in place and (the blob) unchanged until
-/// [`qb_model_release`]. `out_model` is NULL or points to a writable pointer.
+/// `qb_model_release`. `out_model` is NULL or points to a writable pointer.
 #[no_mangle]
 pub unsafe extern "C" fn qb_model_load(
     blob: *const u8,
@@ -374,7 +374,7 @@ pub unsafe extern "C" fn qb_model_load(
 ///
 /// # Safety
 ///
-/// `h` is non-NULL, aligned for [`QbModel`] and `size_of::<QbModel>()` bytes from it are
+/// `h` is non-NULL, aligned for `QbModel` and `size_of::<QbModel>()` bytes from it are
 /// readable.
 unsafe fn is_live(h: *const QbModel) -> bool {
     // Safety: the fields are read through raw pointers (no reference to a possibly
@@ -407,11 +407,11 @@ pub(crate) unsafe fn model_mut<'a>(h: *mut QbModel) -> QbResult<&'a mut QbModel>
     Ok(unsafe { &mut *h })
 }
 
-/// [`model_mut`] for read-only calls.
+/// `model_mut` for read-only calls.
 ///
 /// # Safety
 ///
-/// As [`model_mut`].
+/// As `model_mut`.
 pub(crate) unsafe fn model_ref<'a>(h: *const QbModel) -> QbResult<&'a QbModel> {
     // Safety: as `model_mut`; the reference is shared.
     unsafe { model_mut(h.cast_mut()).map(|m| &*m) }
@@ -458,7 +458,7 @@ impl QbModel {
         })
     }
 
-    /// The graph output index of `role` (a [`QbRole`] code).
+    /// The graph output index of `role` (a `QbRole` code).
     pub(crate) fn output_of_role(&self, role: u32) -> QbResult<usize> {
         let code = u8::try_from(role).map_err(|_| QbStatus::QbErrInvalidArgument)?;
         let r = match Role::from_code(code) {
@@ -505,7 +505,7 @@ pub(crate) fn tensor_info(d: &TensorDesc) -> QbResult<QbTensorInfo> {
 /// # Safety
 ///
 /// `model` is NULL or points to readable storage of at least a model handle's size;
-/// `out` is NULL or points to a writable [`QbRequirements`].
+/// `out` is NULL or points to a writable `QbRequirements`.
 #[no_mangle]
 pub unsafe extern "C" fn qb_model_requirements(
     model: *const QbModel,
@@ -523,13 +523,13 @@ pub unsafe extern "C" fn qb_model_requirements(
 /// Writes the shape and quantization of graph input `index` to `*out`.
 ///
 /// Errors: NULL or misaligned pointers, a handle that is not a live model, an index out of
-/// range ([`QbStatus::QbErrInvalidArgument`]).
+/// range (`QB_ERR_INVALID_ARGUMENT`).
 ///
-/// Thread safety: as [`qb_model_requirements`].
+/// Thread safety: as `qb_model_requirements`.
 ///
 /// # Safety
 ///
-/// As [`qb_model_requirements`], `out` a writable [`QbTensorInfo`].
+/// As `qb_model_requirements`, `out` a writable `QbTensorInfo`.
 #[no_mangle]
 pub unsafe extern "C" fn qb_model_input_info(
     model: *const QbModel,
@@ -554,17 +554,17 @@ pub unsafe extern "C" fn qb_model_input_info(
     })())
 }
 
-/// Writes the shape and quantization of the graph output with `role` (a [`QbRole`]) to
+/// Writes the shape and quantization of the graph output with `role` (a `QbRole`) to
 /// `*out`.
 ///
-/// Errors: as [`qb_model_input_info`]; a role the model has no output for is
-/// [`QbStatus::QbErrInvalidArgument`].
+/// Errors: as `qb_model_input_info`; a role the model has no output for is
+/// `QB_ERR_INVALID_ARGUMENT`.
 ///
-/// Thread safety: as [`qb_model_requirements`].
+/// Thread safety: as `qb_model_requirements`.
 ///
 /// # Safety
 ///
-/// As [`qb_model_input_info`].
+/// As `qb_model_input_info`.
 #[no_mangle]
 pub unsafe extern "C" fn qb_model_output_info(
     model: *const QbModel,
@@ -586,16 +586,16 @@ pub unsafe extern "C" fn qb_model_output_info(
     })())
 }
 
-/// Writes the grid and classes of `head` (one [`QbHead`] value) to `*out`.
+/// Writes the grid and classes of `head` (one `QbHead` value) to `*out`.
 ///
-/// Errors: as [`qb_model_input_info`]; a head value that is not one head, or a head the
-/// model does not decode, is [`QbStatus::QbErrInvalidArgument`].
+/// Errors: as `qb_model_input_info`; a head value that is not one head, or a head the
+/// model does not decode, is `QB_ERR_INVALID_ARGUMENT`.
 ///
-/// Thread safety: as [`qb_model_requirements`].
+/// Thread safety: as `qb_model_requirements`.
 ///
 /// # Safety
 ///
-/// As [`qb_model_requirements`], `out` a writable [`QbHeadGrid`].
+/// As `qb_model_requirements`, `out` a writable `QbHeadGrid`.
 #[no_mangle]
 pub unsafe extern "C" fn qb_model_head_grid(
     model: *const QbModel,
@@ -646,9 +646,9 @@ pub unsafe extern "C" fn qb_model_head_grid(
 }
 
 /// Releases the model: its storage holds no live model afterwards (a later call with the
-/// handle is [`QbStatus::QbErrBadHandle`]) and may be reused; the blob is no longer read.
+/// handle is `QB_ERR_BAD_HANDLE`) and may be reused; the blob is no longer read.
 ///
-/// Errors: NULL, misaligned or not-live handles; [`QbStatus::QbErrBusy`] while engines are
+/// Errors: NULL, misaligned or not-live handles; `QB_ERR_BUSY` while engines are
 /// bound to it (release them first).
 ///
 /// Thread safety: not thread-safe with any other call on the same model.

@@ -1,5 +1,5 @@
 //! Checks of the raw pointers C hands in, before any of them becomes a Rust reference: NULL,
-//! alignment, lengths, address-range arithmetic and overlap. Only [`Region`]'s constructors
+//! alignment, lengths, address-range arithmetic and overlap. Only `Region`'s constructors
 //! look at addresses; the `unsafe` conversions to slices are in the callers, each after these
 //! checks.
 
@@ -17,8 +17,8 @@ pub(crate) struct Region {
 impl Region {
     /// The region of `len` bytes at `p`: NULL is an error unless `len` is 0 (then the region
     /// is empty at a dangling address `align`), a start not a multiple of `align` (a power of
-    /// two) is [`QbStatus::QbErrMisaligned`], an end beyond the address space
-    /// [`QbStatus::QbErrSizeOverflow`].
+    /// two) is `QB_ERR_MISALIGNED`, an end beyond the address space
+    /// `QB_ERR_SIZE_OVERFLOW`.
     pub fn new<T>(p: *const T, len: usize, align: usize) -> QbResult<Self> {
         let start = p as usize;
         if start == 0 {
@@ -47,7 +47,7 @@ impl Region {
         self.len != 0 && other.len != 0 && self.start < other.end() && other.start < self.end()
     }
 
-    /// The regions, pairwise: [`QbStatus::QbErrOverlap`] when any two share a byte.
+    /// The regions, pairwise: `QB_ERR_OVERLAP` when any two share a byte.
     pub fn disjoint(regions: &[Region]) -> QbResult<()> {
         for (i, a) in regions.iter().enumerate() {
             for b in regions.iter().skip(i.saturating_add(1)) {
@@ -60,7 +60,7 @@ impl Region {
     }
 }
 
-/// `Ok(p)` for a non-NULL `p`, else [`QbStatus::QbErrNullPointer`].
+/// `Ok(p)` for a non-NULL `p`, else `QB_ERR_NULL_POINTER`.
 pub(crate) fn non_null<T>(p: *mut T) -> QbResult<*mut T> {
     if p.is_null() {
         Err(QbStatus::QbErrNullPointer)
