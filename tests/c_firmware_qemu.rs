@@ -62,6 +62,8 @@ fn build_library() -> PathBuf {
             "thumbv7em-none-eabihf",
         ])
         .env("CARGO_TARGET_DIR", &target_dir)
+        // No debug info: smaller artifacts on CI's disk (sizes are measured without it).
+        .env("CARGO_PROFILE_RELEASE_DEBUG", "false")
         .env_remove("RUSTFLAGS")
         .env_remove("CARGO_ENCODED_RUSTFLAGS")
         .env_remove("CARGO_BUILD_TARGET")

@@ -262,3 +262,80 @@ fn bad_input_is_a_clear_error_and_writes_nothing() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `--constants FILE.h` writes the C header of the blob's constants (for the C API): the
+/// blob's arena, the `tiny` interface's warp configuration, and it compiles with the C API's
+/// `quadbev.h` (gcc, C99, `-Wall -Wextra -Werror -pedantic`).
+#[test]
+fn quantize_writes_c_constants_for_a_dot_h_file() {
+    let dir = temp_dir("cli8", "consts-c");
+    let m = dir.join("m.qbev");
+    let h = dir.join("model.h");
+    let out = quadbev(&[
+        "quantize",
+        "--calib-scenes",
+        "1",
+        "--calib-frames",
+        "2",
+        "--out",
+        m.to_str().unwrap(),
+        "--constants",
+        h.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&h).unwrap();
+    let p = json(&quadbev(&[
+        "plan",
+        "--model",
+        m.to_str().unwrap(),
+        "--json",
+    ]));
+    let arena = p["arena_bytes"].as_u64().unwrap();
+    for want in [
+        format!("#define QUADBEV_ARENA_BYTES {arena}u"),
+        "#define QUADBEV_INPUTS 4u".into(),
+        "#define QUADBEV_WARP_FIRST_INPUT 1u".into(),
+        "#define QUADBEV_HISTORY 3u".into(),
+        "#define QUADBEV_MODEL_STORAGE_BYTES QB_MODEL_STORAGE_BYTES(QUADBEV_TENSORS)".into(),
+    ] {
+        assert!(text.contains(&want), "no `{want}` in\n{text}");
+    }
+    let c = dir.join("use.c");
+    std::fs::write(
+        &c,
+        "#include \"quadbev.h\"\n#include \"model.h\"\n\
+         static unsigned char arena[QUADBEV_ARENA_BYTES];\n\
+         static unsigned char state[QUADBEV_ENGINE_STATE_BYTES];\n\
+         size_t use(void);\nsize_t use(void) { return sizeof arena + sizeof state + \
+         (size_t)(QUADBEV_WARP_CELL > 0.0f) + QUADBEV_MODEL_STORAGE_BYTES; }\n",
+    )
+    .unwrap();
+    let include = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join("quadbev-capi")
+        .join("include");
+    let o = std::process::Command::new("gcc")
+        .args([
+            "-std=c99",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-pedantic",
+            "-c",
+            "-I",
+        ])
+        .arg(&include)
+        .arg("-I")
+        .arg(&dir)
+        .arg(&c)
+        .arg("-o")
+        .arg(dir.join("use.o"))
+        .output()
+        .expect("run gcc");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    std::fs::remove_dir_all(&dir).ok();
+}
