@@ -227,10 +227,12 @@ fn c_firmware_under_qemu_is_bit_exact_with_the_host() {
     eprintln!(
         "C firmware `{}`: {frames} frames bit-exact with the host; stack peak {peak} bytes; \
          {} instructions per frame (inference + decode, mean; -icount shift=0, SysTick x {INSTRUCTIONS_PER_TICK}); \
-         load (blob and model checks) {} instructions; model storage {} bytes, engine state {} bytes",
+         load (qb_model_load: blob and model checks) {} instructions, qb_model_storage_size {} instructions; \
+         model storage {} bytes, engine state {} bytes",
         case.name,
         field(&s, "total_ticks") * INSTRUCTIONS_PER_TICK / frames.max(1),
         field(&head, "load_ticks") * INSTRUCTIONS_PER_TICK,
+        field(&head, "size_ticks") * INSTRUCTIONS_PER_TICK,
         field(&head, "model_storage"),
         field(&head, "engine_state"),
     );

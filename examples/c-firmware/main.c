@@ -198,7 +198,7 @@ int main(void) {
     QbWarpConfig warp;
     size_t need = 0, n = 0;
     uint32_t k, i;
-    uint64_t t_all, t0, t1;
+    uint64_t t_all, t0, t1, size_ticks;
     static char lib_line[1600];
     const size_t blob_len = (size_t)(qb_case_blob_end - qb_case_blob);
 
@@ -208,12 +208,18 @@ int main(void) {
         fail("frames.bin size", QB_ERR_INVALID_ARGUMENT);
     }
 
-    /* 1. Load and check the blob in place, over the statically reserved model storage. */
+    /* The storage the library asks for (a firmware with model.h does not need the call: it
+     * checks the blob a first time; here it proves model.h's number, below). */
     t0 = ticks();
     CHECK(qb_model_storage_size(qb_case_blob, blob_len, &need));
+    t1 = ticks();
+    size_ticks = t1 - t0;
     if (need > sizeof model_storage) {
         fail("model storage", QB_ERR_BUFFER_TOO_SMALL);
     }
+
+    /* 1. Load and check the blob in place, over the statically reserved model storage. */
+    t0 = ticks();
     CHECK(qb_model_load(qb_case_blob, blob_len, model_storage, sizeof model_storage, &model));
     t1 = ticks();
 
@@ -249,6 +255,8 @@ int main(void) {
     put_u64(QB_CASE_FRAMES);
     put_str(" load_ticks=");
     put_u64(t1 - t0);
+    put_str(" size_ticks=");
+    put_u64(size_ticks);
     flush();
 
     /* 3. The frames: inputs and pose, run with the head mask, decode, report. */
