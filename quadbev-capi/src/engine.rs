@@ -13,6 +13,7 @@ use quadbev_core::bev::ego::{motion_grid_bytes, EgoPose, WarpGrid};
 use quadbev_core::decode::frame::{DecodeBuffers, FrameDecoder, FrameReport};
 use quadbev_core::exec::graph::Elem;
 use quadbev_core::exec::{Engine, HeadMask, Input, Model};
+use quadbev_core::model::heads::Role;
 
 use crate::error::{run_status, status, QbResult, QbStatus};
 use crate::layout::{
@@ -112,6 +113,9 @@ pub struct QbEngine {
     pub(crate) last: Option<(u64, HeadMask)>,
     /// The report of the last decode.
     pub(crate) report: Option<FrameReport>,
+    /// The graph output of each decoded role (role code - 1), from the Heads section: the
+    /// engine answers role queries without reading the model handle.
+    role_output: [Option<usize>; Role::DECODED.len()],
 }
 
 /// Bytes of conv scratch `m` needs.
@@ -319,6 +323,10 @@ pub unsafe extern "C" fn qb_engine_init(
             e => crate::error::load_status(e),
         })?;
         let engine = Engine::new(mh.model, arena_s, scratch_s).map_err(run_status)?;
+        let mut role_output = [None; Role::DECODED.len()];
+        for (code, slot) in (1u32..).zip(role_output.iter_mut()) {
+            *slot = mh.output_of_role(code).ok();
+        }
         let users = mh.users.checked_add(1).ok_or(QbStatus::QbErrBusy)?;
         let e = QbEngine {
             magic: ENGINE_MAGIC,
@@ -333,6 +341,7 @@ pub unsafe extern "C" fn qb_engine_init(
             pending: None,
             last: None,
             report: None,
+            role_output,
         };
         // Safety: `h` is aligned and its header slot (>= size_of QbEngine, checked in
         // layout) is within the state and disjoint from the buffers above.
@@ -585,9 +594,11 @@ pub unsafe extern "C" fn qb_engine_output(
         let out = out_ptr(out)?;
         // Safety: the handle's contract is this function's.
         let e = unsafe { engine_mut(engine)? };
-        // Safety: the bound model is live while the engine is (it has a user).
-        let m = unsafe { crate::model::model_ref(e.model)? };
-        let k = m.output_of_role(role)?;
+        let k = usize::try_from(role)
+            .ok()
+            .and_then(|r| r.checked_sub(1))
+            .and_then(|i| e.role_output.get(i).copied().flatten())
+            .ok_or(QbStatus::QbErrInvalidArgument)?;
         let (_, mask) = e.last.ok_or(QbStatus::QbErrNoFrame)?;
         let model = e.engine.model();
         let t = model
