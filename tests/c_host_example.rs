@@ -1,9 +1,9 @@
 //! The C host example (`examples/c-host/`: loads a blob, runs frames from a raw input file
-//! through the C API, prints report lines and boxes), built with the host's gcc against the
-//! Rust static library and run on the `tiny` firmware case: its report lines are the host
-//! engine's (`FirmwareCase::host_digests`), bit for bit; the boxes it prints are as many as
-//! the reports count, with scores in [0, 1], positive sizes and known classes; a corrupted
-//! blob is exit code 2 with the status message.
+//! through the C API, the camera input as pixels, prints report lines and boxes), built with
+//! the host's gcc against the Rust static library and run on the `tiny` firmware case: its
+//! report lines are the host engine's (`FirmwareCase::host_digests`), bit for bit; the boxes
+//! it prints are as many as the reports count, with scores in [0, 1], positive sizes and
+//! known classes; a corrupted blob is exit code 2 with the status message.
 //!
 //! `#[ignore]`: builds the library in release (minutes cold); CI runs it in its release
 //! `--ignored` step. Alone: `cargo test --release --test c_host_example -- --ignored`.
@@ -92,6 +92,13 @@ fn c_host_example_is_bit_exact_with_the_host() {
         .map(|l| FrameReport::parse(l).unwrap_or_else(|| panic!("bad report line `{l}`")))
         .collect();
     assert_eq!(got, want, "report lines of the C host example\n{text}");
+    // The camera input went in as pixels (`qb_engine_set_pixels`), the only embedded input.
+    let image = case.frames[0][0].le_bytes().len();
+    assert!(
+        text.lines()
+            .any(|l| l == format!("input 0 bytes={image} pixels=1")),
+        "{text}"
+    );
     // Boxes: as many as reported, plausible values, the first (up to 5) printed per frame.
     let classes = 10; // the `tiny` config's detection classes (nuScenes)
     for (k, w) in want.iter().enumerate() {

@@ -7,6 +7,7 @@
  * FRAMES holds, per frame, the bytes of the graph inputs 0 .. QUADBEV_WARP_FIRST_INPUT-1 as
  * their tensors hold them (an image input: pixel - 128, NHWC), then the ego pose (x, y, yaw:
  * little-endian float); the history's warp grids are computed from the poses by the library.
+ * A camera input (int8, zero point -128) is handed over as pixels (qb_engine_set_pixels).
  * model.h (`quadbev quantize --constants model.h`) gives the warp configuration; every size
  * is asked from the library at run time and allocated here (the firmware example reserves
  * them statically instead). Exit codes: 0 done, 1 usage or I/O, 2 an API error.
@@ -63,7 +64,9 @@ static float le_f32(const uint8_t *b) {
 
 int main(int argc, char **argv) {
     size_t blob_len, frames_len, storage_bytes, frame_bytes = 12u, n;
-    size_t in_bytes[QUADBEV_WARP_FIRST_INPUT];
+    size_t in_bytes[QUADBEV_WARP_FIRST_INPUT], max_pixels = 0;
+    int is_pixels[QUADBEV_WARP_FIRST_INPUT];
+    uint8_t *pixels;
     uint8_t *blob, *frames;
     void *storage, *arena, *scratch, *state;
     QbModel *model;
@@ -114,7 +117,14 @@ int main(int argc, char **argv) {
         check(qb_model_input_info(model, i, &info), "qb_model_input_info");
         in_bytes[i] = info.bytes;
         frame_bytes += info.bytes;
+        /* The quantizer's camera input: int8 with zero point -128 (pixel - 128). */
+        is_pixels[i] = info.elem == QB_ELEM_I8 && info.zero_point == -128;
+        if (is_pixels[i] && info.bytes > max_pixels) {
+            max_pixels = info.bytes;
+        }
+        printf("input %u bytes=%zu pixels=%d\n", i, info.bytes, is_pixels[i]);
     }
+    pixels = alloc(max_pixels + 1u, 16u);
     if (frames_len % frame_bytes != 0u) {
         fprintf(stderr, "%s: %zu bytes is not a whole number of %zu-byte frames\n", argv[2],
                 frames_len, frame_bytes);
@@ -132,7 +142,16 @@ int main(int argc, char **argv) {
         uint32_t mask = QB_HEAD_DET | ((uint32_t)QB_HEAD_MAP << (k % 3u));
         /* The minimal loop: inputs and pose, run, decode. */
         for (i = 0; i < QUADBEV_WARP_FIRST_INPUT; i++) {
-            check(qb_engine_set_input(engine, i, f, in_bytes[i]), "qb_engine_set_input");
+            if (is_pixels[i]) {
+                /* A camera input: the file holds pixel - 128; a camera gives pixels. */
+                size_t j;
+                for (j = 0; j < in_bytes[i]; j++) {
+                    pixels[j] = (uint8_t)(f[j] ^ 0x80u);
+                }
+                check(qb_engine_set_pixels(engine, i, pixels, in_bytes[i]), "qb_engine_set_pixels");
+            } else {
+                check(qb_engine_set_input(engine, i, f, in_bytes[i]), "qb_engine_set_input");
+            }
             f += in_bytes[i];
         }
         pose.x = le_f32(f);
@@ -159,6 +178,7 @@ int main(int argc, char **argv) {
     check(qb_engine_release(engine), "qb_engine_release");
     check(qb_model_release(model), "qb_model_release");
     free(boxes);
+    free(pixels);
     free(state);
     free(scratch);
     free(arena);

@@ -224,3 +224,34 @@ fn requirements_match_the_model_and_the_layout_formulas() {
     );
     assert_eq!(info.elem, QbElem::QbElemI32 as u32);
 }
+
+/// `qb_engine_set_pixels` is for `int8` inputs with zero point -128 only (the quantizer's
+/// camera input; its positive path runs in the C host example on `tiny`): the stand-in's
+/// image input has zero point 0 and is refused, its bytes unchanged.
+#[test]
+fn pixels_need_an_int8_input_with_zero_point_minus_128() {
+    let case = FirmwareCase::stand_in().unwrap();
+    let mut s = Session::new(&case);
+    let mut info = QbTensorInfo::default();
+    assert_eq!(
+        unsafe { qb_model_input_info(s.model, 0, &mut info) },
+        QbStatus::QbOk
+    );
+    assert_eq!((info.elem, info.zero_point), (QbElem::QbElemI8 as u32, 0));
+    let px = vec![7u8; info.bytes];
+    let st = unsafe { qb_engine_set_pixels(s.engine, 0, px.as_ptr(), px.len()) };
+    assert_eq!(st, QbStatus::QbErrInvalidArgument);
+    // The frame set before is intact: the run reports what the host reports for frame 0.
+    s.set_frame(&case, 0);
+    let st = unsafe { qb_engine_set_pixels(s.engine, 0, px.as_ptr(), px.len()) };
+    assert_eq!(st, QbStatus::QbErrInvalidArgument);
+    let mask = u32::from(round_robin_schedule(0).bits());
+    assert_eq!(unsafe { qb_engine_run(s.engine, mask) }, QbStatus::QbOk);
+    let mut r = std::mem::MaybeUninit::<QbFrameReport>::uninit();
+    assert_eq!(
+        unsafe { qb_engine_decode(s.engine, r.as_mut_ptr()) },
+        QbStatus::QbOk
+    );
+    let want = case.host_digests(round_robin_schedule).unwrap();
+    assert_eq!(host_report(&unsafe { r.assume_init() }), want[0]);
+}
