@@ -13,7 +13,7 @@ mod common;
 
 use std::ptr;
 
-use common::{host_report, Session};
+use common::{host_report, Buf, Session};
 use quadbev_capi::*;
 use quadbev_core::decode::frame::round_robin_schedule;
 use quadbev_core::digest::digest_i8;
@@ -254,4 +254,102 @@ fn pixels_need_an_int8_input_with_zero_point_minus_128() {
     );
     let want = case.host_digests(round_robin_schedule).unwrap();
     assert_eq!(host_report(&unsafe { r.assume_init() }), want[0]);
+}
+
+/// An engine's memory, bound to a shared model (raw pointers, moved to a thread).
+struct Bound {
+    _mem: [Buf; 3],
+    engine: *mut QbEngine,
+}
+
+// Safety: the engine and its memory move to one thread together and are used there only;
+// the shared model is only read by `qb_engine_*` calls other than init and release (the
+// header's thread-safety statement under test).
+unsafe impl Send for Bound {}
+
+/// Two engines over one model run the case's frames on two threads at once, each reporting
+/// what the host reports (the header's thread-safety statement: engines over one model may
+/// run concurrently; binding and releasing them is serialised, here on the main thread).
+#[test]
+fn engines_over_one_model_run_on_two_threads() {
+    let case = FirmwareCase::stand_in().unwrap();
+    let want = case.host_digests(round_robin_schedule).unwrap();
+    let s = Session::new(&case);
+    let warp = common::warp_of(&case, s.req.input_count);
+    let bound: Vec<Bound> = (0..2)
+        .map(|_| {
+            let r = s.req;
+            let mut mem = [
+                Buf::new(r.arena_bytes, r.arena_align, 0),
+                Buf::new(r.scratch_bytes, r.scratch_align, 0),
+                Buf::new(r.engine_state_bytes, r.state_align, 0),
+            ];
+            let mut e = ptr::null_mut();
+            let st = unsafe {
+                qb_engine_init(
+                    s.model,
+                    &warp,
+                    mem[0].ptr().cast(),
+                    mem[0].len(),
+                    mem[1].ptr().cast(),
+                    mem[1].len(),
+                    mem[2].ptr().cast(),
+                    mem[2].len(),
+                    &mut e,
+                )
+            };
+            assert_eq!(st, QbStatus::QbOk);
+            Bound {
+                _mem: mem,
+                engine: e,
+            }
+        })
+        .collect();
+    let threads: Vec<_> = bound
+        .into_iter()
+        .map(|b| {
+            let case = case.clone();
+            std::thread::spawn(move || {
+                let mut got = Vec::new();
+                for k in 0..case.frames.len() {
+                    for (i, d) in case.frames[k].iter().enumerate() {
+                        let bytes = d.le_bytes();
+                        let st = unsafe {
+                            qb_engine_set_input(
+                                b.engine,
+                                i as u32,
+                                bytes.as_ptr().cast(),
+                                bytes.len(),
+                            )
+                        };
+                        assert_eq!(st, QbStatus::QbOk);
+                    }
+                    let p = case.warp.poses[k];
+                    let pose = QbEgoPose {
+                        x: p.x,
+                        y: p.y,
+                        yaw: p.yaw,
+                    };
+                    assert_eq!(
+                        unsafe { qb_engine_set_ego_pose(b.engine, pose) },
+                        QbStatus::QbOk
+                    );
+                    let mask = u32::from(round_robin_schedule(k as u64).bits());
+                    assert_eq!(unsafe { qb_engine_run(b.engine, mask) }, QbStatus::QbOk);
+                    let mut r = std::mem::MaybeUninit::<QbFrameReport>::uninit();
+                    assert_eq!(
+                        unsafe { qb_engine_decode(b.engine, r.as_mut_ptr()) },
+                        QbStatus::QbOk
+                    );
+                    got.push(host_report(&unsafe { r.assume_init() }));
+                }
+                (b, got)
+            })
+        })
+        .collect();
+    for t in threads {
+        let (b, got) = t.join().expect("engine thread");
+        assert_eq!(got, want);
+        assert_eq!(unsafe { qb_engine_release(b.engine) }, QbStatus::QbOk);
+    }
 }
