@@ -3,7 +3,8 @@
 //! the host's gcc against the Rust static library and run on the `tiny` firmware case: its
 //! report lines are the host engine's (`FirmwareCase::host_digests`), bit for bit; the boxes
 //! it prints are as many as the reports count, with scores in [0, 1], positive sizes and
-//! known classes; a corrupted blob is exit code 2 with the status message.
+//! known classes; under valgrind (when installed) it makes no invalid access and uses no
+//! uninitialised byte; a corrupted blob is exit code 2 with the status message.
 //!
 //! `#[ignore]`: builds the library in release (minutes cold); CI runs it in its release
 //! `--ignored` step. Alone: `cargo test --release --test c_host_example -- --ignored`.
@@ -129,6 +130,28 @@ fn c_host_example_is_bit_exact_with_the_host() {
         want.len(),
         text.lines().next().unwrap_or_default()
     );
+
+    // Under valgrind (when installed; CI installs it): no invalid access, no use of an
+    // uninitialised byte on either side of the boundary, the same output.
+    let vg = Command::new("valgrind").arg("--version").output();
+    if vg.map(|o| o.status.success()).unwrap_or(false) {
+        let o = Command::new("valgrind")
+            .args(["--error-exitcode=9", "-q"])
+            .arg(&exe)
+            .arg(dir.join("blob.qbev"))
+            .arg(dir.join("frames.bin"))
+            .output()
+            .expect("run qb-host under valgrind");
+        assert_eq!(
+            o.status.code(),
+            Some(0),
+            "valgrind:\n{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        assert_eq!(String::from_utf8_lossy(&o.stdout), text);
+    } else {
+        eprintln!("note: valgrind not installed, the memory check is skipped");
+    }
 
     // A corrupted blob: exit code 2 and the status message, no frame.
     let bad = base.join(format!("{}-corrupt", case.name));

@@ -46,12 +46,16 @@ static void *read_file(const char *path, size_t *len, size_t align) {
     return buf;
 }
 
+/* Zeroed memory at an alignment (the library reads a storage's handle fields before it
+ * writes them: never-written heap bytes must be cleared first). */
 static void *alloc(size_t bytes, size_t align) {
-    void *p = aligned_alloc(align, (bytes + align - 1u) / align * align + align);
+    size_t n = (bytes + align - 1u) / align * align + align;
+    void *p = aligned_alloc(align, n);
     if (p == NULL) {
         fprintf(stderr, "out of memory\n");
         exit(1);
     }
+    memset(p, 0, n);
     return p;
 }
 

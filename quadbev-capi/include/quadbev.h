@@ -854,8 +854,9 @@ QbStatus qb_engine_report_line(struct QbEngine *engine, char *buf, size_t len, s
    frames back, the current pose while there is none).
  * `arena`: `arena_bytes` of `QbRequirements` at `arena_align`;
  * `scratch`: `scratch_bytes` at `scratch_align` (NULL when 0 bytes are needed);
- * `state`: `engine_state_bytes` at `state_align`; may hold anything but a live engine
-   (`QB_ERR_BUSY`). The handle points into it.
+ * `state`: `engine_state_bytes` at `state_align`; may hold any bytes but a live engine
+   (`QB_ERR_BUSY`; as for `qb_model_load`'s storage, fresh heap memory must be written
+   first, e.g. zeroed). The handle points into it.
 
  The regions must not overlap each other, the blob or the model storage
  (`QB_ERR_OVERLAP`). Larger regions are fine (only the prefix is used).
@@ -1030,8 +1031,10 @@ QbStatus qb_model_storage_size(const uint8_t *blob, size_t blob_len, size_t *out
  `*out_model`. Nothing is copied: the weights stay in the blob, read in place.
 
  `storage`: at least `qb_model_storage_size` bytes aligned to `QB_STATE_ALIGN`, not
- overlapping the blob; it may hold anything before the call (a zeroed static, a released
- model) but not a live model (`QB_ERR_BUSY`). The handle points into it.
+ overlapping the blob; it may hold any bytes before the call (a zeroed static, a released
+ model) but not a live model (`QB_ERR_BUSY`): the call reads the handle fields to find out,
+ so fresh heap memory must be written first (e.g. `memset` to 0; a never-written byte is
+ indeterminate in C, and memory checkers flag the read). The handle points into it.
 
  Errors: NULL pointers, a misaligned or too-small storage, overlap, a corrupted,
  misaligned or unsupported blob, a model breaking a rule (`QB_ERR_MODEL_INVALID`).

@@ -200,8 +200,9 @@ fn check_warp(m: &Model<'_>, w: &QbWarpConfig) -> QbResult<Warp> {
 ///   frames back, the current pose while there is none).
 /// * `arena`: `arena_bytes` of `QbRequirements` at `arena_align`;
 /// * `scratch`: `scratch_bytes` at `scratch_align` (NULL when 0 bytes are needed);
-/// * `state`: `engine_state_bytes` at `state_align`; may hold anything but a live engine
-///   (`QB_ERR_BUSY`). The handle points into it.
+/// * `state`: `engine_state_bytes` at `state_align`; may hold any bytes but a live engine
+///   (`QB_ERR_BUSY`; as for `qb_model_load`'s storage, fresh heap memory must be written
+///   first, e.g. zeroed). The handle points into it.
 ///
 /// The regions must not overlap each other, the blob or the model storage
 /// (`QB_ERR_OVERLAP`). Larger regions are fine (only the prefix is used).

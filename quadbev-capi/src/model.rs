@@ -272,8 +272,10 @@ unsafe fn fill<T: Copy>(base: *mut T, n: usize, v: T) {
 /// `*out_model`. Nothing is copied: the weights stay in the blob, read in place.
 ///
 /// `storage`: at least `qb_model_storage_size` bytes aligned to `QB_STATE_ALIGN`, not
-/// overlapping the blob; it may hold anything before the call (a zeroed static, a released
-/// model) but not a live model (`QB_ERR_BUSY`). The handle points into it.
+/// overlapping the blob; it may hold any bytes before the call (a zeroed static, a released
+/// model) but not a live model (`QB_ERR_BUSY`): the call reads the handle fields to find out,
+/// so fresh heap memory must be written first (e.g. `memset` to 0; a never-written byte is
+/// indeterminate in C, and memory checkers flag the read). The handle points into it.
 ///
 /// Errors: NULL pointers, a misaligned or too-small storage, overlap, a corrupted,
 /// misaligned or unsupported blob, a model breaking a rule (`QB_ERR_MODEL_INVALID`).
