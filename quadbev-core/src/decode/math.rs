@@ -24,13 +24,15 @@
 
 use micromath::F32;
 
-/// `e^x` by `micromath` for finite `x`; `exp(NaN) = NaN`, `exp(inf) = inf`, `exp(-inf) = 0`
-/// (guarded here because the approximation is only defined for finite inputs).
+/// `e^x` by `micromath` for finite `x`; `exp(NaN) = NaN`, `exp(x) = inf` from `x = ln(f32::MAX)`
+/// (88.72) up, `exp(-inf) = 0` (guarded here because the approximation is only defined for
+/// finite inputs, and from 88.72 to 89.4 it built the exponent 128: a debug assertion in
+/// `micromath`, a wrong value without it; found by fuzzing the box decoder).
 #[inline]
 pub fn exp(x: f32) -> f32 {
     if x.is_nan() {
         f32::NAN
-    } else if x == f32::INFINITY {
+    } else if x * core::f32::consts::LOG2_E >= 128.0 {
         f32::INFINITY
     } else if x == f32::NEG_INFINITY {
         0.0
@@ -87,6 +89,20 @@ pub(crate) fn nan_lowest(v: f32) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Past `ln(f32::MAX)` the result is infinite, not a panic (micromath's exponent 128) or
+    /// a wrong value; just below it, finite and near `f32::MAX`.
+    #[test]
+    fn exp_overflows_to_infinity_at_the_f32_limit() {
+        for x in [88.723f32, 88.8, 89.0, 89.39, 100.0, f32::MAX, f32::INFINITY] {
+            assert_eq!(exp(x), f32::INFINITY, "exp({x})");
+        }
+        let below = exp(88.72);
+        assert!(below.is_finite() && below > 3.3e38, "exp(88.72) = {below}");
+        assert_eq!(exp(-200.0), 0.0);
+        assert_eq!(sigmoid(-100.0), 0.0);
+        assert_eq!(sigmoid(100.0), 1.0);
+    }
 
     /// Pinned bounds: the measured maxima rounded up (see the module documentation).
     const EXP_DIMS_REL: f64 = 2.5e-3;
