@@ -359,3 +359,51 @@ fn firmware_defmt_log_decodes_to_the_host_reports() {
         .iter()
         .any(|l| l.starts_with("summary variant=static")));
 }
+
+/// The worst case of an ECU load: the stand-in at the format's limits
+/// (`StandIn::at_load_limits`, 4,093 ops and 4,096 tensors) on the firmware, bit-exact with
+/// the host, its load time in instructions (blob checks: header, table, every section's CRC;
+/// model checks: Heads section, graph rules, op checks, schedule sweep, the memory plan's
+/// `O(n^2)` verification) and its stack peak printed for the README.
+#[test]
+#[ignore = "builds the firmware (minutes cold); CI runs it with --release --ignored"]
+fn firmware_loads_and_runs_a_blob_at_the_format_limits() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    require_qemu();
+    let s = StandIn::at_load_limits().expect("load-limit stand-in");
+    let (ops, tensors) = (s.builder.ops.len(), s.builder.tensors.len());
+    let mut case = s.case().expect("load-limit case");
+    case.name = "load-limits".into();
+    let want = case
+        .host_digests(round_robin_schedule)
+        .expect("host digests");
+    let dir = root().join("target").join("firmware-case").join(&case.name);
+    case.write_dir(&dir).expect("write the case");
+    let fw_target = root().join("target").join("firmware");
+    build_firmware(&dir, &fw_target, false);
+    let elf = fw_target
+        .join("thumbv7em-none-eabihf")
+        .join("release")
+        .join("quadbev-fw");
+    let lines = run_qemu(&elf, true);
+    compare("load-limit stand-in", &reports(&lines), &want);
+    let load = fields(&lines, "load_ticks ");
+    let (blob, model) = (
+        field(&load, "blob") * INSTRUCTIONS_PER_TICK,
+        field(&load, "model") * INSTRUCTIONS_PER_TICK,
+    );
+    let s = fields(&lines, "summary variant=static");
+    let peak = field(&s, "stack_peak");
+    assert!(
+        peak > 0 && peak < field(&s, "stack_room"),
+        "stack peak {peak}"
+    );
+    assert!(blob > 0 && model > 0, "load ticks measured");
+    eprintln!(
+        "load at the format limits ({ops} ops, {tensors} tensors, blob {} bytes): blob checks \
+         {blob} instructions, model checks {model} instructions; stack peak {peak} bytes; \
+         {} instructions per frame (mean)",
+        case.blob.len(),
+        field(&s, "total_ticks") * INSTRUCTIONS_PER_TICK / (want.len() as u64).max(1)
+    );
+}

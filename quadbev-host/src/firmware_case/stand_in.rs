@@ -17,7 +17,9 @@ use quadbev_core::decode::lane::LaneConfig;
 use quadbev_core::decode::occ::OccConfig;
 use quadbev_core::decode::BevGrid;
 use quadbev_core::exec::graph::{Elem, Head};
+use quadbev_core::exec::graph::{MAX_OPS, MAX_TENSORS};
 use quadbev_core::fixed_point::QuantizedMultiplier;
+use quadbev_core::kernels::add::AddParams;
 use quadbev_core::kernels::concat::ConcatRequant;
 use quadbev_core::kernels::conv::{Conv2dParams, Padding};
 use quadbev_core::kernels::resample::{GridCoord, ResampleParams};
@@ -58,6 +60,24 @@ impl StandIn {
     /// [`HEAD_OUTPUTS`] (the decoded outputs), or `"bev"` (the shared BEV tensor, an output
     /// that is not decoded). [`FirmwareCase::stand_in`] is `HEAD_OUTPUTS` in order.
     pub fn with_outputs(order: &[&'static str]) -> Result<Self> {
+        Self::build(order, 0)
+    }
+
+    /// The stand-in at the format's limits: the detection trunk followed by a chain of adds
+    /// (each `x + x` on `8 x 8 x 16`) that brings the graph to [`MAX_OPS`] ops or
+    /// [`MAX_TENSORS`] tensors, whichever comes first: the worst case of the load's checks
+    /// (graph rules, op checks, schedule sweep, the memory plan's `O(n^2)` verification) on
+    /// an ECU.
+    pub fn at_load_limits() -> Result<Self> {
+        let base = Self::build(&HEAD_OUTPUTS, 0)?;
+        let (ops, tensors) = (base.builder.ops.len(), base.builder.tensors.len());
+        let chain = MAX_OPS
+            .saturating_sub(ops)
+            .min(MAX_TENSORS.saturating_sub(tensors));
+        Self::build(&HEAD_OUTPUTS, chain)
+    }
+
+    fn build(order: &[&'static str], chain: usize) -> Result<Self> {
         let mut r = XorShift64::new(0x5eed_f1a7_0001);
         let mut b = GraphBuilder::new();
         let img = b.tensor(Nhwc::new(1, 16, 16, 3), 1.0 / 64.0, 0);
@@ -111,8 +131,19 @@ impl StandIn {
         b.carry(hist, c1);
         // Detection: a 3x3 trunk, then one 1x1 conv per output.
         conv(&mut b, Head::Det, bev, dt, 3, 1, 1, relu(dt))?;
+        let mut trunk = dt;
+        if chain > 0 {
+            // x + x at the same scale: each link doubles the values (saturating).
+            let (s, zp) = q(dt);
+            let double = AddParams::from_scales((s, zp), (s, zp), (s, zp), Clamp::NONE)?;
+            for _ in 0..chain {
+                let y = b.tensor(Nhwc::new(1, 8, 8, 16), s as f32, zp);
+                b.add(Head::Det, trunk, trunk, y, &double);
+                trunk = y;
+            }
+        }
         for y in [heat, reg, height, dim, rot, vel] {
-            conv(&mut b, Head::Det, dt, y, 1, 1, 0, Clamp::NONE)?;
+            conv(&mut b, Head::Det, trunk, y, 1, 1, 0, Clamp::NONE)?;
         }
         // Map: a static resample to the 10 x 10 map grid, then a 1x1 conv.
         let map_grid: Vec<[i32; 2]> = (0..100)
@@ -341,6 +372,28 @@ mod tests {
     use super::*;
     use crate::firmware_case::{round_robin_schedule, FrameReport, POSE_BYTES};
     use quadbev_core::digest::fnv1a64;
+
+    /// The load-limit case fills the format (ops or tensors at the core's limit), plans, loads
+    /// with every check and runs its frames.
+    #[test]
+    fn the_load_limit_stand_in_fills_the_format_and_runs() {
+        let s = StandIn::at_load_limits().unwrap();
+        let (ops, tensors) = (s.builder.ops.len(), s.builder.tensors.len());
+        assert!(
+            ops == MAX_OPS || tensors == MAX_TENSORS,
+            "{ops} ops, {tensors} tensors"
+        );
+        assert!(ops <= MAX_OPS && tensors <= MAX_TENSORS);
+        let t = std::time::Instant::now();
+        let case = s.case().unwrap();
+        let reports = case.host_digests(round_robin_schedule).unwrap();
+        assert_eq!(reports.len(), 6);
+        eprintln!(
+            "{ops} ops, {tensors} tensors, blob {} bytes, {:?}",
+            case.blob.len(),
+            t.elapsed()
+        );
+    }
 
     /// The stand-in decodes to something on every head (else the comparison of decoded
     /// results would compare empty sets), its reports are deterministic, and they are the
