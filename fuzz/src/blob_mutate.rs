@@ -5,7 +5,7 @@
 //! change it (a section's payload through the inner byte mutator, with its length kept or
 //! not; a section removed, duplicated under another kind, moved, given another kind, element
 //! type, alignment or flag; the rounding flag) and it is laid out again with
-//! [`layout::write_blob`], which writes every offset and CRC. One action in eight instead
+//! the host's `BlobWriter`, which writes every offset and CRC. One action in eight instead
 //! writes an edge value into a header or table field of the laid-out blob and then
 //! recomputes the checksums ([`fix_checksums`]), for the layout checks. Inputs that do not
 //! decode as a blob get the inner mutator and fixed checksums.
@@ -16,8 +16,8 @@ use quadbev_core::model::format::{
     header_crc, read_u32, rounding_from_flags, write_u32, Entry, ENTRY_LEN, HEADER_LEN,
     MAX_SECTIONS,
 };
-use quadbev_core::model::layout::{self, SectionSpec};
 use quadbev_core::model::{ElemType, SectionKind};
+use quadbev_host::blob::BlobWriter;
 use quadbev_rng::SplitMix64;
 
 /// The byte-level mutator a blob mutation delegates to (libFuzzer's in the fuzz binaries,
@@ -136,25 +136,15 @@ impl RawBlob {
         Some(Self { rounding, sections })
     }
 
-    /// Lays the sections out into a fresh blob (every CRC written); `None` when the layout
-    /// refuses them (a duplicate kind, a length that is not a multiple of the element size).
+    /// Lays the sections out into a fresh blob (every CRC written) with the host's writer;
+    /// `None` when the layout refuses them (a duplicate kind, a length that is not a multiple
+    /// of the element size).
     pub fn encode(&self) -> Option<Vec<u8>> {
-        let specs: Vec<SectionSpec<'_>> = self
-            .sections
-            .iter()
-            .map(|s| SectionSpec {
-                kind: s.kind,
-                flags: s.flags,
-                elem: s.elem,
-                align: s.align,
-                payload: &s.payload,
-            })
-            .collect();
-        let len = layout::blob_len(&specs).ok()?;
-        let mut out = vec![0u8; len];
-        let n = layout::write_blob(&specs, self.rounding, &mut out).ok()?;
-        out.truncate(n);
-        Some(out)
+        let mut w = BlobWriter::new(self.rounding);
+        for s in &self.sections {
+            w.add_raw(s.kind, s.flags, s.elem, s.align, s.payload.clone());
+        }
+        w.finish().ok()
     }
 }
 
@@ -343,4 +333,35 @@ pub fn mutate(data: &[u8], max_len: usize, seed: u64, inner: &mut dyn ByteMutato
         }
         _ => raw_fallback(inner),
     }
+}
+
+/// libFuzzer's own byte mutator (feature `libfuzzer`), for the payloads.
+#[cfg(feature = "libfuzzer")]
+#[derive(Debug, Clone, Copy, Default)]
+pub struct LibFuzzer;
+
+#[cfg(feature = "libfuzzer")]
+impl ByteMutator for LibFuzzer {
+    fn mutate(&mut self, data: &mut Vec<u8>, max_len: usize) {
+        // libFuzzer's mutator needs room for at least one byte.
+        let cap = max_len.max(data.len());
+        if cap == 0 {
+            return;
+        }
+        let size = data.len();
+        data.resize(cap, 0);
+        let n = libfuzzer_sys::fuzzer_mutate(data, size, cap);
+        data.truncate(n);
+    }
+}
+
+/// The body of a blob target's `fuzz_mutator!` (feature `libfuzzer`): [`mutate`] of
+/// `data[..size]` with libFuzzer's byte mutator, written back into `data`; the new size.
+#[cfg(feature = "libfuzzer")]
+pub fn libfuzzer_mutate(data: &mut [u8], size: usize, max_size: usize, seed: u32) -> usize {
+    let input = data.get(..size).unwrap_or(data).to_vec();
+    let out = mutate(&input, max_size, u64::from(seed), &mut LibFuzzer);
+    let n = out.len().min(max_size).min(data.len());
+    data[..n].copy_from_slice(&out[..n]);
+    n
 }

@@ -57,6 +57,48 @@ impl Data {
     }
 }
 
+/// What every decoder case shares: the layout, quantization and grid of its outputs.
+struct Case {
+    f32s: bool,
+    quant: Quant,
+    h: usize,
+    w: usize,
+    grid: BevGrid,
+}
+
+impl Case {
+    /// A channel count: mostly `want`, sometimes anything small.
+    fn channels(r: &mut Reader<'_>, want: usize) -> usize {
+        if r.u8() < 224 {
+            want
+        } else {
+            r.in_range(0, 5)
+        }
+    }
+
+    /// Head outputs of (mostly) `wants` channels each, filled from the rest of the input.
+    fn outputs(&self, r: &mut Reader<'_>, wants: &[usize]) -> Vec<(Data, Shape)> {
+        let shapes: Vec<Shape> = wants
+            .iter()
+            .map(|&c| Shape {
+                c: Self::channels(r, c),
+                h: self.h,
+                w: self.w,
+            })
+            .collect();
+        let src = r.rest();
+        shapes
+            .into_iter()
+            .map(|s| (Data::new(r, self.f32s, self.quant, &s, src), s))
+            .collect()
+    }
+}
+
+/// The views of `outputs`; `None` when one does not fit its data (an error the views report).
+fn views(outputs: &[(Data, Shape)]) -> Option<Vec<HeadView<'_>>> {
+    outputs.iter().map(|(d, s)| d.view(s)).collect()
+}
+
 /// The target body.
 pub fn run(data: &[u8]) -> Outcome {
     let mut r = Reader::new(data);
@@ -73,25 +115,23 @@ pub fn run(data: &[u8]) -> Outcome {
         scale: r.f32_mostly(0.001, 1.0),
         zero_point: r.in_range(0, 300) as i32 - 150,
     };
-    // A channel count: mostly `want`, sometimes anything small.
-    let mut channels = |r: &mut Reader<'_>, want: usize| {
-        if r.u8() < 224 {
-            want
-        } else {
-            r.in_range(0, 5)
-        }
+    let case = Case {
+        f32s,
+        quant,
+        h,
+        w,
+        grid,
     };
     match which {
-        0 => det(&mut r, f32s, quant, h, w, &grid, &mut channels),
-        1 => lanes(&mut r, f32s, quant, h, w, &grid, &mut channels),
+        0 => det(&mut r, &case),
+        1 => lanes(&mut r, &case),
         2 => {
             let c = r.in_range(0, 10);
-            let shape = Shape { c, h, w };
-            let src = r.rest();
-            let d = Data::new(&mut r, f32s, quant, &shape, src);
-            let Some(v) = d.view(&shape) else {
+            let out = case.outputs(&mut r, &[c]);
+            let Some(v) = views(&out) else {
                 return Outcome::Rejected;
             };
+            let v = v[0];
             let len = if r.u8() < 240 {
                 h * w
             } else {
@@ -116,13 +156,11 @@ pub fn run(data: &[u8]) -> Outcome {
                 classes: r.in_range(0, 20),
                 free_class: r.u8() % 24,
             };
-            let c = channels(&mut r, cfg.nz * cfg.classes);
-            let shape = Shape { c, h, w };
-            let src = r.rest();
-            let d = Data::new(&mut r, f32s, quant, &shape, src);
-            let Some(v) = d.view(&shape) else {
+            let out = case.outputs(&mut r, &[cfg.nz * cfg.classes]);
+            let Some(v) = views(&out) else {
                 return Outcome::Rejected;
             };
+            let v = v[0];
             let len = if r.u8() < 240 {
                 h * w * cfg.nz
             } else {
@@ -143,34 +181,10 @@ pub fn run(data: &[u8]) -> Outcome {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn det(
-    r: &mut Reader<'_>,
-    f32s: bool,
-    quant: Quant,
-    h: usize,
-    w: usize,
-    grid: &BevGrid,
-    channels: &mut dyn FnMut(&mut Reader<'_>, usize) -> usize,
-) -> Outcome {
+fn det(r: &mut Reader<'_>, case: &Case) -> Outcome {
     let classes = r.in_range(0, 12);
-    let wants = [classes, 2, 1, 3, 2, 2];
-    let shapes: Vec<Shape> = wants
-        .iter()
-        .map(|&c| Shape {
-            c: channels(r, c),
-            h,
-            w,
-        })
-        .collect();
-    let src = r.rest();
-    let datas: Vec<Data> = shapes
-        .iter()
-        .map(|s| Data::new(r, f32s, quant, s, src))
-        .collect();
-    let views: Option<Vec<HeadView<'_>>> =
-        datas.iter().zip(&shapes).map(|(d, s)| d.view(s)).collect();
-    let Some(v) = views else {
+    let out = case.outputs(r, &[classes, 2, 1, 3, 2, 2]);
+    let Some(v) = views(&out) else {
         return Outcome::Rejected;
     };
     let all = DetTask {
@@ -195,10 +209,10 @@ fn det(
         max_per_task: r.in_range(0, 600),
     };
     let top_k = r.in_range(0, DEFAULT_TOP_K + 20);
-    let mut out: HVec<Box3d, 512> = HVec::new();
-    match decode_groups::<DEFAULT_TOP_K, 512>(&all, &groups, grid, &cfg, top_k, &mut out) {
+    let mut boxes: HVec<Box3d, 512> = HVec::new();
+    match decode_groups::<DEFAULT_TOP_K, 512>(&all, &groups, &case.grid, &cfg, top_k, &mut boxes) {
         Ok(_) => {
-            for b in &out {
+            for b in &boxes {
                 assert!(
                     (0.0..=1.0).contains(&b.score) && b.score > cfg.score_threshold,
                     "box score {} outside (threshold {}, 1]",
@@ -217,33 +231,10 @@ fn det(
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn lanes(
-    r: &mut Reader<'_>,
-    f32s: bool,
-    quant: Quant,
-    h: usize,
-    w: usize,
-    grid: &BevGrid,
-    channels: &mut dyn FnMut(&mut Reader<'_>, usize) -> usize,
-) -> Outcome {
+fn lanes(r: &mut Reader<'_>, case: &Case) -> Outcome {
     let classes = r.in_range(0, 18);
-    let shapes: Vec<Shape> = [1, 1, 2, classes]
-        .iter()
-        .map(|&c| Shape {
-            c: channels(r, c),
-            h,
-            w,
-        })
-        .collect();
-    let src = r.rest();
-    let datas: Vec<Data> = shapes
-        .iter()
-        .map(|s| Data::new(r, f32s, quant, s, src))
-        .collect();
-    let views: Option<Vec<HeadView<'_>>> =
-        datas.iter().zip(&shapes).map(|(d, s)| d.view(s)).collect();
-    let Some(v) = views else {
+    let out = case.outputs(r, &[1, 1, 2, classes]);
+    let Some(v) = views(&out) else {
         return Outcome::Rejected;
     };
     let heads = LaneHeads {
@@ -258,17 +249,14 @@ fn lanes(
         min_cells: r.in_range(0, 40),
     };
     let len = if r.u8() < 240 {
-        h * w
+        case.h * case.w
     } else {
         r.in_range(0, 700)
     };
     let mut labels = vec![0u16; len];
-    let mut out: HVec<Lane<32>, 32> = HVec::new();
-    match decode_lanes::<64, 32, 32>(&heads, grid, &cfg, &mut labels, &mut out) {
-        Ok(s) => {
-            assert!(out.len() <= 32, "{s:?}");
-            Outcome::Accepted
-        }
+    let mut lanes: HVec<Lane<32>, 32> = HVec::new();
+    match decode_lanes::<64, 32, 32>(&heads, &case.grid, &cfg, &mut labels, &mut lanes) {
+        Ok(_) => Outcome::Accepted,
         Err(_) => Outcome::Rejected,
     }
 }
