@@ -39,16 +39,20 @@ pub enum ConvPath {
     AvxVnni,
     /// `kernels::x86_64::conv_u8s8` (`u8 x s8` packing, AVX-512 VNNI `vpdpbusd`; x86-64 only).
     Avx512VnniU8S8,
+    /// `kernels::thumbv7em::conv` (`i16` packing stored 4-byte aligned, `smlad`; Cortex-M4/M7,
+    /// Armv7E-M with the DSP extension, only).
+    Thumbv7emDsp,
 }
 
 impl ConvPath {
     /// Every path of every target, slowest first (a target's own:
     /// [`crate::kernels::table::Target::conv_paths`]).
-    pub const ALL: [ConvPath; 4] = [
+    pub const ALL: [ConvPath; 5] = [
         ConvPath::Portable,
         ConvPath::Avx2,
         ConvPath::AvxVnni,
         ConvPath::Avx512VnniU8S8,
+        ConvPath::Thumbv7emDsp,
     ];
 
     /// The path as a kernel table entry (its name, its CPU features).
@@ -58,10 +62,11 @@ impl ConvPath {
             ConvPath::Avx2 => Kernel::Avx2,
             ConvPath::AvxVnni => Kernel::AvxVnni,
             ConvPath::Avx512VnniU8S8 => Kernel::Avx512VnniU8S8,
+            ConvPath::Thumbv7emDsp => Kernel::Thumbv7emDsp,
         }
     }
 
-    /// The path's name: `portable`, `avx2`, `avx_vnni`, `avx512_vnni_u8s8`.
+    /// The path's name: `portable`, `avx2`, `avx_vnni`, `avx512_vnni_u8s8`, `thumbv7em_dsp`.
     pub const fn name(self) -> &'static str {
         self.kernel().name()
     }
@@ -71,6 +76,16 @@ impl ConvPath {
     /// elsewhere).
     pub fn available(self) -> bool {
         self.kernel().available()
+    }
+
+    /// `i16`s of storage the path keeps beyond the packing itself: 1 on
+    /// [`ConvPath::Thumbv7emDsp`], which stores the packing at a 4-byte aligned start (its
+    /// `ldrd` needs it) wherever the caller's `i16` storage begins; 0 elsewhere.
+    pub const fn align_slack_i16s(self) -> usize {
+        match self {
+            ConvPath::Thumbv7emDsp => 1,
+            _ => 0,
+        }
     }
 
     /// Whether the path uses the `i16` packing ([`PackedConvWeights`]).
@@ -159,8 +174,11 @@ impl<'a> ConvWeights<'a> {
     /// or not the path is built there).
     pub fn packed_len(geom: &ConvGeometry, path: ConvPath) -> Result<ConvPackedLen> {
         if path.packs_i16() {
+            let len = PackedConvWeights::packed_len(geom)?
+                .checked_add(path.align_slack_i16s())
+                .ok_or(Error::SizeOverflow("packed weights"))?;
             return Ok(ConvPackedLen {
-                i16s: PackedConvWeights::packed_len(geom)?,
+                i16s: len,
                 ..ConvPackedLen::default()
             });
         }
@@ -182,7 +200,26 @@ impl<'a> ConvWeights<'a> {
         storage: ConvStorage<'a>,
     ) -> Result<Self> {
         let packed = if path.packs_i16() {
-            Packed::I16(PackedConvWeights::pack(geom, weights, storage.i16s)?)
+            let storage = storage.i16s;
+            let slack = path.align_slack_i16s();
+            let skip = if slack > 0 && !(storage.as_ptr() as usize).is_multiple_of(4) {
+                1
+            } else {
+                0
+            };
+            let len = PackedConvWeights::packed_len(geom)?;
+            if storage.len() != len + slack {
+                return Err(Error::BufferLength {
+                    what: "packed weights storage",
+                    expected: len + slack,
+                    actual: storage.len(),
+                });
+            }
+            Packed::I16(PackedConvWeights::pack(
+                geom,
+                weights,
+                &mut storage[skip..skip + len],
+            )?)
         } else {
             #[cfg(target_arch = "x86_64")]
             {
@@ -283,6 +320,17 @@ pub fn conv2d(
             output,
             scratch.i16s,
         ),
+        #[cfg(quadbev_thumbv7em)]
+        (Packed::I16(p), ConvPath::Thumbv7emDsp) => crate::kernels::thumbv7em::conv::conv2d_dsp(
+            input_shape,
+            input,
+            p,
+            bias,
+            requant,
+            output_shape,
+            output,
+            scratch.i16s,
+        ),
         #[cfg(target_arch = "x86_64")]
         (Packed::U8S8(p), _) => crate::kernels::x86_64::conv_u8s8::conv2d_avx512_vnni(
             input_shape,
@@ -297,9 +345,9 @@ pub fn conv2d(
         #[cfg(not(target_arch = "x86_64"))]
         _ => Err(NOT_BUILT),
         #[cfg(target_arch = "x86_64")]
-        (Packed::I16(_), ConvPath::Avx512VnniU8S8) => Err(Error::InvalidParameter(
-            "conv weights packed for another path",
-        )),
+        (Packed::I16(_), ConvPath::Avx512VnniU8S8 | ConvPath::Thumbv7emDsp) => Err(
+            Error::InvalidParameter("conv weights packed for another path"),
+        ),
     }
 }
 

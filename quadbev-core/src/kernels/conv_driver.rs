@@ -168,7 +168,23 @@ pub(crate) struct Kernels {
     pub pix: usize,
     /// Runs a depthwise output row.
     pub depthwise: DepthwiseFn,
+    /// Runs an output row of a general (channel-pair) layer: [`general_row`] (the tile and
+    /// requantization above), or an arch's own row (the Cortex-M DSP one).
+    pub general: GeneralRowFn,
 }
+
+/// A general-layout row implementation, arguments as [`general_row`].
+pub(crate) type GeneralRowFn = fn(
+    &Kernels,
+    &ConvGeometry,
+    &Plan,
+    &[i16],
+    usize,
+    &[i16],
+    Option<&[i32]>,
+    &Requant<'_>,
+    &mut [i8],
+) -> Result<()>;
 
 /// A depthwise row implementation (the generic [`depthwise_row`] or an arch's), arguments as
 /// [`depthwise_row`].
@@ -318,7 +334,7 @@ pub(crate) fn conv2d_with(
                 let out_row = &mut output[(n * oh + oy) * ow * oc_n..][..ow * oc_n];
                 let x_row = r * p.stride_h * row_len;
                 match plan.layout {
-                    ConvLayout::General => general_row(
+                    ConvLayout::General => (kernels.general)(
                         kernels,
                         &g,
                         &plan,
@@ -348,8 +364,10 @@ pub(crate) fn conv2d_with(
     Ok(())
 }
 
+/// A general-layout output row: per group and pair of [`OC_BLOCK`] blocks, tiles of
+/// `kernels.pix` pixels accumulated by `kernels.tile`, requantized by `kernels.requant`.
 #[allow(clippy::too_many_arguments)]
-fn general_row(
+pub(crate) fn general_row(
     kernels: &Kernels,
     g: &ConvGeometry,
     plan: &Plan,

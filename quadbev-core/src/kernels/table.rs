@@ -50,11 +50,13 @@ pub enum Kernel {
     AvxVnni,
     /// x86-64: the AVX-512 VNNI `u8 x s8` conv (`vpdpbusd`).
     Avx512VnniU8S8,
+    /// Cortex-M4/M7 (Armv7E-M DSP): the `smlad` conv (`kernels::thumbv7em`).
+    Thumbv7emDsp,
 }
 
 impl Kernel {
     /// The name a tool prints (`op 17 conv2d -> avx2`): `generic`, `portable`, `avx2`,
-    /// `avx_vnni`, `avx512_vnni_u8s8`.
+    /// `avx_vnni`, `avx512_vnni_u8s8`, `thumbv7em_dsp`.
     pub const fn name(self) -> &'static str {
         match self {
             Kernel::Generic => "generic",
@@ -62,26 +64,31 @@ impl Kernel {
             Kernel::Avx2 => "avx2",
             Kernel::AvxVnni => "avx_vnni",
             Kernel::Avx512VnniU8S8 => "avx512_vnni_u8s8",
+            Kernel::Thumbv7emDsp => "thumbv7em_dsp",
         }
     }
 
     /// The CPU features the kernel needs beyond its target's baseline, as a person reads them
-    /// (`"AVX2"`, `"AVX-VNNI"`, `"AVX-512 VNNI"`); `None` for the generic and portable ones.
+    /// (`"AVX2"`, `"AVX-VNNI"`, `"AVX-512 VNNI"`, `"Armv7E-M DSP"`); `None` for the generic and
+    /// portable ones.
     pub const fn requires(self) -> Option<&'static str> {
         match self {
             Kernel::Generic | Kernel::Portable => None,
             Kernel::Avx2 => Some("AVX2"),
             Kernel::AvxVnni => Some("AVX-VNNI"),
             Kernel::Avx512VnniU8S8 => Some("AVX-512 VNNI"),
+            Kernel::Thumbv7emDsp => Some("Armv7E-M DSP"),
         }
     }
 
     /// Whether this build can run the kernel on this CPU: detected at run time with the `std`
     /// feature, known at compile time from `target_feature` without; an x86 kernel is never
-    /// available off x86-64.
+    /// available off x86-64, the DSP one only in a build for Armv7E-M with `dsp` (thumbv7em:
+    /// every such core has it, so the compile target decides).
     pub fn available(self) -> bool {
         match self {
             Kernel::Generic | Kernel::Portable => true,
+            Kernel::Thumbv7emDsp => cfg!(quadbev_thumbv7em),
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2 => super::x86_64::avx2_available(),
             #[cfg(target_arch = "x86_64")]
@@ -101,6 +108,7 @@ impl Kernel {
             Kernel::Avx2 => Some(ConvPath::Avx2),
             Kernel::AvxVnni => Some(ConvPath::AvxVnni),
             Kernel::Avx512VnniU8S8 => Some(ConvPath::Avx512VnniU8S8),
+            Kernel::Thumbv7emDsp => Some(ConvPath::Thumbv7emDsp),
         }
     }
 }
@@ -197,28 +205,44 @@ impl Family {
 }
 
 /// A compile target's kernel set: which implementations a build for it contains. The CPU is
-/// only known at run time, so the x86-64 set is every x86 path plus the portable ones; every
-/// other target (Cortex-M, AArch64 for now) builds the portable kernels only. The conv scratch
-/// a model needs on a target counts that target's paths only ([`conv_scratch_i16_for`]).
+/// only known at run time, so the x86-64 set is every x86 path plus the portable ones;
+/// Cortex-M4/M7 (`thumbv7em`, DSP extension) adds its DSP conv to the portable kernels; every
+/// other target (AArch64, Cortex-M without DSP, for now) builds the portable kernels only. The
+/// conv scratch a model needs on a target counts that target's paths only
+/// ([`conv_scratch_i16_for`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum Target {
-    /// Portable kernels only: every target but x86-64 (the ECU, `thumbv7em-none-eabihf`;
-    /// `aarch64-unknown-none`).
+    /// Portable kernels only: every target but x86-64 and thumbv7em (`aarch64-unknown-none`,
+    /// `thumbv7m`).
     Portable,
     /// x86-64 (the host): AVX2, AVX-VNNI and AVX-512 VNNI kernels chosen at run time, and the
     /// portable ones.
     X86_64,
+    /// Cortex-M4/M7, Armv7E-M with the DSP extension (the ECU, `thumbv7em-none-eabihf`): the
+    /// DSP conv (general and depthwise layouts) and the portable kernels.
+    Thumbv7em,
 }
 
 /// Conv paths of the portable target.
 const PORTABLE_CONV: [ConvPath; 1] = [ConvPath::Portable];
+/// Conv paths of thumbv7em.
+const THUMBV7EM_CONV: [ConvPath; 2] = [ConvPath::Portable, ConvPath::Thumbv7emDsp];
+/// Conv paths of thumbv7em as kernels (both layouts).
+const THUMBV7EM_CONV_KERNELS: [Kernel; 2] = [Kernel::Portable, Kernel::Thumbv7emDsp];
 /// Kernels of a portable-only family on any target.
 const PORTABLE_ONLY: [Kernel; 1] = [Kernel::Portable];
 /// Kernels of a generic-only family.
 const GENERIC_ONLY: [Kernel; 1] = [Kernel::Generic];
 /// Kernels of the AVX2-built families on x86-64.
 const X86_BUILDS: [Kernel; 2] = [Kernel::Portable, Kernel::Avx2];
+/// Conv paths of x86-64.
+const X86_CONV_PATHS: [ConvPath; 4] = [
+    ConvPath::Portable,
+    ConvPath::Avx2,
+    ConvPath::AvxVnni,
+    ConvPath::Avx512VnniU8S8,
+];
 /// Conv paths of x86-64 as kernels, general layout.
 const X86_CONV: [Kernel; 4] = [
     Kernel::Portable,
@@ -231,22 +255,25 @@ const X86_CONV_DEPTHWISE: [Kernel; 3] = [Kernel::Portable, Kernel::Avx2, Kernel:
 
 impl Target {
     /// Every target.
-    pub const ALL: [Target; 2] = [Target::Portable, Target::X86_64];
+    pub const ALL: [Target; 3] = [Target::Portable, Target::X86_64, Target::Thumbv7em];
 
     /// The target this crate is compiled for.
     pub const fn current() -> Self {
         if cfg!(target_arch = "x86_64") {
             Target::X86_64
+        } else if cfg!(quadbev_thumbv7em) {
+            Target::Thumbv7em
         } else {
             Target::Portable
         }
     }
 
-    /// Its name: `portable`, `x86_64`.
+    /// Its name: `portable`, `x86_64`, `thumbv7em`.
     pub const fn name(self) -> &'static str {
         match self {
             Target::Portable => "portable",
             Target::X86_64 => "x86_64",
+            Target::Thumbv7em => "thumbv7em",
         }
     }
 
@@ -254,7 +281,8 @@ impl Target {
     pub const fn conv_paths(self) -> &'static [ConvPath] {
         match self {
             Target::Portable => &PORTABLE_CONV,
-            Target::X86_64 => &ConvPath::ALL,
+            Target::X86_64 => &X86_CONV_PATHS,
+            Target::Thumbv7em => &THUMBV7EM_CONV,
         }
     }
 
@@ -278,6 +306,8 @@ impl Target {
             (Target::X86_64, Family::Conv2d(ConvLayout::General)) => &X86_CONV,
             (Target::X86_64, Family::Conv2d(ConvLayout::Depthwise)) => &X86_CONV_DEPTHWISE,
             (Target::X86_64, _) => &X86_BUILDS,
+            (Target::Thumbv7em, Family::Conv2d(_)) => &THUMBV7EM_CONV_KERNELS,
+            (Target::Thumbv7em, _) => &PORTABLE_ONLY,
         }
     }
 }
@@ -330,10 +360,16 @@ impl KernelTable {
     /// AVX-512 VNNI `u8 x s8` for non-depthwise layers when the CPU has it; depthwise layers
     /// (for which the quad layout wastes 3/4 of each dot product) and CPUs without it take the
     /// best `i16` path, AVX-VNNI, else AVX2, else portable; every other family its AVX2 build
-    /// when the CPU has AVX2 (the host's baseline is SSE2). Elsewhere: [`Self::portable`].
+    /// when the CPU has AVX2 (the host's baseline is SSE2). On thumbv7em: the DSP conv for
+    /// both layouts, the portable kernels for the rest. Elsewhere: [`Self::portable`].
     pub fn detect() -> Self {
-        #[allow(unused_mut)] // off x86-64 nothing is changed
+        #[allow(unused_mut)] // off x86-64 and thumbv7em nothing is changed
         let mut t = Self::portable();
+        #[cfg(quadbev_thumbv7em)]
+        {
+            t.conv_general = ConvPath::Thumbv7emDsp;
+            t.conv_depthwise = ConvPath::Thumbv7emDsp;
+        }
         #[cfg(target_arch = "x86_64")]
         {
             let best_i16 = [ConvPath::AvxVnni, ConvPath::Avx2]
@@ -679,7 +715,12 @@ mod tests {
             )
             .is_err());
         for family in Family::ALL {
-            for k in [Kernel::Avx2, Kernel::AvxVnni, Kernel::Avx512VnniU8S8] {
+            for k in [
+                Kernel::Avx2,
+                Kernel::AvxVnni,
+                Kernel::Avx512VnniU8S8,
+                Kernel::Thumbv7emDsp,
+            ] {
                 if !k.available() {
                     assert!(t.with(family, k).is_err(), "{family:?} {k:?}");
                 }
@@ -695,6 +736,7 @@ mod tests {
             Kernel::Avx2,
             Kernel::AvxVnni,
             Kernel::Avx512VnniU8S8,
+            Kernel::Thumbv7emDsp,
         ];
         for (i, a) in kernels.iter().enumerate() {
             for b in &kernels[i + 1..] {

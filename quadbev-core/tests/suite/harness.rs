@@ -82,6 +82,8 @@ fn cpu_has(k: Kernel) -> bool {
                     && std::is_x86_feature_detected!("avx512f")
                     && std::is_x86_feature_detected!("avx512vnni")
             }
+            // An Arm kernel; its suite runs on the target (tests/kernels_qemu.rs).
+            Kernel::Thumbv7emDsp => false,
         }
     }
     #[cfg(not(target_arch = "x86_64"))]

@@ -56,8 +56,9 @@ impl FirmwareCase {
         let scratch_i16 = loaded.with_model(|model| {
             self.check_interface(&model)?;
             loaded.heads.check_model(&model)?;
-            // The ECU's own number: its conv path only (what its `Model::scratch_i16` is).
-            Ok(scratch_i16_for(&model, Target::Portable)?)
+            // The ECU's own number: its conv paths only, portable and DSP (what its
+            // `Model::scratch_i16` is).
+            Ok(scratch_i16_for(&model, Target::Thumbv7em)?)
         })?;
         let bufs = BufferSizes::of(loaded.heads.settings())?;
         let sizes = self.input_bytes()?;

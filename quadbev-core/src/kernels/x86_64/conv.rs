@@ -19,8 +19,8 @@ use crate::error::{Error, Result};
 use crate::fixed_point::Rounding;
 use crate::kernels::conv::ConvGeometry;
 use crate::kernels::conv_driver::{
-    conv2d_with, depthwise_chunk, depthwise_row, requant_scalar, Kernels, TileAcc, TileArgs,
-    TileChannels,
+    conv2d_with, depthwise_chunk, depthwise_row, general_row, requant_scalar, Kernels, TileAcc,
+    TileArgs, TileChannels,
 };
 use crate::kernels::conv_layout::{PackedConvWeights, Plan, OC_BLOCK, OC_TILE};
 use crate::kernels::{Nhwc, Requant};
@@ -43,6 +43,7 @@ const AVX2: Kernels = Kernels {
     requant: requant_avx2,
     pix: 6,
     depthwise: depthwise_row_avx2,
+    general: general_row,
 };
 
 /// AVX-VNNI tile with AVX2 requantization.
@@ -52,6 +53,7 @@ const AVX_VNNI: Kernels = Kernels {
     // 6 pixels measured 8 % slower than 4 with vpdpwssd (AVX2 and portable gain with 6).
     pix: 4,
     depthwise: depthwise_row_avx2,
+    general: general_row,
 };
 
 /// Requantization of a pixel's tile, 8 channels per `ymm`, bit-exact with

@@ -1,0 +1,153 @@
+//! The Cortex-M DSP depthwise 3x3 row: two channels per 32-bit word of the band (`[col][c]`,
+//! `i16`), two accumulators in registers, `smlabb` / `smlatt` (one product each) over the 9
+//! taps of one output pixel, the pair's 9 weight words gathered once per row, then
+//! [`super::requant`]. Other kernel sizes, and an odd last channel, take the generic driver's
+//! depthwise code ([`depthwise_row`], [`depthwise_chunk`]).
+
+use core::arch::asm;
+
+use super::requant::{requant_fast, requant_one, ChannelQ, OutQ};
+use crate::kernels::conv::ConvGeometry;
+use crate::kernels::conv_driver::{depthwise_chunk, depthwise_row, Kernels, TileChannels};
+use crate::kernels::conv_layout::Plan;
+use crate::kernels::Requant;
+
+/// Accumulates the 3x3 taps of one output pixel for a channel pair: input words at `x +
+/// ky * rs + kx * cs` bytes, weight words `w[ky * 3 + kx]`.
+///
+/// # Safety
+///
+/// Every input word read (`x + 2 * rs + 2 * cs + 4` bytes at most) must be readable; `rs`
+/// and `cs` are byte offsets.
+#[inline(always)]
+unsafe fn taps3x3(acc: &mut [i32; 2], x: *const i16, rs: usize, cs: usize, w: &[u32; 9]) {
+    let [mut a0, mut a1] = *acc;
+    let cs2 = 2 * cs;
+    // Safety: the caller's bounds cover the nine words; `w` is a local array of 9 words;
+    // unaligned `ldr` is allowed on Armv7-M (the band is 2-byte aligned).
+    unsafe {
+        asm!(
+            "ldr {v}, [{p}]",
+            "ldr {k}, [{w}, #0]",
+            "smlabb {a0}, {v}, {k}, {a0}",
+            "smlatt {a1}, {v}, {k}, {a1}",
+            "ldr {v}, [{p}, {cs}]",
+            "ldr {k}, [{w}, #4]",
+            "smlabb {a0}, {v}, {k}, {a0}",
+            "smlatt {a1}, {v}, {k}, {a1}",
+            "ldr {v}, [{p}, {cs2}]",
+            "ldr {k}, [{w}, #8]",
+            "smlabb {a0}, {v}, {k}, {a0}",
+            "smlatt {a1}, {v}, {k}, {a1}",
+            "add {p}, {p}, {rs}",
+            "ldr {v}, [{p}]",
+            "ldr {k}, [{w}, #12]",
+            "smlabb {a0}, {v}, {k}, {a0}",
+            "smlatt {a1}, {v}, {k}, {a1}",
+            "ldr {v}, [{p}, {cs}]",
+            "ldr {k}, [{w}, #16]",
+            "smlabb {a0}, {v}, {k}, {a0}",
+            "smlatt {a1}, {v}, {k}, {a1}",
+            "ldr {v}, [{p}, {cs2}]",
+            "ldr {k}, [{w}, #20]",
+            "smlabb {a0}, {v}, {k}, {a0}",
+            "smlatt {a1}, {v}, {k}, {a1}",
+            "add {p}, {p}, {rs}",
+            "ldr {v}, [{p}]",
+            "ldr {k}, [{w}, #24]",
+            "smlabb {a0}, {v}, {k}, {a0}",
+            "smlatt {a1}, {v}, {k}, {a1}",
+            "ldr {v}, [{p}, {cs}]",
+            "ldr {k}, [{w}, #28]",
+            "smlabb {a0}, {v}, {k}, {a0}",
+            "smlatt {a1}, {v}, {k}, {a1}",
+            "ldr {v}, [{p}, {cs2}]",
+            "ldr {k}, [{w}, #32]",
+            "smlabb {a0}, {v}, {k}, {a0}",
+            "smlatt {a1}, {v}, {k}, {a1}",
+            a0 = inout(reg) a0,
+            a1 = inout(reg) a1,
+            p = inout(reg) x => _,
+            rs = in(reg) rs,
+            cs = in(reg) cs,
+            cs2 = in(reg) cs2,
+            w = in(reg) w.as_ptr(),
+            v = out(reg) _,
+            k = out(reg) _,
+            options(pure, readonly, nostack, preserves_flags),
+        );
+    }
+    *acc = [a0, a1];
+}
+
+/// A depthwise output row (module doc).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn depthwise_row_dsp(
+    kernels: &Kernels,
+    g: &ConvGeometry,
+    plan: &Plan,
+    x: &[i16],
+    x_row: usize,
+    w: &[i16],
+    bias: Option<&[i32]>,
+    requant: &Requant<'_>,
+    out_row: &mut [i8],
+) {
+    let p = &g.params;
+    let c_n = g.output.c;
+    let ow = g.output.w;
+    let row_step = p.dilation_h * plan.padded_w * c_n;
+    let col_step = p.dilation_w * c_n;
+    let pix_step = p.stride_w * c_n;
+    // Every word read is inside `x` (checked once per row; the asm relies on it).
+    let last = x_row + (ow - 1) * pix_step + 2 * row_step + 2 * col_step + c_n;
+    if p.kernel_h != 3
+        || p.kernel_w != 3
+        || c_n < 2
+        || last > x.len()
+        || w.len() < 9 * c_n
+        || out_row.len() < ow * c_n
+    {
+        return depthwise_row(kernels, g, plan, x, x_row, w, bias, requant, out_row);
+    }
+    let o = OutQ {
+        zero_point: requant.output_zero_point,
+        lo: requant.clamp.min as i32,
+        hi: requant.clamp.max as i32,
+        rounding: requant.rounding,
+    };
+    let (rs, cs) = (2 * row_step, 2 * col_step);
+    let xp = x.as_ptr();
+    let mut c = 0;
+    while c + 1 < c_n {
+        let mut wk = [0u32; 9];
+        for (t, k) in wk.iter_mut().enumerate() {
+            let lo = w[t * c_n + c] as u16 as u32;
+            let hi = w[t * c_n + c + 1] as u16 as u32;
+            *k = lo | (hi << 16);
+        }
+        let (b0, b1) = bias.map_or((0, 0), |b| (b[c], b[c + 1]));
+        let q0 = ChannelQ::new(requant.multipliers[c], requant.rounding, g.depth, b0);
+        let q1 = ChannelQ::new(requant.multipliers[c + 1], requant.rounding, g.depth, b1);
+        let fast = q0.fast && q1.fast;
+        for ox in 0..ow {
+            let base = x_row + ox * pix_step + c;
+            let mut acc = [b0, b1];
+            // Safety: base + 2 * row_step + 2 * col_step + 2 <= last <= x.len() (c + 1 < c_n).
+            unsafe { taps3x3(&mut acc, xp.add(base), rs, cs, &wk) };
+            let out = &mut out_row[ox * c_n + c..][..2];
+            if fast {
+                out[0] = requant_fast(acc[0], &q0, &o);
+                out[1] = requant_fast(acc[1], &q1, &o);
+            } else {
+                out[0] = requant_one(acc[0], &q0, &o);
+                out[1] = requant_one(acc[1], &q1, &o);
+            }
+        }
+        c += 2;
+    }
+    if c < c_n {
+        let channels = TileChannels::new(c, 1, bias, requant);
+        depthwise_chunk(kernels, g, plan, x, x_row, w, &channels, requant, out_row);
+    }
+}
