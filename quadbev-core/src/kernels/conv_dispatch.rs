@@ -39,8 +39,8 @@ pub enum ConvPath {
     AvxVnni,
     /// `kernels::x86_64::conv_u8s8` (`u8 x s8` packing, AVX-512 VNNI `vpdpbusd`; x86-64 only).
     Avx512VnniU8S8,
-    /// `kernels::thumbv7em::conv` (`i16` packing stored 4-byte aligned, `smlad`; Cortex-M4/M7,
-    /// Armv7E-M with the DSP extension, only).
+    /// `kernels::thumbv7em::conv` (the `i16` packing with doubled weights, stored 4-byte
+    /// aligned; `smlad`; Cortex-M4/M7, Armv7E-M with the DSP extension, only).
     Thumbv7emDsp,
 }
 
@@ -215,10 +215,13 @@ impl<'a> ConvWeights<'a> {
                     actual: storage.len(),
                 });
             }
-            Packed::I16(PackedConvWeights::pack(
+            // The DSP path keeps doubled weights (`kernels::thumbv7em::requant`).
+            let scale = if path == ConvPath::Thumbv7emDsp { 2 } else { 1 };
+            Packed::I16(PackedConvWeights::pack_scaled(
                 geom,
                 weights,
                 &mut storage[skip..skip + len],
+                scale,
             )?)
         } else {
             #[cfg(target_arch = "x86_64")]

@@ -233,6 +233,18 @@ impl<'a> PackedConvWeights<'a> {
 
     /// Packs OHWI `weights` for `geom` into `storage` (exactly [`Self::packed_len`] long).
     pub fn pack(geom: &ConvGeometry, weights: &[i8], storage: &'a mut [i16]) -> Result<Self> {
+        Self::pack_scaled(geom, weights, storage, 1)
+    }
+
+    /// [`Self::pack`] with every weight multiplied by `scale` (1 or 2: the Cortex-M DSP
+    /// path keeps `2w`, in `[-254, 254]`, so that its accumulators come out doubled).
+    pub(crate) fn pack_scaled(
+        geom: &ConvGeometry,
+        weights: &[i8],
+        storage: &'a mut [i16],
+        scale: i16,
+    ) -> Result<Self> {
+        let scale = scale.clamp(1, 2);
         check_weights(weights, geom.weights_len)?;
         let plan = Plan::new(geom)?;
         check_len("packed weights storage", plan.packed_len, storage.len())?;
@@ -244,7 +256,7 @@ impl<'a> PackedConvWeights<'a> {
                 let c_n = geom.output.c;
                 for c in 0..c_n {
                     for t in 0..taps {
-                        storage[t * c_n + c] = weights[c * taps + t] as i16;
+                        storage[t * c_n + c] = weights[c * taps + t] as i16 * scale;
                     }
                 }
             }
@@ -262,7 +274,7 @@ impl<'a> PackedConvWeights<'a> {
                                     + (t * plan.pairs + ci / 2) * 2 * OC_BLOCK
                                     + j * 2
                                     + ci % 2;
-                                storage[dst] = weights[(oc * taps + t) * cin + ci] as i16;
+                                storage[dst] = weights[(oc * taps + t) * cin + ci] as i16 * scale;
                             }
                         }
                     }

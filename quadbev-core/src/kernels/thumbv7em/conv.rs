@@ -17,27 +17,47 @@
 
 use core::arch::asm;
 
-use super::requant::{requant_fast, requant_one, ChannelQ, OutQ};
+use super::requant::{requant_column, ChannelQ, OutQ};
 use crate::error::{Error, Result};
 use crate::kernels::conv::ConvGeometry;
-use crate::kernels::conv_driver::{conv2d_with, general_row, requant_scalar, Kernels};
-use crate::kernels::conv_layout::{PackedConvWeights, Plan, OC_BLOCK, PIX_TILE};
+use crate::kernels::conv_driver::{
+    conv2d_with, general_row, requant_scalar, Kernels, TileChannels,
+};
+use crate::kernels::conv_layout::{PackedConvWeights, Plan, OC_BLOCK, OC_TILE, PIX_TILE};
 use crate::kernels::portable::conv::tile_portable;
 use crate::kernels::{Nhwc, Requant};
 
-/// The DSP kernels: its general row and depthwise row; the portable tile and requantization
-/// serve the fallbacks (weights not 4-byte aligned, depthwise kernels other than 3x3).
+/// The DSP kernels: its general row and depthwise row; the portable tile and the generic
+/// depthwise code serve the fallbacks (weights not 4-byte aligned, depthwise kernels other
+/// than 3x3), with [`requant_halved`] for their doubled accumulators.
 pub(crate) const DSP: Kernels = Kernels {
     tile: tile_portable,
-    requant: requant_scalar,
+    requant: requant_halved,
     pix: PIX_TILE,
     depthwise: super::depthwise::depthwise_row_dsp,
     general: general_row_dsp,
 };
 
-/// The Cortex-M DSP convolution, bit-exact with the reference (same checks, errors, bytes).
+/// [`requant_scalar`] of accumulators over doubled weights: `acc` is twice the sum of
+/// products (even, and `|acc| < 2^31`), so `acc >> 1` is the sum exactly.
+pub(crate) fn requant_halved(
+    ch: &TileChannels,
+    acc: &[i32; OC_TILE],
+    requant: &Requant<'_>,
+    out: &mut [i8],
+) {
+    let mut half = [0i32; OC_TILE];
+    for (h, &a) in half.iter_mut().zip(acc) {
+        *h = a >> 1;
+    }
+    requant_scalar(ch, &half, requant, out);
+}
+
+/// The Cortex-M DSP convolution, bit-exact with the reference (same checks, errors, bytes),
+/// on weights packed for [`crate::kernels::conv_dispatch::ConvPath::Thumbv7emDsp`] (doubled;
+/// only the dispatch packs them, hence crate-private).
 #[allow(clippy::too_many_arguments)]
-pub fn conv2d_dsp(
+pub(crate) fn conv2d_dsp(
     input_shape: Nhwc,
     input: &[i8],
     packed: &PackedConvWeights<'_>,
@@ -159,6 +179,9 @@ unsafe fn mac_2x2(acc: &mut [i32; 4], x: [*const i16; 2], w: *const i16, n: usiz
     *acc = [a0, a1, a2, a3];
 }
 
+/// Pixels accumulated before a requantization pass.
+pub(crate) const ACC_PIX: usize = 32;
+
 /// A general-layout output row with the 2 x 2 `smlad` tile (module doc). Falls back to the
 /// portable tile ([`general_row`]) when the packed weights are not 4-byte aligned (the
 /// dispatch's packing aligns them; a caller packing by hand may not).
@@ -210,6 +233,9 @@ pub(crate) fn general_row_dsp(
     };
     let xp = x.as_ptr();
     let wp = w.as_ptr();
+    // Phase 1 accumulates up to ACC_PIX pixels x 2 channels into `accs`; phase 2 requantizes
+    // them one channel at a time (its constants then stay in registers).
+    let mut accs = [[0i32; 2]; ACC_PIX];
     for group in 0..p.groups {
         let mut ocg = 0;
         while ocg < cout {
@@ -218,62 +244,58 @@ pub(crate) fn general_row_dsp(
             let w_tile = (group * plan.blocks + b) * plan.block_len + 2 * j;
             let oc = group * cout + ocg;
             let oc1 = if two_oc { oc + 1 } else { oc };
-            let bias0 = bias.map_or(0, |v| v[oc]);
-            let bias1 = bias.map_or(0, |v| v[oc1]);
-            let q0 = ChannelQ::new(requant.multipliers[oc], requant.rounding, g.depth, bias0);
-            let q1 = ChannelQ::new(requant.multipliers[oc1], requant.rounding, g.depth, bias1);
-            let fast = q0.fast && q1.fast;
-            let mut ox = 0;
-            while ox < ow {
-                let two_px = ox + 1 < ow;
-                let x0 = x_row + ox * pix_step + group * plan.in_pad;
-                let x1 = if two_px { x0 + pix_step } else { x0 };
-                let mut acc = [bias0, bias1, bias0, bias1];
-                for ky in 0..p.kernel_h {
-                    for r in 0..runs {
-                        let xo = ky * row_step + r * col_step;
-                        let wo = w_tile + (ky * p.kernel_w + r) * pairs * 2 * OC_BLOCK;
-                        // Safety: x0 + xo + 2 * run_len <= x_row + last_x <= x.len() (and x1
-                        // likewise: x1 <= x0 + pix_step, the last pixel's base at most);
-                        // the weight run ends inside the tile's block (wo + 16 * (run_len -
-                        // 1) + 4 <= w_tile - 2j + block_len <= w_len); `w` is 4-aligned and
-                        // every offset is a multiple of 2 i16s.
-                        unsafe {
-                            mac_2x2(
-                                &mut acc,
-                                [xp.add(x0 + xo), xp.add(x1 + xo)],
-                                wp.add(wo),
-                                run_len,
-                            );
+            let q0 = ChannelQ::new(
+                requant.multipliers[oc],
+                bias.map_or(0, |v| v[oc]),
+                g.depth,
+                &o,
+            );
+            let q1 = ChannelQ::new(
+                requant.multipliers[oc1],
+                bias.map_or(0, |v| v[oc1]),
+                g.depth,
+                &o,
+            );
+            let mut ox0 = 0;
+            while ox0 < ow {
+                let n_px = (ow - ox0).min(ACC_PIX);
+                let mut m = 0;
+                while m < n_px {
+                    let two_px = m + 1 < n_px;
+                    let x0 = x_row + (ox0 + m) * pix_step + group * plan.in_pad;
+                    let x1 = if two_px { x0 + pix_step } else { x0 };
+                    let mut acc = [q0.init, q1.init, q0.init, q1.init];
+                    for ky in 0..p.kernel_h {
+                        for r in 0..runs {
+                            let xo = ky * row_step + r * col_step;
+                            let wo = w_tile + (ky * p.kernel_w + r) * pairs * 2 * OC_BLOCK;
+                            // Safety: x0 + xo + 2 * run_len <= x_row + last_x <= x.len() (and
+                            // x1 likewise: x1 <= x0 + pix_step, the last pixel's base at most);
+                            // the weight run ends inside the tile's block (wo + 16 * (run_len
+                            // - 1) + 4 <= w_tile - 2j + block_len <= w_len); `w` is 4-aligned
+                            // and every offset is a multiple of 2 i16s.
+                            unsafe {
+                                mac_2x2(
+                                    &mut acc,
+                                    [xp.add(x0 + xo), xp.add(x1 + xo)],
+                                    wp.add(wo),
+                                    run_len,
+                                );
+                            }
                         }
                     }
-                }
-                let base = ox * oc_n + oc;
-                let out = &mut out_row[base..];
-                if fast {
-                    out[0] = requant_fast(acc[0], &q0, &o);
-                    if two_oc {
-                        out[1] = requant_fast(acc[1], &q1, &o);
-                    }
+                    accs[m] = [acc[0], acc[1]];
                     if two_px {
-                        out[oc_n] = requant_fast(acc[2], &q0, &o);
-                        if two_oc {
-                            out[oc_n + 1] = requant_fast(acc[3], &q1, &o);
-                        }
+                        accs[m + 1] = [acc[2], acc[3]];
                     }
-                } else {
-                    out[0] = requant_one(acc[0], &q0, &o);
-                    if two_oc {
-                        out[1] = requant_one(acc[1], &q1, &o);
-                    }
-                    if two_px {
-                        out[oc_n] = requant_one(acc[2], &q0, &o);
-                        if two_oc {
-                            out[oc_n + 1] = requant_one(acc[3], &q1, &o);
-                        }
-                    }
+                    m += 2;
                 }
-                ox += 2;
+                let accs = &accs[..n_px];
+                requant_column(accs, 0, &q0, &o, out_row, ox0 * oc_n + oc, oc_n);
+                if two_oc {
+                    requant_column(accs, 1, &q1, &o, out_row, ox0 * oc_n + oc1, oc_n);
+                }
+                ox0 += n_px;
             }
             ocg += 2;
         }

@@ -1,12 +1,15 @@
 //! The Cortex-M DSP depthwise 3x3 row: two channels per 32-bit word of the band (`[col][c]`,
 //! `i16`), two accumulators in registers, `smlabb` / `smlatt` (one product each) over the 9
-//! taps of one output pixel, the pair's 9 weight words gathered once per row, then
-//! [`super::requant`]. Other kernel sizes, and an odd last channel, take the generic driver's
-//! depthwise code ([`depthwise_row`], [`depthwise_chunk`]).
+//! taps of one output pixel, the pair's 9 (doubled) weight words gathered once per row; up to
+//! `ACC_PIX` pixels are accumulated, then requantized one channel at a time
+//! ([`super::requant::requant_column`]). Other kernel sizes, and an odd last channel, take the
+//! generic driver's depthwise code ([`depthwise_row`], [`depthwise_chunk`]) with the DSP
+//! kernels' halving requantization.
 
 use core::arch::asm;
 
-use super::requant::{requant_fast, requant_one, ChannelQ, OutQ};
+use super::conv::ACC_PIX;
+use super::requant::{requant_column, ChannelQ, OutQ};
 use crate::kernels::conv::ConvGeometry;
 use crate::kernels::conv_driver::{depthwise_chunk, depthwise_row, Kernels, TileChannels};
 use crate::kernels::conv_layout::Plan;
@@ -118,6 +121,7 @@ pub(crate) fn depthwise_row_dsp(
     };
     let (rs, cs) = (2 * row_step, 2 * col_step);
     let xp = x.as_ptr();
+    let mut accs = [[0i32; 2]; ACC_PIX];
     let mut c = 0;
     while c + 1 < c_n {
         let mut wk = [0u32; 9];
@@ -127,22 +131,23 @@ pub(crate) fn depthwise_row_dsp(
             *k = lo | (hi << 16);
         }
         let (b0, b1) = bias.map_or((0, 0), |b| (b[c], b[c + 1]));
-        let q0 = ChannelQ::new(requant.multipliers[c], requant.rounding, g.depth, b0);
-        let q1 = ChannelQ::new(requant.multipliers[c + 1], requant.rounding, g.depth, b1);
-        let fast = q0.fast && q1.fast;
-        for ox in 0..ow {
-            let base = x_row + ox * pix_step + c;
-            let mut acc = [b0, b1];
-            // Safety: base + 2 * row_step + 2 * col_step + 2 <= last <= x.len() (c + 1 < c_n).
-            unsafe { taps3x3(&mut acc, xp.add(base), rs, cs, &wk) };
-            let out = &mut out_row[ox * c_n + c..][..2];
-            if fast {
-                out[0] = requant_fast(acc[0], &q0, &o);
-                out[1] = requant_fast(acc[1], &q1, &o);
-            } else {
-                out[0] = requant_one(acc[0], &q0, &o);
-                out[1] = requant_one(acc[1], &q1, &o);
+        let q0 = ChannelQ::new(requant.multipliers[c], b0, g.depth, &o);
+        let q1 = ChannelQ::new(requant.multipliers[c + 1], b1, g.depth, &o);
+        let mut ox0 = 0;
+        while ox0 < ow {
+            let n_px = (ow - ox0).min(ACC_PIX);
+            for (m, a) in accs[..n_px].iter_mut().enumerate() {
+                let base = x_row + (ox0 + m) * pix_step + c;
+                let mut acc = [q0.init, q1.init];
+                // Safety: base + 2 * row_step + 2 * col_step + 2 <= last <= x.len() (c + 1 <
+                // c_n, ox0 + m < ow).
+                unsafe { taps3x3(&mut acc, xp.add(base), rs, cs, &wk) };
+                *a = acc;
             }
+            let accs = &accs[..n_px];
+            requant_column(accs, 0, &q0, &o, out_row, ox0 * c_n + c, c_n);
+            requant_column(accs, 1, &q1, &o, out_row, ox0 * c_n + c + 1, c_n);
+            ox0 += n_px;
         }
         c += 2;
     }

@@ -1,75 +1,64 @@
-//! Requantization of an accumulator in a few instructions (`smmulr`), bit-exact with
-//! [`crate::fixed_point::requantize`] under [`Rounding::Double`], for every `i32` accumulator.
+//! Requantization in a few instructions (`smmulr`), bit-exact with
+//! [`crate::fixed_point::requantize`] under [`Rounding::Double`] for every accumulator.
 //!
-//! # Why it is exact
+//! # The accumulator the DSP kernels hand over
 //!
-//! `x` is the accumulator plus bias, `m` the Q31 significand (0 or in `[2^30, 2^31)`, never
-//! negative: the contract of [`QuantizedMultiplier`]), `e = -shift` in `[0, 31]` (a left shift
-//! takes the reference path, below).
+//! The DSP packing stores every weight doubled (`2w` in `[-254, 254]`, `conv_dispatch`), so
+//! the MAC loops produce `2 * sum` (`sum` = the reference's sum of products, `|sum| <= D *
+//! 32385` for kernel depth `D <= MAX_KERNEL_DEPTH`, so `|2 * sum| < 2^31`: exact). They start
+//! from [`ChannelQ::init`]: `2 * bias` on the fast path (then the accumulator is `2x`, `x =
+//! sum + bias`, which fits when `|x| < 2^30`), 0 on the reference path (then `x = (acc >> 1)
+//! + bias`, exact for every bias).
+//!
+//! # Why the fast path is exact
+//!
+//! `m` is the Q31 significand (0 or in `[2^30, 2^31)`, never negative: the contract of
+//! [`QuantizedMultiplier`]), `e = -shift` in `[0, 22]` (a left shift, a larger `e`, single
+//! rounding or a bound that fails take the reference path).
 //!
 //! * **SaturatingRoundingDoublingHighMul(x, m)**: its one saturating case is `i32::MIN *
 //!   i32::MIN`, impossible with `m >= 0`. Otherwise it is `trunc((x*m + nudge) / 2^31)` with
 //!   nudge `2^30` for `x*m >= 0` and `1 - 2^30` below; for a negative product `v = x*m + 1 -
 //!   2^30 < 0` and `trunc(v / 2^31) = ceil(v / 2^31) = floor((v + 2^31 - 1) / 2^31)`, so both
-//!   signs give `floor((x*m + 2^30) / 2^31)`. When `|x| < 2^30`, `2x` is exact and
-//!   `smmulr(2x, m) = floor((2x*m + 2^31) / 2^32)` is that same value: one shift and one
-//!   `smmulr`. `|x| < 2^30` is known per output channel before the loop: the accumulator of a
-//!   conv of depth `D` is at most `D * 255 * 127` in magnitude, so the fast form is used when
-//!   `D * 32385 + |bias| < 2^30` ([`ChannelQ::new`]); otherwise the reference functions run.
-//!   Then `|h| <= (|x| * m + 2^30) / 2^31 < 2^30`.
+//!   signs give `floor((x*m + 2^30) / 2^31)`, which is `smmulr(2x, m) = floor((2x*m + 2^31) /
+//!   2^32)`: one instruction on the doubled accumulator. `|x| < 2^30` holds for every input
+//!   when `D * 32385 + |bias| < 2^30` ([`ChannelQ::new`] checks it per channel); then `|h| <=
+//!   (|x| * m + 2^30) / 2^31 < 2^30`.
 //! * **RoundingDivideByPOT(h, e)**, `e >= 1`: half away from zero is `floor((h + 2^(e-1)) /
 //!   2^e)` for `h >= 0` and `ceil((h - 2^(e-1)) / 2^e) = floor((h + 2^(e-1) - 1) / 2^e)` for
-//!   `h < 0`: `(h + 2^(e-1) + (h >> 31)) >> e` (arithmetic shifts; `h >> 31` is `-1` for
-//!   negative `h`). With `|h| < 2^30` and `2^(e-1) <= 2^30` the sum fits `i32`. For `e = 0`
-//!   the rounding term and the sign term are masked to zero (`round = 0`, `neg_mask = 0`), so
-//!   the result is `h`.
-//! * Then `+ zero_point` (no overflow: `|r| < 2^30`, where the reference's saturating add
-//!   saturates nothing) and the clamp, as the reference.
-//!
-//! Single rounding, left shifts (`shift > 0`) and channels whose bound fails take
-//! [`crate::fixed_point::requantize`] itself.
+//!   `h < 0`: `(h + (h >> 31) + 2^(e-1)) >> e` (arithmetic shifts; `h >> 31` is `-1` for
+//!   negative `h`). For `e = 0` the result is `h` (no sign term, no rounding term).
+//! * **+ zero point**: `floor(a / 2^e) + zp = floor((a + zp * 2^e) / 2^e)`, so the zero point
+//!   is folded into the rounding term ([`ChannelQ::add`] `= 2^(e-1) + zp * 2^e`). With `|h| <
+//!   2^30`, `2^(e-1) <= 2^21` and `|zp * 2^e| <= 2^29` the sum fits `i32`; the reference's
+//!   saturating add saturates nothing at these magnitudes.
+//! * **Clamp** to `[lo, hi]` (`ssat #8` when the clamp is the whole int8 range).
+
+use core::arch::asm;
 
 use super::dsp::smmulr;
 use crate::fixed_point::{requantize, QuantizedMultiplier, Rounding};
 
 /// Largest product `|x - zp| * |w|` of one MAC: `255 * 127`.
 const MAX_PRODUCT: u64 = 255 * 127;
+/// Largest right shift of the fast path (the zero point folds into the rounding term).
+const MAX_FAST_SHIFT: i32 = 22;
 
 /// Loop-invariant requantization of one output channel.
 #[derive(Debug, Clone, Copy)]
 pub struct ChannelQ {
-    /// The channel's multiplier (for the reference path).
+    /// The channel's multiplier.
     pub qm: QuantizedMultiplier,
-    /// Right shift `e`, `-shift`, in `[0, 31]` on the fast path.
+    /// The channel's bias.
+    pub bias: i32,
+    /// Where the channel's accumulator starts: `2 * bias` (fast) or 0.
+    pub init: i32,
+    /// Right shift `e` of the fast path.
     pub e: i32,
-    /// `2^(e-1)`, or 0 when `e == 0`.
-    pub round: i32,
-    /// `-1`, or 0 when `e == 0`.
-    pub neg_mask: i32,
-    /// Whether the fast form is exact for this channel (see the module doc).
+    /// `2^(e-1) + zp * 2^e` (`e >= 1`) or `zp` (`e == 0`).
+    pub add: i32,
+    /// Whether the fast path is exact for this channel (module doc).
     pub fast: bool,
-}
-
-impl ChannelQ {
-    /// The channel's constants for accumulators of a conv of kernel `depth` (`kh * kw *
-    /// in_c / groups`) plus `bias`.
-    pub fn new(qm: QuantizedMultiplier, rounding: Rounding, depth: usize, bias: i32) -> Self {
-        let e = (-qm.shift).clamp(0, 31);
-        let bound = (depth as u64)
-            .saturating_mul(MAX_PRODUCT)
-            .saturating_add(bias.unsigned_abs() as u64);
-        let fast = rounding == Rounding::Double
-            && qm.shift <= 0
-            && qm.multiplier >= 0
-            && bound < (1 << 30);
-        Self {
-            qm,
-            e,
-            round: if e > 0 { 1 << (e - 1) } else { 0 },
-            neg_mask: if e > 0 { -1 } else { 0 },
-            fast,
-        }
-    }
 }
 
 /// Output zero point and clamp of a requantization.
@@ -81,33 +70,179 @@ pub struct OutQ {
     pub lo: i32,
     /// Clamp maximum.
     pub hi: i32,
-    /// Rounding mode (for the reference path).
+    /// Rounding mode.
     pub rounding: Rounding,
 }
 
-/// The fast form (the caller checked [`ChannelQ::fast`]); exact for `|x| < 2^30`.
-#[inline(always)]
-pub fn requant_fast(x: i32, q: &ChannelQ, o: &OutQ) -> i8 {
-    // |x| < 2^30 (the channel's bound): the doubling is exact and |h| < 2^30.
-    let h = smmulr(x.wrapping_shl(1), q.qm.multiplier);
-    // |h| < 2^30, round <= 2^30: no overflow (wrapping ops only to state it).
-    let t = h.wrapping_add(q.round).wrapping_add((h >> 31) & q.neg_mask);
-    let r = (t >> q.e).wrapping_add(o.zero_point);
-    r.clamp(o.lo, o.hi) as i8
-}
+impl ChannelQ {
+    /// The constants of a channel with multiplier `qm` and `bias`, for a conv of kernel
+    /// `depth` (`kh * kw * in_c / groups`) and output `o`.
+    pub fn new(qm: QuantizedMultiplier, bias: i32, depth: usize, o: &OutQ) -> Self {
+        let e = -qm.shift;
+        let bound = (depth as u64)
+            .saturating_mul(MAX_PRODUCT)
+            .saturating_add(bias.unsigned_abs() as u64);
+        let fast = o.rounding == Rounding::Double
+            && (0..=MAX_FAST_SHIFT).contains(&e)
+            && qm.multiplier >= 0
+            && bound < (1 << 30)
+            && (-128..=127).contains(&o.zero_point);
+        let (e, add) = if !fast {
+            (0, 0)
+        } else if e == 0 {
+            (0, o.zero_point)
+        } else {
+            (e, (1 << (e - 1)) + (o.zero_point << e))
+        };
+        Self {
+            qm,
+            bias,
+            // |bias| < 2^30 on the fast path: 2 * bias fits.
+            init: if fast { bias.wrapping_mul(2) } else { 0 },
+            e,
+            add,
+            fast,
+        }
+    }
 
-/// One output: the fast form when the channel allows it, else the reference.
-#[inline(always)]
-pub fn requant_one(x: i32, q: &ChannelQ, o: &OutQ) -> i8 {
-    if q.fast {
-        requant_fast(x, q, o)
-    } else {
-        requant_ref(x, q, o)
+    /// The output of an accumulator `acc` (started at [`Self::init`], weights doubled).
+    #[inline(always)]
+    pub fn one(&self, acc: i32, o: &OutQ) -> i8 {
+        if self.fast {
+            let h = smmulr(acc, self.qm.multiplier);
+            // |h| < 2^30: no overflow below (wrapping ops only to state it).
+            let h = if self.e > 0 {
+                h.wrapping_add(h >> 31)
+            } else {
+                h
+            };
+            (h.wrapping_add(self.add) >> self.e).clamp(o.lo, o.hi) as i8
+        } else {
+            self.reference(acc, o)
+        }
+    }
+
+    /// The reference path: `requantize((acc >> 1) + bias)` (`acc` is twice the sum of
+    /// products; `|sum| + |bias| < 2^31` by the kernel's checks, so the sum cannot overflow).
+    #[inline(never)]
+    pub fn reference(&self, acc: i32, o: &OutQ) -> i8 {
+        let x = (acc >> 1).saturating_add(self.bias);
+        requantize(x, self.qm, o.rounding, o.zero_point, o.lo as i8, o.hi as i8)
     }
 }
 
-/// The reference requantization ([`crate::fixed_point::requantize`]).
-#[inline(never)]
-pub fn requant_ref(x: i32, q: &ChannelQ, o: &OutQ) -> i8 {
-    requantize(x, q.qm, o.rounding, o.zero_point, o.lo as i8, o.hi as i8)
+/// Requantizes channel `k` (0 or 1) of `accs` into `out[first + m * stride]` for every `m`:
+/// the fast loop in `asm!` when the channel allows it, else [`ChannelQ::reference`]. Writes
+/// nothing when an index would fall outside `out`.
+pub fn requant_column(
+    accs: &[[i32; 2]],
+    k: usize,
+    q: &ChannelQ,
+    o: &OutQ,
+    out: &mut [i8],
+    first: usize,
+    stride: usize,
+) {
+    let n = accs.len();
+    let fits = k < 2
+        && stride > 0
+        && n.checked_sub(1)
+            .and_then(|m| m.checked_mul(stride))
+            .and_then(|v| v.checked_add(first))
+            .is_some_and(|last| last < out.len());
+    if !fits {
+        return;
+    }
+    if !q.fast {
+        for (m, a) in accs.iter().enumerate() {
+            out[first + m * stride] = q.reference(a[k], o);
+        }
+        return;
+    }
+    let full_range = o.lo == -128 && o.hi == 127;
+    let a = accs.as_ptr().cast::<i32>().wrapping_add(k);
+    let y = out.as_mut_ptr().wrapping_add(first);
+    let (m, add, e, lo, hi) = (q.qm.multiplier, q.add, q.e, o.lo, o.hi);
+    // Safety (all four): `n >= 1` words are read at `a + 8 * i` bytes, inside `accs` (column
+    // k of `[[i32; 2]; n]`); `n` bytes are written at `y + stride * i`, the last at `first +
+    // (n - 1) * stride < out.len()` (checked above). Register-only otherwise; the loop sets
+    // the flags (no `preserves_flags`). The `@` lines are assembler comments that name the
+    // operands a variant does not use.
+    unsafe {
+        match (e > 0, full_range) {
+            (true, true) => asm!(
+                "@ {lo} {hi}",
+                "2:",
+                "ldr {t}, [{a}], #8",
+                "smmulr {t}, {t}, {m}",
+                "add {t}, {t}, {t}, asr #31",
+                "add {t}, {t}, {add}",
+                "asr {t}, {t}, {e}",
+                "ssat {t}, #8, {t}",
+                "strb {t}, [{y}]",
+                "add {y}, {y}, {s}",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                a = inout(reg) a => _, y = inout(reg) y => _, n = inout(reg) n => _,
+                s = in(reg) stride, m = in(reg) m, add = in(reg) add, e = in(reg) e,
+                lo = in(reg) lo, hi = in(reg) hi, t = out(reg) _, options(nostack),
+            ),
+            (true, false) => asm!(
+                "2:",
+                "ldr {t}, [{a}], #8",
+                "smmulr {t}, {t}, {m}",
+                "add {t}, {t}, {t}, asr #31",
+                "add {t}, {t}, {add}",
+                "asr {t}, {t}, {e}",
+                "cmp {t}, {lo}",
+                "it lt",
+                "movlt {t}, {lo}",
+                "cmp {t}, {hi}",
+                "it gt",
+                "movgt {t}, {hi}",
+                "strb {t}, [{y}]",
+                "add {y}, {y}, {s}",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                a = inout(reg) a => _, y = inout(reg) y => _, n = inout(reg) n => _,
+                s = in(reg) stride, m = in(reg) m, add = in(reg) add, e = in(reg) e,
+                lo = in(reg) lo, hi = in(reg) hi, t = out(reg) _, options(nostack),
+            ),
+            (false, true) => asm!(
+                "@ {lo} {hi} {e}",
+                "2:",
+                "ldr {t}, [{a}], #8",
+                "smmulr {t}, {t}, {m}",
+                "add {t}, {t}, {add}",
+                "ssat {t}, #8, {t}",
+                "strb {t}, [{y}]",
+                "add {y}, {y}, {s}",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                a = inout(reg) a => _, y = inout(reg) y => _, n = inout(reg) n => _,
+                s = in(reg) stride, m = in(reg) m, add = in(reg) add, e = in(reg) e,
+                lo = in(reg) lo, hi = in(reg) hi, t = out(reg) _, options(nostack),
+            ),
+            (false, false) => asm!(
+                "@ {e}",
+                "2:",
+                "ldr {t}, [{a}], #8",
+                "smmulr {t}, {t}, {m}",
+                "add {t}, {t}, {add}",
+                "cmp {t}, {lo}",
+                "it lt",
+                "movlt {t}, {lo}",
+                "cmp {t}, {hi}",
+                "it gt",
+                "movgt {t}, {hi}",
+                "strb {t}, [{y}]",
+                "add {y}, {y}, {s}",
+                "subs {n}, {n}, #1",
+                "bne 2b",
+                a = inout(reg) a => _, y = inout(reg) y => _, n = inout(reg) n => _,
+                s = in(reg) stride, m = in(reg) m, add = in(reg) add, e = in(reg) e,
+                lo = in(reg) lo, hi = in(reg) hi, t = out(reg) _, options(nostack),
+            ),
+        }
+    }
 }
