@@ -91,7 +91,11 @@ fn thumbv7em_kernels_are_bit_exact_under_qemu() {
 
     let t = std::time::Instant::now();
     let (code, out) = run(&bin.join("kernel-suite"), &[]);
-    assert_eq!(code, Some(0), "kernel-suite (1 mismatch, 2 error, 3 HardFault, 101 panic):\n{out}");
+    assert_eq!(
+        code,
+        Some(0),
+        "kernel-suite (1 mismatch, 2 error, 3 HardFault, 101 panic):\n{out}"
+    );
     let line = out
         .lines()
         .find(|l| l.starts_with("suite ok"))
@@ -100,7 +104,10 @@ fn thumbv7em_kernels_are_bit_exact_under_qemu() {
     assert_eq!(field(line, "paths"), "2", "portable and DSP conv paths");
     assert_eq!(field(line, "detect_general"), "thumbv7em_dsp");
     let dsp: u64 = field(line, "dsp_runs").parse().unwrap();
-    assert!(dsp >= 4000, "the DSP path ran on every case at two bands: {line}");
+    assert!(
+        dsp >= 4000,
+        "the DSP path ran on every case at two bands: {line}"
+    );
     let values: u64 = field(line, "requant_values").parse().unwrap();
     assert!(values > 1_000_000, "{line}");
     eprintln!("{line} ({:.1} s under QEMU)", t.elapsed().as_secs_f64());
@@ -110,8 +117,15 @@ fn thumbv7em_kernels_are_bit_exact_under_qemu() {
         let digests: Vec<String> = (0..2u32)
             .map(|path| {
                 let (code, out) = run(&bin.join("kernel-bench"), &[shape | path << 8, 1]);
-                assert_eq!(code, Some(0), "kernel-bench shape {shape} path {path}: {out}");
-                let line = out.lines().find(|l| l.starts_with("shape=")).expect("bench line");
+                assert_eq!(
+                    code,
+                    Some(0),
+                    "kernel-bench shape {shape} path {path}: {out}"
+                );
+                let line = out
+                    .lines()
+                    .find(|l| l.starts_with("shape="))
+                    .expect("bench line");
                 eprintln!("{line}");
                 field(line, "digest").to_owned()
             })

@@ -31,17 +31,21 @@ fn tiny_model_kernels_scratch_and_bytes_per_table() {
     let mut buffers = LoadBuffers::for_blob(&blob).unwrap();
     let model = buffers.load(&blob).unwrap();
 
-    // Scratch: the model's own number is its compile target's; the ECU's counts the portable
-    // path only and is never larger.
+    // Scratch: the model's own number is its compile target's; the portable-only target's
+    // counts the portable path only and is never larger than x86-64's; the ECU's (thumbv7em)
+    // counts the DSP path too, whose packing keeps one i16 of alignment slack.
     let ecu = scratch_i16_for(&model, Target::Portable).unwrap();
     let x86 = scratch_i16_for(&model, Target::X86_64).unwrap();
+    let m7 = scratch_i16_for(&model, Target::Thumbv7em).unwrap();
+    assert!(ecu < m7 && m7 <= ecu + 1, "portable {ecu} thumbv7em {m7}");
+    eprintln!("tiny conv scratch: thumbv7em (portable + DSP) {m7} i16");
     assert_eq!(
         scratch_i16_for(&model, Target::current()).unwrap(),
         model.scratch_i16()
     );
     assert!(0 < ecu && ecu <= x86, "ecu {ecu} x86 {x86}");
     eprintln!(
-        "tiny conv scratch: ECU (portable) {ecu} i16 = {} bytes, x86-64 {x86} i16 = {} bytes",
+        "tiny conv scratch: portable target {ecu} i16 = {} bytes, x86-64 {x86} i16 = {} bytes",
         2 * ecu,
         2 * x86
     );
@@ -113,13 +117,15 @@ fn stand_in_conv_scratch_per_target() {
     let model = buffers.load(&blob).unwrap();
     let ecu = scratch_i16_for(&model, Target::Portable).unwrap();
     let x86 = scratch_i16_for(&model, Target::X86_64).unwrap();
+    let m7 = scratch_i16_for(&model, Target::Thumbv7em).unwrap();
+    assert!(ecu < m7 && m7 <= ecu + 1, "portable {ecu} thumbv7em {m7}");
     assert_eq!(
         scratch_i16_for(&model, Target::current()).unwrap(),
         model.scratch_i16()
     );
     assert!(0 < ecu && ecu <= x86, "ecu {ecu} x86 {x86}");
     eprintln!(
-        "stand-in conv scratch: ECU (portable) {ecu} i16 = {} bytes, x86-64 {x86} i16 = {} bytes",
+        "stand-in conv scratch: portable target {ecu} i16 = {} bytes, x86-64 {x86} i16 = {} bytes",
         2 * ecu,
         2 * x86
     );

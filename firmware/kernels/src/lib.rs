@@ -165,12 +165,20 @@ pub fn fill(g: &ConvGeometry, b: &mut Buffers, seed: u64) {
 
 /// Packs `g`'s weights for `path` into `b.packed`, then runs `calls` convolutions on it with
 /// the engine's band of [`BAND_ROWS`] rows; returns an FNV-1a 64 digest of the output.
-pub fn run(s: &Shape, g: &ConvGeometry, path: ConvPath, b: &mut Buffers, calls: u32) -> Result<u64> {
+pub fn run(
+    s: &Shape,
+    g: &ConvGeometry,
+    path: ConvPath,
+    b: &mut Buffers,
+    calls: u32,
+) -> Result<u64> {
     let len = ConvWeights::packed_len(g, path)?;
     let packed = b
         .packed
         .get_mut(..len.i16s)
-        .ok_or(quadbev_core::Error::InvalidParameter("bench packed buffer too small"))?;
+        .ok_or(quadbev_core::Error::InvalidParameter(
+            "bench packed buffer too small",
+        ))?;
     let weights = ConvWeights::pack(
         g,
         path,
@@ -185,7 +193,9 @@ pub fn run(s: &Shape, g: &ConvGeometry, path: ConvPath, b: &mut Buffers, calls: 
     let scratch = b
         .scratch
         .get_mut(..sl.i16s)
-        .ok_or(quadbev_core::Error::InvalidParameter("bench scratch too small"))?;
+        .ok_or(quadbev_core::Error::InvalidParameter(
+            "bench scratch too small",
+        ))?;
     let requant = Requant {
         multipliers: &b.mult[..g.output.c],
         output_zero_point: OUTPUT_ZERO_POINT,

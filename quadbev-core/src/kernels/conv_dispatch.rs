@@ -574,6 +574,66 @@ mod tests {
     }
 
     #[test]
+    fn the_dsp_packing_is_the_portable_one_doubled_at_a_4_aligned_start() {
+        for (p, is, oc) in cases() {
+            let d = Data::new(&p, is, oc);
+            let g = d.g;
+            let n = ConvWeights::packed_len(&g, ConvPath::Portable)
+                .unwrap()
+                .i16s;
+            let need = ConvWeights::packed_len(&g, ConvPath::Thumbv7emDsp).unwrap();
+            assert_eq!(need.i16s, n + 1);
+            let mut plain = vec![0i16; n];
+            let portable = ConvWeights::pack(
+                &g,
+                ConvPath::Portable,
+                &d.w,
+                ConvStorage {
+                    i16s: &mut plain,
+                    i8s: &mut [],
+                    i32s: &mut [],
+                },
+            )
+            .unwrap();
+            let Packed::I16(portable) = portable.packed else {
+                panic!("i16 packing")
+            };
+            let mut buf = vec![0i16; need.i16s + 1];
+            for off in [0, 1] {
+                let storage = &mut buf[off..off + need.i16s];
+                let wts = ConvWeights::pack(
+                    &g,
+                    ConvPath::Thumbv7emDsp,
+                    &d.w,
+                    ConvStorage {
+                        i16s: storage,
+                        i8s: &mut [],
+                        i32s: &mut [],
+                    },
+                )
+                .unwrap();
+                let Packed::I16(dsp) = wts.packed else {
+                    panic!("i16 packing")
+                };
+                assert!(
+                    (dsp.data.as_ptr() as usize).is_multiple_of(4),
+                    "offset {off}"
+                );
+                let doubled: Vec<i16> = portable.data.iter().map(|v| 2 * v).collect();
+                assert_eq!(dsp.data, &doubled[..], "offset {off}");
+                // Storage of another length is an error, not a silent cut.
+                let short = &mut buf[..need.i16s - 1];
+                let storage = ConvStorage {
+                    i16s: short,
+                    i8s: &mut [],
+                    i32s: &mut [],
+                };
+                assert!(ConvWeights::pack(&g, ConvPath::Thumbv7emDsp, &d.w, storage).is_err());
+            }
+        }
+    }
+
+    #[test]
     fn depthwise_layers_never_count_the_u8s8_path() {
         for (p, is, oc) in cases() {
             let os = p.output_shape(is, oc).unwrap();
@@ -582,9 +642,12 @@ mod tests {
             let general = ConvLayout::of(&g) == ConvLayout::General;
             assert_eq!(x86.contains(&ConvPath::Avx512VnniU8S8), general);
             assert_eq!(x86.iter().filter(|p| p.packs_i16()).count(), 3);
-            // The portable target (the ECU) counts its own path only.
-            let ecu: Vec<_> = Target::Portable.conv_candidates(&g).collect();
-            assert_eq!(ecu, [ConvPath::Portable]);
+            // The portable-only target counts its own path only.
+            let portable: Vec<_> = Target::Portable.conv_candidates(&g).collect();
+            assert_eq!(portable, [ConvPath::Portable]);
+            // The ECU (thumbv7em) counts the portable and the DSP path, both layouts.
+            let m7: Vec<_> = Target::Thumbv7em.conv_candidates(&g).collect();
+            assert_eq!(m7, [ConvPath::Portable, ConvPath::Thumbv7emDsp]);
             // What the table picks on this CPU is always a candidate of this target.
             let picked = KernelTable::detect().conv_path(&g);
             assert!(Target::current().conv_candidates(&g).any(|p| p == picked));
@@ -614,6 +677,15 @@ mod tests {
         assert_eq!(u8s8, 2851usize.div_ceil(2));
         assert_eq!(conv_scratch_i16_for(&g, 1, Target::X86_64).unwrap(), u8s8);
         assert_eq!(conv_scratch_i16_for(&g, 1, Target::Portable).unwrap(), i16s);
+        // The DSP packing keeps one i16 of alignment slack.
+        assert_eq!(
+            conv_scratch_i16s(&g, ConvPath::Thumbv7emDsp, 1).unwrap(),
+            i16s + 1
+        );
+        assert_eq!(
+            conv_scratch_i16_for(&g, 1, Target::Thumbv7em).unwrap(),
+            i16s + 1
+        );
     }
 
     #[test]

@@ -123,7 +123,12 @@ fn case(r: &mut SplitMix64, b: &mut Bufs) -> Case {
             groups,
             input_zero_point: r.range_usize(0, 256) as i32 - 128,
         };
-        let is = Nhwc::new(pick(r, 1, 2), pick(r, 1, 10), pick(r, 1, 12), groups * cin_g);
+        let is = Nhwc::new(
+            pick(r, 1, 2),
+            pick(r, 1, 10),
+            pick(r, 1, 12),
+            groups * cin_g,
+        );
         let Ok(os) = params.output_shape(is, groups * cout_g) else {
             continue;
         };
@@ -137,7 +142,11 @@ fn case(r: &mut SplitMix64, b: &mut Bufs) -> Case {
         // Operands: random, or at the extremes (|x - zp| = 255, |w| = 127) for the largest
         // accumulators of the shape.
         let extreme = r.below(6) == 0;
-        let (xv, zp) = if r.below(2) == 0 { (-128i8, 127) } else { (127i8, -128) };
+        let (xv, zp) = if r.below(2) == 0 {
+            (-128i8, 127)
+        } else {
+            (127i8, -128)
+        };
         let mut params = params;
         if extreme {
             params.input_zero_point = zp;
@@ -265,7 +274,18 @@ fn requant_corners() -> Result<u32, (i32, i32, QuantizedMultiplier, i32, Roundin
     for &depth in &depths {
         let max_sum = (depth * 255 * 127) as i32;
         let fast_edge = (1 << 30) - max_sum - 1;
-        let biases = [0, 1, -1, 12345, -12345, fast_edge, -fast_edge, fast_edge + 1, MAX_ABS_BIAS, -MAX_ABS_BIAS];
+        let biases = [
+            0,
+            1,
+            -1,
+            12345,
+            -12345,
+            fast_edge,
+            -fast_edge,
+            fast_edge + 1,
+            MAX_ABS_BIAS,
+            -MAX_ABS_BIAS,
+        ];
         for &shift in &shifts {
             for &m in &mults {
                 let Ok(qm) = QuantizedMultiplier::from_parts(m, shift) else {
@@ -296,7 +316,8 @@ fn requant_corners() -> Result<u32, (i32, i32, QuantizedMultiplier, i32, Roundin
                                     };
                                     let s = s.clamp(-(max_sum as i64), max_sum as i64) as i32;
                                     sums[i] = [s, s];
-                                    accs[i] = [q.init.wrapping_add(2 * s), q.init.wrapping_add(2 * s)];
+                                    accs[i] =
+                                        [q.init.wrapping_add(2 * s), q.init.wrapping_add(2 * s)];
                                 }
                                 for k in 0..2 {
                                     out.fill(0x5a);
@@ -405,7 +426,8 @@ fn main() -> ! {
         Err((x, bias, qm, zp, rounding)) => {
             semihosting::println!(
                 "MISMATCH requant x={x} bias={bias} m={} shift={} zp={zp} {rounding:?}",
-                qm.multiplier, qm.shift
+                qm.multiplier,
+                qm.shift
             );
             exit(1)
         }
