@@ -20,6 +20,12 @@ fn main() {
     println!("cargo:rerun-if-changed=build.rs");
     println!("cargo::rustc-check-cfg=cfg(quadbev_arena_psram)");
     println!("cargo::rustc-check-cfg=cfg(quadbev_frames_psram)");
+    println!("cargo::rustc-check-cfg=cfg(quadbev_fw_portable)");
+    // `QUADBEV_FW_KERNELS=portable`: run the portable kernels only (before/after figures).
+    println!("cargo:rerun-if-env-changed=QUADBEV_FW_KERNELS");
+    if env::var_os("QUADBEV_FW_KERNELS").is_some_and(|v| v == "portable") {
+        println!("cargo:rustc-cfg=quadbev_fw_portable");
+    }
     let Some(case) = env::var_os("QUADBEV_FW_CASE") else {
         panic!(
             "\n\nQUADBEV_FW_CASE is not set: point it at a case directory (blob.qbev, frames.bin, \

@@ -11,6 +11,7 @@
 //! parses; the host computes its reports with the same decoder.
 #![no_std]
 
+use core::fmt::Write;
 use core::ptr::{addr_of, addr_of_mut};
 use core::sync::atomic::{AtomicU32, Ordering};
 
@@ -21,7 +22,11 @@ use quadbev_core::decode::det::Box3d;
 use quadbev_core::decode::frame::{self, DecodeBuffers, FrameDecoder, DECODE_REQUIRED};
 use quadbev_core::decode::lane::Lane;
 use quadbev_core::digest;
-use quadbev_core::exec::{Engine, HeadMask, Input, Model, ModelStorage, TensorEntry};
+use quadbev_core::exec::{
+    Engine, HeadMask, Input, Model, ModelStorage, OpEvent, OpKind, TensorEntry,
+};
+use quadbev_core::kernels::conv_layout::ConvLayout;
+use quadbev_core::kernels::table::Family;
 use quadbev_core::model::{Blob, Heads, LoadOptions};
 use quadbev_core::Error;
 
@@ -298,6 +303,13 @@ pub fn run(arena: &'static mut [i8]) -> Result<RunSummary, Error> {
         FRAMES
     );
     let mut engine = Engine::new(model, arena, &mut buf.scratch)?;
+    // `QUADBEV_FW_KERNELS=portable` at build time: the portable kernels only (the figures
+    // before the Cortex-M DSP path, side by side on one case).
+    #[cfg(quadbev_fw_portable)]
+    engine.set_kernels(quadbev_core::kernels::table::KernelTable::portable());
+    // SysTick ticks per op kind over all frames (index: the kind's byte).
+    let mut kind_ticks = [0u64; 16];
+    let mut op_t0 = 0u64;
     let mut infer_max = 0u64;
     // The poses of the previous frames, newest first; `seen` of them are valid.
     let mut history = [EgoPose::default(); HISTORY];
@@ -345,7 +357,13 @@ pub fn run(arena: &'static mut [i8]) -> Result<RunSummary, Error> {
         let inputs = [Input::InPlace; INPUT_BYTES.len() + HISTORY];
         let mask = schedule(k as u64);
         let t0 = ticks();
-        let _stats = engine.run_frame(&inputs, mask)?;
+        let _stats = engine.run_frame_observed(&inputs, mask, &mut |e: OpEvent| {
+            if !e.done {
+                op_t0 = ticks();
+            } else if let Some(t) = kind_ticks.get_mut(e.kind as usize) {
+                *t += ticks() - op_t0;
+            }
+        })?;
         let infer = ticks() - t0;
         infer_max = infer_max.max(infer);
         #[cfg(feature = "defmt")]
@@ -373,6 +391,21 @@ pub fn run(arena: &'static mut [i8]) -> Result<RunSummary, Error> {
         emit_display(&r);
         report!("frame_ticks={} infer={} total={}", k, infer, ticks() - t0);
     }
+    // One line: the conv kernels that ran, then the ticks of every op kind that ran.
+    let mut line: heapless::String<512> = heapless::String::new();
+    let k = engine.kernels();
+    let _ = write!(
+        line,
+        "op_ticks conv={} depthwise={}",
+        k.kernel(Family::Conv2d(ConvLayout::General)).name(),
+        k.kernel(Family::Conv2d(ConvLayout::Depthwise)).name()
+    );
+    for kind in OpKind::ALL {
+        if let Some(&t) = kind_ticks.get(kind as usize).filter(|&&t| t > 0) {
+            let _ = write!(line, " {}={}", kind.name(), t);
+        }
+    }
+    emit(&line);
     Ok(RunSummary {
         frames: FRAMES,
         infer_ticks_max: infer_max,
