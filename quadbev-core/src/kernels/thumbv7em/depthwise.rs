@@ -2,16 +2,15 @@
 //! `i16`), two accumulators in registers, `smlabb` / `smlatt` (one product each) over the 9
 //! taps of one output pixel, the pair's 9 (doubled) weight words gathered once per row; up to
 //! `ACC_PIX` pixels are accumulated, then requantized one channel at a time
-//! ([`super::requant::requant_column`]). Other kernel sizes, and an odd last channel, take the
-//! generic driver's depthwise code ([`depthwise_row`], [`depthwise_chunk`]) with the DSP
-//! kernels' halving requantization.
+//! ([`super::requant::requant_column`]). Other kernel sizes, and an odd last channel, run one
+//! channel at a time in plain Rust with the same requantization.
 
 use core::arch::asm;
 
 use super::conv::ACC_PIX;
 use super::requant::{requant_column, ChannelQ, OutQ};
 use crate::kernels::conv::ConvGeometry;
-use crate::kernels::conv_driver::{depthwise_chunk, depthwise_row, Kernels, TileChannels};
+use crate::kernels::conv_driver::{depthwise_row, Kernels};
 use crate::kernels::conv_layout::Plan;
 use crate::kernels::Requant;
 
@@ -99,18 +98,18 @@ pub(crate) fn depthwise_row_dsp(
     let p = &g.params;
     let c_n = g.output.c;
     let ow = g.output.w;
+    let taps = p.kernel_h * p.kernel_w;
     let row_step = p.dilation_h * plan.padded_w * c_n;
     let col_step = p.dilation_w * c_n;
     let pix_step = p.stride_w * c_n;
-    // Every word read is inside `x` (checked once per row; the asm relies on it).
-    let last = x_row + (ow - 1) * pix_step + 2 * row_step + 2 * col_step + c_n;
-    if p.kernel_h != 3
-        || p.kernel_w != 3
-        || c_n < 2
-        || last > x.len()
-        || w.len() < 9 * c_n
-        || out_row.len() < ow * c_n
-    {
+    // Every element read is inside `x` and `w`, every write inside `out_row` (checked once
+    // per row; the asm relies on it).
+    let last = x_row
+        + (ow - 1) * pix_step
+        + (p.kernel_h - 1) * row_step
+        + (p.kernel_w - 1) * col_step
+        + c_n;
+    if last > x.len() || w.len() < taps * c_n || out_row.len() < ow * c_n {
         return depthwise_row(kernels, g, plan, x, x_row, w, bias, requant, out_row);
     }
     let o = OutQ {
@@ -123,7 +122,8 @@ pub(crate) fn depthwise_row_dsp(
     let xp = x.as_ptr();
     let mut accs = [[0i32; 2]; ACC_PIX];
     let mut c = 0;
-    while c + 1 < c_n {
+    let three = p.kernel_h == 3 && p.kernel_w == 3;
+    while three && c + 1 < c_n {
         let mut wk = [0u32; 9];
         for (t, k) in wk.iter_mut().enumerate() {
             let lo = w[t * c_n + c] as u16 as u32;
@@ -151,8 +151,30 @@ pub(crate) fn depthwise_row_dsp(
         }
         c += 2;
     }
-    if c < c_n {
-        let channels = TileChannels::new(c, 1, bias, requant);
-        depthwise_chunk(kernels, g, plan, x, x_row, w, &channels, requant, out_row);
+    // Any other kernel, and an odd last channel of a 3x3: one channel at a time in plain
+    // Rust (products of the doubled weights, as above), the same requantization.
+    while c < c_n {
+        let b = bias.map_or(0, |b| b[c]);
+        let q = ChannelQ::new(requant.multipliers[c], b, g.depth, &o);
+        let mut ox0 = 0;
+        while ox0 < ow {
+            let n_px = (ow - ox0).min(ACC_PIX);
+            for (m, a) in accs[..n_px].iter_mut().enumerate() {
+                let base = x_row + (ox0 + m) * pix_step + c;
+                // |q.init + 2 * partial sum| < 2^31 (requant module doc): no overflow.
+                let mut acc = q.init;
+                for ky in 0..p.kernel_h {
+                    let xs = &x[base + ky * row_step..];
+                    let ws = &w[ky * p.kernel_w * c_n + c..];
+                    for kx in 0..p.kernel_w {
+                        acc += xs[kx * col_step] as i32 * ws[kx * c_n] as i32;
+                    }
+                }
+                a[0] = acc;
+            }
+            requant_column(&accs[..n_px], 0, &q, &o, out_row, ox0 * c_n + c, c_n);
+            ox0 += n_px;
+        }
+        c += 1;
     }
 }
