@@ -6,7 +6,7 @@
 //!
 //! * `kernel-suite`: every conv path of the thumbv7em build (portable and the DSP one) and the
 //!   kernel table's pick against `conv2d_reference` on 2,000 seeded random cases at two band
-//!   sizes each, with guard bytes past the output, then the DSP requantization against
+//!   sizes each (1x1 unpadded depthwise layers among them: the DSP path's per-channel tables), with guard bytes past the output, then the DSP requantization against
 //!   `fixed_point::requantize` on hand-worked corners (2.5 M values: both roundings, shifts
 //!   from -31 to +30, multipliers 0 to `i32::MAX`, biases at the fast path's edge and at the
 //!   format's bound, ties). Must exit 0 with its `suite ok` line.
@@ -107,6 +107,11 @@ fn thumbv7em_kernels_are_bit_exact_under_qemu() {
     assert!(
         dsp >= 4000,
         "the DSP path ran on every case at two bands: {line}"
+    );
+    let pointwise: u64 = field(line, "pointwise_depthwise").parse().unwrap();
+    assert!(
+        pointwise > 0,
+        "1x1 unpadded depthwise cases (the table path): {line}"
     );
     let values: u64 = field(line, "requant_values").parse().unwrap();
     assert!(values > 1_000_000, "{line}");

@@ -106,11 +106,16 @@ fn case(r: &mut SplitMix64, b: &mut Bufs) -> Case {
             1 => (pick(r, 1, 5), pick(r, 1, 5)),
             _ => (3, 3),
         };
-        let padding = Padding {
-            top: pick(r, 0, 2),
-            bottom: pick(r, 0, 2),
-            left: pick(r, 0, 2),
-            right: pick(r, 0, 2),
+        // 1x1 kernels are unpadded half the time (the DSP path's per-channel tables).
+        let padding = if (kh, kw) == (1, 1) && r.below(2) == 0 {
+            Padding::NONE
+        } else {
+            Padding {
+                top: pick(r, 0, 2),
+                bottom: pick(r, 0, 2),
+                left: pick(r, 0, 2),
+                right: pick(r, 0, 2),
+            }
         };
         let params = Conv2dParams {
             kernel_h: kh,
@@ -368,6 +373,7 @@ fn main() -> ! {
     let detected = KernelTable::detect();
     let mut convs = 0u32;
     let mut dsp_convs = 0u32;
+    let mut pointwise_dw = 0u32;
     for i in 0..CASES {
         let c = case(&mut r, b);
         let g = c.g;
@@ -396,6 +402,13 @@ fn main() -> ! {
             exit(2)
         }
         let picked = detected.conv_path(&g);
+        let p = &c.params;
+        pointwise_dw += u32::from(
+            g.in_per_group == 1
+                && g.out_per_group == 1
+                && (p.kernel_h, p.kernel_w) == (1, 1)
+                && p.padding == Padding::NONE,
+        );
         for &path in paths.iter().chain(core::iter::once(&picked)) {
             if !path.fits(&g) {
                 continue;
@@ -433,7 +446,7 @@ fn main() -> ! {
         }
     };
     semihosting::println!(
-        "suite ok target={} paths={} cases={CASES} conv_runs={convs} dsp_runs={dsp_convs} requant_values={requant} detect_general={}",
+        "suite ok target={} paths={} cases={CASES} pointwise_depthwise={pointwise_dw} conv_runs={convs} dsp_runs={dsp_convs} requant_values={requant} detect_general={}",
         Target::current().name(),
         paths.len(),
         detected.kernel(quadbev_core::kernels::table::Family::Conv2d(

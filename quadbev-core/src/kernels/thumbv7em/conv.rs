@@ -67,6 +67,18 @@ pub(crate) fn conv2d_dsp(
     output: &mut [i8],
     scratch: &mut [i16],
 ) -> Result<()> {
+    if super::depthwise::pointwise_depthwise(packed.geometry()) {
+        return super::depthwise::conv2d_depthwise_1x1(
+            input_shape,
+            input,
+            packed,
+            bias,
+            requant,
+            output_shape,
+            output,
+            scratch,
+        );
+    }
     conv2d_with(
         &DSP,
         input_shape,
