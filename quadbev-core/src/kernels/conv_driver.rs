@@ -171,6 +171,21 @@ pub(crate) struct Kernels {
     /// Runs an output row of a general (channel-pair) layer: [`general_row`] (the tile and
     /// requantization above), or an arch's own row (the Cortex-M DSP one).
     pub general: GeneralRowFn,
+    /// Widens a run of input bytes to `x - zp` (`dst[i] = src[i] - zp` for `i <
+    /// min(len)`): [`widen_plain`] or an arch's. Used for the rows whose padded pixels hold
+    /// exactly the input's channels (depthwise, and general layers with an even channel count
+    /// per group).
+    pub widen: WidenFn,
+}
+
+/// A widening implementation ([`Kernels::widen`]).
+pub(crate) type WidenFn = fn(&[i8], i16, &mut [i16]);
+
+/// `dst[i] = src[i] - zp` in plain Rust.
+pub(crate) fn widen_plain(src: &[i8], zp: i16, dst: &mut [i16]) {
+    for (d, &s) in dst.iter_mut().zip(src) {
+        *d = s as i16 - zp;
+    }
 }
 
 /// A general-layout row implementation, arguments as [`general_row`].
@@ -204,6 +219,7 @@ pub(crate) type DepthwiseFn = fn(
 /// `dst`: `x - zp` as `i16`, zeros for padding and for channel padding.
 #[inline(never)] // its own function: its loops compile the same whatever the driver around it
 fn widen_band(
+    kernels: &Kernels,
     g: &ConvGeometry,
     plan: &Plan,
     input: &[i8],
@@ -230,10 +246,10 @@ fn widen_band(
         drow[left + iw * plan.pixel_len..].fill(0);
         let body = &mut drow[left..][..iw * plan.pixel_len];
         match plan.layout {
-            ConvLayout::Depthwise => {
-                for (d, &s) in body.iter_mut().zip(src_row) {
-                    *d = s as i16 - zp;
-                }
+            // The padded pixel is exactly the input pixel: one straight run.
+            ConvLayout::Depthwise => (kernels.widen)(src_row, zp, body),
+            ConvLayout::General if plan.in_pad == g.in_per_group => {
+                (kernels.widen)(src_row, zp, body)
             }
             ConvLayout::General => {
                 let cin = g.in_per_group;
@@ -327,7 +343,7 @@ pub(crate) fn conv2d_with(
             let rows = band.min(oh - oy0);
             let in_rows = (rows - 1) * p.stride_h + plan.span_h;
             let x = &mut scratch[..in_rows * row_len];
-            widen_band(&g, &plan, input, n, oy0 * p.stride_h, in_rows, x);
+            widen_band(kernels, &g, &plan, input, n, oy0 * p.stride_h, in_rows, x);
             let x = &*x;
             for r in 0..rows {
                 let oy = oy0 + r;

@@ -9,7 +9,8 @@
 
 use crate::error::{Error, Result};
 use crate::kernels::conv_driver::{
-    conv2d_with, depthwise_row, general_row, requant_scalar, Kernels, TileAcc, TileArgs,
+    conv2d_with, depthwise_row, general_row, requant_scalar, widen_plain, Kernels, TileAcc,
+    TileArgs,
 };
 use crate::kernels::conv_layout::{PackedConvWeights, OC_BLOCK, PIX_TILE};
 use crate::kernels::{Nhwc, Requant};
@@ -21,6 +22,7 @@ pub(crate) const PORTABLE: Kernels = Kernels {
     pix: PIX_TILE,
     depthwise: depthwise_row,
     general: general_row,
+    widen: widen_plain,
 };
 
 /// The portable tile: plain loops over `[i32; 8]` accumulators that LLVM vectorizes; the

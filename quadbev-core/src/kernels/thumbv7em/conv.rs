@@ -36,6 +36,7 @@ pub(crate) const DSP: Kernels = Kernels {
     pix: PIX_TILE,
     depthwise: super::depthwise::depthwise_row_dsp,
     general: general_row_dsp,
+    widen: super::widen::widen_dsp,
 };
 
 /// [`requant_scalar`] of accumulators over doubled weights: `acc` is twice the sum of

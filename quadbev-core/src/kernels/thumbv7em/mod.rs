@@ -10,6 +10,7 @@
 //!   unit column dilation run one `smlad` loop per kernel row.
 //! * [`depthwise`]: the depthwise 3x3 row, two channels per word (`smlabb` / `smlatt`).
 //! * [`requant`]: requantization with `smmulr` in a few instructions, bit-exact (proof there).
+//! * `widen`: the input band's `x - zp` four bytes at a time (`sxtb16`, `ssub16`).
 //! * `dsp`: the instructions as `core::arch::asm!` (the `core::arch::arm` DSP intrinsics are
 //!   unstable).
 //!
@@ -20,3 +21,4 @@ pub mod conv;
 pub mod depthwise;
 mod dsp;
 pub mod requant;
+mod widen;

@@ -19,8 +19,8 @@ use crate::error::{Error, Result};
 use crate::fixed_point::Rounding;
 use crate::kernels::conv::ConvGeometry;
 use crate::kernels::conv_driver::{
-    conv2d_with, depthwise_chunk, depthwise_row, general_row, requant_scalar, Kernels, TileAcc,
-    TileArgs, TileChannels,
+    conv2d_with, depthwise_chunk, depthwise_row, general_row, requant_scalar, widen_plain, Kernels,
+    TileAcc, TileArgs, TileChannels,
 };
 use crate::kernels::conv_layout::{PackedConvWeights, Plan, OC_BLOCK, OC_TILE};
 use crate::kernels::{Nhwc, Requant};
@@ -44,6 +44,7 @@ const AVX2: Kernels = Kernels {
     pix: 6,
     depthwise: depthwise_row_avx2,
     general: general_row,
+    widen: widen_plain,
 };
 
 /// AVX-VNNI tile with AVX2 requantization.
@@ -54,6 +55,7 @@ const AVX_VNNI: Kernels = Kernels {
     pix: 4,
     depthwise: depthwise_row_avx2,
     general: general_row,
+    widen: widen_plain,
 };
 
 /// Requantization of a pixel's tile, 8 channels per `ymm`, bit-exact with
