@@ -217,6 +217,7 @@ pub(crate) type DepthwiseFn = fn(
 
 /// Widens padded input rows `[row0, row0 + rows)` (padded coordinates) of batch `n` into
 /// `dst`: `x - zp` as `i16`, zeros for padding and for channel padding.
+#[allow(clippy::too_many_arguments)]
 #[inline(never)] // its own function: its loops compile the same whatever the driver around it
 fn widen_band(
     kernels: &Kernels,
