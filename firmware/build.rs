@@ -21,6 +21,12 @@ fn main() {
     println!("cargo::rustc-check-cfg=cfg(quadbev_arena_psram)");
     println!("cargo::rustc-check-cfg=cfg(quadbev_frames_psram)");
     println!("cargo::rustc-check-cfg=cfg(quadbev_fw_portable)");
+    println!("cargo::rustc-check-cfg=cfg(quadbev_fw_op_ticks)");
+    // `QUADBEV_FW_OP_TICKS=1`: one `op_tick` line per op run (per-stage figures).
+    println!("cargo:rerun-if-env-changed=QUADBEV_FW_OP_TICKS");
+    if env::var_os("QUADBEV_FW_OP_TICKS").is_some_and(|v| v == "1") {
+        println!("cargo:rustc-cfg=quadbev_fw_op_ticks");
+    }
     // `QUADBEV_FW_KERNELS=portable`: run the portable kernels only (before/after figures).
     println!("cargo:rerun-if-env-changed=QUADBEV_FW_KERNELS");
     if env::var_os("QUADBEV_FW_KERNELS").is_some_and(|v| v == "portable") {

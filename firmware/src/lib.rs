@@ -361,7 +361,12 @@ pub fn run(arena: &'static mut [i8]) -> Result<RunSummary, Error> {
             if !e.done {
                 op_t0 = ticks();
             } else if let Some(t) = kind_ticks.get_mut(e.kind as usize) {
-                *t += ticks() - op_t0;
+                let d = ticks() - op_t0;
+                *t += d;
+                // `QUADBEV_FW_OP_TICKS=1` at build time: one line per op run
+                // (`tools/m7_stage_insns.sh` sums them per stage).
+                #[cfg(quadbev_fw_op_ticks)]
+                report!("op_tick frame={} step={} ticks={}", k, e.step, d);
             }
         })?;
         let infer = ticks() - t0;
