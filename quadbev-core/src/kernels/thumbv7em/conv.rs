@@ -195,6 +195,60 @@ unsafe fn mac_2x2(acc: &mut [i32; 4], x: [*const i16; 2], w: *const i16, n: usiz
 /// Pixels accumulated before a requantization pass.
 pub(crate) const ACC_PIX: usize = 32;
 
+/// One channel pair of [`mac_2x2`], as asm text: weights, both pixels' inputs, four `smlad`.
+macro_rules! pair_2x2 {
+    () => {
+        concat!(
+            "ldrd {w0}, {w1}, [{wp}], #32\n",
+            "ldr {v0}, [{x0}], #4\n",
+            "ldr {v1}, [{x1}], #4\n",
+            "smlad {a0}, {v0}, {w0}, {a0}\n",
+            "smlad {a1}, {v0}, {w1}, {a1}\n",
+            "smlad {a2}, {v1}, {w0}, {a2}\n",
+            "smlad {a3}, {v1}, {w1}, {a3}\n",
+        )
+    };
+}
+
+/// [`mac_2x2`] over three kernel rows of 6 pairs each, fully unrolled: the inputs step by
+/// `adj` bytes between rows (the row step less the 24 bytes a row reads), the weights run on.
+///
+/// # Safety
+///
+/// Row `r` (0..3) reads 6 input words at `x[m] + r * (adj + 24)` bytes for both pixels and
+/// the weights continue from `w` for 18 pairs (`16 * 17 + 4` `i16`s); all must be readable
+/// and `w` 4-byte aligned.
+#[inline(always)]
+unsafe fn mac_2x2_3x6(acc: &mut [i32; 4], x: [*const i16; 2], w: *const i16, adj: usize) {
+    let [mut a0, mut a1, mut a2, mut a3] = *acc;
+    // Safety: the caller's bounds; register-only otherwise, flags untouched.
+    unsafe {
+        asm!(
+            pair_2x2!(), pair_2x2!(), pair_2x2!(), pair_2x2!(), pair_2x2!(), pair_2x2!(),
+            "add {x0}, {x0}, {adj}",
+            "add {x1}, {x1}, {adj}",
+            pair_2x2!(), pair_2x2!(), pair_2x2!(), pair_2x2!(), pair_2x2!(), pair_2x2!(),
+            "add {x0}, {x0}, {adj}",
+            "add {x1}, {x1}, {adj}",
+            pair_2x2!(), pair_2x2!(), pair_2x2!(), pair_2x2!(), pair_2x2!(), pair_2x2!(),
+            a0 = inout(reg) a0,
+            a1 = inout(reg) a1,
+            a2 = inout(reg) a2,
+            a3 = inout(reg) a3,
+            x0 = inout(reg) x[0] => _,
+            x1 = inout(reg) x[1] => _,
+            wp = inout(reg) w => _,
+            adj = in(reg) adj,
+            w0 = out(reg) _,
+            w1 = out(reg) _,
+            v0 = out(reg) _,
+            v1 = out(reg) _,
+            options(readonly, nostack, preserves_flags),
+        );
+    }
+    *acc = [a0, a1, a2, a3];
+}
+
 /// A general-layout output row with the 2 x 2 `smlad` tile (module doc). Falls back to the
 /// portable tile ([`general_row`]) when the packed weights are not 4-byte aligned (the
 /// dispatch's packing aligns them; a caller packing by hand may not).
@@ -215,7 +269,6 @@ pub(crate) fn general_row_dsp(
     }
     let p = &g.params;
     let (ow, oc_n) = (g.output.w, g.output.c);
-    let cout = g.out_per_group;
     let pairs = plan.pairs;
     let row_step = p.dilation_h * plan.padded_w * plan.pixel_len;
     let col_step = p.dilation_w * plan.pixel_len;
@@ -244,8 +297,63 @@ pub(crate) fn general_row_dsp(
         hi: requant.clamp.max as i32,
         rounding: requant.rounding,
     };
-    let xp = x.as_ptr();
-    let wp = w.as_ptr();
+    // Three kernel rows of 6 contiguous pairs (3x3 over 3 or 4 input channels, the network's
+    // first layer): one unrolled asm block per tile.
+    let short3 = contiguous && p.kernel_h == 3 && run_len == 6 && 2 * row_step >= 24;
+    let row = Row {
+        g,
+        plan,
+        requant,
+        bias,
+        o,
+        xp: x.as_ptr(),
+        wp: w.as_ptr(),
+        x_row,
+        pix_step,
+        row_step,
+        col_step,
+        runs,
+        run_len,
+    };
+    // Two copies of the tile loop, so that the general one compiles as if the other did not
+    // exist (one loop with both cases measured 8 % slower on shape a).
+    if short3 {
+        row_tiles::<true>(&row, out_row);
+    } else {
+        row_tiles::<false>(&row, out_row);
+    }
+    Ok(())
+}
+
+/// The operands of one general row, for [`row_tiles`].
+struct Row<'r> {
+    g: &'r ConvGeometry,
+    plan: &'r Plan,
+    requant: &'r Requant<'r>,
+    bias: Option<&'r [i32]>,
+    o: OutQ,
+    xp: *const i16,
+    wp: *const i16,
+    x_row: usize,
+    pix_step: usize,
+    row_step: usize,
+    col_step: usize,
+    runs: usize,
+    run_len: usize,
+}
+
+/// The tiles of one general row ([`general_row_dsp`] checked every bound the asm relies on);
+/// `SHORT3`: three kernel rows of 6 pairs, unrolled ([`mac_2x2_3x6`]).
+#[inline(always)]
+fn row_tiles<const SHORT3: bool>(t: &Row<'_>, out_row: &mut [i8]) {
+    let (g, plan, requant, bias, o) = (t.g, t.plan, t.requant, t.bias, &t.o);
+    let (xp, wp, x_row, pix_step, row_step, col_step, runs, run_len) = (
+        t.xp, t.wp, t.x_row, t.pix_step, t.row_step, t.col_step, t.runs, t.run_len,
+    );
+    let p = &g.params;
+    let (ow, oc_n) = (g.output.w, g.output.c);
+    let cout = g.out_per_group;
+    let pairs = plan.pairs;
     // Phase 1 accumulates up to ACC_PIX pixels x 2 channels into `accs`; phase 2 requantizes
     // them one channel at a time (its constants then stay in registers).
     let mut accs = [[0i32; 2]; ACC_PIX];
@@ -261,13 +369,13 @@ pub(crate) fn general_row_dsp(
                 requant.multipliers[oc],
                 bias.map_or(0, |v| v[oc]),
                 g.depth,
-                &o,
+                o,
             );
             let q1 = ChannelQ::new(
                 requant.multipliers[oc1],
                 bias.map_or(0, |v| v[oc1]),
                 g.depth,
-                &o,
+                o,
             );
             let mut ox0 = 0;
             while ox0 < ow {
@@ -278,7 +386,20 @@ pub(crate) fn general_row_dsp(
                     let x0 = x_row + (ox0 + m) * pix_step + group * plan.in_pad;
                     let x1 = if two_px { x0 + pix_step } else { x0 };
                     let mut acc = [q0.init, q1.init, q0.init, q1.init];
-                    for ky in 0..p.kernel_h {
+                    if SHORT3 {
+                        // Safety: as the general case below, for the three kernel rows of 6
+                        // pairs each (contiguous runs: the weights of row ky + 1 follow row
+                        // ky's), the pointers stepped by `row_step` between rows.
+                        unsafe {
+                            mac_2x2_3x6(
+                                &mut acc,
+                                [xp.add(x0), xp.add(x1)],
+                                wp.add(w_tile),
+                                2 * row_step - 24,
+                            );
+                        }
+                    }
+                    for ky in 0..if SHORT3 { 0 } else { p.kernel_h } {
                         for r in 0..runs {
                             let xo = ky * row_step + r * col_step;
                             let wo = w_tile + (ky * p.kernel_w + r) * pairs * 2 * OC_BLOCK;
@@ -304,14 +425,13 @@ pub(crate) fn general_row_dsp(
                     m += 2;
                 }
                 let accs = &accs[..n_px];
-                requant_column(accs, 0, &q0, &o, out_row, ox0 * oc_n + oc, oc_n);
+                requant_column(accs, 0, &q0, o, out_row, ox0 * oc_n + oc, oc_n);
                 if two_oc {
-                    requant_column(accs, 1, &q1, &o, out_row, ox0 * oc_n + oc1, oc_n);
+                    requant_column(accs, 1, &q1, o, out_row, ox0 * oc_n + oc1, oc_n);
                 }
                 ox0 += n_px;
             }
             ocg += 2;
         }
     }
-    Ok(())
 }
