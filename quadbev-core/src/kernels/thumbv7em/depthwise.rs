@@ -6,7 +6,7 @@
 //! channel at a time in plain Rust with the same requantization.
 //!
 //! A 1x1 depthwise layer without padding (a per-channel affine map, e.g. the network's input
-//! normalisation) is a table per channel instead ([`conv2d_depthwise_1x1`]): its output is a
+//! normalisation) is a table per channel instead (`conv2d_depthwise_1x1`): its output is a
 //! function of the input byte alone, so the 256 outputs of each channel are computed once with
 //! the reference's own arithmetic and then looked up.
 
