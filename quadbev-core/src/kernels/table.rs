@@ -11,6 +11,7 @@
 //!   its tile into); [`super::conv_dispatch`]: [`ConvPath`] and the entry point `conv2d`;
 //! * `portable/`: the optimized kernels in portable Rust (every target, the ECU's);
 //! * `x86_64/`: AVX2 / AVX-VNNI / AVX-512 VNNI kernels (x86-64 only);
+//! * `thumbv7em/`: the Cortex-M4/M7 DSP conv (`smlad`; `thumbv7em-*` targets only);
 //! * this file: [`Target`] (what a compile target builds), [`KernelTable`] (what this CPU
 //!   runs, built once by [`KernelTable::detect`] and kept by the engine), and the conv
 //!   scratch sizing per target ([`conv_scratch_i16_for`]).
