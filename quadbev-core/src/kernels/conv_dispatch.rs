@@ -39,16 +39,20 @@ pub enum ConvPath {
     AvxVnni,
     /// `kernels::x86_64::conv_u8s8` (`u8 x s8` packing, AVX-512 VNNI `vpdpbusd`; x86-64 only).
     Avx512VnniU8S8,
+    /// `kernels::thumbv7em::conv` (the `i16` packing with doubled weights, stored 4-byte
+    /// aligned; `smlad`; Cortex-M4/M7, Armv7E-M with the DSP extension, only).
+    Thumbv7emDsp,
 }
 
 impl ConvPath {
     /// Every path of every target, slowest first (a target's own:
     /// [`crate::kernels::table::Target::conv_paths`]).
-    pub const ALL: [ConvPath; 4] = [
+    pub const ALL: [ConvPath; 5] = [
         ConvPath::Portable,
         ConvPath::Avx2,
         ConvPath::AvxVnni,
         ConvPath::Avx512VnniU8S8,
+        ConvPath::Thumbv7emDsp,
     ];
 
     /// The path as a kernel table entry (its name, its CPU features).
@@ -58,10 +62,11 @@ impl ConvPath {
             ConvPath::Avx2 => Kernel::Avx2,
             ConvPath::AvxVnni => Kernel::AvxVnni,
             ConvPath::Avx512VnniU8S8 => Kernel::Avx512VnniU8S8,
+            ConvPath::Thumbv7emDsp => Kernel::Thumbv7emDsp,
         }
     }
 
-    /// The path's name: `portable`, `avx2`, `avx_vnni`, `avx512_vnni_u8s8`.
+    /// The path's name: `portable`, `avx2`, `avx_vnni`, `avx512_vnni_u8s8`, `thumbv7em_dsp`.
     pub const fn name(self) -> &'static str {
         self.kernel().name()
     }
@@ -71,6 +76,16 @@ impl ConvPath {
     /// elsewhere).
     pub fn available(self) -> bool {
         self.kernel().available()
+    }
+
+    /// `i16`s of storage the path keeps beyond the packing itself: 1 on
+    /// [`ConvPath::Thumbv7emDsp`], which stores the packing at a 4-byte aligned start (its
+    /// `ldrd` needs it) wherever the caller's `i16` storage begins; 0 elsewhere.
+    pub const fn align_slack_i16s(self) -> usize {
+        match self {
+            ConvPath::Thumbv7emDsp => 1,
+            _ => 0,
+        }
     }
 
     /// Whether the path uses the `i16` packing ([`PackedConvWeights`]).
@@ -159,8 +174,11 @@ impl<'a> ConvWeights<'a> {
     /// or not the path is built there).
     pub fn packed_len(geom: &ConvGeometry, path: ConvPath) -> Result<ConvPackedLen> {
         if path.packs_i16() {
+            let len = PackedConvWeights::packed_len(geom)?
+                .checked_add(path.align_slack_i16s())
+                .ok_or(Error::SizeOverflow("packed weights"))?;
             return Ok(ConvPackedLen {
-                i16s: PackedConvWeights::packed_len(geom)?,
+                i16s: len,
                 ..ConvPackedLen::default()
             });
         }
@@ -182,7 +200,29 @@ impl<'a> ConvWeights<'a> {
         storage: ConvStorage<'a>,
     ) -> Result<Self> {
         let packed = if path.packs_i16() {
-            Packed::I16(PackedConvWeights::pack(geom, weights, storage.i16s)?)
+            let storage = storage.i16s;
+            let slack = path.align_slack_i16s();
+            let skip = if slack > 0 && !(storage.as_ptr() as usize).is_multiple_of(4) {
+                1
+            } else {
+                0
+            };
+            let len = PackedConvWeights::packed_len(geom)?;
+            if storage.len() != len + slack {
+                return Err(Error::BufferLength {
+                    what: "packed weights storage",
+                    expected: len + slack,
+                    actual: storage.len(),
+                });
+            }
+            // The DSP path keeps doubled weights (`kernels::thumbv7em::requant`).
+            let scale = if path == ConvPath::Thumbv7emDsp { 2 } else { 1 };
+            Packed::I16(PackedConvWeights::pack_scaled(
+                geom,
+                weights,
+                &mut storage[skip..skip + len],
+                scale,
+            )?)
         } else {
             #[cfg(target_arch = "x86_64")]
             {
@@ -283,6 +323,17 @@ pub fn conv2d(
             output,
             scratch.i16s,
         ),
+        #[cfg(quadbev_thumbv7em)]
+        (Packed::I16(p), ConvPath::Thumbv7emDsp) => crate::kernels::thumbv7em::conv::conv2d_dsp(
+            input_shape,
+            input,
+            p,
+            bias,
+            requant,
+            output_shape,
+            output,
+            scratch.i16s,
+        ),
         #[cfg(target_arch = "x86_64")]
         (Packed::U8S8(p), _) => crate::kernels::x86_64::conv_u8s8::conv2d_avx512_vnni(
             input_shape,
@@ -297,9 +348,9 @@ pub fn conv2d(
         #[cfg(not(target_arch = "x86_64"))]
         _ => Err(NOT_BUILT),
         #[cfg(target_arch = "x86_64")]
-        (Packed::I16(_), ConvPath::Avx512VnniU8S8) => Err(Error::InvalidParameter(
-            "conv weights packed for another path",
-        )),
+        (Packed::I16(_), ConvPath::Avx512VnniU8S8 | ConvPath::Thumbv7emDsp) => Err(
+            Error::InvalidParameter("conv weights packed for another path"),
+        ),
     }
 }
 
@@ -523,6 +574,66 @@ mod tests {
     }
 
     #[test]
+    fn the_dsp_packing_is_the_portable_one_doubled_at_a_4_aligned_start() {
+        for (p, is, oc) in cases() {
+            let d = Data::new(&p, is, oc);
+            let g = d.g;
+            let n = ConvWeights::packed_len(&g, ConvPath::Portable)
+                .unwrap()
+                .i16s;
+            let need = ConvWeights::packed_len(&g, ConvPath::Thumbv7emDsp).unwrap();
+            assert_eq!(need.i16s, n + 1);
+            let mut plain = vec![0i16; n];
+            let portable = ConvWeights::pack(
+                &g,
+                ConvPath::Portable,
+                &d.w,
+                ConvStorage {
+                    i16s: &mut plain,
+                    i8s: &mut [],
+                    i32s: &mut [],
+                },
+            )
+            .unwrap();
+            let Packed::I16(portable) = portable.packed else {
+                panic!("i16 packing")
+            };
+            let mut buf = vec![0i16; need.i16s + 1];
+            for off in [0, 1] {
+                let storage = &mut buf[off..off + need.i16s];
+                let wts = ConvWeights::pack(
+                    &g,
+                    ConvPath::Thumbv7emDsp,
+                    &d.w,
+                    ConvStorage {
+                        i16s: storage,
+                        i8s: &mut [],
+                        i32s: &mut [],
+                    },
+                )
+                .unwrap();
+                let Packed::I16(dsp) = wts.packed else {
+                    panic!("i16 packing")
+                };
+                assert!(
+                    (dsp.data.as_ptr() as usize).is_multiple_of(4),
+                    "offset {off}"
+                );
+                let doubled: Vec<i16> = portable.data.iter().map(|v| 2 * v).collect();
+                assert_eq!(dsp.data, &doubled[..], "offset {off}");
+                // Storage of another length is an error, not a silent cut.
+                let short = &mut buf[..need.i16s - 1];
+                let storage = ConvStorage {
+                    i16s: short,
+                    i8s: &mut [],
+                    i32s: &mut [],
+                };
+                assert!(ConvWeights::pack(&g, ConvPath::Thumbv7emDsp, &d.w, storage).is_err());
+            }
+        }
+    }
+
+    #[test]
     fn depthwise_layers_never_count_the_u8s8_path() {
         for (p, is, oc) in cases() {
             let os = p.output_shape(is, oc).unwrap();
@@ -531,9 +642,12 @@ mod tests {
             let general = ConvLayout::of(&g) == ConvLayout::General;
             assert_eq!(x86.contains(&ConvPath::Avx512VnniU8S8), general);
             assert_eq!(x86.iter().filter(|p| p.packs_i16()).count(), 3);
-            // The portable target (the ECU) counts its own path only.
-            let ecu: Vec<_> = Target::Portable.conv_candidates(&g).collect();
-            assert_eq!(ecu, [ConvPath::Portable]);
+            // The portable-only target counts its own path only.
+            let portable: Vec<_> = Target::Portable.conv_candidates(&g).collect();
+            assert_eq!(portable, [ConvPath::Portable]);
+            // The ECU (thumbv7em) counts the portable and the DSP path, both layouts.
+            let m7: Vec<_> = Target::Thumbv7em.conv_candidates(&g).collect();
+            assert_eq!(m7, [ConvPath::Portable, ConvPath::Thumbv7emDsp]);
             // What the table picks on this CPU is always a candidate of this target.
             let picked = KernelTable::detect().conv_path(&g);
             assert!(Target::current().conv_candidates(&g).any(|p| p == picked));
@@ -563,6 +677,15 @@ mod tests {
         assert_eq!(u8s8, 2851usize.div_ceil(2));
         assert_eq!(conv_scratch_i16_for(&g, 1, Target::X86_64).unwrap(), u8s8);
         assert_eq!(conv_scratch_i16_for(&g, 1, Target::Portable).unwrap(), i16s);
+        // The DSP packing keeps one i16 of alignment slack.
+        assert_eq!(
+            conv_scratch_i16s(&g, ConvPath::Thumbv7emDsp, 1).unwrap(),
+            i16s + 1
+        );
+        assert_eq!(
+            conv_scratch_i16_for(&g, 1, Target::Thumbv7em).unwrap(),
+            i16s + 1
+        );
     }
 
     #[test]
