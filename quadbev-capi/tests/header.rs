@@ -1,7 +1,7 @@
 //! The committed header `include/quadbev.h` is what cbindgen generates from this crate's
 //! sources with `cbindgen.toml` (`QUADBEV_BLESS=1` rewrites it), and it compiles cleanly
 //! (`-Wall -Wextra -Werror -pedantic`) as C99 and as C++17 with the host's gcc/g++ and with
-//! `arm-none-eabi-gcc` / `arm-none-eabi-g++` for the Cortex-M7 (clang too when installed).
+//! `arm-none-eabi-gcc` / `arm-none-eabi-g++` for the Cortex-M7, and clang / clang++.
 //! A host C program built against it prints the size and alignment of every struct and the
 //! offset of fields whose place is easy to get wrong: they are Rust's (`size_of`, `align_of`,
 //! `offset_of`), and the header's constants are the crate's.
@@ -168,15 +168,8 @@ fn header_compiles_as_c99_and_cpp17_for_host_and_cortex_m() {
         ("clang", "-std=c99", &c, false),
         ("clang++", "-std=c++17", &cpp, false),
     ] {
-        if !have(tool) {
-            // gcc and arm-none-eabi-gcc are required (CI installs them); clang is optional.
-            assert!(
-                tool.starts_with("clang"),
-                "`{tool}` not found (CI's .ci/run installs it)"
-            );
-            eprintln!("note: {tool} not installed, header not checked with it");
-            continue;
-        }
+        // Every compiler is required (CI's .ci/run installs them all).
+        assert!(have(tool), "`{tool}` not found (CI's .ci/run installs it)");
         let mut args = vec![std];
         if cross {
             args.extend(m7);

@@ -7,8 +7,10 @@
 //! * arena: `QUADBEV_ARENA_BYTES` at `QUADBEV_ARENA_ALIGN`, per pool `QUADBEV_POOL_<i>_BYTES`,
 //!   `QUADBEV_PERSISTENT_BYTES`;
 //! * blob: `QUADBEV_BLOB_BYTES` at `QUADBEV_BLOB_ALIGN`;
-//! * conv scratch: `QUADBEV_SCRATCH_BYTES` (the ECU's conv path, [`Target::Portable`]; what
-//!   `qb_model_requirements` reports on a Cortex-M or AArch64);
+//! * conv scratch: `QUADBEV_SCRATCH_BYTES` (the ECU's conv paths, [`Target::Thumbv7em`]: the
+//!   portable path and the Cortex-M4/M7 DSP path; what `qb_model_requirements` reports on a
+//!   Cortex-M4/M7, and at least what it reports on an AArch64, whose only path is the
+//!   portable one);
 //! * model storage and engine state: `QUADBEV_MODEL_STORAGE_BYTES` and
 //!   `QUADBEV_ENGINE_STATE_BYTES`, through `quadbev.h`'s target-independent formulas of
 //!   `QUADBEV_TENSORS`, `QUADBEV_MAP_CELLS`, `QUADBEV_LANE_CELLS`, `QUADBEV_OCC_VOXELS`;
@@ -52,7 +54,7 @@ pub fn firmware_constants_c(blob: &Blob<'_>, warp: Option<&WarpConstants>) -> Re
     let p = plan_figures(blob)?;
     let mut buffers = LoadBuffers::for_blob(blob)?;
     let model = buffers.load(blob)?;
-    let scratch = scratch_i16_for(&model, Target::Portable)?
+    let scratch = scratch_i16_for(&model, Target::Thumbv7em)?
         .checked_mul(2)
         .ok_or_else(|| Error::invalid("conv scratch bytes overflow"))?;
     let heads = Heads::from_blob(blob)?;
@@ -122,7 +124,7 @@ pub fn firmware_constants_c(blob: &Blob<'_>, warp: Option<&WarpConstants>) -> Re
     );
     d(
         w,
-        "Bytes of conv scratch on the ECU (portable conv path), 2-byte aligned.",
+        "Bytes of conv scratch on the ECU (portable and Cortex-M DSP conv paths), 2-byte aligned.",
         "QUADBEV_SCRATCH_BYTES",
         scratch,
     );
