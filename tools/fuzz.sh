@@ -5,7 +5,7 @@
 # debug assertions and overflow checks (an overflow is a finding).
 #
 #   bash tools/fuzz.sh                      # every target, 60 s each
-#   bash tools/fuzz.sh --seconds 30         # CI's bounded run
+#   bash tools/fuzz.sh --seconds 20 --seed 1   # CI's bounded run (a fixed seed: reproducible)
 #   bash tools/fuzz.sh --runs 10000000 blob_run decoders   # the long run: N executions each
 #
 # Each target starts from its committed seeds (fuzz/corpus/<target>/) plus what earlier runs
@@ -19,11 +19,13 @@ cd "$(dirname "$0")/.."
 
 seconds=60
 runs=""
+seed=""
 targets=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --seconds) seconds="$2"; shift 2 ;;
     --runs) runs="$2"; shift 2 ;;
+    --seed) seed="$2"; shift 2 ;;
     -h|--help) sed -n '2,20p' "$0"; exit 0 ;;
     -*) echo "fuzz.sh: unknown option $1" >&2; exit 2 ;;
     *) targets+=("$1"); shift ;;
@@ -55,6 +57,7 @@ for t in "${targets[@]}"; do
   mkdir -p "$corpus" "$artifacts"
   limit=(-max_total_time="$seconds")
   [ -n "$runs" ] && limit=(-runs="$runs")
+  [ -n "$seed" ] && limit+=(-seed="$seed")
   echo "=== $t (${runs:+$runs runs}${runs:-$seconds s})"
   set +e
   "$CARGO_TARGET_DIR/$host/release/$t" "$corpus" "fuzz/corpus/$t" "${limit[@]}" \
