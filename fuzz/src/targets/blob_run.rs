@@ -39,7 +39,7 @@ fn run_checked(data: &[u8]) -> Result<Outcome, quadbev_core::Error> {
         return Ok(Outcome::OverBudget);
     }
     let mut decode_buffers = match &heads {
-        Some(h) => match HostDecodeBuffers::new(h.settings()) {
+        Some(h) => match HostDecodeBuffers::new(h, &model) {
             Ok(b) => Some(b),
             Err(_) => return Ok(Outcome::Rejected),
         },

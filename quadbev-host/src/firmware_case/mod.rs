@@ -289,7 +289,7 @@ impl FirmwareCase {
         let loaded = Loaded::new(&aligned)?;
         loaded.with_model(|model| {
             self.check_interface(&model)?;
-            let mut bufs = HostDecodeBuffers::new(loaded.heads.settings())?;
+            let mut bufs = HostDecodeBuffers::new(&loaded.heads, &model)?;
             let mut decoder = bufs.decoder(&loaded.heads, &model)?;
             let mut arena = HostArena::new(model.arena_bytes(), model.arena_align());
             let mut scratch = vec![0i16; model.scratch_i16()];

@@ -25,7 +25,7 @@ use quadbev_core::exec::blob::LoadBuffers;
 use quadbev_core::exec::{
     Engine, ExecPath, FrameStats, HeadMask, Input, Model, OpEvent, TensorDesc,
 };
-use quadbev_core::model::{Blob, HeadSettings, Heads, SectionKind};
+use quadbev_core::model::{Blob, Heads, SectionKind};
 
 use super::meta::ModelMeta;
 use crate::bev::{BevGrid, EgoPose};
@@ -97,9 +97,13 @@ pub struct HostDecodeBuffers {
 }
 
 impl HostDecodeBuffers {
-    /// Buffers of the sizes `settings` need ([`BufferSizes::of`]).
-    pub fn new(settings: &HeadSettings) -> Result<Self> {
-        let s = BufferSizes::of(settings)?;
+    /// Buffers of the sizes `heads`' settings need ([`BufferSizes::of`]), after the section is
+    /// checked against `model` ([`Heads::check_model`]: its grids are the graph's outputs), so
+    /// that no size comes from a Heads section alone (a fuzz finding: a crafted lane grid asked
+    /// for gigabytes before the check).
+    pub fn new(heads: &Heads<'_>, model: &Model<'_>) -> Result<Self> {
+        heads.check_model(model)?;
+        let s = BufferSizes::of(heads.settings())?;
         Ok(Self {
             boxes: Box::default(),
             map_mask: vec![0; s.map_cells],
@@ -330,7 +334,7 @@ impl HostModel {
         let heads = Heads::from_blob(&b).map_err(Error::blob)?;
         let mut buffers = LoadBuffers::for_blob(&b).map_err(Error::blob)?;
         let model = buffers.load(&b).map_err(Error::blob)?;
-        let mut bufs = HostDecodeBuffers::new(heads.settings())?;
+        let mut bufs = HostDecodeBuffers::new(&heads, &model)?;
         let mut decoder = bufs.decoder(&heads, &model)?;
         let mut reports = Vec::with_capacity(frames.len());
         self.run(frames, schedule, ExecPath::Dispatch, None, &mut |r| {
