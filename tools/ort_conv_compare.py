@@ -16,6 +16,7 @@ import time
 
 import numpy as np
 import onnx
+import bench_summary as bs
 import onnxruntime as ort
 from onnx import TensorProto, helper, numpy_helper
 
@@ -93,10 +94,6 @@ def best_gmacs(sess, feed, repeats):
     return MACS / best / 1e9
 
 
-def spread(v):
-    return f"best {max(v):6.2f}  worst {min(v):6.2f}  spread {100 * (max(v) - min(v)) / max(v):4.1f} %"
-
-
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--ours", required=True, help="path of the built conv_gmacs example")
@@ -131,15 +128,18 @@ def main():
         path = j["dispatch_path"]
         res["ours"].append(j["dispatch_gmacs"])
         res["ours_portable"].append(j["portable_gmacs"])
-        res["ours_avx2"].append(j["avx2_gmacs"] or 0.0)
-        res["ours_avx_vnni"].append(j["avx_vnni_gmacs"] or 0.0)
-        res["ours_u8s8"].append(j["avx512_vnni_u8s8_gmacs"] or 0.0)
+        # A forced path this CPU lacks is null in the example's JSON: kept as None, it prints
+        # as "not available" (it used to be 0 and divided by zero in the summary).
+        res["ours_avx2"].append(j["avx2_gmacs"])
+        res["ours_avx_vnni"].append(j["avx_vnni_gmacs"])
+        res["ours_u8s8"].append(j["avx512_vnni_u8s8_gmacs"])
         res["s8"].append(best_gmacs(s_s8, feed_s8, a.repeats))
         res["u8"].append(best_gmacs(s_u8, feed_u8, a.repeats))
         res["f32"].append(best_gmacs(s_f32, feed_f32, a.repeats))
+        g = lambda k: "n/a" if res[k][-1] is None else f"{res[k][-1]:.2f}"
         print(f"round {r + 1}: ours dispatch {res['ours'][-1]:6.2f} ({path}; forced: u8s8 "
-              f"{res['ours_u8s8'][-1]:6.2f}, AVX-VNNI {res['ours_avx_vnni'][-1]:5.2f}, AVX2 "
-              f"{res['ours_avx2'][-1]:5.2f}, portable {j['portable_gmacs']:5.2f})  "
+              f"{g('ours_u8s8')}, AVX-VNNI {g('ours_avx_vnni')}, AVX2 "
+              f"{g('ours_avx2')}, portable {j['portable_gmacs']:5.2f})  "
               f"ORT int8 QDQ {res['s8'][-1]:6.2f}  ORT uint8 QLinearConv {res['u8'][-1]:6.2f}  "
               f"ORT f32 {res['f32'][-1]:6.2f} GMAC/s")
     print("GMAC/s over rounds (best of each round's best-of-repeats):")
@@ -147,20 +147,21 @@ def main():
                      ("ours_avx_vnni", "ours forced AVX-VNNI"), ("ours_avx2", "ours forced AVX2"),
                      ("ours_portable", "ours forced portable"), ("s8", "ORT int8 QDQ"),
                      ("u8", "ORT uint8 QLinearConv"), ("f32", "ORT f32")]:
-        print(f"  {label:34s} {spread(res[k])}")
-    b = {k: max(v) for k, v in res.items()}
-    fastest = "u8" if b["u8"] >= b["s8"] else "s8"
+        print(f"  {label:34s} {bs.spread(res[k])}")
+    b = {k: bs.best(v) for k, v in res.items()}
     names = {"s8": "ORT int8 QDQ", "u8": "ORT uint8 QLinearConv", "f32": "ORT f32"}
+    fastest = bs.fastest({"u8": b["u8"], "s8": b["s8"]})
     for k in ("s8", "u8", "f32"):
-        print(f"ratio ours dispatch / {names[k]:22s} {b['ours'] / b[k]:.2f}")
+        print(f"ratio ours dispatch / {names[k]:22s} {bs.fmt_ratio(bs.ratio(b['ours'], b[k]))}")
     # Per round too (ours and ORT measured back to back), to show the spread of the ratio.
-    per_round = [o / max(s, u) for o, s, u in zip(res["ours"], res["s8"], res["u8"])]
+    per_round = [bs.ratio(o, bs.best([s, u])) for o, s, u in zip(res["ours"], res["s8"], res["u8"])]
     print(f"ratio dispatch / ORT fastest int8 per round: "
-          f"{', '.join(f'{v:.2f}' for v in per_round)}")
-    ratio = b["ours"] / b[fastest]
-    print(f"bar: ours dispatch >= 0.8x ORT's fastest int8 path ({names[fastest]}): "
-          f"{ratio:.2f} -> {'MET' if ratio >= 0.8 else 'NOT MET'}")
-    print(json.dumps({k: round(v, 3) for k, v in b.items()}))
+          f"{', '.join(bs.fmt_ratio(v) for v in per_round)}")
+    ratio = bs.ratio(b["ours"], b[fastest]) if fastest else None
+    verdict = "n/a" if ratio is None else ("MET" if ratio >= 1.0 else "NOT MET")
+    print(f"bar: ours dispatch >= 1.0x ORT's fastest int8 path ({names.get(fastest, 'none')}): "
+          f"{bs.fmt_ratio(ratio)} -> {verdict}")
+    print(json.dumps({k: (None if v is None else round(v, 3)) for k, v in b.items()}))
 
 
 if __name__ == "__main__":

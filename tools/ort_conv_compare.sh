@@ -13,7 +13,7 @@ venv="$root/target/.venv-ort"
 if [ ! -x "$venv/bin/python" ]; then
     python3 -m venv "$venv"
 fi
-"$venv/bin/python" -m pip install --quiet --disable-pip-version-check onnxruntime numpy onnx
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check onnxruntime==1.31.1 numpy==2.4.6 onnx==1.23.2
 (cd "$root" && cargo build --quiet --release --example conv_gmacs)
 exec "$venv/bin/python" "$root/tools/ort_conv_compare.py" \
     --ours "$root/target/release/examples/conv_gmacs" --rounds "$rounds" \
