@@ -3,7 +3,7 @@
 //! its weights were packed for. Which path a layer takes on this CPU is the kernel table's
 //! rule ([`crate::kernels::table::KernelTable::conv_path`]); the packings and their sizes are
 //! [`crate::kernels::conv_layout`]'s; the kernels are the arch folders' (`portable/`,
-//! `x86_64/`).
+//! `x86_64/`, `thumbv7em/`, `aarch64/`).
 //!
 //! Adding an arch's path: a variant here (its name and packing), its `available` check and a
 //! `cfg(target_arch)` arm in [`conv2d`] calling the arch folder's kernel, the path in its
@@ -42,17 +42,24 @@ pub enum ConvPath {
     /// `kernels::thumbv7em::conv` (the `i16` packing with doubled weights, stored 4-byte
     /// aligned; `smlad`; Cortex-M4/M7, Armv7E-M with the DSP extension, only).
     Thumbv7emDsp,
+    /// `kernels::aarch64::conv` (`i16` packing; NEON `mul` + `sadalp`; AArch64 only).
+    Aarch64Neon,
+    /// `kernels::aarch64::conv_sdot` (`s8 x s8` packing, the sizes of the `u8 x s8` one, with
+    /// its own corrections; Armv8.2 dot product `sdot`; AArch64 with FEAT_DotProd only).
+    Aarch64Dotprod,
 }
 
 impl ConvPath {
     /// Every path of every target, slowest first (a target's own:
     /// [`crate::kernels::table::Target::conv_paths`]).
-    pub const ALL: [ConvPath; 5] = [
+    pub const ALL: [ConvPath; 7] = [
         ConvPath::Portable,
         ConvPath::Avx2,
         ConvPath::AvxVnni,
         ConvPath::Avx512VnniU8S8,
         ConvPath::Thumbv7emDsp,
+        ConvPath::Aarch64Neon,
+        ConvPath::Aarch64Dotprod,
     ];
 
     /// The path as a kernel table entry (its name, its CPU features).
@@ -63,10 +70,13 @@ impl ConvPath {
             ConvPath::AvxVnni => Kernel::AvxVnni,
             ConvPath::Avx512VnniU8S8 => Kernel::Avx512VnniU8S8,
             ConvPath::Thumbv7emDsp => Kernel::Thumbv7emDsp,
+            ConvPath::Aarch64Neon => Kernel::Aarch64Neon,
+            ConvPath::Aarch64Dotprod => Kernel::Aarch64Dotprod,
         }
     }
 
-    /// The path's name: `portable`, `avx2`, `avx_vnni`, `avx512_vnni_u8s8`, `thumbv7em_dsp`.
+    /// The path's name: `portable`, `avx2`, `avx_vnni`, `avx512_vnni_u8s8`, `thumbv7em_dsp`,
+    /// `aarch64_neon`, `aarch64_dotprod`.
     pub const fn name(self) -> &'static str {
         self.kernel().name()
     }
@@ -88,14 +98,16 @@ impl ConvPath {
         }
     }
 
-    /// Whether the path uses the `i16` packing ([`PackedConvWeights`]).
+    /// Whether the path uses the `i16` packing ([`PackedConvWeights`]); the others (`u8 x s8`,
+    /// dot product) use the `s8` channel-quad one (sizes of `U8S8Plan`).
     pub const fn packs_i16(self) -> bool {
-        !matches!(self, ConvPath::Avx512VnniU8S8)
+        !matches!(self, ConvPath::Avx512VnniU8S8 | ConvPath::Aarch64Dotprod)
     }
 
     /// Whether the path may be chosen for a layer of `geom`: the `i16` paths run every layer;
-    /// `u8 x s8` runs any geometry but is never chosen (nor its scratch counted) for depthwise
-    /// layers, for which its channel-quad layout would waste 3/4 of each dot product.
+    /// `u8 x s8` and the dot product run any geometry but are never chosen (nor their scratch
+    /// counted) for depthwise layers, for which their channel-quad layout would waste 3/4 of
+    /// each dot product.
     pub fn fits(self, geom: &ConvGeometry) -> bool {
         self.packs_i16() || ConvLayout::of(geom) == ConvLayout::General
     }
@@ -154,6 +166,8 @@ enum Packed<'a> {
     I16(PackedConvWeights<'a>),
     #[cfg(target_arch = "x86_64")]
     U8S8(crate::kernels::x86_64::conv_u8s8::PackedConvWeightsU8S8<'a>),
+    #[cfg(target_arch = "aarch64")]
+    S8S8(crate::kernels::aarch64::conv_sdot::PackedConvWeightsS8<'a>),
 }
 
 /// Weights packed for one [`ConvPath`], the operand of the dispatch entry point [`conv2d`].
@@ -166,7 +180,6 @@ pub struct ConvWeights<'a> {
 }
 
 /// The error for a path whose kernel this target does not build.
-#[cfg(not(target_arch = "x86_64"))]
 const NOT_BUILT: Error = Error::InvalidParameter("conv path not built for this target");
 
 impl<'a> ConvWeights<'a> {
@@ -224,19 +237,27 @@ impl<'a> ConvWeights<'a> {
                 scale,
             )?)
         } else {
-            #[cfg(target_arch = "x86_64")]
-            {
-                Packed::U8S8(
+            match path {
+                #[cfg(target_arch = "x86_64")]
+                ConvPath::Avx512VnniU8S8 => Packed::U8S8(
                     crate::kernels::x86_64::conv_u8s8::PackedConvWeightsU8S8::pack(
                         geom,
                         weights,
                         storage.i8s,
                         storage.i32s,
                     )?,
-                )
+                ),
+                #[cfg(target_arch = "aarch64")]
+                ConvPath::Aarch64Dotprod => Packed::S8S8(
+                    crate::kernels::aarch64::conv_sdot::PackedConvWeightsS8::pack(
+                        geom,
+                        weights,
+                        storage.i8s,
+                        storage.i32s,
+                    )?,
+                ),
+                _ => return Err(NOT_BUILT),
             }
-            #[cfg(not(target_arch = "x86_64"))]
-            return Err(NOT_BUILT);
         };
         Ok(Self { path, packed })
     }
@@ -252,6 +273,8 @@ impl<'a> ConvWeights<'a> {
             Packed::I16(p) => p.geometry(),
             #[cfg(target_arch = "x86_64")]
             Packed::U8S8(p) => p.geometry(),
+            #[cfg(target_arch = "aarch64")]
+            Packed::S8S8(p) => p.geometry(),
         }
     }
 }
@@ -334,6 +357,28 @@ pub fn conv2d(
             output,
             scratch.i16s,
         ),
+        #[cfg(target_arch = "aarch64")]
+        (Packed::I16(p), ConvPath::Aarch64Neon) => crate::kernels::aarch64::conv::conv2d_neon(
+            input_shape,
+            input,
+            p,
+            bias,
+            requant,
+            output_shape,
+            output,
+            scratch.i16s,
+        ),
+        #[cfg(target_arch = "aarch64")]
+        (Packed::S8S8(p), _) => crate::kernels::aarch64::conv_sdot::conv2d_dotprod(
+            input_shape,
+            input,
+            p,
+            bias,
+            requant,
+            output_shape,
+            output,
+            scratch.u8s,
+        ),
         #[cfg(target_arch = "x86_64")]
         (Packed::U8S8(p), _) => crate::kernels::x86_64::conv_u8s8::conv2d_avx512_vnni(
             input_shape,
@@ -348,9 +393,15 @@ pub fn conv2d(
         #[cfg(not(target_arch = "x86_64"))]
         _ => Err(NOT_BUILT),
         #[cfg(target_arch = "x86_64")]
-        (Packed::I16(_), ConvPath::Avx512VnniU8S8 | ConvPath::Thumbv7emDsp) => Err(
-            Error::InvalidParameter("conv weights packed for another path"),
-        ),
+        (
+            Packed::I16(_),
+            ConvPath::Avx512VnniU8S8
+            | ConvPath::Thumbv7emDsp
+            | ConvPath::Aarch64Neon
+            | ConvPath::Aarch64Dotprod,
+        ) => Err(Error::InvalidParameter(
+            "conv weights packed for another path",
+        )),
     }
 }
 

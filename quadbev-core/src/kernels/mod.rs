@@ -10,7 +10,8 @@
 //! instead of panicking; once validated, its inner loops index within the checked bounds.
 //!
 //! The references are the files of this module; the optimized kernels live per arch
-//! ([`portable`] on every target, `x86_64` on the host, `thumbv7em` on Cortex-M4/M7) and [`table`] says which one each
+//! ([`portable`] on every target, `x86_64` on the host, `thumbv7em` on Cortex-M4/M7,
+//! `aarch64` on Cortex-A) and [`table`] says which one each
 //! family runs on this CPU (the layout of the folders is described there).
 
 use crate::error::{checked_product, Error, Result};
@@ -111,6 +112,9 @@ impl Requant<'_> {
     }
 }
 
+#[cfg(target_arch = "aarch64")]
+#[allow(unsafe_code)] // NEON intrinsics and `sdot` through `asm!` (`kernels::aarch64`)
+pub mod aarch64;
 pub mod add;
 pub mod argmax;
 pub mod axis;
@@ -127,10 +131,12 @@ pub mod resample;
 pub mod softmax;
 pub mod table;
 #[cfg(quadbev_thumbv7em)]
-#[allow(unsafe_code)] // with x86_64, the only `unsafe` of the crate: DSP instructions (`asm!`)
+#[allow(unsafe_code)]
+// with x86_64 and aarch64, the only `unsafe` of the crate: DSP instructions (`asm!`)
 pub mod thumbv7em;
 pub mod transpose_conv;
 pub mod upsample;
 #[cfg(target_arch = "x86_64")]
-#[allow(unsafe_code)] // with thumbv7em, the only `unsafe` of the crate: `core::arch` intrinsics
+#[allow(unsafe_code)]
+// with thumbv7em and aarch64, the only `unsafe` of the crate: `core::arch` intrinsics
 pub mod x86_64;

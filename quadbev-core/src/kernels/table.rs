@@ -12,6 +12,8 @@
 //! * `portable/`: the optimized kernels in portable Rust (every target, the ECU's);
 //! * `x86_64/`: AVX2 / AVX-VNNI / AVX-512 VNNI kernels (x86-64 only);
 //! * `thumbv7em/`: the Cortex-M4/M7 DSP conv (`smlad`; `thumbv7em-*` targets only);
+//! * `aarch64/`: the Cortex-A NEON conv (Armv8.0 `mul` + `sadalp` on the `i16` packing, and
+//!   the Armv8.2 dot product `sdot` on an `s8` packing; `aarch64` targets only);
 //! * this file: [`Target`] (what a compile target builds), [`KernelTable`] (what this CPU
 //!   runs, built once by [`KernelTable::detect`] and kept by the engine), and the conv
 //!   scratch sizing per target ([`conv_scratch_i16_for`]).
@@ -53,11 +55,17 @@ pub enum Kernel {
     Avx512VnniU8S8,
     /// Cortex-M4/M7 (Armv7E-M DSP): the `smlad` conv (`kernels::thumbv7em`).
     Thumbv7emDsp,
+    /// AArch64 (Armv8.0 NEON): the `mul` + `sadalp` conv on the `i16` packing
+    /// (`kernels::aarch64::conv`).
+    Aarch64Neon,
+    /// AArch64 with the Armv8.2 dot product (FEAT_DotProd): the `sdot` `s8 x s8` conv
+    /// (`kernels::aarch64::conv_sdot`).
+    Aarch64Dotprod,
 }
 
 impl Kernel {
     /// The name a tool prints (`op 17 conv2d -> avx2`): `generic`, `portable`, `avx2`,
-    /// `avx_vnni`, `avx512_vnni_u8s8`, `thumbv7em_dsp`.
+    /// `avx_vnni`, `avx512_vnni_u8s8`, `thumbv7em_dsp`, `aarch64_neon`, `aarch64_dotprod`.
     pub const fn name(self) -> &'static str {
         match self {
             Kernel::Generic => "generic",
@@ -66,12 +74,14 @@ impl Kernel {
             Kernel::AvxVnni => "avx_vnni",
             Kernel::Avx512VnniU8S8 => "avx512_vnni_u8s8",
             Kernel::Thumbv7emDsp => "thumbv7em_dsp",
+            Kernel::Aarch64Neon => "aarch64_neon",
+            Kernel::Aarch64Dotprod => "aarch64_dotprod",
         }
     }
 
     /// The CPU features the kernel needs beyond its target's baseline, as a person reads them
-    /// (`"AVX2"`, `"AVX-VNNI"`, `"AVX-512 VNNI"`, `"Armv7E-M DSP"`); `None` for the generic and
-    /// portable ones.
+    /// (`"AVX2"`, `"AVX-VNNI"`, `"AVX-512 VNNI"`, `"Armv7E-M DSP"`, `"NEON"`, `"Armv8.2 dot
+    /// product (FEAT_DotProd)"`); `None` for the generic and portable ones.
     pub const fn requires(self) -> Option<&'static str> {
         match self {
             Kernel::Generic | Kernel::Portable => None,
@@ -79,23 +89,32 @@ impl Kernel {
             Kernel::AvxVnni => Some("AVX-VNNI"),
             Kernel::Avx512VnniU8S8 => Some("AVX-512 VNNI"),
             Kernel::Thumbv7emDsp => Some("Armv7E-M DSP"),
+            Kernel::Aarch64Neon => Some("NEON"),
+            Kernel::Aarch64Dotprod => Some("Armv8.2 dot product (FEAT_DotProd)"),
         }
     }
 
     /// Whether this build can run the kernel on this CPU: detected at run time with the `std`
     /// feature, known at compile time from `target_feature` without; an x86 kernel is never
     /// available off x86-64, the DSP one only in a build for Armv7E-M with `dsp` (thumbv7em:
-    /// every such core has it, so the compile target decides).
+    /// every such core has it, so the compile target decides), the NEON ones only on AArch64
+    /// (the dot product one where the CPU has FEAT_DotProd).
     pub fn available(self) -> bool {
         match self {
             Kernel::Generic | Kernel::Portable => true,
             Kernel::Thumbv7emDsp => cfg!(quadbev_thumbv7em),
+            #[cfg(target_arch = "aarch64")]
+            Kernel::Aarch64Neon => super::aarch64::neon_available(),
+            #[cfg(target_arch = "aarch64")]
+            Kernel::Aarch64Dotprod => super::aarch64::dotprod_available(),
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2 => super::x86_64::avx2_available(),
             #[cfg(target_arch = "x86_64")]
             Kernel::AvxVnni => super::x86_64::avx_vnni_available(),
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx512VnniU8S8 => super::x86_64::conv_u8s8::available(),
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Aarch64Neon | Kernel::Aarch64Dotprod => false,
             #[cfg(not(target_arch = "x86_64"))]
             _ => false,
         }
@@ -110,6 +129,8 @@ impl Kernel {
             Kernel::AvxVnni => Some(ConvPath::AvxVnni),
             Kernel::Avx512VnniU8S8 => Some(ConvPath::Avx512VnniU8S8),
             Kernel::Thumbv7emDsp => Some(ConvPath::Thumbv7emDsp),
+            Kernel::Aarch64Neon => Some(ConvPath::Aarch64Neon),
+            Kernel::Aarch64Dotprod => Some(ConvPath::Aarch64Dotprod),
         }
     }
 }
@@ -207,15 +228,15 @@ impl Family {
 
 /// A compile target's kernel set: which implementations a build for it contains. The CPU is
 /// only known at run time, so the x86-64 set is every x86 path plus the portable ones;
-/// Cortex-M4/M7 (`thumbv7em`, DSP extension) adds its DSP conv to the portable kernels; every
-/// other target (AArch64, Cortex-M without DSP, for now) builds the portable kernels only. The
+/// Cortex-M4/M7 (`thumbv7em`, DSP extension) adds its DSP conv to the portable kernels;
+/// AArch64 its NEON convs (Armv8.0 and dot product, chosen at run time); every other target
+/// (Cortex-M without DSP) builds the portable kernels only. The
 /// conv scratch a model needs on a target counts that target's paths only
 /// ([`conv_scratch_i16_for`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub enum Target {
-    /// Portable kernels only: every target but x86-64 and thumbv7em (`aarch64-unknown-none`,
-    /// `thumbv7m`).
+    /// Portable kernels only: every target but x86-64, thumbv7em and AArch64 (`thumbv7m`).
     Portable,
     /// x86-64 (the host): AVX2, AVX-VNNI and AVX-512 VNNI kernels chosen at run time, and the
     /// portable ones.
@@ -223,6 +244,10 @@ pub enum Target {
     /// Cortex-M4/M7, Armv7E-M with the DSP extension (the ECU, `thumbv7em-none-eabihf`): the
     /// DSP conv (general and depthwise layouts) and the portable kernels.
     Thumbv7em,
+    /// AArch64, Cortex-A (`aarch64-unknown-linux-gnu`, `aarch64-unknown-none`): the Armv8.0
+    /// NEON conv (both layouts) and the dot product one (general layout, where the CPU has
+    /// it), and the portable kernels.
+    Aarch64,
 }
 
 /// Conv paths of the portable target.
@@ -231,6 +256,20 @@ const PORTABLE_CONV: [ConvPath; 1] = [ConvPath::Portable];
 const THUMBV7EM_CONV: [ConvPath; 2] = [ConvPath::Portable, ConvPath::Thumbv7emDsp];
 /// Conv paths of thumbv7em as kernels (both layouts).
 const THUMBV7EM_CONV_KERNELS: [Kernel; 2] = [Kernel::Portable, Kernel::Thumbv7emDsp];
+/// Conv paths of AArch64.
+const AARCH64_CONV: [ConvPath; 3] = [
+    ConvPath::Portable,
+    ConvPath::Aarch64Neon,
+    ConvPath::Aarch64Dotprod,
+];
+/// Conv paths of AArch64 as kernels, general layout.
+const AARCH64_CONV_KERNELS: [Kernel; 3] = [
+    Kernel::Portable,
+    Kernel::Aarch64Neon,
+    Kernel::Aarch64Dotprod,
+];
+/// Conv paths of AArch64 as kernels, depthwise layout (the `i16` ones: [`ConvPath::fits`]).
+const AARCH64_CONV_DEPTHWISE: [Kernel; 2] = [Kernel::Portable, Kernel::Aarch64Neon];
 /// Kernels of a portable-only family on any target.
 const PORTABLE_ONLY: [Kernel; 1] = [Kernel::Portable];
 /// Kernels of a generic-only family.
@@ -256,7 +295,12 @@ const X86_CONV_DEPTHWISE: [Kernel; 3] = [Kernel::Portable, Kernel::Avx2, Kernel:
 
 impl Target {
     /// Every target.
-    pub const ALL: [Target; 3] = [Target::Portable, Target::X86_64, Target::Thumbv7em];
+    pub const ALL: [Target; 4] = [
+        Target::Portable,
+        Target::X86_64,
+        Target::Thumbv7em,
+        Target::Aarch64,
+    ];
 
     /// The target this crate is compiled for.
     pub const fn current() -> Self {
@@ -264,17 +308,20 @@ impl Target {
             Target::X86_64
         } else if cfg!(quadbev_thumbv7em) {
             Target::Thumbv7em
+        } else if cfg!(target_arch = "aarch64") {
+            Target::Aarch64
         } else {
             Target::Portable
         }
     }
 
-    /// Its name: `portable`, `x86_64`, `thumbv7em`.
+    /// Its name: `portable`, `x86_64`, `thumbv7em`, `aarch64`.
     pub const fn name(self) -> &'static str {
         match self {
             Target::Portable => "portable",
             Target::X86_64 => "x86_64",
             Target::Thumbv7em => "thumbv7em",
+            Target::Aarch64 => "aarch64",
         }
     }
 
@@ -284,6 +331,7 @@ impl Target {
             Target::Portable => &PORTABLE_CONV,
             Target::X86_64 => &X86_CONV_PATHS,
             Target::Thumbv7em => &THUMBV7EM_CONV,
+            Target::Aarch64 => &AARCH64_CONV,
         }
     }
 
@@ -309,6 +357,9 @@ impl Target {
             (Target::X86_64, _) => &X86_BUILDS,
             (Target::Thumbv7em, Family::Conv2d(_)) => &THUMBV7EM_CONV_KERNELS,
             (Target::Thumbv7em, _) => &PORTABLE_ONLY,
+            (Target::Aarch64, Family::Conv2d(ConvLayout::General)) => &AARCH64_CONV_KERNELS,
+            (Target::Aarch64, Family::Conv2d(ConvLayout::Depthwise)) => &AARCH64_CONV_DEPTHWISE,
+            (Target::Aarch64, _) => &PORTABLE_ONLY,
         }
     }
 }
@@ -362,10 +413,22 @@ impl KernelTable {
     /// (for which the quad layout wastes 3/4 of each dot product) and CPUs without it take the
     /// best `i16` path, AVX-VNNI, else AVX2, else portable; every other family its AVX2 build
     /// when the CPU has AVX2 (the host's baseline is SSE2). On thumbv7em: the DSP conv for
-    /// both layouts, the portable kernels for the rest. Elsewhere: [`Self::portable`].
+    /// both layouts, the portable kernels for the rest. On AArch64: the dot product conv for
+    /// non-depthwise layers when the CPU has it (`std`: detected at run time; without:
+    /// `target_feature = "dotprod"`), else the Armv8.0 NEON one; depthwise layers the NEON
+    /// one; the portable kernels for the rest. Elsewhere: [`Self::portable`].
     pub fn detect() -> Self {
-        #[allow(unused_mut)] // off x86-64 and thumbv7em nothing is changed
+        #[allow(unused_mut)] // off x86-64, thumbv7em and AArch64 nothing is changed
         let mut t = Self::portable();
+        #[cfg(target_arch = "aarch64")]
+        if ConvPath::Aarch64Neon.available() {
+            t.conv_depthwise = ConvPath::Aarch64Neon;
+            t.conv_general = if ConvPath::Aarch64Dotprod.available() {
+                ConvPath::Aarch64Dotprod
+            } else {
+                ConvPath::Aarch64Neon
+            };
+        }
         #[cfg(quadbev_thumbv7em)]
         {
             t.conv_general = ConvPath::Thumbv7emDsp;
@@ -624,7 +687,8 @@ impl KernelTable {
 /// `i16`s of engine conv scratch a conv of `geom` needs on `target`, `band_rows` output rows
 /// per band: the most any path of the target that the layer may take needs
 /// ([`Target::conv_candidates`], each sized by [`conv_scratch_i16s`]). On x86-64 that is every
-/// x86 path and the portable one (the CPU is known at run time only); on every other target
+/// x86 path and the portable one (the CPU is known at run time only); on AArch64 the
+/// portable, NEON and dot product ones; on thumbv7em the portable and DSP ones; elsewhere
 /// the portable path alone. The host calls it for the ECU's target to write the firmware's
 /// `QUADBEV_SCRATCH_I16`.
 pub fn conv_scratch_i16_for(
@@ -721,6 +785,8 @@ mod tests {
                 Kernel::AvxVnni,
                 Kernel::Avx512VnniU8S8,
                 Kernel::Thumbv7emDsp,
+                Kernel::Aarch64Neon,
+                Kernel::Aarch64Dotprod,
             ] {
                 if !k.available() {
                     assert!(t.with(family, k).is_err(), "{family:?} {k:?}");
@@ -738,6 +804,8 @@ mod tests {
             Kernel::AvxVnni,
             Kernel::Avx512VnniU8S8,
             Kernel::Thumbv7emDsp,
+            Kernel::Aarch64Neon,
+            Kernel::Aarch64Dotprod,
         ];
         for (i, a) in kernels.iter().enumerate() {
             for b in &kernels[i + 1..] {

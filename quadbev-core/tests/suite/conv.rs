@@ -332,21 +332,29 @@ fn detected_table_picks_an_available_path_per_layout() {
         ..std3
     };
     let is = Nhwc::new(1, 8, 8, 8);
-    let fastest_i16 = [ConvPath::AvxVnni, ConvPath::Avx2, ConvPath::Portable]
+    // The best i16 path (depthwise layers) and the quad path taking the other layers when the
+    // CPU has it, per target.
+    let fastest_i16 = [
+        ConvPath::AvxVnni,
+        ConvPath::Avx2,
+        ConvPath::Aarch64Neon,
+        ConvPath::Portable,
+    ]
+    .into_iter()
+    .find(|p| p.available())
+    .unwrap();
+    let quad = [ConvPath::Avx512VnniU8S8, ConvPath::Aarch64Dotprod]
         .into_iter()
-        .find(|p| p.available())
-        .unwrap();
-    let u8s8 = ConvPath::Avx512VnniU8S8.available();
+        .find(|p| p.available());
     let table = KernelTable::detect();
     for (params, oc) in [(dw, 8), (std3, 16), (pw, 24), (strided, 16)] {
         let os = params.output_shape(is, oc).unwrap();
         let g = params.geometry(is, os).unwrap();
         let path = table.conv_path(&g);
         assert!(path.available(), "{path:?}");
-        let want = if ConvLayout::of(&g) == ConvLayout::General && u8s8 {
-            ConvPath::Avx512VnniU8S8
-        } else {
-            fastest_i16
+        let want = match quad {
+            Some(q) if ConvLayout::of(&g) == ConvLayout::General => q,
+            _ => fastest_i16,
         };
         assert_eq!(path, want, "{params:?}");
         // Storage: only the path's own types are asked for.
@@ -806,6 +814,13 @@ fn optimized_conv_rejects_bad_operands() {
             v.push((
                 "avx_vnni",
                 quadbev_core::kernels::x86_64::conv::conv2d_avx_vnni,
+            ));
+        }
+        #[cfg(target_arch = "aarch64")]
+        if quadbev_core::kernels::aarch64::neon_available() {
+            v.push((
+                "aarch64_neon",
+                quadbev_core::kernels::aarch64::conv::conv2d_neon,
             ));
         }
         v

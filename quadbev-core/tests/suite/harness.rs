@@ -82,11 +82,23 @@ fn cpu_has(k: Kernel) -> bool {
                     && std::is_x86_feature_detected!("avx512f")
                     && std::is_x86_feature_detected!("avx512vnni")
             }
-            // An Arm kernel; its suite runs on the target (tests/kernels_qemu.rs).
-            Kernel::Thumbv7emDsp => false,
+            // An Arm kernel; its suite runs on the target (tests/kernels_qemu.rs,
+            // tools/aarch64_suite.sh).
+            Kernel::Thumbv7emDsp | Kernel::Aarch64Neon | Kernel::Aarch64Dotprod => false,
         }
     }
-    #[cfg(not(target_arch = "x86_64"))]
+    #[cfg(target_arch = "aarch64")]
+    {
+        match k {
+            Kernel::Aarch64Neon => std::arch::is_aarch64_feature_detected!("neon"),
+            Kernel::Aarch64Dotprod => {
+                std::arch::is_aarch64_feature_detected!("neon")
+                    && std::arch::is_aarch64_feature_detected!("dotprod")
+            }
+            _ => k.requires().is_none(),
+        }
+    }
+    #[cfg(not(any(target_arch = "x86_64", target_arch = "aarch64")))]
     {
         k.requires().is_none()
     }
