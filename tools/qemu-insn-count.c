@@ -27,6 +27,10 @@ extern void qemu_plugin_register_vcpu_tb_exec_inline(struct qemu_plugin_tb *tb,
                                                      enum qemu_plugin_op op, void *ptr,
                                                      uint64_t imm);
 
+typedef void (*qemu_plugin_udata_cb_t)(qemu_plugin_id_t id, void *userdata);
+extern void qemu_plugin_register_atexit_cb(qemu_plugin_id_t id, qemu_plugin_udata_cb_t cb,
+                                           void *userdata);
+
 __attribute__((visibility("default"))) int qemu_plugin_version = 1;
 
 static uint64_t executed;
@@ -38,10 +42,24 @@ static void on_translate(qemu_plugin_id_t id, struct qemu_plugin_tb *tb)
                                              qemu_plugin_tb_n_insns(tb));
 }
 
-/* Runs when the QEMU process exits (also on a semihosting exit). */
+static int reported;
+
+/* Runs when the QEMU process exits (also on a semihosting exit), once. */
 __attribute__((destructor)) static void report(void)
 {
+    if (reported)
+        return;
+    reported = 1;
     fprintf(stderr, "qemu-insn-count: %llu instructions\n", (unsigned long long)executed);
+}
+
+/* User mode (qemu-aarch64): the guest's exit_group leaves with _exit, which runs no
+ * destructor; QEMU calls the plugin's exit callback first. */
+static void on_exit_cb(qemu_plugin_id_t id, void *userdata)
+{
+    (void)id;
+    (void)userdata;
+    report();
 }
 
 __attribute__((visibility("default"))) int qemu_plugin_install(qemu_plugin_id_t id,
@@ -52,5 +70,6 @@ __attribute__((visibility("default"))) int qemu_plugin_install(qemu_plugin_id_t 
     (void)argc;
     (void)argv;
     qemu_plugin_register_vcpu_tb_trans_cb(id, on_translate);
+    qemu_plugin_register_atexit_cb(id, on_exit_cb, NULL);
     return 0;
 }

@@ -9,12 +9,11 @@
 //! Nothing here allocates or panics on bad input: every fallible function returns [`Error`]
 //! (the crate builds without `std` and without `alloc`; feature `std` adds the
 //! `std::error::Error` impls and run-time CPU feature detection for the x86-64 and AArch64
-//! kernels,
-//! feature `defmt` the `defmt::Format` derives).
+//! kernels, feature `defmt` the `defmt::Format` derives).
 //!
 //! No `unsafe` outside `kernels::x86_64`, `kernels::thumbv7em` and `kernels::aarch64` (the
-//! `core::arch` intrinsics, `asm!` and their `#[target_feature]` functions): `unsafe_code` is denied everywhere else; byte views go
-//! through `bytemuck`.
+//! `core::arch` intrinsics, `asm!` and their `#[target_feature]` functions): `unsafe_code` is
+//! denied everywhere else; byte views go through `bytemuck`.
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
 #![deny(missing_docs)]
 #![deny(unsafe_code)]
