@@ -13,12 +13,13 @@
 //! (one channel pair of 16 output channels), one broadcast of the pixel's channel pair and
 //! one product register: 30 of the 32 vector registers (the full 6 x 16 tile in `asm!`, where
 //! the registers are pinned; the partial ones in intrinsics). Requantization: NEON
-//! (`super::requant`); the depthwise row: the driver's (LLVM vectorizes it).
+//! (`super::requant`); the depthwise row: `super::depthwise`.
 
+use super::depthwise::depthwise_row_neon;
 use super::requant::requant_neon;
 use crate::error::{Error, Result};
 use crate::kernels::conv_driver::{
-    conv2d_with, depthwise_row, general_row, widen_plain, Kernels, TileAcc, TileArgs,
+    conv2d_with, general_row, widen_plain, Kernels, TileAcc, TileArgs,
 };
 use crate::kernels::conv_layout::{PackedConvWeights, OC_BLOCK, PIX_TILE};
 use crate::kernels::{Nhwc, Requant};
@@ -33,7 +34,7 @@ const NEON: Kernels = Kernels {
     tile: tile_neon,
     requant: requant_neon,
     pix: PIX_TILE,
-    depthwise: depthwise_row,
+    depthwise: depthwise_row_neon,
     general: general_row,
     widen: widen_plain,
 };
@@ -149,10 +150,79 @@ unsafe fn tile_n<const MR: usize, const NB: usize>(t: &TileArgs<'_>, acc: &mut T
     }
 }
 
+/// One channel pair of the 6 x 16 tile (`tile_6x2`): 2 `ldp` of weights, per pixel one
+/// `ld1r` broadcast, 4 `mul`, 4 `sadalp`; then the pixel pointer back to pixel 0 of the next
+/// pair.
+#[cfg(not(target_os = "none"))]
+macro_rules! pair_6x2 {
+    () => {
+        concat!(
+            "ldp q24, q25, [{w0}], #32\n",
+            "ldp q26, q27, [{w1}], #32\n",
+            "ld1r {{v28.4s}}, [{xp}], {ps}\n",
+            "mul v29.8h, v24.8h, v28.8h\n",
+            "mul v30.8h, v25.8h, v28.8h\n",
+            "mul v31.8h, v26.8h, v28.8h\n",
+            "sadalp v0.4s, v29.8h\n",
+            "mul v29.8h, v27.8h, v28.8h\n",
+            "sadalp v1.4s, v30.8h\n",
+            "sadalp v2.4s, v31.8h\n",
+            "sadalp v3.4s, v29.8h\n",
+            "ld1r {{v28.4s}}, [{xp}], {ps}\n",
+            "mul v29.8h, v24.8h, v28.8h\n",
+            "mul v30.8h, v25.8h, v28.8h\n",
+            "mul v31.8h, v26.8h, v28.8h\n",
+            "sadalp v4.4s, v29.8h\n",
+            "mul v29.8h, v27.8h, v28.8h\n",
+            "sadalp v5.4s, v30.8h\n",
+            "sadalp v6.4s, v31.8h\n",
+            "sadalp v7.4s, v29.8h\n",
+            "ld1r {{v28.4s}}, [{xp}], {ps}\n",
+            "mul v29.8h, v24.8h, v28.8h\n",
+            "mul v30.8h, v25.8h, v28.8h\n",
+            "mul v31.8h, v26.8h, v28.8h\n",
+            "sadalp v8.4s, v29.8h\n",
+            "mul v29.8h, v27.8h, v28.8h\n",
+            "sadalp v9.4s, v30.8h\n",
+            "sadalp v10.4s, v31.8h\n",
+            "sadalp v11.4s, v29.8h\n",
+            "ld1r {{v28.4s}}, [{xp}], {ps}\n",
+            "mul v29.8h, v24.8h, v28.8h\n",
+            "mul v30.8h, v25.8h, v28.8h\n",
+            "mul v31.8h, v26.8h, v28.8h\n",
+            "sadalp v12.4s, v29.8h\n",
+            "mul v29.8h, v27.8h, v28.8h\n",
+            "sadalp v13.4s, v30.8h\n",
+            "sadalp v14.4s, v31.8h\n",
+            "sadalp v15.4s, v29.8h\n",
+            "ld1r {{v28.4s}}, [{xp}], {ps}\n",
+            "mul v29.8h, v24.8h, v28.8h\n",
+            "mul v30.8h, v25.8h, v28.8h\n",
+            "mul v31.8h, v26.8h, v28.8h\n",
+            "sadalp v16.4s, v29.8h\n",
+            "mul v29.8h, v27.8h, v28.8h\n",
+            "sadalp v17.4s, v30.8h\n",
+            "sadalp v18.4s, v31.8h\n",
+            "sadalp v19.4s, v29.8h\n",
+            "ld1r {{v28.4s}}, [{xp}], {ps}\n",
+            "mul v29.8h, v24.8h, v28.8h\n",
+            "mul v30.8h, v25.8h, v28.8h\n",
+            "mul v31.8h, v26.8h, v28.8h\n",
+            "sadalp v20.4s, v29.8h\n",
+            "mul v29.8h, v27.8h, v28.8h\n",
+            "sadalp v21.4s, v30.8h\n",
+            "sadalp v22.4s, v31.8h\n",
+            "sadalp v23.4s, v29.8h\n",
+            "sub {xp}, {xp}, {back}\n",
+        )
+    };
+}
+
 /// The 6 pixel x 16 output channel tile (the hot case) with every accumulator pinned to a
 /// register: per channel pair 2 `ldp` of weights, 6 `ld1r` broadcasts, 24 `mul` + 24
-/// `sadalp`, 3 loop instructions (59 instructions for 192 MACs). In intrinsics LLVM kept the
-/// 24 accumulators but spilled and copied around the products (75 in the loop, measured).
+/// `sadalp`, one pointer step, and the loop's 2 instructions per 2 pairs when the count is
+/// even (58 instructions for 192 MACs). In intrinsics LLVM kept the 24 accumulators but
+/// spilled and copied around the products (75 in the loop, measured).
 ///
 /// # Safety
 ///
@@ -179,107 +249,62 @@ unsafe fn tile_6x2(t: &TileArgs<'_>, acc: &mut TileAcc) {
             // xo + m * pix_step + 2q, block b's pair q weights inside `t.w` at b * block_len
             // + wo + 16q; the asm reads nothing else and writes no memory.
             unsafe {
-                asm!(
-                "2:",
-                "ldp q24, q25, [{w0}], #32",
-                "ldp q26, q27, [{w1}], #32",
-                "ld1r {{v28.4s}}, [{xp}], {ps}",
-                "mul v29.8h, v24.8h, v28.8h",
-                "mul v30.8h, v25.8h, v28.8h",
-                "mul v31.8h, v26.8h, v28.8h",
-                "sadalp v0.4s, v29.8h",
-                "mul v29.8h, v27.8h, v28.8h",
-                "sadalp v1.4s, v30.8h",
-                "sadalp v2.4s, v31.8h",
-                "sadalp v3.4s, v29.8h",
-                "ld1r {{v28.4s}}, [{xp}], {ps}",
-                "mul v29.8h, v24.8h, v28.8h",
-                "mul v30.8h, v25.8h, v28.8h",
-                "mul v31.8h, v26.8h, v28.8h",
-                "sadalp v4.4s, v29.8h",
-                "mul v29.8h, v27.8h, v28.8h",
-                "sadalp v5.4s, v30.8h",
-                "sadalp v6.4s, v31.8h",
-                "sadalp v7.4s, v29.8h",
-                "ld1r {{v28.4s}}, [{xp}], {ps}",
-                "mul v29.8h, v24.8h, v28.8h",
-                "mul v30.8h, v25.8h, v28.8h",
-                "mul v31.8h, v26.8h, v28.8h",
-                "sadalp v8.4s, v29.8h",
-                "mul v29.8h, v27.8h, v28.8h",
-                "sadalp v9.4s, v30.8h",
-                "sadalp v10.4s, v31.8h",
-                "sadalp v11.4s, v29.8h",
-                "ld1r {{v28.4s}}, [{xp}], {ps}",
-                "mul v29.8h, v24.8h, v28.8h",
-                "mul v30.8h, v25.8h, v28.8h",
-                "mul v31.8h, v26.8h, v28.8h",
-                "sadalp v12.4s, v29.8h",
-                "mul v29.8h, v27.8h, v28.8h",
-                "sadalp v13.4s, v30.8h",
-                "sadalp v14.4s, v31.8h",
-                "sadalp v15.4s, v29.8h",
-                "ld1r {{v28.4s}}, [{xp}], {ps}",
-                "mul v29.8h, v24.8h, v28.8h",
-                "mul v30.8h, v25.8h, v28.8h",
-                "mul v31.8h, v26.8h, v28.8h",
-                "sadalp v16.4s, v29.8h",
-                "mul v29.8h, v27.8h, v28.8h",
-                "sadalp v17.4s, v30.8h",
-                "sadalp v18.4s, v31.8h",
-                "sadalp v19.4s, v29.8h",
-                "ld1r {{v28.4s}}, [{xp}], {ps}",
-                "mul v29.8h, v24.8h, v28.8h",
-                "mul v30.8h, v25.8h, v28.8h",
-                "mul v31.8h, v26.8h, v28.8h",
-                "sadalp v20.4s, v29.8h",
-                "mul v29.8h, v27.8h, v28.8h",
-                "sadalp v21.4s, v30.8h",
-                "sadalp v22.4s, v31.8h",
-                "sadalp v23.4s, v29.8h",
-                "sub {xp}, {xp}, {back}",
-                "subs {n}, {n}, #1",
-                "b.ne 2b",
-                w0 = inout(reg) w.add(wo) => _,
-                w1 = inout(reg) w.add(t.block_len + wo) => _,
-                xp = inout(reg) x.add(xo) => _,
-                ps = in(reg) ps,
-                back = in(reg) back,
-                n = inout(reg) t.pairs => _,
-                inout("v0") s[0],
-                inout("v1") s[1],
-                inout("v2") s[2],
-                inout("v3") s[3],
-                inout("v4") s[4],
-                inout("v5") s[5],
-                inout("v6") s[6],
-                inout("v7") s[7],
-                inout("v8") s[8],
-                inout("v9") s[9],
-                inout("v10") s[10],
-                inout("v11") s[11],
-                inout("v12") s[12],
-                inout("v13") s[13],
-                inout("v14") s[14],
-                inout("v15") s[15],
-                inout("v16") s[16],
-                inout("v17") s[17],
-                inout("v18") s[18],
-                inout("v19") s[19],
-                inout("v20") s[20],
-                inout("v21") s[21],
-                inout("v22") s[22],
-                inout("v23") s[23],
-                out("v24") _,
-                out("v25") _,
-                out("v26") _,
-                out("v27") _,
-                out("v28") _,
-                out("v29") _,
-                out("v30") _,
-                out("v31") _,
-                options(nostack, readonly),
-                );
+                // One loop of `$n` iterations over the `$body` pairs (2 when the pair count is
+                // even: half the loop instructions).
+                macro_rules! run {
+                    ($n:expr, $($body:expr),+) => {
+                        asm!(
+                            "2:",
+                            $($body,)+
+                            "subs {n}, {n}, #1",
+                            "b.ne 2b",
+                            w0 = inout(reg) w.add(wo) => _,
+                            w1 = inout(reg) w.add(t.block_len + wo) => _,
+                            xp = inout(reg) x.add(xo) => _,
+                            ps = in(reg) ps,
+                            back = in(reg) back,
+                            n = inout(reg) $n => _,
+                            inout("v0") s[0],
+                            inout("v1") s[1],
+                            inout("v2") s[2],
+                            inout("v3") s[3],
+                            inout("v4") s[4],
+                            inout("v5") s[5],
+                            inout("v6") s[6],
+                            inout("v7") s[7],
+                            inout("v8") s[8],
+                            inout("v9") s[9],
+                            inout("v10") s[10],
+                            inout("v11") s[11],
+                            inout("v12") s[12],
+                            inout("v13") s[13],
+                            inout("v14") s[14],
+                            inout("v15") s[15],
+                            inout("v16") s[16],
+                            inout("v17") s[17],
+                            inout("v18") s[18],
+                            inout("v19") s[19],
+                            inout("v20") s[20],
+                            inout("v21") s[21],
+                            inout("v22") s[22],
+                            inout("v23") s[23],
+                            out("v24") _,
+                            out("v25") _,
+                            out("v26") _,
+                            out("v27") _,
+                            out("v28") _,
+                            out("v29") _,
+                            out("v30") _,
+                            out("v31") _,
+                            options(nostack, readonly),
+                        )
+                    };
+                }
+                if t.pairs.is_multiple_of(2) {
+                    run!(t.pairs / 2, pair_6x2!(), pair_6x2!());
+                } else {
+                    run!(t.pairs, pair_6x2!());
+                }
             }
         }
     }

@@ -8,6 +8,8 @@
 //! * [`conv`]: the Armv8.0 NEON convolution on the `i16` packing of the shared driver
 //!   (`kernels::conv_driver`): `mul` of 8 `i16` products then `sadalp` (pairwise add into the
 //!   `i32` accumulators), 6 pixels x 16 output channels per register tile.
+//! * `depthwise`: the depthwise row of [`conv`], 16 channels per step (`smlal`/`smlal2`),
+//!   the 3x3 weights in registers.
 //! * [`conv_sdot`]: the Armv8.2 dot product convolution (`sdot`, `s8 x s8 -> i32`) on the
 //!   channel-quad `s8` packing, the input zero point folded into one correction per output
 //!   channel. `core::arch::aarch64::vdotq_s32` is unstable, so `sdot` is reached through
@@ -19,6 +21,7 @@
 
 pub mod conv;
 pub mod conv_sdot;
+mod depthwise;
 pub(crate) mod requant;
 
 /// Whether the NEON kernels may run: Advanced SIMD (part of every Armv8-A Linux target and

@@ -42,11 +42,17 @@ pub(crate) fn requant_neon(
     if !ch.no_left_shift || requant.rounding != Rounding::Double || !super::neon_available() {
         return requant_scalar(ch, acc, requant, out);
     }
+    // In [clamp.min, clamp.max] by construction. A full tile stores its 16 bytes directly
+    // (the copy of a variable length was a `memcpy` call per pixel).
+    if let (OC_TILE, Some(dst)) = (ch.n_oc, out.first_chunk_mut::<OC_TILE>()) {
+        // Safety: NEON is available (checked above).
+        unsafe { requant16(ch, acc, requant, dst) };
+        return;
+    }
     let mut bytes = [0i8; OC_TILE];
     // Safety: NEON is available (checked above).
     unsafe { requant16(ch, acc, requant, &mut bytes) };
     let n = ch.n_oc.min(out.len());
-    // In [clamp.min, clamp.max] by construction.
     out[..n].copy_from_slice(&bytes[..n]);
 }
 
