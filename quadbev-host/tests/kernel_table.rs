@@ -39,6 +39,10 @@ fn tiny_model_kernels_scratch_and_bytes_per_table() {
     let m7 = scratch_i16_for(&model, Target::Thumbv7em).unwrap();
     assert!(ecu < m7 && m7 <= ecu + 1, "portable {ecu} thumbv7em {m7}");
     eprintln!("tiny conv scratch: thumbv7em (portable + DSP) {m7} i16");
+    // AArch64 counts its NEON (i16 packing) and dot product (s8 quad packing) paths too.
+    let a64 = scratch_i16_for(&model, Target::Aarch64).unwrap();
+    assert!(ecu <= a64, "portable {ecu} aarch64 {a64}");
+    eprintln!("tiny conv scratch: aarch64 (portable + NEON + dot product) {a64} i16");
     assert_eq!(
         scratch_i16_for(&model, Target::current()).unwrap(),
         model.scratch_i16()

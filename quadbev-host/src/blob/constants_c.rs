@@ -9,8 +9,9 @@
 //! * blob: `QUADBEV_BLOB_BYTES` at `QUADBEV_BLOB_ALIGN`;
 //! * conv scratch: `QUADBEV_SCRATCH_BYTES` (the ECU's conv paths, [`Target::Thumbv7em`]: the
 //!   portable path and the Cortex-M4/M7 DSP path; what `qb_model_requirements` reports on a
-//!   Cortex-M4/M7, and at least what it reports on an AArch64, whose only path is the
-//!   portable one);
+//!   Cortex-M4/M7; an AArch64 build counts its NEON and dot product paths instead, whose
+//!   `s8` quad packing can need more for grouped layers: there `qb_model_requirements` is
+//!   the number to reserve);
 //! * model storage and engine state: `QUADBEV_MODEL_STORAGE_BYTES` and
 //!   `QUADBEV_ENGINE_STATE_BYTES`, through `quadbev.h`'s target-independent formulas of
 //!   `QUADBEV_TENSORS`, `QUADBEV_MAP_CELLS`, `QUADBEV_LANE_CELLS`, `QUADBEV_OCC_VOXELS`;
