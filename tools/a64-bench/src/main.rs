@@ -112,7 +112,10 @@ fn fail(msg: &str) -> ! {
 fn main() {
     let args: Vec<usize> = std::env::args()
         .skip(1)
-        .map(|a| a.parse().unwrap_or_else(|_| fail("usage: a64-bench SHAPE PATH N")))
+        .map(|a| {
+            a.parse()
+                .unwrap_or_else(|_| fail("usage: a64-bench SHAPE PATH N"))
+        })
         .collect();
     let [shape_i, path_i, calls] = args[..] else {
         fail("usage: a64-bench SHAPE PATH N")
@@ -137,12 +140,7 @@ fn main() {
 
 /// Seeded operands, packing for `path`, then `calls` convolutions; `(MACs per call, FNV-1a
 /// 64 of the output)`.
-fn run(
-    s: &Shape,
-    seed: u64,
-    path: ConvPath,
-    calls: usize,
-) -> quadbev_core::Result<(usize, u64)> {
+fn run(s: &Shape, seed: u64, path: ConvPath, calls: usize) -> quadbev_core::Result<(usize, u64)> {
     let os = s.params.output_shape(s.input, s.out_c)?;
     let g: ConvGeometry = s.params.geometry(s.input, os)?;
     let mut r = SplitMix64::new(0x5eed ^ seed);
