@@ -6,8 +6,13 @@
 //! * `paper/int8`: the paper preset's INT8 engine (an uncalibrated model: same graph, plan and
 //!   kernels as a calibrated one; the float network is too slow to calibrate here), few samples.
 //!
+//! Each INT8 bench runs at 1 thread (`int8/threads=1`, the ECU's single-threaded engine) and
+//! at every core (`int8/threads=N`, `available_parallelism`; the engine's workers,
+//! `quadbev_core::exec::threads`), one after the other on the same model and frames.
+//!
 //! Throughput is in multiply-accumulates (conv, linear, BEV pool), so criterion's `Gelem/s`
-//! reads as GMAC/s. Run: `cargo bench --bench e2e` (`-- tiny` for the small preset only).
+//! reads as GMAC/s. Run: `cargo bench --bench e2e` (`-- tiny` for the small preset only,
+//! `-- threads=1` for the single-threaded runs only).
 
 use std::time::Duration;
 
@@ -18,6 +23,16 @@ use quadbev_host::frames::scene_frames;
 use quadbev_host::graph::NetConfig;
 use quadbev_host::int8::build::{uncalibrated_model, BuildOptions, Recipe};
 use quadbev_host::int8::sim::HostModel;
+
+/// Thread counts of the INT8 benches: 1 and, when there is more than one core, all of them.
+fn thread_counts() -> Vec<usize> {
+    let all = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if all > 1 {
+        vec![1, all]
+    } else {
+        vec![1]
+    }
+}
 
 /// Time of `iters` frames of `model` (engine time only, cycling over `frames`).
 fn int8_frames(
@@ -53,9 +68,13 @@ fn tiny(c: &mut Criterion) {
     let macs = net.graph.macs_total(net.tables.kept_points() as u64);
     let mut g = c.benchmark_group("tiny");
     g.throughput(Throughput::Elements(macs));
-    g.bench_function("int8", |b| {
-        b.iter_custom(|iters| int8_frames(&model, &frames, iters))
-    });
+    for t in thread_counts() {
+        let mut m = model.clone();
+        m.set_threads(t).expect("threads");
+        g.bench_function(format!("int8/threads={t}"), |b| {
+            b.iter_custom(|iters| int8_frames(&m, &frames, iters))
+        });
+    }
     let ex = Executor::new(&net.graph, &net.weights, &net.tables).expect("executor");
     g.bench_function("float", |b| {
         b.iter_custom(|iters| {
@@ -84,9 +103,13 @@ fn paper(c: &mut Criterion) {
     g.sample_size(10);
     g.warm_up_time(Duration::from_secs(1));
     g.measurement_time(Duration::from_secs(30));
-    g.bench_function("int8", |b| {
-        b.iter_custom(|iters| int8_frames(&model, &frames, iters))
-    });
+    for t in thread_counts() {
+        let mut m = model.clone();
+        m.set_threads(t).expect("threads");
+        g.bench_function(format!("int8/threads={t}"), |b| {
+            b.iter_custom(|iters| int8_frames(&m, &frames, iters))
+        });
+    }
     g.finish();
 }
 

@@ -8,6 +8,9 @@
 //! `QUADBEV_WRITE_GOLDEN=1 cargo test --release -p quadbev-host --test golden_outputs -- --include-ignored`.
 //! Rewrite it only for a change that is meant to change outputs, and say so in the commit.
 //!
+//! Every model also runs at two threads (`HostModel::set_threads`), which must give the
+//! same digests.
+//!
 //! * `tiny`: the built-in recipe (synthetic weights seed 0, percentile calibration over 10
 //!   synthetic scenes), 3 frames of scene 3, every head every frame (history included).
 //! * `paper` (ignored: minutes): the uncalibrated model, 1 frame of scene 3, dispatch kernels
@@ -55,6 +58,15 @@ fn check(name: &str, model: &HostModel, frames: usize, with_reference: bool) {
             "{name}: dispatch and reference kernels differ"
         );
     }
+    // Two workers (feature `threads`, default split threshold): the same bytes as the one
+    // thread, hence as the build before threads existed, which wrote the golden file.
+    let mut two = model.clone();
+    two.set_threads(2).unwrap();
+    assert_eq!(
+        digests(&two, frames, ExecPath::Dispatch),
+        dispatch,
+        "{name}: two threads differ from one"
+    );
     // The tests of this file run in parallel and share one golden file.
     static FILE: std::sync::Mutex<()> = std::sync::Mutex::new(());
     let _guard = FILE.lock().unwrap_or_else(|e| e.into_inner());

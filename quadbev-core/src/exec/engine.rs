@@ -150,6 +150,9 @@ pub(crate) struct RunCtx<'r, 'm> {
     pub reference: bool,
     /// Otherwise, the engine's kernel table.
     pub kernels: KernelTable,
+    /// The workers of a threaded run (`None`: the op runs on this thread alone).
+    #[cfg(feature = "threads")]
+    pub par: Option<super::threads::Par<'r>>,
 }
 
 impl<'r> RunCtx<'r, '_> {
@@ -293,6 +296,36 @@ impl<'m, 'a> Engine<'m, 'a> {
         mask: HeadMask,
         observer: &mut dyn FnMut(OpEvent),
     ) -> Result<FrameStats> {
+        self.run_frame_with(
+            inputs,
+            mask,
+            observer,
+            #[cfg(feature = "threads")]
+            None,
+        )
+    }
+
+    /// [`Engine::run_frame_observed`] with every heavy op split over `workers` (feature
+    /// `threads`; see [`super::threads`]): the same bytes in every tensor for any thread count.
+    /// `workers` must be built for this engine's model ([`super::threads::Workers::new`]).
+    #[cfg(feature = "threads")]
+    pub fn run_frame_threaded(
+        &mut self,
+        workers: &mut super::threads::Workers<'_>,
+        inputs: &[Input<'_>],
+        mask: HeadMask,
+        observer: &mut dyn FnMut(OpEvent),
+    ) -> Result<FrameStats> {
+        self.run_frame_with(inputs, mask, observer, Some(workers))
+    }
+
+    fn run_frame_with(
+        &mut self,
+        inputs: &[Input<'_>],
+        mask: HeadMask,
+        observer: &mut dyn FnMut(OpEvent),
+        #[cfg(feature = "threads")] mut workers: Option<&mut super::threads::Workers<'_>>,
+    ) -> Result<FrameStats> {
         check_len("graph inputs", self.model.input_count(), inputs.len())?;
         for (k, input) in inputs.iter().enumerate() {
             let t = self.model.tensor(self.model.input(k)?)?;
@@ -344,7 +377,12 @@ impl<'m, 'a> Engine<'m, 'a> {
                     head: op.head,
                     done: false,
                 });
-                self.run_op(&op).map_err(|e| e.at_op(s, kind))?;
+                self.run_op(
+                    &op,
+                    #[cfg(feature = "threads")]
+                    workers.as_deref_mut(),
+                )
+                .map_err(|e| e.at_op(s, kind))?;
                 observer(OpEvent {
                     step: s,
                     kind,
@@ -372,7 +410,11 @@ impl<'m, 'a> Engine<'m, 'a> {
         Ok(stats)
     }
 
-    fn run_op(&mut self, op: &Op) -> Result<()> {
+    fn run_op(
+        &mut self,
+        op: &Op,
+        #[cfg(feature = "threads")] workers: Option<&mut super::threads::Workers<'_>>,
+    ) -> Result<()> {
         let y = self.model.tensor(op.output)?;
         let (ro, out) = split(self.arena, y.range())?;
         let mut ctx = RunCtx {
@@ -382,6 +424,8 @@ impl<'m, 'a> Engine<'m, 'a> {
             scratch: self.scratch,
             reference: self.path == ExecPath::Reference,
             kernels: self.kernels,
+            #[cfg(feature = "threads")]
+            par: workers.map(|w| w.par()),
         };
         super::op::run(&mut ctx, op)
     }

@@ -76,6 +76,8 @@ pub mod dispatch;
 pub mod engine;
 pub mod graph;
 pub mod op;
+#[cfg(feature = "threads")]
+pub mod threads;
 
 pub use dispatch::{op_kernel, scratch_i16_for};
 pub use engine::{Engine, ExecPath, FrameStats, Input, OpEvent};

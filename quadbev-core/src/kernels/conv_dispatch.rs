@@ -354,6 +354,70 @@ pub fn conv2d(
     }
 }
 
+/// [`conv2d`] for the output rows `rows` only: global rows `n * out_h + oy` (a range may span
+/// the images of a batch), written to `output`, which holds exactly those rows
+/// (`rows.len() * out_w * out_c` bytes). Those rows' bytes of the whole convolution, so any
+/// split of the rows over calls gives [`conv2d`]'s output (the engine's workers run one range
+/// each, sharing the packed weights). A range outside the output is an error.
+#[allow(clippy::too_many_arguments)]
+pub fn conv2d_rows(
+    input_shape: Nhwc,
+    input: &[i8],
+    weights: &ConvWeights<'_>,
+    bias: Option<&[i32]>,
+    requant: &Requant<'_>,
+    output_shape: Nhwc,
+    rows: core::ops::Range<usize>,
+    output: &mut [i8],
+    scratch: ConvScratch<'_>,
+) -> Result<()> {
+    match (&weights.packed, weights.path) {
+        (Packed::I16(p), ConvPath::Portable) => portable::conv::conv2d_portable_rows(
+            input_shape,
+            input,
+            p,
+            bias,
+            requant,
+            output_shape,
+            rows,
+            output,
+            scratch.i16s,
+        ),
+        #[cfg(target_arch = "x86_64")]
+        (Packed::I16(p), path @ (ConvPath::Avx2 | ConvPath::AvxVnni)) => {
+            crate::kernels::x86_64::conv::conv2d_rows(
+                path == ConvPath::AvxVnni,
+                input_shape,
+                input,
+                p,
+                bias,
+                requant,
+                output_shape,
+                rows,
+                output,
+                scratch.i16s,
+            )
+        }
+        #[cfg(target_arch = "x86_64")]
+        (Packed::U8S8(p), _) => crate::kernels::x86_64::conv_u8s8::conv2d_avx512_vnni_rows(
+            input_shape,
+            input,
+            p,
+            bias,
+            requant,
+            output_shape,
+            rows,
+            output,
+            scratch.u8s,
+        ),
+        // The Cortex-M DSP path runs whole layers only ([`conv2d`]): no target of it has
+        // threads.
+        _ => Err(Error::InvalidParameter(
+            "conv path runs no row ranges on this target",
+        )),
+    }
+}
+
 /// Bytes the `u8 x s8` carve may skip at the start of the scratch to align its `i32`s (the
 /// scratch is `i16`-aligned, so at most 2 are skipped; 3 is the general bound).
 pub(crate) const I32_ALIGN_SLACK: usize = 3;

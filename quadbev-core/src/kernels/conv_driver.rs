@@ -23,6 +23,8 @@
 //! [`PackedConvWeights::pack`]: super::conv_layout::PackedConvWeights::pack
 //! [`scratch_len`]: super::conv_layout::scratch_len
 
+use core::ops::Range;
+
 use crate::error::{check_len, Error, Result};
 use crate::fixed_point::requantize;
 use crate::kernels::conv::{check_bias, ConvGeometry};
@@ -286,6 +288,20 @@ pub(crate) fn check_call(
     output_shape: Nhwc,
     output: &[i8],
 ) -> Result<(ConvGeometry, Plan)> {
+    let (g, plan) = check_operands(packed, input_shape, input, bias, requant, output_shape)?;
+    check_len("conv output", g.output_len, output.len())?;
+    Ok((g, plan))
+}
+
+/// [`check_call`] without the output buffer (a row range's output is checked by its caller).
+fn check_operands(
+    packed: &PackedConvWeights<'_>,
+    input_shape: Nhwc,
+    input: &[i8],
+    bias: Option<&[i32]>,
+    requant: &Requant<'_>,
+    output_shape: Nhwc,
+) -> Result<(ConvGeometry, Plan)> {
     let g = packed.geom;
     if g.input != input_shape || g.output != output_shape {
         return Err(Error::ShapeMismatch(
@@ -293,12 +309,24 @@ pub(crate) fn check_call(
         ));
     }
     check_len("conv input", g.input_len, input.len())?;
-    check_len("conv output", g.output_len, output.len())?;
     check_bias(bias, g.output.c)?;
     requant.check(g.output.c)?;
     let plan = Plan::new(&g)?;
     check_len("packed weights", plan.packed_len, packed.data.len())?;
     Ok((g, plan))
+}
+
+/// Bytes of output rows `rows` (global rows `n * out_h + oy`) of a layer of `g`: an error
+/// unless the range lies within the `n * out_h` rows of the output.
+pub(crate) fn rows_len(g: &ConvGeometry, rows: &Range<usize>) -> Result<usize> {
+    let total = g.input.n.checked_mul(g.output.h);
+    if rows.start > rows.end || !matches!(total, Some(t) if rows.end <= t) {
+        return Err(Error::InvalidParameter(
+            "conv output rows outside the output",
+        ));
+    }
+    // The row range is inside the output, whose length was checked at its geometry.
+    Ok((rows.end - rows.start) * g.output.w * g.output.c)
 }
 
 /// The optimized convolution with an arch's [`Kernels`]: the checks, errors and bytes of
@@ -315,7 +343,7 @@ pub(crate) fn conv2d_with(
     output: &mut [i8],
     scratch: &mut [i16],
 ) -> Result<()> {
-    let (g, plan) = check_call(
+    let (g, _) = check_call(
         packed,
         input_shape,
         input,
@@ -324,6 +352,40 @@ pub(crate) fn conv2d_with(
         output_shape,
         output,
     )?;
+    let all = 0..g.input.n * g.output.h;
+    conv2d_rows_with(
+        kernels,
+        input_shape,
+        input,
+        packed,
+        bias,
+        requant,
+        output_shape,
+        all,
+        output,
+        scratch,
+    )
+}
+
+/// [`conv2d_with`] for the output rows `rows` only (global rows: `n * out_h + oy`, so a range
+/// may span cameras of a batch), written to `output`, which holds exactly those rows. The
+/// bytes are those rows of the whole convolution (any split of the rows gives the same
+/// output: what the engine's workers rely on).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn conv2d_rows_with(
+    kernels: &Kernels,
+    input_shape: Nhwc,
+    input: &[i8],
+    packed: &PackedConvWeights<'_>,
+    bias: Option<&[i32]>,
+    requant: &Requant<'_>,
+    output_shape: Nhwc,
+    rows: Range<usize>,
+    output: &mut [i8],
+    scratch: &mut [i16],
+) -> Result<()> {
+    let (g, plan) = check_operands(packed, input_shape, input, bias, requant, output_shape)?;
+    check_len("conv output rows", rows_len(&g, &rows)?, output.len())?;
     let p = g.params;
     let row_len = plan.row_len()?;
     let (oh, ow, oc_n) = (g.output.h, g.output.w, g.output.c);
@@ -338,45 +400,43 @@ pub(crate) fn conv2d_with(
     }
     let fit_rows = (scratch.len() / row_len - plan.span_h) / p.stride_h + 1;
     let band = fit_rows.min(oh);
-    for n in 0..g.input.n {
-        let mut oy0 = 0;
-        while oy0 < oh {
-            let rows = band.min(oh - oy0);
-            let in_rows = (rows - 1) * p.stride_h + plan.span_h;
-            let x = &mut scratch[..in_rows * row_len];
-            widen_band(kernels, &g, &plan, input, n, oy0 * p.stride_h, in_rows, x);
-            let x = &*x;
-            for r in 0..rows {
-                let oy = oy0 + r;
-                let out_row = &mut output[(n * oh + oy) * ow * oc_n..][..ow * oc_n];
-                let x_row = r * p.stride_h * row_len;
-                match plan.layout {
-                    ConvLayout::General => (kernels.general)(
-                        kernels,
-                        &g,
-                        &plan,
-                        x,
-                        x_row,
-                        packed.data,
-                        bias,
-                        requant,
-                        out_row,
-                    )?,
-                    ConvLayout::Depthwise => (kernels.depthwise)(
-                        kernels,
-                        &g,
-                        &plan,
-                        x,
-                        x_row,
-                        packed.data,
-                        bias,
-                        requant,
-                        out_row,
-                    ),
-                }
+    let mut gr = rows.start;
+    while gr < rows.end {
+        let (n, oy0) = (gr / oh, gr % oh);
+        let rows_here = band.min(oh - oy0).min(rows.end - gr);
+        let in_rows = (rows_here - 1) * p.stride_h + plan.span_h;
+        let x = &mut scratch[..in_rows * row_len];
+        widen_band(kernels, &g, &plan, input, n, oy0 * p.stride_h, in_rows, x);
+        let x = &*x;
+        for r in 0..rows_here {
+            let out_row = &mut output[(gr - rows.start + r) * ow * oc_n..][..ow * oc_n];
+            let x_row = r * p.stride_h * row_len;
+            match plan.layout {
+                ConvLayout::General => (kernels.general)(
+                    kernels,
+                    &g,
+                    &plan,
+                    x,
+                    x_row,
+                    packed.data,
+                    bias,
+                    requant,
+                    out_row,
+                )?,
+                ConvLayout::Depthwise => (kernels.depthwise)(
+                    kernels,
+                    &g,
+                    &plan,
+                    x,
+                    x_row,
+                    packed.data,
+                    bias,
+                    requant,
+                    out_row,
+                ),
             }
-            oy0 += rows;
         }
+        gr += rows_here;
     }
     Ok(())
 }

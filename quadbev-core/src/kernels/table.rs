@@ -508,6 +508,48 @@ impl KernelTable {
         )
     }
 
+    /// [`Self::transpose_conv2d`] for output rows `rows` only (global rows `n * out_h + oy`),
+    /// into `output` holding exactly those rows (the engine's workers).
+    #[allow(clippy::too_many_arguments)]
+    pub fn transpose_conv2d_rows(
+        &self,
+        params: &TransposeConv2dParams,
+        input_shape: Nhwc,
+        input: &[i8],
+        weights: &[i8],
+        bias: Option<&[i32]>,
+        requant: &Requant<'_>,
+        output_shape: Nhwc,
+        rows: core::ops::Range<usize>,
+        output: &mut [i8],
+    ) -> Result<()> {
+        #[cfg(target_arch = "x86_64")]
+        if self.transpose_conv == Kernel::Avx2 {
+            return super::x86_64::transpose_conv::transpose_conv2d_rows(
+                params,
+                input_shape,
+                input,
+                weights,
+                bias,
+                requant,
+                output_shape,
+                rows,
+                output,
+            );
+        }
+        super::transpose_conv::transpose_conv2d_rows(
+            params,
+            input_shape,
+            input,
+            weights,
+            bias,
+            requant,
+            output_shape,
+            rows,
+            output,
+        )
+    }
+
     /// Elementwise add with the table's kernel (the results of [`crate::kernels::add::add`]).
     pub fn add(&self, a: &[i8], b: &[i8], params: &AddParams, output: &mut [i8]) -> Result<()> {
         #[cfg(target_arch = "x86_64")]

@@ -226,51 +226,102 @@ pub fn transpose_conv2d(
         output_shape,
         output.len(),
     )?;
+    let all = 0..input_shape.n * output_shape.h;
+    transpose_conv2d_rows(
+        params,
+        input_shape,
+        input,
+        weights,
+        bias,
+        requant,
+        output_shape,
+        all,
+        output,
+    )
+}
+
+/// [`transpose_conv2d`] for the output rows `rows` only (global rows `n * out_h + oy`),
+/// written to `output`, which holds exactly those rows: those rows' bytes of the whole
+/// transposed convolution (the engine's workers run one range each). Same checks; a range
+/// outside the output is an error.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)] // so that the x86_64 AVX2 entry point compiles this body with AVX2
+pub fn transpose_conv2d_rows(
+    params: &TransposeConv2dParams,
+    input_shape: Nhwc,
+    input: &[i8],
+    weights: &[i8],
+    bias: Option<&[i32]>,
+    requant: &Requant<'_>,
+    output_shape: Nhwc,
+    rows: core::ops::Range<usize>,
+    output: &mut [i8],
+) -> Result<()> {
+    let full = output_shape.len()?;
+    params.check(
+        input_shape,
+        input,
+        weights,
+        bias,
+        requant,
+        output_shape,
+        full,
+    )?;
     let p = params;
     let (ih, iw, ic) = (input_shape.h, input_shape.w, input_shape.c);
     let (oh, ow, oc_n) = (output_shape.h, output_shape.w, output_shape.c);
+    // `n * oh` rows of `ow * oc_n` bytes: the output's checked length.
+    if rows.start > rows.end || rows.end > input_shape.n * oh {
+        return Err(Error::InvalidParameter(
+            "transpose conv output rows outside the output",
+        ));
+    }
+    check_len(
+        "transpose conv output rows",
+        (rows.end - rows.start) * ow * oc_n,
+        output.len(),
+    )?;
     let zp = p.input_zero_point;
     let (kh, kw) = (p.kernel_h, p.kernel_w);
     let tap_len = kw * ic;
     let oc_len = kh * tap_len;
-    for n in 0..input_shape.n {
-        for oy in 0..oh {
-            let py = oy + p.padding.top;
-            for ox in 0..ow {
-                let px = ox + p.padding.left;
-                let out_px = &mut output[((n * oh + oy) * ow + ox) * oc_n..][..oc_n];
-                for (oc, out) in out_px.iter_mut().enumerate() {
-                    let w_oc = &weights[oc * oc_len..][..oc_len];
-                    let mut acc = 0i32;
-                    let mut ky = py % p.stride_h;
-                    while ky < kh && ky <= py {
-                        let iy = (py - ky) / p.stride_h;
-                        if iy < ih {
-                            let mut kx = px % p.stride_w;
-                            while kx < kw && kx <= px {
-                                let ix = (px - kx) / p.stride_w;
-                                if ix < iw {
-                                    let x = &input[((n * ih + iy) * iw + ix) * ic..][..ic];
-                                    let w = &w_oc[ky * tap_len + kx * ic..][..ic];
-                                    acc += dot_offset(x, w, zp);
-                                }
-                                kx += p.stride_w;
+    for gr in rows.clone() {
+        let (n, oy) = (gr / oh, gr % oh);
+        let py = oy + p.padding.top;
+        for ox in 0..ow {
+            let px = ox + p.padding.left;
+            let out_px = &mut output[((gr - rows.start) * ow + ox) * oc_n..][..oc_n];
+            for (oc, out) in out_px.iter_mut().enumerate() {
+                let w_oc = &weights[oc * oc_len..][..oc_len];
+                let mut acc = 0i32;
+                let mut ky = py % p.stride_h;
+                while ky < kh && ky <= py {
+                    let iy = (py - ky) / p.stride_h;
+                    if iy < ih {
+                        let mut kx = px % p.stride_w;
+                        while kx < kw && kx <= px {
+                            let ix = (px - kx) / p.stride_w;
+                            if ix < iw {
+                                let x = &input[((n * ih + iy) * iw + ix) * ic..][..ic];
+                                let w = &w_oc[ky * tap_len + kx * ic..][..ic];
+                                acc += dot_offset(x, w, zp);
                             }
+                            kx += p.stride_w;
                         }
-                        ky += p.stride_h;
                     }
-                    if let Some(b) = bias {
-                        acc += b[oc];
-                    }
-                    *out = requantize(
-                        acc,
-                        requant.multipliers[oc],
-                        requant.rounding,
-                        requant.output_zero_point,
-                        requant.clamp.min,
-                        requant.clamp.max,
-                    );
+                    ky += p.stride_h;
                 }
+                if let Some(b) = bias {
+                    acc += b[oc];
+                }
+                *out = requantize(
+                    acc,
+                    requant.multipliers[oc],
+                    requant.rounding,
+                    requant.output_zero_point,
+                    requant.clamp.min,
+                    requant.clamp.max,
+                );
             }
         }
     }

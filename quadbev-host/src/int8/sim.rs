@@ -22,6 +22,7 @@ use quadbev_core::decode::frame::{BufferSizes, DecodeBuffers, FrameDecoder, Fram
 use quadbev_core::decode::lane::Lane;
 use quadbev_core::decode::{HeadView, Quant};
 use quadbev_core::exec::blob::LoadBuffers;
+use quadbev_core::exec::threads::Workers;
 use quadbev_core::exec::{
     Engine, ExecPath, FrameStats, HeadMask, Input, Model, OpEvent, TensorDesc,
 };
@@ -193,6 +194,7 @@ pub struct HostModel {
     arena_bytes: usize,
     arena_align: usize,
     scratch_i16: usize,
+    threads: usize,
 }
 
 impl HostModel {
@@ -221,6 +223,7 @@ impl HostModel {
             arena_bytes,
             arena_align,
             scratch_i16,
+            threads: 1,
         })
     }
 
@@ -250,6 +253,30 @@ impl HostModel {
         self.scratch_i16
     }
 
+    /// Worker threads [`HostModel::run`] splits each heavy op over (1, the default: the
+    /// single-threaded engine, as on the ECU; see `quadbev_core::exec::threads`).
+    pub fn threads(&self) -> usize {
+        self.threads
+    }
+
+    /// Sets [`HostModel::threads`] (0 is an error). The outputs are the same bytes for any
+    /// count.
+    pub fn set_threads(&mut self, threads: usize) -> Result<()> {
+        if threads == 0 {
+            return Err(Error::invalid("threads: at least 1"));
+        }
+        self.threads = threads;
+        Ok(())
+    }
+
+    /// Conv scratch (i16 elements) of a run at [`HostModel::threads`]: the engine's plus one
+    /// [`HostModel::scratch_i16`] per further worker (checked).
+    pub fn run_scratch_i16(&self) -> Result<usize> {
+        self.scratch_i16
+            .checked_mul(self.threads)
+            .ok_or_else(|| Error::invalid("conv scratch of the workers overflows"))
+    }
+
     /// Runs `frames` as one sequence with a fresh history. `schedule(k)` gives frame `k`'s
     /// head mask; `arena_bytes` overrides the arena size (to show what too small does);
     /// `each` sees every frame's result.
@@ -267,6 +294,11 @@ impl HostModel {
         let len = arena_bytes.unwrap_or(self.arena_bytes);
         let mut arena = HostArena::try_new(len, self.arena_align)?;
         let mut scratch = vec![0i16; self.scratch_i16];
+        let worker_i16s =
+            Workers::scratch_i16(&model, self.threads).map_err(core_err("workers"))?;
+        let mut worker_scratch = vec![0i16; worker_i16s];
+        let mut workers =
+            Workers::new(&model, self.threads, &mut worker_scratch).map_err(core_err("workers"))?;
         let mut engine = Engine::new(model, arena.bytes_mut(), &mut scratch).map_err(|e| {
             Error::invalid(format!(
                 "engine: {e} (the model needs an arena of {} bytes, aligned to {})",
@@ -289,20 +321,24 @@ impl HostModel {
             let mut stage_seconds: Vec<(String, f64)> = Vec::new();
             let mut started = Instant::now();
             let t0 = Instant::now();
-            let stats = engine
-                .run_frame_observed(&inputs, mask, &mut |e: OpEvent| {
-                    if !e.done {
-                        started = Instant::now();
-                        return;
-                    }
-                    let dt = started.elapsed().as_secs_f64();
-                    let name = stages.get(e.step).map_or("?", |s| s.as_str());
-                    match stage_seconds.last_mut() {
-                        Some((s, t)) if s == name => *t += dt,
-                        _ => stage_seconds.push((name.to_string(), dt)),
-                    }
-                })
-                .map_err(core_err("engine run"))?;
+            let mut observer = |e: OpEvent| {
+                if !e.done {
+                    started = Instant::now();
+                    return;
+                }
+                let dt = started.elapsed().as_secs_f64();
+                let name = stages.get(e.step).map_or("?", |s| s.as_str());
+                match stage_seconds.last_mut() {
+                    Some((s, t)) if s == name => *t += dt,
+                    _ => stage_seconds.push((name.to_string(), dt)),
+                }
+            };
+            let stats = if self.threads > 1 {
+                engine.run_frame_threaded(&mut workers, &inputs, mask, &mut observer)
+            } else {
+                engine.run_frame_observed(&inputs, mask, &mut observer)
+            }
+            .map_err(core_err("engine run"))?;
             let seconds = t0.elapsed().as_secs_f64();
             poses.insert(0, pose);
             poses.truncate(slots);

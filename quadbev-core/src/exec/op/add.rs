@@ -56,9 +56,28 @@ impl AddOp {
             .model
             .add_params(op, self, a.zero_point, b.zero_point, y.zero_point)?;
         if r.reference {
-            kernels::add::add(ain, bin, &p, r.out)
-        } else {
-            r.kernels.add(ain, bin, &p, r.out)
+            return kernels::add::add(ain, bin, &p, r.out);
         }
+        let k = r.kernels;
+        #[cfg(feature = "threads")]
+        if let Some(par) = r.par.as_mut() {
+            // Elementwise: split by element ranges (two requantizations an element).
+            let n = r.out.len();
+            let parts = par.parts(n, (n as u64).saturating_mul(32));
+            if parts > 1 {
+                crate::error::check_len("add input", n, ain.len())?;
+                crate::error::check_len("add input", n, bin.len())?;
+                return par.run(
+                    parts,
+                    n,
+                    1,
+                    r.out,
+                    (),
+                    |_| Ok(()),
+                    |e, out, ()| k.add(&ain[e.clone()], &bin[e], &p, out),
+                );
+            }
+        }
+        k.add(ain, bin, &p, r.out)
     }
 }

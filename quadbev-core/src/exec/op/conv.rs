@@ -10,6 +10,8 @@ use crate::exec::graph::{Model, MAX_CHANNELS};
 use crate::fixed_point::QuantizedMultiplier;
 use crate::kernels::conv::{check_bias, check_weights, Conv2dParams, Padding};
 use crate::kernels::conv_dispatch::{carve, conv2d, ConvWeights};
+#[cfg(feature = "threads")]
+use crate::kernels::conv_dispatch::{conv2d_rows, ConvPath, ConvScratch};
 use crate::kernels::{self, Clamp};
 
 /// Convolution parameters as stored (slots: kh, kw, sh, sw, dh, dw, pad t, b, l, r, groups,
@@ -133,7 +135,42 @@ impl ConvOp {
             let need = ConvWeights::packed_len(&geom, path)?;
             let (storage, scratch) = carve(r.scratch, path, need)?;
             let packed = ConvWeights::pack(&geom, path, w, storage)?;
+            #[cfg(feature = "threads")]
+            if let Some(par) = r.par.as_mut() {
+                // Rows of every image; work in multiply-accumulates.
+                let rows = y.n * y.h;
+                let work = (geom.output_len as u64).saturating_mul(geom.depth as u64);
+                let parts = par.parts(rows, work);
+                if parts > 1 {
+                    // Worker 0 runs on what the packing left of the engine's scratch, the
+                    // others on their own; all read the one packing.
+                    return par.run(
+                        parts,
+                        rows,
+                        y.w * y.c,
+                        r.out,
+                        scratch,
+                        |s| worker_scratch(path, s),
+                        |range, out, sc| conv2d_rows(x, xin, &packed, b, rq, y, range, out, sc),
+                    );
+                }
+            }
             conv2d(x, xin, &packed, b, rq, y, r.out, scratch)
         }
     }
+}
+
+/// A worker's own scratch as the band scratch of `path` (`i16`s, or the same memory as bytes
+/// on `u8 x s8`).
+#[cfg(feature = "threads")]
+fn worker_scratch(path: ConvPath, s: &mut [i16]) -> Result<ConvScratch<'_>> {
+    if path.packs_i16() {
+        return Ok(ConvScratch {
+            i16s: s,
+            u8s: &mut [],
+        });
+    }
+    let u8s = bytemuck::try_cast_slice_mut(s)
+        .map_err(|_| crate::error::Error::InvalidParameter("worker scratch byte view"))?;
+    Ok(ConvScratch { i16s: &mut [], u8s })
 }

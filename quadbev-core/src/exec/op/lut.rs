@@ -21,5 +21,24 @@ pub(super) fn check(m: &Model<'_>, op: &Op) -> Result<usize> {
 
 pub(super) fn run(r: &mut RunCtx<'_, '_>, op: &Op) -> Result<()> {
     let (_, xin) = r.input(op, 0)?;
-    kernels::lut::apply_lut(xin, r.model.lut(op)?, r.out)
+    let lut = r.model.lut(op)?;
+    #[cfg(feature = "threads")]
+    if let Some(par) = r.par.as_mut() {
+        // Elementwise: split by element ranges (one table look-up an element).
+        let n = r.out.len();
+        let parts = par.parts(n, (n as u64).saturating_mul(4));
+        if parts > 1 {
+            crate::error::check_len("lut input", n, xin.len())?;
+            return par.run(
+                parts,
+                n,
+                1,
+                r.out,
+                (),
+                |_| Ok(()),
+                |e, out, ()| kernels::lut::apply_lut(&xin[e], lut, out),
+            );
+        }
+    }
+    kernels::lut::apply_lut(xin, lut, r.out)
 }

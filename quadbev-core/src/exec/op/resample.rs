@@ -92,13 +92,15 @@ impl ResampleOp {
         }
         let image = x.shape.h * x.shape.w * c; // bounded by x.len (load)
         let in_shape = Nhwc::new(1, x.shape.h, x.shape.w, c);
-        let mut grid = [[GridCoord::ZERO; 2]; MAX_GRID_ROW];
-        let mut row = 0usize;
-        for n in 0..y.shape.n {
-            let img = xin
-                .get(n * image..(n + 1) * image)
-                .ok_or(Error::InvalidParameter("resample input"))?;
-            for _ in 0..oh {
+        let (reference, table) = (r.reference, r.kernels);
+        // Output rows `rows` (global: `n * oh + oy`) into `out`, which holds exactly them.
+        let body = |rows: core::ops::Range<usize>, out: &mut [i8]| -> Result<()> {
+            let mut grid = [[GridCoord::ZERO; 2]; MAX_GRID_ROW];
+            for row in rows.clone() {
+                let n = row / oh;
+                let img = xin
+                    .get(n * image..(n + 1) * image)
+                    .ok_or(Error::InvalidParameter("resample input"))?;
                 for (j, g) in grid.iter_mut().enumerate().take(ow) {
                     let i = 2 * (row * ow + j);
                     let (gx, gy) = match grid_in {
@@ -107,21 +109,38 @@ impl ResampleOp {
                     };
                     *g = [GridCoord::from_bits(gx), GridCoord::from_bits(gy)];
                 }
-                let o = r
-                    .out
-                    .get_mut(row * ow * c..(row + 1) * ow * c)
+                let k = row - rows.start;
+                let o = out
+                    .get_mut(k * ow * c..(k + 1) * ow * c)
                     .ok_or(Error::InvalidParameter("resample output"))?;
                 let g = &grid[..ow];
-                if r.reference {
+                if reference {
                     kernels::resample::resample_bilinear(img, in_shape, g, 1, ow, &p, o)?;
                 } else {
-                    r.kernels
-                        .resample_bilinear(img, in_shape, g, 1, ow, &p, o)?;
+                    table.resample_bilinear(img, in_shape, g, 1, ow, &p, o)?;
                 }
-                row += 1;
+            }
+            Ok(())
+        };
+        let rows = y.shape.n * oh;
+        #[cfg(feature = "threads")]
+        if let Some(par) = r.par.as_mut() {
+            // Four taps and a requantization an output element.
+            let work = (r.out.len() as u64).saturating_mul(64);
+            let parts = par.parts(rows, work);
+            if parts > 1 {
+                return par.run(
+                    parts,
+                    rows,
+                    ow * c,
+                    r.out,
+                    (),
+                    |_| Ok(()),
+                    |rs, out, ()| body(rs, out),
+                );
             }
         }
-        Ok(())
+        body(0..rows, r.out)
     }
 }
 

@@ -47,8 +47,31 @@ pub(super) fn run(p: &SoftmaxParams, r: &mut RunCtx<'_, '_>, op: &Op) -> Result<
     let (x, xin) = r.input(op, 0)?;
     let layout = AxisLayout::nhwc_channels(x.shape)?;
     if r.reference {
-        kernels::softmax::softmax(xin, layout, p, r.out)
-    } else {
-        r.kernels.softmax(xin, layout, p, r.out)
+        return kernels::softmax::softmax(xin, layout, p, r.out);
     }
+    let k = r.kernels;
+    #[cfg(feature = "threads")]
+    if let Some(par) = r.par.as_mut() {
+        // Split by pixels (each a softmax over its channels; an exp table look-up and a
+        // division an element).
+        let (pixels, c) = (layout.outer, layout.axis);
+        let work = (r.out.len() as u64).saturating_mul(64);
+        let parts = par.parts(pixels, work);
+        if parts > 1 {
+            crate::error::check_len("softmax input", r.out.len(), xin.len())?;
+            return par.run(
+                parts,
+                pixels,
+                c,
+                r.out,
+                (),
+                |_| Ok(()),
+                |px, out, ()| {
+                    let sub = AxisLayout::new(px.len(), c, 1);
+                    k.softmax(&xin[px.start * c..px.end * c], sub, p, out)
+                },
+            );
+        }
+    }
+    k.softmax(xin, layout, p, r.out)
 }

@@ -127,6 +127,28 @@ impl TransposeConvOp {
             kernels::transpose_conv::transpose_conv2d_reference(&params, x, xin, w, b, rq, y, r.out)
         } else {
             let k = r.kernels;
+            #[cfg(feature = "threads")]
+            if let Some(par) = r.par.as_mut() {
+                // The plain kernel runs a few times slower per multiply-accumulate than a conv.
+                let rows = y.n * y.h;
+                let macs =
+                    (y.len()? as u64).saturating_mul((x.c * self.kernel_h * self.kernel_w) as u64);
+                let work = macs / (self.stride_h * self.stride_w).max(1) as u64 * 4;
+                let parts = par.parts(rows, work);
+                if parts > 1 {
+                    return par.run(
+                        parts,
+                        rows,
+                        y.w * y.c,
+                        r.out,
+                        (),
+                        |_| Ok(()),
+                        |range, out, ()| {
+                            k.transpose_conv2d_rows(&params, x, xin, w, b, rq, y, range, out)
+                        },
+                    );
+                }
+            }
             k.transpose_conv2d(&params, x, xin, w, b, rq, y, r.out)
         }
     }

@@ -9,8 +9,8 @@
 
 use crate::error::{Error, Result};
 use crate::kernels::conv_driver::{
-    conv2d_with, depthwise_row, general_row, requant_scalar, widen_plain, Kernels, TileAcc,
-    TileArgs,
+    conv2d_rows_with, conv2d_with, depthwise_row, general_row, requant_scalar, widen_plain,
+    Kernels, TileAcc, TileArgs,
 };
 use crate::kernels::conv_layout::{PackedConvWeights, OC_BLOCK, PIX_TILE};
 use crate::kernels::{Nhwc, Requant};
@@ -91,6 +91,34 @@ pub fn conv2d_portable(
         bias,
         requant,
         output_shape,
+        output,
+        scratch,
+    )
+}
+
+/// [`conv2d_portable`] for output rows `rows` (global rows `n * out_h + oy`) only, into
+/// `output` holding exactly those rows (the engine's workers).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn conv2d_portable_rows(
+    input_shape: Nhwc,
+    input: &[i8],
+    packed: &PackedConvWeights<'_>,
+    bias: Option<&[i32]>,
+    requant: &Requant<'_>,
+    output_shape: Nhwc,
+    rows: core::ops::Range<usize>,
+    output: &mut [i8],
+    scratch: &mut [i16],
+) -> Result<()> {
+    conv2d_rows_with(
+        &PORTABLE,
+        input_shape,
+        input,
+        packed,
+        bias,
+        requant,
+        output_shape,
+        rows,
         output,
         scratch,
     )

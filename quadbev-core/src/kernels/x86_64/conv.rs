@@ -19,8 +19,8 @@ use crate::error::{Error, Result};
 use crate::fixed_point::Rounding;
 use crate::kernels::conv::ConvGeometry;
 use crate::kernels::conv_driver::{
-    conv2d_with, depthwise_chunk, depthwise_row, general_row, requant_scalar, widen_plain, Kernels,
-    TileAcc, TileArgs, TileChannels,
+    conv2d_rows_with, conv2d_with, depthwise_chunk, depthwise_row, general_row, requant_scalar,
+    widen_plain, Kernels, TileAcc, TileArgs, TileChannels,
 };
 use crate::kernels::conv_layout::{PackedConvWeights, Plan, OC_BLOCK, OC_TILE};
 use crate::kernels::{Nhwc, Requant};
@@ -615,6 +615,49 @@ pub fn conv2d_avx_vnni(
         bias,
         requant,
         output_shape,
+        output,
+        scratch,
+    )
+}
+
+/// [`conv2d_avx2`] (`vnni = false`) or [`conv2d_avx_vnni`] for output rows `rows` (global
+/// rows `n * out_h + oy`) only, into `output` holding exactly those rows (the engine's
+/// workers); errors when the CPU lacks the tile's features.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn conv2d_rows(
+    vnni: bool,
+    input_shape: Nhwc,
+    input: &[i8],
+    packed: &PackedConvWeights<'_>,
+    bias: Option<&[i32]>,
+    requant: &Requant<'_>,
+    output_shape: Nhwc,
+    rows: core::ops::Range<usize>,
+    output: &mut [i8],
+    scratch: &mut [i16],
+) -> Result<()> {
+    let kernels = if vnni {
+        if !super::avx_vnni_available() {
+            return Err(Error::InvalidParameter(
+                "AVX-VNNI not available on this CPU",
+            ));
+        }
+        &AVX_VNNI
+    } else {
+        if !super::avx2_available() {
+            return Err(Error::InvalidParameter("AVX2 not available on this CPU"));
+        }
+        &AVX2
+    };
+    conv2d_rows_with(
+        kernels,
+        input_shape,
+        input,
+        packed,
+        bias,
+        requant,
+        output_shape,
+        rows,
         output,
         scratch,
     )

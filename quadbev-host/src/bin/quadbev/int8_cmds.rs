@@ -295,6 +295,7 @@ pub struct RunArgs<'a> {
     pub heads: &'a str,
     pub arena_bytes: Option<usize>,
     pub reference: bool,
+    pub threads: Option<usize>,
     pub json: bool,
 }
 
@@ -333,7 +334,7 @@ fn check_run_memory(
             model.bytes().len() as u64,
             arena.unwrap_or(model.arena_bytes()) as u64,
             64,
-            model.scratch_i16() as u64,
+            model.run_scratch_i16()? as u64,
         )
         .add("warp grids", grids)
         .with(Footprint::frames(cfg, n as u64, sensor))
@@ -344,8 +345,14 @@ fn check_run_memory(
 /// `quadbev run`: the host simulation.
 pub fn run(a: &RunArgs<'_>) -> Result<()> {
     check_sequence_frames("--frames", a.frames)?;
-    let model = read_model(a.model)?;
+    let mut model = read_model(a.model)?;
     check_named_network(a.net, &model, a.model)?;
+    let threads = match a.threads {
+        Some(0) => return Err(Error::invalid("--threads: at least 1")),
+        Some(n) => n,
+        None => std::thread::available_parallelism().map_or(1, |n| n.get()),
+    };
+    model.set_threads(threads)?;
     let schedule = parse_heads(a.heads)?;
     check_run_memory(&model, a.images, a.frames, a.arena_bytes, Footprint::new())?;
     let cfg = model.config().clone();
@@ -364,6 +371,11 @@ pub fn run(a: &RunArgs<'_>) -> Result<()> {
             cfg.name,
             a.arena_bytes.unwrap_or(model.arena_bytes()),
             frames.len()
+        );
+        outln!(
+            "threads {threads}: conv scratch {} i16 ({} per worker)",
+            model.run_scratch_i16()?,
+            model.scratch_i16()
         );
     }
     // The latest result of each head, and the frame it came from.
@@ -390,6 +402,8 @@ pub fn run(a: &RunArgs<'_>) -> Result<()> {
             v["seconds"] = r.seconds.into();
             v["decode_seconds"] = decode_s.into();
             v["ops_run"] = r.stats.ops_run.into();
+            v["threads"] = threads.into();
+            v["scratch_i16"] = model.run_scratch_i16()?.into();
             v["result_frames"] = serde_json::json!({
                 "det": from[0], "map": from[1], "lane": from[2], "occ": from[3],
             });

@@ -207,6 +207,10 @@ enum Cmd {
         /// Run the plain reference kernels.
         #[arg(long)]
         reference: bool,
+        /// Worker threads each heavy op is split over (default: every core,
+        /// `available_parallelism`); the outputs are the same bytes for any count.
+        #[arg(long)]
+        threads: Option<usize>,
         /// Print only JSON.
         #[arg(long)]
         json: bool,
@@ -575,6 +579,7 @@ fn run(cli: Cli) -> Result<()> {
             heads,
             arena_bytes,
             reference,
+            threads,
             json,
         } => int8_cmds::run(&int8_cmds::RunArgs {
             model: &model,
@@ -585,6 +590,7 @@ fn run(cli: Cli) -> Result<()> {
             heads: &heads,
             arena_bytes,
             reference,
+            threads,
             json,
         })?,
         Cmd::Plan {
