@@ -32,6 +32,10 @@
 //!   reserves nothing for layouts it cannot run. The host computes another target's number
 //!   with [`scratch_i16_for`] (the firmware constant `QUADBEV_SCRATCH_I16` is
 //!   `scratch_i16_for(&model, Target::Portable)`).
+//! * **Threads** (feature `threads`, host only): `threads::Workers` adds one conv scratch of
+//!   [`Model::scratch_i16`] per worker beyond the first (`(threads - 1) x scratch_i16`, worker
+//!   0 keeps the engine's); a convolution's weights are packed once, into worker 0's scratch,
+//!   and shared.
 //! * **Activations** live in the arena (`&mut [i8]`, the activations' own type, so tensors
 //!   are plain sub-slices without any cast) at the offsets of the memory plan; the history
 //!   (persistent tensors) keeps its bytes across frames. The arena size and alignment are the

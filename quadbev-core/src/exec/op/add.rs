@@ -74,7 +74,7 @@ impl AddOp {
                     r.out,
                     (),
                     |_| Ok(()),
-                    |e, out, ()| k.add(&ain[e.clone()], &bin[e], &p, out),
+                    |e, out, _| k.add(&ain[e.clone()], &bin[e], &p, out),
                 );
             }
         }

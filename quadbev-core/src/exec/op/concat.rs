@@ -51,5 +51,32 @@ pub(super) fn run(r: &mut RunCtx<'_, '_>, op: &Op) -> Result<()> {
     }
     let y = r.output_desc(op)?;
     let pixels = y.shape.n * y.shape.h * y.shape.w; // bounded by y.len (load)
+    #[cfg(feature = "threads")]
+    if let Some(par) = r.par.as_mut() {
+        // Split by pixels: each chunk concatenates its pixels of every input (a copy or a
+        // requantization an element).
+        let chunks = par.parts(pixels, (r.out.len() as u64).saturating_mul(32));
+        if chunks > 1 {
+            let (zp, rounding) = (y.zero_point, r.model.rounding());
+            return par.run(
+                chunks,
+                pixels,
+                y.shape.c,
+                r.out,
+                (),
+                |_| Ok(()),
+                |px, out, _| {
+                    let mut sub = parts;
+                    for s in sub.iter_mut().take(n) {
+                        s.data = s
+                            .data
+                            .get(px.start * s.axis_len..px.end * s.axis_len)
+                            .ok_or(Error::InvalidParameter("concat input"))?;
+                    }
+                    concat_channels(&sub[..n], px.len(), zp, rounding, out)
+                },
+            );
+        }
+    }
     concat_channels(&parts[..n], pixels, y.zero_point, r.model.rounding(), r.out)
 }

@@ -151,7 +151,13 @@ impl ConvOp {
                         r.out,
                         scratch,
                         |s| worker_scratch(path, s),
-                        |range, out, sc| conv2d_rows(x, xin, &packed, b, rq, y, range, out, sc),
+                        |range, out, sc: &mut ConvScratch<'_>| {
+                            let sc = ConvScratch {
+                                i16s: &mut *sc.i16s,
+                                u8s: &mut *sc.u8s,
+                            };
+                            conv2d_rows(x, xin, &packed, b, rq, y, range, out, sc)
+                        },
                     );
                 }
             }

@@ -24,9 +24,10 @@ pub(super) fn run(r: &mut RunCtx<'_, '_>, op: &Op) -> Result<()> {
     let lut = r.model.lut(op)?;
     #[cfg(feature = "threads")]
     if let Some(par) = r.par.as_mut() {
-        // Elementwise: split by element ranges (one table look-up an element).
+        // Elementwise: split by element ranges (a table look-up an element: measured about
+        // as slow as 32 multiply-accumulates of the conv).
         let n = r.out.len();
-        let parts = par.parts(n, (n as u64).saturating_mul(4));
+        let parts = par.parts(n, (n as u64).saturating_mul(32));
         if parts > 1 {
             crate::error::check_len("lut input", n, xin.len())?;
             return par.run(
@@ -36,7 +37,7 @@ pub(super) fn run(r: &mut RunCtx<'_, '_>, op: &Op) -> Result<()> {
                 r.out,
                 (),
                 |_| Ok(()),
-                |e, out, ()| kernels::lut::apply_lut(&xin[e], lut, out),
+                |e, out, _| kernels::lut::apply_lut(&xin[e], lut, out),
             );
         }
     }

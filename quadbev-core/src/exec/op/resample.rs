@@ -136,7 +136,7 @@ impl ResampleOp {
                     r.out,
                     (),
                     |_| Ok(()),
-                    |rs, out, ()| body(rs, out),
+                    |rs, out, _| body(rs, out),
                 );
             }
         }

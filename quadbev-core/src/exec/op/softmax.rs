@@ -66,7 +66,7 @@ pub(super) fn run(p: &SoftmaxParams, r: &mut RunCtx<'_, '_>, op: &Op) -> Result<
                 r.out,
                 (),
                 |_| Ok(()),
-                |px, out, ()| {
+                |px, out, _| {
                     let sub = AxisLayout::new(px.len(), c, 1);
                     k.softmax(&xin[px.start * c..px.end * c], sub, p, out)
                 },

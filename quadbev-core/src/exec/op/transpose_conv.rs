@@ -143,7 +143,7 @@ impl TransposeConvOp {
                         r.out,
                         (),
                         |_| Ok(()),
-                        |range, out, ()| {
+                        |range, out, _| {
                             k.transpose_conv2d_rows(&params, x, xin, w, b, rq, y, range, out)
                         },
                     );
