@@ -461,6 +461,30 @@ pub fn conv2d_rows(
             output,
             scratch.u8s,
         ),
+        #[cfg(target_arch = "aarch64")]
+        (Packed::I16(p), ConvPath::Aarch64Neon) => crate::kernels::aarch64::conv::conv2d_neon_rows(
+            input_shape,
+            input,
+            p,
+            bias,
+            requant,
+            output_shape,
+            rows,
+            output,
+            scratch.i16s,
+        ),
+        #[cfg(target_arch = "aarch64")]
+        (Packed::S8S8(p), _) => crate::kernels::aarch64::conv_sdot::conv2d_dotprod_rows(
+            input_shape,
+            input,
+            p,
+            bias,
+            requant,
+            output_shape,
+            rows,
+            output,
+            scratch.u8s,
+        ),
         // The Cortex-M DSP path runs whole layers only ([`conv2d`]): no target of it has
         // threads.
         _ => Err(Error::InvalidParameter(

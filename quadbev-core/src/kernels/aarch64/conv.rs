@@ -19,7 +19,7 @@ use super::depthwise::depthwise_row_neon;
 use super::requant::requant_neon;
 use crate::error::{Error, Result};
 use crate::kernels::conv_driver::{
-    conv2d_with, general_row, widen_plain, Kernels, TileAcc, TileArgs,
+    conv2d_rows_with, conv2d_with, general_row, widen_plain, Kernels, TileAcc, TileArgs,
 };
 use crate::kernels::conv_layout::{PackedConvWeights, OC_BLOCK, PIX_TILE};
 use crate::kernels::{Nhwc, Requant};
@@ -63,6 +63,37 @@ pub fn conv2d_neon(
         bias,
         requant,
         output_shape,
+        output,
+        scratch,
+    )
+}
+
+/// [`conv2d_neon`] for the output rows `rows` only (global rows `n * out_h + oy`), into
+/// `output` holding exactly those rows (the engine's workers run one range each).
+#[allow(clippy::too_many_arguments)]
+pub fn conv2d_neon_rows(
+    input_shape: Nhwc,
+    input: &[i8],
+    packed: &PackedConvWeights<'_>,
+    bias: Option<&[i32]>,
+    requant: &Requant<'_>,
+    output_shape: Nhwc,
+    rows: core::ops::Range<usize>,
+    output: &mut [i8],
+    scratch: &mut [i16],
+) -> Result<()> {
+    if !super::neon_available() {
+        return Err(NO_NEON);
+    }
+    conv2d_rows_with(
+        &NEON,
+        input_shape,
+        input,
+        packed,
+        bias,
+        requant,
+        output_shape,
+        rows,
         output,
         scratch,
     )

@@ -241,6 +241,39 @@ pub fn conv2d_dotprod(
     if !super::dotprod_available() {
         return Err(NO_DOTPROD);
     }
+    check_len("conv output", packed.geom.output_len, output.len())?;
+    let all = 0..packed.geom.input.n * packed.geom.output.h;
+    conv2d_dotprod_rows(
+        input_shape,
+        input,
+        packed,
+        bias,
+        requant,
+        output_shape,
+        all,
+        output,
+        scratch,
+    )
+}
+
+/// [`conv2d_dotprod`] for the output rows `rows` only (global rows `n * out_h + oy`, so a
+/// range may span images of a batch), into `output` holding exactly those rows: those rows'
+/// bytes of the whole convolution (the engine's workers run one range each).
+#[allow(clippy::too_many_arguments)]
+pub fn conv2d_dotprod_rows(
+    input_shape: Nhwc,
+    input: &[i8],
+    packed: &PackedConvWeightsS8<'_>,
+    bias: Option<&[i32]>,
+    requant: &Requant<'_>,
+    output_shape: Nhwc,
+    rows: core::ops::Range<usize>,
+    output: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<()> {
+    if !super::dotprod_available() {
+        return Err(NO_DOTPROD);
+    }
     let g = packed.geom;
     if g.input != input_shape || g.output != output_shape {
         return Err(Error::ShapeMismatch(
@@ -248,7 +281,8 @@ pub fn conv2d_dotprod(
         ));
     }
     check_len("conv input", g.input_len, input.len())?;
-    check_len("conv output", g.output_len, output.len())?;
+    let out_len = crate::kernels::conv_driver::rows_len(&g, &rows)?;
+    check_len("conv output rows", out_len, output.len())?;
     check_bias(bias, g.output.c)?;
     requant.check(g.output.c)?;
     let plan = Plan::new(&g)?;
@@ -268,54 +302,50 @@ pub fn conv2d_dotprod(
     let band = ((scratch.len() / row_len - plan.span_h) / p.stride_h + 1).min(oh);
     let cout = g.out_per_group;
     let mut acc: Acc = [[0i32; OC_TILE]; PIX];
-    for n in 0..g.input.n {
-        let mut oy0 = 0;
-        while oy0 < oh {
-            let rows = band.min(oh - oy0);
-            let in_rows = (rows - 1) * p.stride_h + plan.span_h;
-            let x = &mut scratch[..in_rows * row_len];
-            widen_band(&g, &plan, input, n, oy0 * p.stride_h, in_rows, x);
-            let x = &*x;
-            for r in 0..rows {
-                let oy = oy0 + r;
-                let out_row = &mut output[(n * oh + oy) * ow * oc_n..][..ow * oc_n];
-                let x_row = r * p.stride_h * row_len;
-                for group in 0..p.groups {
-                    for b in 0..plan.blocks {
-                        let blk = group * plan.blocks + b;
-                        let oc0 = b * BLOCK;
-                        let n_oc = (cout - oc0).min(BLOCK);
-                        let ch = TileChannels::new(group * cout + oc0, n_oc, bias, requant);
-                        let mut ox = 0;
-                        while ox < ow {
-                            let n_pix = (ow - ox).min(PIX);
-                            let t = Tile {
-                                x,
-                                pix_base: x_row
-                                    + ox * p.stride_w * plan.pixel_len
-                                    + group * plan.in_q,
-                                pix_step: p.stride_w * plan.pixel_len,
-                                n_pix,
-                                kh: p.kernel_h,
-                                kw: p.kernel_w,
-                                row_step: p.dilation_h * plan.padded_w * plan.pixel_len,
-                                col_step: p.dilation_w * plan.pixel_len,
-                                quads: plan.quads,
-                                w: &packed.data[blk * plan.block_len..],
-                                corr: &packed.corr[blk * BLOCK..],
-                            };
-                            run_tile(&t, plan.block_len, &mut acc)?;
-                            for (m, am) in acc.iter().enumerate().take(n_pix) {
-                                let base = (ox + m) * oc_n + ch.oc0;
-                                requant_neon(&ch, am, requant, &mut out_row[base..][..n_oc]);
-                            }
-                            ox += n_pix;
+    let mut gr = rows.start;
+    while gr < rows.end {
+        let (n, oy0) = (gr / oh, gr % oh);
+        let rows_here = band.min(oh - oy0).min(rows.end - gr);
+        let in_rows = (rows_here - 1) * p.stride_h + plan.span_h;
+        let x = &mut scratch[..in_rows * row_len];
+        widen_band(&g, &plan, input, n, oy0 * p.stride_h, in_rows, x);
+        let x = &*x;
+        for r in 0..rows_here {
+            let out_row = &mut output[(gr - rows.start + r) * ow * oc_n..][..ow * oc_n];
+            let x_row = r * p.stride_h * row_len;
+            for group in 0..p.groups {
+                for b in 0..plan.blocks {
+                    let blk = group * plan.blocks + b;
+                    let oc0 = b * BLOCK;
+                    let n_oc = (cout - oc0).min(BLOCK);
+                    let ch = TileChannels::new(group * cout + oc0, n_oc, bias, requant);
+                    let mut ox = 0;
+                    while ox < ow {
+                        let n_pix = (ow - ox).min(PIX);
+                        let t = Tile {
+                            x,
+                            pix_base: x_row + ox * p.stride_w * plan.pixel_len + group * plan.in_q,
+                            pix_step: p.stride_w * plan.pixel_len,
+                            n_pix,
+                            kh: p.kernel_h,
+                            kw: p.kernel_w,
+                            row_step: p.dilation_h * plan.padded_w * plan.pixel_len,
+                            col_step: p.dilation_w * plan.pixel_len,
+                            quads: plan.quads,
+                            w: &packed.data[blk * plan.block_len..],
+                            corr: &packed.corr[blk * BLOCK..],
+                        };
+                        run_tile(&t, plan.block_len, &mut acc)?;
+                        for (m, am) in acc.iter().enumerate().take(n_pix) {
+                            let base = (ox + m) * oc_n + ch.oc0;
+                            requant_neon(&ch, am, requant, &mut out_row[base..][..n_oc]);
                         }
+                        ox += n_pix;
                     }
                 }
             }
-            oy0 += rows;
         }
+        gr += rows_here;
     }
     Ok(())
 }
