@@ -24,6 +24,7 @@ fn the_summary_code_of_the_comparison_scripts_passes_its_unit_tests() {
         .arg(&tools)
         .args(["-p", "test_*.py"])
         .current_dir(&tools)
+        .env("PYTHONDONTWRITEBYTECODE", "1")
         .output()
         .unwrap_or_else(|e| panic!("cannot run {} ({e}): run tools/setup-venv.sh", py.display()));
     let log = String::from_utf8_lossy(&out.stderr);
