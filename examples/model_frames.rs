@@ -5,6 +5,9 @@
 //! `cargo run --release --example model_frames -- [--preset tiny|paper] [--frames N]
 //! [--heads all|round-robin] [--threads N]`
 //!
+//! `--threads N`: the engine's workers (`HostModel::set_threads`; default 1; the outputs are
+//! the same bytes for any count).
+//!
 //! The model is the preset's uncalibrated INT8 model (`int8::build::uncalibrated_model`: the
 //! same graph, plan and kernels as a calibrated one, as `benches/e2e.rs` uses for `paper`,
 //! whose float network is too slow to calibrate in a benchmark), the frames the synthetic
@@ -54,9 +57,6 @@ fn run() -> Result<(), String> {
     if !(1..=64).contains(&frames) {
         return Err(format!("--frames {frames}: between 1 and 64"));
     }
-    if threads != 1 {
-        return Err(format!("--threads {threads}: this engine runs on one thread"));
-    }
     let schedule: fn(usize) -> HeadMask = match heads.as_str() {
         "all" => |_| HeadMask::ALL,
         "round-robin" => |k| round_robin_schedule(k as u64),
@@ -66,7 +66,8 @@ fn run() -> Result<(), String> {
     let t = Instant::now();
     let net = Recipe::builtin(cfg).float_net().map_err(|e| e.to_string())?;
     let built = uncalibrated_model(&net, &BuildOptions::default()).map_err(|e| e.to_string())?;
-    let model = HostModel::from_bytes(&built.blob).map_err(|e| e.to_string())?;
+    let mut model = HostModel::from_bytes(&built.blob).map_err(|e| e.to_string())?;
+    model.set_threads(threads).map_err(|e| e.to_string())?;
     let build_seconds = t.elapsed().as_secs_f64();
     let seq = scene_frames(1, frames, &net.rig).map_err(|e| e.to_string())?;
     let gmac = net.graph.macs_total(net.tables.kept_points() as u64) as f64 / 1e9;
