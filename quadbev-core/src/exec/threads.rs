@@ -39,7 +39,7 @@ use crate::error::{check_len, Error, Result};
 /// the 2 shared cores this was tuned on (a standalone loop of `std::thread::scope` with one
 /// spawn), and a split op waits for its last worker to be scheduled: with 4 M the `tiny`
 /// frame (13 ops split) ran slower on 2 threads than on 1 there; with 32 M it splits no op of
-/// `tiny` and 131 of the 186 of `paper`.
+/// `tiny` and 139 of the 186 of `paper`.
 pub const MIN_PART_WORK: u64 = 32_000_000;
 
 /// The workers of a threaded run: how many, their conv scratch, the split threshold.
