@@ -209,6 +209,7 @@ fn det(r: &mut Reader<'_>, case: &Case) -> Outcome {
         max_per_task: r.in_range(0, 600),
     };
     let top_k = r.in_range(0, DEFAULT_TOP_K + 20);
+    let heat_classes = all.heatmap.channels();
     let mut boxes: HVec<Box3d, 512> = HVec::new();
     match decode_groups::<DEFAULT_TOP_K, 512>(&all, &groups, &case.grid, &cfg, top_k, &mut boxes) {
         Ok(_) => {
@@ -219,9 +220,11 @@ fn det(r: &mut Reader<'_>, case: &Case) -> Outcome {
                     b.score,
                     cfg.score_threshold
                 );
+                // The heatmap's own channel count (the case may give it another than
+                // `classes`: `Case::channels`), which the groups must cover.
                 assert!(
-                    usize::from(b.class) < classes,
-                    "box class {} of {classes}",
+                    usize::from(b.class) < heat_classes,
+                    "box class {} of {heat_classes}",
                     b.class
                 );
             }
