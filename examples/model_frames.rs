@@ -64,7 +64,9 @@ fn run() -> Result<(), String> {
     };
     let cfg = NetConfig::preset(&preset).map_err(|e| e.to_string())?;
     let t = Instant::now();
-    let net = Recipe::builtin(cfg).float_net().map_err(|e| e.to_string())?;
+    let net = Recipe::builtin(cfg)
+        .float_net()
+        .map_err(|e| e.to_string())?;
     let built = uncalibrated_model(&net, &BuildOptions::default()).map_err(|e| e.to_string())?;
     let mut model = HostModel::from_bytes(&built.blob).map_err(|e| e.to_string())?;
     model.set_threads(threads).map_err(|e| e.to_string())?;

@@ -28,11 +28,15 @@ fn the_summary_code_of_the_comparison_scripts_passes_its_unit_tests() {
         .output()
         .unwrap_or_else(|e| panic!("cannot run {} ({e}): run tools/setup-venv.sh", py.display()));
     let log = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "the summary's unit tests failed:\n{log}");
+    assert!(
+        out.status.success(),
+        "the summary's unit tests failed:\n{log}"
+    );
     // unittest says how many ran: make sure the discovery found the tests (an empty discovery
     // also exits 0).
     assert!(
-        log.lines().any(|l| l.starts_with("Ran ") && !l.starts_with("Ran 0 ")),
+        log.lines()
+            .any(|l| l.starts_with("Ran ") && !l.starts_with("Ran 0 ")),
         "no summary test ran:\n{log}"
     );
 }
