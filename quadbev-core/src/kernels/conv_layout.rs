@@ -206,6 +206,47 @@ impl U8S8Plan {
     }
 }
 
+/// Packs `weights` (OHWI) into the channel-quad layout of [`U8S8Plan`] (`storage`,
+/// `packed_len` `i8`s; padding 0) and writes per output channel `factor * sum(w)` into `corr`
+/// (`corr_len` `i32`s): the input-offset correction of the `u8 x s8` path (`factor` = input
+/// zero point + 128) and of the `s8 x s8` dot product one (`factor` = input zero point). Both
+/// factors are in [-128, 255], so `|factor * sum| <= depth * 127 * 255 < 2^30` under the
+/// depth bound.
+#[cfg(any(target_arch = "x86_64", target_arch = "aarch64"))]
+pub(crate) fn pack_quads(
+    geom: &ConvGeometry,
+    weights: &[i8],
+    storage: &mut [i8],
+    corr: &mut [i32],
+    factor: i32,
+) -> Result<()> {
+    check_weights(weights, geom.weights_len)?;
+    let plan = U8S8Plan::new(geom)?;
+    check_len("packed weights storage", plan.packed_len, storage.len())?;
+    check_len("packed corrections storage", plan.corr_len, corr.len())?;
+    storage.fill(0);
+    corr.fill(0);
+    let (cin, cout) = (geom.in_per_group, geom.out_per_group);
+    for group in 0..geom.params.groups {
+        for ocg in 0..cout {
+            let (b, j) = (ocg / U8S8_BLOCK, ocg % U8S8_BLOCK);
+            let oc = group * cout + ocg;
+            let block = (group * plan.blocks + b) * plan.block_len;
+            let mut sum = 0i32;
+            for t in 0..plan.taps {
+                for ci in 0..cin {
+                    let w = weights[(oc * plan.taps + t) * cin + ci];
+                    sum += w as i32;
+                    let dst = block + (t * plan.quads + ci / 4) * 4 * U8S8_BLOCK + j * 4 + ci % 4;
+                    storage[dst] = w;
+                }
+            }
+            corr[(group * plan.blocks + b) * U8S8_BLOCK + j] = factor * sum;
+        }
+    }
+    Ok(())
+}
+
 /// Scratch `u8`s of the `u8 x s8` path for `band_rows` output rows per band.
 pub(crate) fn u8s8_scratch_len(geom: &ConvGeometry, band_rows: usize) -> Result<usize> {
     let plan = U8S8Plan::new(geom)?;

@@ -26,9 +26,11 @@
 
 use super::requant::requant_neon;
 use crate::error::{check_len, Error, Result};
-use crate::kernels::conv::{check_bias, check_weights, ConvGeometry};
+use crate::kernels::conv::{check_bias, ConvGeometry};
 use crate::kernels::conv_driver::TileChannels;
-use crate::kernels::conv_layout::{u8s8_scratch_len, U8S8Plan as Plan, OC_TILE, U8S8_BLOCK};
+use crate::kernels::conv_layout::{
+    pack_quads, u8s8_scratch_len, U8S8Plan as Plan, OC_TILE, U8S8_BLOCK,
+};
 use crate::kernels::{Nhwc, Requant};
 use core::arch::aarch64::{
     int32x4_t, int8x16_t, vdupq_n_s32, vld1q_s32, vld1q_s8, vreinterpretq_s8_s32, vst1q_s32,
@@ -61,32 +63,8 @@ impl<'a> PackedConvWeightsS8<'a> {
         storage: &'a mut [i8],
         corr: &'a mut [i32],
     ) -> Result<Self> {
-        check_weights(weights, geom.weights_len)?;
-        let plan = Plan::new(geom)?;
-        check_len("packed weights storage", plan.packed_len, storage.len())?;
-        check_len("packed corrections storage", plan.corr_len, corr.len())?;
-        storage.fill(0);
-        corr.fill(0);
-        let (cin, cout) = (geom.in_per_group, geom.out_per_group);
-        let zp = geom.params.input_zero_point; // in [-128, 127]
-        for group in 0..geom.params.groups {
-            for ocg in 0..cout {
-                let (b, j) = (ocg / BLOCK, ocg % BLOCK);
-                let oc = group * cout + ocg;
-                let block = (group * plan.blocks + b) * plan.block_len;
-                let mut sum = 0i32;
-                for t in 0..plan.taps {
-                    for ci in 0..cin {
-                        let w = weights[(oc * plan.taps + t) * cin + ci];
-                        sum += w as i32;
-                        let dst = block + (t * plan.quads + ci / 4) * 4 * BLOCK + j * 4 + ci % 4;
-                        storage[dst] = w;
-                    }
-                }
-                // |sum| * 128 <= depth * 127 * 128 < 2^30 under the depth bound.
-                corr[(group * plan.blocks + b) * BLOCK + j] = zp * sum;
-            }
-        }
+        // Signed x signed: the correction is the input zero point itself, in [-128, 127].
+        pack_quads(geom, weights, storage, corr, geom.params.input_zero_point)?;
         Ok(Self {
             geom: *geom,
             data: storage,

@@ -19,9 +19,11 @@
 //! load serves 12 pixels, each broadcast 2 blocks).
 
 use crate::error::{check_len, Error, Result};
-use crate::kernels::conv::{check_bias, check_weights, ConvGeometry};
+use crate::kernels::conv::{check_bias, ConvGeometry};
 use crate::kernels::conv_driver::TileChannels;
-use crate::kernels::conv_layout::{u8s8_scratch_len, U8S8Plan as Plan, OC_TILE, U8S8_BLOCK};
+use crate::kernels::conv_layout::{
+    pack_quads, u8s8_scratch_len, U8S8Plan as Plan, OC_TILE, U8S8_BLOCK,
+};
 use crate::kernels::{Nhwc, Requant};
 use core::arch::x86_64::{
     __m512i, _mm512_dpbusd_epi32, _mm512_loadu_si512, _mm512_set1_epi32, _mm512_setzero_si512,
@@ -80,32 +82,14 @@ impl<'a> PackedConvWeightsU8S8<'a> {
         storage: &'a mut [i8],
         corr: &'a mut [i32],
     ) -> Result<Self> {
-        check_weights(weights, geom.weights_len)?;
-        let plan = Plan::new(geom)?;
-        check_len("packed weights storage", plan.packed_len, storage.len())?;
-        check_len("packed corrections storage", plan.corr_len, corr.len())?;
-        storage.fill(0);
-        corr.fill(0);
-        let (cin, cout) = (geom.in_per_group, geom.out_per_group);
-        let offset = geom.params.input_zero_point + 128; // in [0, 255]
-        for group in 0..geom.params.groups {
-            for ocg in 0..cout {
-                let (b, j) = (ocg / BLOCK, ocg % BLOCK);
-                let oc = group * cout + ocg;
-                let block = (group * plan.blocks + b) * plan.block_len;
-                let mut sum = 0i32;
-                for t in 0..plan.taps {
-                    for ci in 0..cin {
-                        let w = weights[(oc * plan.taps + t) * cin + ci];
-                        sum += w as i32;
-                        let dst = block + (t * plan.quads + ci / 4) * 4 * BLOCK + j * 4 + ci % 4;
-                        storage[dst] = w;
-                    }
-                }
-                // |sum| * 255 <= depth * 127 * 255 < 2^30.
-                corr[(group * plan.blocks + b) * BLOCK + j] = offset * sum;
-            }
-        }
+        // The input offset of the u8 view: zero point + 128, in [0, 255].
+        pack_quads(
+            geom,
+            weights,
+            storage,
+            corr,
+            geom.params.input_zero_point + 128,
+        )?;
         Ok(Self {
             geom: *geom,
             data: storage,
