@@ -112,8 +112,14 @@ fn params() -> impl Strategy<Value = OpParams> {
             })
         }),
         size().prop_map(|classes| OpParams::Argmax(ArgmaxOp { classes })),
-        (size(), size())
-            .prop_map(|(kept, intervals)| OpParams::BevPool(BevPoolOp { kept, intervals })),
+        (size(), size(), any::<bool>()).prop_map(|(kept, intervals, accumulate)| {
+            OpParams::BevPool(BevPoolOp {
+                kept,
+                intervals,
+                accumulate,
+            })
+        }),
+        Just(OpParams::Requantize),
     ]
 }
 

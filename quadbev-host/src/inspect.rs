@@ -146,7 +146,10 @@ pub fn params_json(p: &OpParams) -> Value {
             "input_beta_left_shift": s.input_beta_left_shift, "diff_min": s.diff_min,
         }),
         OpParams::Argmax(a) => json!({"classes_per_group": a.classes}),
-        OpParams::BevPool(b) => json!({"kept_points": b.kept, "intervals": b.intervals}),
+        OpParams::BevPool(b) => json!({
+            "kept_points": b.kept, "intervals": b.intervals, "accumulate": b.accumulate,
+        }),
+        OpParams::Requantize => json!({}),
     }
 }
 
@@ -270,7 +273,13 @@ fn params_short(p: &OpParams) -> String {
         }
         OpParams::Softmax(_) => "channels".into(),
         OpParams::Argmax(a) => format!("groups of {}", a.classes),
-        OpParams::BevPool(b) => format!("{} points, {} cells", b.kept, b.intervals),
+        OpParams::BevPool(b) => format!(
+            "{} points, {} cells{}",
+            b.kept,
+            b.intervals,
+            if b.accumulate { ", accumulate i32" } else { "" }
+        ),
+        OpParams::Requantize => "i32 -> i8".to_string(),
     }
 }
 
@@ -296,7 +305,8 @@ fn quant_json(m: &Model<'_>, op: &Op) -> Result<Value> {
         OpParams::Conv2d(_) | OpParams::TransposeConv2d(_) => op.quant.len / 2,
         OpParams::Add(_) => 3,
         OpParams::Concat => op.quant.len / 4,
-        OpParams::Resample(_) | OpParams::BevPool(_) => 1,
+        OpParams::Resample(_) | OpParams::Requantize => 1,
+        OpParams::BevPool(b) => usize::from(!b.accumulate),
         OpParams::Lut
         | OpParams::MaxPool(_)
         | OpParams::AvgPool(_)

@@ -413,6 +413,94 @@ pub fn bev_pool(
     Ok(())
 }
 
+/// The checks every accumulating BEV pooling kernel runs before touching the accumulator:
+/// a non-zero channel count and the three buffer lengths against the validated shape.
+pub(crate) fn check_accumulate(
+    tables: &ValidPoolTables<'_>,
+    depth: &[i8],
+    feat: &[i8],
+    channels: usize,
+    acc: &[i32],
+) -> Result<()> {
+    if channels == 0 {
+        return Err(Error::ZeroDimension("BEV pool channels"));
+    }
+    let shape = tables.shape();
+    check_len("BEV pool depth", shape.depth_len()?, depth.len())?;
+    check_len("BEV pool features", shape.feat_len(channels)?, feat.len())?;
+    check_len(
+        "BEV pool accumulator",
+        shape.output_len(channels)?,
+        acc.len(),
+    )?;
+    Ok(())
+}
+
+/// BEV pooling into an `i32` accumulator, reference version: for every interval and channel
+/// `acc[cell][c] += sum over the run of (p_q - zp_p) * (f_q - zp_f)`, no requantization. The
+/// camera-streamed schedule pools each camera's points with its own tables (`cameras = 1`)
+/// into one accumulator and requantizes once ([`requantize_accumulator`]): integer addition
+/// does not care about order, so the result is [`bev_pool`]'s over the batched tables, bit for
+/// bit, as long as no cell holds more than [`MAX_RUN`] points over all cameras (which the
+/// batched tables' validation guarantees for tables split from them). The additions wrap
+/// (defined, never a panic) on tables crafted past that bound. On error `acc` is untouched.
+pub fn bev_pool_accumulate(
+    tables: &ValidPoolTables<'_>,
+    depth: &[i8],
+    feat: &[i8],
+    channels: usize,
+    zero_points: (i32, i32),
+    acc: &mut [i32],
+) -> Result<()> {
+    check_accumulate(tables, depth, feat, channels, acc)?;
+    let t = tables.tables();
+    let (zp_p, zp_f) = zero_points;
+    let intervals = t
+        .interval_starts
+        .iter()
+        .zip(t.interval_lens)
+        .zip(t.interval_cells);
+    for ((&start, &len), &cell) in intervals {
+        // Validated: start + len <= kept, cell < nx * ny, every rank below its range.
+        let (s, e) = (start as usize, start as usize + len as usize);
+        for c in 0..channels {
+            let mut sum = 0i32;
+            for k in s..e {
+                let p = depth[t.ranks_depth[k] as usize] as i32 - zp_p;
+                let f = feat[t.ranks_feat[k] as usize * channels + c] as i32 - zp_f;
+                // Exact: |p * f| <= 65,025 and len <= MAX_RUN.
+                sum += p * f;
+            }
+            let a = &mut acc[cell as usize * channels + c];
+            *a = a.wrapping_add(sum);
+        }
+    }
+    Ok(())
+}
+
+/// The accumulator of [`bev_pool_accumulate`] requantized into the int8 BEV:
+/// `out = clamp(zp_out + M * acc, -128, 127)`, the same single requantization per cell and
+/// channel as [`bev_pool`] (a cell no point reached holds 0 and becomes the zero point).
+pub fn requantize_accumulator(
+    acc: &[i32],
+    multiplier: QuantizedMultiplier,
+    rounding: Rounding,
+    output_zero_point: i32,
+    output: &mut [i8],
+) -> Result<()> {
+    check_len("requantize output", acc.len(), output.len())?;
+    if !(-128..=127).contains(&output_zero_point) {
+        return Err(Error::InvalidParameter(
+            "requantize zero point outside [-128, 127]",
+        ));
+    }
+    QuantizedMultiplier::from_parts(multiplier.multiplier, multiplier.shift)?;
+    for (o, &a) in output.iter_mut().zip(acc) {
+        *o = requantize(a, multiplier, rounding, output_zero_point, i8::MIN, i8::MAX);
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -34,6 +34,7 @@ pub fn op_family(model: &Model<'_>, op: &Op) -> Result<Family> {
         OpParams::Softmax(_) => Family::Softmax,
         OpParams::Argmax(_) => Family::Argmax,
         OpParams::BevPool(_) => Family::BevPool,
+        OpParams::Requantize => Family::Requantize,
     })
 }
 

@@ -165,11 +165,13 @@ pub enum Family {
     UpsampleNearest,
     /// Argmax over channels (generic only).
     Argmax,
+    /// `i32` to int8 requantization (generic only).
+    Requantize,
 }
 
 impl Family {
     /// Every family (the two conv layouts first).
-    pub const ALL: [Family; 14] = [
+    pub const ALL: [Family; 15] = [
         Family::Conv2d(ConvLayout::General),
         Family::Conv2d(ConvLayout::Depthwise),
         Family::TransposeConv2d,
@@ -184,6 +186,7 @@ impl Family {
         Family::Concat,
         Family::UpsampleNearest,
         Family::Argmax,
+        Family::Requantize,
     ];
 
     /// The family of a convolution of `geom` (its layout picks the entry).
@@ -193,7 +196,7 @@ impl Family {
 
     /// A short name: `conv2d`, `conv2d_depthwise`, `transpose_conv2d`, `add`, `max_pool`,
     /// `upsample_bilinear`, `resample`, `softmax`, `bev_pool`, `lut`, `avg_pool`, `concat`,
-    /// `upsample_nearest`, `argmax`.
+    /// `upsample_nearest`, `argmax`, `requantize`.
     pub const fn name(self) -> &'static str {
         match self {
             Family::Conv2d(ConvLayout::General) => "conv2d",
@@ -210,6 +213,7 @@ impl Family {
             Family::Concat => "concat",
             Family::UpsampleNearest => "upsample_nearest",
             Family::Argmax => "argmax",
+            Family::Requantize => "requantize",
         }
     }
 
@@ -222,6 +226,7 @@ impl Family {
                 | Family::Concat
                 | Family::UpsampleNearest
                 | Family::Argmax
+                | Family::Requantize
         )
     }
 }
@@ -494,7 +499,8 @@ impl KernelTable {
             | Family::AvgPool
             | Family::Concat
             | Family::UpsampleNearest
-            | Family::Argmax => {}
+            | Family::Argmax
+            | Family::Requantize => {}
         }
         Ok(self)
     }
@@ -515,12 +521,13 @@ impl KernelTable {
             | Family::AvgPool
             | Family::Concat
             | Family::UpsampleNearest
-            | Family::Argmax => Kernel::Generic,
+            | Family::Argmax
+            | Family::Requantize => Kernel::Generic,
         }
     }
 
     /// Every entry, in [`Family::ALL`] order (to print the table).
-    pub fn entries(&self) -> [(Family, Kernel); 14] {
+    pub fn entries(&self) -> [(Family, Kernel); 15] {
         Family::ALL.map(|f| (f, self.kernel(f)))
     }
 
@@ -723,6 +730,31 @@ impl KernelTable {
             );
         }
         portable::bev_pool::bev_pool(tables, depth, feat, channels, params, output)
+    }
+
+    /// Accumulating BEV pooling with the table's kernel (the results of
+    /// [`crate::bev::pool::bev_pool_accumulate`]).
+    pub fn bev_pool_accumulate(
+        &self,
+        tables: &ValidPoolTables<'_>,
+        depth: &[i8],
+        feat: &[i8],
+        channels: usize,
+        zero_points: (i32, i32),
+        acc: &mut [i32],
+    ) -> Result<()> {
+        #[cfg(target_arch = "x86_64")]
+        if self.bev_pool == Kernel::Avx2 {
+            return super::x86_64::bev_pool::bev_pool_accumulate(
+                tables,
+                depth,
+                feat,
+                channels,
+                zero_points,
+                acc,
+            );
+        }
+        portable::bev_pool::bev_pool_accumulate(tables, depth, feat, channels, zero_points, acc)
     }
 }
 

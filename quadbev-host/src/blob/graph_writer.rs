@@ -451,6 +451,7 @@ impl GraphBuilder {
         let pool = BevPoolOp {
             kept: tables.ranks_depth.len(),
             intervals: tables.interval_starts.len(),
+            accumulate: false,
         };
         let mut op = Self::blank(OpParams::BevPool(pool), head, &[depth, feat], y);
         while !self.bev_tables.len().is_multiple_of(4) {
@@ -503,6 +504,17 @@ impl GraphBuilder {
             for &i in &op.inputs {
                 if let Some(x) = t.get_mut(i) {
                     x.last = x.last.max(k as u32);
+                }
+            }
+        }
+        // The one input an op may overwrite: an accumulating BEV pool's previous accumulator
+        // (the core's `Op::in_place_input`); the planner may give both the same bytes.
+        for (k, op) in self.ops.iter().enumerate() {
+            if let (OpParams::BevPool(p), [_, _, prev]) = (&op.params, op.inputs.as_slice()) {
+                if p.accumulate && t.get(*prev).is_some_and(|x| x.last == k as u32) {
+                    if let Some(x) = t.get_mut(op.output) {
+                        *x = x.overwriting(*prev);
+                    }
                 }
             }
         }

@@ -18,6 +18,7 @@ use crate::graph::Graph;
 use crate::outputs::{heads_section, DecodeSpec};
 use crate::quantize::calib::{CalibMethod, Calibrator};
 use crate::quantize::convert::{quantize_graph, QuantizeOptions, QuantizedGraph};
+use crate::quantize::stream::{stream_cameras, Schedule};
 use crate::rig::Rig;
 use crate::weights::Weights;
 use crate::{Error, Result};
@@ -33,6 +34,8 @@ pub struct BuildOptions {
     pub keep_all: bool,
     /// Show a progress bar over the calibration frames (stderr).
     pub progress: bool,
+    /// How the extractor runs the cameras ([`crate::quantize::stream`]).
+    pub schedule: Schedule,
 }
 
 impl Default for BuildOptions {
@@ -42,6 +45,7 @@ impl Default for BuildOptions {
             quantize: QuantizeOptions::default(),
             keep_all: false,
             progress: false,
+            schedule: Schedule::Batched,
         }
     }
 }
@@ -193,7 +197,10 @@ fn quantize_to_model(
 ) -> Result<BuiltModel> {
     let t1 = Instant::now();
     let core = src.tables.to_core_layout()?;
-    let q = quantize_graph(src.graph, src.weights, &core, ranges, &opts.quantize)?;
+    let mut q = quantize_graph(src.graph, src.weights, &core, ranges, &opts.quantize)?;
+    if opts.schedule == Schedule::Streamed {
+        q = stream_cameras(&q, &core)?;
+    }
     let plan = if opts.keep_all {
         q.builder.keep_all_plan()?
     } else {
@@ -206,6 +213,7 @@ fn quantize_to_model(
         src.weights_seed,
         calibration,
         opts.keep_all,
+        opts.schedule,
     );
     let names: Vec<&str> = q.outputs.iter().map(|(n, _)| n.as_str()).collect();
     let spec = DecodeSpec::from_config(&src.graph.config)?;
@@ -235,6 +243,7 @@ fn meta_of(
     weights_seed: Option<u64>,
     calibration: CalibrationInfo,
     keep_all: bool,
+    schedule: Schedule,
 ) -> ModelMeta {
     let named = |v: &[(String, usize)]| {
         v.iter()
@@ -257,6 +266,7 @@ fn meta_of(
         op_stages: q.op_stages.clone(),
         channel_gains: q.channel_gains.clone(),
         keep_all,
+        schedule,
     }
 }
 

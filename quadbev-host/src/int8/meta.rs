@@ -2,6 +2,7 @@
 //! of its graph inputs and head outputs) and Rig section (the rig JSON the BEV-pool tables
 //! were computed from). Firmware ignores both; the host checks them before it runs a blob.
 
+use crate::quantize::stream::{camera_input_name, Schedule};
 use quadbev_core::exec::graph::{Elem, Model};
 use quadbev_core::kernels::Nhwc;
 use quadbev_core::model::{Blob, SectionKind};
@@ -73,9 +74,21 @@ pub struct ModelMeta {
     pub channel_gains: std::collections::BTreeMap<usize, Vec<f32>>,
     /// Whether the blob uses the keep-all debug plan (every tensor readable after a frame).
     pub keep_all: bool,
+    /// How the extractor runs the cameras (absent in blobs written before the streamed
+    /// schedule existed: batched).
+    #[serde(default)]
+    pub schedule: Schedule,
 }
 
 impl ModelMeta {
+    /// Graph inputs that hold camera images: 1 (batched) or one per camera (streamed).
+    pub fn image_inputs(&self) -> usize {
+        match self.schedule {
+            Schedule::Batched => 1,
+            Schedule::Streamed => self.config.cameras,
+        }
+    }
+
     /// The JSON bytes.
     pub fn to_bytes(&self) -> Result<Vec<u8>> {
         serde_json::to_vec(self).map_err(|e| Error::format("model metadata", e))
@@ -143,13 +156,16 @@ impl ModelMeta {
                 shape(want)
             )))
         };
-        // Inputs: the images, then the warp grids.
+        // Inputs: the images (one batched input, or one per camera when streamed), then the
+        // warp grids.
         let history = cfg.frames - 1; // frames >= 1 (validated)
-        if g.input_count() != 1 + history || g.carry_count() != history {
+        let images = self.image_inputs();
+        if g.input_count() != images + history || g.carry_count() != history {
             return Err(meta_err(format!(
-                "`config.frames` = {} needs {history} warp-grid inputs and history carries; the graph has {} and {}",
+                "`config.frames` = {} needs {history} warp-grid inputs and history carries after {images} image input(s) ({} schedule); the graph has {} inputs and {} carries",
                 cfg.frames,
-                g.input_count().saturating_sub(1),
+                self.schedule.name(),
+                g.input_count(),
                 g.carry_count()
             )));
         }
@@ -162,10 +178,10 @@ impl ModelMeta {
         }
         for (k, named) in self.inputs.iter().enumerate() {
             let t = g.input(k).map_err(Error::blob)?;
-            let expect = if k == 0 {
-                "images.u8".to_string()
-            } else {
-                format!("warp_grid.{k}")
+            let expect = match self.schedule {
+                Schedule::Batched if k == 0 => "images.u8".to_string(),
+                Schedule::Streamed if k < images => camera_input_name(k),
+                _ => format!("warp_grid.{}", k + 1 - images),
             };
             if named.tensor != t || named.name != expect {
                 return Err(meta_err(format!(
@@ -174,8 +190,9 @@ impl ModelMeta {
                 )));
             }
             let d = desc(t, &format!("inputs[{k}]"))?;
-            if k == 0 {
-                let w = Nhwc::new(cfg.cameras, cfg.image_h, cfg.image_w, 3);
+            if k < images {
+                let n = if images == 1 { cfg.cameras } else { 1 };
+                let w = Nhwc::new(n, cfg.image_h, cfg.image_w, 3);
                 for (field, ok) in [
                     ("config.cameras", d.shape.n == w.n),
                     ("config.image_h", d.shape.h == w.h),

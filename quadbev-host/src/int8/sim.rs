@@ -315,8 +315,7 @@ impl HostModel {
             f.check(cfg)?;
             let pose = core_pose(&f.pose);
             let grids = history_grids(&grid, &poses, &pose, slots)?;
-            let mut inputs = vec![Input::Pixels(&f.pixels_nhwc)];
-            inputs.extend(grids.iter().map(|g| Input::I32(g)));
+            let inputs = frame_inputs(&self.meta, f, &grids)?;
             let mask = schedule(k);
             let mut stage_seconds: Vec<(String, f64)> = Vec::new();
             let mut started = Instant::now();
@@ -444,4 +443,30 @@ impl<'e> FrameResult<'e> {
         };
         HeadViews::from_views(view)
     }
+}
+
+/// The engine inputs of frame `f` for a model with Meta `meta`: the pixels (as one batched
+/// input, or one input per camera for the streamed schedule: camera `k`'s slice of the NHWC
+/// pixels), then the warp grids.
+pub fn frame_inputs<'f>(
+    meta: &ModelMeta,
+    f: &'f FrameData,
+    grids: &'f [Vec<i32>],
+) -> Result<Vec<Input<'f>>> {
+    let n = meta.image_inputs().max(1);
+    if !f.pixels_nhwc.len().is_multiple_of(n) {
+        return Err(Error::invalid(format!(
+            "{} pixels do not split into {n} camera images",
+            f.pixels_nhwc.len()
+        )));
+    }
+    let per = f.pixels_nhwc.len() / n;
+    let mut inputs: Vec<Input<'f>> = f
+        .pixels_nhwc
+        .chunks(per.max(1))
+        .map(Input::Pixels)
+        .collect();
+    inputs.truncate(n);
+    inputs.extend(grids.iter().map(|g| Input::I32(g)));
+    Ok(inputs)
 }

@@ -1,7 +1,9 @@
 //! Quantization on the host: activation-range calibration ([`calib`]), the int8 tables
-//! ([`lut`]) and the float graph to INT8 graph conversion ([`convert`]).
+//! ([`lut`]), the float graph to INT8 graph conversion ([`convert`]) and the camera-streamed
+//! schedule ([`stream`]).
 
 pub mod calib;
 pub mod convert;
 mod lower;
 pub mod lut;
+pub mod stream;

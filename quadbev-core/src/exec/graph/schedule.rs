@@ -200,7 +200,16 @@ fn live_at(e: &TensorEntry, step: u32) -> bool {
 
 impl LiveSet {
     /// Puts tensor `i` into the set at `step`; `false` when it overlaps a tensor still live.
-    fn enter(&mut self, t: &[TensorEntry], order: &[u16], i: usize, step: u32) -> bool {
+    /// `in_place`: the input the op at `step` may overwrite ([`Op::in_place_input`]); it may
+    /// overlap `i` only as exactly the same bytes and only when `step` is its last read.
+    fn enter(
+        &mut self,
+        t: &[TensorEntry],
+        order: &[u16],
+        i: usize,
+        step: u32,
+        in_place: Option<usize>,
+    ) -> bool {
         let me = &t[i];
         let r = usize::from(me.rank);
         for side in [LiveSet::below, LiveSet::above] {
@@ -209,7 +218,12 @@ impl LiveSet {
                 if !o.desc.overlaps(&me.desc) {
                     break;
                 }
-                if live_at(o, step) {
+                let overwritten = in_place == Some(usize::from(order[q]))
+                    && o.desc.offset == me.desc.offset
+                    && o.desc.len == me.desc.len
+                    && !o.desc.persistent
+                    && o.last == step;
+                if live_at(o, step) && !overwritten {
                     return false;
                 }
                 self.remove(q);
@@ -241,7 +255,7 @@ impl<'t> Sweep<'t> {
             order,
         };
         for (i, e) in t.iter().enumerate() {
-            if (e.desc.persistent || e.input) && !s.set.enter(t, order, i, 0) {
+            if (e.desc.persistent || e.input) && !s.set.enter(t, order, i, 0, None) {
                 return Err(rule(
                     "history or graph input overlaps another history or input tensor",
                 )
@@ -253,7 +267,11 @@ impl<'t> Sweep<'t> {
 
     /// Enters the output of `op`, the op at `step`.
     pub(super) fn output(&mut self, step: usize, op: &Op) -> Result<()> {
-        if self.set.enter(self.t, self.order, op.output, step as u32) {
+        let in_place = op.in_place_input();
+        if self
+            .set
+            .enter(self.t, self.order, op.output, step as u32, in_place)
+        {
             return Ok(());
         }
         Err(rule(

@@ -38,7 +38,12 @@
 //! | 9 Resample ([`ResampleOp`]) | x [, grid i32 tensor `n x oh x ow x 2`] | align_corners | quant `(m, shift)`; aux: grid in the Resample section when no grid input |
 //! | 10 Softmax (channels) | x | beta multiplier, left shift, diff_min | - |
 //! | 11 Argmax ([`ArgmaxOp`], channels) | x | classes `k` (0 = all `c`; `k` divides `c`, `<= 256`) | - (output u8 `n x h x w x c/k`) |
-//! | 12 BevPool ([`BevPoolOp`]) | depth `N x H x W x D` (softmax), feat `N x H x W x C` | kept points, intervals | quant `(m, shift)`; aux: tables in the BevPoolTables section (bytes) |
+//! | 12 BevPool ([`BevPoolOp`]) | depth `N x H x W x D` (softmax), feat `N x H x W x C` [, previous `i32` accumulator] | kept points, intervals, accumulate (0/1) | quant `(m, shift)` (whole mode only); aux: tables in the BevPoolTables section (bytes) |
+//! | 13 Requantize | x `i32`, zero point 0 | - | quant `(m, shift)` (output int8, same shape) |
+//!
+//! In place: an op's output never shares a byte with an input, except the previous
+//! accumulator of an accumulating BEV pool ([`Op::in_place_input`]), which may be the
+//! output's very bytes when the op is its last reader (the load's sweep checks both).
 //!
 //! [`Model::parse`]: super::graph::Model::parse
 
@@ -114,11 +119,13 @@ pub enum OpKind {
     Argmax = 11,
     /// BEVPoolV2 over precomputed tables.
     BevPool = 12,
+    /// `i32` to int8 requantization by one multiplier.
+    Requantize = 13,
 }
 
 impl OpKind {
     /// Every kind, in value order.
-    pub const ALL: [OpKind; 12] = [
+    pub const ALL: [OpKind; 13] = [
         OpKind::Conv2d,
         OpKind::TransposeConv2d,
         OpKind::Add,
@@ -131,6 +138,7 @@ impl OpKind {
         OpKind::Softmax,
         OpKind::Argmax,
         OpKind::BevPool,
+        OpKind::Requantize,
     ];
 
     /// The kind with value `v`.
@@ -153,6 +161,7 @@ impl OpKind {
             OpKind::Softmax => "softmax",
             OpKind::Argmax => "argmax",
             OpKind::BevPool => "bev_pool",
+            OpKind::Requantize => "requantize",
         }
     }
 }
@@ -186,6 +195,8 @@ pub enum OpParams {
     Argmax(ArgmaxOp),
     /// [`OpKind::BevPool`].
     BevPool(BevPoolOp),
+    /// [`OpKind::Requantize`]: the multiplier is the op's quant reference.
+    Requantize,
 }
 
 /// What is wrong with a parameter slot (the caller adds the op's place).
@@ -255,6 +266,7 @@ impl OpParams {
             OpParams::Softmax(_) => OpKind::Softmax,
             OpParams::Argmax(_) => OpKind::Argmax,
             OpParams::BevPool(_) => OpKind::BevPool,
+            OpParams::Requantize => OpKind::Requantize,
         }
     }
 
@@ -270,7 +282,7 @@ impl OpParams {
             OpParams::Softmax(p) => softmax::encode(p),
             OpParams::Argmax(p) => p.encode(),
             OpParams::BevPool(p) => p.encode(),
-            OpParams::Lut | OpParams::Concat => [0; PARAM_SLOTS],
+            OpParams::Lut | OpParams::Concat | OpParams::Requantize => [0; PARAM_SLOTS],
         }
     }
 
@@ -296,6 +308,10 @@ impl OpParams {
             OpKind::Softmax => OpParams::Softmax(softmax::decode(p)?),
             OpKind::Argmax => OpParams::Argmax(ArgmaxOp::decode(p)?),
             OpKind::BevPool => OpParams::BevPool(BevPoolOp::decode(p)?),
+            OpKind::Requantize => {
+                slots_zero(p, 0, PARAM_SLOTS)?;
+                OpParams::Requantize
+            }
         })
     }
 }
@@ -390,6 +406,16 @@ impl Op {
     /// The kind.
     pub const fn kind(&self) -> OpKind {
         self.params.kind()
+    }
+
+    /// The input this op may overwrite in place (its output then is that input's very
+    /// bytes): the previous accumulator of an accumulating BEV pool; `None` for every other
+    /// op.
+    pub fn in_place_input(&self) -> Option<usize> {
+        match &self.params {
+            OpParams::BevPool(p) => p.in_place_input(self),
+            _ => None,
+        }
     }
 
     /// The used input indices.
@@ -578,6 +604,7 @@ pub(crate) fn check(m: &Model<'_>, op: &Op) -> Result<usize> {
         OpParams::Softmax(p) => softmax::check(p, m, op),
         OpParams::Argmax(p) => p.check(m, op),
         OpParams::BevPool(p) => p.check(m, op),
+        OpParams::Requantize => bev_pool::requantize::check(m, op),
     }
 }
 
@@ -596,5 +623,6 @@ pub(crate) fn run(r: &mut RunCtx<'_, '_>, op: &Op) -> Result<()> {
         OpParams::Softmax(p) => softmax::run(p, r, op),
         OpParams::Argmax(p) => p.run(r, op),
         OpParams::BevPool(p) => p.run(r, op),
+        OpParams::Requantize => bev_pool::requantize::run(r, op),
     }
 }

@@ -14,7 +14,7 @@
 //! accumulator, so the outputs are those of [`crate::bev::pool::bev_pool`] bit for bit (the
 //! suite checks it).
 
-use crate::bev::pool::{check_call, BevPoolParams, ValidPoolTables};
+use crate::bev::pool::{check_accumulate, check_call, BevPoolParams, ValidPoolTables};
 use crate::error::Result;
 
 use super::requant::BlockRequant;
@@ -50,27 +50,20 @@ fn add_batch(acc: &mut [i32], feat: &[i8], p: &[i16], base: &[usize]) {
     }
 }
 
-/// BEV pooling; same contract and results as the reference [`crate::bev::pool::bev_pool`].
-#[inline(always)] // so that the x86_64 AVX2 entry point compiles this body with AVX2
-pub fn bev_pool(
+/// The exact per-cell sums of a pooling: for each interval and each block of up to
+/// [`CHANNEL_BLOCK`] channels, `sink(cell * channels + c0, sums)` with `sums[c] = sum over the
+/// run of (p_q - zp_p) * (f_q - zp_f)` for channels `c0 ..`. The caller checked the buffer
+/// lengths against the validated tables.
+#[inline(always)]
+fn cell_sums(
     tables: &ValidPoolTables<'_>,
     depth: &[i8],
     feat: &[i8],
     channels: usize,
-    params: &BevPoolParams,
-    output: &mut [i8],
-) -> Result<()> {
-    check_call(tables, depth, feat, channels, params, output)?;
-    output.fill(params.output_zero_point_i8());
-    let requant = BlockRequant::new(
-        params.multiplier,
-        params.rounding,
-        params.output_zero_point,
-        i8::MIN,
-        i8::MAX,
-    );
+    (zp_p, zp_f): (i32, i32),
+    mut sink: impl FnMut(usize, &[i32]),
+) {
     let t = tables.tables();
-    let (zp_p, zp_f) = (params.depth_zero_point, params.feat_zero_point);
     let mut acc = [0i32; CHANNEL_BLOCK];
     let mut batch_p = [0i16; BATCH];
     let mut batch_base = [0usize; BATCH];
@@ -81,14 +74,13 @@ pub fn bev_pool(
         .zip(t.interval_cells);
     for ((&start, &len), &cell) in intervals {
         // Validated: start + len <= kept, cell < nx * ny, every rank below its range, and the
-        // buffer lengths match the shape (check_call), so every slice below is in bounds.
+        // buffer lengths match the shape (the callers' checks), so every slice below is in
+        // bounds.
         let (s, e) = (start as usize, start as usize + len as usize);
         let (rd, rf) = (&t.ranks_depth[s..e], &t.ranks_feat[s..e]);
         let o = cell as usize * channels;
-        let out_cell = &mut output[o..o + channels];
-        for (b, out_block) in out_cell.chunks_mut(CHANNEL_BLOCK).enumerate() {
-            let c0 = b * CHANNEL_BLOCK;
-            let acc = &mut acc[..out_block.len()];
+        for c0 in (0..channels).step_by(CHANNEL_BLOCK) {
+            let acc = &mut acc[..CHANNEL_BLOCK.min(channels - c0)];
             acc.fill(0);
             let mut p_sum = 0i32;
             // Non-zero points gathered into a small batch, then added four at a time, so the
@@ -113,8 +105,53 @@ pub fn bev_pool(
             for a in acc.iter_mut() {
                 *a -= correction;
             }
-            requant.run(acc, out_block);
+            sink(o + c0, acc);
         }
     }
+}
+
+/// BEV pooling; same contract and results as the reference [`crate::bev::pool::bev_pool`].
+#[inline(always)] // so that the x86_64 AVX2 entry point compiles this body with AVX2
+pub fn bev_pool(
+    tables: &ValidPoolTables<'_>,
+    depth: &[i8],
+    feat: &[i8],
+    channels: usize,
+    params: &BevPoolParams,
+    output: &mut [i8],
+) -> Result<()> {
+    check_call(tables, depth, feat, channels, params, output)?;
+    output.fill(params.output_zero_point_i8());
+    let requant = BlockRequant::new(
+        params.multiplier,
+        params.rounding,
+        params.output_zero_point,
+        i8::MIN,
+        i8::MAX,
+    );
+    let zps = (params.depth_zero_point, params.feat_zero_point);
+    cell_sums(tables, depth, feat, channels, zps, |at, sums| {
+        requant.run(sums, &mut output[at..at + sums.len()]);
+    });
+    Ok(())
+}
+
+/// BEV pooling into an `i32` accumulator; same contract and results as the reference
+/// [`crate::bev::pool::bev_pool_accumulate`].
+#[inline(always)] // so that the x86_64 AVX2 entry point compiles this body with AVX2
+pub fn bev_pool_accumulate(
+    tables: &ValidPoolTables<'_>,
+    depth: &[i8],
+    feat: &[i8],
+    channels: usize,
+    zero_points: (i32, i32),
+    acc: &mut [i32],
+) -> Result<()> {
+    check_accumulate(tables, depth, feat, channels, acc)?;
+    cell_sums(tables, depth, feat, channels, zero_points, |at, sums| {
+        for (a, &s) in acc[at..at + sums.len()].iter_mut().zip(sums) {
+            *a = a.wrapping_add(s);
+        }
+    });
     Ok(())
 }
