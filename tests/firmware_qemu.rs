@@ -26,6 +26,7 @@ use std::process::{Command, Stdio};
 
 use quadbev_host::firmware_case::stand_in::StandIn;
 use quadbev_host::firmware_case::{round_robin_schedule, FirmwareCase, FrameReport};
+use quadbev_host::quantize::stream::Schedule;
 
 const QEMU: &str = "qemu-system-arm";
 /// Seconds a QEMU run may take before it counts as hung.
@@ -170,7 +171,12 @@ fn compare(what: &str, got: &[FrameReport], want: &[FrameReport]) {
 
 /// The case, the host's reports and the written case directory.
 fn prepare() -> (FirmwareCase, Vec<FrameReport>, PathBuf) {
-    let case = FirmwareCase::for_firmware().expect("firmware case");
+    prepare_with(Schedule::Batched)
+}
+
+/// [`prepare`] for the model built at `schedule`.
+fn prepare_with(schedule: Schedule) -> (FirmwareCase, Vec<FrameReport>, PathBuf) {
+    let case = FirmwareCase::for_firmware_with(schedule).expect("firmware case");
     let want = case
         .host_digests(round_robin_schedule)
         .expect("host digests");
@@ -296,6 +302,44 @@ fn firmware_under_qemu_is_bit_exact_with_the_host() {
     assert_eq!(code, Some(2), "corrupt blob: exit code\n{stdout}");
     assert!(stdout.contains("error=Blob"), "{stdout}");
     assert!(!stdout.contains("frame="), "{stdout}");
+}
+
+/// The camera-streamed `tiny` model (`quadbev quantize --schedule streamed`) on the firmware:
+/// every frame's report equal to the host engine's on the same blob, and equal to the batched
+/// model's host reports (the schedules give the same bytes); prints the RAM the run needs
+/// (arena, conv scratch, stack peak) for the README's table.
+#[test]
+#[ignore = "builds the firmware (minutes cold); CI runs it with --release --ignored"]
+fn streamed_firmware_under_qemu_is_bit_exact_with_the_host_and_the_batched_schedule() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    require_qemu();
+    let (case, want, case_dir) = prepare_with(Schedule::Streamed);
+    let batched = FirmwareCase::for_firmware()
+        .and_then(|c| c.host_digests(round_robin_schedule))
+        .expect("batched host digests");
+    assert_eq!(want, batched, "streamed and batched host reports");
+    let fw_target = root().join("target").join("firmware");
+    build_firmware(&case_dir, &fw_target, false);
+    let elf = fw_target
+        .join("thumbv7em-none-eabihf")
+        .join("release")
+        .join("quadbev-fw");
+    let lines = run_qemu(&elf, true);
+    compare("streamed", &reports(&lines), &want);
+    let c = fields(&lines, "case=");
+    let s = fields(&lines, "summary variant=static");
+    let (arena, scratch, stack) = (
+        field(&c, "arena"),
+        2 * field(&c, "scratch_i16"),
+        field(&s, "stack_peak"),
+    );
+    eprintln!(
+        "firmware `{}`: arena {arena} + conv scratch {scratch} + stack peak {stack} = {} bytes \
+         (decoder buffers: see `arm-none-eabi-size`), {} instructions per frame",
+        case.name,
+        arena + scratch + stack,
+        field(&s, "total_ticks") * INSTRUCTIONS_PER_TICK / want.len().max(1) as u64
+    );
 }
 
 #[test]

@@ -170,7 +170,8 @@ fn every_kind_has_one_value_and_name() {
         assert!(OpKind::ALL[..k].iter().all(|o| o.name() != kind.name()));
     }
     assert_eq!(OpKind::from_u8(0), None);
-    assert_eq!(OpKind::from_u8(13), None);
+    let past = OpKind::ALL.len() as u8 + 1;
+    assert_eq!(OpKind::from_u8(past), None);
 }
 
 /// Hand-worked corruptions of a conv record and the rule each one names.

@@ -55,7 +55,12 @@ pub fn run_demo(out: &Path, frames: usize, progress: bool) -> Result<DemoReport>
     let net = recipe.float_net()?;
     let built = recipe.build(&net)?;
     let model = HostModel::from_bytes(&built.blob)?;
-    let plan = plan_report(&net.graph.config.name, &built.graph.builder, &built.plan)?;
+    let plan = plan_report(
+        &net.graph.config.name,
+        built.meta.schedule,
+        &built.graph,
+        &built.plan,
+    )?;
     let held_out = scene_frames(DEMO_SCENE_SEED, frames, &net.rig)?;
     let exec = Executor::new(&net.graph, &net.weights, &net.tables)?;
     let spec = DecodeSpec::from_config(&net.graph.config)?;

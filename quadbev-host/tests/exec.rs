@@ -561,6 +561,49 @@ fn planned_arena_gives_the_same_head_outputs_and_is_smaller() {
     }
 }
 
+/// A LUT may write its output over its input's very bytes when it is the input's last reader
+/// (`Op::in_place_input`): the keep-all layout with the lut's output moved onto its input
+/// loads and gives the golden head outputs, frame after frame, on both kernel paths; an add
+/// (not an in-place kind) over its input is refused.
+#[test]
+fn lut_in_place_gives_the_same_outputs() {
+    let net = build(5);
+    let mut offsets = Vec::new();
+    let mut end = 0usize;
+    for t in &net.b.tensors {
+        offsets.push(end);
+        end += t.bytes().div_ceil(16) * 16;
+    }
+    let id = &net.ids;
+    let mut add_over = offsets.clone();
+    add_over[id.a] = add_over[id.c2]; // the add's output over its input c2
+    assert!(Owned::new(net.b.payloads(&add_over, end).unwrap())
+        .model()
+        .is_err());
+    offsets[id.l] = offsets[id.a];
+    for path in [ExecPath::Dispatch, ExecPath::Reference] {
+        let mut owned = Owned::new(net.b.payloads(&offsets, end).unwrap());
+        let model = owned.model().unwrap();
+        let mut buf = Buffers::new(&model);
+        let mut e = buf.engine(model);
+        e.set_path(path);
+        let mut hist = vec![-128i8; 72];
+        for k in 0..3 {
+            let (img, grid) = frame_inputs(5, k);
+            let want = golden(&net, &img, &grid, &hist);
+            run(&mut e, 5, k, HeadMask::ALL);
+            for &o in &net.b.outputs {
+                assert_eq!(
+                    e.tensor(o).unwrap(),
+                    &want[o][..],
+                    "{path:?} frame {k} t{o}"
+                );
+            }
+            hist = want[id.p].clone();
+        }
+    }
+}
+
 #[test]
 fn dispatch_equals_reference_bit_for_bit() {
     for seed in 10..16u64 {
@@ -1035,7 +1078,15 @@ fn every_validated_corruption_is_an_error() {
         .model()
         .is_err());
     let mut o = base.clone();
-    o[id.l] = o[id.a]; // lut in place over its input
+    // The lut in place over its input: allowed by itself (`lut_in_place_gives_the_same_outputs`),
+    // but here the planned layout has the pool's output, written while the lut's output is
+    // still to be read, over the lut's input.
+    o[id.l] = o[id.a];
+    assert!(Owned::new(net.b.payloads(&o, arena).unwrap())
+        .model()
+        .is_err());
+    let mut o = base.clone();
+    o[id.l] = o[id.a] + 16; // partly over its input: never allowed
     assert!(Owned::new(net.b.payloads(&o, arena).unwrap())
         .model()
         .is_err());

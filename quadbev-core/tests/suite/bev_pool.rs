@@ -418,3 +418,89 @@ fn validation_matches_oracle_on_garbage() {
         "{valid:?} {invalid:?}"
     );
 }
+
+/// The camera-streamed pooling: a case's points split by camera (each camera's tables with
+/// `cameras = 1`, pixels re-indexed), accumulated camera after camera into one `i32`
+/// accumulator by the reference `bev_pool_accumulate` and by every accumulating kernel of the
+/// table, then requantized once, equals the whole pooling over the batched tables bit for
+/// bit; the accumulators of every kernel equal the reference's after every camera.
+#[test]
+fn per_camera_accumulation_equals_the_whole_pool() {
+    let mut runner = TestRunner::new_with_rng(
+        Config::with_cases(harness::cases(300)),
+        TestRng::from_seed(RngAlgorithm::ChaCha, &[0x15; 32]),
+    );
+    let kernels = table_candidates("bev_pool_accumulate", Family::BevPool, |t, c: &Acc, o| {
+        let v = c.tables.as_ref().validate(c.shape)?;
+        t.bev_pool_accumulate(&v, &c.depth, &c.feat, c.channels, c.zps, o)
+    });
+    let strategy = (shape(), 1usize..=40, params()).prop_flat_map(|(shape, channels, p)| {
+        let pixels = shape.cameras * shape.feat_h * shape.feat_w;
+        (
+            points(shape),
+            data(pixels * shape.depth_bins),
+            data(pixels * channels),
+        )
+            .prop_map(move |(pts, depth, feat)| (shape, channels, p.0, pts, depth, feat))
+    });
+    runner
+        .run(&strategy, |(shape, channels, params, pts, depth, feat)| {
+            let whole = Tables::from_points(&shape, &pts);
+            let t = whole.as_ref().validate(shape).unwrap();
+            let mut want = vec![0x55i8; shape.nx * shape.ny * channels];
+            pool::bev_pool(&t, &depth, &feat, channels, &params, &mut want).unwrap();
+            let one = PoolShape {
+                cameras: 1,
+                ..shape
+            };
+            let hw = shape.feat_h * shape.feat_w;
+            let mut acc = vec![0i32; want.len()];
+            let mut accs: Vec<Vec<i32>> = vec![vec![0; want.len()]; kernels.len()];
+            for cam in 0..shape.cameras {
+                let mine: Vec<(usize, usize, usize)> = pts
+                    .iter()
+                    .filter(|p| p.0 / hw == cam)
+                    .map(|&(pix, bin, cell)| (pix - cam * hw, bin, cell))
+                    .collect();
+                let c = Acc {
+                    shape: one,
+                    channels,
+                    tables: Tables::from_points(&one, &mine),
+                    depth: depth[cam * hw * shape.depth_bins..(cam + 1) * hw * shape.depth_bins]
+                        .to_vec(),
+                    feat: feat[cam * hw * channels..(cam + 1) * hw * channels].to_vec(),
+                    zps: (params.depth_zero_point, params.feat_zero_point),
+                };
+                let v = c.tables.as_ref().validate(one).unwrap();
+                pool::bev_pool_accumulate(&v, &c.depth, &c.feat, channels, c.zps, &mut acc)
+                    .unwrap();
+                for (k, a) in kernels.iter().zip(&mut accs) {
+                    (k.run)(&c, a).unwrap();
+                    prop_assert_eq!(&*a, &acc, "{} after camera {}", k.name, cam);
+                }
+            }
+            let mut got = vec![0x33i8; want.len()];
+            pool::requantize_accumulator(
+                &acc,
+                params.multiplier,
+                params.rounding,
+                params.output_zero_point,
+                &mut got,
+            )
+            .unwrap();
+            prop_assert_eq!(got, want);
+            Ok(())
+        })
+        .unwrap();
+}
+
+/// One camera's accumulation case.
+#[derive(Debug, Clone)]
+struct Acc {
+    shape: PoolShape,
+    channels: usize,
+    tables: Tables,
+    depth: Vec<i8>,
+    feat: Vec<i8>,
+    zps: (i32, i32),
+}

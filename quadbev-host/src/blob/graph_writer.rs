@@ -507,14 +507,24 @@ impl GraphBuilder {
                 }
             }
         }
-        // The one input an op may overwrite: an accumulating BEV pool's previous accumulator
-        // (the core's `Op::in_place_input`); the planner may give both the same bytes.
+        // The one input an op may overwrite (the core's `Op::in_place_input`): an accumulating
+        // BEV pool's previous accumulator, a LUT's input; offered to the planner, which may
+        // give both the same bytes, when the op is the input's last reader and the input is
+        // no graph input.
         for (k, op) in self.ops.iter().enumerate() {
-            if let (OpParams::BevPool(p), [_, _, prev]) = (&op.params, op.inputs.as_slice()) {
-                if p.accumulate && t.get(*prev).is_some_and(|x| x.last == k as u32) {
-                    if let Some(x) = t.get_mut(op.output) {
-                        *x = x.overwriting(*prev);
-                    }
+            let prev = match (&op.params, op.inputs.as_slice()) {
+                (OpParams::BevPool(p), [_, _, prev]) if p.accumulate => *prev,
+                (OpParams::Lut, [x]) => *x,
+                _ => continue,
+            };
+            let ok = t
+                .get(prev)
+                .is_some_and(|x| x.last == k as u32 && !x.persistent)
+                && !self.inputs.contains(&prev)
+                && t.get(prev).map(|x| x.size) == t.get(op.output).map(|x| x.size);
+            if ok {
+                if let Some(x) = t.get_mut(op.output) {
+                    *x = x.overwriting(prev);
                 }
             }
         }

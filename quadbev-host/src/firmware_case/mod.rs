@@ -151,9 +151,20 @@ impl FirmwareCase {
     /// The case the firmware check runs: the built-in `tiny` model (the blob `quadbev
     /// quantize --preset tiny` writes) over 4 frames of synthetic scene 3.
     pub fn for_firmware() -> Result<Self> {
-        let r = crate::int8::build::Recipe::builtin(NetConfig::tiny());
+        Self::for_firmware_with(crate::quantize::stream::Schedule::Batched)
+    }
+
+    /// [`FirmwareCase::for_firmware`] with the model built at `schedule` (the streamed one
+    /// embeds one image input per camera; its case is named `tiny-streamed`).
+    pub fn for_firmware_with(schedule: crate::quantize::stream::Schedule) -> Result<Self> {
+        let mut r = crate::int8::build::Recipe::builtin(NetConfig::tiny());
+        r.options.schedule = schedule;
         let built = r.build(&r.float_net()?)?;
-        Self::tiny(built.blob, 4)
+        let mut case = Self::tiny(built.blob, 4)?;
+        if schedule == crate::quantize::stream::Schedule::Streamed {
+            case.name = "tiny-streamed".into();
+        }
+        Ok(case)
     }
 
     /// The case of a `tiny` INT8 model blob (as the quantizer writes it: inputs `images` i8
@@ -166,14 +177,30 @@ impl FirmwareCase {
     pub fn tiny(blob: Vec<u8>, frames: usize) -> Result<Self> {
         let cfg = NetConfig::tiny();
         let rig = Rig::nuscenes_like(cfg.image_w as u32, cfg.image_h as u32);
+        // The image inputs: one batched (`images.u8`) or one per camera (streamed schedule),
+        // whatever the graph has before its warp grids.
+        let slots = cfg.frames.saturating_sub(1);
+        let images = {
+            let aligned = AlignedBlob::from_bytes(&blob);
+            let b = Blob::parse(aligned.as_bytes())?;
+            let mut buffers = LoadBuffers::for_blob(&b)?;
+            let m = buffers.load(&b)?;
+            m.input_count().saturating_sub(slots).max(1)
+        };
         let mut poses = Vec::with_capacity(frames);
         let mut out = Vec::with_capacity(frames);
         for fr in scene_frames(3, frames, &rig)? {
             fr.check(&cfg)?;
             // What `Input::Pixels` stores: pixel - 128.
-            let image = fr.pixels_nhwc.iter().map(|&p| (p ^ 0x80) as i8).collect();
+            let image: Vec<i8> = fr.pixels_nhwc.iter().map(|&p| (p ^ 0x80) as i8).collect();
             poses.push(core_pose(&fr.pose));
-            out.push(vec![InputData::I8(image)]);
+            let per = image.len() / images;
+            out.push(
+                image
+                    .chunks(per.max(1))
+                    .map(|c| InputData::I8(c.to_vec()))
+                    .collect(),
+            );
         }
         Ok(Self {
             name: "tiny".into(),

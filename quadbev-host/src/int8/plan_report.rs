@@ -6,7 +6,9 @@
 use memory_plan::{Options, Placement, Pool, Problem, Tensor};
 use quadbev_core::exec::graph::Head;
 
-use crate::blob::graph_writer::{GraphBuilder, GraphPlan};
+use crate::blob::graph_writer::GraphPlan;
+use crate::quantize::convert::QuantizedGraph;
+use crate::quantize::stream::Schedule;
 use crate::{Error, Result};
 
 /// One part of the network (the shared extractor or a head).
@@ -27,6 +29,8 @@ pub struct PartPlan {
 pub struct PlanReport {
     /// Network.
     pub network: String,
+    /// Schedule (`batched`, `streamed`).
+    pub schedule: String,
     /// Bytes of the planned arena.
     pub arena_bytes: usize,
     /// Peak of live bytes over the schedule.
@@ -47,6 +51,85 @@ pub struct PlanReport {
     pub ops: usize,
     /// Per part.
     pub parts: Vec<PartPlan>,
+    /// Where the live bytes peak.
+    pub peak: Peak,
+}
+
+/// The step where the live bytes of a schedule peak (the lower bound) and what is live there.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Peak {
+    /// Schedule position of the op.
+    pub step: usize,
+    /// Its stage (the float graph's stage name).
+    pub stage: String,
+    /// Live bytes at that step (persistent tensors included).
+    pub live_bytes: usize,
+    /// The largest live tensors there `(name, bytes)`, largest first (at most 6).
+    pub largest: Vec<(String, usize)>,
+}
+
+/// The peak of `plan`'s live bytes over the schedule of `q`.
+fn peak_of(q: &QuantizedGraph, plan: &GraphPlan) -> Peak {
+    let steps = q.builder.ops.len().max(1);
+    let mut live = vec![0usize; steps + 1];
+    let mut persistent = 0usize;
+    for t in &plan.tensors {
+        if t.persistent {
+            persistent += t.size;
+            continue;
+        }
+        let (a, b) = (t.first as usize, (t.last as usize).min(steps - 1));
+        if a <= b {
+            live[a] += t.size;
+            live[b + 1] -= t.size;
+        }
+    }
+    // An in-place output placed over its input shares that input's bytes at its first step.
+    let same = |i: usize, j: usize| {
+        plan.placements.get(i).map(|p| (p.pool, p.offset))
+            == plan.placements.get(j).map(|p| (p.pool, p.offset))
+    };
+    for (i, t) in plan.tensors.iter().enumerate() {
+        if let Some(src) = t.in_place_of.filter(|&j| same(i, j)) {
+            let a = t.first as usize;
+            if a < steps {
+                live[a] -= plan.tensors[src].size;
+                live[a + 1] += plan.tensors[src].size;
+            }
+        }
+    }
+    let (mut best, mut at, mut run) = (0usize, 0usize, 0usize);
+    for (k, d) in live.iter().take(steps).enumerate() {
+        run += d;
+        if run > best {
+            (best, at) = (run, k);
+        }
+    }
+    let mut largest: Vec<(String, usize)> =
+        plan.tensors
+            .iter()
+            .enumerate()
+            .filter(|(i, t)| {
+                let shadowed = plan.tensors.iter().enumerate().any(|(o, u)| {
+                    u.in_place_of == Some(*i) && u.first as usize == at && same(o, *i)
+                });
+                t.persistent || (t.first as usize <= at && at <= t.last as usize && !shadowed)
+            })
+            .map(|(i, t)| {
+                (
+                    q.names.get(i).cloned().unwrap_or_else(|| format!("t{i}")),
+                    t.size,
+                )
+            })
+            .collect();
+    largest.sort_by(|a, b| b.1.cmp(&a.1).then_with(|| a.0.cmp(&b.0)));
+    largest.truncate(6);
+    Peak {
+        step: at,
+        stage: q.op_stages.get(at).cloned().unwrap_or_default(),
+        live_bytes: best + persistent,
+        largest,
+    }
 }
 
 fn part_name(h: Head) -> &'static str {
@@ -77,7 +160,13 @@ fn plan_arena(tensors: &[Tensor]) -> Result<usize> {
 }
 
 /// The report of `builder` planned as `plan`.
-pub fn plan_report(network: &str, builder: &GraphBuilder, plan: &GraphPlan) -> Result<PlanReport> {
+pub fn plan_report(
+    network: &str,
+    schedule: Schedule,
+    q: &QuantizedGraph,
+    plan: &GraphPlan,
+) -> Result<PlanReport> {
+    let builder = &q.builder;
     let tensors = &plan.tensors;
     let naive: usize = tensors.iter().map(|t| t.size).sum();
     let persistent: usize = tensors
@@ -94,11 +183,19 @@ pub fn plan_report(network: &str, builder: &GraphBuilder, plan: &GraphPlan) -> R
     }
     let mut parts = Vec::new();
     for h in [Head::Shared, Head::Det, Head::Map, Head::Lane, Head::Occ] {
-        let mine: Vec<Tensor> = tensors
+        // The part's tensors, their in-place inputs renumbered (or dropped: an input of
+        // another part).
+        let idx: Vec<usize> = (0..tensors.len()).filter(|&i| owner[i] == h).collect();
+        let mut renum = vec![None; tensors.len()];
+        for (k, &i) in idx.iter().enumerate() {
+            renum[i] = Some(k);
+        }
+        let mine: Vec<Tensor> = idx
             .iter()
-            .zip(&owner)
-            .filter(|(_, &o)| o == h)
-            .map(|(t, _)| *t)
+            .map(|&i| Tensor {
+                in_place_of: tensors[i].in_place_of.and_then(|p| renum[p]),
+                ..tensors[i]
+            })
             .collect();
         if mine.is_empty() {
             continue;
@@ -113,6 +210,7 @@ pub fn plan_report(network: &str, builder: &GraphBuilder, plan: &GraphPlan) -> R
     let separate: usize = parts.iter().map(|p| p.arena_bytes).sum();
     Ok(PlanReport {
         network: network.into(),
+        schedule: schedule.name().into(),
         arena_bytes: plan.arena_bytes,
         lower_bound_bytes: plan.lower_bound,
         ratio_to_lower_bound: plan.arena_bytes as f64 / plan.lower_bound.max(1) as f64,
@@ -123,6 +221,7 @@ pub fn plan_report(network: &str, builder: &GraphBuilder, plan: &GraphPlan) -> R
         tensors: tensors.len(),
         ops: builder.ops.len(),
         parts,
+        peak: peak_of(q, plan),
     })
 }
 
@@ -131,8 +230,8 @@ impl PlanReport {
     pub fn table(&self) -> String {
         let mib = |b: usize| b as f64 / 1048576.0;
         let mut s = format!(
-            "memory plan of `{}`: {} tensors, {} ops\n",
-            self.network, self.tensors, self.ops
+            "memory plan of `{}` ({} schedule): {} tensors, {} ops\n",
+            self.network, self.schedule, self.tensors, self.ops
         );
         s += &format!(
             "  arena            {:>12} bytes  {:>8.2} MiB  ({:.3}x the lower bound)\n",
@@ -172,6 +271,78 @@ impl PlanReport {
                 p.part, p.tensors, p.naive_bytes, p.arena_bytes
             );
         }
+        s += &self.peak.line();
         s
+    }
+}
+
+impl PlanReport {
+    /// Several plans of one network (e.g. the batched and the streamed schedule) side by side,
+    /// the first as the reference of the ratio column.
+    pub fn side_by_side(plans: &[PlanReport]) -> String {
+        let Some(first) = plans.first() else {
+            return String::new();
+        };
+        let mut s = format!("memory plans of `{}`, bytes\n", first.network);
+        s += &format!("  {:<22}", "");
+        for p in plans {
+            s += &format!(" {:>14}", p.schedule);
+        }
+        if let (true, Some(last)) = (plans.len() > 1, plans.last()) {
+            s += &format!(" {:>18}", format!("{} / {}", first.schedule, last.schedule));
+        }
+        s += "\n";
+        let mut row = |name: &str, get: &dyn Fn(&PlanReport) -> usize| {
+            s += &format!("  {name:<22}");
+            for p in plans {
+                s += &format!(" {:>14}", get(p));
+            }
+            let (a, b) = (get(first), plans.last().map_or(0, get));
+            if plans.len() > 1 && b > 0 {
+                s += &format!(" {:>17.2}x", a as f64 / b as f64);
+            }
+            s += "\n";
+        };
+        row("arena", &|p| p.arena_bytes);
+        row("lower bound", &|p| p.lower_bound_bytes);
+        row("naive (no reuse)", &|p| p.naive_bytes);
+        row("persistent (history)", &|p| p.persistent_bytes);
+        for part in ["shared", "det", "map", "lane", "occ"] {
+            row(&format!("{part} alone"), &|p| {
+                p.parts
+                    .iter()
+                    .find(|x| x.part == part)
+                    .map_or(0, |x| x.arena_bytes)
+            });
+        }
+        row("tensors", &|p| p.tensors);
+        row("ops", &|p| p.ops);
+        for p in plans {
+            s += &format!("  {}: {}", p.schedule, p.peak.line().trim_start());
+        }
+        s += "  (arena / lower bound:";
+        for p in plans {
+            s += &format!(" {} {:.3}x", p.schedule, p.ratio_to_lower_bound);
+        }
+        s += ")\n";
+        s
+    }
+}
+
+impl Peak {
+    /// One line for the tables.
+    pub fn line(&self) -> String {
+        let list: Vec<String> = self
+            .largest
+            .iter()
+            .map(|(n, b)| format!("{n} {b}"))
+            .collect();
+        format!(
+            "  peak {} bytes at op {} ({}): {}\n",
+            self.live_bytes,
+            self.step,
+            self.stage,
+            list.join(", ")
+        )
     }
 }

@@ -1,5 +1,6 @@
 //! [`OpKind::Lut`](super::OpKind::Lut): a 256-entry table (the activations: SiLU, sigmoid,
-//! ...), indexed by the input byte.
+//! ...), indexed by the input byte. It may run in place: its output the very bytes of its
+//! input when it is the input's last reader ([`super::Op::in_place_input`]).
 
 use super::{Op, Refs};
 use crate::error::{Error, Result};
@@ -20,8 +21,34 @@ pub(super) fn check(m: &Model<'_>, op: &Op) -> Result<usize> {
 }
 
 pub(super) fn run(r: &mut RunCtx<'_, '_>, op: &Op) -> Result<()> {
-    let (_, xin) = r.input(op, 0)?;
     let lut = r.model.lut(op)?;
+    let (x, y) = (r.model.tensor(op.inputs[0])?, r.output_desc(op)?);
+    if x.offset == y.offset && x.len == y.len {
+        // In place (`Op::in_place_input`, proven at load: this op is the input's last
+        // reader): each byte is read before it is written, by the same iteration.
+        #[cfg(feature = "threads")]
+        if let Some(par) = r.par.as_mut() {
+            let n = r.out.len();
+            let parts = par.parts(n, (n as u64).saturating_mul(32));
+            if parts > 1 {
+                return par.run(
+                    parts,
+                    n,
+                    1,
+                    r.out,
+                    (),
+                    |_| Ok(()),
+                    |_, out, _| {
+                        kernels::lut::apply_lut_in_place(out, lut);
+                        Ok(())
+                    },
+                );
+            }
+        }
+        kernels::lut::apply_lut_in_place(r.out, lut);
+        return Ok(());
+    }
+    let (_, xin) = r.input(op, 0)?;
     #[cfg(feature = "threads")]
     if let Some(par) = r.par.as_mut() {
         // Elementwise: split by element ranges (a table look-up an element: measured about

@@ -42,8 +42,9 @@
 //! | 13 Requantize | x `i32`, zero point 0 | - | quant `(m, shift)` (output int8, same shape) |
 //!
 //! In place: an op's output never shares a byte with an input, except the previous
-//! accumulator of an accumulating BEV pool ([`Op::in_place_input`]), which may be the
-//! output's very bytes when the op is its last reader (the load's sweep checks both).
+//! accumulator of an accumulating BEV pool and the input of a LUT ([`Op::in_place_input`]),
+//! which may be the output's very bytes when the op is its last reader (the load's sweep
+//! checks both).
 //!
 //! [`Model::parse`]: super::graph::Model::parse
 
@@ -409,11 +410,12 @@ impl Op {
     }
 
     /// The input this op may overwrite in place (its output then is that input's very
-    /// bytes): the previous accumulator of an accumulating BEV pool; `None` for every other
-    /// op.
+    /// bytes): the previous accumulator of an accumulating BEV pool, the input of a LUT;
+    /// `None` for every other op.
     pub fn in_place_input(&self) -> Option<usize> {
         match &self.params {
             OpParams::BevPool(p) => p.in_place_input(self),
+            OpParams::Lut => Some(self.inputs[0]),
             _ => None,
         }
     }

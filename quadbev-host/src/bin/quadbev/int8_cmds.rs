@@ -21,6 +21,7 @@ use quadbev_host::scene::input::load_camera_images;
 use quadbev_host::{write_atomically, write_files_atomically, Error, Result};
 
 use crate::{Net, WeightArgs};
+use quadbev_host::quantize::stream::Schedule;
 
 /// How a model is built from the float network.
 #[derive(Args, Clone)]
@@ -47,9 +48,19 @@ pub struct RecipeArgs {
     /// Keep every tensor in its own bytes (debug plan for per-tensor validation).
     #[arg(long)]
     pub keep_all: bool,
+    /// How the extractor runs the cameras: batched (all six as one batch) or streamed (one
+    /// camera at a time into an i32 BEV accumulator: the same outputs in a smaller arena).
+    /// Default batched; `plan` without it shows both side by side.
+    #[arg(long)]
+    pub schedule: Option<String>,
 }
 
 impl RecipeArgs {
+    /// The schedule asked for with `--schedule`, if any.
+    pub fn schedule(&self) -> Result<Option<Schedule>> {
+        self.schedule.as_deref().map(Schedule::parse).transpose()
+    }
+
     /// The recipe.
     pub fn recipe(&self) -> Result<Recipe> {
         let cfg = crate::load_config(&self.net)?;
@@ -80,6 +91,7 @@ impl RecipeArgs {
             method: self.method.parse::<CalibMethod>()?,
             keep_all: self.keep_all,
             progress: true,
+            schedule: self.schedule()?.unwrap_or_default(),
             ..BuildOptions::default()
         };
         Ok(r)
@@ -449,6 +461,22 @@ pub fn run(a: &RunArgs<'_>) -> Result<()> {
     Ok(())
 }
 
+/// The plan reports of `quadbev plan`: a model file's (its own schedule), or a preset's
+/// uncalibrated model (same plan as a calibrated one) at `--schedule`, or at both schedules
+/// (batched first) when none is given.
+pub fn plans_of(model: Option<&Path>, recipe: &RecipeArgs) -> Result<Vec<PlanReport>> {
+    if model.is_some() || recipe.schedule.is_some() {
+        return Ok(vec![plan_of(model, recipe)?]);
+    }
+    let mut out = Vec::new();
+    for s in [Schedule::Batched, Schedule::Streamed] {
+        let mut r = recipe.clone();
+        r.schedule = Some(s.name().to_string());
+        out.push(plan_of(None, &r)?);
+    }
+    Ok(out)
+}
+
 /// The plan report of a model file, or of a preset's uncalibrated model (same plan).
 pub fn plan_of(model: Option<&Path>, recipe: &RecipeArgs) -> Result<PlanReport> {
     let built = match model {
@@ -470,6 +498,7 @@ pub fn plan_of(model: Option<&Path>, recipe: &RecipeArgs) -> Result<PlanReport> 
                 &net,
                 &BuildOptions {
                     keep_all: m.meta.keep_all,
+                    schedule: m.meta.schedule,
                     ..BuildOptions::default()
                 },
             )?;
@@ -494,7 +523,12 @@ pub fn plan_of(model: Option<&Path>, recipe: &RecipeArgs) -> Result<PlanReport> 
             uncalibrated_model(&r.float_net()?, &r.options)?
         }
     };
-    plan_report(&built.meta.config.name, &built.graph.builder, &built.plan)
+    plan_report(
+        &built.meta.config.name,
+        built.meta.schedule,
+        &built.graph,
+        &built.plan,
+    )
 }
 
 /// Options of `quadbev validate`.

@@ -598,11 +598,23 @@ fn run(cli: Cli) -> Result<()> {
             recipe,
             json,
         } => {
-            let r = int8_cmds::plan_of(model.as_deref(), &recipe)?;
-            if json {
-                outln!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
-            } else {
-                out!("{}", r.table());
+            let r = int8_cmds::plans_of(model.as_deref(), &recipe)?;
+            match (json, r.as_slice()) {
+                (true, [one]) => {
+                    outln!("{}", serde_json::to_string_pretty(one).unwrap_or_default())
+                }
+                (true, many) => {
+                    let v: serde_json::Map<String, serde_json::Value> = many
+                        .iter()
+                        .map(|p| (p.schedule.clone(), serde_json::json!(p)))
+                        .collect();
+                    outln!("{}", serde_json::to_string_pretty(&v).unwrap_or_default())
+                }
+                (false, [one]) => out!("{}", one.table()),
+                (false, many) => out!(
+                    "{}",
+                    quadbev_host::int8::plan_report::PlanReport::side_by_side(many)
+                ),
             }
         }
         Cmd::Inspect { model, json } => {
