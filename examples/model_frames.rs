@@ -3,10 +3,11 @@
 //! sequence (history carried), the frame's GMAC, the time to build the model.
 //!
 //! `cargo run --release --example model_frames -- [--preset tiny|paper] [--frames N]
-//! [--heads all|round-robin] [--threads N]`
+//! [--heads all|round-robin] [--threads N] [--schedule batched|streamed]`
 //!
 //! `--threads N`: the engine's workers (`HostModel::set_threads`; default 1; the outputs are
-//! the same bytes for any count).
+//! the same bytes for any count). `--schedule`: how the extractor runs the cameras
+//! (`quantize::stream`; default batched; the outputs are the same bytes).
 //!
 //! The model is the preset's uncalibrated INT8 model (`int8::build::uncalibrated_model`: the
 //! same graph, plan and kernels as a calibrated one, as `benches/e2e.rs` uses for `paper`,
@@ -20,6 +21,7 @@ use quadbev_host::frames::scene_frames;
 use quadbev_host::graph::NetConfig;
 use quadbev_host::int8::build::{uncalibrated_model, BuildOptions, Recipe};
 use quadbev_host::int8::sim::HostModel;
+use quadbev_host::quantize::stream::Schedule;
 use std::time::Instant;
 
 fn main() {
@@ -35,6 +37,7 @@ fn run() -> Result<(), String> {
     let mut frames = 4usize;
     let mut heads = "all".to_string();
     let mut threads = 1usize;
+    let mut sched = Schedule::Batched;
     let mut it = args.iter();
     while let Some(a) = it.next() {
         let mut value = |name: &str| it.next().cloned().ok_or(format!("{name} needs a value"));
@@ -50,6 +53,9 @@ fn run() -> Result<(), String> {
                 threads = value("--threads")?
                     .parse()
                     .map_err(|e| format!("--threads: {e}"))?
+            }
+            "--schedule" => {
+                sched = Schedule::parse(&value("--schedule")?).map_err(|e| e.to_string())?
             }
             other => return Err(format!("unknown argument `{other}`")),
         }
@@ -67,7 +73,11 @@ fn run() -> Result<(), String> {
     let net = Recipe::builtin(cfg)
         .float_net()
         .map_err(|e| e.to_string())?;
-    let built = uncalibrated_model(&net, &BuildOptions::default()).map_err(|e| e.to_string())?;
+    let opts = BuildOptions {
+        schedule: sched,
+        ..BuildOptions::default()
+    };
+    let built = uncalibrated_model(&net, &opts).map_err(|e| e.to_string())?;
     let mut model = HostModel::from_bytes(&built.blob).map_err(|e| e.to_string())?;
     model.set_threads(threads).map_err(|e| e.to_string())?;
     let build_seconds = t.elapsed().as_secs_f64();
@@ -82,8 +92,10 @@ fn run() -> Result<(), String> {
         .map_err(|e| e.to_string())?;
     let list: Vec<String> = seconds.iter().map(|s| format!("{s:.6}")).collect();
     println!(
-        "{{\"preset\": \"{preset}\", \"heads\": \"{heads}\", \"threads\": {threads}, \"gmac\": {gmac:.4}, \
-         \"build_seconds\": {build_seconds:.3}, \"seconds\": [{}]}}",
+        "{{\"preset\": \"{preset}\", \"schedule\": \"{}\", \"heads\": \"{heads}\", \"threads\": {threads}, \
+         \"gmac\": {gmac:.4}, \"arena_bytes\": {}, \"build_seconds\": {build_seconds:.3}, \"seconds\": [{}]}}",
+        sched.name(),
+        built.plan.arena_bytes,
         list.join(", ")
     );
     Ok(())

@@ -124,7 +124,8 @@ mod tests {
         let input = q(0.05, -10);
         let out = q(1.0 / 256.0, -128);
         type Builder = fn(Quant, Quant) -> Result<Lut>;
-        let cases: [(&str, Builder, fn(f64) -> f64); 4] = [
+        type Case = (&'static str, Builder, fn(f64) -> f64);
+        let cases: [Case; 4] = [
             ("sigmoid", sigmoid_lut, sigmoid),
             ("softplus", softplus_lut, softplus),
             ("silu", silu_lut, silu),
