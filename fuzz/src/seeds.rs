@@ -95,6 +95,10 @@ pub fn all() -> quadbev_host::Result<Vec<(&'static str, Vec<Seed>)>> {
     let recipe = micro_recipe();
     let net = recipe.float_net()?;
     let micro = recipe.build(&net)?.blob;
+    // The camera-streamed form (accumulating BEV pool in place, requantize op).
+    let mut streamed = recipe.clone();
+    streamed.options.schedule = quadbev_host::quantize::stream::Schedule::Streamed;
+    let micro_streamed = streamed.build(&net)?.blob;
     let stand_in = FirmwareCase::stand_in()?.blob;
     // The stand-in with its outputs reversed and an undecoded extra output.
     let mut order: Vec<&'static str> = HEAD_OUTPUTS.iter().rev().copied().collect();
@@ -129,11 +133,18 @@ pub fn all() -> quadbev_host::Result<Vec<(&'static str, Vec<Seed>)>> {
             "blob_run",
             vec![
                 ("micro.qbev".into(), micro.clone()),
+                ("micro-streamed.qbev".into(), micro_streamed.clone()),
                 ("stand-in.qbev".into(), stand_in),
                 ("stand-in-reordered.qbev".into(), reordered),
             ],
         ),
-        ("host_model", vec![("micro.qbev".into(), micro)]),
+        (
+            "host_model",
+            vec![
+                ("micro.qbev".into(), micro),
+                ("micro-streamed.qbev".into(), micro_streamed),
+            ],
+        ),
         ("decoders", decoders),
         ("memory_plan", plans),
         (

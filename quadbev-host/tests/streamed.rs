@@ -1,7 +1,8 @@
 //! The camera-streamed schedule (`quadbev_host::quantize::stream`) against the batched one:
 //! the same recipe built both ways gives, frame after frame with the temporal history carried,
-//! the same bytes in every head output and in the BEV feature, on the dispatch kernels and on
-//! the reference kernels, and needs a smaller arena. `tiny` here; `paper` in the `--ignored`
+//! the same bytes in every head output and in the BEV feature, on the dispatch kernels (the
+//! streamed model split over 2 threads) and on the reference kernels, and needs a smaller
+//! arena. `tiny` here; `paper` in the `--ignored`
 //! release run.
 
 use quadbev_core::exec::{ExecPath, HeadMask};
@@ -27,8 +28,14 @@ fn build(config: NetConfig, schedule: Schedule, calib: usize) -> (BuiltModel, Ve
 }
 
 /// Per frame: every head output and `bev_curr`, by name.
-fn outputs(m: &BuiltModel, frames: &[FrameData], path: ExecPath) -> Vec<Vec<(String, Vec<i8>)>> {
-    let model = HostModel::from_bytes(&m.blob).unwrap();
+fn outputs(
+    m: &BuiltModel,
+    frames: &[FrameData],
+    path: ExecPath,
+    threads: usize,
+) -> Vec<Vec<(String, Vec<i8>)>> {
+    let mut model = HostModel::from_bytes(&m.blob).unwrap();
+    model.set_threads(threads).unwrap();
     let bev = m.graph.bev_curr;
     let mut out = Vec::new();
     model
@@ -60,9 +67,9 @@ fn check_identical(config: NetConfig, calib: usize) {
     } else {
         &[ExecPath::Dispatch]
     };
-    for &path in paths {
-        let a = outputs(&batched, &frames, path);
-        let b = outputs(&streamed, &frames, path);
+    for (&path, threads) in paths.iter().zip([2, 1]) {
+        let a = outputs(&batched, &frames, path, 1);
+        let b = outputs(&streamed, &frames, path, threads);
         assert_eq!(a.len(), frames.len());
         for (k, (fa, fb)) in a.iter().zip(&b).enumerate() {
             for ((na, va), (nb, vb)) in fa.iter().zip(fb) {
