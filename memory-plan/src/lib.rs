@@ -12,7 +12,9 @@
 //! * [`search`]: local search over the placement order and an exact branch and bound for small
 //!   problems, with the proof that searching orders reaches the optimum.
 //! * [`bound`]: the lower bound.
-//! * [`verify`](mod@verify): the check a device runs on a loaded plan.
+//! * [`verify`](mod@verify): the check a device runs on a loaded plan ([`verify()`], the
+//!   `O(n^2)` reference, or [`verify_with_scratch`], `O(n log n)` in [`verify_scratch_len`]
+//!   words of scratch, same result).
 //! * [`schedule`]: reorders independent ops to lower the peak, and turns a graph and an order
 //!   into the tensors of a problem.
 //!
@@ -48,9 +50,11 @@ pub mod problem;
 pub mod schedule;
 pub mod search;
 pub mod verify;
+mod verify_sweep;
 
 pub use bound::lower_bound;
 pub use greedy::{GapRule, Order};
 pub use planner::{plan, scratch_len, Options, PlanReport, PoolUsage, Strategy};
 pub use problem::{Error, InPlaceRule, Placement, Pool, Problem, Result, Tensor, MAX_POOLS};
 pub use verify::verify;
+pub use verify_sweep::{verify_scratch_len, verify_with_scratch};

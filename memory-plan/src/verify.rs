@@ -1,5 +1,17 @@
-//! A cheap check of a plan, meant to run on the device when a model blob is loaded: `no_std`,
-//! no allocation, `O(n^2)` in tensors, and an error that names the tensors and the fault.
+//! The check a device runs on a plan when a model blob is loaded: `no_std`, no allocation, and
+//! an error that names the tensors and the fault. Two entry points give the same `Result` for
+//! every input:
+//!
+//! * [`verify`]: the plain reference, no scratch; its overlap test looks at every pair of
+//!   tensors, `O(n^2)` in tensors.
+//! * [`verify_with_scratch`](crate::verify_with_scratch): the same check with
+//!   [`verify_scratch_len`](crate::verify_scratch_len)`(n)` words of caller scratch; it decides
+//!   whether any overlap exists with a sweep over steps in `O(n log n)`, and only when one does
+//!   runs the pair scan of [`verify`] to name the lowest pair (so a rejected plan still costs
+//!   `O(n^2)`, an accepted one `O(n log n)`).
+//!
+//! Both first run [`Problem::validate`]: `O(n * d)` for `d` in-place declarations (each one is
+//! checked against the tensors before it), `O(n)` without any.
 
 use crate::problem::{Error, Placement, Problem, Result};
 
@@ -14,7 +26,18 @@ use crate::problem::{Error, Placement, Problem, Result};
 ///
 /// Per-tensor faults are reported for the lowest tensor index first, then overlaps for the
 /// lowest pair `(a, b)` in lexicographic order.
+///
+/// The overlap test compares every pair: `O(n^2)` in tensors. For large problems use
+/// [`verify_with_scratch`](crate::verify_with_scratch), which returns the same `Result` in
+/// `O(n log n)` for accepted plans.
 pub fn verify(problem: &Problem<'_>, placements: &[Placement]) -> Result<()> {
+    check_tensors(problem, placements)?;
+    first_overlap(problem, placements)
+}
+
+/// The first checks of [`verify`]: the problem is valid and `placements` has one entry per
+/// tensor.
+pub(crate) fn check_placement_count(problem: &Problem<'_>, placements: &[Placement]) -> Result<()> {
     problem.validate()?;
     let tensors = problem.tensors;
     if placements.len() != tensors.len() {
@@ -23,7 +46,13 @@ pub fn verify(problem: &Problem<'_>, placements: &[Placement]) -> Result<()> {
             actual: placements.len(),
         });
     }
-    for (i, (t, p)) in tensors.iter().zip(placements).enumerate() {
+    Ok(())
+}
+
+/// Per-tensor checks of [`verify`] (pool, end within capacity, alignment), lowest tensor first;
+/// `problem` is valid and `placements` has one entry per tensor.
+pub(crate) fn check_each_tensor(problem: &Problem<'_>, placements: &[Placement]) -> Result<()> {
+    for (i, (t, p)) in problem.tensors.iter().zip(placements).enumerate() {
         let Some(pool) = problem.pools.get(p.pool).filter(|_| p.pool >= t.pool) else {
             return Err(Error::WrongPool {
                 tensor: i,
@@ -49,15 +78,31 @@ pub fn verify(problem: &Problem<'_>, placements: &[Placement]) -> Result<()> {
             });
         }
     }
-    for a in 0..tensors.len() {
-        for b in a + 1..tensors.len() {
+    Ok(())
+}
+
+/// [`check_placement_count`] then [`check_each_tensor`].
+fn check_tensors(problem: &Problem<'_>, placements: &[Placement]) -> Result<()> {
+    check_placement_count(problem, placements)?;
+    check_each_tensor(problem, placements)
+}
+
+/// The pair scan: [`Error::Overlap`] for the lowest overlapping pair `(a, b)` in lexicographic
+/// order, `O(n^2)`. Meant to run after [`check_tensors`] passed.
+pub(crate) fn first_overlap(problem: &Problem<'_>, placements: &[Placement]) -> Result<()> {
+    let tensors = problem.tensors;
+    let n = tensors.len().min(placements.len());
+    for a in 0..n {
+        for b in a + 1..n {
             let (ta, tb) = (&tensors[a], &tensors[b]);
             let (pa, pb) = (&placements[a], &placements[b]);
             if pa.pool != pb.pool || !ta.conflicts_with(tb) {
                 continue;
             }
-            // Both ends are within capacity (checked above), so these sums do not overflow.
-            let disjoint = pa.offset + ta.size <= pb.offset || pb.offset + tb.size <= pa.offset;
+            // Both ends are within capacity (checked before), so these sums do not overflow;
+            // saturating keeps a misuse from panicking.
+            let disjoint = pa.offset.saturating_add(ta.size) <= pb.offset
+                || pb.offset.saturating_add(tb.size) <= pa.offset;
             if disjoint {
                 continue;
             }

@@ -1,6 +1,9 @@
-//! `verify` accepts valid plans and rejects each kind of broken plan with the right error.
+//! `verify` accepts valid plans and rejects each kind of broken plan with the right error;
+//! `verify_with_scratch` gives the same result on every case.
 
-use memory_plan::{verify, Error, Placement, Pool, Problem, Tensor};
+use memory_plan::{
+    verify, verify_scratch_len, verify_with_scratch, Error, Placement, Pool, Problem, Tensor,
+};
 
 const POOLS: [Pool; 2] = [Pool { capacity: 256 }, Pool { capacity: 1024 }];
 
@@ -8,14 +11,16 @@ fn at(offset: usize, pool: usize) -> Placement {
     Placement { offset, pool }
 }
 
+/// `verify`'s result, after asserting that `verify_with_scratch` agrees.
 fn check(ts: &[Tensor], out: &[Placement]) -> Result<(), Error> {
-    verify(
-        &Problem {
-            tensors: ts,
-            pools: &POOLS,
-        },
-        out,
-    )
+    let problem = Problem {
+        tensors: ts,
+        pools: &POOLS,
+    };
+    let reference = verify(&problem, out);
+    let mut scratch = vec![0usize; verify_scratch_len(ts.len())];
+    assert_eq!(verify_with_scratch(&problem, out, &mut scratch), reference);
+    reference
 }
 
 /// t0 and t1 meet at step 1; t2 meets neither (steps 3..=4).
