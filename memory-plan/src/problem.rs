@@ -344,8 +344,24 @@ pub(crate) fn round_up(value: usize, align: usize) -> Result<usize> {
 }
 
 impl Problem<'_> {
-    /// Checks every rule a problem must follow; `O(n^2)` in tensors (the in-place rules).
+    /// Checks every rule a problem must follow; `O(n * d)` for `d` in-place declarations (each
+    /// is compared with the tensors before it for [`InPlaceRule::InputClaimedTwice`]).
     pub fn validate(&self) -> Result<()> {
+        self.validate_with(|i, input| {
+            self.tensors[..i]
+                .iter()
+                .any(|other| other.in_place_of == Some(input))
+        })
+    }
+
+    /// [`Problem::validate`] with the [`InPlaceRule::InputClaimedTwice`] test supplied:
+    /// `claimed_before(i, input)` must say whether a tensor before `i` declares `input`. It is
+    /// called in increasing `i`, once for each declaring tensor that passed every other rule,
+    /// and only while all earlier tensors passed every rule; `input` is a valid tensor index.
+    pub(crate) fn validate_with(
+        &self,
+        mut claimed_before: impl FnMut(usize, usize) -> bool,
+    ) -> Result<()> {
         if self.pools.is_empty() {
             return Err(Error::NoPools);
         }
@@ -381,10 +397,7 @@ impl Problem<'_> {
                 if src.in_place_of.is_some() && src.first == src.last {
                     return bad(InPlaceRule::ChainAtOneStep);
                 }
-                if self.tensors[..i]
-                    .iter()
-                    .any(|other| other.in_place_of == Some(input))
-                {
+                if claimed_before(i, input) {
                     return bad(InPlaceRule::InputClaimedTwice);
                 }
             }

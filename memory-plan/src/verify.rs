@@ -2,16 +2,15 @@
 //! an error that names the tensors and the fault. Two entry points give the same `Result` for
 //! every input:
 //!
-//! * [`verify`]: the plain reference, no scratch; its overlap test looks at every pair of
-//!   tensors, `O(n^2)` in tensors.
+//! * [`verify`]: the plain reference, no scratch, `O(n^2)` in tensors: its overlap test looks
+//!   at every pair of tensors, and [`Problem::validate`] compares each in-place declaration with
+//!   the tensors before it (`O(n * d)` for `d` declarations).
 //! * [`verify_with_scratch`](crate::verify_with_scratch): the same check with
-//!   [`verify_scratch_len`](crate::verify_scratch_len)`(n)` words of caller scratch; it decides
-//!   whether any overlap exists with a sweep over steps in `O(n log n)`, and only when one does
-//!   runs the pair scan of [`verify`] to name the lowest pair (so a rejected plan still costs
-//!   `O(n^2)`, an accepted one `O(n log n)`).
-//!
-//! Both first run [`Problem::validate`]: `O(n * d)` for `d` in-place declarations (each one is
-//! checked against the tensors before it), `O(n)` without any.
+//!   [`verify_scratch_len`](crate::verify_scratch_len)`(n)` words of caller scratch,
+//!   `O(n log n)` for an accepted plan: the problem's rules are checked in `O(n)` (a claim
+//!   marker per tensor replaces the comparisons), and whether any overlap exists is decided by a
+//!   sweep over steps in `O(n log n)`. Only when one exists does it run the pair scan of
+//!   [`verify`] to name the lowest pair, so a plan rejected for an overlap costs `O(n^2)`.
 
 use crate::problem::{Error, Placement, Problem, Result};
 
@@ -35,10 +34,8 @@ pub fn verify(problem: &Problem<'_>, placements: &[Placement]) -> Result<()> {
     first_overlap(problem, placements)
 }
 
-/// The first checks of [`verify`]: the problem is valid and `placements` has one entry per
-/// tensor.
-pub(crate) fn check_placement_count(problem: &Problem<'_>, placements: &[Placement]) -> Result<()> {
-    problem.validate()?;
+/// The placement count check of [`verify`]: one entry per tensor.
+pub(crate) fn check_count(problem: &Problem<'_>, placements: &[Placement]) -> Result<()> {
     let tensors = problem.tensors;
     if placements.len() != tensors.len() {
         return Err(Error::PlacementLength {
@@ -81,9 +78,10 @@ pub(crate) fn check_each_tensor(problem: &Problem<'_>, placements: &[Placement])
     Ok(())
 }
 
-/// [`check_placement_count`] then [`check_each_tensor`].
+/// [`Problem::validate`], [`check_count`] then [`check_each_tensor`].
 fn check_tensors(problem: &Problem<'_>, placements: &[Placement]) -> Result<()> {
-    check_placement_count(problem, placements)?;
+    problem.validate()?;
+    check_count(problem, placements)?;
     check_each_tensor(problem, placements)
 }
 

@@ -29,10 +29,12 @@
 //! `Result` on every input.
 //!
 //! Cost: two sorts of at most `2n` words and `O(log n)` per event, `O(n log n)` for an accepted
-//! plan; `O(n^2)` for a rejected one (the pair scan).
+//! plan; `O(n^2)` for one rejected for an overlap (the pair scan). The problem's rules are
+//! checked in `O(n)`: the in-place rule "two outputs declare the same input" marks each claimed
+//! input in the scratch instead of comparing each declaration with the tensors before it.
 
 use crate::problem::{Error, Placement, Problem, Result};
-use crate::verify::{check_each_tensor, check_placement_count, first_overlap};
+use crate::verify::{check_count, check_each_tensor, first_overlap};
 
 /// Words of scratch per tensor (see [`verify_scratch_len`]): the rank order, two events and a
 /// Fenwick tree node.
@@ -46,20 +48,18 @@ pub const fn verify_scratch_len(tensors: usize) -> usize {
 
 /// Checks that `placements` is a valid plan of `problem`, exactly as
 /// [`verify`](fn@crate::verify) does (same rules, same error for every input, overlaps named by
-/// the lowest pair `(a, b)` in lexicographic order), but decides whether any overlap exists in
-/// `O(n log n)` instead of `O(n^2)`. `scratch` must hold at least
-/// [`verify_scratch_len`]`(problem.tensors.len())` words; its contents on entry do not matter.
+/// the lowest pair `(a, b)` in lexicographic order), in `O(n log n)` instead of `O(n^2)` for an
+/// accepted plan. `scratch` must hold at least [`verify_scratch_len`]`(problem.tensors.len())`
+/// words; its contents on entry do not matter.
 ///
-/// Errors are checked in the order of [`verify`](fn@crate::verify), with
-/// [`Error::ScratchTooSmall`] after [`Error::PlacementLength`] and before the per-tensor faults
-/// (as [`plan`](crate::plan) checks its scratch). A rejected overlap costs the `O(n^2)` pair
-/// scan that names it.
+/// [`Error::ScratchTooSmall`] comes first (the scratch also serves the problem's in-place
+/// rules); then the errors of [`verify`](fn@crate::verify) in its order. A plan rejected for an
+/// overlap costs the `O(n^2)` pair scan that names the pair.
 pub fn verify_with_scratch(
     problem: &Problem<'_>,
     placements: &[Placement],
     scratch: &mut [usize],
 ) -> Result<()> {
-    check_placement_count(problem, placements)?;
     let n = problem.tensors.len();
     let needed = verify_scratch_len(n);
     if scratch.len() < needed || needed == usize::MAX {
@@ -68,8 +68,22 @@ pub fn verify_with_scratch(
             actual: scratch.len(),
         });
     }
+    let scratch = &mut scratch[..needed];
+    // `Problem::validate` with a claim marker per tensor instead of comparing each declaration
+    // with the tensors before it: the rules are checked in the same order, so the error is the
+    // same.
+    {
+        let claimed = &mut scratch[..n];
+        claimed.fill(0);
+        problem.validate_with(|_, input| {
+            claimed
+                .get_mut(input)
+                .is_some_and(|c| core::mem::replace(c, 1) != 0)
+        })?;
+    }
+    check_count(problem, placements)?;
     check_each_tensor(problem, placements)?;
-    if any_overlap(problem, placements, &mut scratch[..needed]) {
+    if any_overlap(problem, placements, scratch) {
         first_overlap(problem, placements)
     } else {
         Ok(())

@@ -6,8 +6,8 @@ mod common;
 
 use common::{build, run, RawTensor, BIG};
 use memory_plan::{
-    verify, verify_scratch_len, verify_with_scratch, Error, Options, Placement, Pool, Problem,
-    Tensor,
+    verify, verify_scratch_len, verify_with_scratch, Error, InPlaceRule, Options, Placement, Pool,
+    Problem, Tensor,
 };
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
@@ -72,7 +72,7 @@ fn raw(max_tensors: usize, steps: u32) -> impl Strategy<Value = Vec<RawTensor>> 
 }
 
 /// How one tensor is placed: `(pool step, slot, copy from, fault)`.
-type RawPlace = (usize, usize, Option<usize>, u8);
+type RawPlace = (usize, usize, Option<usize>, u16);
 
 fn raw_places(n: usize) -> impl Strategy<Value = Vec<RawPlace>> {
     prop::collection::vec(
@@ -80,7 +80,7 @@ fn raw_places(n: usize) -> impl Strategy<Value = Vec<RawPlace>> {
             0usize..3,
             0usize..10,
             prop::option::weighted(0.25, 0usize..64),
-            0u8..100,
+            0u16..1000,
         ),
         n,
     )
@@ -97,7 +97,7 @@ fn place(tensors: &[Tensor], pools: usize, raw: &[RawPlace]) -> Vec<Placement> {
             offset,
             pool: (t.pool + step).min(pools - 1),
         };
-        if let Some(input) = t.in_place_of.filter(|_| fault < 60) {
+        if let Some(input) = t.in_place_of.filter(|_| fault < 600) {
             if input < i {
                 p = out[input];
             }
@@ -128,22 +128,49 @@ fn pools_of(caps: &[usize]) -> Vec<Pool> {
 fn random_placements_match_the_reference() {
     let strategy = (
         raw(40, 24),
-        prop::collection::vec(40usize..160, 1..=3),
+        prop::collection::vec(96usize..200, 1..=3),
         1u32..24,
+        prop::option::weighted(0.1, (0usize..64, 0usize..64)),
     )
-        .prop_flat_map(|(raw, caps, steps)| {
+        .prop_flat_map(|(raw, caps, steps, corrupt)| {
             let n = raw.len();
-            (Just(raw), Just(caps), Just(steps), raw_places(n))
+            (
+                Just(raw),
+                Just(caps),
+                Just(steps),
+                Just(corrupt),
+                raw_places(n),
+            )
         });
     let kinds: [Cell<usize>; 3] = Default::default();
     runner(CASES, 21)
-        .run(&strategy, |(mut raw, caps, steps, places)| {
+        .run(&strategy, |(mut raw, caps, steps, corrupt, places)| {
             // Compress lifetimes into `steps` steps: fewer steps, more conflicts.
             for r in raw.iter_mut() {
                 r.first %= steps;
             }
             let pools = pools_of(&caps);
-            let tensors = build(&raw, pools.len());
+            let mut tensors = build(&raw, pools.len());
+            // Sometimes a declaration the rules may reject: a second claim of a claimed input
+            // (otherwise well-formed), or any index (a wrong size or step, itself, out of
+            // range).
+            let n = tensors.len();
+            if let Some((t, input)) = corrupt {
+                let t = t % n;
+                let claimed = (0..n).filter_map(|j| tensors[j].in_place_of).nth(input);
+                match claimed.filter(|_| input % 2 == 0) {
+                    Some(i) if i != t => {
+                        let src = tensors[i];
+                        let out = &mut tensors[t];
+                        out.size = src.size;
+                        out.persistent = false;
+                        out.first = src.last;
+                        out.last = out.last.max(out.first);
+                        out.in_place_of = Some(i);
+                    }
+                    _ => tensors[t].in_place_of = Some(input % (n + 1)),
+                }
+            }
             let out = place(&tensors, pools.len(), &places);
             match same(&tensors, &pools, &out) {
                 Ok(()) => bump(&kinds[0]),
@@ -366,19 +393,41 @@ fn errors_come_in_the_reference_order() {
         pools: &ONE,
     };
     let mut scratch = vec![0usize; verify_scratch_len(2)];
-    // Too short a scratch is reported after the placement count, before per-tensor faults.
+    // Too short a scratch is reported first, then the reference's errors in its order.
     assert_eq!(
-        verify_with_scratch(&problem, &[at(3, 0), at(0, 0)], &mut scratch[..7]),
+        verify_with_scratch(&problem, &[at(0, 0)], &mut scratch[..7]),
         Err(Error::ScratchTooSmall {
             needed: 8,
             actual: 7
         })
     );
     assert_eq!(
-        verify_with_scratch(&problem, &[at(0, 0)], &mut scratch[..7]),
+        verify_with_scratch(&problem, &[at(0, 0)], &mut scratch),
         Err(Error::PlacementLength {
             expected: 2,
             actual: 1
+        })
+    );
+    // Both in-place rules that look at other tensors, and their order.
+    let claimed_twice = [
+        Tensor::new(8, 1, 0, 1),
+        Tensor::new(8, 1, 1, 2).overwriting(0),
+        Tensor::new(8, 1, 1, 2).overwriting(0),
+    ];
+    assert_eq!(
+        same(&claimed_twice, &ONE, &[at(0, 0); 3]),
+        Err(Error::BadInPlace {
+            tensor: 2,
+            rule: InPlaceRule::InputClaimedTwice
+        })
+    );
+    let mut both = claimed_twice;
+    both[1].size = 4;
+    assert_eq!(
+        same(&both, &ONE, &[at(0, 0); 3]),
+        Err(Error::BadInPlace {
+            tensor: 1,
+            rule: InPlaceRule::SizeDiffers
         })
     );
     // A per-tensor fault comes before an overlap.
