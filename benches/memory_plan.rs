@@ -1,9 +1,15 @@
-//! Planning and verification time of `memory-plan` on a random DAG and a ResNet-50-like chain.
+//! Planning and verification time of `memory-plan` on a random DAG and a ResNet-50-like chain;
+//! verification also on a 1,500-tensor random DAG (the size of a large model), both with the
+//! `O(n^2)` reference `verify` and the `O(n log n)` sweep `verify_with_scratch`.
 //!
 //! Run: `cargo bench --bench memory_plan -- --warm-up-time 1 --measurement-time 3`
+//! (verification only: `cargo bench --bench memory_plan -- verify`)
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
-use memory_plan::{plan, scratch_len, verify, Options, Placement, Pool, Problem, Tensor};
+use memory_plan::{
+    plan, scratch_len, verify, verify_scratch_len, verify_with_scratch, Options, Placement, Pool,
+    Problem, Tensor,
+};
 use std::hint::black_box;
 
 /// A random DAG of `n` ops (each reads one or two of the last four tensors, 30 % elementwise
@@ -121,11 +127,36 @@ fn bench(c: &mut Criterion) {
             });
         }
         plan(&problem, &Options::default(), &mut out, &mut scratch).unwrap();
-        group.bench_function(BenchmarkId::new("verify", name), |b| {
-            b.iter(|| verify(black_box(&problem), black_box(&out)).unwrap())
-        });
+        bench_verify(&mut group, name, &problem, &out);
     }
+    // A large model: planned once with the greedy baseline (the default planner's search is
+    // slow at this size and verification does not depend on the plan's quality).
+    let ts = random_dag(1500);
+    let problem = Problem {
+        tensors: &ts,
+        pools: &pools,
+    };
+    let mut out = vec![Placement::default(); ts.len()];
+    let mut scratch = vec![0usize; scratch_len(ts.len())];
+    plan(&problem, &Options::baseline(), &mut out, &mut scratch).unwrap();
+    bench_verify(&mut group, "dag1500", &problem, &out);
     group.finish();
+}
+
+/// `verify` (the `O(n^2)` reference) and `verify_with_scratch` (the sweep) on one valid plan.
+fn bench_verify(
+    group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    name: &str,
+    problem: &Problem<'_>,
+    out: &[Placement],
+) {
+    group.bench_function(BenchmarkId::new("verify", name), |b| {
+        b.iter(|| verify(black_box(problem), black_box(out)).unwrap())
+    });
+    let mut scratch = vec![0usize; verify_scratch_len(problem.tensors.len())];
+    group.bench_function(BenchmarkId::new("verify_with_scratch", name), |b| {
+        b.iter(|| verify_with_scratch(black_box(problem), black_box(out), &mut scratch).unwrap())
+    });
 }
 
 criterion_group!(benches, bench);

@@ -10,17 +10,20 @@
 //! valid problem, also has the same size: the two ranges are identical).
 //!
 //! Tensors of nonzero size are ranked by `(pool, offset, index)`; each enters a set at its
-//! first live step and leaves it after its last (events sorted by `(step, enter before
-//! leave)`, persistent tensors live from step 0 to `u32::MAX`). The set holds ranks in a
-//! Fenwick tree of counts, so "the present rank just below `q`" costs `O(log n)`.
+//! first live step and leaves it after its last (the ranks sorted by first step and by last
+//! step, merged so that a tensor leaves before another enters only when its last step is
+//! before the other's first; persistent tensors live from step 0 to `u32::MAX`). The set holds
+//! ranks in a tree of bit words, so the live ranks just below and just above a rank cost
+//! `O(log n)` (a few word operations).
 //!
 //! While no overlap is found, the set's ranges are pairwise disjoint or identical, so sorted by
-//! offset their ends do not decrease either. A tensor `[s, e)` entering the set then overlaps a
-//! range of its pool if and only if it overlaps `C`, the present range with the highest rank
-//! among those of its pool starting below `e` (`C` has the largest end of them). When `C` does
-//! not start at `s` the overlap is not exempt; when it does, every range overlapping the new one
-//! is identical to `C` and sits just below it in rank, and each must be a declared in-place
-//! partner of the new tensor (a tensor has at most two partners, so this walk is short).
+//! rank (offset) their ends do not decrease either. A tensor `[s, e)` of rank `r` entering the
+//! set then overlaps a range of its pool if and only if it overlaps a live neighbour in rank:
+//! the one just below `r` starts at or before `s` and has the largest end of those, the one just
+//! above starts at or after `s` and has the lowest start of those (ranks in between are in the
+//! same pool). A neighbour overlapping not at `s` is never exempt; one at `s` must be a declared
+//! in-place partner, and so must every live range identical to it, which sit next to it in rank
+//! (a tensor has at most two partners, so this walk is short).
 //!
 //! Any two conflicting tensors are both in the set when the later one of them enters (the
 //! later first step is within both lifetimes), so the sweep finds an overlap whenever the pair
@@ -36,8 +39,8 @@
 use crate::problem::{Error, Placement, Problem, Result};
 use crate::verify::{check_count, check_each_tensor, first_overlap};
 
-/// Words of scratch per tensor (see [`verify_scratch_len`]): the rank order, two events and a
-/// Fenwick tree node.
+/// Words of scratch per tensor (see [`verify_scratch_len`]): the rank order, the ranks by
+/// first and by last step, and one for the rank set (which needs fewer).
 const WORDS_PER_TENSOR: usize = 4;
 
 /// Words of scratch ([`verify_with_scratch`]'s last argument) a problem with `tensors` tensors
@@ -114,44 +117,66 @@ fn any_overlap(problem: &Problem<'_>, placements: &[Placement], scratch: &mut [u
     });
     let order = &*order;
 
-    // Events: 2 * rank enters, 2 * rank + 1 leaves; by step, entering before leaving.
-    let events = &mut events[..2 * m];
-    for (k, e) in events.iter_mut().enumerate() {
-        *e = k;
+    // Events: the ranks by first live step (entering) and by last live step (leaving), each
+    // filled in tensor order (schedules number tensors roughly by step, so both sorts start
+    // nearly sorted). The tree's words hold each tensor's rank meanwhile.
+    let (enter, leave) = events.split_at_mut(n);
+    let (enter, leave) = (&mut enter[..m], &mut leave[..m]);
+    for (r, &t) in order.iter().enumerate() {
+        tree[t] = r;
     }
-    events.sort_unstable_by_key(|&e| {
-        let t = &tensors[order[e / 2]];
-        if e % 2 == 0 {
-            (t.live_from(), 0u8)
-        } else {
-            (t.live_to(), 1u8)
+    let mut k = 0usize;
+    for (t, tensor) in tensors.iter().enumerate() {
+        if tensor.size > 0 {
+            enter[k] = tree[t];
+            leave[k] = tree[t];
+            k += 1;
         }
-    });
+    }
+    enter.sort_unstable_by_key(|&r| tensors[order[r]].live_from());
+    leave.sort_unstable_by_key(|&r| tensors[order[r]].live_to());
+    let (enter, leave) = (&*enter, &*leave);
 
-    let mut live = Fenwick::new(&mut tree[..m]);
-    for &e in events.iter() {
-        let rank = e / 2;
-        if e % 2 == 1 {
-            live.remove(rank);
-            continue;
-        }
+    let Some(mut live) = RankSet::new(tree, m) else {
+        // Cannot happen (the tree needs fewer than `m` words); the pair scan decides.
+        return true;
+    };
+    let mut left = 0usize;
+    for &rank in enter {
         let t = order[rank];
+        // Leave every tensor whose last step is before this one's first (a tensor whose last
+        // step is this first step stays: both are live at it).
+        let from = tensors[t].live_from();
+        while let Some(&gone) = leave.get(left) {
+            if tensors[order[gone]].live_to() >= from {
+                break;
+            }
+            live.remove(gone);
+            left += 1;
+        }
         let p = placements[t];
         let start = p.offset;
         // Within capacity (checked), so no overflow; saturating keeps misuse panic-free.
         let end = start.saturating_add(tensors[t].size);
-        // Ranks of this pool starting below `end`, and of lower pools, are below `q`.
-        let q = order.partition_point(|&u| {
-            let pu = &placements[u];
-            (pu.pool, pu.offset) < (p.pool, end)
-        });
-        if let Some(c) = live.below(q) {
-            let u = order[c];
-            let pu = placements[u];
-            if pu.pool == p.pool && pu.offset.saturating_add(tensors[u].size) > start {
-                // `C` overlaps: exempt only if it and every range identical to it is a
-                // declared in-place partner at the same offset.
-                if pu.offset != start || !partners_at(problem, placements, order, &live, c, t) {
+        // The live neighbours in rank: the one below starts at or before `start` and has the
+        // largest end of those, the one above starts at or after `start` and has the lowest
+        // start of those. An overlap not at `start` is never exempt.
+        if let Some(c) = live.below(rank) {
+            let pu = placements[order[c]];
+            if pu.pool == p.pool && pu.offset.saturating_add(tensors[order[c]].size) > start {
+                let exempt = pu.offset == start
+                    && partners_at(problem, placements, order, &live, (c, t, false));
+                if !exempt {
+                    return true;
+                }
+            }
+        }
+        if let Some(c) = live.above(rank) {
+            let pu = placements[order[c]];
+            if pu.pool == p.pool && pu.offset < end {
+                let exempt = pu.offset == start
+                    && partners_at(problem, placements, order, &live, (c, t, true));
+                if !exempt {
                     return true;
                 }
             }
@@ -161,17 +186,16 @@ fn any_overlap(problem: &Problem<'_>, placements: &[Placement], scratch: &mut [u
     false
 }
 
-/// True when the present ranks from `c` down that start where `order[c]` does (same pool and
-/// offset) are all declared in-place partners of tensor `t`. In a valid problem the walk stops
-/// at the second rank at the latest (three tensors live at one step cannot form two in-place
-/// pairs), but it does not rely on that.
+/// True when the live ranks from `c` on (up or down) that sit where `order[c]` does (same pool
+/// and offset) are all declared in-place partners of tensor `t`. In a valid problem the walk
+/// stops at the second rank at the latest (three tensors live at one step cannot form two
+/// in-place pairs), but it does not rely on that.
 fn partners_at(
     problem: &Problem<'_>,
     placements: &[Placement],
     order: &[usize],
-    live: &Fenwick<'_>,
-    c: usize,
-    t: usize,
+    live: &RankSet<'_>,
+    (c, t, up): (usize, usize, bool),
 ) -> bool {
     let at = placements[order[c]];
     let mut next = Some(c);
@@ -183,77 +207,123 @@ fn partners_at(
         if !problem.in_place_pair(t, u) {
             return false;
         }
-        next = live.below(r);
+        next = if up { live.above(r) } else { live.below(r) };
     }
     true
 }
 
-/// A set of ranks `0..len` as a Fenwick tree of counts (node `k` at index `k - 1`).
-struct Fenwick<'s> {
-    tree: &'s mut [usize],
+/// Bits per word of the [`RankSet`].
+const BITS: usize = usize::BITS as usize;
+/// Most levels of a [`RankSet`]: `BITS^MAX_LEVELS` exceeds any `usize` rank count.
+const MAX_LEVELS: usize = 16;
+
+/// A set of ranks `0..len` as a tree of bit words: level 0 has one bit per rank, each level
+/// above one bit per nonzero word of the level below, up to a level of one word. Insert,
+/// remove and the nearest present rank below or above cost `O(log_BITS n)` word operations.
+struct RankSet<'s> {
+    words: &'s mut [usize],
+    /// Each level's first word in `words` (`base[l]..base[l + 1]`).
+    base: [usize; MAX_LEVELS + 1],
+    levels: usize,
 }
 
-impl<'s> Fenwick<'s> {
-    /// The empty set over `tree.len()` ranks.
-    fn new(tree: &'s mut [usize]) -> Self {
-        tree.fill(0);
-        Self { tree }
+impl<'s> RankSet<'s> {
+    /// The empty set over `len` ranks in (a prefix of) `words`; `None` when `words` is too
+    /// short, which it never is with `len` words or more.
+    fn new(words: &'s mut [usize], len: usize) -> Option<Self> {
+        let mut base = [0usize; MAX_LEVELS + 1];
+        let (mut levels, mut count) = (0usize, len);
+        while count > 1 || levels == 0 {
+            count = count.div_ceil(BITS);
+            let next = base[levels].checked_add(count)?;
+            levels += 1;
+            *base.get_mut(levels)? = next;
+        }
+        let words = words.get_mut(..base[levels])?;
+        words.fill(0);
+        Some(Self {
+            words,
+            base,
+            levels,
+        })
     }
 
-    /// Adds rank `r` (not present).
+    /// Word `w` of level `l` (zero past the end).
+    fn word(&self, l: usize, w: usize) -> usize {
+        self.words.get(self.base[l] + w).copied().unwrap_or(0)
+    }
+
+    /// Adds rank `r`.
     fn insert(&mut self, r: usize) {
-        let mut k = r + 1;
-        while let Some(node) = k.checked_sub(1).and_then(|i| self.tree.get_mut(i)) {
-            *node = node.wrapping_add(1);
-            k += k & k.wrapping_neg();
-        }
-    }
-
-    /// Removes rank `r` (present).
-    fn remove(&mut self, r: usize) {
-        let mut k = r + 1;
-        while let Some(node) = k.checked_sub(1).and_then(|i| self.tree.get_mut(i)) {
-            *node = node.wrapping_sub(1);
-            k += k & k.wrapping_neg();
-        }
-    }
-
-    /// How many present ranks are below `q`.
-    fn count_below(&self, q: usize) -> usize {
-        let mut k = q.min(self.tree.len());
-        let mut sum = 0usize;
-        while k > 0 {
-            sum = sum.wrapping_add(self.tree[k - 1]);
-            k &= k - 1;
-        }
-        sum
-    }
-
-    /// The highest present rank below `q`, if any.
-    fn below(&self, q: usize) -> Option<usize> {
-        let c = self.count_below(q);
-        if c == 0 {
-            return None;
-        }
-        // Descend to the largest `pos` with fewer than `c` present ranks below it: the `c`-th
-        // present rank (from 1) is then `pos`.
-        let len = self.tree.len();
-        let mut step = if len == 0 {
-            0
-        } else {
-            1usize << (usize::BITS - 1 - len.leading_zeros())
-        };
-        let (mut pos, mut rest) = (0usize, c);
-        while step > 0 {
-            let k = pos + step;
-            if k <= len && self.tree[k - 1] < rest {
-                pos = k;
-                rest -= self.tree[k - 1];
+        let mut pos = r;
+        for l in 0..self.levels {
+            let Some(word) = self.words.get_mut(self.base[l] + pos / BITS) else {
+                return;
+            };
+            let was = *word;
+            *word |= 1 << (pos % BITS);
+            if was != 0 {
+                return;
             }
-            step >>= 1;
+            pos /= BITS;
         }
-        // `pos < len` whenever the counts are consistent; never hand out a rank past the end.
-        Some(pos).filter(|&p| p < len)
+    }
+
+    /// Removes rank `r`.
+    fn remove(&mut self, r: usize) {
+        let mut pos = r;
+        for l in 0..self.levels {
+            let Some(word) = self.words.get_mut(self.base[l] + pos / BITS) else {
+                return;
+            };
+            *word &= !(1 << (pos % BITS));
+            if *word != 0 {
+                return;
+            }
+            pos /= BITS;
+        }
+    }
+
+    /// The highest present rank below `r`.
+    fn below(&self, r: usize) -> Option<usize> {
+        let mut pos = r;
+        for l in 0..self.levels {
+            let (w, b) = (pos / BITS, pos % BITS);
+            let x = self.word(l, w) & ((1 << b) - 1);
+            if let Some(bit) = x.checked_ilog2() {
+                // Down to level 0, taking the highest bit of each word.
+                let mut pos = w * BITS + bit as usize;
+                for k in (0..l).rev() {
+                    pos = pos * BITS + self.word(k, pos).checked_ilog2()? as usize;
+                }
+                return Some(pos);
+            }
+            pos = w;
+        }
+        None
+    }
+
+    /// The lowest present rank above `r`.
+    fn above(&self, r: usize) -> Option<usize> {
+        let mut pos = r;
+        for l in 0..self.levels {
+            let (w, b) = (pos / BITS, pos % BITS);
+            let x = self.word(l, w) & (!1usize).wrapping_shl(b as u32);
+            if x != 0 {
+                // Down to level 0, taking the lowest bit of each word.
+                let mut pos = w * BITS + x.trailing_zeros() as usize;
+                for k in (0..l).rev() {
+                    let word = self.word(k, pos);
+                    if word == 0 {
+                        return None;
+                    }
+                    pos = pos * BITS + word.trailing_zeros() as usize;
+                }
+                return Some(pos);
+            }
+            pos = w;
+        }
+        None
     }
 }
 
@@ -293,21 +363,31 @@ mod tests {
         assert!(!any_overlap(&problem, &out[..2], &mut scratch[..8]));
     }
 
+    /// The rank set against a plain list, over sizes that need one, two and three levels.
     #[test]
-    fn fenwick_below() {
-        let mut tree = [0usize; 13];
-        let mut f = Fenwick::new(&mut tree);
-        assert_eq!(f.below(13), None);
-        for r in [0, 5, 6, 12] {
-            f.insert(r);
+    fn rank_set_neighbours() {
+        for len in [1usize, 5, BITS, BITS + 1, BITS * BITS + 3] {
+            let mut words = vec![7usize; len];
+            let mut set = RankSet::new(&mut words, len).unwrap();
+            let mut present = vec![false; len];
+            let mut x = 0x9E37_79B9_7F4A_7C15u64;
+            for _ in 0..4 * len {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                let r = (x % len as u64) as usize;
+                if present[r] {
+                    set.remove(r);
+                } else {
+                    set.insert(r);
+                }
+                present[r] = !present[r];
+                let q = ((x >> 32) % len as u64) as usize;
+                let below = (0..q).rev().find(|&k| present[k]);
+                let above = (q + 1..len).find(|&k| present[k]);
+                assert_eq!(set.below(q), below, "len {len} q {q}");
+                assert_eq!(set.above(q), above, "len {len} q {q}");
+            }
         }
-        let below: Vec<_> = (0..=14).map(|q| f.below(q)).collect();
-        let want: Vec<_> = (0..=14usize)
-            .map(|q| [0, 5, 6, 12].into_iter().filter(|&r| r < q).max())
-            .collect();
-        assert_eq!(below, want);
-        f.remove(6);
-        assert_eq!(f.below(12), Some(5));
-        assert_eq!(f.below(13), Some(12));
     }
 }
