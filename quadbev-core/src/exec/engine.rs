@@ -83,6 +83,8 @@ pub struct Engine<'m, 'a> {
     path: ExecPath,
     kernels: KernelTable,
     frames: u64,
+    /// What the conv scratch holds packed (`None`: nothing known).
+    packed: Option<super::op::PackKey>,
 }
 
 /// The arena split around one op's output: read-only views below and above it.
@@ -150,6 +152,8 @@ pub(crate) struct RunCtx<'r, 'm> {
     pub reference: bool,
     /// Otherwise, the engine's kernel table.
     pub kernels: KernelTable,
+    /// What the conv scratch holds packed; a convolution updates it.
+    pub packed: &'r mut Option<super::op::PackKey>,
     /// The workers of a threaded run (`None`: the op runs on this thread alone).
     #[cfg(feature = "threads")]
     pub par: Option<super::threads::Par<'r>>,
@@ -205,6 +209,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             path: ExecPath::Dispatch,
             kernels: KernelTable::detect(),
             frames: 0,
+            packed: None,
         };
         e.reset()?;
         Ok(e)
@@ -243,6 +248,7 @@ impl<'m, 'a> Engine<'m, 'a> {
     /// target, all of which [`Model::scratch_i16`] counts.
     pub fn set_kernels(&mut self, kernels: KernelTable) {
         self.kernels = kernels;
+        self.packed = None;
     }
 
     /// The model.
@@ -424,6 +430,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             scratch: self.scratch,
             reference: self.path == ExecPath::Reference,
             kernels: self.kernels,
+            packed: &mut self.packed,
             #[cfg(feature = "threads")]
             par: workers.map(|w| w.par()),
         };

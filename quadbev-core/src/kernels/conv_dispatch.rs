@@ -15,7 +15,7 @@
 //! executor's scratch sizing ([`crate::kernels::table::conv_scratch_i16_for`]) and its use
 //! agree.
 
-use crate::error::{Error, Result};
+use crate::error::{check_len, Error, Result};
 use crate::kernels::conv::ConvGeometry;
 use crate::kernels::conv_layout::{
     scratch_len, u8s8_scratch_len, ConvLayout, PackedConvWeights, U8S8Plan,
@@ -255,6 +255,66 @@ impl<'a> ConvWeights<'a> {
                         storage.i8s,
                         storage.i32s,
                     )?,
+                ),
+                _ => return Err(NOT_BUILT),
+            }
+        };
+        Ok(Self { path, packed })
+    }
+
+    /// The weights [`Self::pack`] wrote into `storage` for the same `geom` and `path` before
+    /// (and nothing has written to it since), taken as they are: the same view `pack`
+    /// returned, without packing again. The engine uses it for consecutive convolutions over
+    /// the same weights (the camera-streamed schedule runs a layer's per-camera copies one
+    /// after the other). Lengths are checked as in `pack`; the contents are the caller's
+    /// promise (stale contents give wrong outputs, never a panic).
+    pub fn packed_before(
+        geom: &ConvGeometry,
+        path: ConvPath,
+        storage: ConvStorage<'a>,
+    ) -> Result<Self> {
+        let packed = if path.packs_i16() {
+            let storage = storage.i16s;
+            let slack = path.align_slack_i16s();
+            let skip = if slack > 0 && !(storage.as_ptr() as usize).is_multiple_of(4) {
+                1
+            } else {
+                0
+            };
+            let len = PackedConvWeights::packed_len(geom)?;
+            if storage.len() != len + slack {
+                return Err(Error::BufferLength {
+                    what: "packed weights storage",
+                    expected: len + slack,
+                    actual: storage.len(),
+                });
+            }
+            let data: &'a [i16] = &storage[skip..skip + len];
+            Packed::I16(PackedConvWeights { geom: *geom, data })
+        } else {
+            let plan = U8S8Plan::new(geom)?;
+            check_len("packed weights storage", plan.packed_len, storage.i8s.len())?;
+            check_len(
+                "packed corrections storage",
+                plan.corr_len,
+                storage.i32s.len(),
+            )?;
+            match path {
+                #[cfg(target_arch = "x86_64")]
+                ConvPath::Avx512VnniU8S8 => Packed::U8S8(
+                    crate::kernels::x86_64::conv_u8s8::PackedConvWeightsU8S8::packed_before(
+                        geom,
+                        storage.i8s,
+                        storage.i32s,
+                    ),
+                ),
+                #[cfg(target_arch = "aarch64")]
+                ConvPath::Aarch64Dotprod => Packed::S8S8(
+                    crate::kernels::aarch64::conv_sdot::PackedConvWeightsS8::packed_before(
+                        geom,
+                        storage.i8s,
+                        storage.i32s,
+                    ),
                 ),
                 _ => return Err(NOT_BUILT),
             }

@@ -327,9 +327,11 @@ impl HostModel {
                 }
                 let dt = started.elapsed().as_secs_f64();
                 let name = stages.get(e.step).map_or("?", |s| s.as_str());
-                match stage_seconds.last_mut() {
-                    Some((s, t)) if s == name => *t += dt,
-                    _ => stage_seconds.push((name.to_string(), dt)),
+                // Summed per stage, in first-run order (the streamed schedule runs each
+                // extractor stage once per camera).
+                match stage_seconds.iter_mut().rev().find(|(s, _)| s == name) {
+                    Some((_, t)) => *t += dt,
+                    None => stage_seconds.push((name.to_string(), dt)),
                 }
             };
             let stats = if self.threads > 1 {
@@ -390,7 +392,7 @@ pub struct FrameResult<'e> {
     pub stats: FrameStats,
     /// Wall time of the frame (engine only), seconds.
     pub seconds: f64,
-    /// Time per stage in schedule order, seconds.
+    /// Time per stage (summed over its ops), in the order the stages first ran, seconds.
     pub stage_seconds: Vec<(String, f64)>,
     engine: &'e Engine<'e, 'e>,
     meta: &'e ModelMeta,

@@ -145,15 +145,72 @@ pub fn split_tables_by_camera(tables: &CoreTables) -> Result<Vec<CoreTables>> {
 
 /// The streamed form of the batched INT8 graph `q` (module doc). `tables` are the batched
 /// pool's tables in the core layout (the ones `q`'s BEV pool was built from).
+///
+/// The extractor's first ops run camera after camera (camera-major), where six cameras'
+/// activations would be the peak; its last ops, on small feature maps with large weights,
+/// run layer after layer, each layer's six per-camera copies back to back (layer-major), so
+/// the engine packs their weights once ([`quadbev_core::kernels::conv_dispatch::ConvWeights::packed_before`])
+/// as the batched schedule does. The split is the earliest op from which layer-major order
+/// does not raise the schedule's lower bound (peak of live bytes) above the all
+/// camera-major one: a binary search over [`stream_cameras_split`].
 pub fn stream_cameras(q: &QuantizedGraph, tables: &CoreTables) -> Result<QuantizedGraph> {
+    let pool = bev_pool_index(q)?;
+    let bound = |g: &QuantizedGraph| -> Result<usize> {
+        let tensors = g.builder.problem_tensors();
+        let pools = [memory_plan::Pool {
+            capacity: usize::MAX,
+        }];
+        memory_plan::lower_bound(&memory_plan::Problem {
+            tensors: &tensors,
+            pools: &pools,
+        })
+        .map_err(|e| Error::invalid(format!("streamed schedule: lower bound: {e}")))
+    };
+    let all = stream_cameras_split(q, tables, pool)?;
+    let want = bound(&all)?;
+    // Smallest split whose bound is the all camera-major one (more layer-major ops can only
+    // keep more cameras' tensors live at once, so the bound grows as the split moves down).
+    let (mut lo, mut hi) = (0usize, pool);
+    let mut best = all;
+    while lo < hi {
+        let mid = lo + (hi - lo) / 2;
+        let g = stream_cameras_split(q, tables, mid)?;
+        if bound(&g)? <= want {
+            best = g;
+            hi = mid;
+        } else {
+            lo = mid + 1;
+        }
+    }
+    Ok(best)
+}
+
+/// The index of the graph's one BEV pool.
+fn bev_pool_index(q: &QuantizedGraph) -> Result<usize> {
     let b = &q.builder;
-    let bad = |what: &str| Error::invalid(format!("streamed schedule: {what}"));
     let pools: Vec<usize> = (0..b.ops.len())
         .filter(|&k| b.ops[k].kind() == OpKind::BevPool)
         .collect();
-    let &[pool] = pools.as_slice() else {
-        return Err(bad("the graph needs exactly one BEV pool"));
-    };
+    match pools.as_slice() {
+        &[pool] => Ok(pool),
+        _ => Err(Error::invalid(
+            "streamed schedule: the graph needs exactly one BEV pool",
+        )),
+    }
+}
+
+/// [`stream_cameras`] with the extractor's ops before `split` camera-major (each camera's
+/// BEV pool right after its last op when `split` is the whole extractor) and the rest
+/// layer-major (then the cameras' pools after the last extractor op).
+pub fn stream_cameras_split(
+    q: &QuantizedGraph,
+    tables: &CoreTables,
+    split: usize,
+) -> Result<QuantizedGraph> {
+    let b = &q.builder;
+    let bad = |what: &str| Error::invalid(format!("streamed schedule: {what}"));
+    let pool = bev_pool_index(q)?;
+    let split = split.min(pool);
     let pool_op = b.ops[pool].clone();
     let (depth, feat) = match pool_op.inputs.as_slice() {
         [d, f] => (*d, *f),
@@ -267,18 +324,30 @@ pub fn stream_cameras(q: &QuantizedGraph, tables: &CoreTables) -> Result<Quantiz
 
     // Ops: the extractor per camera, each camera's pool right after it, the requantization,
     // then the rest.
-    let split = split_tables_by_camera(tables)?;
+    let per_camera = split_tables_by_camera(tables)?;
     let mut stages = Vec::new();
     let stage = |k: usize| q.op_stages.get(k).cloned().unwrap_or_default();
-    for (cam, t) in split.iter().enumerate() {
-        for (k, op) in b.ops[..pool].iter().enumerate() {
-            nb.ops.push(OpSpec {
-                inputs: op.inputs.iter().map(|&i| map(i, Some(cam))).collect(),
-                output: map(op.output, Some(cam)),
-                ..op.clone()
-            });
-            stages.push(stage(k));
-        }
+    let emit = |nb: &mut crate::blob::graph_writer::GraphBuilder,
+                stages: &mut Vec<String>,
+                k: usize,
+                cam: usize| {
+        let op = &b.ops[k];
+        nb.ops.push(OpSpec {
+            inputs: op.inputs.iter().map(|&i| map(i, Some(cam))).collect(),
+            output: map(op.output, Some(cam)),
+            ..op.clone()
+        });
+        stages.push(stage(k));
+    };
+    // Camera `cam`'s accumulating pool over its share of the tables, in place over the
+    // previous camera's accumulator.
+    let push_pool = |nb: &mut crate::blob::graph_writer::GraphBuilder,
+                     stages: &mut Vec<String>,
+                     cam: usize|
+     -> Result<()> {
+        let t = per_camera
+            .get(cam)
+            .ok_or_else(|| bad("no tables for a camera"))?;
         while !nb.bev_tables.len().is_multiple_of(4) {
             nb.bev_tables.push(0);
         }
@@ -304,6 +373,26 @@ pub fn stream_cameras(q: &QuantizedGraph, tables: &CoreTables) -> Result<Quantiz
             aux,
         });
         stages.push(stage(pool));
+        Ok(())
+    };
+    let layer_major = split < pool;
+    for cam in 0..cams {
+        for k in 0..split {
+            emit(&mut nb, &mut stages, k, cam);
+        }
+        if !layer_major {
+            push_pool(&mut nb, &mut stages, cam)?;
+        }
+    }
+    if layer_major {
+        for k in split..pool {
+            for cam in 0..cams {
+                emit(&mut nb, &mut stages, k, cam);
+            }
+        }
+        for cam in 0..cams {
+            push_pool(&mut nb, &mut stages, cam)?;
+        }
     }
     nb.ops.push(OpSpec {
         head: pool_op.head,

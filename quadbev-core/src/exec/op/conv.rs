@@ -134,7 +134,22 @@ impl ConvOp {
             let path = r.kernels.conv_path(&geom);
             let need = ConvWeights::packed_len(&geom, path)?;
             let (storage, scratch) = carve(r.scratch, path, need)?;
-            let packed = ConvWeights::pack(&geom, path, w, storage)?;
+            // The previous convolution packed these very weights for this geometry and path
+            // (the streamed schedule's per-camera copies of a layer run back to back): only
+            // convolutions write the scratch, so its packing is still there.
+            let key = PackKey {
+                weights: op.weights,
+                path,
+                geom,
+            };
+            let packed = if *r.packed == Some(key) {
+                ConvWeights::packed_before(&geom, path, storage)?
+            } else {
+                *r.packed = None;
+                let p = ConvWeights::pack(&geom, path, w, storage)?;
+                *r.packed = Some(key);
+                p
+            };
             #[cfg(feature = "threads")]
             if let Some(par) = r.par.as_mut() {
                 // Rows of every image; work in multiply-accumulates.
@@ -164,6 +179,18 @@ impl ConvOp {
             conv2d(x, xin, &packed, b, rq, y, r.out, scratch)
         }
     }
+}
+
+/// What the engine's conv scratch holds packed: the weights of the last convolution that
+/// packed, for its geometry and path (see [`ConvWeights::packed_before`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct PackKey {
+    /// The op's weights reference.
+    weights: super::DataRef,
+    /// The path packed for.
+    path: crate::kernels::conv_dispatch::ConvPath,
+    /// The geometry packed for.
+    geom: crate::kernels::conv::ConvGeometry,
 }
 
 /// A worker's own scratch as the band scratch of `path` (`i16`s, or the same memory as bytes

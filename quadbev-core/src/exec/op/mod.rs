@@ -64,6 +64,7 @@ pub use add::AddOp;
 pub use argmax::ArgmaxOp;
 pub use bev_pool::BevPoolOp;
 pub use conv::ConvOp;
+pub(crate) use conv::PackKey;
 pub use pool::PoolOp;
 pub use resample::ResampleOp;
 pub use transpose_conv::TransposeConvOp;

@@ -97,6 +97,16 @@ impl<'a> PackedConvWeightsU8S8<'a> {
         })
     }
 
+    /// The view [`Self::pack`] returned over the same storage, without packing again (the
+    /// caller checked the lengths; see `ConvWeights::packed_before`).
+    pub(crate) fn packed_before(geom: &ConvGeometry, data: &'a [i8], corr: &'a [i32]) -> Self {
+        Self {
+            geom: *geom,
+            data,
+            corr,
+        }
+    }
+
     /// The geometry the weights were packed for.
     pub fn geometry(&self) -> &ConvGeometry {
         &self.geom
