@@ -130,6 +130,14 @@ fn quantize_run_validate_and_plan_one_model() {
     }
     let pp = json(&quadbev(&["plan", "--preset", "tiny", "--json"]));
     assert_eq!(pp["arena_bytes"], p["arena_bytes"]);
+    // Without --schedule: the batched plan, and the streamed one beside it (smaller).
+    assert_eq!(pp["schedule"], "batched");
+    assert_eq!(pp["streamed"]["schedule"], "streamed");
+    assert!(pp["streamed"]["arena_bytes"].as_u64().unwrap() < arena);
+    // The peak's raw live bytes: positive and at most the bound (which rounds up to the
+    // alignment).
+    let peak = pp["peak"]["live_bytes"].as_u64().unwrap();
+    assert!(peak > 0 && peak <= pp["lower_bound_bytes"].as_u64().unwrap());
     // inspect: the same arena; every op with its kind, named parameters, in/outputs and a
     // kernel; tensors with placements inside the arena; the twelve head outputs.
     let i = json(&quadbev(&["inspect", "--model", ms, "--json"]));

@@ -71,17 +71,19 @@ pub struct Peak {
 /// The peak of `plan`'s live bytes over the schedule of `q`.
 fn peak_of(q: &QuantizedGraph, plan: &GraphPlan) -> Peak {
     let steps = q.builder.ops.len().max(1);
-    let mut live = vec![0usize; steps + 1];
+    // Differences of the live bytes from one step to the next (signed: a tensor's end is a
+    // negative difference).
+    let mut live = vec![0i128; steps + 1];
     let mut persistent = 0usize;
     for t in &plan.tensors {
         if t.persistent {
-            persistent += t.size;
+            persistent = persistent.saturating_add(t.size);
             continue;
         }
         let (a, b) = (t.first as usize, (t.last as usize).min(steps - 1));
         if a <= b {
-            live[a] += t.size;
-            live[b + 1] -= t.size;
+            live[a] += t.size as i128;
+            live[b + 1] -= t.size as i128;
         }
     }
     // An in-place output placed over its input shares that input's bytes at its first step.
@@ -92,13 +94,13 @@ fn peak_of(q: &QuantizedGraph, plan: &GraphPlan) -> Peak {
     for (i, t) in plan.tensors.iter().enumerate() {
         if let Some(src) = t.in_place_of.filter(|&j| same(i, j)) {
             let a = t.first as usize;
-            if a < steps {
-                live[a] -= plan.tensors[src].size;
-                live[a + 1] += plan.tensors[src].size;
+            if let (true, Some(u)) = (a < steps, plan.tensors.get(src)) {
+                live[a] -= u.size as i128;
+                live[a + 1] += u.size as i128;
             }
         }
     }
-    let (mut best, mut at, mut run) = (0usize, 0usize, 0usize);
+    let (mut best, mut at, mut run) = (0i128, 0usize, 0i128);
     for (k, d) in live.iter().take(steps).enumerate() {
         run += d;
         if run > best {
@@ -127,7 +129,9 @@ fn peak_of(q: &QuantizedGraph, plan: &GraphPlan) -> Peak {
     Peak {
         step: at,
         stage: q.op_stages.get(at).cloned().unwrap_or_default(),
-        live_bytes: best + persistent,
+        live_bytes: usize::try_from(best)
+            .unwrap_or(usize::MAX)
+            .saturating_add(persistent),
         largest,
     }
 }

@@ -604,10 +604,12 @@ fn run(cli: Cli) -> Result<()> {
                     outln!("{}", serde_json::to_string_pretty(one).unwrap_or_default())
                 }
                 (true, many) => {
-                    let v: serde_json::Map<String, serde_json::Value> = many
-                        .iter()
-                        .map(|p| (p.schedule.clone(), serde_json::json!(p)))
-                        .collect();
+                    // The first (batched) report at the top level, as with one schedule, and
+                    // each other one under its schedule's name.
+                    let mut v = serde_json::json!(many[0]);
+                    for p in &many[1..] {
+                        v[p.schedule.as_str()] = serde_json::json!(p);
+                    }
                     outln!("{}", serde_json::to_string_pretty(&v).unwrap_or_default())
                 }
                 (false, [one]) => out!("{}", one.table()),
