@@ -179,6 +179,28 @@ pub struct ConvWeights<'a> {
     packed: Packed<'a>,
 }
 
+/// Where an `i16` path's packed weights sit in their storage: after one `i16` of slack when
+/// the path wants them 4-byte aligned and the storage is not, exactly
+/// [`ConvWeights::packed_len`] long in all (checked). [`ConvWeights::pack`] writes there,
+/// [`ConvWeights::packed_before`] reads there.
+fn i16_window(
+    geom: &ConvGeometry,
+    path: ConvPath,
+    storage: &[i16],
+) -> Result<core::ops::Range<usize>> {
+    let slack = path.align_slack_i16s();
+    let skip = usize::from(slack > 0 && !(storage.as_ptr() as usize).is_multiple_of(4));
+    let len = PackedConvWeights::packed_len(geom)?;
+    if storage.len() != len + slack {
+        return Err(Error::BufferLength {
+            what: "packed weights storage",
+            expected: len + slack,
+            actual: storage.len(),
+        });
+    }
+    Ok(skip..skip + len)
+}
+
 /// The error for a path whose kernel this target does not build.
 const NOT_BUILT: Error = Error::InvalidParameter("conv path not built for this target");
 
@@ -214,26 +236,13 @@ impl<'a> ConvWeights<'a> {
     ) -> Result<Self> {
         let packed = if path.packs_i16() {
             let storage = storage.i16s;
-            let slack = path.align_slack_i16s();
-            let skip = if slack > 0 && !(storage.as_ptr() as usize).is_multiple_of(4) {
-                1
-            } else {
-                0
-            };
-            let len = PackedConvWeights::packed_len(geom)?;
-            if storage.len() != len + slack {
-                return Err(Error::BufferLength {
-                    what: "packed weights storage",
-                    expected: len + slack,
-                    actual: storage.len(),
-                });
-            }
+            let at = i16_window(geom, path, storage)?;
             // The DSP path keeps doubled weights (`kernels::thumbv7em::requant`).
             let scale = if path == ConvPath::Thumbv7emDsp { 2 } else { 1 };
             Packed::I16(PackedConvWeights::pack_scaled(
                 geom,
                 weights,
-                &mut storage[skip..skip + len],
+                &mut storage[at],
                 scale,
             )?)
         } else {
@@ -275,21 +284,8 @@ impl<'a> ConvWeights<'a> {
     ) -> Result<Self> {
         let packed = if path.packs_i16() {
             let storage = storage.i16s;
-            let slack = path.align_slack_i16s();
-            let skip = if slack > 0 && !(storage.as_ptr() as usize).is_multiple_of(4) {
-                1
-            } else {
-                0
-            };
-            let len = PackedConvWeights::packed_len(geom)?;
-            if storage.len() != len + slack {
-                return Err(Error::BufferLength {
-                    what: "packed weights storage",
-                    expected: len + slack,
-                    actual: storage.len(),
-                });
-            }
-            let data: &'a [i16] = &storage[skip..skip + len];
+            let at = i16_window(geom, path, storage)?;
+            let data: &'a [i16] = &storage[at];
             Packed::I16(PackedConvWeights { geom: *geom, data })
         } else {
             let plan = U8S8Plan::new(geom)?;

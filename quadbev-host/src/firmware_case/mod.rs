@@ -180,13 +180,9 @@ impl FirmwareCase {
         // The image inputs: one batched (`images.u8`) or one per camera (streamed schedule),
         // whatever the graph has before its warp grids.
         let slots = cfg.frames.saturating_sub(1);
-        let images = {
-            let aligned = AlignedBlob::from_bytes(&blob);
-            let b = Blob::parse(aligned.as_bytes())?;
-            let mut buffers = LoadBuffers::for_blob(&b)?;
-            let m = buffers.load(&b)?;
-            m.input_count().saturating_sub(slots).max(1)
-        };
+        let aligned = AlignedBlob::from_bytes(&blob);
+        let inputs = Loaded::new(&aligned)?.with_model(|m| Ok(m.input_count()))?;
+        let images = inputs.saturating_sub(slots).max(1);
         let mut poses = Vec::with_capacity(frames);
         let mut out = Vec::with_capacity(frames);
         for fr in scene_frames(3, frames, &rig)? {

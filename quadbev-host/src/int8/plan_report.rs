@@ -107,23 +107,32 @@ fn peak_of(q: &QuantizedGraph, plan: &GraphPlan) -> Peak {
             (best, at) = (run, k);
         }
     }
-    let mut largest: Vec<(String, usize)> =
-        plan.tensors
-            .iter()
-            .enumerate()
-            .filter(|(i, t)| {
-                let shadowed = plan.tensors.iter().enumerate().any(|(o, u)| {
-                    u.in_place_of == Some(*i) && u.first as usize == at && same(o, *i)
-                });
-                t.persistent || (t.first as usize <= at && at <= t.last as usize && !shadowed)
-            })
-            .map(|(i, t)| {
-                (
-                    q.names.get(i).cloned().unwrap_or_else(|| format!("t{i}")),
-                    t.size,
-                )
-            })
-            .collect();
+    // Inputs whose bytes an in-place output written at the peak step took over.
+    let mut shadowed = vec![false; plan.tensors.len()];
+    for (o, u) in plan.tensors.iter().enumerate() {
+        if let Some(i) = u
+            .in_place_of
+            .filter(|&i| u.first as usize == at && same(o, i))
+        {
+            if let Some(s) = shadowed.get_mut(i) {
+                *s = true;
+            }
+        }
+    }
+    let mut largest: Vec<(String, usize)> = plan
+        .tensors
+        .iter()
+        .enumerate()
+        .filter(|(i, t)| {
+            t.persistent || (t.first as usize <= at && at <= t.last as usize && !shadowed[*i])
+        })
+        .map(|(i, t)| {
+            (
+                q.names.get(i).cloned().unwrap_or_else(|| format!("t{i}")),
+                t.size,
+            )
+        })
+        .collect();
     largest.sort_by(|a, b| b.1.cmp(&a.1).then_with(|| a.0.cmp(&b.0)));
     largest.truncate(6);
     Peak {

@@ -468,7 +468,6 @@ pub fn frame_inputs<'f>(
         .chunks(per.max(1))
         .map(Input::Pixels)
         .collect();
-    inputs.truncate(n);
     inputs.extend(grids.iter().map(|g| Input::I32(g)));
     Ok(inputs)
 }

@@ -46,7 +46,7 @@ use serde::{Deserialize, Serialize};
 
 use super::convert::QuantizedGraph;
 use crate::bev::CoreTables;
-use crate::blob::graph_writer::{OpSpec, TensorSpec};
+use crate::blob::graph_writer::{GraphBuilder, OpSpec, TensorSpec};
 use crate::{Error, Result};
 
 /// How the shared extractor runs the cameras.
@@ -166,23 +166,62 @@ pub fn stream_cameras(q: &QuantizedGraph, tables: &CoreTables) -> Result<Quantiz
         })
         .map_err(|e| Error::invalid(format!("streamed schedule: lower bound: {e}")))
     };
-    let all = stream_cameras_split(q, tables, pool)?;
-    let want = bound(&all)?;
+    // The search looks at shapes and lifetimes only: candidates are built from the graph
+    // without its data sections (no copy of the weights per candidate).
+    let b = &q.builder;
+    let shapes = QuantizedGraph {
+        builder: GraphBuilder {
+            tensors: b.tensors.clone(),
+            ops: b.ops.clone(),
+            inputs: b.inputs.clone(),
+            outputs: b.outputs.clone(),
+            carries: b.carries.clone(),
+            ..settings_of(b)
+        },
+        tensor_of: q.tensor_of.clone(),
+        quant: q.quant.clone(),
+        names: q.names.clone(),
+        inputs: q.inputs.clone(),
+        outputs: q.outputs.clone(),
+        bev_curr: q.bev_curr,
+        op_stages: q.op_stages.clone(),
+        channel_gains: q.channel_gains.clone(),
+    };
+    let want = bound(&stream_cameras_split(&shapes, tables, pool)?)?;
     // Smallest split whose bound is the all camera-major one (more layer-major ops can only
     // keep more cameras' tensors live at once, so the bound grows as the split moves down).
-    let (mut lo, mut hi) = (0usize, pool);
-    let mut best = all;
+    let (mut lo, mut hi, mut best) = (0usize, pool, pool);
     while lo < hi {
         let mid = lo + (hi - lo) / 2;
-        let g = stream_cameras_split(q, tables, mid)?;
-        if bound(&g)? <= want {
-            best = g;
-            hi = mid;
+        if bound(&stream_cameras_split(&shapes, tables, mid)?)? <= want {
+            (best, hi) = (mid, mid);
         } else {
             lo = mid + 1;
         }
     }
-    Ok(best)
+    stream_cameras_split(q, tables, best)
+}
+
+/// `b`'s settings (rounding, band rows, alignment), with no graph and no data.
+fn settings_of(b: &GraphBuilder) -> GraphBuilder {
+    GraphBuilder {
+        rounding: b.rounding,
+        band_rows: b.band_rows,
+        align: b.align,
+        ..GraphBuilder::new()
+    }
+}
+
+/// `b`'s data sections and settings, with an empty graph.
+fn data_of(b: &GraphBuilder) -> GraphBuilder {
+    GraphBuilder {
+        weights: b.weights.clone(),
+        biases: b.biases.clone(),
+        quant: b.quant.clone(),
+        luts: b.luts.clone(),
+        resample: b.resample.clone(),
+        ..settings_of(b)
+    }
 }
 
 /// The index of the graph's one BEV pool.
@@ -259,13 +298,16 @@ pub fn stream_cameras_split(
     }
 
     // Tensors: each batched one becomes N of batch 1, in place of the original.
-    let mut nb = b.clone();
-    nb.tensors.clear();
-    nb.ops.clear();
-    nb.inputs.clear();
-    nb.outputs.clear();
-    nb.carries.clear();
-    nb.bev_tables.clear();
+    // The data sections carry over (every op keeps its references); the graph is rebuilt.
+    let mut nb = GraphBuilder {
+        tensors: Vec::new(),
+        ops: Vec::new(),
+        inputs: Vec::new(),
+        outputs: Vec::new(),
+        carries: Vec::new(),
+        bev_tables: Vec::new(),
+        ..data_of(b)
+    };
     let mut names = Vec::new();
     let mut plain: Vec<usize> = vec![usize::MAX; b.tensors.len()];
     let mut per_cam: Vec<Vec<usize>> = vec![Vec::new(); b.tensors.len()];
@@ -327,10 +369,7 @@ pub fn stream_cameras_split(
     let per_camera = split_tables_by_camera(tables)?;
     let mut stages = Vec::new();
     let stage = |k: usize| q.op_stages.get(k).cloned().unwrap_or_default();
-    let emit = |nb: &mut crate::blob::graph_writer::GraphBuilder,
-                stages: &mut Vec<String>,
-                k: usize,
-                cam: usize| {
+    let emit = |nb: &mut GraphBuilder, stages: &mut Vec<String>, k: usize, cam: usize| {
         let op = &b.ops[k];
         nb.ops.push(OpSpec {
             inputs: op.inputs.iter().map(|&i| map(i, Some(cam))).collect(),
@@ -341,10 +380,7 @@ pub fn stream_cameras_split(
     };
     // Camera `cam`'s accumulating pool over its share of the tables, in place over the
     // previous camera's accumulator.
-    let push_pool = |nb: &mut crate::blob::graph_writer::GraphBuilder,
-                     stages: &mut Vec<String>,
-                     cam: usize|
-     -> Result<()> {
+    let push_pool = |nb: &mut GraphBuilder, stages: &mut Vec<String>, cam: usize| -> Result<()> {
         let t = per_camera
             .get(cam)
             .ok_or_else(|| bad("no tables for a camera"))?;
