@@ -21,7 +21,7 @@ pub fn frame_work(m: &Model<'_>) -> Option<u64> {
         let out = m.tensor(op.output).ok()?;
         let out_elems = out.len as u64;
         let per_out = match op.kind() {
-            OpKind::Conv2d | OpKind::TransposeConv2d => {
+            OpKind::Conv2d | OpKind::TransposeConv2d | OpKind::ConvArgmax => {
                 (op.weights.len as u64) / (out.shape.c.max(1) as u64)
             }
             _ => 1,

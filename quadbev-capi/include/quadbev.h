@@ -225,6 +225,10 @@ enum QbRole
    Occupancy logits.
    */
   QB_ROLE_OCC_LOGITS = 12,
+  /*
+   Occupancy class indices (u8, one per voxel: a classifier fused with its argmax).
+   */
+  QB_ROLE_OCC_CLASSES = 13,
 };
 #ifndef __cplusplus
 #if __STDC_VERSION__ >= 202311L

@@ -86,6 +86,8 @@ pub enum QbRole {
     QbRoleLaneClass = 11,
     /// Occupancy logits.
     QbRoleOccLogits = 12,
+    /// Occupancy class indices (u8, one per voxel: a classifier fused with its argmax).
+    QbRoleOccClasses = 13,
 }
 
 /// Head bits of a head mask and head numbers of `qb_model_head_grid`.

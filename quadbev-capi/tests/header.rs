@@ -259,6 +259,7 @@ fn c_layouts_and_constants_are_rusts() {
         ("QB_HEAD_ALL", QB_HEAD_ALL as usize),
         ("QB_ERR_SIZE_OVERFLOW", QbStatus::QbErrSizeOverflow as usize),
         ("QB_ROLE_OCC_LOGITS", QbRole::QbRoleOccLogits as usize),
+        ("QB_ROLE_OCC_CLASSES", QbRole::QbRoleOccClasses as usize),
         (
             "QB_MODEL_STORAGE_BYTES(3)",
             QB_MODEL_HEADER_BYTES + 3 * QB_MODEL_BYTES_PER_TENSOR,

@@ -168,6 +168,11 @@ fn summary_table(
             "occ" => format!("mIoU {} (non-free classes)", f(v.occ.miou())),
             _ => String::new(),
         };
+        if a.count() == 0 {
+            // The fused occupancy classifier: class indices only, compared by voxels.
+            s += &format!("  {:<5} {:>8} {:>9} {:>8}  {}\n", name, "-", "-", "-", task);
+            continue;
+        }
         s += &format!(
             "  {:<5} {:>8.2} {:>9.5} {:>8.2}  {}\n",
             name,

@@ -150,6 +150,10 @@ pub fn params_json(p: &OpParams) -> Value {
             "kept_points": b.kept, "intervals": b.intervals, "accumulate": b.accumulate,
         }),
         OpParams::Requantize => json!({}),
+        OpParams::ConvArgmax(c) => json!({
+            "kernel": [1, 1], "classes_per_group": c.classes,
+            "logit_zero_point": c.logit_zero_point, "clamp": clamp_json(&c.clamp),
+        }),
     }
 }
 
@@ -280,6 +284,12 @@ fn params_short(p: &OpParams) -> String {
             if b.accumulate { ", accumulate i32" } else { "" }
         ),
         OpParams::Requantize => "i32 -> i8".to_string(),
+        OpParams::ConvArgmax(c) => format!(
+            "1x1, argmax of groups of {} (logit zp {}){}",
+            c.classes,
+            c.logit_zero_point,
+            clamp(&c.clamp)
+        ),
     }
 }
 
@@ -302,7 +312,9 @@ fn quant_json(m: &Model<'_>, op: &Op) -> Result<Value> {
         .collect::<Result<_>>()?;
     let y = t(op.output)?;
     let multipliers = match op.params {
-        OpParams::Conv2d(_) | OpParams::TransposeConv2d(_) => op.quant.len / 2,
+        OpParams::Conv2d(_) | OpParams::TransposeConv2d(_) | OpParams::ConvArgmax(_) => {
+            op.quant.len / 2
+        }
         OpParams::Add(_) => 3,
         OpParams::Concat => op.quant.len / 4,
         OpParams::Resample(_) | OpParams::Requantize => 1,

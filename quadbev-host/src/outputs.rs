@@ -83,8 +83,9 @@ pub struct HeadViews<'a> {
     pub map: HeadView<'a>,
     /// Lane outputs.
     pub lane: lane::LaneHeads<'a>,
-    /// Occupancy logits, `z_bins * classes` channels, channel `z * classes + k`.
-    pub occ: HeadView<'a>,
+    /// Occupancy logits (`z_bins * classes` channels, channel `z * classes + k`), or the
+    /// class indices of a model whose classifier is fused with its argmax.
+    pub occ: occ::OccOutput<'a>,
 }
 
 /// The graph output names the views are read from, in [`HeadViews`] order.
@@ -129,12 +130,20 @@ impl<'a> HeadViews<'a> {
             HeadView::f32_chw(data, c, shape[k - 2], shape[k - 1])
                 .map_err(|e| Error::invalid(format!("head output `{name}` (shape {shape:?}): {e}")))
         };
-        Self::from_views(view)
+        Self::from_views(view, None)
     }
 
     /// The views from `view(name)` for each name of [`HEAD_OUTPUTS`] (any element type or
-    /// layout: the INT8 path builds its views from the engine's tensors the same way).
-    pub fn from_views(view: impl Fn(&str) -> Result<HeadView<'a>>) -> Result<Self> {
+    /// layout: the INT8 path builds its views from the engine's tensors the same way); the
+    /// occupancy output is `occ` when given (class indices), else the view of `occ.logits`.
+    pub fn from_views(
+        view: impl Fn(&str) -> Result<HeadView<'a>>,
+        occ: Option<occ::OccOutput<'a>>,
+    ) -> Result<Self> {
+        let occ = match occ {
+            Some(o) => o,
+            None => occ::OccOutput::Logits(view("occ.logits")?),
+        };
         Ok(HeadViews {
             det: DetHeads {
                 heatmap: view("det.heatmap")?,
@@ -151,7 +160,7 @@ impl<'a> HeadViews<'a> {
                 embedding: view("lane.embedding")?,
                 class: view("lane.class")?,
             },
-            occ: view("occ.logits")?,
+            occ,
         })
     }
 }
@@ -630,10 +639,20 @@ pub fn decode(heads: &HeadViews<'_>, spec: &DecodeSpec) -> Result<Decoded> {
     )?;
 
     // Occupancy.
-    expect_grid(&heads.occ, spec.occ_size, "occ.logits")?;
+    let (rows, cols) = heads.occ.grid();
+    if (rows, cols) != spec.occ_size {
+        let what = match heads.occ {
+            occ::OccOutput::Logits(_) => "occ.logits",
+            occ::OccOutput::Classes { .. } => "occ.classes",
+        };
+        return Err(Error::invalid(format!(
+            "{what} is {rows}x{cols} cells, its grid is {}x{}",
+            spec.occ_size.0, spec.occ_size.1
+        )));
+    }
     let nz = spec.occ.nz;
     let mut voxels = vec![0u8; spec.occ_size.0 * spec.occ_size.1 * nz];
-    let occ_stats = occ::decode_occ(&heads.occ, &spec.occ, &mut voxels)?;
+    let occ_stats = heads.occ.decode(&spec.occ, &mut voxels)?;
 
     Ok(Decoded {
         boxes: boxes.iter().copied().collect(),
@@ -864,6 +883,9 @@ mod tests {
         let mut m = background(&g);
         plant(&g, &mut m);
         let f = HeadViews::from_f32_outputs(&g, &m).unwrap();
+        let occ::OccOutput::Logits(f_occ) = f.occ else {
+            panic!("float occupancy output is logits")
+        };
         let scale = 0.125;
         let quant = Quant {
             scale,
@@ -881,7 +903,7 @@ mod tests {
             &f.lane.offset,
             &f.lane.embedding,
             &f.lane.class,
-            &f.occ,
+            &f_occ,
         ]
         .iter()
         .zip(HEAD_OUTPUTS)
@@ -906,7 +928,7 @@ mod tests {
                 embedding: q(9, &f.lane.embedding),
                 class: q(10, &f.lane.class),
             },
-            occ: q(11, &f.occ),
+            occ: occ::OccOutput::Logits(q(11, &f_occ)),
         };
         let spec = DecodeSpec::from_config(&g.config).unwrap();
         let a = decode(&f, &spec).unwrap();

@@ -184,6 +184,73 @@ fn quantize_run_validate_and_plan_one_model() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// `--occ-classes`: the occupancy head's output is class indices; `run`, `validate`,
+/// `plan --model` and `inspect` take the model, validation compares occupancy by voxels only
+/// (no SQNR of nothing), and the streamed plan is smaller than without it.
+#[test]
+fn fused_occupancy_classifier_through_every_command() {
+    let dir = temp_dir("cli8", "occ-classes");
+    let m = dir.join("m.qbev");
+    let ms = m.to_str().unwrap();
+    let out = quadbev(&[
+        "quantize",
+        "--calib-scenes",
+        "1",
+        "--calib-frames",
+        "1",
+        "--schedule",
+        "streamed",
+        "--occ-classes",
+        "--out",
+        ms,
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run = json(&quadbev(&["run", "--model", ms, "--frames", "1", "--json"]));
+    let arena = run["arena_bytes"].as_u64().unwrap();
+    assert!(
+        run["frames"][0]["occupied_voxels"].as_u64().is_some(),
+        "{run}"
+    );
+    let v = json(&quadbev(&[
+        "validate", "--model", ms, "--frames", "1", "--json",
+    ]));
+    assert!(
+        v["heads"]["occ"]["sqnr_db"].is_null(),
+        "{}",
+        v["heads"]["occ"]
+    );
+    assert!(v["heads"]["occ"]["miou"].is_number());
+    assert!(v["heads"]["occ"]["outputs"].as_object().unwrap().is_empty());
+    assert!(v["min_output_sqnr_db"].is_number());
+    let p = json(&quadbev(&["plan", "--model", ms, "--json"]));
+    assert_eq!(p["arena_bytes"].as_u64().unwrap(), arena);
+    assert_eq!(p["occ_classes"], true);
+    assert_eq!(p["schedule"], "streamed");
+    let plain = json(&quadbev(&[
+        "plan",
+        "--preset",
+        "tiny",
+        "--schedule",
+        "streamed",
+        "--json",
+    ]));
+    assert_eq!(plain["occ_classes"], false);
+    assert!(
+        p["lower_bound_bytes"].as_u64().unwrap() < plain["lower_bound_bytes"].as_u64().unwrap()
+    );
+    let i = json(&quadbev(&["inspect", "--model", ms, "--json"]));
+    let heads = i["heads"].as_array().unwrap();
+    assert_eq!(heads[11]["name"], "occ.classes");
+    assert_eq!(heads[11]["role"], "occ.classes");
+    let ops = i["ops"].as_array().unwrap();
+    assert_eq!(ops.iter().filter(|o| o["kind"] == "conv_argmax").count(), 1);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 #[test]
 fn bad_input_is_a_clear_error_and_writes_nothing() {
     let dir = temp_dir("cli8", "bad");

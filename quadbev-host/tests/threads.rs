@@ -5,6 +5,8 @@
 //! tensor of it), and the split threshold is 0, so every op the engine splits is split into
 //! as many parts as it has rows (up to the worker count), small ones included. The same run
 //! through `HostModel::run` at the default threshold checks the thread count the host passes.
+//! Both for the plain model and for the one whose occupancy classifier is fused with its
+//! argmax (`ConvArgmax`, split by tiles of rows).
 
 use std::sync::OnceLock;
 
@@ -23,14 +25,18 @@ struct Fixture {
     frames: Vec<FrameData>,
 }
 
-fn fixture() -> &'static Fixture {
-    static F: OnceLock<Fixture> = OnceLock::new();
-    F.get_or_init(|| {
+/// The keep-all `tiny`, its occupancy classifier fused with its argmax when `fused`.
+fn fixture(fused: bool) -> &'static Fixture {
+    static PLAIN: OnceLock<Fixture> = OnceLock::new();
+    static FUSED: OnceLock<Fixture> = OnceLock::new();
+    let cell = if fused { &FUSED } else { &PLAIN };
+    cell.get_or_init(|| {
         let mut r = Recipe::builtin(NetConfig::tiny());
         r.calib_scenes = 2;
         r.calib_frames = 2;
         r.options = BuildOptions {
             keep_all: true,
+            occ_classes: fused,
             ..r.options
         };
         let net = r.float_net().unwrap();
@@ -42,8 +48,8 @@ fn fixture() -> &'static Fixture {
 
 /// The whole arena after each frame, `threads` workers (`None`: the plain single-threaded
 /// `run_frame`), every op split as far as it goes.
-fn arenas(threads: Option<usize>) -> Vec<Vec<i8>> {
-    let f = fixture();
+fn arenas(fused: bool, threads: Option<usize>) -> Vec<Vec<i8>> {
+    let f = fixture(fused);
     let b = Blob::parse(f.model.bytes()).unwrap();
     let mut buffers = LoadBuffers::for_blob(&b).unwrap();
     let model = buffers.load(&b).unwrap();
@@ -80,22 +86,27 @@ fn arenas(threads: Option<usize>) -> Vec<Vec<i8>> {
 
 #[test]
 fn every_tensor_is_the_same_for_1_2_3_4_and_7_workers_over_two_frames() {
-    let want = arenas(None);
-    assert_eq!(want.len(), 2);
-    // The history makes the second frame differ from the first.
-    assert_ne!(want[0], want[1]);
-    for n in [1, 2, 3, 4, 7] {
-        let got = arenas(Some(n));
-        for (k, (g, w)) in got.iter().zip(&want).enumerate() {
-            let first = g.iter().zip(w).position(|(a, b)| a != b);
-            assert_eq!(first, None, "{n} workers, frame {k}: first differing byte");
+    for fused in [false, true] {
+        let want = arenas(fused, None);
+        assert_eq!(want.len(), 2);
+        // The history makes the second frame differ from the first.
+        assert_ne!(want[0], want[1]);
+        for n in [1, 2, 3, 4, 7] {
+            let got = arenas(fused, Some(n));
+            for (k, (g, w)) in got.iter().zip(&want).enumerate() {
+                let first = g.iter().zip(w).position(|(a, b)| a != b);
+                assert_eq!(
+                    first, None,
+                    "fused {fused}, {n} workers, frame {k}: first differing byte"
+                );
+            }
         }
     }
 }
 
 #[test]
 fn host_runs_at_any_thread_count_give_the_same_head_outputs() {
-    let f = fixture();
+    let f = fixture(false);
     let heads = |threads: usize| {
         let mut m = f.model.clone();
         m.set_threads(threads).unwrap();

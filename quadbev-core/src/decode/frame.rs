@@ -16,7 +16,9 @@
 //!      section's NMS groups, with its grid, settings and top-K;
 //!    * map: [`map::decode_map`] into the mask buffer (`rows * cols` bytes);
 //!    * lanes: [`lane::decode_lanes`] with its grid and settings (labels: `rows * cols`);
-//!    * occupancy: [`occ::decode_occ`] into the voxel buffer (`rows * cols * nz`).
+//!    * occupancy: [`occ::decode_occ`] into the voxel buffer (`rows * cols * nz`), or, for
+//!      a model whose classifier is fused with its argmax (`occ.classes`), the checked copy
+//!      [`occ::decode_occ_classes`]: the same voxels.
 //! 3. **Latest**: each decoded head keeps `(frame, count, digest)` of its newest result:
 //!    boxes and [`digest::digest_boxes`]; map cells over all classes and FNV-1a 64 of the
 //!    mask; lanes and [`digest::digest_lanes`]; occupied voxels and FNV-1a 64 of the voxels.
@@ -267,6 +269,17 @@ fn output_view<'e>(engine: &'e Engine<'_, '_>, k: Option<usize>) -> Result<HeadV
     HeadView::i8_hwc(engine.tensor(t)?, quant, d.shape.c, d.shape.h, d.shape.w)
 }
 
+/// Graph output `k` of `engine` as occupancy class indices (a `u8` tensor).
+fn classes_output<'e>(engine: &'e Engine<'_, '_>, k: usize) -> Result<occ::OccOutput<'e>> {
+    let m = engine.model();
+    let d = m.tensor(m.output(k)?)?;
+    Ok(occ::OccOutput::classes_of_arena(
+        engine.tensor(m.output(k)?)?,
+        d.shape.h,
+        d.shape.w,
+    ))
+}
+
 impl<'b, const K: usize, const C: usize, const N: usize, const L: usize, const P: usize>
     FrameDecoder<'b, K, C, N, L, P>
 {
@@ -408,7 +421,15 @@ impl<'b, const K: usize, const C: usize, const N: usize, const L: usize, const P
         }
         if let (true, Some(o)) = (mask.runs(Head::Occ), &s.occ) {
             let buf = prefix(self.bufs.voxels, sizes.occ_voxels)?;
-            let st = occ::decode_occ(&view(Role::OccLogits)?, &o.config, buf)?;
+            let out = match roles
+                .get(Role::OccClasses.decoded_index().unwrap_or(usize::MAX))
+                .copied()
+                .flatten()
+            {
+                Some(k) => classes_output(engine, k)?,
+                None => occ::OccOutput::Logits(view(Role::OccLogits)?),
+            };
+            let st = out.decode(&o.config, buf)?;
             self.latest[3] = Some(Latest {
                 frame,
                 count: st.occupied,

@@ -127,6 +127,90 @@ pub fn decode_occ(logits: &HeadView<'_>, cfg: &OccConfig, voxels: &mut [u8]) -> 
     Ok(stats)
 }
 
+/// The occupancy head's output as the decoder reads it: logits, or the class indices of a
+/// model whose classifier is fused with its argmax (`ConvArgmax`, role `occ.classes`).
+#[derive(Debug, Clone, Copy)]
+pub enum OccOutput<'a> {
+    /// `nz * classes` logits per cell ([`decode_occ`]).
+    Logits(HeadView<'a>),
+    /// One class per voxel, index `(row * cols + col) * nz + z` ([`decode_occ_classes`]).
+    Classes {
+        /// The class indices (`rows * cols * nz`).
+        classes: &'a [u8],
+        /// Rows (y cells).
+        rows: usize,
+        /// Columns (x cells).
+        cols: usize,
+    },
+}
+
+impl<'a> OccOutput<'a> {
+    /// The class indices of an engine tensor (a `u8` tensor lives in the `i8` arena: the same
+    /// bytes), over `rows x cols` cells.
+    pub fn classes_of_arena(data: &'a [i8], rows: usize, cols: usize) -> Self {
+        OccOutput::Classes {
+            classes: bytemuck::cast_slice(data),
+            rows,
+            cols,
+        }
+    }
+
+    /// Rows and columns of the grid.
+    pub fn grid(&self) -> (usize, usize) {
+        match self {
+            OccOutput::Logits(v) => (v.rows(), v.cols()),
+            OccOutput::Classes { rows, cols, .. } => (*rows, *cols),
+        }
+    }
+
+    /// The voxels of either form into `voxels`: [`decode_occ`] of logits, the checked copy
+    /// [`decode_occ_classes`] of class indices.
+    pub fn decode(&self, cfg: &OccConfig, voxels: &mut [u8]) -> Result<OccStats> {
+        match self {
+            OccOutput::Logits(v) => decode_occ(v, cfg, voxels),
+            OccOutput::Classes {
+                classes,
+                rows,
+                cols,
+            } => {
+                let n = checked_product(&[*rows, *cols, cfg.nz], "occupancy voxels")?;
+                check_len("occupancy classes", n, classes.len())?;
+                decode_occ_classes(classes, cfg, voxels)
+            }
+        }
+    }
+}
+
+/// The voxels of a fused classifier's output (`classes`, one class index per voxel in the
+/// order of [`decode_occ`]'s output) copied into `voxels` and counted: the same bytes and
+/// stats [`decode_occ`] gives on the logits the classifier did not write. Errors when the
+/// lengths differ, the config is invalid or a class is not below `cfg.classes`.
+pub fn decode_occ_classes(classes: &[u8], cfg: &OccConfig, voxels: &mut [u8]) -> Result<OccStats> {
+    if cfg.nz == 0 {
+        return Err(Error::ZeroDimension("occupancy height bins"));
+    }
+    if usize::from(cfg.free_class) >= cfg.classes {
+        return Err(Error::InvalidParameter("occupancy free class >= classes"));
+    }
+    check_len("occupancy voxels", classes.len(), voxels.len())?;
+    if !voxels.len().is_multiple_of(cfg.nz) {
+        return Err(Error::InvalidParameter(
+            "occupancy voxels not a whole number of cells",
+        ));
+    }
+    let mut stats = OccStats::default();
+    for (v, &c) in voxels.iter_mut().zip(classes) {
+        if usize::from(c) >= cfg.classes {
+            return Err(Error::InvalidParameter(
+                "occupancy class index not below the classes",
+            ));
+        }
+        *v = c;
+        stats.occupied += usize::from(c != cfg.free_class);
+    }
+    Ok(stats)
+}
+
 /// Index of the first maximum of `run` (at most 256 elements, checked by the caller).
 #[inline]
 fn argmax_codes(run: &[i8]) -> u8 {
@@ -218,6 +302,56 @@ mod tests {
             assert_eq!(decode_occ(&v, &cfg, &mut out).unwrap(), s);
             assert_eq!(out, want);
         }
+    }
+
+    #[test]
+    fn class_indices_decode_as_the_argmax_of_their_logits() {
+        // 2 x 2 cells, nz 3, 4 classes, free 3: logits codes with ties and a planted class.
+        let cfg = OccConfig {
+            nz: 3,
+            classes: 4,
+            free_class: 3,
+        };
+        let (h, w, c) = (2usize, 2usize, 12usize);
+        let mut codes = vec![0i8; h * w * c];
+        for (i, q) in codes.iter_mut().enumerate() {
+            *q = ((i * 37 + 11) % 7) as i8 - 3;
+        }
+        let quant = Quant {
+            scale: 0.25,
+            zero_point: -1,
+        };
+        let logits = HeadView::i8_hwc(&codes, quant, c, h, w).unwrap();
+        let mut want = vec![0u8; h * w * cfg.nz];
+        let ws = decode_occ(&logits, &cfg, &mut want).unwrap();
+        // The classes a fused argmax writes: first maximum of each run of 4 codes.
+        let classes: Vec<u8> = codes.chunks(4).map(argmax_codes).collect();
+        let out = OccOutput::Classes {
+            classes: &classes,
+            rows: h,
+            cols: w,
+        };
+        let mut got = vec![0xaau8; want.len()];
+        assert_eq!(out.decode(&cfg, &mut got).unwrap(), ws);
+        assert_eq!(got, want);
+        assert_eq!(out.grid(), (2, 2));
+        let mut again = vec![0u8; want.len()];
+        assert_eq!(
+            OccOutput::Logits(logits).decode(&cfg, &mut again).unwrap(),
+            ws
+        );
+        assert_eq!(again, want);
+        // A class index at or above the classes, a short buffer, a wrong grid are errors.
+        let mut bad = classes.clone();
+        bad[5] = 4;
+        assert!(decode_occ_classes(&bad, &cfg, &mut got).is_err());
+        assert!(decode_occ_classes(&classes, &cfg, &mut got[1..]).is_err());
+        let wrong = OccOutput::Classes {
+            classes: &classes,
+            rows: 1,
+            cols: 2,
+        };
+        assert!(wrong.decode(&cfg, &mut got).is_err());
     }
 
     #[test]

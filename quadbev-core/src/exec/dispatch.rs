@@ -35,6 +35,7 @@ pub fn op_family(model: &Model<'_>, op: &Op) -> Result<Family> {
         OpParams::Argmax(_) => Family::Argmax,
         OpParams::BevPool(_) => Family::BevPool,
         OpParams::Requantize => Family::Requantize,
+        OpParams::ConvArgmax(c) => Family::conv(&c.tiling(model, op)?.geom),
     })
 }
 
@@ -59,9 +60,13 @@ pub fn scratch_i16_for(model: &Model<'_>, target: Target) -> Result<usize> {
     let mut need = 0usize;
     for s in 0..model.op_count() {
         let op = model.op(s)?;
-        if let OpParams::Conv2d(c) = &op.params {
-            let geom = conv_geometry(model, c, &op)?;
-            need = need.max(conv_scratch_i16_for(&geom, model.conv_band_rows(), target)?);
+        match &op.params {
+            OpParams::Conv2d(c) => {
+                let geom = conv_geometry(model, c, &op)?;
+                need = need.max(conv_scratch_i16_for(&geom, model.conv_band_rows(), target)?);
+            }
+            OpParams::ConvArgmax(c) => need = need.max(c.scratch_for(model, &op, target)?),
+            _ => {}
         }
     }
     Ok(need)

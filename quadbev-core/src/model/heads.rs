@@ -22,7 +22,7 @@
 //!
 //! | offset | size | field | rule on load |
 //! |---|---|---|---|
-//! | 0 | 1 | role ([`Role`]: 0 other / not decoded; det 1 heatmap, 2 reg, 3 height, 4 dim, 5 rot, 6 vel; 7 map logits; lane 8 confidence, 9 offset, 10 embedding, 11 class; 12 occ logits) | known |
+//! | 0 | 1 | role ([`Role`]: 0 other / not decoded; det 1 heatmap, 2 reg, 3 height, 4 dim, 5 rot, 6 vel; 7 map logits; lane 8 confidence, 9 offset, 10 embedding, 11 class; occ 12 logits or 13 classes) | known |
 //! | 1 | 1 | head of the output ([`Head`]: 0 shared, 1 det, 2 map, 3 lane, 4 occ) | known; a decoded role's own head; `=` the head of the op that writes the output (shared for a graph input) |
 //! | 2 | 2 | reserved | zero |
 //!
@@ -72,17 +72,19 @@
 //! | 40 | 4 | height of one bin, f32 bits (metres) | finite, `> 0` |
 //!
 //! Roles and records fit together: a head with a record has each of its roles on exactly one
-//! output; a decoded role appears at most once and only for a head with a record. A head
+//! output (the occupancy head: `occ.logits` or `occ.classes`, not both); a decoded role
+//! appears at most once and only for a head with a record. A head
 //! without a record is not decoded (its outputs, role 0, are still digested when it runs).
 //!
 //! # Checks against the graph ([`Heads::check_model`])
 //!
 //! The output count is the graph's; each output's head is the head of the op writing it;
-//! every decoded output is an `i8` tensor `1 x rows x cols x c` on its head's grid with the
+//! every decoded output is an `i8` tensor (`occ.classes`: `u8`) `1 x rows x cols x c` on its head's grid with the
 //! channels of its role: `det.heatmap` the groups' classes summed, `det.reg` 2, `det.height`
 //! 1, `det.dim` 3, `det.rot` 2, `det.vel` 2, `map.logits` the map classes, `lane.confidence`
 //! 1, `lane.offset` 1, `lane.embedding` 2, `lane.class` the lane classes, `occ.logits`
-//! `nz * classes` (channel `z * classes + k`).
+//! `nz * classes` (channel `z * classes + k`), `occ.classes` `nz` (channel `z`: the class of
+//! the voxel at height bin `z`).
 //!
 //! Errors are [`Error::BlobHeads`], naming the record ([`HeadsPlace`]) and what is wrong.
 
@@ -162,11 +164,14 @@ pub enum Role {
     LaneClass = 11,
     /// Occupancy logits, `nz * classes` channels.
     OccLogits = 12,
+    /// Occupancy class indices, `u8`, `nz` channels (the fused classifier's output, in place
+    /// of [`Role::OccLogits`]).
+    OccClasses = 13,
 }
 
 impl Role {
-    /// The decoded roles in code order (1..=12).
-    pub const DECODED: [Role; 12] = [
+    /// The decoded roles in code order (1..=13).
+    pub const DECODED: [Role; 13] = [
         Role::DetHeatmap,
         Role::DetReg,
         Role::DetHeight,
@@ -179,6 +184,7 @@ impl Role {
         Role::LaneEmbedding,
         Role::LaneClass,
         Role::OccLogits,
+        Role::OccClasses,
     ];
 
     /// The stable code (the output record's role byte).
@@ -208,7 +214,7 @@ impl Role {
             Role::LaneConfidence | Role::LaneOffset | Role::LaneEmbedding | Role::LaneClass => {
                 Head::Lane
             }
-            Role::OccLogits => Head::Occ,
+            Role::OccLogits | Role::OccClasses => Head::Occ,
         })
     }
 
@@ -228,6 +234,26 @@ impl Role {
             Role::LaneEmbedding => "lane.embedding",
             Role::LaneClass => "lane.class",
             Role::OccLogits => "occ.logits",
+            Role::OccClasses => "occ.classes",
+        }
+    }
+
+    /// The role another output may hold instead of this one (the occupancy head reads its
+    /// logits or, from a fused classifier, its class indices).
+    pub const fn alternative(self) -> Option<Role> {
+        match self {
+            Role::OccLogits => Some(Role::OccClasses),
+            Role::OccClasses => Some(Role::OccLogits),
+            _ => None,
+        }
+    }
+
+    /// The element type of an output with this role: `u8` class indices for
+    /// [`Role::OccClasses`], `i8` codes for every other decoded role.
+    pub const fn elem(self) -> Elem {
+        match self {
+            Role::OccClasses => Elem::U8,
+            _ => Elem::I8,
         }
     }
 
@@ -263,7 +289,9 @@ impl Role {
             Role::LaneOffset => "no output has the lane.offset role",
             Role::LaneEmbedding => "no output has the lane.embedding role",
             Role::LaneClass => "no output has the lane.class role",
-            Role::OccLogits => "no output has the occ.logits role",
+            Role::OccLogits | Role::OccClasses => {
+                "no output has the occ.logits or the occ.classes role"
+            }
         }
     }
 }
@@ -446,6 +474,7 @@ impl HeadSettings {
                 let o = self.occ?;
                 o.config.nz.checked_mul(o.config.classes)?
             }
+            Role::OccClasses => self.occ?.config.nz,
         })
     }
 }
@@ -750,9 +779,17 @@ impl<'a> Heads<'a> {
             }
             *s = true;
         }
+        let given = |r: Role| r.decoded_index().and_then(|i| seen.get(i).copied()) == Some(true);
         for (role, &s) in Role::DECODED.iter().zip(&seen) {
             let Some(head) = role.head() else { continue };
-            if !s && heads.settings.grid(head).is_some() {
+            let other = role.alternative().is_some_and(given);
+            if s && other {
+                return Err(herr(
+                    HeadsPlace::Head(head),
+                    "both occ.logits and occ.classes are given",
+                ));
+            }
+            if !s && !other && heads.settings.grid(head).is_some() {
                 return Err(herr(HeadsPlace::Head(head), role.missing()));
             }
         }
@@ -833,8 +870,14 @@ impl<'a> Heads<'a> {
                 continue;
             };
             let d = model.tensor(t)?;
-            if d.elem != Elem::I8 {
-                return Err(herr(at, "decoded output is not an i8 tensor"));
+            if d.elem != o.role.elem() {
+                return Err(herr(
+                    at,
+                    match o.role.elem() {
+                        Elem::U8 => "occ.classes output is not a u8 tensor",
+                        _ => "decoded output is not an i8 tensor",
+                    },
+                ));
             }
             if d.shape.n != 1 {
                 return Err(herr(at, "decoded output's batch is not 1"));
@@ -866,6 +909,7 @@ const fn channels_error(role: Role) -> &'static str {
         Role::LaneEmbedding => "lane.embedding must have 2 channels",
         Role::LaneClass => "lane.class channels differ from the lane classes",
         Role::OccLogits => "occ.logits channels differ from height bins x classes",
+        Role::OccClasses => "occ.classes channels differ from the height bins",
     }
 }
 

@@ -66,14 +66,19 @@ fn settings() -> HeadSettings {
     }
 }
 
-/// The 12 decoded roles in a shuffled order with two undecoded outputs among them.
+/// The 12 decoded roles of a model with occupancy logits (not `occ.classes`, its
+/// alternative) in a shuffled order with two undecoded outputs among them.
 fn outputs() -> std::vec::Vec<OutputRole> {
     let decoded = |role: Role| OutputRole {
         role,
         head: role.head().unwrap(),
     };
-    let mut v: std::vec::Vec<OutputRole> =
-        Role::DECODED.iter().rev().map(|&r| decoded(r)).collect();
+    let mut v: std::vec::Vec<OutputRole> = Role::DECODED
+        .iter()
+        .rev()
+        .filter(|&&r| r != Role::OccClasses)
+        .map(|&r| decoded(r))
+        .collect();
     v.swap(0, 7);
     v.insert(
         3,
@@ -115,8 +120,10 @@ fn round_trip_keeps_every_field() {
     }
     assert!(h.output(o.len()).is_err());
     for role in Role::DECODED {
-        let k = h.output_of(role).unwrap().unwrap();
-        assert_eq!(o[k].role, role);
+        match h.output_of(role).unwrap() {
+            Some(k) => assert_eq!(o[k].role, role),
+            None => assert_eq!(role, Role::OccClasses, "only the alternative is absent"),
+        }
     }
     assert_eq!(h.output_of(Role::Other).unwrap(), None);
     // Re-encoding the parsed section gives the same bytes.
@@ -246,7 +253,7 @@ fn every_corrupted_field_is_rejected_with_its_error() {
         (ro + 40, f(f32::NAN), occ, "bin height"),
         (ro + 44, 1, occ, "past the head's settings"),
         // Output records: role, head, reserved, role of another head.
-        (out(2), 13, at_out(2), "unknown role"),
+        (out(2), 14, at_out(2), "unknown role"),
         (out(2), 0xFF, at_out(2), "unknown role"),
         (out(3), 5 << 8, at_out(3), "unknown head"),
         (out(3), 1 << 16, at_out(3), "reserved"),
@@ -301,7 +308,7 @@ fn roles_and_records_fit_together() {
         }
         other => panic!("{other:?}"),
     }
-    for role in Role::DECODED {
+    for role in Role::DECODED.into_iter().filter(|&r| r != Role::OccClasses) {
         let mut missing = o.clone();
         let k = missing.iter().position(|r| r.role == role).unwrap();
         missing[k].role = Role::Other;
@@ -347,17 +354,23 @@ fn roles_have_stable_codes_names_and_heads() {
         assert_eq!(r.decoded_index(), Some(i));
     }
     assert_eq!(Role::from_code(0), Some(Role::Other));
-    assert_eq!(Role::from_code(13), None);
+    assert_eq!(Role::from_code(14), None);
     assert_eq!(Role::from_name("bev_curr"), Role::Other);
     assert_eq!(Role::Other.head(), None);
     let heads: std::vec::Vec<Head> = Role::DECODED.iter().map(|r| r.head().unwrap()).collect();
     assert_eq!(heads[..6], [Head::Det; 6]);
     assert_eq!(heads[6], Head::Map);
     assert_eq!(heads[7..11], [Head::Lane; 4]);
-    assert_eq!(heads[11], Head::Occ);
+    assert_eq!(heads[11..], [Head::Occ; 2]);
+    assert_eq!(Role::OccLogits.alternative(), Some(Role::OccClasses));
+    assert_eq!(Role::OccClasses.alternative(), Some(Role::OccLogits));
+    assert_eq!(Role::DetHeatmap.alternative(), None);
+    assert_eq!(Role::OccClasses.elem(), Elem::U8);
+    assert_eq!(Role::OccLogits.elem(), Elem::I8);
     let s = settings();
     assert_eq!(s.channels(Role::DetHeatmap), Some(10));
     assert_eq!(s.channels(Role::OccLogits), Some(20));
+    assert_eq!(s.channels(Role::OccClasses), Some(4));
     assert_eq!(s.channels(Role::Other), None);
     assert_eq!(s.det.as_ref().unwrap().max_boxes(), 3 * 83);
 }
@@ -391,4 +404,37 @@ proptest! {
         }
         let _ = Heads::parse(&bytes);
     }
+}
+
+#[test]
+fn occupancy_takes_logits_or_classes_but_not_both_or_neither() {
+    let (o, s) = (outputs(), settings());
+    let k = o.iter().position(|r| r.role == Role::OccLogits).unwrap();
+    // Class indices instead of logits: a valid section, the role on the same output.
+    let mut classes = o.clone();
+    classes[k].role = Role::OccClasses;
+    let bytes = encoded(&classes, &s);
+    let h = Heads::parse(&bytes).unwrap();
+    assert_eq!(h.output_of(Role::OccClasses).unwrap(), Some(k));
+    assert_eq!(h.output_of(Role::OccLogits).unwrap(), None);
+    // Both: an error at the occupancy record.
+    let mut both = o.clone();
+    both.push(OutputRole {
+        role: Role::OccClasses,
+        head: Head::Occ,
+    });
+    let mut b = vec![0u8; encoded_len(both.len(), &s).unwrap()];
+    assert_eq!(
+        encode(&both, &s, &mut b).unwrap_err(),
+        Error::BlobHeads {
+            at: HeadsPlace::Head(Head::Occ),
+            what: "both occ.logits and occ.classes are given",
+        }
+    );
+    // Neither: the missing-role error names both.
+    let mut neither = o.clone();
+    neither[k].role = Role::Other;
+    let mut b = vec![0u8; encoded_len(neither.len(), &s).unwrap()];
+    let e = encode(&neither, &s, &mut b).unwrap_err().to_string();
+    assert!(e.contains("occ.logits") && e.contains("occ.classes"), "{e}");
 }

@@ -10,8 +10,8 @@ use quadbev_core::exec::graph::{
     Elem, Head, GRAPH_MAGIC, GRAPH_VERSION, MAX_OP_INPUTS, TENSOR_RECORD_LEN,
 };
 use quadbev_core::exec::op::{
-    AddOp, ArgmaxOp, BevPoolOp, ConvOp, DataRef, Op, OpKind, OpParams, PoolOp, ResampleOp,
-    TransposeConvOp, UpsampleOp,
+    AddOp, ArgmaxOp, BevPoolOp, ConvArgmaxOp, ConvOp, DataRef, Op, OpKind, OpParams, PoolOp,
+    ResampleOp, TransposeConvOp, UpsampleOp,
 };
 use quadbev_core::fixed_point::{QuantizedMultiplier, Rounding};
 use quadbev_core::kernels::add::AddParams;
@@ -475,6 +475,32 @@ impl GraphBuilder {
     /// occupancy head's channel-to-height, `16 x 18` channels to 16 class indices per cell.
     pub fn argmax_groups(&mut self, head: Head, x: usize, y: usize, classes: usize) -> usize {
         let op = Self::blank(OpParams::Argmax(ArgmaxOp { classes }), head, &[x], y);
+        self.push_op(op)
+    }
+
+    /// A 1x1 convolution fused with an argmax over each group of `classes` output channels,
+    /// into the u8 tensor `y` (`ConvArgmax`); `logit_zero_point` and `clamp` are those of the
+    /// logit codes the unfused conv would write.
+    #[allow(clippy::too_many_arguments)]
+    pub fn conv_argmax(
+        &mut self,
+        head: Head,
+        x: usize,
+        y: usize,
+        weights: &[i8],
+        bias: Option<&[i32]>,
+        multipliers: &[QuantizedMultiplier],
+        classes: usize,
+        logit_zero_point: i32,
+        clamp: Clamp,
+    ) -> usize {
+        let params = OpParams::ConvArgmax(ConvArgmaxOp {
+            classes,
+            logit_zero_point,
+            clamp,
+        });
+        let mut op = Self::blank(params, head, &[x], y);
+        [op.weights, op.bias, op.quant] = self.add_weights(weights, bias, multipliers);
         self.push_op(op)
     }
 

@@ -18,6 +18,7 @@ use crate::graph::Graph;
 use crate::outputs::{heads_section, DecodeSpec};
 use crate::quantize::calib::{CalibMethod, Calibrator};
 use crate::quantize::convert::{quantize_graph, QuantizeOptions, QuantizedGraph};
+use crate::quantize::occ_classes::fuse_occ_classifier;
 use crate::quantize::stream::{stream_cameras, Schedule};
 use crate::rig::Rig;
 use crate::weights::Weights;
@@ -36,6 +37,9 @@ pub struct BuildOptions {
     pub progress: bool,
     /// How the extractor runs the cameras ([`crate::quantize::stream`]).
     pub schedule: Schedule,
+    /// Fuse the occupancy classifier with its argmax: the occupancy output is `occ.classes`
+    /// (u8 class indices), the logits never exist ([`crate::quantize::occ_classes`]).
+    pub occ_classes: bool,
 }
 
 impl Default for BuildOptions {
@@ -46,6 +50,7 @@ impl Default for BuildOptions {
             keep_all: false,
             progress: false,
             schedule: Schedule::Batched,
+            occ_classes: false,
         }
     }
 }
@@ -198,6 +203,11 @@ fn quantize_to_model(
     let t1 = Instant::now();
     let core = src.tables.to_core_layout()?;
     let mut q = quantize_graph(src.graph, src.weights, &core, ranges, &opts.quantize)?;
+    let spec = DecodeSpec::from_config(&src.graph.config)?;
+    // Fused before streaming: the streamed split is searched against the graph's own bound.
+    if opts.occ_classes {
+        q = fuse_occ_classifier(&q, &spec.occ)?;
+    }
     if opts.schedule == Schedule::Streamed {
         q = stream_cameras(&q, &core)?;
     }
@@ -216,7 +226,6 @@ fn quantize_to_model(
         opts.schedule,
     );
     let names: Vec<&str> = q.outputs.iter().map(|(n, _)| n.as_str()).collect();
-    let spec = DecodeSpec::from_config(&src.graph.config)?;
     let heads = heads_section(&q.builder, &names, &spec)?;
     let blob = q.builder.to_blob_with(
         &plan,

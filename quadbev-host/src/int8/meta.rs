@@ -10,6 +10,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::graph::NetConfig;
 use crate::outputs::HEAD_OUTPUTS;
+use crate::quantize::occ_classes::OCC_CLASSES;
+
+/// Index of the occupancy output in [`HEAD_OUTPUTS`].
+const OCC_OUTPUT: usize = HEAD_OUTPUTS.len() - 1;
 use crate::rig::Rig;
 use crate::{Error, Result};
 
@@ -231,7 +235,8 @@ impl ModelMeta {
         let up = cfg.lane.upsample;
         for (k, named) in self.outputs.iter().enumerate() {
             let t = g.output(k).map_err(Error::blob)?;
-            if named.tensor != t || named.name != HEAD_OUTPUTS[k] {
+            let fused = k == OCC_OUTPUT && named.name == OCC_CLASSES;
+            if named.tensor != t || (named.name != HEAD_OUTPUTS[k] && !fused) {
                 return Err(meta_err(format!(
                     "`outputs[{k}]` is `{}` (tensor {}), the graph's head output {k} is tensor {t} (`{}`)",
                     named.name, named.tensor, HEAD_OUTPUTS[k]
@@ -264,9 +269,22 @@ impl ModelMeta {
                         cfg.occ.z_bins * cfg.occ.classes,
                     ),
                 ),
+                OCC_CLASSES => (
+                    "config.occ",
+                    Nhwc::new(1, cfg.occ.grid.ny(), cfg.occ.grid.nx(), cfg.occ.z_bins),
+                ),
                 other => return Err(meta_err(format!("unknown head output `{other}`"))),
             };
             want(field, d.shape, w, &named.name)?;
+            let elem = if fused { Elem::U8 } else { Elem::I8 };
+            if d.elem != elem {
+                return Err(meta_err(format!(
+                    "`outputs[{k}]` (`{}`) is a {} tensor, not {}",
+                    named.name,
+                    d.elem.name(),
+                    elem.name()
+                )));
+            }
         }
         if self.tensor_names.len() != g.tensor_count() || self.op_stages.len() != g.op_count() {
             return Err(meta_err(format!(
@@ -305,6 +323,12 @@ impl ModelMeta {
             )));
         }
         Ok(())
+    }
+
+    /// Whether the occupancy classifier is fused with its argmax (the output `occ.classes`
+    /// instead of `occ.logits`).
+    pub fn occ_classes(&self) -> bool {
+        self.outputs.iter().any(|o| o.name == OCC_CLASSES)
     }
 
     /// INT8 tensor of the head output `name`.

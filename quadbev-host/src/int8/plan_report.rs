@@ -8,6 +8,7 @@ use quadbev_core::exec::graph::Head;
 
 use crate::blob::graph_writer::GraphPlan;
 use crate::quantize::convert::QuantizedGraph;
+use crate::quantize::occ_classes::OCC_CLASSES;
 use crate::quantize::stream::Schedule;
 use crate::{Error, Result};
 
@@ -31,6 +32,8 @@ pub struct PlanReport {
     pub network: String,
     /// Schedule (`batched`, `streamed`).
     pub schedule: String,
+    /// The occupancy classifier fused with its argmax (`--occ-classes`): no logits.
+    pub occ_classes: bool,
     /// Bytes of the planned arena.
     pub arena_bytes: usize,
     /// Peak of live bytes over the schedule.
@@ -224,6 +227,7 @@ pub fn plan_report(
     Ok(PlanReport {
         network: network.into(),
         schedule: schedule.name().into(),
+        occ_classes: q.outputs.iter().any(|(n, _)| n == OCC_CLASSES),
         arena_bytes: plan.arena_bytes,
         lower_bound_bytes: plan.lower_bound,
         ratio_to_lower_bound: plan.arena_bytes as f64 / plan.lower_bound.max(1) as f64,
@@ -243,8 +247,16 @@ impl PlanReport {
     pub fn table(&self) -> String {
         let mib = |b: usize| b as f64 / 1048576.0;
         let mut s = format!(
-            "memory plan of `{}` ({} schedule): {} tensors, {} ops\n",
-            self.network, self.schedule, self.tensors, self.ops
+            "memory plan of `{}` ({} schedule{}): {} tensors, {} ops\n",
+            self.network,
+            self.schedule,
+            if self.occ_classes {
+                ", occupancy classifier fused with its argmax"
+            } else {
+                ""
+            },
+            self.tensors,
+            self.ops
         );
         s += &format!(
             "  arena            {:>12} bytes  {:>8.2} MiB  ({:.3}x the lower bound)\n",
@@ -299,10 +311,10 @@ impl PlanReport {
         let mut s = format!("memory plans of `{}`, bytes\n", first.network);
         s += &format!("  {:<22}", "");
         for p in plans {
-            s += &format!(" {:>14}", p.schedule);
+            s += &format!(" {:>14}", p.label());
         }
         if let (true, Some(last)) = (plans.len() > 1, plans.last()) {
-            s += &format!(" {:>18}", format!("{} / {}", first.schedule, last.schedule));
+            s += &format!(" {:>18}", format!("{} / {}", first.label(), last.label()));
         }
         s += "\n";
         let mut row = |name: &str, get: &dyn Fn(&PlanReport) -> usize| {
@@ -331,14 +343,26 @@ impl PlanReport {
         row("tensors", &|p| p.tensors);
         row("ops", &|p| p.ops);
         for p in plans {
-            s += &format!("  {}: {}", p.schedule, p.peak.line().trim_start());
+            s += &format!("  {}: {}", p.label(), p.peak.line().trim_start());
         }
         s += "  (arena / lower bound:";
         for p in plans {
-            s += &format!(" {} {:.3}x", p.schedule, p.ratio_to_lower_bound);
+            s += &format!(" {} {:.3}x", p.label(), p.ratio_to_lower_bound);
         }
         s += ")\n";
+        if plans.iter().any(|p| p.occ_classes) {
+            s += "  (+cls: the occupancy classifier fused with its argmax, --occ-classes)\n";
+        }
         s
+    }
+
+    /// The schedule, `+cls` when the occupancy classifier is fused.
+    pub fn label(&self) -> String {
+        if self.occ_classes {
+            format!("{}+cls", self.schedule)
+        } else {
+            self.schedule.clone()
+        }
     }
 }
 

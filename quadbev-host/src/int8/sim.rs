@@ -34,8 +34,10 @@ use crate::blob::AlignedBlob;
 use crate::frames::{nhwc_to_nchw, FrameData};
 use crate::graph::NetConfig;
 use crate::outputs::{HeadViews, LANE_CLUSTERS, MAX_BOXES, MAX_LANES, MAX_LANE_POINTS};
+use crate::quantize::occ_classes::OCC_CLASSES;
 use crate::rig::Rig;
 use crate::{Error, Result};
+use quadbev_core::decode::occ::OccOutput;
 
 /// The core's warp grid of a BEV grid: its lower bounds, cell and cell counts.
 pub fn warp_grid(bev: &BevGrid) -> WarpGrid {
@@ -432,7 +434,8 @@ impl<'e> FrameResult<'e> {
         nhwc_to_nchw(&real, s.n, s.h, s.w, s.c)
     }
 
-    /// Views of the twelve head outputs for the shared decoders.
+    /// Views of the twelve head outputs for the shared decoders (the occupancy class indices
+    /// of a model whose classifier is fused).
     pub fn head_views(&self) -> Result<HeadViews<'e>> {
         let view = |name: &str| -> Result<HeadView<'e>> {
             let (d, data) = self.output(name)?;
@@ -443,7 +446,13 @@ impl<'e> FrameResult<'e> {
             HeadView::i8_hwc(data, q, d.shape.c, d.shape.h, d.shape.w)
                 .map_err(|e| Error::invalid(format!("head output `{name}`: {e}")))
         };
-        HeadViews::from_views(view)
+        let occ = if self.meta.occ_classes() {
+            let (d, data) = self.output(OCC_CLASSES)?;
+            Some(OccOutput::classes_of_arena(data, d.shape.h, d.shape.w))
+        } else {
+            None
+        };
+        HeadViews::from_views(view, occ)
     }
 }
 

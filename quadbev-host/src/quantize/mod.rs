@@ -6,4 +6,5 @@ pub mod calib;
 pub mod convert;
 mod lower;
 pub mod lut;
+pub mod occ_classes;
 pub mod stream;

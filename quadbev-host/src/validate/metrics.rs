@@ -150,18 +150,23 @@ impl TensorAgreement {
     }
 
     /// `{"sqnr_db", "cosine", "max_abs", "count", "non_finite"}`: an infinite SQNR as
-    /// +-[`SQNR_JSON_CAP_DB`], NaN metrics (non-finite inputs) as `null`.
+    /// +-[`SQNR_JSON_CAP_DB`], NaN metrics (non-finite inputs) and the SQNR of nothing compared
+    /// as `null`.
     pub fn to_json(&self) -> Value {
         let s = self.sqnr_db();
-        let s = if s.is_nan() {
+        let s = if self.count == 0 {
+            // Nothing compared (e.g. a head of class indices only): no SQNR, not an infinite one.
+            f64::NAN
+        } else if s.is_nan() {
             s
         } else {
             s.clamp(-SQNR_JSON_CAP_DB, SQNR_JSON_CAP_DB)
         };
+        let none = |v: f64| if self.count == 0 { f64::NAN } else { v };
         json!({
             "sqnr_db": num(s),
-            "cosine": num(self.cosine()),
-            "max_abs": num(self.max_abs()),
+            "cosine": num(none(self.cosine())),
+            "max_abs": num(none(self.max_abs())),
             "count": self.count,
             "non_finite": self.non_finite,
         })

@@ -98,8 +98,11 @@ pub fn validate(
         ));
     }
     let spec = DecodeSpec::from_config(&graph.config)?;
+    // The real-valued head outputs the model has (a fused occupancy classifier has class
+    // indices instead of logits: its head is compared by its voxels).
     let mut outputs: Vec<(String, TensorAgreement)> = HEAD_OUTPUTS
         .iter()
+        .filter(|n| model.meta.output(n).is_ok())
         .map(|n| (n.to_string(), TensorAgreement::new()))
         .collect();
     let mut heads: Vec<(String, TensorAgreement)> = HEADS
@@ -308,6 +311,14 @@ impl ValidationReport {
             self.network, self.frames, "output", "SQNR dB", "cosine", "max |err|"
         );
         for (name, a) in self.heads.iter().chain(&self.outputs) {
+            if a.count() == 0 {
+                // A head without real-valued outputs: the fused occupancy classifier.
+                s += &format!(
+                    "  {:<18} {:>9} {:>9} {:>10}  (class indices: compared by voxels below)\n",
+                    name, "-", "-", "-"
+                );
+                continue;
+            }
             s += &format!(
                 "  {:<18} {:>9.2} {:>9.5} {:>10.4}\n",
                 name,

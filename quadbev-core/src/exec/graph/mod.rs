@@ -593,6 +593,20 @@ impl<'a> Model<'a> {
         validate: bool,
     ) -> Result<Requant<'m>> {
         let c = self.tensor(op.output)?.shape.c;
+        self.requant_channels(op, c, clamp, output_zero_point, storage, validate)
+    }
+
+    /// [`Model::requant`] for `c` output channels (an op whose output is not the requantized
+    /// tensor: the fused classifier's logits).
+    pub(crate) fn requant_channels<'m>(
+        &self,
+        op: &Op,
+        c: usize,
+        clamp: Clamp,
+        output_zero_point: i32,
+        storage: &'m mut [QuantizedMultiplier; MAX_CHANNELS],
+        validate: bool,
+    ) -> Result<Requant<'m>> {
         if c > MAX_CHANNELS {
             return Err(rule("more output channels than MAX_CHANNELS"));
         }

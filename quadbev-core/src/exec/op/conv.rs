@@ -196,7 +196,7 @@ pub(crate) struct PackKey {
 /// A worker's own scratch as the band scratch of `path` (`i16`s, or the same memory as bytes
 /// on `u8 x s8`).
 #[cfg(feature = "threads")]
-fn worker_scratch(path: ConvPath, s: &mut [i16]) -> Result<ConvScratch<'_>> {
+pub(super) fn worker_scratch(path: ConvPath, s: &mut [i16]) -> Result<ConvScratch<'_>> {
     if path.packs_i16() {
         return Ok(ConvScratch {
             i16s: s,

@@ -40,6 +40,7 @@
 //! | 11 Argmax ([`ArgmaxOp`], channels) | x | classes `k` (0 = all `c`; `k` divides `c`, `<= 256`) | - (output u8 `n x h x w x c/k`) |
 //! | 12 BevPool ([`BevPoolOp`]) | depth `N x H x W x D` (softmax), feat `N x H x W x C` [, previous `i32` accumulator] | kept points, intervals, accumulate (0/1) | quant `(m, shift)` (whole mode only); aux: tables in the BevPoolTables section (bytes) |
 //! | 13 Requantize | x `i32`, zero point 0 | - | quant `(m, shift)` (output int8, same shape) |
+//! | 14 ConvArgmax ([`ConvArgmaxOp`]) | x | classes `k`, logit zero point, clamp | weights OHWI `oc x 1 x 1 x ic`, bias (opt), quant `(m, shift) x oc` (output u8 `n x h x w x oc/k`) |
 //!
 //! In place: an op's output never shares a byte with an input, except the previous
 //! accumulator of an accumulating BEV pool and the input of a LUT ([`Op::in_place_input`]),
@@ -53,6 +54,7 @@ mod argmax;
 mod bev_pool;
 mod concat;
 mod conv;
+mod conv_argmax;
 mod lut;
 mod pool;
 mod resample;
@@ -65,6 +67,7 @@ pub use argmax::ArgmaxOp;
 pub use bev_pool::BevPoolOp;
 pub use conv::ConvOp;
 pub(crate) use conv::PackKey;
+pub use conv_argmax::{ConvArgmaxOp, TILE_BYTES as CONV_ARGMAX_TILE_BYTES};
 pub use pool::PoolOp;
 pub use resample::ResampleOp;
 pub use transpose_conv::TransposeConvOp;
@@ -123,11 +126,13 @@ pub enum OpKind {
     BevPool = 12,
     /// `i32` to int8 requantization by one multiplier.
     Requantize = 13,
+    /// 1x1 convolution fused with an argmax over channel groups, to u8.
+    ConvArgmax = 14,
 }
 
 impl OpKind {
     /// Every kind, in value order.
-    pub const ALL: [OpKind; 13] = [
+    pub const ALL: [OpKind; 14] = [
         OpKind::Conv2d,
         OpKind::TransposeConv2d,
         OpKind::Add,
@@ -141,6 +146,7 @@ impl OpKind {
         OpKind::Argmax,
         OpKind::BevPool,
         OpKind::Requantize,
+        OpKind::ConvArgmax,
     ];
 
     /// The kind with value `v`.
@@ -164,6 +170,7 @@ impl OpKind {
             OpKind::Argmax => "argmax",
             OpKind::BevPool => "bev_pool",
             OpKind::Requantize => "requantize",
+            OpKind::ConvArgmax => "conv_argmax",
         }
     }
 }
@@ -199,6 +206,8 @@ pub enum OpParams {
     BevPool(BevPoolOp),
     /// [`OpKind::Requantize`]: the multiplier is the op's quant reference.
     Requantize,
+    /// [`OpKind::ConvArgmax`].
+    ConvArgmax(ConvArgmaxOp),
 }
 
 /// What is wrong with a parameter slot (the caller adds the op's place).
@@ -269,6 +278,7 @@ impl OpParams {
             OpParams::Argmax(_) => OpKind::Argmax,
             OpParams::BevPool(_) => OpKind::BevPool,
             OpParams::Requantize => OpKind::Requantize,
+            OpParams::ConvArgmax(_) => OpKind::ConvArgmax,
         }
     }
 
@@ -284,6 +294,7 @@ impl OpParams {
             OpParams::Softmax(p) => softmax::encode(p),
             OpParams::Argmax(p) => p.encode(),
             OpParams::BevPool(p) => p.encode(),
+            OpParams::ConvArgmax(p) => p.encode(),
             OpParams::Lut | OpParams::Concat | OpParams::Requantize => [0; PARAM_SLOTS],
         }
     }
@@ -314,6 +325,7 @@ impl OpParams {
                 slots_zero(p, 0, PARAM_SLOTS)?;
                 OpParams::Requantize
             }
+            OpKind::ConvArgmax => OpParams::ConvArgmax(ConvArgmaxOp::decode(p)?),
         })
     }
 }
@@ -608,6 +620,7 @@ pub(crate) fn check(m: &Model<'_>, op: &Op) -> Result<usize> {
         OpParams::Argmax(p) => p.check(m, op),
         OpParams::BevPool(p) => p.check(m, op),
         OpParams::Requantize => bev_pool::requantize::check(m, op),
+        OpParams::ConvArgmax(p) => p.check(m, op),
     }
 }
 
@@ -627,5 +640,6 @@ pub(crate) fn run(r: &mut RunCtx<'_, '_>, op: &Op) -> Result<()> {
         OpParams::Argmax(p) => p.run(r, op),
         OpParams::BevPool(p) => p.run(r, op),
         OpParams::Requantize => bev_pool::requantize::run(r, op),
+        OpParams::ConvArgmax(p) => p.run(r, op),
     }
 }

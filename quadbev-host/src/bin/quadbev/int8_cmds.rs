@@ -53,6 +53,11 @@ pub struct RecipeArgs {
     /// Default batched; `plan` without it shows both side by side.
     #[arg(long)]
     pub schedule: Option<String>,
+    /// Fuse the occupancy classifier with its argmax: the occupancy output becomes u8 class
+    /// indices (the same voxels), its logits are never held (smaller arena; validation then
+    /// compares occupancy by voxels only).
+    #[arg(long)]
+    pub occ_classes: bool,
 }
 
 impl RecipeArgs {
@@ -92,6 +97,7 @@ impl RecipeArgs {
             keep_all: self.keep_all,
             progress: true,
             schedule: self.schedule()?.unwrap_or_default(),
+            occ_classes: self.occ_classes,
             ..BuildOptions::default()
         };
         Ok(r)
@@ -499,6 +505,7 @@ pub fn plan_of(model: Option<&Path>, recipe: &RecipeArgs) -> Result<PlanReport> 
                 &BuildOptions {
                     keep_all: m.meta.keep_all,
                     schedule: m.meta.schedule,
+                    occ_classes: m.meta.occ_classes(),
                     ..BuildOptions::default()
                 },
             )?;
