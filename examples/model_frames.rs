@@ -3,11 +3,12 @@
 //! sequence (history carried), the frame's GMAC, the time to build the model.
 //!
 //! `cargo run --release --example model_frames -- [--preset tiny|paper] [--frames N]
-//! [--heads all|round-robin] [--threads N] [--schedule batched|streamed]`
+//! [--heads all|round-robin] [--threads N] [--schedule batched|streamed] [--occ-classes]`
 //!
 //! `--threads N`: the engine's workers (`HostModel::set_threads`; default 1; the outputs are
 //! the same bytes for any count). `--schedule`: how the extractor runs the cameras
-//! (`quantize::stream`; default batched; the outputs are the same bytes).
+//! (`quantize::stream`; default batched; the outputs are the same bytes). `--occ-classes`: the
+//! occupancy classifier fused with its argmax (`quantize::occ_classes`; the same voxels).
 //!
 //! The model is the preset's uncalibrated INT8 model (`int8::build::uncalibrated_model`: the
 //! same graph, plan and kernels as a calibrated one, as `benches/e2e.rs` uses for `paper`,
@@ -38,6 +39,7 @@ fn run() -> Result<(), String> {
     let mut heads = "all".to_string();
     let mut threads = 1usize;
     let mut sched = Schedule::Batched;
+    let mut occ_classes = false;
     let mut it = args.iter();
     while let Some(a) = it.next() {
         let mut value = |name: &str| it.next().cloned().ok_or(format!("{name} needs a value"));
@@ -57,6 +59,7 @@ fn run() -> Result<(), String> {
             "--schedule" => {
                 sched = Schedule::parse(&value("--schedule")?).map_err(|e| e.to_string())?
             }
+            "--occ-classes" => occ_classes = true,
             other => return Err(format!("unknown argument `{other}`")),
         }
     }
@@ -75,6 +78,7 @@ fn run() -> Result<(), String> {
         .map_err(|e| e.to_string())?;
     let opts = BuildOptions {
         schedule: sched,
+        occ_classes,
         ..BuildOptions::default()
     };
     let built = uncalibrated_model(&net, &opts).map_err(|e| e.to_string())?;
@@ -92,7 +96,7 @@ fn run() -> Result<(), String> {
         .map_err(|e| e.to_string())?;
     let list: Vec<String> = seconds.iter().map(|s| format!("{s:.6}")).collect();
     println!(
-        "{{\"preset\": \"{preset}\", \"schedule\": \"{}\", \"heads\": \"{heads}\", \"threads\": {threads}, \
+        "{{\"preset\": \"{preset}\", \"schedule\": \"{}\", \"occ_classes\": {occ_classes}, \"heads\": \"{heads}\", \"threads\": {threads}, \
          \"gmac\": {gmac:.4}, \"arena_bytes\": {}, \"build_seconds\": {build_seconds:.3}, \"seconds\": [{}]}}",
         sched.name(),
         built.plan.arena_bytes,

@@ -26,6 +26,7 @@ use std::process::{Command, Stdio};
 
 use quadbev_host::firmware_case::stand_in::StandIn;
 use quadbev_host::firmware_case::{round_robin_schedule, FirmwareCase, FrameReport};
+use quadbev_host::int8::build::BuildOptions;
 use quadbev_host::quantize::stream::Schedule;
 
 const QEMU: &str = "qemu-system-arm";
@@ -171,12 +172,13 @@ fn compare(what: &str, got: &[FrameReport], want: &[FrameReport]) {
 
 /// The case, the host's reports and the written case directory.
 fn prepare() -> (FirmwareCase, Vec<FrameReport>, PathBuf) {
-    prepare_with(Schedule::Batched)
+    prepare_with(&BuildOptions::default())
 }
 
-/// [`prepare`] for the model built at `schedule`.
-fn prepare_with(schedule: Schedule) -> (FirmwareCase, Vec<FrameReport>, PathBuf) {
-    let case = FirmwareCase::for_firmware_with(schedule).expect("firmware case");
+/// [`prepare`] for the model built with `opts` (schedule, fused occupancy classifier, images
+/// read in place).
+fn prepare_with(opts: &BuildOptions) -> (FirmwareCase, Vec<FrameReport>, PathBuf) {
+    let case = FirmwareCase::for_firmware_with(opts).expect("firmware case");
     let want = case
         .host_digests(round_robin_schedule)
         .expect("host digests");
@@ -304,20 +306,50 @@ fn firmware_under_qemu_is_bit_exact_with_the_host() {
     assert!(!stdout.contains("frame="), "{stdout}");
 }
 
-/// The camera-streamed `tiny` model (`quadbev quantize --schedule streamed`) on the firmware:
-/// every frame's report equal to the host engine's on the same blob, and equal to the batched
-/// model's host reports (the schedules give the same bytes); prints the RAM the run needs
-/// (arena, conv scratch, stack peak) for the README's table.
+/// The lean `tiny` model on the firmware: camera-streamed with its occupancy classifier fused
+/// with its argmax and its camera images read in place from the frame data in flash
+/// (`quadbev quantize --schedule streamed --occ-classes --images-in-place`). Every frame's
+/// report equals the host engine's on the same blob, and the batched unfused model's host
+/// reports in every decoded result and every output digest but the occupancy output's (class
+/// indices instead of logits: the same voxels); prints the RAM the run needs (arena, conv
+/// scratch, stack peak) for the README's table.
 #[test]
 #[ignore = "builds the firmware (minutes cold); CI runs it with --release --ignored"]
 fn streamed_firmware_under_qemu_is_bit_exact_with_the_host_and_the_batched_schedule() {
     let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     require_qemu();
-    let (case, want, case_dir) = prepare_with(Schedule::Streamed);
+    let (case, want, case_dir) = prepare_with(&BuildOptions {
+        schedule: Schedule::Streamed,
+        occ_classes: true,
+        images_in_place: true,
+        ..BuildOptions::default()
+    });
     let batched = FirmwareCase::for_firmware()
         .and_then(|c| c.host_digests(round_robin_schedule))
         .expect("batched host digests");
-    assert_eq!(want, batched, "streamed and batched host reports");
+    assert_eq!(want.len(), batched.len());
+    // The occupancy output (`occ.logits` there, `occ.classes` here), at the same index.
+    let occ = quadbev_host::outputs::HEAD_OUTPUTS
+        .iter()
+        .position(|n| *n == "occ.logits")
+        .expect("occupancy output");
+    let but_occ = |r: &FrameReport| -> Vec<(usize, u64)> {
+        r.outputs
+            .iter()
+            .copied()
+            .filter(|&(k, _)| k != occ)
+            .collect()
+    };
+    for (a, b) in want.iter().zip(&batched) {
+        assert_eq!(
+            (a.frame, a.mask, a.det, a.map, a.lane, a.occ),
+            (b.frame, b.mask, b.det, b.map, b.lane, b.occ),
+            "lean and batched host reports, frame {}",
+            a.frame
+        );
+        assert_eq!(but_occ(a), but_occ(b), "output digests, frame {}", a.frame);
+    }
+    assert!(want.iter().any(|r| r.occ.is_some()));
     let fw_target = root().join("target").join("firmware");
     build_firmware(&case_dir, &fw_target, false);
     let elf = fw_target

@@ -12,6 +12,7 @@
 #![no_std]
 
 use core::fmt::Write;
+use core::mem::{align_of, size_of};
 use core::ptr::{addr_of, addr_of_mut};
 use core::sync::atomic::{AtomicU32, Ordering};
 
@@ -51,9 +52,24 @@ static BLOB: QuadbevBlobAlign<[u8; QUADBEV_BLOB_BYTES]> = QuadbevBlobAlign(*incl
 static FRAME_DATA: [u8; FRAMES * FRAME_BYTES] =
     *include_bytes!(concat!(env!("QUADBEV_FW_CASE_DIR"), "/frames.bin"));
 
+/// Bytes of the memory plan's load-time records of `n` tensors (one [`Tensor`] and one
+/// [`Placement`] each) with the slack to align them.
+const fn load_records_bytes(n: usize) -> usize {
+    n * (size_of::<Tensor>() + size_of::<Placement>()) + align_of::<Tensor>() + align_of::<Placement>()
+}
+
+/// The plan's load-time records are laid over the arena when it holds them: nothing is in the
+/// arena before `Engine::new`, and the model keeps nothing of them (TFLite Micro's arena
+/// holds its planner's scratch during allocation likewise). Saves `load_records_bytes` of RAM
+/// (`tiny` streamed: 765 tensors, 33,660 bytes).
+const LOAD_IN_ARENA: bool = load_records_bytes(QUADBEV_TENSORS) <= QUADBEV_ARENA_BYTES;
+
+/// Static load records: only when the arena is too small to hold them.
+const STATIC_LOAD_RECORDS: usize = if LOAD_IN_ARENA { 0 } else { QUADBEV_TENSORS };
+
 /// Decoder and loader buffers (in `.bss`: every field starts as zero bytes).
 struct Buffers {
-    plan_placements: [Placement; QUADBEV_TENSORS],
+    plan_placements: [Placement; STATIC_LOAD_RECORDS],
     load_order: [u16; QUADBEV_TENSORS],
     scratch: [i16; QUADBEV_SCRATCH_I16],
     boxes: heapless::Vec<Box3d, MAX_BOXES>,
@@ -64,13 +80,14 @@ struct Buffers {
 }
 
 /// The memory plan's tensor records at load (their initial value is not all zero: `.data`).
-static mut PLAN_TENSORS: [Tensor; QUADBEV_TENSORS] = [Tensor::new(0, 1, 0, 0); QUADBEV_TENSORS];
+static mut PLAN_TENSORS: [Tensor; STATIC_LOAD_RECORDS] =
+    [Tensor::new(0, 1, 0, 0); STATIC_LOAD_RECORDS];
 
 /// The model's checked tensor records, decoded once at load (`.data`).
 static mut TENSOR_ENTRIES: [TensorEntry; QUADBEV_TENSORS] = [TensorEntry::EMPTY; QUADBEV_TENSORS];
 
 static mut BUFFERS: Buffers = Buffers {
-    plan_placements: [Placement { offset: 0, pool: 0 }; QUADBEV_TENSORS],
+    plan_placements: [Placement { offset: 0, pool: 0 }; STATIC_LOAD_RECORDS],
     load_order: [0; QUADBEV_TENSORS],
     scratch: [0; QUADBEV_SCRATCH_I16],
     boxes: heapless::Vec::new(),
@@ -79,6 +96,37 @@ static mut BUFFERS: Buffers = Buffers {
     lanes: heapless::Vec::new(),
     voxels: [0; OCC_VOXELS],
 };
+
+/// `n` initialised plan records and placements laid over the start of `arena` (aligned), or
+/// `None` when they do not fit. They borrow the arena: it is usable again once they are dropped.
+fn load_records_in(arena: &mut [i8], n: usize) -> Option<(&mut [Tensor], &mut [Placement])> {
+    let base = arena.as_mut_ptr();
+    let t_at = base.align_offset(align_of::<Tensor>());
+    let t_end = t_at.checked_add(n.checked_mul(size_of::<Tensor>())?)?;
+    let p_at = t_end.checked_add(base.wrapping_add(t_end).align_offset(align_of::<Placement>()))?;
+    let p_end = p_at.checked_add(n.checked_mul(size_of::<Placement>())?)?;
+    if p_end > arena.len() {
+        return None;
+    }
+    // Safety: `[t_at, t_end)` and `[p_at, p_end)` lie inside `arena` (checked above), do not
+    // overlap (`p_at >= t_end`), and are aligned for their types (`align_offset`). Every element
+    // is written with a valid value before the slices are made, so they hold initialised
+    // `Tensor`s and `Placement`s. The slices borrow `arena` mutably for their lifetime (the
+    // signature ties them to it), so nothing else reads or writes those bytes meanwhile; after
+    // them the bytes are plain `i8`s again (every bit pattern is a valid `i8`).
+    unsafe {
+        let t = base.add(t_at).cast::<Tensor>();
+        let p = base.add(p_at).cast::<Placement>();
+        for k in 0..n {
+            t.add(k).write(Tensor::new(0, 1, 0, 0));
+            p.add(k).write(Placement { offset: 0, pool: 0 });
+        }
+        Some((
+            core::slice::from_raw_parts_mut(t, n),
+            core::slice::from_raw_parts_mut(p, n),
+        ))
+    }
+}
 
 /// Writes one line to the host: semihosting text, or a defmt string with the `defmt` feature.
 pub fn emit(line: &str) {
@@ -271,7 +319,14 @@ pub fn run(arena: &'static mut [i8]) -> Result<RunSummary, Error> {
         tensors: entries,
         order: &mut buf.load_order,
     };
-    let model = Model::from_blob(&blob, storage, plan_tensors, &mut buf.plan_placements)?;
+    let model = if LOAD_IN_ARENA {
+        let (records, placements) = load_records_in(arena, QUADBEV_TENSORS).ok_or(
+            Error::InvalidParameter("the plan's load records do not fit the arena"),
+        )?;
+        Model::from_blob(&blob, storage, records, placements)?
+    } else {
+        Model::from_blob(&blob, storage, plan_tensors, &mut buf.plan_placements)?
+    };
     report!(
         "load_ticks blob={} model={}",
         t_blob - t_load,
@@ -320,13 +375,23 @@ pub fn run(arena: &'static mut [i8]) -> Result<RunSummary, Error> {
             .get(k * FRAME_BYTES..(k + 1) * FRAME_BYTES)
             .ok_or(Error::InvalidParameter("frame data"))?;
         // The inputs are written in place: the frame holds each input's bytes as they sit in
-        // its tensor (an i32 grid little endian).
+        // its tensor (an i32 grid little endian). An input the model reads in place
+        // (`--images-in-place`) is read from the frame data in flash, as from a camera buffer.
+        let mut inputs = [Input::InPlace; INPUT_BYTES.len() + HISTORY];
         let mut at = 0usize;
         for (i, &len) in INPUT_BYTES.iter().enumerate() {
-            let dst = engine.input_mut(i)?;
             let src = frame
                 .get(at..at + len)
                 .ok_or(Error::InvalidParameter("frame input"))?;
+            let m = engine.model();
+            if m.tensor(m.input(i)?)?.external {
+                if let Some(slot) = inputs.get_mut(i) {
+                    *slot = Input::codes(src);
+                }
+                at += len;
+                continue;
+            }
+            let dst = engine.input_mut(i)?;
             if dst.len() != len {
                 return Err(Error::InvalidParameter("frame input length"));
             }
@@ -354,7 +419,6 @@ pub fn run(arena: &'static mut [i8]) -> Result<RunSummary, Error> {
             *newest = pose;
         }
         seen = (seen + 1).min(HISTORY);
-        let inputs = [Input::InPlace; INPUT_BYTES.len() + HISTORY];
         let mask = schedule(k as u64);
         let t0 = ticks();
         let _stats = engine.run_frame_observed(&inputs, mask, &mut |e: OpEvent| {

@@ -229,6 +229,9 @@ fn fused_occupancy_classifier_through_every_command() {
     let p = json(&quadbev(&["plan", "--model", ms, "--json"]));
     assert_eq!(p["arena_bytes"].as_u64().unwrap(), arena);
     assert_eq!(p["occ_classes"], true);
+    // What reading the camera images in place would give: a smaller arena (the streamed
+    // extractor's peak holds the images not yet consumed).
+    assert!(p["images_in_place_arena_bytes"].as_u64().unwrap() < arena);
     assert_eq!(p["schedule"], "streamed");
     let plain = json(&quadbev(&[
         "plan",

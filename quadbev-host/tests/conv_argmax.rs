@@ -60,6 +60,7 @@ fn class_tensor(c: &Case) -> TensorSpec {
         scale: 1.0,
         zero_point: 0,
         persistent: false,
+        external: false,
     }
 }
 

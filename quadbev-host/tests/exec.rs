@@ -122,6 +122,7 @@ fn build(seed: u64) -> Net {
         scale: 1.0,
         zero_point: 0,
         persistent: false,
+        external: false,
     });
     let hist = b.history(Nhwc::new(1, 3, 3, 8), 1.0 / 256.0, -128);
     b.input(img).input(grid);
@@ -143,6 +144,7 @@ fn build(seed: u64) -> Net {
         scale: 1.0,
         zero_point: 0,
         persistent: false,
+        external: false,
     });
     let lane1 = b.tensor(Nhwc::new(1, 6, 6, 4), sp(0.09), -7);
     let lane2 = b.tensor(Nhwc::new(1, 6, 6, 4), sp(0.09), -7);
@@ -1233,6 +1235,7 @@ fn grouped_argmax_gives_one_class_per_height() {
         scale: 1.0,
         zero_point: 0,
         persistent: false,
+        external: false,
     });
     b.input(x).output(y);
     b.argmax_groups(Head::Occ, x, y, 5);

@@ -120,7 +120,9 @@ impl<'a> Model<'a> {
             let at = base
                 .checked_add(pl.offset)
                 .ok_or(Error::SizeOverflow("placement"))?;
-            if t.size != d.len || t.persistent != d.persistent || at != d.offset {
+            // An external input takes no arena bytes: its plan entry has size 0.
+            let placed = d.external || at == d.offset;
+            if t.size != d.arena_len() || t.persistent != d.persistent || !placed {
                 return Err(perr("tensor record differs from its plan placement"));
             }
         }

@@ -3,7 +3,7 @@
 
 use core::ops::Range;
 
-use super::graph::{Elem, Head, Model, TensorDesc};
+use super::graph::{Elem, Head, Model, TensorDesc, MAX_IO};
 use super::op::{Op, OpKind};
 use super::HeadMask;
 use crate::error::{check_len, Error, Result};
@@ -25,7 +25,9 @@ pub enum ExecPath {
 /// One graph input's data for [`Engine::run_frame`].
 #[derive(Debug, Clone, Copy)]
 pub enum Input<'d> {
-    /// Int8 (or u8 as bits) data, copied into the input tensor.
+    /// Int8 (or u8 as bits) data, copied into the input tensor; for an external input (read
+    /// in place, [`crate::exec::TensorDesc::external`]) read where it is during the frame,
+    /// the only form such an input takes (camera pixels as their codes, `pixel - 128`).
     I8(&'d [i8]),
     /// 32-bit data (I16F16 grids as raw bits), written little endian into the input tensor.
     I32(&'d [i32]),
@@ -34,6 +36,14 @@ pub enum Input<'d> {
     Pixels(&'d [u8]),
     /// Already written in place with [`Engine::input_mut`] (no copy).
     InPlace,
+}
+
+impl<'d> Input<'d> {
+    /// [`Input::I8`] of int8 codes stored as bytes (a frame file, a camera buffer in flash or
+    /// DMA memory): the same bits, no copy.
+    pub fn codes(bytes: &'d [u8]) -> Self {
+        Input::I8(bytemuck::cast_slice(bytes))
+    }
 }
 
 /// An op starting or finishing, for [`Engine::run_frame_observed`].
@@ -154,6 +164,9 @@ pub(crate) struct RunCtx<'r, 'm> {
     pub kernels: KernelTable,
     /// What the conv scratch holds packed; a convolution updates it.
     pub packed: &'r mut Option<super::op::PackKey>,
+    /// The caller's bytes of each external graph input (by input position; empty for the
+    /// others).
+    pub external: &'r [&'r [i8]],
     /// The workers of a threaded run (`None`: the op runs on this thread alone).
     #[cfg(feature = "threads")]
     pub par: Option<super::threads::Par<'r>>,
@@ -167,6 +180,19 @@ impl<'r> RunCtx<'r, '_> {
             .get(k)
             .ok_or(Error::InvalidParameter("op input index"))?;
         let t = self.model.tensor(i)?;
+        if t.external {
+            // Read in place from the caller's buffer (its length checked by run_frame).
+            let k = self
+                .model
+                .input_position(i)?
+                .ok_or(Error::InvalidParameter("external tensor not a graph input"))?;
+            let d = self
+                .external
+                .get(k)
+                .copied()
+                .ok_or(Error::InvalidParameter("external input missing"))?;
+            return Ok((t, d));
+        }
         Ok((t, self.ro.get(t.range())?))
     }
 
@@ -277,6 +303,11 @@ impl<'m, 'a> Engine<'m, 'a> {
     /// [`Input::InPlace`].
     pub fn input_mut(&mut self, k: usize) -> Result<&mut [i8]> {
         let t = self.model.tensor(self.model.input(k)?)?;
+        if t.external {
+            return Err(Error::InvalidParameter(
+                "input read in place from the caller's buffer has no arena bytes",
+            ));
+        }
         self.arena
             .get_mut(t.range())
             .ok_or(Error::InvalidParameter("tensor outside the arena"))
@@ -333,8 +364,21 @@ impl<'m, 'a> Engine<'m, 'a> {
         #[cfg(feature = "threads")] mut workers: Option<&mut super::threads::Workers<'_>>,
     ) -> Result<FrameStats> {
         check_len("graph inputs", self.model.input_count(), inputs.len())?;
+        let mut external: [&[i8]; MAX_IO] = [&[]; MAX_IO];
         for (k, input) in inputs.iter().enumerate() {
             let t = self.model.tensor(self.model.input(k)?)?;
+            if t.external {
+                let Input::I8(d) = *input else {
+                    return Err(Error::InvalidParameter(
+                        "an input read in place takes i8 data (pixels as pixel - 128)",
+                    ));
+                };
+                check_len("graph input read in place", t.len, d.len())?;
+                *external
+                    .get_mut(k)
+                    .ok_or(Error::InvalidParameter("more inputs than MAX_IO"))? = d;
+                continue;
+            }
             let dst = self
                 .arena
                 .get_mut(t.range())
@@ -385,6 +429,7 @@ impl<'m, 'a> Engine<'m, 'a> {
                 });
                 self.run_op(
                     &op,
+                    &external,
                     #[cfg(feature = "threads")]
                     workers.as_deref_mut(),
                 )
@@ -419,6 +464,7 @@ impl<'m, 'a> Engine<'m, 'a> {
     fn run_op(
         &mut self,
         op: &Op,
+        external: &[&[i8]],
         #[cfg(feature = "threads")] workers: Option<&mut super::threads::Workers<'_>>,
     ) -> Result<()> {
         let y = self.model.tensor(op.output)?;
@@ -431,6 +477,7 @@ impl<'m, 'a> Engine<'m, 'a> {
             reference: self.path == ExecPath::Reference,
             kernels: self.kernels,
             packed: &mut self.packed,
+            external,
             #[cfg(feature = "threads")]
             par: workers.map(|w| w.par()),
         };

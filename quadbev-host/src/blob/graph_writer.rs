@@ -41,6 +41,9 @@ pub struct TensorSpec {
     pub zero_point: i32,
     /// Temporal history.
     pub persistent: bool,
+    /// A graph input read in place from the caller's buffer (no arena bytes; the core's
+    /// `TensorDesc::external`).
+    pub external: bool,
 }
 
 impl OpSpec {
@@ -207,6 +210,7 @@ impl GraphBuilder {
             scale,
             zero_point,
             persistent: false,
+            external: false,
         })
     }
 
@@ -224,6 +228,7 @@ impl GraphBuilder {
             scale,
             zero_point,
             persistent: true,
+            external: false,
         })
     }
 
@@ -515,6 +520,9 @@ impl GraphBuilder {
             .map(|s| {
                 if s.persistent {
                     Tensor::persistent(s.bytes(), self.align)
+                } else if s.external {
+                    // Read in place from the caller's buffer: no arena bytes.
+                    Tensor::new(0, self.align, 0, 0)
                 } else {
                     Tensor::new(s.bytes(), self.align, 0, 0)
                 }
@@ -643,9 +651,11 @@ impl GraphBuilder {
             for d in [s.shape.n, s.shape.h, s.shape.w, s.shape.c] {
                 put(&mut t, u32_of(d, "dimension")?);
             }
-            t.extend_from_slice(&[s.elem as u8, u8::from(s.persistent), 0, 0]);
+            let flags = u8::from(s.persistent) | (u8::from(s.external) << 1);
+            t.extend_from_slice(&[s.elem as u8, flags, 0, 0]);
             put(&mut t, s.scale.to_bits());
             put(&mut t, s.zero_point as u32);
+            let off = if s.external { 0 } else { off };
             put(&mut t, u32_of(off, "tensor offset")?);
             put(&mut t, u32_of(s.bytes(), "tensor bytes")?);
             put(&mut t, 0);

@@ -151,18 +151,28 @@ impl FirmwareCase {
     /// The case the firmware check runs: the built-in `tiny` model (the blob `quadbev
     /// quantize --preset tiny` writes) over 4 frames of synthetic scene 3.
     pub fn for_firmware() -> Result<Self> {
-        Self::for_firmware_with(crate::quantize::stream::Schedule::Batched)
+        Self::for_firmware_with(&crate::int8::build::BuildOptions::default())
     }
 
-    /// [`FirmwareCase::for_firmware`] with the model built at `schedule` (the streamed one
-    /// embeds one image input per camera; its case is named `tiny-streamed`).
-    pub fn for_firmware_with(schedule: crate::quantize::stream::Schedule) -> Result<Self> {
+    /// [`FirmwareCase::for_firmware`] with the model built with `opts`' schedule (the
+    /// streamed one embeds one image input per camera), fused occupancy classifier and images
+    /// read in place (the firmware reads them from the frame data in flash); the case is named
+    /// `tiny` plus `-streamed`, `-cls`, `-inplace` for each.
+    pub fn for_firmware_with(opts: &crate::int8::build::BuildOptions) -> Result<Self> {
         let mut r = crate::int8::build::Recipe::builtin(NetConfig::tiny());
-        r.options.schedule = schedule;
+        r.options.schedule = opts.schedule;
+        r.options.occ_classes = opts.occ_classes;
+        r.options.images_in_place = opts.images_in_place;
         let built = r.build(&r.float_net()?)?;
         let mut case = Self::tiny(built.blob, 4)?;
-        if schedule == crate::quantize::stream::Schedule::Streamed {
-            case.name = "tiny-streamed".into();
+        if opts.schedule == crate::quantize::stream::Schedule::Streamed {
+            case.name += "-streamed";
+        }
+        if opts.occ_classes {
+            case.name += "-cls";
+        }
+        if opts.images_in_place {
+            case.name += "-inplace";
         }
         Ok(case)
     }

@@ -87,6 +87,7 @@ impl StandIn {
             scale: 1.0,
             zero_point: 0,
             persistent: false,
+            external: false,
         });
         let hist = b.history(Nhwc::new(1, 8, 8, 8), 0.05, -10);
         b.input(img).input(grid);

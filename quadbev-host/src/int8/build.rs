@@ -18,6 +18,7 @@ use crate::graph::Graph;
 use crate::outputs::{heads_section, DecodeSpec};
 use crate::quantize::calib::{CalibMethod, Calibrator};
 use crate::quantize::convert::{quantize_graph, QuantizeOptions, QuantizedGraph};
+use crate::quantize::images_in_place::read_images_in_place;
 use crate::quantize::occ_classes::fuse_occ_classifier;
 use crate::quantize::stream::{stream_cameras, Schedule};
 use crate::rig::Rig;
@@ -40,6 +41,9 @@ pub struct BuildOptions {
     /// Fuse the occupancy classifier with its argmax: the occupancy output is `occ.classes`
     /// (u8 class indices), the logits never exist ([`crate::quantize::occ_classes`]).
     pub occ_classes: bool,
+    /// Read the camera images in place from the caller's buffers instead of copying them
+    /// into the arena ([`crate::quantize::images_in_place`]).
+    pub images_in_place: bool,
 }
 
 impl Default for BuildOptions {
@@ -51,6 +55,7 @@ impl Default for BuildOptions {
             progress: false,
             schedule: Schedule::Batched,
             occ_classes: false,
+            images_in_place: false,
         }
     }
 }
@@ -207,6 +212,11 @@ fn quantize_to_model(
     // Fused before streaming: the streamed split is searched against the graph's own bound.
     if opts.occ_classes {
         q = fuse_occ_classifier(&q, &spec.occ)?;
+    }
+    // Also before streaming: the per-camera inputs keep the flag, and the split is searched
+    // with the images out of the arena.
+    if opts.images_in_place {
+        read_images_in_place(&mut q);
     }
     if opts.schedule == Schedule::Streamed {
         q = stream_cameras(&q, &core)?;

@@ -56,6 +56,10 @@ pub struct PlanReport {
     pub parts: Vec<PartPlan>,
     /// Where the live bytes peak.
     pub peak: Peak,
+    /// The arena if the camera images (the `i8` graph inputs) were read in place from the
+    /// caller's buffers instead of being copied into the arena (not implemented: what it
+    /// would give).
+    pub images_in_place_arena_bytes: usize,
 }
 
 /// The step where the live bytes of a schedule peak (the lower bound) and what is live there.
@@ -158,6 +162,20 @@ fn part_name(h: Head) -> &'static str {
     }
 }
 
+/// The arena of `tensors` with the `i8` graph inputs of `b` (the camera images) at size 0.
+fn images_in_place(
+    b: &crate::blob::graph_writer::GraphBuilder,
+    tensors: &[Tensor],
+) -> Result<usize> {
+    let mut t = tensors.to_vec();
+    for &i in &b.inputs {
+        if b.tensors[i].elem == quadbev_core::exec::graph::Elem::I8 {
+            t[i].size = 0;
+        }
+    }
+    plan_arena(&t)
+}
+
 fn plan_arena(tensors: &[Tensor]) -> Result<usize> {
     if tensors.is_empty() {
         return Ok(0);
@@ -239,6 +257,7 @@ pub fn plan_report(
         ops: builder.ops.len(),
         parts,
         peak: peak_of(q, plan),
+        images_in_place_arena_bytes: images_in_place(builder, tensors)?,
     })
 }
 
@@ -340,6 +359,7 @@ impl PlanReport {
                     .map_or(0, |x| x.arena_bytes)
             });
         }
+        row("arena, images in place", &|p| p.images_in_place_arena_bytes);
         row("tensors", &|p| p.tensors);
         row("ops", &|p| p.ops);
         for p in plans {

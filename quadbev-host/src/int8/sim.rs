@@ -245,6 +245,24 @@ impl HostModel {
         &self.meta.config
     }
 
+    /// Whether the model reads its camera images in place from the caller's buffers
+    /// (`--images-in-place`: external graph inputs).
+    pub fn images_in_place(&self) -> Result<bool> {
+        let b = Blob::parse(self.blob.as_bytes()).map_err(Error::blob)?;
+        let mut buffers = LoadBuffers::for_blob(&b).map_err(Error::blob)?;
+        let model = buffers.load(&b).map_err(Error::blob)?;
+        for k in 0..model.input_count() {
+            let t = model
+                .input(k)
+                .and_then(|t| model.tensor(t))
+                .map_err(Error::blob)?;
+            if t.external {
+                return Ok(true);
+            }
+        }
+        Ok(false)
+    }
+
     /// Arena bytes the engine needs.
     pub fn arena_bytes(&self) -> usize {
         self.arena_bytes
@@ -301,6 +319,14 @@ impl HostModel {
         let mut worker_scratch = vec![0i16; worker_i16s];
         let mut workers =
             Workers::new(&model, self.threads, &mut worker_scratch).map_err(core_err("workers"))?;
+        // Images read in place (`--images-in-place`) take their codes from the caller's buffer.
+        let in_place = (0..model.input_count()).any(|k| {
+            model
+                .input(k)
+                .and_then(|t| model.tensor(t))
+                .is_ok_and(|d| d.external)
+        });
+        let mut codes: Vec<i8> = Vec::new();
         let mut engine = Engine::new(model, arena.bytes_mut(), &mut scratch).map_err(|e| {
             Error::invalid(format!(
                 "engine: {e} (the model needs an arena of {} bytes, aligned to {})",
@@ -317,7 +343,10 @@ impl HostModel {
             f.check(cfg)?;
             let pose = core_pose(&f.pose);
             let grids = history_grids(&grid, &poses, &pose, slots)?;
-            let inputs = frame_inputs(&self.meta, f, &grids)?;
+            if in_place {
+                pixel_codes(&f.pixels_nhwc, &mut codes);
+            }
+            let inputs = frame_inputs(&self.meta, f, &grids, in_place.then_some(&codes[..]))?;
             let mask = schedule(k);
             let mut stage_seconds: Vec<(String, f64)> = Vec::new();
             let mut started = Instant::now();
@@ -458,11 +487,14 @@ impl<'e> FrameResult<'e> {
 
 /// The engine inputs of frame `f` for a model with Meta `meta`: the pixels (as one batched
 /// input, or one input per camera for the streamed schedule: camera `k`'s slice of the NHWC
-/// pixels), then the warp grids.
+/// pixels), then the warp grids. `codes`: the pixels as their codes (`pixel - 128`, from
+/// [`pixel_codes`]) for a model that reads its images in place from the caller's buffers
+/// (`--images-in-place`), which take nothing else.
 pub fn frame_inputs<'f>(
     meta: &ModelMeta,
     f: &'f FrameData,
     grids: &'f [Vec<i32>],
+    codes: Option<&'f [i8]>,
 ) -> Result<Vec<Input<'f>>> {
     let n = meta.image_inputs().max(1);
     if !f.pixels_nhwc.len().is_multiple_of(n) {
@@ -472,11 +504,21 @@ pub fn frame_inputs<'f>(
         )));
     }
     let per = f.pixels_nhwc.len() / n;
-    let mut inputs: Vec<Input<'f>> = f
-        .pixels_nhwc
-        .chunks(per.max(1))
-        .map(Input::Pixels)
-        .collect();
+    let mut inputs: Vec<Input<'f>> = match codes {
+        Some(c) => c.chunks(per.max(1)).map(Input::I8).collect(),
+        None => f
+            .pixels_nhwc
+            .chunks(per.max(1))
+            .map(Input::Pixels)
+            .collect(),
+    };
     inputs.extend(grids.iter().map(|g| Input::I32(g)));
     Ok(inputs)
+}
+
+/// Pixels as the codes of an int8 input with zero point -128 (`pixel - 128`), what
+/// `Input::Pixels` stores and what an input read in place must already hold.
+pub fn pixel_codes(pixels: &[u8], codes: &mut Vec<i8>) {
+    codes.clear();
+    codes.extend(pixels.iter().map(|&p| (p ^ 0x80) as i8));
 }

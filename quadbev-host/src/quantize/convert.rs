@@ -550,6 +550,7 @@ fn lower_inputs(cx: &mut Lowering<'_>) -> Result<Inputs> {
             scale: 1.0 / 65536.0,
             zero_point: 0,
             persistent: false,
+            external: false,
         });
         cx.names.push(name.clone());
         cx.b.input(gt);

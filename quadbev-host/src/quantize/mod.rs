@@ -4,6 +4,7 @@
 
 pub mod calib;
 pub mod convert;
+pub mod images_in_place;
 mod lower;
 pub mod lut;
 pub mod occ_classes;

@@ -89,6 +89,7 @@ pub fn fuse_occ_classifier(q: &QuantizedGraph, occ: &OccConfig) -> Result<Quanti
         scale: 1.0,
         zero_point: 0,
         persistent: false,
+        external: false,
     };
     q.names[t] = OCC_CLASSES.into();
     q.outputs[k].0 = OCC_CLASSES.into();

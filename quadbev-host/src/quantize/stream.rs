@@ -340,6 +340,7 @@ pub fn stream_cameras_split(
         scale: b.tensors[depth].scale * b.tensors[feat].scale,
         zero_point: 0,
         persistent: false,
+        external: false,
     };
     let accs: Vec<usize> = (0..cams)
         .map(|cam| {

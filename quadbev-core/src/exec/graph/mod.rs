@@ -18,12 +18,12 @@
 //! | 8  | 4 | w, u32 | non-zero |
 //! | 12 | 4 | c, u32 (channels, innermost) | non-zero |
 //! | 16 | 1 | element type: 0 = i8, 1 = u8, 2 = i32 | known |
-//! | 17 | 1 | flags: bit 0 persistent | other bits zero |
+//! | 17 | 1 | flags: bit 0 persistent, bit 1 external (a graph input read in place from the caller's buffer: no arena bytes) | other bits zero; external: a graph input, not persistent, not i32, offset 0 |
 //! | 18 | 2 | reserved | zero |
 //! | 20 | 4 | scale, f32 bits (for the decoders and the float comparison) | finite, > 0 |
 //! | 24 | 4 | zero point, i32 | in `[-128, 127]` (`0` for i32) |
 //! | 28 | 4 | arena offset in bytes, u32 | multiple of the element size |
-//! | 32 | 4 | length in bytes, u32 | `= n * h * w * c * size`, `offset + len <= arena_bytes` |
+//! | 32 | 4 | length in bytes, u32 | `= n * h * w * c * size`, `offset + len <= arena_bytes` (not external) |
 //! | 36 | 4 | reserved | zero |
 //!
 //! # Graph section payload (little endian)
@@ -476,6 +476,16 @@ impl<'a> Model<'a> {
     /// Tensor index of graph input `k`.
     pub fn input(&self, k: usize) -> Result<usize> {
         self.list_index(GRAPH_HEADER_LEN, k, self.input_count)
+    }
+
+    /// The graph input position of tensor `t`, if it is a graph input.
+    pub fn input_position(&self, t: usize) -> Result<Option<usize>> {
+        for k in 0..self.input_count {
+            if self.input(k)? == t {
+                return Ok(Some(k));
+            }
+        }
+        Ok(None)
     }
 
     /// Tensor index of head output `k`.

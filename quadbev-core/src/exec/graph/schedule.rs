@@ -40,8 +40,12 @@ pub(super) fn trace(s: &Sections<'_>, h: &Header, t: &mut [TensorEntry]) -> Resu
             return Err(rule("graph input listed twice").at_tensor(i));
         }
         e.input = true;
-        // Written by the caller before the frame: live at step 0 even if nothing reads it.
+        // Written by the caller before the frame (or read in place from its buffer): live at
+        // step 0 even if nothing reads it.
         e.last = 0;
+    }
+    if let Some(i) = t.iter().position(|e| e.desc.external && !e.input) {
+        return Err(rule("external tensor not a graph input").at_tensor(i));
     }
     let outputs = GRAPH_HEADER_LEN + 4 * h.input_count;
     let carries = outputs + 4 * h.output_count;
@@ -255,7 +259,10 @@ impl<'t> Sweep<'t> {
             order,
         };
         for (i, e) in t.iter().enumerate() {
-            if (e.desc.persistent || e.input) && !s.set.enter(t, order, i, 0, None) {
+            // An external input has no arena bytes: it never enters the set (a neighbour
+            // that overlaps nothing would end the set's neighbour scan early).
+            let arena_input = e.input && !e.desc.external;
+            if (e.desc.persistent || arena_input) && !s.set.enter(t, order, i, 0, None) {
                 return Err(rule(
                     "history or graph input overlaps another history or input tensor",
                 )

@@ -9,6 +9,7 @@ use crate::model::format::read_u32;
 pub const TENSOR_RECORD_LEN: usize = 40;
 
 pub(super) const FLAG_PERSISTENT: u8 = 1;
+pub(super) const FLAG_EXTERNAL: u8 = 2;
 
 /// Element type of a tensor.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -60,6 +61,9 @@ pub struct TensorDesc {
     pub elem: Elem,
     /// Kept across frames (temporal history).
     pub persistent: bool,
+    /// A graph input read in place from the caller's buffer (a camera image where the camera
+    /// left it): no arena bytes, offset 0; `len` is the bytes the caller passes.
+    pub external: bool,
     /// Real value of one quantization step.
     pub scale: f32,
     /// Quantized value of real 0.
@@ -71,15 +75,29 @@ pub struct TensorDesc {
 }
 
 impl TensorDesc {
-    /// The arena byte range.
+    /// The arena byte range (empty for an external input, which has no arena bytes).
     pub fn range(&self) -> core::ops::Range<usize> {
+        if self.external {
+            return 0..0;
+        }
         // offset + len <= arena_bytes was checked on load.
         self.offset..self.offset.saturating_add(self.len)
     }
 
+    /// Bytes the tensor takes in the arena (0 for an external input).
+    pub fn arena_len(&self) -> usize {
+        if self.external {
+            0
+        } else {
+            self.len
+        }
+    }
+
     /// Whether the two tensors share an arena byte.
     pub fn overlaps(&self, other: &TensorDesc) -> bool {
-        self.len > 0
+        !self.external
+            && !other.external
+            && self.len > 0
             && other.len > 0
             && self.offset < other.offset.saturating_add(other.len)
             && other.offset < self.offset.saturating_add(self.len)
@@ -100,8 +118,17 @@ impl TensorDesc {
         let shape = Nhwc::new(us(w(0)?)?, us(w(4)?)?, us(w(8)?)?, us(w(12)?)?);
         shape.check_nonzero("tensor shape")?;
         let elem = Elem::from_u8(r[16]).ok_or(bad("unknown element type"))?;
-        if r[17] & !FLAG_PERSISTENT != 0 || r[18] != 0 || r[19] != 0 || w(36)? != 0 {
+        if r[17] & !(FLAG_PERSISTENT | FLAG_EXTERNAL) != 0
+            || r[18] != 0
+            || r[19] != 0
+            || w(36)? != 0
+        {
             return Err(bad("unknown flag or reserved bits"));
+        }
+        let persistent = r[17] & FLAG_PERSISTENT != 0;
+        let external = r[17] & FLAG_EXTERNAL != 0;
+        if external && (persistent || elem == Elem::I32) {
+            return Err(bad("external tensor persistent or i32"));
         }
         let scale = f32::from_bits(w(20)?);
         if !(scale.is_finite() && scale > 0.0) {
@@ -127,6 +154,21 @@ impl TensorDesc {
         if !offset.is_multiple_of(elem.size()) {
             return Err(bad("offset not aligned to the element size"));
         }
+        if external {
+            if offset != 0 {
+                return Err(bad("external tensor with an arena offset"));
+            }
+            return Ok(TensorDesc {
+                shape,
+                elem,
+                persistent,
+                external,
+                scale,
+                zero_point,
+                offset,
+                len,
+            });
+        }
         let end = offset
             .checked_add(len)
             .ok_or(Error::SizeOverflow("tensor end"))?;
@@ -136,7 +178,8 @@ impl TensorDesc {
         Ok(TensorDesc {
             shape,
             elem,
-            persistent: r[17] & FLAG_PERSISTENT != 0,
+            persistent,
+            external,
             scale,
             zero_point,
             offset,
@@ -179,6 +222,7 @@ impl TensorEntry {
             },
             elem: Elem::I8,
             persistent: false,
+            external: false,
             scale: 1.0,
             zero_point: 0,
             offset: 0,

@@ -23,7 +23,7 @@ pub(super) fn check(m: &Model<'_>, op: &Op) -> Result<usize> {
 pub(super) fn run(r: &mut RunCtx<'_, '_>, op: &Op) -> Result<()> {
     let lut = r.model.lut(op)?;
     let (x, y) = (r.model.tensor(op.inputs[0])?, r.output_desc(op)?);
-    if x.offset == y.offset && x.len == y.len {
+    if !x.external && x.offset == y.offset && x.len == y.len {
         // In place (`Op::in_place_input`, proven at load: this op is the input's last
         // reader): each byte is read before it is written, by the same iteration.
         #[cfg(feature = "threads")]

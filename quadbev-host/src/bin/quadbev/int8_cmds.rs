@@ -58,6 +58,11 @@ pub struct RecipeArgs {
     /// compares occupancy by voxels only).
     #[arg(long)]
     pub occ_classes: bool,
+    /// Read the camera images in place from the caller's buffers (as the camera DMA leaves
+    /// them, passed as pixel - 128 codes) instead of copying them into the arena: a smaller
+    /// arena with the streamed schedule, the same outputs.
+    #[arg(long)]
+    pub images_in_place: bool,
 }
 
 impl RecipeArgs {
@@ -98,6 +103,7 @@ impl RecipeArgs {
             progress: true,
             schedule: self.schedule()?.unwrap_or_default(),
             occ_classes: self.occ_classes,
+            images_in_place: self.images_in_place,
             ..BuildOptions::default()
         };
         Ok(r)
@@ -506,6 +512,7 @@ pub fn plan_of(model: Option<&Path>, recipe: &RecipeArgs) -> Result<PlanReport> 
                     keep_all: m.meta.keep_all,
                     schedule: m.meta.schedule,
                     occ_classes: m.meta.occ_classes(),
+                    images_in_place: m.images_in_place()?,
                     ..BuildOptions::default()
                 },
             )?;
