@@ -99,6 +99,12 @@ pub fn all() -> quadbev_host::Result<Vec<(&'static str, Vec<Seed>)>> {
     let mut streamed = recipe.clone();
     streamed.options.schedule = quadbev_host::quantize::stream::Schedule::Streamed;
     let micro_streamed = streamed.build(&net)?.blob;
+    // The lean form: streamed, the occupancy classifier fused (ConvArgmax, occ.classes), the
+    // camera images read in place (external inputs).
+    let mut lean = streamed.clone();
+    lean.options.occ_classes = true;
+    lean.options.images_in_place = true;
+    let micro_lean = lean.build(&net)?.blob;
     let stand_in = FirmwareCase::stand_in()?.blob;
     // The stand-in with its outputs reversed and an undecoded extra output.
     let mut order: Vec<&'static str> = HEAD_OUTPUTS.iter().rev().copied().collect();
@@ -134,6 +140,7 @@ pub fn all() -> quadbev_host::Result<Vec<(&'static str, Vec<Seed>)>> {
             vec![
                 ("micro.qbev".into(), micro.clone()),
                 ("micro-streamed.qbev".into(), micro_streamed.clone()),
+                ("micro-lean.qbev".into(), micro_lean.clone()),
                 ("stand-in.qbev".into(), stand_in),
                 ("stand-in-reordered.qbev".into(), reordered),
             ],
@@ -143,6 +150,7 @@ pub fn all() -> quadbev_host::Result<Vec<(&'static str, Vec<Seed>)>> {
             vec![
                 ("micro.qbev".into(), micro),
                 ("micro-streamed.qbev".into(), micro_streamed),
+                ("micro-lean.qbev".into(), micro_lean),
             ],
         ),
         ("decoders", decoders),

@@ -890,6 +890,27 @@ QbStatus qb_engine_init(struct QbModel *model,
                         struct QbEngine **out_engine);
 
 /*
+ Sets the buffer graph input `index` is read from, for a model that reads that input in
+ place (a camera image where the camera left it, `quadbev quantize --images-in-place`;
+ `qb_model_input_in_place`): `len` bytes of `int8` codes (pixels as `pixel - 128`), read by
+ every later `qb_engine_run` until set again, `qb_engine_reset` or release. No copy: the
+ bytes must stay valid, and unchanged while a run is in progress. Length rules as
+ `qb_engine_set_input`; an input the model copies is `QB_ERR_INVALID_ARGUMENT`.
+
+ Thread safety: not thread-safe with any other call on the same engine.
+
+ # Safety
+
+ `engine` is NULL or the engine state; `data` is NULL or points to `len` readable bytes
+ not inside the engine's arena that stay valid until the last `qb_engine_run` that reads
+ them returns.
+ */
+QbStatus qb_engine_set_input_in_place(struct QbEngine *engine,
+                                      uint32_t index,
+                                      const void *data,
+                                      size_t len);
+
+/*
  Copies `len` bytes into graph input `index`, as the tensor holds them (`int8` values;
  `int32` inputs little endian). `len` must be the input's byte count
  (`qb_model_input_info`): shorter is `QB_ERR_BUFFER_TOO_SMALL`,
@@ -961,7 +982,7 @@ QbStatus qb_engine_run(struct QbEngine *engine, uint32_t head_mask);
 
 /*
  Starts a new sequence: the history (persistent tensors) back to real zero, no ego pose
- seen, no frame run, no decoded result.
+ seen, no frame run, no decoded result, no input buffer set for an input read in place.
 
  Errors: a handle that is not a live engine.
 
@@ -1090,6 +1111,21 @@ QbStatus qb_model_requirements(const struct QbModel *model, struct QbRequirement
  As `qb_model_requirements`, `out` a writable `QbTensorInfo`.
  */
 QbStatus qb_model_input_info(const struct QbModel *model, uint32_t index, struct QbTensorInfo *out);
+
+/*
+ Writes 1 to `*out` when the model reads graph input `index` in place from the caller's
+ buffer (`qb_engine_set_input_in_place`; no arena bytes), 0 when the input is copied
+ (`qb_engine_set_input`, `qb_engine_set_pixels`).
+
+ Errors: as `qb_model_input_info`.
+
+ Thread safety: as `qb_model_requirements`.
+
+ # Safety
+
+ As `qb_model_requirements`, `out` a writable `uint32_t`.
+ */
+QbStatus qb_model_input_in_place(const struct QbModel *model, uint32_t index, uint32_t *out);
 
 /*
  Writes the shape and quantization of the graph output with `role` (a `QbRole`) to

@@ -11,8 +11,8 @@ use core::ptr::{addr_of, addr_of_mut};
 
 use quadbev_core::bev::ego::{motion_grid_bytes, EgoPose, WarpGrid};
 use quadbev_core::decode::frame::{DecodeBuffers, FrameDecoder, FrameReport};
-use quadbev_core::exec::graph::Elem;
-use quadbev_core::exec::{Engine, HeadMask, Input, Model};
+use quadbev_core::exec::graph::{Elem, MAX_IO};
+use quadbev_core::exec::{Engine, HeadMask, Input, Model, TensorDesc};
 use quadbev_core::model::heads::Role;
 
 use crate::error::{run_status, status, QbResult, QbStatus};
@@ -116,6 +116,9 @@ pub struct QbEngine {
     /// The graph output of each decoded role (role code - 1), from the Heads section: the
     /// engine answers role queries without reading the model handle.
     role_output: [Option<usize>; Role::DECODED.len()],
+    /// The caller's buffer of each input the model reads in place (`qb_engine_set_input_in_place`;
+    /// address and bytes, null until set), by input position.
+    in_place: [(*const i8, usize); MAX_IO],
 }
 
 /// Bytes of conv scratch `m` needs.
@@ -343,6 +346,7 @@ pub unsafe extern "C" fn qb_engine_init(
             last: None,
             report: None,
             role_output,
+            in_place: [(core::ptr::null(), 0); MAX_IO],
         };
         // Safety: `h` is aligned and its header slot (>= size_of QbEngine, checked in
         // layout) is within the state and disjoint from the buffers above.
@@ -362,6 +366,70 @@ fn input_slot(e: &mut QbEngine, index: u32) -> QbResult<&mut [i8]> {
     e.engine
         .input_mut(k)
         .map_err(|_| QbStatus::QbErrInvalidArgument)
+}
+
+/// The record of graph input `index` for a caller buffer of `len` bytes at `data`: non-NULL,
+/// disjoint from the arena, the index in range.
+fn caller_input(e: &QbEngine, index: u32, data: *const u8, len: usize) -> QbResult<TensorDesc> {
+    let src = Region::new(non_null(data.cast_mut())?, len, 1)?;
+    let arena = e.engine.arena();
+    let ar = Region::new(arena.as_ptr(), arena.len(), 1)?;
+    Region::disjoint(&[src, ar])?;
+    let m = e.engine.model();
+    let k = usize::try_from(index).map_err(|_| QbStatus::QbErrInvalidArgument)?;
+    m.input(k)
+        .and_then(|t| m.tensor(t))
+        .map_err(|_| QbStatus::QbErrInvalidArgument)
+}
+
+/// A caller's `len` against the `want` bytes of an input: short is `QB_ERR_BUFFER_TOO_SMALL`,
+/// long `QB_ERR_INVALID_ARGUMENT`.
+fn input_len(len: usize, want: usize) -> QbResult<()> {
+    if len < want {
+        return Err(QbStatus::QbErrBufferTooSmall);
+    }
+    if len > want {
+        return Err(QbStatus::QbErrInvalidArgument);
+    }
+    Ok(())
+}
+
+/// Sets the buffer graph input `index` is read from, for a model that reads that input in
+/// place (a camera image where the camera left it, `quadbev quantize --images-in-place`;
+/// `qb_model_input_in_place`): `len` bytes of `int8` codes (pixels as `pixel - 128`), read by
+/// every later `qb_engine_run` until set again, `qb_engine_reset` or release. No copy: the
+/// bytes must stay valid, and unchanged while a run is in progress. Length rules as
+/// `qb_engine_set_input`; an input the model copies is `QB_ERR_INVALID_ARGUMENT`.
+///
+/// Thread safety: not thread-safe with any other call on the same engine.
+///
+/// # Safety
+///
+/// `engine` is NULL or the engine state; `data` is NULL or points to `len` readable bytes
+/// not inside the engine's arena that stay valid until the last `qb_engine_run` that reads
+/// them returns.
+#[no_mangle]
+pub unsafe extern "C" fn qb_engine_set_input_in_place(
+    engine: *mut QbEngine,
+    index: u32,
+    data: *const c_void,
+    len: usize,
+) -> QbStatus {
+    status((|| {
+        // Safety: the handle's contract is this function's.
+        let e = unsafe { engine_mut(engine)? };
+        let t = caller_input(e, index, data.cast(), len)?;
+        if !t.external {
+            return Err(QbStatus::QbErrInvalidArgument);
+        }
+        input_len(len, t.len)?;
+        let slot = usize::try_from(index)
+            .ok()
+            .and_then(|k| e.in_place.get_mut(k))
+            .ok_or(QbStatus::QbErrInvalidArgument)?;
+        *slot = (data.cast::<i8>(), len);
+        Ok(())
+    })())
 }
 
 /// Copies `len` bytes into graph input `index`, as the tensor holds them (`int8` values;
@@ -385,17 +453,9 @@ pub unsafe extern "C" fn qb_engine_set_input(
     status((|| {
         // Safety: the handle's contract is this function's.
         let e = unsafe { engine_mut(engine)? };
-        let src = Region::new(non_null(data.cast_mut())?, len, 1)?;
-        let arena = e.engine.arena();
-        let ar = Region::new(arena.as_ptr(), arena.len(), 1)?;
-        Region::disjoint(&[src, ar])?;
+        caller_input(e, index, data.cast(), len)?;
         let dst = input_slot(e, index)?;
-        if len < dst.len() {
-            return Err(QbStatus::QbErrBufferTooSmall);
-        }
-        if len > dst.len() {
-            return Err(QbStatus::QbErrInvalidArgument);
-        }
+        input_len(len, dst.len())?;
         // Safety: non-NULL, `len` readable bytes (contract), disjoint from the arena
         // (checked); `i8` accepts any bit pattern and needs no alignment.
         let s = unsafe { core::slice::from_raw_parts(data.cast::<i8>(), len) };
@@ -424,26 +484,12 @@ pub unsafe extern "C" fn qb_engine_set_pixels(
     status((|| {
         // Safety: the handle's contract is this function's.
         let e = unsafe { engine_mut(engine)? };
-        let src = Region::new(non_null(pixels.cast_mut())?, len, 1)?;
-        let arena = e.engine.arena();
-        let ar = Region::new(arena.as_ptr(), arena.len(), 1)?;
-        Region::disjoint(&[src, ar])?;
-        let m = *e.engine.model();
-        let k = usize::try_from(index).map_err(|_| QbStatus::QbErrInvalidArgument)?;
-        let t = m
-            .input(k)
-            .and_then(|t| m.tensor(t))
-            .map_err(|_| QbStatus::QbErrInvalidArgument)?;
+        let t = caller_input(e, index, pixels, len)?;
         if t.elem != Elem::I8 || t.zero_point != -128 {
             return Err(QbStatus::QbErrInvalidArgument);
         }
         let dst = input_slot(e, index)?;
-        if len < dst.len() {
-            return Err(QbStatus::QbErrBufferTooSmall);
-        }
-        if len > dst.len() {
-            return Err(QbStatus::QbErrInvalidArgument);
-        }
+        input_len(len, dst.len())?;
         // Safety: non-NULL, `len` readable bytes (contract), disjoint from the arena.
         let s = unsafe { core::slice::from_raw_parts(pixels, len) };
         for (d, &p) in dst.iter_mut().zip(s) {
@@ -529,8 +575,17 @@ pub unsafe extern "C" fn qb_engine_run(engine: *mut QbEngine, head_mask: u32) ->
             return Err(QbStatus::QbErrInvalidArgument);
         }
         let mask = HeadMask::from_bits(u8::try_from(head_mask).unwrap_or(0));
-        let inputs = [Input::InPlace; quadbev_core::exec::graph::MAX_IO];
+        let mut inputs = [Input::InPlace; MAX_IO];
         let n = e.engine.model().input_count();
+        for (slot, &(ptr, len)) in inputs.iter_mut().zip(&e.in_place).take(n) {
+            if ptr.is_null() {
+                continue;
+            }
+            // Safety: `qb_engine_set_input_in_place`'s contract: `ptr` points to `len`
+            // readable bytes, disjoint from the arena (checked there), valid and unchanged
+            // until this call returns; `i8` accepts any bit pattern and needs no alignment.
+            *slot = Input::I8(unsafe { core::slice::from_raw_parts(ptr, len) });
+        }
         let inputs = inputs.get(..n).ok_or(QbStatus::QbErrRun)?;
         e.last = None;
         e.report = None;
@@ -549,7 +604,7 @@ pub unsafe extern "C" fn qb_engine_run(engine: *mut QbEngine, head_mask: u32) ->
 }
 
 /// Starts a new sequence: the history (persistent tensors) back to real zero, no ego pose
-/// seen, no frame run, no decoded result.
+/// seen, no frame run, no decoded result, no input buffer set for an input read in place.
 ///
 /// Errors: a handle that is not a live engine.
 ///
@@ -569,6 +624,7 @@ pub unsafe extern "C" fn qb_engine_reset(engine: *mut QbEngine) -> QbStatus {
         e.last = None;
         e.report = None;
         e.decoder.clear_latest();
+        e.in_place = [(core::ptr::null(), 0); MAX_IO];
         Ok(())
     })())
 }

@@ -476,6 +476,15 @@ impl QbModel {
     }
 }
 
+/// The record of graph input `index` (`QB_ERR_INVALID_ARGUMENT` out of range).
+fn input_desc(m: &QbModel, index: u32) -> QbResult<TensorDesc> {
+    let k = usize::try_from(index).map_err(|_| QbStatus::QbErrInvalidArgument)?;
+    m.model
+        .input(k)
+        .and_then(|t| m.model.tensor(t))
+        .map_err(|_| QbStatus::QbErrInvalidArgument)
+}
+
 /// The C view of a tensor record.
 pub(crate) fn tensor_info(d: &TensorDesc) -> QbResult<QbTensorInfo> {
     let u = |v: usize| u32::try_from(v).map_err(|_| QbStatus::QbErrSizeOverflow);
@@ -544,16 +553,33 @@ pub unsafe extern "C" fn qb_model_input_info(
         let out = out_ptr(out)?;
         // Safety: the handle's contract is this function's.
         let m = unsafe { model_ref(model)? };
-        let k = usize::try_from(index).map_err(|_| QbStatus::QbErrInvalidArgument)?;
-        if k >= m.model.input_count() {
-            return Err(QbStatus::QbErrInvalidArgument);
-        }
-        let t = m
-            .model
-            .input(k)
-            .and_then(|t| m.model.tensor(t))
-            .map_err(|_| QbStatus::QbErrInvalidArgument)?;
-        put(out, tensor_info(&t)?);
+        put(out, tensor_info(&input_desc(m, index)?)?);
+        Ok(())
+    })())
+}
+
+/// Writes 1 to `*out` when the model reads graph input `index` in place from the caller's
+/// buffer (`qb_engine_set_input_in_place`; no arena bytes), 0 when the input is copied
+/// (`qb_engine_set_input`, `qb_engine_set_pixels`).
+///
+/// Errors: as `qb_model_input_info`.
+///
+/// Thread safety: as `qb_model_requirements`.
+///
+/// # Safety
+///
+/// As `qb_model_requirements`, `out` a writable `uint32_t`.
+#[no_mangle]
+pub unsafe extern "C" fn qb_model_input_in_place(
+    model: *const QbModel,
+    index: u32,
+    out: *mut u32,
+) -> QbStatus {
+    status((|| {
+        let out = out_ptr(out)?;
+        // Safety: the handle's contract is this function's.
+        let m = unsafe { model_ref(model)? };
+        put(out, u32::from(input_desc(m, index)?.external));
         Ok(())
     })())
 }

@@ -353,3 +353,78 @@ fn engines_over_one_model_run_on_two_threads() {
         assert_eq!(unsafe { qb_engine_release(b.engine) }, QbStatus::QbOk);
     }
 }
+
+/// A model that reads its image input in place (the stand-in with the image tensor external):
+/// through the C ABI, `qb_engine_set_input_in_place` with the caller's buffer gives the
+/// host's reports frame by frame; the input is refused by `qb_engine_set_input`, a buffer of
+/// the wrong length or an input the model copies is refused, and a run with no buffer set
+/// (after a reset) fails.
+#[test]
+fn an_image_read_in_place_through_the_c_abi_is_bit_exact_with_the_host() {
+    use quadbev_host::firmware_case::stand_in::StandIn;
+    let mut si = StandIn::with_outputs(&quadbev_host::outputs::HEAD_OUTPUTS).unwrap();
+    let img = si.builder.inputs[0];
+    si.builder.tensors[img].external = true;
+    let case = si.case().unwrap();
+    let want = case.host_digests(round_robin_schedule).unwrap();
+    let s = Session::new(&case);
+    let (m, e) = (s.model, s.engine);
+    let (mut a, mut b) = (7u32, 7u32);
+    assert_eq!(
+        unsafe { qb_model_input_in_place(m, 0, &mut a) },
+        QbStatus::QbOk
+    );
+    assert_eq!(
+        unsafe { qb_model_input_in_place(m, 1, &mut b) },
+        QbStatus::QbOk
+    );
+    assert_eq!((a, b), (1, 0));
+    assert_eq!(
+        unsafe { qb_model_input_in_place(m, 9, &mut a) },
+        QbStatus::QbErrInvalidArgument
+    );
+    // Camera buffers that stay where they are for the whole run.
+    let images: Vec<Vec<u8>> = (0..case.frames.len())
+        .map(|k| case.frames[k][0].le_bytes())
+        .collect();
+    let grid = case.frames[0].get(1).map(|d| d.le_bytes());
+    assert!(grid.is_none(), "the stand-in embeds only its image");
+    let n = images[0].len();
+    let set = |k: usize, len: usize| unsafe {
+        qb_engine_set_input_in_place(e, 0, images[k].as_ptr().cast(), len)
+    };
+    assert_eq!(
+        unsafe { qb_engine_set_input(e, 0, images[0].as_ptr().cast(), n) },
+        QbStatus::QbErrInvalidArgument
+    );
+    assert_eq!(set(0, n - 1), QbStatus::QbErrBufferTooSmall);
+    assert_eq!(set(0, n + 1), QbStatus::QbErrInvalidArgument);
+    let grid_bytes = vec![0u8; 8 * 8 * 2 * 4];
+    assert_eq!(
+        unsafe { qb_engine_set_input_in_place(e, 1, grid_bytes.as_ptr().cast(), grid_bytes.len()) },
+        QbStatus::QbErrInvalidArgument
+    );
+    let mut got = Vec::new();
+    for k in 0..case.frames.len() {
+        assert_eq!(set(k, n), QbStatus::QbOk);
+        let p = case.warp.poses[k];
+        let pose = QbEgoPose {
+            x: p.x,
+            y: p.y,
+            yaw: p.yaw,
+        };
+        assert_eq!(unsafe { qb_engine_set_ego_pose(e, pose) }, QbStatus::QbOk);
+        let mask = u32::from(round_robin_schedule(k as u64).bits());
+        assert_eq!(unsafe { qb_engine_run(e, mask) }, QbStatus::QbOk);
+        let mut r = std::mem::MaybeUninit::<QbFrameReport>::uninit();
+        assert_eq!(
+            unsafe { qb_engine_decode(e, r.as_mut_ptr()) },
+            QbStatus::QbOk
+        );
+        got.push(host_report(&unsafe { r.assume_init() }));
+    }
+    assert_eq!(got, want);
+    // A reset forgets the buffer: a run without one set fails.
+    assert_eq!(unsafe { qb_engine_reset(e) }, QbStatus::QbOk);
+    assert_ne!(unsafe { qb_engine_run(e, 1) }, QbStatus::QbOk);
+}

@@ -184,9 +184,11 @@ fn quantize_run_validate_and_plan_one_model() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
-/// `--occ-classes`: the occupancy head's output is class indices; `run`, `validate`,
-/// `plan --model` and `inspect` take the model, validation compares occupancy by voxels only
-/// (no SQNR of nothing), and the streamed plan is smaller than without it.
+/// `--occ-classes` (the occupancy head's output is class indices) with `--images-in-place`
+/// (the camera images read from the caller's buffers): `run`, `validate`, `plan --model`
+/// (which rebuilds the same plan from the blob's options) and `inspect` take the model,
+/// validation compares occupancy by voxels only (no SQNR of nothing), and the streamed plan
+/// is smaller than without them.
 #[test]
 fn fused_occupancy_classifier_through_every_command() {
     let dir = temp_dir("cli8", "occ-classes");
@@ -201,6 +203,7 @@ fn fused_occupancy_classifier_through_every_command() {
         "--schedule",
         "streamed",
         "--occ-classes",
+        "--images-in-place",
         "--out",
         ms,
     ]);
@@ -229,9 +232,8 @@ fn fused_occupancy_classifier_through_every_command() {
     let p = json(&quadbev(&["plan", "--model", ms, "--json"]));
     assert_eq!(p["arena_bytes"].as_u64().unwrap(), arena);
     assert_eq!(p["occ_classes"], true);
-    // What reading the camera images in place would give: a smaller arena (the streamed
-    // extractor's peak holds the images not yet consumed).
-    assert!(p["images_in_place_arena_bytes"].as_u64().unwrap() < arena);
+    // The images are read in place already: the report's "images in place" arena is its own.
+    assert_eq!(p["images_in_place_arena_bytes"].as_u64().unwrap(), arena);
     assert_eq!(p["schedule"], "streamed");
     let plain = json(&quadbev(&[
         "plan",
@@ -242,6 +244,14 @@ fn fused_occupancy_classifier_through_every_command() {
         "--json",
     ]));
     assert_eq!(plain["occ_classes"], false);
+    // For the plain streamed plan, what reading the images in place would give: less (its
+    // extractor's peak holds the images not yet consumed), and no more than this model's.
+    let plain_arena = plain["arena_bytes"].as_u64().unwrap();
+    let would = plain["images_in_place_arena_bytes"].as_u64().unwrap();
+    assert!(
+        would < plain_arena && arena < plain_arena,
+        "{would} {arena} {plain_arena}"
+    );
     assert!(
         p["lower_bound_bytes"].as_u64().unwrap() < plain["lower_bound_bytes"].as_u64().unwrap()
     );

@@ -32,7 +32,16 @@ fn run_checked(data: &[u8]) -> Result<Outcome, quadbev_core::Error> {
     };
     let mut buffers = LoadBuffers::for_blob(&blob)?;
     let model = buffers.load(&blob)?;
+    // Inputs read in place are the caller's buffers: they count against the arena budget.
+    let mut external = 0usize;
+    for k in 0..model.input_count() {
+        let d = model.tensor(model.input(k)?)?;
+        if d.external {
+            external = external.saturating_add(d.len);
+        }
+    }
     if model.arena_bytes() > MAX_ARENA_BYTES
+        || external > MAX_ARENA_BYTES
         || model.scratch_i16() > MAX_SCRATCH_I16
         || frame_work(&model).is_none_or(|w| w > MAX_FRAME_WORK)
     {
@@ -67,8 +76,14 @@ fn run_checked(data: &[u8]) -> Result<Outcome, quadbev_core::Error> {
         engine.reset()?;
         engine.set_path(path);
         for k in 0..FRAMES {
-            fill_inputs(&mut engine, seed, k)?;
-            let inputs = vec![Input::InPlace; engine.model().input_count()];
+            let own = fill_inputs(&mut engine, seed, k)?;
+            let inputs: Vec<Input<'_>> = own
+                .iter()
+                .map(|b| match b {
+                    Some(b) => Input::I8(b),
+                    None => Input::InPlace,
+                })
+                .collect();
             let mask = if k == 0 {
                 HeadMask::ALL
             } else {
@@ -90,15 +105,28 @@ fn run_checked(data: &[u8]) -> Result<Outcome, quadbev_core::Error> {
     Ok(Outcome::Ran)
 }
 
-/// Writes every graph input of frame `k` from a generator seeded by the blob and `k`.
-fn fill_inputs(engine: &mut Engine<'_, '_>, seed: u64, k: u64) -> Result<(), quadbev_core::Error> {
+/// Writes every graph input of frame `k` from a generator seeded by the blob and `k`: in the
+/// arena, or for an input read in place into its own buffer (returned, by input position).
+fn fill_inputs(
+    engine: &mut Engine<'_, '_>,
+    seed: u64,
+    k: u64,
+) -> Result<Vec<Option<Vec<i8>>>, quadbev_core::Error> {
     let mut rng = SplitMix64::new(seed ^ k.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    let mut own = Vec::new();
     for i in 0..engine.model().input_count() {
+        let m = engine.model();
+        let d = m.tensor(m.input(i)?)?;
+        if d.external {
+            own.push(Some((0..d.len).map(|_| rng.next_u64() as i8).collect()));
+            continue;
+        }
         for b in engine.input_mut(i)?.iter_mut() {
             *b = rng.next_u64() as i8;
         }
+        own.push(None);
     }
-    Ok(())
+    Ok(own)
 }
 
 /// FNV-1a over every output and carried tensor's bytes.
