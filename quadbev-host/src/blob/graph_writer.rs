@@ -28,6 +28,23 @@ use super::BlobWriter;
 use crate::bev::CoreTables;
 use crate::error::{Error, Result};
 
+/// Random moves of the planner's local search over the order ([`Options::search_evaluations`],
+/// default 300). The camera-streamed graphs have four times the tensors of the batched ones;
+/// at 300 moves the planner ended above their lower bound (`quadbev plan`, AMD EPYC:
+/// `paper --schedule streamed --occ-classes --images-in-place` 22,980,992 bytes = 1.059x,
+/// `tiny --schedule streamed` 417,792 = 1.019x); at 1,000 they are 21,694,848 = 1.000x and
+/// 410,624 = 1.002x, for 0.6 and 0.8 s more planning (2.15 -> 2.74 s and 0.65 -> 1.48 s for
+/// the whole command). The batched plans were at the bound already and stay there.
+pub const PLAN_SEARCH_EVALUATIONS: u32 = 1000;
+
+/// The planner's options for a graph's arena.
+pub fn plan_options() -> Options {
+    Options {
+        search_evaluations: PLAN_SEARCH_EVALUATIONS,
+        ..Options::default()
+    }
+}
+
 /// One tensor of a [`GraphBuilder`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TensorSpec {
@@ -586,9 +603,8 @@ impl GraphBuilder {
         };
         let mut placements = vec![Placement::default(); tensors.len()];
         let mut scratch = vec![0usize; memory_plan::scratch_len(tensors.len())];
-        let report =
-            memory_plan::plan(&problem, &Options::default(), &mut placements, &mut scratch)
-                .map_err(|e| Error::invalid(format!("memory plan: {e}")))?;
+        let report = memory_plan::plan(&problem, &plan_options(), &mut placements, &mut scratch)
+            .map_err(|e| Error::invalid(format!("memory plan: {e}")))?;
         Ok(GraphPlan {
             tensors,
             placements,

@@ -3,10 +3,10 @@
 //! separate arenas for the shared extractor and each head (each planned on its own), which is
 //! what reuse *across* the extractor and the heads saves.
 
-use memory_plan::{Options, Placement, Pool, Problem, Tensor};
+use memory_plan::{Placement, Pool, Problem, Tensor};
 use quadbev_core::exec::graph::Head;
 
-use crate::blob::graph_writer::GraphPlan;
+use crate::blob::graph_writer::{plan_options, GraphPlan};
 use crate::quantize::convert::QuantizedGraph;
 use crate::quantize::occ_classes::OCC_CLASSES;
 use crate::quantize::stream::Schedule;
@@ -188,7 +188,7 @@ fn plan_arena(tensors: &[Tensor]) -> Result<usize> {
     };
     let mut out = vec![Placement::default(); tensors.len()];
     let mut scratch = vec![0usize; memory_plan::scratch_len(tensors.len())];
-    let r = memory_plan::plan(&problem, &Options::default(), &mut out, &mut scratch)
+    let r = memory_plan::plan(&problem, &plan_options(), &mut out, &mut scratch)
         .map_err(|e| Error::invalid(format!("memory plan: {e}")))?;
     Ok(r.arena_bytes)
 }
