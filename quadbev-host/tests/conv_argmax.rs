@@ -5,17 +5,17 @@
 //! the tile size), zero points, clamps that make ties frequent (ties go to the lowest class),
 //! and every load rule of the op is an error that names it.
 
+mod common;
+use common::graph::run_graph;
+
 use proptest::prelude::*;
-use quadbev_core::exec::blob::{LoadBuffers, EXEC_REQUIRED};
 use quadbev_core::exec::graph::{Elem, Head};
 use quadbev_core::exec::op::{OpKind, OpParams};
-use quadbev_core::exec::{Engine, ExecPath, HeadMask, Input};
+use quadbev_core::exec::{ExecPath, Input};
 use quadbev_core::fixed_point::QuantizedMultiplier;
 use quadbev_core::kernels::conv::Conv2dParams;
 use quadbev_core::kernels::{Clamp, Nhwc};
-use quadbev_core::model::{Blob, LoadOptions};
 use quadbev_host::blob::graph_writer::{GraphBuilder, TensorSpec};
-use quadbev_host::blob::AlignedBlob;
 use quadbev_rng::XorShift64;
 
 #[derive(Debug, Clone, Copy)]
@@ -85,17 +85,7 @@ fn graph(c: &Case, d: &Data, fused: bool) -> GraphBuilder {
     } else {
         let oc = c.groups * c.classes;
         let logits = b.tensor(Nhwc::new(1, c.h, c.w, oc), 0.1, c.logit_zp);
-        let p = Conv2dParams {
-            kernel_h: 1,
-            kernel_w: 1,
-            stride_h: 1,
-            stride_w: 1,
-            dilation_h: 1,
-            dilation_w: 1,
-            padding: Default::default(),
-            groups: 1,
-            input_zero_point: 0,
-        };
+        let p = Conv2dParams::square(1);
         b.conv2d(
             Head::Occ,
             x,
@@ -112,34 +102,10 @@ fn graph(c: &Case, d: &Data, fused: bool) -> GraphBuilder {
     b
 }
 
-fn load(b: &GraphBuilder) -> Result<AlignedBlob, String> {
-    let bytes = b.to_blob().map_err(|e| e.to_string())?;
-    Ok(AlignedBlob::from_bytes(&bytes))
-}
-
 /// The classes `b` computes on `path`, or the load error.
 fn classes(b: &GraphBuilder, d: &Data, path: ExecPath) -> Result<Vec<u8>, String> {
-    let aligned = load(b)?;
-    let opts = LoadOptions {
-        required: EXEC_REQUIRED,
-        allow_trailing: false,
-    };
-    let blob = Blob::parse_with(aligned.as_bytes(), &opts).map_err(|e| e.to_string())?;
-    let mut lb = LoadBuffers::for_blob(&blob).map_err(|e| e.to_string())?;
-    let model = lb.load(&blob).map_err(|e| e.to_string())?;
-    let mut arena =
-        quadbev_host::int8::sim::HostArena::new(model.arena_bytes(), model.arena_align());
-    let mut scratch = vec![0i16; model.scratch_i16()];
-    let mut e = Engine::new(model, arena.bytes_mut(), &mut scratch).map_err(|e| e.to_string())?;
-    e.set_path(path);
-    e.run_frame(&[Input::I8(&d.image)], HeadMask::ALL)
-        .map_err(|e| e.to_string())?;
-    let out = model.output(0).map_err(|e| e.to_string())?;
-    Ok(e.tensor(out)
-        .map_err(|e| e.to_string())?
-        .iter()
-        .map(|&v| v as u8)
-        .collect())
+    let out = run_graph(b, &[Input::I8(&d.image)], path, None)?;
+    Ok(out.iter().map(|&v| v as u8).collect())
 }
 
 fn check(c: Case) {

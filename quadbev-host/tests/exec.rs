@@ -3,6 +3,9 @@
 //! temporal history; arena checks; every validated corruption is an error; a proptest that
 //! mutates payload bytes never panics; determinism; the blob path.
 
+mod common;
+use common::graph::blob_of;
+
 use proptest::prelude::*;
 use quadbev_core::bev::{BevPoolParams, PoolShape};
 use quadbev_core::exec::blob::LoadBuffers;
@@ -25,9 +28,7 @@ use quadbev_core::kernels::{argmax::argmax_u8, lut::apply_lut, Clamp, Nhwc, Requ
 use quadbev_core::model::{Blob, LoadOptions};
 use quadbev_core::Error;
 use quadbev_host::bev::CoreTables;
-use quadbev_host::blob::graph_writer::{
-    GraphBuilder, GraphPayloads, GraphPlan, GridSource, TensorSpec,
-};
+use quadbev_host::blob::graph_writer::{GraphBuilder, GraphPayloads, GridSource, TensorSpec};
 use quadbev_host::blob::AlignedBlob;
 use quadbev_rng::XorShift64;
 
@@ -817,32 +818,6 @@ fn blob_path_loads_checks_the_plan_and_runs() {
     let blob = Blob::parse_with(bad.as_bytes(), &opts).unwrap();
     let mut lb = LoadBuffers::for_blob(&blob).unwrap();
     assert!(matches!(lb.load(&blob), Err(Error::BlobSection { .. })));
-}
-
-/// A blob (valid checksums) of payloads `p` with the memory plan `plan`, whatever the
-/// payloads hold.
-fn blob_of(p: &GraphPayloads, plan: &GraphPlan) -> AlignedBlob {
-    let mut w = quadbev_host::blob::BlobWriter::new(Rounding::Double);
-    use quadbev_core::model::SectionKind as K;
-    w.add(K::Graph, p.graph.clone(), 4)
-        .add(K::Tensors, p.tensors.clone(), 4)
-        .add_array(K::Weights, &p.weights, 16)
-        .add_array(K::Biases, &p.biases, 16)
-        .add_array(K::QuantParams, &p.quant, 4)
-        .add_array(K::Luts, &p.luts, 4)
-        .add_array(K::Resample, &p.resample, 4);
-    let pools = [memory_plan::Pool {
-        capacity: plan.arena_bytes,
-    }];
-    w.add_plan(
-        &memory_plan::Problem {
-            tensors: &plan.tensors,
-            pools: &pools,
-        },
-        &plan.placements,
-    )
-    .unwrap();
-    AlignedBlob::from_bytes(&w.finish().unwrap())
 }
 
 /// A corrupted op parameter in a blob whose checksums are valid: the load error names the

@@ -6,19 +6,21 @@
 //! nothing but `Input::I8` of the right length for it, and every broken rule of the flag is a
 //! load error.
 
+mod common;
+use common::graph::{blob_of, run_graph};
+
 use quadbev_core::exec::blob::{LoadBuffers, EXEC_REQUIRED};
 use quadbev_core::exec::graph::{Elem, Head};
-use quadbev_core::exec::{Engine, ExecPath, HeadMask, Input};
+use quadbev_core::exec::{ExecPath, HeadMask, Input};
 use quadbev_core::fixed_point::QuantizedMultiplier;
 use quadbev_core::kernels::conv::Conv2dParams;
 use quadbev_core::kernels::{Clamp, Nhwc};
 use quadbev_core::model::{Blob, LoadOptions};
 use quadbev_host::blob::graph_writer::GraphBuilder;
-use quadbev_host::blob::AlignedBlob;
 use quadbev_host::frames::{scene_frames, FrameData};
 use quadbev_host::graph::NetConfig;
 use quadbev_host::int8::build::{BuildOptions, BuiltModel, Recipe};
-use quadbev_host::int8::sim::{HostArena, HostModel};
+use quadbev_host::int8::sim::HostModel;
 use quadbev_host::outputs::HEAD_OUTPUTS;
 use quadbev_host::quantize::stream::Schedule;
 
@@ -57,8 +59,7 @@ fn tiny_images_in_place_give_the_same_outputs_in_a_smaller_arena() {
     let (plain, frames) = build(BuildOptions::default());
     assert!(!HostModel::from_bytes(&plain.blob)
         .unwrap()
-        .images_in_place()
-        .unwrap());
+        .images_in_place());
     for schedule in [Schedule::Batched, Schedule::Streamed] {
         let (inplace, _) = build(BuildOptions {
             schedule,
@@ -66,7 +67,7 @@ fn tiny_images_in_place_give_the_same_outputs_in_a_smaller_arena() {
             ..BuildOptions::default()
         });
         let m = HostModel::from_bytes(&inplace.blob).unwrap();
-        assert!(m.images_in_place().unwrap());
+        assert!(m.images_in_place());
         for (path, threads) in [(ExecPath::Dispatch, 2), (ExecPath::Reference, 1)] {
             let a = outputs(&plain, &frames, path, 1);
             let b = outputs(&inplace, &frames, path, threads);
@@ -103,17 +104,7 @@ fn graph(external: bool) -> GraphBuilder {
     b.tensors[x].external = external;
     b.input(x);
     let y = b.tensor(Nhwc::new(1, 3, 4, 2), 0.1, 3);
-    let p = Conv2dParams {
-        kernel_h: 1,
-        kernel_w: 1,
-        stride_h: 1,
-        stride_w: 1,
-        dilation_h: 1,
-        dilation_w: 1,
-        padding: Default::default(),
-        groups: 1,
-        input_zero_point: 0,
-    };
+    let p = Conv2dParams::square(1);
     let w: Vec<i8> = (0..10).map(|i| (i * 13 % 23) as i8 - 11).collect();
     let m = [QuantizedMultiplier::from_real(0.01).unwrap(); 2];
     b.conv2d(Head::Shared, x, y, &p, &w, Some(&[5, -7]), &m, Clamp::NONE);
@@ -121,35 +112,10 @@ fn graph(external: bool) -> GraphBuilder {
     b
 }
 
-fn load(b: &GraphBuilder) -> Result<AlignedBlob, String> {
-    Ok(AlignedBlob::from_bytes(
-        &b.to_blob().map_err(|e| e.to_string())?,
-    ))
-}
-
 /// Runs `b` on `input` (and `prefill` written with `input_mut` first), the output or the
 /// first error.
 fn run(b: &GraphBuilder, input: Input<'_>, prefill: Option<&[i8]>) -> Result<Vec<i8>, String> {
-    let aligned = load(b)?;
-    let opts = LoadOptions {
-        required: EXEC_REQUIRED,
-        allow_trailing: false,
-    };
-    let blob = Blob::parse_with(aligned.as_bytes(), &opts).map_err(|e| e.to_string())?;
-    let mut lb = LoadBuffers::for_blob(&blob).map_err(|e| e.to_string())?;
-    let model = lb.load(&blob).map_err(|e| e.to_string())?;
-    let mut arena = HostArena::new(model.arena_bytes(), model.arena_align());
-    let mut scratch = vec![0i16; model.scratch_i16()];
-    let mut e = Engine::new(model, arena.bytes_mut(), &mut scratch).map_err(|e| e.to_string())?;
-    if let Some(p) = prefill {
-        e.input_mut(0)
-            .map_err(|e| e.to_string())?
-            .copy_from_slice(p);
-    }
-    e.run_frame(&[input], HeadMask::ALL)
-        .map_err(|e| e.to_string())?;
-    let out = model.output(0).map_err(|e| e.to_string())?;
-    Ok(e.tensor(out).map_err(|e| e.to_string())?.to_vec())
+    run_graph(b, &[input], ExecPath::Dispatch, prefill)
 }
 
 #[test]
@@ -205,25 +171,7 @@ fn broken_external_rules_are_load_errors() {
     let (mut p, plan) = b.build().unwrap();
     // Tensor 0's record starts after the 4-byte count; its offset is at 28.
     p.tensors[4 + 28] = 16;
-    let mut w = quadbev_host::blob::BlobWriter::new(quadbev_core::fixed_point::Rounding::Double);
-    use quadbev_core::model::SectionKind as K;
-    w.add(K::Graph, p.graph.clone(), 4)
-        .add(K::Tensors, p.tensors.clone(), 4)
-        .add_array(K::Weights, &p.weights, 16)
-        .add_array(K::Biases, &p.biases, 16)
-        .add_array(K::QuantParams, &p.quant, 4);
-    let pools = [memory_plan::Pool {
-        capacity: plan.arena_bytes,
-    }];
-    w.add_plan(
-        &memory_plan::Problem {
-            tensors: &plan.tensors,
-            pools: &pools,
-        },
-        &plan.placements,
-    )
-    .unwrap();
-    let aligned = AlignedBlob::from_bytes(&w.finish().unwrap());
+    let aligned = blob_of(&p, &plan);
     let opts = LoadOptions {
         required: EXEC_REQUIRED,
         allow_trailing: false,

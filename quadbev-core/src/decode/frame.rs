@@ -272,9 +272,10 @@ fn output_view<'e>(engine: &'e Engine<'_, '_>, k: Option<usize>) -> Result<HeadV
 /// Graph output `k` of `engine` as occupancy class indices (a `u8` tensor).
 fn classes_output<'e>(engine: &'e Engine<'_, '_>, k: usize) -> Result<occ::OccOutput<'e>> {
     let m = engine.model();
-    let d = m.tensor(m.output(k)?)?;
+    let t = m.output(k)?;
+    let d = m.tensor(t)?;
     Ok(occ::OccOutput::classes_of_arena(
-        engine.tensor(m.output(k)?)?,
+        engine.tensor(t)?,
         d.shape.h,
         d.shape.w,
     ))

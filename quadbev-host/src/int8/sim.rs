@@ -197,6 +197,8 @@ pub struct HostModel {
     arena_align: usize,
     scratch_i16: usize,
     threads: usize,
+    /// Some graph input is read in place from the caller's buffer (`--images-in-place`).
+    images_in_place: bool,
 }
 
 impl HostModel {
@@ -209,6 +211,11 @@ impl HostModel {
         let m = buffers.load(&b).map_err(Error::blob)?;
         let (arena_bytes, arena_align, scratch_i16) =
             (m.arena_bytes(), m.arena_align(), m.scratch_i16());
+        let mut images_in_place = false;
+        for k in 0..m.input_count() {
+            let t = m.input(k).and_then(|t| m.tensor(t)).map_err(Error::blob)?;
+            images_in_place |= t.external;
+        }
         // Meta and Rig against the graph, before anything is sized from them.
         meta.check_graph(&m)?;
         // The Heads section, which `run` decodes by, against the graph (found by fuzzing:
@@ -226,6 +233,7 @@ impl HostModel {
             arena_align,
             scratch_i16,
             threads: 1,
+            images_in_place,
         })
     }
 
@@ -247,20 +255,8 @@ impl HostModel {
 
     /// Whether the model reads its camera images in place from the caller's buffers
     /// (`--images-in-place`: external graph inputs).
-    pub fn images_in_place(&self) -> Result<bool> {
-        let b = Blob::parse(self.blob.as_bytes()).map_err(Error::blob)?;
-        let mut buffers = LoadBuffers::for_blob(&b).map_err(Error::blob)?;
-        let model = buffers.load(&b).map_err(Error::blob)?;
-        for k in 0..model.input_count() {
-            let t = model
-                .input(k)
-                .and_then(|t| model.tensor(t))
-                .map_err(Error::blob)?;
-            if t.external {
-                return Ok(true);
-            }
-        }
-        Ok(false)
+    pub fn images_in_place(&self) -> bool {
+        self.images_in_place
     }
 
     /// Arena bytes the engine needs.
@@ -320,12 +316,7 @@ impl HostModel {
         let mut workers =
             Workers::new(&model, self.threads, &mut worker_scratch).map_err(core_err("workers"))?;
         // Images read in place (`--images-in-place`) take their codes from the caller's buffer.
-        let in_place = (0..model.input_count()).any(|k| {
-            model
-                .input(k)
-                .and_then(|t| model.tensor(t))
-                .is_ok_and(|d| d.external)
-        });
+        let in_place = self.images_in_place;
         let mut codes: Vec<i8> = Vec::new();
         let mut engine = Engine::new(model, arena.bytes_mut(), &mut scratch).map_err(|e| {
             Error::invalid(format!(

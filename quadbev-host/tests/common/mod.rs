@@ -1,5 +1,8 @@
-//! Helpers the CLI test files share (each includes this module with `mod common;`).
+//! Helpers the test files share (each includes this module with `mod common;`): the CLI's
+//! here, hand-made graphs' in [`graph`].
 #![allow(dead_code)] // each test file uses some of them
+
+pub mod graph;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -154,25 +154,14 @@ impl TensorDesc {
         if !offset.is_multiple_of(elem.size()) {
             return Err(bad("offset not aligned to the element size"));
         }
-        if external {
-            if offset != 0 {
-                return Err(bad("external tensor with an arena offset"));
-            }
-            return Ok(TensorDesc {
-                shape,
-                elem,
-                persistent,
-                external,
-                scale,
-                zero_point,
-                offset,
-                len,
-            });
+        if external && offset != 0 {
+            return Err(bad("external tensor with an arena offset"));
         }
         let end = offset
             .checked_add(len)
             .ok_or(Error::SizeOverflow("tensor end"))?;
-        if end > arena_bytes {
+        // An external input has no arena bytes: its length is the caller's buffer's.
+        if !external && end > arena_bytes {
             return Err(bad("tensor outside the arena"));
         }
         Ok(TensorDesc {

@@ -28,7 +28,7 @@ use crate::exec::engine::RunCtx;
 use crate::exec::graph::{rule, Elem, Model, MAX_CHANNELS};
 use crate::fixed_point::QuantizedMultiplier;
 use crate::kernels::axis::AxisLayout;
-use crate::kernels::conv::{check_bias, check_weights, Conv2dParams, ConvGeometry, Padding};
+use crate::kernels::conv::{check_bias, check_weights, Conv2dParams, ConvGeometry};
 use crate::kernels::conv_dispatch::{carve, conv2d, ConvScratch, ConvWeights};
 use crate::kernels::table::Target;
 use crate::kernels::{self, Clamp, Nhwc, Requant};
@@ -93,15 +93,8 @@ impl ConvArgmaxOp {
     /// The 1x1 convolution's parameters for an input with `input_zero_point`.
     fn kernel(input_zero_point: i32) -> Conv2dParams {
         Conv2dParams {
-            kernel_h: 1,
-            kernel_w: 1,
-            stride_h: 1,
-            stride_w: 1,
-            dilation_h: 1,
-            dilation_w: 1,
-            padding: Padding::default(),
-            groups: 1,
             input_zero_point,
+            ..Conv2dParams::square(1)
         }
     }
 

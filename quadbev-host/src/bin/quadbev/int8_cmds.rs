@@ -512,7 +512,7 @@ pub fn plan_of(model: Option<&Path>, recipe: &RecipeArgs) -> Result<PlanReport> 
                     keep_all: m.meta.keep_all,
                     schedule: m.meta.schedule,
                     occ_classes: m.meta.occ_classes(),
-                    images_in_place: m.images_in_place()?,
+                    images_in_place: m.images_in_place(),
                     ..BuildOptions::default()
                 },
             )?;
