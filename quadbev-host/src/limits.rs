@@ -23,6 +23,9 @@
 //! | [`MAX_BLOB_FILE_BYTES`] | 4 GiB - 1 | a model blob file (the format's `u32` total length), checked before it is read |
 //! | [`MAX_WEIGHTS_FILE_BYTES`] | 8 GiB | a safetensors file (the paper preset's f32 weights: 0.2 GiB) |
 //! | [`MAX_IMAGE_FILE_BYTES`] | 256 MiB | a camera image file (an 8K PNG without compression: 200 MB) |
+//! | [`MAX_ONNX_FILE_BYTES`] | 2 GiB | an ONNX model file (protobuf's own limit for one message) |
+//! | [`MAX_ONNX_NODES`] | 65,536 | nodes of an ONNX graph before folding (a PyTorch export of the paper preset: about 1,000) |
+//! | [`MAX_ONNX_TENSOR_ELEMENTS`] | 2^28 | elements of one ONNX initializer, constant or folded value (1 GiB of f32; the largest paper weight has 2.4 M) |
 //! | `exec::graph::MAX_OPS`, `MAX_TENSORS` | 4,096 | ops and tensors of a graph (the bounds above keep the largest config near 500) |
 //!
 //! [`NetConfig::validate`](crate::graph::NetConfig::validate) checks the per-field bounds,
@@ -82,6 +85,12 @@ pub const MAX_BLOB_FILE_BYTES: u64 = u32::MAX as u64;
 pub const MAX_WEIGHTS_FILE_BYTES: u64 = 8 << 30;
 /// Largest camera image file, bytes.
 pub const MAX_IMAGE_FILE_BYTES: u64 = 256 << 20;
+/// Largest ONNX model file, bytes.
+pub const MAX_ONNX_FILE_BYTES: u64 = 2 << 30;
+/// Most nodes of an ONNX graph.
+pub const MAX_ONNX_NODES: usize = 65_536;
+/// Most elements of one ONNX tensor: an initializer, a `Constant`, or a folded value.
+pub const MAX_ONNX_TENSOR_ELEMENTS: usize = 1 << 28;
 
 /// Reads a file of at most `max` bytes (the size is checked from the metadata first, and
 /// the read stops at `max + 1` bytes, so a file that grows meanwhile is still refused).

@@ -219,16 +219,8 @@ pub fn build_pool_tables_with(
     // Pass 2: counting sort (stable: points keep their enumeration order within a cell).
     let mut offsets = vec![0u32; cells];
     let mut kept = 0u32;
-    let mut intervals = Vec::new();
     for (c, &n) in counts.iter().enumerate() {
         offsets[c] = kept;
-        if n > 0 {
-            intervals.push(Interval {
-                start: kept,
-                len: n,
-                cell: c as u32,
-            });
-        }
         kept += n;
     }
     let kept = kept as usize;
@@ -248,23 +240,53 @@ pub fn build_pool_tables_with(
         ranks_feat[k] = (n * hw + pix) as u32;
         ranks_bev[k] = c;
     }
-    let tables = PoolTables {
-        cameras: n_cams,
-        depth_bins: d_count,
-        feat_h,
-        feat_w,
-        nx,
-        ny,
+    PoolTables::from_ranks(
+        [n_cams, d_count, feat_h, feat_w],
+        [nx, ny],
         ranks_depth,
         ranks_feat,
         ranks_bev,
-        intervals,
-    };
-    tables.validate()?;
-    Ok(tables)
+    )
 }
 
 impl PoolTables {
+    /// The tables of the rank arrays for a depth of `[cameras, depth_bins, feat_h, feat_w]`
+    /// and a BEV grid of `[nx, ny]`: the intervals are the runs of equal `ranks_bev`, and
+    /// every invariant is checked ([`PoolTables::validate`]).
+    pub fn from_ranks(
+        [cameras, depth_bins, feat_h, feat_w]: [usize; 4],
+        [nx, ny]: [usize; 2],
+        ranks_depth: Vec<u32>,
+        ranks_feat: Vec<u32>,
+        ranks_bev: Vec<u32>,
+    ) -> Result<Self> {
+        let mut intervals: Vec<Interval> = Vec::new();
+        for (k, &cell) in ranks_bev.iter().enumerate() {
+            match intervals.last_mut() {
+                Some(iv) if iv.cell == cell => iv.len += 1,
+                _ => intervals.push(Interval {
+                    start: k as u32,
+                    len: 1,
+                    cell,
+                }),
+            }
+        }
+        let tables = PoolTables {
+            cameras,
+            depth_bins,
+            feat_h,
+            feat_w,
+            nx,
+            ny,
+            ranks_depth,
+            ranks_feat,
+            ranks_bev,
+            intervals,
+        };
+        tables.validate()?;
+        Ok(tables)
+    }
+
     /// Number of kept points.
     pub fn kept_points(&self) -> usize {
         self.ranks_bev.len()

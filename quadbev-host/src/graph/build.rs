@@ -283,15 +283,7 @@ pub fn resample_grid(from: &GridSpec, to: &GridSpec) -> Vec<f32> {
 pub fn build(cfg: &NetConfig) -> Result<Graph> {
     cfg.validate()?;
     let mut b = Builder {
-        g: Graph {
-            config: cfg.clone(),
-            tensors: Vec::new(),
-            nodes: Vec::new(),
-            weights: Vec::new(),
-            constants: Vec::new(),
-            inputs: Vec::new(),
-            outputs: Vec::new(),
-        },
+        g: Graph::empty(cfg.clone()),
         stage: Stage::Backbone,
     };
     let n = cfg.cameras;

@@ -316,6 +316,19 @@ pub struct StageInfo {
 }
 
 impl Graph {
+    /// A graph of `config` with nothing in it yet.
+    pub fn empty(config: NetConfig) -> Self {
+        Graph {
+            config,
+            tensors: Vec::new(),
+            nodes: Vec::new(),
+            weights: Vec::new(),
+            constants: Vec::new(),
+            inputs: Vec::new(),
+            outputs: Vec::new(),
+        }
+    }
+
     /// Tensor id by name.
     pub fn tensor_id(&self, name: &str) -> Option<TensorId> {
         self.tensors.iter().position(|t| t.name == name)
