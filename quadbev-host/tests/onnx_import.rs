@@ -2,7 +2,13 @@
 //! tables, same outputs over a sequence with history), hand-made graphs exercise the folds and
 //! patterns (batch norm folding, SiLU, shape arithmetic), and every refusal names the node.
 
+mod common;
+
 use std::collections::BTreeMap;
+
+use common::{quadbev, temp_dir};
+use quadbev_core::model::{Blob, SectionKind};
+use quadbev_host::int8::build::Recipe;
 
 use quadbev_host::bev::EgoPose;
 use quadbev_host::float::exec::{pool_tables, test_images};
@@ -350,5 +356,252 @@ fn refusals_name_the_node_the_op_and_what_is_supported() {
     assert!(
         e.contains("outputs are not those of config") && e.contains("det.heatmap"),
         "{e}"
+    );
+}
+
+/// Every section of a blob but its Meta, which names where the weights came from.
+fn sections_but_meta(blob: &[u8]) -> Vec<(Option<SectionKind>, Vec<u8>)> {
+    Blob::parse(blob)
+        .unwrap()
+        .sections()
+        .filter(|s| s.kind() != Some(SectionKind::Meta))
+        .map(|s| (s.kind(), s.bytes().to_vec()))
+        .collect()
+}
+
+#[test]
+fn the_imported_tiny_model_quantizes_to_the_same_int8_model() {
+    let cfg = NetConfig::tiny();
+    let dir = temp_dir("onnx-import", "int8");
+    let onnx = dir.join("tiny.onnx");
+    let mut r = Recipe::builtin(cfg.clone());
+    r.weights_seed = 2;
+    (r.calib_scenes, r.calib_frames) = (2, 2);
+    let net = r.float_net().unwrap();
+    quadbev_host::onnx::export_to_file(&onnx, &net.graph, &net.weights, &net.tables).unwrap();
+    let reference = r.build(&net).unwrap();
+    let mut ri = r.clone();
+    ri.onnx_file = Some(onnx);
+    let imported_net = ri.float_net().unwrap();
+    let imported = ri.build(&imported_net).unwrap();
+    assert_eq!(imported.meta.onnx.as_deref(), Some("tiny.onnx"));
+    assert_eq!(reference.meta.onnx, None);
+    // Graph, weights, plan, rig and heads sections: the same bytes, so the same INT8 outputs.
+    let (a, b) = (
+        sections_but_meta(&reference.blob),
+        sections_but_meta(&imported.blob),
+    );
+    assert!(a.len() >= 5);
+    assert_eq!(a, b);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+fn ok(args: &[&str]) -> String {
+    let o = quadbev(args);
+    assert!(
+        o.status.success(),
+        "quadbev {args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+#[test]
+fn import_validate_plan_and_run_through_the_cli() {
+    let dir = temp_dir("onnx-import", "cli");
+    let p = |n: &str| dir.join(n).to_string_lossy().into_owned();
+    let (onnx, model) = (p("tiny.onnx"), p("tiny.qbev"));
+    ok(&[
+        "export-onnx",
+        "--preset",
+        "tiny",
+        "--seed",
+        "4",
+        "--out",
+        &onnx,
+    ]);
+    let info = ok(&["info", "--onnx", &onnx]);
+    assert!(info.contains("bev pool: 3584 of"), "{info}");
+    let out = ok(&[
+        "import",
+        &onnx,
+        "--calib-scenes",
+        "1",
+        "--calib-frames",
+        "2",
+        "--out",
+        &model,
+    ]);
+    assert!(out.contains("weights tiny.onnx"), "{out}");
+    // The blob remembers the import: validate and plan --model want the file again.
+    let o = quadbev(&["validate", "--model", &model, "--frames", "1"]);
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        e.contains("imported from the ONNX model `tiny.onnx`: give it with --onnx"),
+        "{e}"
+    );
+    let v = ok(&[
+        "validate", "--model", &model, "--onnx", &onnx, "--frames", "1",
+    ]);
+    assert!(v.contains("det"), "{v}");
+    ok(&["plan", "--model", &model, "--onnx", &onnx]);
+    ok(&["run", "--model", &model, "--onnx", &onnx, "--frames", "1"]);
+    let o = quadbev(&[
+        "run",
+        "--model",
+        &model,
+        "--preset",
+        "tiny",
+        "--onnx",
+        &p("other.onnx"),
+        "--frames",
+        "1",
+    ]);
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("was built from the ONNX model `tiny.onnx`")
+    );
+    // float-run on the imported model equals float-run on the built-in one with its seed.
+    let a = ok(&["float-run", "--onnx", &onnx, "--frames", "1", "--json"]);
+    let b = ok(&["float-run", "--seed", "4", "--frames", "1", "--json"]);
+    let strip = |s: &str| -> serde_json::Value {
+        let mut v: serde_json::Value = serde_json::from_str(s).unwrap();
+        for f in v["frames"].as_array_mut().into_iter().flatten() {
+            if let Some(o) = f.as_object_mut() {
+                o.retain(|k, _| !k.contains("seconds"));
+            }
+        }
+        v
+    };
+    assert_eq!(strip(&a), strip(&b));
+    // --onnx where no network is built, and with --weights, are refused; nothing is written.
+    let o = quadbev(&["scene", "--onnx", &onnx, "--out", &p("scene")]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("scene does not take --onnx"));
+    assert!(!dir.join("scene").exists());
+    let o = quadbev(&[
+        "quantize",
+        "--onnx",
+        &onnx,
+        "--weights",
+        &p("w.safetensors"),
+        "--out",
+        &p("x.qbev"),
+    ]);
+    assert!(!o.status.success() && !dir.join("x.qbev").exists());
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// A committed `torch.onnx.export` fixture (tools/torch/make_fixtures.sh, MODEL_CARD.md).
+fn fixture(name: &str) -> std::path::PathBuf {
+    std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/onnx")
+        .join(name)
+}
+
+/// The config of the second fixture (tools/torch/configs/other.toml).
+fn other_config() -> NetConfig {
+    let p = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../tools/torch/configs/other.toml");
+    NetConfig::from_file(&p, Some("tiny")).unwrap()
+}
+
+/// Imports `file` for `cfg` and runs it and the built-in network with synthetic weights of
+/// `seed` over 3 frames: the largest relative error over every output.
+fn torch_vs_builtin(file: &str, cfg: &NetConfig, seed: u64) -> f64 {
+    let imp = quadbev_host::onnx::import::import_file(&fixture(file), cfg).unwrap();
+    let g = build(cfg).unwrap();
+    let w = Weights::synthetic(&g, seed);
+    let t = pool_tables(
+        cfg,
+        &Rig::nuscenes_like(cfg.image_w as u32, cfg.image_h as u32),
+    )
+    .unwrap();
+    assert_eq!(
+        imp.tables, t,
+        "{file}: the rank tables are the default rig's"
+    );
+    let points = t.kept_points() as u64;
+    assert_eq!(imp.graph.macs_total(points), g.macs_total(points));
+    assert_eq!(imp.graph.params_total(), g.params_total());
+    let stages = |g: &quadbev_host::graph::Graph| -> Vec<(String, u64, u64)> {
+        g.stages(points)
+            .into_iter()
+            .map(|s| (s.name, s.macs, s.params))
+            .collect()
+    };
+    assert_eq!(
+        stages(&imp.graph),
+        stages(&g),
+        "{file}: per-stage MACs and parameters"
+    );
+    let ex_ref = Executor::new(&g, &w, &t).unwrap();
+    let ex_imp = Executor::new(&imp.graph, &imp.weights, &imp.tables).unwrap();
+    let (mut s_ref, mut s_imp) = (Sequence::new(), Sequence::new());
+    let mut worst = 0f64;
+    for f in 0..3 {
+        let pose = EgoPose {
+            x: 1.2 * f as f32,
+            y: 0.1 * f as f32,
+            yaw: 0.04 * f as f32,
+        };
+        let a = s_ref.step(&ex_ref, test_images(cfg, f), pose).unwrap();
+        let b = s_imp.step(&ex_imp, test_images(cfg, f), pose).unwrap();
+        for (name, v) in &a.values {
+            worst = worst.max(rel_err(v, &b.values[name]));
+        }
+    }
+    worst
+}
+
+#[test]
+fn a_torch_export_of_tiny_imports_to_the_builtin_network() {
+    let e = torch_vs_builtin("tiny_torch.onnx", &NetConfig::tiny(), 0);
+    println!("tiny_torch.onnx vs the built-in tiny network: max relative error {e:.3e}");
+    assert!(e <= 1e-5, "{e:.3e}");
+}
+
+#[test]
+fn a_torch_export_of_another_shape_imports_to_its_network() {
+    let cfg = other_config();
+    assert_eq!(cfg.frames, 1, "no temporal history");
+    let e = torch_vs_builtin("other_torch.onnx", &cfg, 1);
+    println!("other_torch.onnx vs the built-in network of other.toml: max relative error {e:.3e}");
+    assert!(e <= 1e-5, "{e:.3e}");
+    // The tiny config does not describe it: the interface check says so.
+    let err =
+        quadbev_host::onnx::import::import_file(&fixture("other_torch.onnx"), &NetConfig::tiny())
+            .unwrap_err()
+            .to_string();
+    assert!(err.contains("not those of config `tiny`"), "{err}");
+}
+
+/// The firmware's report lines (decoded results and output digests, every head) of `blob`
+/// over 4 frames of synthetic scene 3.
+fn int8_reports(blob: &[u8], rig: &Rig) -> Vec<String> {
+    let m = quadbev_host::int8::sim::HostModel::from_bytes(blob).unwrap();
+    let frames = quadbev_host::frames::scene_frames(3, 4, rig).unwrap();
+    let all = |_: usize| quadbev_core::exec::HeadMask::ALL;
+    m.frame_reports(&frames, &all)
+        .unwrap()
+        .iter()
+        .map(|r| r.to_string())
+        .collect()
+}
+
+#[test]
+fn the_torch_export_of_tiny_quantizes_to_the_safetensors_routes_int8_model() {
+    let cfg = NetConfig::tiny();
+    let mut r = Recipe::builtin(cfg.clone());
+    (r.calib_scenes, r.calib_frames) = (2, 2);
+    let reference = r.build(&r.float_net().unwrap()).unwrap();
+    let mut ri = r.clone();
+    ri.onnx_file = Some(fixture("tiny_torch.onnx"));
+    let net = ri.float_net().unwrap();
+    let imported = ri.build(&net).unwrap();
+    assert_eq!(imported.meta.onnx.as_deref(), Some("tiny_torch.onnx"));
+    let rig = Rig::nuscenes_like(cfg.image_w as u32, cfg.image_h as u32);
+    assert_eq!(
+        int8_reports(&imported.blob, &rig),
+        int8_reports(&reference.blob, &rig)
     );
 }

@@ -144,17 +144,10 @@ pub fn calibrate(exec: &Executor<'_>, frames: &[FrameData], progress: bool) -> R
     Ok(cal)
 }
 
-/// Calibrates on `frames`, quantizes, plans and writes the blob (with Meta, Rig and Heads
-/// sections).
-/// `weights_desc` says where the weights came from (stored in the Meta section).
-#[allow(clippy::too_many_arguments)]
+/// Calibrates `net` on `frames`, quantizes, plans and writes the blob (with Meta, Rig and
+/// Heads sections; the Meta says where the weights came from).
 pub fn build_model(
-    graph: &Graph,
-    weights: &Weights,
-    tables: &PoolTables,
-    rig: &Rig,
-    weights_desc: &str,
-    weights_seed: Option<u64>,
+    net: &FloatNet,
     frames: &[FrameData],
     frames_desc: &str,
     opts: &BuildOptions,
@@ -162,19 +155,12 @@ pub fn build_model(
     if frames.is_empty() {
         return Err(Error::invalid("calibration needs at least one frame"));
     }
-    let exec = Executor::new(graph, weights, tables)?;
+    let exec = Executor::new(&net.graph, &net.weights, &net.tables)?;
     let t0 = Instant::now();
     let cal = calibrate(&exec, frames, opts.progress)?;
     let calibration_seconds = t0.elapsed().as_secs_f64();
     quantize_to_model(
-        &Source {
-            graph,
-            weights,
-            tables,
-            rig,
-            weights_desc,
-            weights_seed,
-        },
+        net,
         &cal.ranges(opts.method),
         CalibrationInfo {
             method: method_name(opts.method),
@@ -186,20 +172,10 @@ pub fn build_model(
     )
 }
 
-/// What a model is quantized from.
-struct Source<'a> {
-    graph: &'a Graph,
-    weights: &'a Weights,
-    tables: &'a PoolTables,
-    rig: &'a Rig,
-    weights_desc: &'a str,
-    weights_seed: Option<u64>,
-}
-
 /// Quantizes `src` with `ranges`, plans the arena and writes the blob with its Meta, Rig and
 /// Heads sections.
 fn quantize_to_model(
-    src: &Source<'_>,
+    src: &FloatNet,
     ranges: &BTreeMap<String, (f32, f32)>,
     calibration: CalibrationInfo,
     calibration_seconds: f64,
@@ -207,7 +183,7 @@ fn quantize_to_model(
 ) -> Result<BuiltModel> {
     let t1 = Instant::now();
     let core = src.tables.to_core_layout()?;
-    let mut q = quantize_graph(src.graph, src.weights, &core, ranges, &opts.quantize)?;
+    let mut q = quantize_graph(&src.graph, &src.weights, &core, ranges, &opts.quantize)?;
     let spec = DecodeSpec::from_config(&src.graph.config)?;
     // Fused before streaming: the streamed split is searched against the graph's own bound.
     if opts.occ_classes {
@@ -226,15 +202,7 @@ fn quantize_to_model(
     } else {
         q.builder.plan()?
     };
-    let meta = meta_of(
-        &q,
-        src.graph,
-        src.weights_desc,
-        src.weights_seed,
-        calibration,
-        opts.keep_all,
-        opts.schedule,
-    );
+    let meta = meta_of(&q, src, calibration, opts.keep_all, opts.schedule);
     let names: Vec<&str> = q.outputs.iter().map(|(n, _)| n.as_str()).collect();
     let heads = heads_section(&q.builder, &names, &spec)?;
     let blob = q.builder.to_blob_with(
@@ -257,9 +225,7 @@ fn quantize_to_model(
 
 fn meta_of(
     q: &QuantizedGraph,
-    graph: &Graph,
-    weights_desc: &str,
-    weights_seed: Option<u64>,
+    net: &FloatNet,
     calibration: CalibrationInfo,
     keep_all: bool,
     schedule: Schedule,
@@ -274,9 +240,10 @@ fn meta_of(
     };
     ModelMeta {
         format: META_FORMAT.into(),
-        config: graph.config.clone(),
-        weights: weights_desc.into(),
-        weights_seed,
+        config: net.graph.config.clone(),
+        weights: net.weights_desc.clone(),
+        weights_seed: net.weights_seed,
+        onnx: net.onnx.clone(),
         calibration,
         inputs: named(&q.inputs),
         outputs: named(&q.outputs),
@@ -308,6 +275,10 @@ pub struct Recipe {
     pub weights_file: Option<std::path::PathBuf>,
     /// Seed of the synthetic weights.
     pub weights_seed: u64,
+    /// An ONNX model to import the graph and weights from (the config gives its sizes and
+    /// must match its interface); `None`: the built-in network with `weights_file` or
+    /// synthetic weights.
+    pub onnx_file: Option<std::path::PathBuf>,
     /// Rig; `None`: [`Rig::nuscenes_like`] at the input size.
     pub rig: Option<Rig>,
     /// Seed of the first synthetic calibration scene (validation uses other seeds).
@@ -345,6 +316,9 @@ pub struct FloatNet {
     pub weights_desc: String,
     /// Seed of synthetic weights (`None`: a file).
     pub weights_seed: Option<u64>,
+    /// The ONNX file (its name) the graph and weights were imported from; `None`: the
+    /// built-in network of the config.
+    pub onnx: Option<String>,
 }
 
 impl Recipe {
@@ -355,6 +329,7 @@ impl Recipe {
             config,
             weights_file: None,
             weights_seed: 0,
+            onnx_file: None,
             rig: None,
             calib_seed: CALIB_SEED,
             calib_scenes: CALIB_SCENES,
@@ -365,18 +340,36 @@ impl Recipe {
 
     /// Builds the float network of the recipe.
     pub fn float_net(&self) -> Result<FloatNet> {
-        let graph = crate::graph::build(&self.config)?;
         let rig = match &self.rig {
             Some(r) => r.clone(),
             None => Rig::nuscenes_like(self.config.image_w as u32, self.config.image_h as u32),
         };
+        let file_name = |p: &std::path::Path| -> String {
+            p.file_name()
+                .map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into())
+        };
+        if let Some(p) = &self.onnx_file {
+            let imp = crate::onnx::import::import_file(p, &self.config)?;
+            // A rig given with the model rebuilds the tables for it (same sizes: the graph's
+            // shapes do not change); otherwise the model's own tables are kept.
+            let tables = match &self.rig {
+                Some(r) => crate::float::exec::pool_tables(&self.config, r)?,
+                None => imp.tables,
+            };
+            return Ok(FloatNet {
+                graph: imp.graph,
+                weights: imp.weights,
+                tables,
+                rig,
+                weights_desc: file_name(p),
+                weights_seed: None,
+                onnx: Some(file_name(p)),
+            });
+        }
+        let graph = crate::graph::build(&self.config)?;
         let tables = crate::float::exec::pool_tables(&self.config, &rig)?;
         let (weights, weights_desc) = match &self.weights_file {
-            Some(p) => (
-                Weights::load_safetensors(p, &graph)?,
-                p.file_name()
-                    .map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into()),
-            ),
+            Some(p) => (Weights::load_safetensors(p, &graph)?, file_name(p)),
             None => (
                 Weights::synthetic(&graph, self.weights_seed),
                 format!("synthetic seed {}", self.weights_seed),
@@ -389,6 +382,7 @@ impl Recipe {
             rig,
             weights_desc,
             weights_seed: self.weights_file.is_none().then_some(self.weights_seed),
+            onnx: None,
         })
     }
 
@@ -418,17 +412,7 @@ impl Recipe {
         frames: &[FrameData],
         desc: &str,
     ) -> Result<BuiltModel> {
-        build_model(
-            &net.graph,
-            &net.weights,
-            &net.tables,
-            &net.rig,
-            &net.weights_desc,
-            net.weights_seed,
-            frames,
-            desc,
-            &self.options,
-        )
+        build_model(net, frames, desc, &self.options)
     }
 }
 
@@ -442,14 +426,7 @@ pub fn uncalibrated_model(net: &FloatNet, opts: &BuildOptions) -> Result<BuiltMo
         ranges.insert(t.name.clone(), (-4.0f32, 4.0f32));
     }
     quantize_to_model(
-        &Source {
-            graph: g,
-            weights: &net.weights,
-            tables: &net.tables,
-            rig: &net.rig,
-            weights_desc: &net.weights_desc,
-            weights_seed: net.weights_seed,
-        },
+        net,
         &ranges,
         CalibrationInfo {
             method: "uncalibrated".into(),

@@ -60,6 +60,10 @@ pub struct ModelMeta {
     pub weights: String,
     /// Seed of the synthetic float weights (`None`: a weights file).
     pub weights_seed: Option<u64>,
+    /// The ONNX file (its name) the float graph and weights were imported from; absent: the
+    /// built-in network of `config`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub onnx: Option<String>,
     /// Calibration.
     pub calibration: CalibrationInfo,
     /// Graph inputs in order.

@@ -77,6 +77,10 @@ impl RecipeArgs {
         let mut r = Recipe::builtin(cfg);
         r.weights_file = self.w.weights.clone();
         r.weights_seed = self.w.seed;
+        r.onnx_file = self.net.onnx.clone();
+        if r.onnx_file.is_some() && r.weights_file.is_some() {
+            return Err(crate::both_weights());
+        }
         if self.net.rig.is_some() {
             r.rig = Some(crate::load_rig(&self.net, &r.config)?);
         }
@@ -130,7 +134,8 @@ impl RecipeArgs {
             (t.sensor_w, t.sensor_h)
         });
         let frames = (self.calib_frame_count(r) + extra_frames) as u64;
-        let mut need = crate::float_footprint(&g, true, self.w.weights.as_deref())
+        let file = self.w.weights.as_deref().or(self.net.onnx.as_deref());
+        let mut need = crate::float_footprint(&g, true, file)
             .with(Footprint::frames(&g.config, frames, sensor))
             .with(Footprint::int8_model(&g));
         if extra_frames > 0 {
@@ -299,6 +304,23 @@ pub fn frames_for(
 
 /// Errors when the user named a network (`--preset` / `--config`) the model was not built for.
 pub fn check_named_network(net: &Net, model: &HostModel, path: &Path) -> Result<()> {
+    if let Some(onnx) = &net.onnx {
+        let name = onnx.file_name().map(|n| n.to_string_lossy().into_owned());
+        if model.meta.onnx != name {
+            return Err(Error::invalid(format!(
+                "{} was built from {}, not from {}",
+                path.display(),
+                model
+                    .meta
+                    .onnx
+                    .as_deref()
+                    .map_or("the built-in network".to_string(), |n| format!(
+                        "the ONNX model `{n}`"
+                    )),
+                onnx.display()
+            )));
+        }
+    }
     if net.preset.is_none() && net.config.is_none() {
         return Ok(());
     }
@@ -500,6 +522,7 @@ pub fn plan_of(model: Option<&Path>, recipe: &RecipeArgs) -> Result<PlanReport> 
             // check it gives the blob's arena.
             let mut r = Recipe::builtin(m.config().clone());
             r.rig = Some(m.rig.clone());
+            r.onnx_file = onnx_of(&m, recipe, p)?;
             let g = quadbev_host::graph::build(&r.config)?;
             crate::check_memory(
                 "planning the model's graph",
@@ -545,6 +568,19 @@ pub fn plan_of(model: Option<&Path>, recipe: &RecipeArgs) -> Result<PlanReport> 
     )
 }
 
+/// The ONNX file a model blob's float network is imported from again: `--onnx`, required
+/// exactly when the blob's Meta says the model was imported (the name is checked by
+/// [`check_named_network`]).
+fn onnx_of(m: &HostModel, recipe: &RecipeArgs, path: &Path) -> Result<Option<PathBuf>> {
+    match (&m.meta.onnx, &recipe.net.onnx) {
+        (Some(name), None) => Err(Error::invalid(format!(
+            "{} was imported from the ONNX model `{name}`: give it with --onnx",
+            path.display()
+        ))),
+        (_, given) => Ok(given.clone()),
+    }
+}
+
 /// Options of `quadbev validate`.
 pub struct ValidateArgs<'a> {
     pub model: Option<&'a Path>,
@@ -565,7 +601,10 @@ pub fn validate(a: &ValidateArgs<'_>) -> Result<()> {
             check_named_network(&a.recipe.net, &m, p)?;
             let mut r = Recipe::builtin(m.config().clone());
             r.rig = Some(m.rig.clone());
+            r.onnx_file = onnx_of(&m, a.recipe, p)?;
             match (&a.recipe.w.weights, m.meta.weights_seed) {
+                (Some(_), _) if r.onnx_file.is_some() => return Err(crate::both_weights()),
+                _ if r.onnx_file.is_some() => {}
                 (Some(w), _) => r.weights_file = Some(w.clone()),
                 (None, Some(seed)) => r.weights_seed = seed,
                 (None, None) => {

@@ -94,9 +94,15 @@ struct Net {
     /// Config file (TOML or JSON) overriding the preset.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Rig file (JSON); default: the nuScenes-like rig at the network's input size.
+    /// Rig file (JSON); default: the nuScenes-like rig at the network's input size. With
+    /// --onnx it rebuilds the model's BEV-pool tables for this rig.
     #[arg(long)]
     rig: Option<PathBuf>,
+    /// ONNX model to import (e.g. a `torch.onnx.export` of the network): its graph and
+    /// weights replace the built-in network and its BEV-pool tables are the file's; --preset
+    /// or --config give its sizes, and its inputs and outputs must be theirs.
+    #[arg(long)]
+    onnx: Option<PathBuf>,
 }
 
 #[derive(Args, Clone)]
@@ -177,6 +183,20 @@ enum Cmd {
         out: PathBuf,
         /// Also write the firmware constants (arena size and alignment) as Rust source, or,
         /// for a file ending in `.h`, as a C header for the C API (`quadbev-capi`).
+        #[arg(long)]
+        constants: Option<PathBuf>,
+    },
+    /// Import an ONNX model (e.g. from `torch.onnx.export`) and quantize it to a model blob:
+    /// `quantize --onnx MODEL` (calibrated on the synthetic scenes, or on --calib-images).
+    Import {
+        /// The ONNX model.
+        onnx_model: PathBuf,
+        #[command(flatten)]
+        recipe: int8_cmds::RecipeArgs,
+        /// Output model blob.
+        #[arg(long)]
+        out: PathBuf,
+        /// Also write the firmware constants, as for `quantize`.
         #[arg(long)]
         constants: Option<PathBuf>,
     },
@@ -285,8 +305,9 @@ enum Cmd {
 }
 
 fn load_net(net: &Net) -> Result<(Graph, PoolTables)> {
-    let (g, t, _) = load_net_rig(net)?;
-    Ok((g, t))
+    let l = load_graph_rig(net)?;
+    let t = tables_for(&l)?;
+    Ok((l.graph, t))
 }
 
 fn load_config(net: &Net) -> Result<NetConfig> {
@@ -296,12 +317,36 @@ fn load_config(net: &Net) -> Result<NetConfig> {
     }
 }
 
-/// The network's config, rig (checked against it) and graph, before anything large exists.
-fn load_graph_rig(net: &Net) -> Result<(Graph, Rig)> {
+/// A float network as the float commands load it.
+struct Loaded {
+    /// The graph: the config's built-in one, or the imported model's.
+    graph: Graph,
+    /// The `--rig` file or the default rig, checked against the config.
+    rig: Rig,
+    /// The imported model's weights and tables (`--onnx`).
+    imported: Option<(Weights, PoolTables)>,
+    /// Whether the rig came from `--rig`.
+    rig_given: bool,
+}
+
+/// The network's config, rig (checked against it) and graph; with `--onnx` the imported
+/// model (the file's size bounded), otherwise nothing large exists yet.
+fn load_graph_rig(net: &Net) -> Result<Loaded> {
     let cfg = load_config(net)?;
-    let graph = build(&cfg)?;
     let rig = load_rig(net, &cfg)?;
-    Ok((graph, rig))
+    let (graph, imported) = match &net.onnx {
+        Some(p) => {
+            let imp = quadbev_host::onnx::import::import_file(p, &cfg)?;
+            (imp.graph, Some((imp.weights, imp.tables)))
+        }
+        None => (build(&cfg)?, None),
+    };
+    Ok(Loaded {
+        graph,
+        rig,
+        imported,
+        rig_given: net.rig.is_some(),
+    })
 }
 
 /// The `--rig` file (or the default rig of `cfg`), checked against `cfg`.
@@ -317,25 +362,43 @@ fn load_rig(net: &Net, cfg: &NetConfig) -> Result<Rig> {
     Ok(rig)
 }
 
-fn load_net_rig(net: &Net) -> Result<(Graph, PoolTables, Rig)> {
-    let (graph, rig) = load_graph_rig(net)?;
-    let tables = tables_for(&graph, &rig)?;
-    Ok((graph, tables, rig))
-}
-
-/// The BEV-pool tables of `graph` for `rig`, after a check of their size against the budget.
-fn tables_for(graph: &Graph, rig: &Rig) -> Result<PoolTables> {
+/// The BEV-pool tables: an imported model's own (unless `--rig` asks for its rig's), else
+/// the rig's, after a check of their size against the budget.
+fn tables_for(l: &Loaded) -> Result<PoolTables> {
+    if let (Some((_, t)), false) = (&l.imported, l.rig_given) {
+        return Ok(t.clone());
+    }
     check_memory(
         "building the BEV-pool tables",
-        Footprint::pool_tables(&graph.config),
+        Footprint::pool_tables(&l.graph.config),
     )?;
-    pool_tables(&graph.config, rig)
+    pool_tables(&l.graph.config, &l.rig)
 }
 
-fn load_weights(graph: &Graph, w: &WeightArgs) -> Result<Weights> {
-    match &w.weights {
-        Some(p) => Weights::load_safetensors(p, graph),
-        None => Ok(Weights::synthetic(graph, w.seed)),
+/// The weights: an imported model's, the `--weights` file's, or synthetic ones.
+fn load_weights(l: &Loaded, w: &WeightArgs) -> Result<Weights> {
+    match (&l.imported, &w.weights) {
+        (Some(_), Some(_)) => Err(both_weights()),
+        (Some((weights, _)), None) => Ok(weights.clone()),
+        (None, Some(p)) => Weights::load_safetensors(p, &l.graph),
+        (None, None) => Ok(Weights::synthetic(&l.graph, w.seed)),
+    }
+}
+
+/// The error for `--onnx` with `--weights`.
+fn both_weights() -> quadbev_host::Error {
+    quadbev_host::Error::invalid(
+        "--onnx and --weights both give the weights: the ONNX model holds its own",
+    )
+}
+
+/// Refuses `--onnx` for a command that makes no network.
+fn no_onnx(net: &Net, cmd: &str) -> Result<()> {
+    match &net.onnx {
+        Some(_) => Err(quadbev_host::Error::invalid(format!(
+            "{cmd} does not take --onnx (it uses the config's sizes only)"
+        ))),
+        None => Ok(()),
     }
 }
 
@@ -409,15 +472,16 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Cmd::ExportOnnx { net, w, out } => {
-            let (g, rig) = load_graph_rig(&net)?;
+            let l = load_graph_rig(&net)?;
+            let g = &l.graph;
             check_memory(
                 "export-onnx",
-                float_footprint(&g, false, w.weights.as_deref())
+                float_footprint(g, false, w.weights.as_deref())
                     .add("ONNX model", g.params_total().checked_mul(8)),
             )?;
-            let t = tables_for(&g, &rig)?;
-            let weights = load_weights(&g, &w)?;
-            quadbev_host::onnx::export_to_file(&out, &g, &weights, &t)?;
+            let t = tables_for(&l)?;
+            let weights = load_weights(&l, &w)?;
+            quadbev_host::onnx::export_to_file(&out, g, &weights, &t)?;
             outln!("wrote {}", out.display());
         }
         Cmd::FloatRun {
@@ -429,7 +493,8 @@ fn run(cli: Cli) -> Result<()> {
             json,
         } => {
             check_sequence_frames("--frames", frames)?;
-            let (g, rig) = load_graph_rig(&net)?;
+            let l = load_graph_rig(&net)?;
+            let (g, rig) = (&l.graph, &l.rig);
             let batches = if images.is_empty() {
                 frames.max(1)
             } else {
@@ -439,13 +504,13 @@ fn run(cli: Cli) -> Result<()> {
                 (!images.is_empty()).then_some((rig.transform.sensor_w, rig.transform.sensor_h));
             check_memory(
                 "float-run",
-                float_footprint(&g, false, w.weights.as_deref()).with(Footprint::frames(
+                float_footprint(g, false, w.weights.as_deref()).with(Footprint::frames(
                     &g.config,
                     if images.is_empty() { 1 } else { batches as u64 },
                     sensor,
                 )),
             )?;
-            let t = tables_for(&g, &rig)?;
+            let t = tables_for(&l)?;
             // Real images are read and checked before the network is set up.
             let real = if images.is_empty() {
                 None
@@ -459,12 +524,12 @@ fn run(cli: Cli) -> Result<()> {
                 }
                 let mut batches = Vec::new();
                 for chunk in images.chunks(cams) {
-                    batches.push(to_input_tensor(&load_camera_images(chunk, &rig)?)?);
+                    batches.push(to_input_tensor(&load_camera_images(chunk, rig)?)?);
                 }
                 Some(batches)
             };
-            let weights = load_weights(&g, &w)?;
-            let ex = Executor::new(&g, &weights, &t)?;
+            let weights = load_weights(&l, &w)?;
+            let ex = Executor::new(g, &weights, &t)?;
             let spec = DecodeSpec::from_config(&g.config)?;
             let mut seq = Sequence::new();
             let frames = match &real {
@@ -490,7 +555,7 @@ fn run(cli: Cli) -> Result<()> {
                         },
                     ),
                     (None, Some(sc)) => {
-                        let fr = sc.frame(f, &rig)?;
+                        let fr = sc.frame(f, rig)?;
                         (to_input_tensor(&fr.images)?, fr.pose)
                     }
                     (None, None) => (
@@ -506,7 +571,7 @@ fn run(cli: Cli) -> Result<()> {
                 let out = seq.step(&ex, images, pose)?;
                 let dt = t0.elapsed().as_secs_f64();
                 let t1 = Instant::now();
-                let decoded = decode(&HeadViews::from_f32_outputs(&g, &out.values)?, &spec)?;
+                let decoded = decode(&HeadViews::from_f32_outputs(g, &out.values)?, &spec)?;
                 let decode_s = t1.elapsed().as_secs_f64();
                 if json {
                     let mut v = decoded.summary();
@@ -546,7 +611,8 @@ fn run(cli: Cli) -> Result<()> {
             out,
         } => {
             check_sequence_frames("--frames", frames)?;
-            let (g, rig) = load_graph_rig(&net)?;
+            no_onnx(&net, "scene")?;
+            let Loaded { graph: g, rig, .. } = load_graph_rig(&net)?;
             check_memory("scene", Footprint::frames(&g.config, 1, None))?;
             let cfg = SceneConfig {
                 frames: frames.max(1),
@@ -570,6 +636,20 @@ fn run(cli: Cli) -> Result<()> {
             out,
             constants,
         } => int8_cmds::quantize(&recipe, &out, constants.as_deref())?,
+        Cmd::Import {
+            onnx_model,
+            mut recipe,
+            out,
+            constants,
+        } => {
+            if recipe.net.onnx.is_some() {
+                return Err(quadbev_host::Error::invalid(
+                    "import takes the ONNX model as its argument, not also --onnx",
+                ));
+            }
+            recipe.net.onnx = Some(onnx_model);
+            int8_cmds::quantize(&recipe, &out, constants.as_deref())?
+        }
         Cmd::Run {
             model,
             net,
@@ -677,7 +757,8 @@ fn run(cli: Cli) -> Result<()> {
             );
         }
         Cmd::SaveWeights { net, seed, out } => {
-            let (g, _) = load_graph_rig(&net)?;
+            no_onnx(&net, "save-weights")?;
+            let g = load_graph_rig(&net)?.graph;
             check_memory(
                 "save-weights",
                 Footprint::new().add(

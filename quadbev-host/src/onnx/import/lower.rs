@@ -15,15 +15,17 @@
 //! | Resize | Upsample | one integer factor on H and W; `nearest` with `asymmetric` + `floor`, or `half_pixel` / `pytorch_half_pixel` with a `round_prefer_*` mode (the same source pixels at an integer factor); `linear` with `align_corners` |
 //! | GridSample | GridSample | bilinear, zeros padding; the grid a tensor or a constant |
 //! | Softmax | Softmax | axis 1 of a 4-D tensor |
-//! | Reshape | Reshape | `allowzero` 0 |
+//! | Reshape | Reshape | `allowzero` 0, or 1 with no 0 in the shape (the same) |
 //! | Identity | (the same tensor) | |
 //! | Shape | (a constant: shapes are static) | |
-//! | Reshape, Transpose, Gather, Unsqueeze, Mul, ScatterND | BevPool | the standard-op pool ([`super::bev_pool`]) |
+//! | Reshape, Transpose, Gather or GatherND, Unsqueeze, Mul, ScatterND | BevPool | the pool's standard-op form ([`super::pattern`]) |
+//! | Transpose(0,2,3,1), MatMul, Add, Transpose(0,3,1,2) | Linear | PyTorch's `nn.Linear` over the channels ([`super::pattern`]) |
+//! | Softplus, Greater, Where | Act(Softplus) | PyTorch's `softplus` threshold (>= 15; the two agree to f32 rounding above it) |
 
 use super::super::schema::NodeProto;
-use super::bev_pool;
 use super::fold::{axis, reshape_dims, Const};
 use super::node::OnnxNode;
+use super::pattern;
 use super::{Ctx, Val};
 use crate::float::ops::conv2d::out_size;
 use crate::graph::{Activation, BiasInit, Constant, Conv, Node, Op, Stage, TensorId, UpsampleMode};
@@ -40,7 +42,7 @@ pub fn act(node: &OnnxNode<'_>, inputs: &[Option<Val>], k: usize) -> Result<Tens
             "input {k} is a constant; the importer lowers this op on computed tensors only"
         ))),
         Some(Some(Val::SigmoidOf(_))) => Err(node.error(format!("input {k}: internal: a deferred Sigmoid"))),
-        Some(Some(Val::Pool(_))) => Err(node.error(format!(
+        Some(Some(Val::Pattern(_))) => Err(node.error(format!(
             "input {k} is a partial BEV pool (Gather / Transpose / ScatterND of activations are supported only in the pool's standard-op form)"
         ))),
         Some(None) | None => Err(node.error(format!("input {k} is missing"))),
@@ -369,7 +371,7 @@ fn mul(ctx: &mut Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Result<Val
             let shape = ctx.shape(*x).to_vec();
             emit(ctx, node, Op::Act(Activation::Silu), vec![*x], shape)
         }
-        (Some(Some(Val::Pool(_))), _) | (_, Some(Some(Val::Pool(_)))) => bev_pool::mul(ctx, node, inputs),
+        (Some(Some(Val::Pattern(_))), _) | (_, Some(Some(Val::Pattern(_)))) => pattern::mul(ctx, node, inputs),
         _ => Err(node.error(
             "Mul is lowered as SiLU (x * Sigmoid(x)) and inside the BEV pool; a product with a constant or of two other tensors is not supported",
         )),
@@ -377,6 +379,9 @@ fn mul(ctx: &mut Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Result<Val
 }
 
 fn add(ctx: &mut Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Result<Val> {
+    if let Some(Some(Val::Pattern(_))) = inputs.first() {
+        return pattern::linear_bias(node, inputs);
+    }
     let (a, b) = (act(node, inputs, 0)?, act(node, inputs, 1)?);
     if ctx.shape(a) != ctx.shape(b) {
         return Err(node.error(format!(
@@ -639,20 +644,20 @@ fn softmax(ctx: &mut Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Result
 
 fn reshape(ctx: &mut Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Result<Val> {
     node.only_attributes(&["allowzero"])?;
-    if node.int("allowzero", 0)? != 0 {
-        return Err(node.error("allowzero 1 is not supported"));
-    }
     let spec = konst(node, inputs, 1, "the shape")?
         .ok_or_else(|| node.error("no shape"))?
         .ints(node, "shape")?;
-    if let Some(Some(Val::Pool(p))) = inputs.first() {
-        return bev_pool::reshape(ctx, node, p, &spec);
+    if node.int("allowzero", 0)? != 0 && spec.contains(&0) {
+        return Err(node.error("allowzero 1 with a 0 in the shape is not supported"));
+    }
+    if let Some(Some(Val::Pattern(p))) = inputs.first() {
+        return pattern::reshape(ctx, node, p, &spec);
     }
     let x = act(node, inputs, 0)?;
     let from = ctx.shape(x).to_vec();
     let dims = reshape_dims(node, &from, &spec)?;
     if dims.len() == 1 && from.len() == 4 {
-        return Ok(Val::Pool(Box::new(bev_pool::PoolVal::Flat { src: x })));
+        return Ok(Val::Pattern(Box::new(pattern::Pattern::Flat { src: x })));
     }
     emit(ctx, node, Op::Reshape, vec![x], dims)
 }
@@ -694,7 +699,8 @@ pub fn lower<'a>(
         "GridSample" => grid_sample(ctx, node, inputs),
         "Softmax" => softmax(ctx, node, inputs),
         "Reshape" => reshape(ctx, node, inputs),
-        "Transpose" | "Gather" | "Unsqueeze" | "ScatterND" => bev_pool::lower(ctx, node, inputs),
+        "Transpose" | "Gather" | "GatherND" | "Unsqueeze" | "ScatterND" | "MatMul" | "Greater"
+        | "Where" => pattern::lower(ctx, node, inputs),
         other => Err(node.error(format!(
             "op {other} is not supported on computed tensors (supported: {SUPPORTED})"
         ))),

@@ -7,7 +7,8 @@
 //! output depends on are dropped; the rest are visited in file order (ONNX requires a
 //! topological order; a node reading a value not yet produced is an error). A node whose
 //! inputs are all constants is folded ([`fold`]); the others are lowered onto the float
-//! graph's ops ([`lower`]), the BEV pool from its standard-op form ([`bev_pool`]). Each
+//! graph's ops ([`lower`]), the multi-node forms (the BEV pool, PyTorch's `nn.Linear` and
+//! `softplus`) through [`pattern`]. Each
 //! refusal names the node, its op type and the attribute or form, and says what is supported.
 //!
 //! The model's interface is the built-in network's for the config it is imported with: the
@@ -17,13 +18,13 @@
 //! code.
 //!
 //! Stages: a node that only head H's outputs depend on is in H's stage; every other node
-//! takes the stage its name starts with (`backbone.x` or PyTorch's `/backbone/x/Conv`), else
-//! the latest stage of its inputs.
+//! takes the stage its weight's or its own name starts with (`backbone.stem.0.weight`,
+//! `backbone.x` or `/backbone/x/Conv`), else the latest stage of its inputs.
 
-pub mod bev_pool;
 pub mod fold;
 pub mod lower;
 pub mod node;
+pub mod pattern;
 
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::Path;
@@ -62,8 +63,8 @@ pub enum Val {
     Act(TensorId),
     /// `Sigmoid(x)` read only by the `Mul(x, Sigmoid(x))` that makes it a SiLU.
     SigmoidOf(TensorId),
-    /// A partial BEV pool (see [`bev_pool`]).
-    Pool(Box<bev_pool::PoolVal>),
+    /// A step of a multi-node form (see [`pattern`]).
+    Pattern(Box<pattern::Pattern>),
 }
 
 /// The lowering state.
@@ -444,6 +445,7 @@ fn stage_of_name(name: &str) -> Option<Stage> {
 }
 
 fn assign_stages(g: &mut Graph) {
+    use crate::graph::Op;
     // heads[t]: the set of heads whose outputs depend on tensor t (bit per head; bit 4: a
     // non-head output such as bev_curr).
     let mut reach = vec![0u8; g.tensors.len()];
@@ -463,7 +465,15 @@ fn assign_stages(g: &mut Graph) {
             reach[t] |= r;
         }
     }
+    // The history inputs start the temporal fusion; everything else starts at the backbone.
     let mut producer_stage: HashMap<TensorId, Stage> = HashMap::new();
+    for &t in &g.inputs {
+        let name = &g.tensors[t].name;
+        if name.starts_with("prev_bev.") || name.starts_with("warp_grid.") {
+            producer_stage.insert(t, Stage::Temporal);
+        }
+    }
+    let is_head = |s: Stage| matches!(s, Stage::Det | Stage::Map | Stage::Lane | Stage::Occ);
     for n in &mut g.nodes {
         let head = [Stage::Det, Stage::Map, Stage::Lane, Stage::Occ]
             .into_iter()
@@ -474,15 +484,34 @@ fn assign_stages(g: &mut Graph) {
             .filter_map(|t| producer_stage.get(t).copied())
             .max()
             .unwrap_or(Stage::Backbone);
-        n.stage = match (head, stage_of_name(&n.name)) {
-            (Some(h), _) => h,
-            (None, Some(s)) if !matches!(s, Stage::Det | Stage::Map | Stage::Lane | Stage::Occ) => {
-                s
-            }
-            _ => from_inputs.min(Stage::BevNeck),
+        // The weight's name says the stage best (`backbone.stem.0.weight`: PyTorch exporters
+        // keep parameter names but not always module paths in node names).
+        let weight = match &n.op {
+            Op::Conv2d(c) | Op::ConvTranspose2d(c) => Some(&c.weight),
+            Op::Linear { weight, .. } => Some(weight),
+            _ => None,
+        };
+        let named = if n.op == Op::BevPool {
+            Some(Stage::View)
+        } else {
+            weight
+                .and_then(|w| stage_of_name(w))
+                .or_else(|| stage_of_name(&n.name))
+                .filter(|&s| !is_head(s))
+        };
+        // Never below an input's stage, so that sorting by stage keeps every input first.
+        n.stage = match head {
+            Some(h) => h,
+            None => named
+                .unwrap_or(Stage::Backbone)
+                .max(from_inputs)
+                .min(Stage::BevNeck),
         };
         producer_stage.insert(n.output, n.stage);
     }
+    // Stages in execution order: a stable sort is a topological order, since no node's stage
+    // is below its inputs' (head nodes read only shared nodes and their own head's).
+    g.nodes.sort_by_key(|n| n.stage);
 }
 
 /// The weights the nodes reference, in node order, each once.

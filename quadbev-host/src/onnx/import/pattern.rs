@@ -1,5 +1,18 @@
-//! The BEV pool from its standard-op form, as [`crate::onnx::export`] writes it (BEVPoolV2's
-//! gather-multiply-scatter):
+//! The multi-node forms: the BEV pool, PyTorch's `nn.Linear` over the channels and its
+//! `softplus` threshold. Each step's value is held symbolically ([`Pattern`]) until the form
+//! is complete.
+//!
+//! **Linear**: `Transpose(0,2,3,1) -> MatMul(W [in][out]) [-> Add(bias [out])] ->
+//! Transpose(0,3,1,2)`, as `nn.Linear` applied to NHWC exports, becomes one `Linear` (weight
+//! `[out][in]`, named after its bias: `x.bias` -> `x.weight`).
+//!
+//! **Softplus threshold**: `Where(Greater(x, t), x, Softplus(x))` (PyTorch's
+//! `softplus(threshold = t)`) is the Softplus itself for t >= 15, where `ln(1 + e^x)` and `x`
+//! agree to f32 rounding (their difference is below `e^-15 < 4e-7`).
+//!
+//! **BEV pool**, as [`crate::onnx::export`] writes it (BEVPoolV2's gather-multiply-scatter),
+//! or as the PyTorch exporter writes `index_put_(accumulate=True)` (`GatherND` with `[P, 1]`
+//! indices for the Gathers, a zeros initializer for `ConstantOfShape`):
 //!
 //! ```text
 //! depth [N][D][h][w] -> Reshape [-1] -> Gather(ranks_depth) -> Unsqueeze(1) ---------.
@@ -8,7 +21,7 @@
 //!   -> Reshape [1, ny, nx, C] -> Transpose(0,3,1,2) -> BEV [1][C][ny][nx]
 //! ```
 //!
-//! Each step's value is kept symbolically ([`PoolVal`]) until the last Transpose, which emits
+//! Each step's value is kept symbolically ([`Pattern`]) until the last Transpose, which emits
 //! one `BevPool` node; the three rank arrays come from the constants and are checked by
 //! [`PoolTables::validate`] (every index in range, `ranks_feat` the pixel of `ranks_depth`,
 //! `ranks_bev` sorted, so that equal cells form the intervals the engine pools). A graph has at
@@ -22,9 +35,27 @@ use crate::bev::PoolTables;
 use crate::graph::{Op, TensorId};
 use crate::Result;
 
-/// A step of the pool pattern.
+/// A step of a multi-node form.
 #[derive(Clone, Debug)]
-pub enum PoolVal {
+pub enum Pattern {
+    /// An NHWC tensor through a matrix product: `w` is `[out][in]`, `bias` named.
+    Linear {
+        /// The NCHW tensor.
+        src: TensorId,
+        /// Weights `[out][in]`.
+        w: Vec<f32>,
+        /// Output features.
+        out_f: usize,
+        /// Bias name and values, once added.
+        bias: Option<(String, Vec<f32>)>,
+    },
+    /// `x > t` for a constant `t`.
+    Greater {
+        /// The tensor.
+        x: TensorId,
+        /// The threshold.
+        t: f32,
+    },
     /// A 4-D tensor flattened to 1-D (the depth).
     Flat {
         /// The tensor.
@@ -77,13 +108,13 @@ pub struct Points {
     pub rf: Vec<i64>,
 }
 
-fn pool(v: PoolVal) -> Val {
-    Val::Pool(Box::new(v))
+fn pattern(v: Pattern) -> Val {
+    Val::Pattern(Box::new(v))
 }
 
-fn pool_in(inputs: &[Option<Val>], k: usize) -> Option<&PoolVal> {
+fn pattern_in(inputs: &[Option<Val>], k: usize) -> Option<&Pattern> {
     match inputs.get(k) {
-        Some(Some(Val::Pool(p))) => Some(p),
+        Some(Some(Val::Pattern(p))) => Some(p),
         _ => None,
     }
 }
@@ -108,33 +139,50 @@ pub fn lower(ctx: &mut Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Resu
         "Transpose" => {
             node.only_attributes(&["perm"])?;
             let perm = node.ints("perm")?.unwrap_or_default();
-            match (pool_in(inputs, 0), perm.as_slice()) {
+            match (pattern_in(inputs, 0), perm.as_slice()) {
                 (None, [0, 2, 3, 1]) => {
                     let src = act(node, inputs, 0)?;
                     if ctx.shape(src).len() != 4 {
                         return Err(not_the_pattern(node));
                     }
-                    Ok(pool(PoolVal::Nhwc { src }))
+                    Ok(pattern(Pattern::Nhwc { src }))
                 }
-                (Some(PoolVal::Grid(p, rb, ny, nx)), [0, 3, 1, 2]) => {
+                (Some(Pattern::Grid(p, rb, ny, nx)), [0, 3, 1, 2]) => {
                     finish(ctx, node, p, rb, *ny, *nx)
                 }
+                (
+                    Some(Pattern::Linear {
+                        src,
+                        w,
+                        out_f,
+                        bias,
+                    }),
+                    [0, 3, 1, 2],
+                ) => linear(ctx, node, *src, w, *out_f, bias.as_ref()),
                 _ => Err(not_the_pattern(node)),
             }
         }
-        "Gather" => {
-            node.only_attributes(&["axis"])?;
-            if node.int("axis", 0)? != 0 {
-                return Err(not_the_pattern(node));
-            }
-            let idx = indices(node, konst(node, inputs, 1, "the indices")?, 1)?;
-            match pool_in(inputs, 0) {
-                Some(PoolVal::Flat { src }) => Ok(pool(PoolVal::DepthAt {
+        "Gather" | "GatherND" => {
+            let idx = if node.op() == "Gather" {
+                node.only_attributes(&["axis"])?;
+                if node.int("axis", 0)? != 0 {
+                    return Err(not_the_pattern(node));
+                }
+                indices(node, konst(node, inputs, 1, "the indices")?, 1)?
+            } else {
+                node.only_attributes(&["batch_dims"])?;
+                if node.int("batch_dims", 0)? != 0 {
+                    return Err(not_the_pattern(node));
+                }
+                indices(node, konst(node, inputs, 1, "the indices")?, 2)?
+            };
+            match pattern_in(inputs, 0) {
+                Some(Pattern::Flat { src }) => Ok(pattern(Pattern::DepthAt {
                     depth: *src,
                     idx,
                     col: false,
                 })),
-                Some(PoolVal::Rows { src }) => Ok(pool(PoolVal::FeatAt { ctx: *src, idx })),
+                Some(Pattern::Rows { src }) => Ok(pattern(Pattern::FeatAt { ctx: *src, idx })),
                 _ => Err(not_the_pattern(node)),
             }
         }
@@ -144,13 +192,13 @@ pub fn lower(ctx: &mut Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Resu
                 Some(c) => c.ints(node, "axes")?,
                 None => node.ints("axes")?.unwrap_or_default(),
             };
-            match pool_in(inputs, 0) {
-                Some(PoolVal::DepthAt {
+            match pattern_in(inputs, 0) {
+                Some(Pattern::DepthAt {
                     depth,
                     idx,
                     col: false,
                 }) if axes.len() == 1 && axis(node, axes[0], 2)? == 1 => {
-                    Ok(pool(PoolVal::DepthAt {
+                    Ok(pattern(Pattern::DepthAt {
                         depth: *depth,
                         idx: idx.clone(),
                         col: true,
@@ -173,7 +221,7 @@ pub fn lower(ctx: &mut Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Resu
                 super::super::schema::Data::I64(_) => false,
             };
             let rb = indices(node, konst(node, inputs, 1, "the indices")?, 2)?;
-            let Some(PoolVal::Product(p)) = pool_in(inputs, 2) else {
+            let Some(Pattern::Product(p)) = pattern_in(inputs, 2) else {
                 return Err(not_the_pattern(node));
             };
             let c = ctx.shape(p.ctx)[1];
@@ -190,38 +238,163 @@ pub fn lower(ctx: &mut Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Resu
                     p.rd.len()
                 )));
             }
-            Ok(pool(PoolVal::Scattered(p.clone(), rb, zeros.dims[0])))
+            Ok(pattern(Pattern::Scattered(p.clone(), rb, zeros.dims[0])))
+        }
+        "MatMul" => {
+            node.only_attributes(&[])?;
+            let (Some(Pattern::Nhwc { src }), Some(w)) =
+                (pattern_in(inputs, 0), konst(node, inputs, 1, "the weight")?)
+            else {
+                return Err(node.error(
+                    "MatMul is lowered as PyTorch's nn.Linear over the channels: an NHWC transpose times a constant [in, out] weight",
+                ));
+            };
+            let in_f = ctx.shape(*src)[1];
+            let wv = w.floats(node, "the weight")?;
+            let [wi, out_f] = w.dims[..] else {
+                return Err(node.error(format!("weight {:?} is not 2-D", w.dims)));
+            };
+            if wi != in_f {
+                return Err(node.error(format!("weight {:?} for {in_f} input channels", w.dims)));
+            }
+            // [in][out] -> [out][in].
+            let mut t = vec![0.0; wv.len()];
+            for i in 0..in_f {
+                for o in 0..out_f {
+                    t[o * in_f + i] = wv[i * out_f + o];
+                }
+            }
+            Ok(pattern(Pattern::Linear {
+                src: *src,
+                w: t,
+                out_f,
+                bias: None,
+            }))
+        }
+        "Greater" => {
+            node.only_attributes(&[])?;
+            let x = act(node, inputs, 0)?;
+            match konst(node, inputs, 1, "the threshold")? {
+                Some(c) if c.numel() == 1 => {
+                    let t = c.floats(node, "the threshold")?[0];
+                    Ok(pattern(Pattern::Greater { x, t }))
+                }
+                _ => Err(node.error(
+                    "Greater is lowered only in PyTorch's softplus threshold (x > constant)",
+                )),
+            }
+        }
+        "Where" => {
+            node.only_attributes(&[])?;
+            let sp = act(node, inputs, 2).ok();
+            match (pattern_in(inputs, 0), act(node, inputs, 1).ok(), sp) {
+                (Some(Pattern::Greater { x, t }), Some(a), Some(sp))
+                    if *x == a && *t >= 15.0 && is_softplus_of(ctx, sp, a) =>
+                {
+                    Ok(Val::Act(sp))
+                }
+                _ => Err(node.error(
+                    "Where is lowered only as PyTorch's softplus threshold: Where(x > t, x, Softplus(x)) with t >= 15",
+                )),
+            }
         }
         _ => Err(not_the_pattern(node)),
     }
 }
 
+/// Whether float-graph tensor `sp` is `Softplus(x)`.
+fn is_softplus_of(ctx: &Ctx, sp: TensorId, x: TensorId) -> bool {
+    ctx.graph.nodes.iter().any(|n| {
+        n.output == sp && n.inputs == [x] && n.op == Op::Act(crate::graph::Activation::Softplus)
+    })
+}
+
+/// The bias `Add` of a Linear form.
+pub fn linear_bias(node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Result<Val> {
+    match (pattern_in(inputs, 0), konst(node, inputs, 1, "the bias")?) {
+        (
+            Some(Pattern::Linear {
+                src,
+                w,
+                out_f,
+                bias: None,
+            }),
+            Some(b),
+        ) if b.dims == [*out_f] => Ok(pattern(Pattern::Linear {
+            src: *src,
+            w: w.clone(),
+            out_f: *out_f,
+            bias: Some((
+                node.input(1).unwrap_or_default().to_string(),
+                b.floats(node, "the bias")?,
+            )),
+        })),
+        _ => Err(node.error(
+            "Add on a matrix product is lowered as the bias of PyTorch's nn.Linear (a constant [out])",
+        )),
+    }
+}
+
+fn linear(
+    ctx: &mut Ctx,
+    node: &OnnxNode<'_>,
+    src: TensorId,
+    w: &[f32],
+    out_f: usize,
+    bias: Option<&(String, Vec<f32>)>,
+) -> Result<Val> {
+    let s = ctx.shape(src).to_vec();
+    let in_f = s[1];
+    let (bias_name, bias) = match bias {
+        Some((n, v)) => (n.clone(), v.clone()),
+        None => (format!("{}.bias", node.name), vec![0.0; out_f]),
+    };
+    let weight_name = match bias_name.strip_suffix(".bias") {
+        Some(stem) => format!("{stem}.weight"),
+        None => format!("{}.weight", node.name),
+    };
+    let weight = ctx.weight(&weight_name, vec![out_f, in_f], w.to_vec())?;
+    let bias = ctx.weight(&bias_name, vec![out_f], bias)?;
+    emit(
+        ctx,
+        node,
+        Op::Linear {
+            in_f,
+            out_f,
+            weight,
+            bias,
+        },
+        vec![src],
+        vec![s[0], out_f, s[2], s[3]],
+    )
+}
+
 /// A Reshape of a pool step (or of the context in NHWC).
-pub fn reshape(ctx: &mut Ctx, node: &OnnxNode<'_>, p: &PoolVal, spec: &[i64]) -> Result<Val> {
+pub fn reshape(ctx: &mut Ctx, node: &OnnxNode<'_>, p: &Pattern, spec: &[i64]) -> Result<Val> {
     match p {
-        PoolVal::Nhwc { src } => {
+        Pattern::Nhwc { src } => {
             let s = ctx.shape(*src).to_vec();
             let nhwc = [s[0], s[2], s[3], s[1]];
             if reshape_dims(node, &nhwc, spec)? == [s[0] * s[2] * s[3], s[1]] {
-                return Ok(pool(PoolVal::Rows { src: *src }));
+                return Ok(pattern(Pattern::Rows { src: *src }));
             }
         }
-        PoolVal::DepthAt {
+        Pattern::DepthAt {
             depth,
             idx,
             col: false,
         } if reshape_dims(node, &[idx.len()], spec)? == [idx.len(), 1] => {
-            return Ok(pool(PoolVal::DepthAt {
+            return Ok(pattern(Pattern::DepthAt {
                 depth: *depth,
                 idx: idx.clone(),
                 col: true,
             }));
         }
-        PoolVal::Scattered(pts, rb, cells) => {
+        Pattern::Scattered(pts, rb, cells) => {
             let c = ctx.shape(pts.ctx)[1];
             if let [1, ny, nx, cc] = reshape_dims(node, &[*cells, c], spec)?[..] {
                 if cc == c && ny * nx == *cells {
-                    return Ok(pool(PoolVal::Grid(pts.clone(), rb.clone(), ny, nx)));
+                    return Ok(pattern(Pattern::Grid(pts.clone(), rb.clone(), ny, nx)));
                 }
             }
         }
@@ -232,23 +405,23 @@ pub fn reshape(ctx: &mut Ctx, node: &OnnxNode<'_>, p: &PoolVal, spec: &[i64]) ->
 
 /// The product of the gathered context and the gathered depth column.
 pub fn mul(_ctx: &mut Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Result<Val> {
-    match (pool_in(inputs, 0), pool_in(inputs, 1)) {
+    match (pattern_in(inputs, 0), pattern_in(inputs, 1)) {
         (
-            Some(PoolVal::FeatAt { ctx, idx: rf }),
-            Some(PoolVal::DepthAt {
+            Some(Pattern::FeatAt { ctx, idx: rf }),
+            Some(Pattern::DepthAt {
                 depth,
                 idx: rd,
                 col: true,
             }),
         )
         | (
-            Some(PoolVal::DepthAt {
+            Some(Pattern::DepthAt {
                 depth,
                 idx: rd,
                 col: true,
             }),
-            Some(PoolVal::FeatAt { ctx, idx: rf }),
-        ) if rf.len() == rd.len() => Ok(pool(PoolVal::Product(Points {
+            Some(Pattern::FeatAt { ctx, idx: rf }),
+        ) if rf.len() == rd.len() => Ok(pattern(Pattern::Product(Points {
             depth: *depth,
             ctx: *ctx,
             rd: rd.clone(),
