@@ -1,6 +1,8 @@
 //! The independent check of the float reference: export `tiny` to ONNX, run it with
 //! onnxruntime (tools/onnx_check.py, in the venv made by tools/setup-venv.sh) over a 4-frame
-//! sequence with ego motion, and compare every output with the Rust executor.
+//! sequence with ego motion, and compare every output with the Rust executor. Likewise every
+//! imported model: each committed `torch.onnx.export` fixture (tools/torch/MODEL_CARD.md) is
+//! run by onnxruntime from its own file and compared with the executor on its imported graph.
 //!
 //! Error norm per output tensor: max |ort - rust| / max |rust| (relative infinity norm),
 //! required <= 1e-4. The history inputs of onnxruntime come from its own `bev_curr` outputs.
@@ -38,26 +40,64 @@ fn paper_onnx_matches_the_float_reference() {
     check(NetConfig::paper(), 2);
 }
 
+#[test]
+fn imported_torch_fixtures_match_onnxruntime_on_their_own_files() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    for (file, cfg) in [
+        ("tiny_torch.onnx", NetConfig::tiny()),
+        (
+            "other_torch.onnx",
+            NetConfig::from_file(&root.join("tools/torch/configs/other.toml"), Some("tiny"))
+                .unwrap(),
+        ),
+    ] {
+        let path = root.join("quadbev-host/tests/fixtures/onnx").join(file);
+        let imp = quadbev_host::onnx::import::import_file(&path, &cfg).unwrap();
+        check_model(&imp.graph, &imp.weights, &imp.tables, Some(&path), 3);
+    }
+}
+
 fn check(cfg: NetConfig, n_frames: usize) {
+    let g = build(&cfg).unwrap();
+    let w = Weights::synthetic(&g, 3);
+    let rig = Rig::nuscenes_like(cfg.image_w as u32, cfg.image_h as u32);
+    let t = pool_tables(&cfg, &rig).unwrap();
+    check_model(&g, &w, &t, None, n_frames);
+}
+
+/// Runs `g` over `n_frames` and onnxruntime on `onnx` (default: the export of `g`) on the same
+/// inputs, and compares every output.
+fn check_model(
+    g: &quadbev_host::graph::Graph,
+    w: &Weights,
+    t: &quadbev_host::bev::PoolTables,
+    onnx: Option<&std::path::Path>,
+    n_frames: usize,
+) {
     let py = python();
     assert!(
         py.exists(),
         "no Python at {} (QUADBEV_PYTHON or .venv): run tools/setup-venv.sh to create the venv with onnxruntime",
         py.display()
     );
-    let g = build(&cfg).unwrap();
-    let w = Weights::synthetic(&g, 3);
-    let rig = Rig::nuscenes_like(cfg.image_w as u32, cfg.image_h as u32);
-    let t = pool_tables(&cfg, &rig).unwrap();
-    let ex = Executor::new(&g, &w, &t).unwrap();
+    let cfg = g.config.clone();
+    let ex = Executor::new(g, w, t).unwrap();
 
-    let dir = std::env::temp_dir().join(format!(
-        "quadbev-onnx-check-{}-{}",
-        cfg.name,
-        std::process::id()
-    ));
+    let label = onnx.and_then(|p| p.file_stem()).map_or_else(
+        || format!("{}-export", cfg.name),
+        |s| s.to_string_lossy().into_owned(),
+    );
+    let dir =
+        std::env::temp_dir().join(format!("quadbev-onnx-check-{label}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    quadbev_host::onnx::export_to_file(&dir.join("model.onnx"), &g, &w, &t).unwrap();
+    let model = match onnx {
+        Some(p) => p.to_path_buf(),
+        None => {
+            let p = dir.join("model.onnx");
+            quadbev_host::onnx::export_to_file(&p, g, w, t).unwrap();
+            p
+        }
+    };
 
     let shape = |name: &str| g.tensors[g.tensor_id(name).unwrap()].shape.clone();
     let mut seq = Sequence::new();
@@ -70,7 +110,7 @@ fn check(cfg: NetConfig, n_frames: usize) {
             yaw: 0.07 * f as f32,
         };
         let images = test_images(&cfg, f);
-        let inputs = seq.inputs(&g, images.clone(), &pose);
+        let inputs = seq.inputs(g, images.clone(), &pose);
         let out = seq.step(&ex, images, pose).unwrap();
         let mut in_files = BTreeMap::new();
         let mut history = BTreeMap::new();
@@ -98,8 +138,7 @@ fn check(cfg: NetConfig, n_frames: usize) {
             serde_json::json!({"inputs": in_files, "outputs": out_files, "history": history}),
         );
     }
-    let manifest =
-        serde_json::json!({"model": "model.onnx", "tolerance": TOLERANCE, "frames": frames});
+    let manifest = serde_json::json!({"model": model, "tolerance": TOLERANCE, "frames": frames});
     std::fs::write(dir.join("manifest.json"), manifest.to_string()).unwrap();
 
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tools/onnx_check.py");
@@ -114,8 +153,7 @@ fn check(cfg: NetConfig, n_frames: usize) {
         .unwrap_or_else(|e| panic!("onnx_check.py gave no report ({e}); stderr:\n{stderr}"));
     let max = report["max_rel_err"].as_f64().unwrap();
     println!(
-        "{}: onnxruntime vs Rust float reference, {n_frames} frames, every output: max relative error {max:.3e}",
-        cfg.name
+        "{label}: onnxruntime vs Rust float reference, {n_frames} frames, every output: max relative error {max:.3e}"
     );
     assert!(
         res.status.success() && report["ok"] == true,
