@@ -374,6 +374,39 @@ fn streamed_firmware_under_qemu_is_bit_exact_with_the_host_and_the_batched_sched
     );
 }
 
+/// A model from PyTorch: the committed `torch.onnx.export` of `tiny`
+/// (`quadbev-host/tests/fixtures/onnx/tiny_torch.onnx`, tools/torch/MODEL_CARD.md), imported
+/// and quantized (`quadbev import`) and written as a case (`quadbev firmware-case`), runs on
+/// the Cortex-M7 under QEMU with every frame's report equal to the host engine's on the same
+/// blob, and to the built-in `tiny` model's (the safetensors route) host reports.
+#[test]
+#[ignore = "builds the firmware (minutes cold); CI runs it with --release --ignored"]
+fn a_pytorch_export_runs_on_the_firmware_bit_exact_with_the_host() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    require_qemu();
+    let mut r = quadbev_host::int8::build::Recipe::builtin(quadbev_host::graph::NetConfig::tiny());
+    r.onnx_file = Some(root().join("quadbev-host/tests/fixtures/onnx/tiny_torch.onnx"));
+    let built = r.build(&r.float_net().expect("import")).expect("quantize");
+    let mut case = FirmwareCase::tiny(built.blob, 4).expect("case");
+    case.name = "tiny-torch".into();
+    let want = case
+        .host_digests(round_robin_schedule)
+        .expect("host digests");
+    let builtin = FirmwareCase::for_firmware()
+        .and_then(|c| c.host_digests(round_robin_schedule))
+        .expect("built-in host digests");
+    compare("torch import vs built-in (host)", &want, &builtin);
+    let case_dir = root().join("target").join("firmware-case").join(&case.name);
+    case.write_dir(&case_dir).expect("write the case");
+    let fw_target = root().join("target").join("firmware");
+    build_firmware(&case_dir, &fw_target, false);
+    let elf = fw_target
+        .join("thumbv7em-none-eabihf")
+        .join("release")
+        .join("quadbev-fw");
+    compare("torch import", &reports(&run_qemu(&elf, true)), &want);
+}
+
 #[test]
 #[ignore = "builds the firmware with defmt (minutes cold); CI runs it with --release --ignored"]
 fn firmware_defmt_log_decodes_to_the_host_reports() {

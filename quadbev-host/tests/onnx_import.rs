@@ -474,6 +474,32 @@ fn import_validate_plan_and_run_through_the_cli() {
         v
     };
     assert_eq!(strip(&a), strip(&b));
+    // The firmware case of the imported model: the blob, the frames and the generated sizes.
+    ok(&[
+        "firmware-case",
+        "--model",
+        &model,
+        "--frames",
+        "2",
+        "--out",
+        &p("case"),
+    ]);
+    assert_eq!(
+        common::names(&dir.join("case")),
+        ["blob.qbev", "frames.bin", "generated.rs"]
+    );
+    assert_eq!(
+        std::fs::read(dir.join("case/blob.qbev")).unwrap(),
+        std::fs::read(&model).unwrap()
+    );
+    let o = quadbev(&[
+        "firmware-case",
+        "--model",
+        &p("missing.qbev"),
+        "--out",
+        &p("case2"),
+    ]);
+    assert!(!o.status.success() && !dir.join("case2").exists());
     // --onnx where no network is built, and with --weights, are refused; nothing is written.
     let o = quadbev(&["scene", "--onnx", &onnx, "--out", &p("scene")]);
     assert!(String::from_utf8_lossy(&o.stderr).contains("scene does not take --onnx"));

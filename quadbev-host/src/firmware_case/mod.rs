@@ -179,14 +179,27 @@ impl FirmwareCase {
 
     /// The case of a `tiny` INT8 model blob (as the quantizer writes it: inputs `images` i8
     /// NHWC `6 x 64 x 192 x 3` with zero point -128, then `warp_grid.1..3` i32 I16F16; the 12
-    /// head outputs first): `frames` frames of synthetic scene 3 rendered through the
-    /// `nuscenes_like` rig, pixels stored as `pixel - 128` (what `Input::Pixels` stores), and
-    /// the scene's ego poses (the warp grids of the history computed from them on the BEV grid
-    /// of the `tiny` config, as the host simulation does). The decoder settings are the blob's
-    /// Heads section (the quantizer writes the `tiny` ones, `DecodeSpec::from_config`).
+    /// head outputs first): [`FirmwareCase::of_model`] for the `tiny` config and its default
+    /// rig, over `frames` frames of synthetic scene 3.
     pub fn tiny(blob: Vec<u8>, frames: usize) -> Result<Self> {
         let cfg = NetConfig::tiny();
         let rig = Rig::nuscenes_like(cfg.image_w as u32, cfg.image_h as u32);
+        Self::of_model("tiny", blob, &cfg, &rig, frames, 3)
+    }
+
+    /// The case of a model blob built for `cfg` (any preset, config file or imported model):
+    /// `frames` frames of synthetic scene `scene` rendered through `rig`, pixels stored as
+    /// `pixel - 128` (what `Input::Pixels` stores), and the scene's ego poses (the warp grids
+    /// of the history computed from them on the config's BEV grid, as the host simulation
+    /// does). The decoder settings are the blob's Heads section.
+    pub fn of_model(
+        name: &str,
+        blob: Vec<u8>,
+        cfg: &NetConfig,
+        rig: &Rig,
+        frames: usize,
+        scene: u64,
+    ) -> Result<Self> {
         // The image inputs: one batched (`images.u8`) or one per camera (streamed schedule),
         // whatever the graph has before its warp grids.
         let slots = cfg.frames.saturating_sub(1);
@@ -195,8 +208,8 @@ impl FirmwareCase {
         let images = inputs.saturating_sub(slots).max(1);
         let mut poses = Vec::with_capacity(frames);
         let mut out = Vec::with_capacity(frames);
-        for fr in scene_frames(3, frames, &rig)? {
-            fr.check(&cfg)?;
+        for fr in scene_frames(scene, frames, rig)? {
+            fr.check(cfg)?;
             // What `Input::Pixels` stores: pixel - 128.
             let image: Vec<i8> = fr.pixels_nhwc.iter().map(|&p| (p ^ 0x80) as i8).collect();
             poses.push(core_pose(&fr.pose));
@@ -209,12 +222,12 @@ impl FirmwareCase {
             );
         }
         Ok(Self {
-            name: "tiny".into(),
+            name: name.into(),
             blob,
             frames: out,
             warp: PoseWarp {
                 grid: warp_grid(&cfg.bev.bev_grid()),
-                slots: cfg.frames.saturating_sub(1),
+                slots,
                 poses,
             },
         })

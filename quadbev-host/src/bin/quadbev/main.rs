@@ -200,6 +200,23 @@ enum Cmd {
         #[arg(long)]
         constants: Option<PathBuf>,
     },
+    /// Write a firmware case for a model blob: the blob, frames of a synthetic scene and the
+    /// generated sizes, for `cd firmware && QUADBEV_FW_CASE=DIR cargo build --release` (the
+    /// firmware then runs it under QEMU and prints one report line per frame).
+    FirmwareCase {
+        /// Model blob.
+        #[arg(long)]
+        model: PathBuf,
+        /// Frames of the synthetic scene.
+        #[arg(long, default_value_t = 4)]
+        frames: usize,
+        /// Seed of the synthetic scene.
+        #[arg(long, default_value_t = 3)]
+        scene: u64,
+        /// Output directory (written all or nothing).
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Host simulation of the ECU run: the core engine over the blob and an arena of the
     /// planned size, per frame the time per stage and the decoded summary.
     Run {
@@ -636,6 +653,38 @@ fn run(cli: Cli) -> Result<()> {
             out,
             constants,
         } => int8_cmds::quantize(&recipe, &out, constants.as_deref())?,
+        Cmd::FirmwareCase {
+            model,
+            frames,
+            scene,
+            out,
+        } => {
+            check_sequence_frames("--frames", frames)?;
+            let m = int8_cmds::read_model(&model)?;
+            check_memory(
+                "firmware-case",
+                Footprint::frames(m.config(), frames as u64, None),
+            )?;
+            let name = out
+                .file_name()
+                .map_or_else(|| "case".to_string(), |n| n.to_string_lossy().into_owned());
+            let case = quadbev_host::firmware_case::FirmwareCase::of_model(
+                &name,
+                m.bytes().to_vec(),
+                m.config(),
+                &m.rig,
+                frames.max(1),
+                scene,
+            )?;
+            let staged = quadbev_host::StagedDir::new(&out)?;
+            case.write_dir(staged.path())?;
+            staged.commit()?;
+            outln!(
+                "wrote the firmware case `{name}` ({} frames of scene {scene}) to {}",
+                frames.max(1),
+                out.display()
+            );
+        }
         Cmd::Import {
             onnx_model,
             mut recipe,
