@@ -31,7 +31,7 @@ while [ $# -gt 0 ]; do
     *) targets+=("$1"); shift ;;
   esac
 done
-all=(blob_run host_model decoders memory_plan config_rig safetensors)
+all=(blob_run host_model decoders memory_plan config_rig safetensors onnx_import)
 [ ${#targets[@]} -gt 0 ] || targets=("${all[@]}")
 for t in "${targets[@]}"; do
   [ -d "fuzz/corpus/$t" ] || { echo "fuzz.sh: no target $t (known: ${all[*]})" >&2; exit 2; }

@@ -173,5 +173,12 @@ pub fn all() -> quadbev_host::Result<Vec<(&'static str, Vec<Seed>)>> {
                 net.weights.to_safetensors_bytes()?,
             )],
         ),
+        (
+            "onnx_import",
+            vec![(
+                "micro.onnx".into(),
+                quadbev_host::onnx::export(&net.graph, &net.weights, &net.tables)?,
+            )],
+        ),
     ])
 }

@@ -35,7 +35,8 @@ fn every_seed_reaches_the_end_of_its_target() {
                 p.display()
             );
             let got = (t.run)(&data);
-            let want = if t.name == "blob_run" {
+            // A model blob runs its frames; an ONNX model imports whole and runs a float frame.
+            let want = if t.name == "blob_run" || t.name == "onnx_import" {
                 Outcome::Ran
             } else if t.name == "decoders" || t.name == "memory_plan" {
                 // Random parameter strings: any end but a panic.

@@ -631,3 +631,73 @@ fn the_torch_export_of_tiny_quantizes_to_the_safetensors_routes_int8_model() {
         int8_reports(&reference.blob, &rig)
     );
 }
+
+#[test]
+fn the_custom_domain_bev_pool_node_imports_as_the_standard_form_does() {
+    // The tiny export with its standard-op pool (every node named `view.bev_pool...`)
+    // replaced by one `quadbev.BevPool` node over the same rank initializers.
+    let cfg = NetConfig::tiny();
+    let g = build(&cfg).unwrap();
+    let w = Weights::synthetic(&g, 6);
+    let t = pool_tables(&cfg, &Rig::nuscenes_like(192, 64)).unwrap();
+    let bytes = quadbev_host::onnx::export(&g, &w, &t).unwrap();
+    let standard = import(&bytes, &cfg).unwrap();
+    let mut m = <ModelProto as protobuf::Message>::parse_from_bytes(&bytes).unwrap();
+    let graph = m.graph.mut_or_insert_default();
+    let first = graph
+        .node
+        .iter()
+        .position(|n| n.name.starts_with("view.bev_pool"))
+        .unwrap();
+    let depth = graph.node[first].input[0].clone();
+    let ctx = graph
+        .node
+        .iter()
+        .find(|n| n.name == "view.bev_pool/feat_nhwc")
+        .unwrap()
+        .input[0]
+        .clone();
+    graph.node.retain(|n| !n.name.starts_with("view.bev_pool"));
+    let mut pool = node(
+        "BevPool",
+        "view.bev_pool",
+        &[
+            &depth,
+            &ctx,
+            "view.bev_pool.ranks_depth",
+            "view.bev_pool.ranks_feat",
+            "view.bev_pool.ranks_bev",
+        ],
+        &["bev_curr"],
+        vec![attr("bev_shape", Attr::Ints(vec![32, 32]))],
+    );
+    pool.domain = "quadbev".into();
+    graph.node.insert(first, pool);
+    let custom = import(&encode(&m).unwrap(), &cfg).unwrap();
+    assert_eq!(custom.tables, standard.tables);
+    assert_eq!(custom.graph.nodes.len(), standard.graph.nodes.len());
+    let run = |imp: &quadbev_host::onnx::import::Imported| {
+        let ex = Executor::new(&imp.graph, &imp.weights, &imp.tables).unwrap();
+        Sequence::new()
+            .step(&ex, test_images(&cfg, 0), EgoPose::default())
+            .unwrap()
+            .values
+    };
+    assert!(run(&custom) == run(&standard), "the same outputs");
+    // Its refusals: another op of the domain, a missing shape.
+    let mut bad = m.clone();
+    let n = &mut bad.graph.mut_or_insert_default().node[first];
+    n.attribute.clear();
+    let e = import(&encode(&bad).unwrap(), &cfg)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("(BevPool)") && e.contains("bev_shape = [ny, nx] is required"),
+        "{e}"
+    );
+    bad.graph.mut_or_insert_default().node[first].op_type = "Pool".into();
+    let e = import(&encode(&bad).unwrap(), &cfg)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("has one op, BevPool"), "{e}");
+}

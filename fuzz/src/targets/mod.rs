@@ -5,6 +5,7 @@ pub mod config_rig;
 pub mod decoders;
 pub mod host_model;
 pub mod memory_plan;
+pub mod onnx_import;
 pub mod safetensors;
 
 /// How far an input got.
@@ -37,7 +38,7 @@ pub struct Target {
 }
 
 /// Every target.
-pub const TARGETS: [Target; 6] = [
+pub const TARGETS: [Target; 7] = [
     Target {
         name: "blob_run",
         run: blob_run::run,
@@ -79,6 +80,13 @@ pub const TARGETS: [Target; 6] = [
         blob: false,
         max_len: 1 << 17,
         what: "host: safetensors weights against a network's graph",
+    },
+    Target {
+        name: "onnx_import",
+        run: onnx_import::run,
+        blob: false,
+        max_len: 1 << 17,
+        what: "host: ONNX models through parse, constant folding, lowering, the BEV-pool pattern and the interface check; an accepted graph runs one float frame",
     },
 ];
 

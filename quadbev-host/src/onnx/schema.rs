@@ -212,13 +212,24 @@ pub fn static_shape(v: &ValueInfoProto) -> Result<Vec<usize>> {
         return bad("no shape");
     };
     let mut dims = Vec::with_capacity(shape.dim.len());
+    let mut n: usize = 1;
     for d in &shape.dim {
         if !d.has_dim_value() || d.dim_value() < 0 {
             return bad(
                 "dynamic dimension (export with fixed input sizes: torch.onnx.export without dynamic_axes)",
             );
         }
-        dims.push(d.dim_value() as usize);
+        let v = d.dim_value() as usize;
+        n = match n.checked_mul(v) {
+            Some(n) if n <= crate::limits::MAX_ONNX_TENSOR_ELEMENTS => n,
+            _ => {
+                return bad(&format!(
+                    "more than {} elements",
+                    crate::limits::MAX_ONNX_TENSOR_ELEMENTS
+                ))
+            }
+        };
+        dims.push(v);
     }
     Ok(dims)
 }

@@ -74,6 +74,13 @@ pub fn emit(
     shape: Vec<usize>,
 ) -> Result<Val> {
     let out = node.output()?;
+    let n = shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d));
+    if n.is_none_or(|n| n > crate::limits::MAX_ONNX_TENSOR_ELEMENTS) {
+        return Err(node.error(format!(
+            "output shape {shape:?} exceeds {} elements",
+            crate::limits::MAX_ONNX_TENSOR_ELEMENTS
+        )));
+    }
     let t = ctx.tensor(out, shape);
     let mut name = node.name.clone();
     if ctx.graph.nodes.iter().any(|n| n.name == name) {
@@ -98,12 +105,16 @@ fn rank4(ctx: &Ctx, node: &OnnxNode<'_>, t: TensorId) -> Result<[usize; 4]> {
     }
 }
 
+/// Largest kernel, stride, pad or dilation an attribute may give (the limits' grids are at
+/// most 2,048 pixels a side).
+const MAX_WINDOW: i64 = 1 << 12;
+
 /// One value for both spatial axes of a 2-D attribute (`default` when absent).
 fn pair(node: &OnnxNode<'_>, name: &str, default: i64, len: usize) -> Result<usize> {
     let v = node.ints(name)?.unwrap_or_else(|| vec![default; len]);
-    if v.len() != len || v.iter().any(|&x| x != v[0]) || v[0] < 0 {
+    if v.len() != len || v.iter().any(|&x| x != v[0]) || !(0..=MAX_WINDOW).contains(&v[0]) {
         return Err(node.error(format!(
-            "{name} {v:?}: the engine takes one non-negative value for both axes (and both sides)"
+            "{name} {v:?}: the engine takes one value in 0..=4096 for both axes (and both sides)"
         )));
     }
     Ok(v[0] as usize)

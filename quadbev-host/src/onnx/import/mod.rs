@@ -326,10 +326,18 @@ fn visit(
     all: &[onnx_ir::NodeProto],
     live: &[usize],
 ) -> Result<()> {
-    if !matches!(node.proto.domain.as_str(), "" | "ai.onnx") {
+    let custom = node.proto.domain == pattern::CUSTOM_DOMAIN;
+    if custom && node.op() != "BevPool" {
         return Err(node.error(format!(
-            "domain `{}` is not supported (the standard ONNX domain is)",
-            node.proto.domain
+            "the `{}` domain has one op, BevPool",
+            pattern::CUSTOM_DOMAIN
+        )));
+    }
+    if !custom && !matches!(node.proto.domain.as_str(), "" | "ai.onnx") {
+        return Err(node.error(format!(
+            "domain `{}` is not supported (the standard ONNX domain is, and `{}` for BevPool)",
+            node.proto.domain,
+            pattern::CUSTOM_DOMAIN
         )));
     }
     let mut inputs: Vec<Option<Val>> = Vec::with_capacity(node.proto.input.len());
@@ -360,7 +368,11 @@ fn visit(
             return Ok(());
         }
     }
-    let v = lower::lower(ctx, node, &inputs, |name| readers_are(all, live, name))?;
+    let v = if custom {
+        pattern::custom_bev_pool(ctx, node, &inputs)?
+    } else {
+        lower::lower(ctx, node, &inputs, |name| readers_are(all, live, name))?
+    };
     ctx.env.insert(out.to_string(), v);
     Ok(())
 }

@@ -21,6 +21,11 @@
 //!   -> Reshape [1, ny, nx, C] -> Transpose(0,3,1,2) -> BEV [1][C][ny][nx]
 //! ```
 //!
+//! Or as one node of the custom domain [`CUSTOM_DOMAIN`]: `quadbev.BevPool(depth [N][D][h][w],
+//! context [N][C][h][w], ranks_depth [P], ranks_feat [P], ranks_bev [P] or [P, 1])` with the
+//! attribute `bev_shape = [ny, nx]` and output `[1][C][ny][nx]`, the ranks int64 constants (as
+//! an exporter writes BEVPoolV2's CUDA op as a custom node).
+//!
 //! Each step's value is kept symbolically ([`Pattern`]) until the last Transpose, which emits
 //! one `BevPool` node; the three rank arrays come from the constants and are checked by
 //! [`PoolTables::validate`] (every index in range, `ranks_feat` the pixel of `ranks_depth`,
@@ -34,6 +39,52 @@ use super::{Ctx, Val};
 use crate::bev::PoolTables;
 use crate::graph::{Op, TensorId};
 use crate::Result;
+
+/// The domain of the custom BEV-pool node.
+pub const CUSTOM_DOMAIN: &str = "quadbev";
+
+/// The custom-domain `quadbev.BevPool` node.
+pub fn custom_bev_pool(ctx: &mut Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Result<Val> {
+    node.only_attributes(&["bev_shape"])?;
+    let (depth, context) = (act(node, inputs, 0)?, act(node, inputs, 1)?);
+    let mut ranks = Vec::with_capacity(3);
+    for (k, what) in [(2, "ranks_depth"), (3, "ranks_feat"), (4, "ranks_bev")] {
+        let c = konst(node, inputs, k, what)?.ok_or_else(|| node.error(format!("no {what}")))?;
+        let flat = c.dims.len() == 1 || (c.dims.len() == 2 && c.dims[1] == 1);
+        if !flat {
+            return Err(node.error(format!("{what} has shape {:?}, expected [P]", c.dims)));
+        }
+        ranks.push(c.ints(node, what)?);
+    }
+    let [rd, rf, rb]: [Vec<i64>; 3] = ranks
+        .try_into()
+        .map_err(|_| node.error("internal: three rank arrays"))?;
+    if rd.len() != rf.len() || rd.len() != rb.len() {
+        return Err(node.error(format!(
+            "rank arrays of {}, {} and {} points",
+            rd.len(),
+            rf.len(),
+            rb.len()
+        )));
+    }
+    let shape = node.ints("bev_shape")?.unwrap_or_default();
+    let [ny, nx] = shape[..] else {
+        return Err(node.error("attribute bev_shape = [ny, nx] is required"));
+    };
+    let (Ok(ny), Ok(nx)) = (usize::try_from(ny), usize::try_from(nx)) else {
+        return Err(node.error(format!("bev_shape {shape:?} must be positive")));
+    };
+    if ny == 0 || nx == 0 || ny.checked_mul(nx).is_none() {
+        return Err(node.error(format!("bev_shape {shape:?} must be positive")));
+    }
+    let p = Points {
+        depth,
+        ctx: context,
+        rd,
+        rf,
+    };
+    finish(ctx, node, &p, &rb, ny, nx)
+}
 
 /// A step of a multi-node form.
 #[derive(Clone, Debug)]
