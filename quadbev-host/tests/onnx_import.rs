@@ -701,3 +701,21 @@ fn the_custom_domain_bev_pool_node_imports_as_the_standard_form_does() {
         .to_string();
     assert!(e.contains("has one op, BevPool"), "{e}");
 }
+
+#[test]
+fn a_rig_given_with_an_imported_model_rebuilds_its_tables() {
+    // The cameras 0.4 m higher: other points fall in other cells.
+    let cfg = NetConfig::tiny();
+    let mut rig = Rig::nuscenes_like(cfg.image_w as u32, cfg.image_h as u32);
+    for c in &mut rig.cameras {
+        c.translation[2] += 0.4;
+    }
+    let mut r = Recipe::builtin(cfg.clone());
+    r.onnx_file = Some(fixture("tiny_torch.onnx"));
+    let own = r.float_net().unwrap().tables;
+    r.rig = Some(rig.clone());
+    let net = r.float_net().unwrap();
+    assert_eq!(net.tables, pool_tables(&cfg, &rig).unwrap());
+    assert_ne!(net.tables, own, "the rig moved points");
+    assert_eq!(net.rig, rig, "and it is the blob's rig");
+}
