@@ -719,3 +719,26 @@ fn a_rig_given_with_an_imported_model_rebuilds_its_tables() {
     assert_ne!(net.tables, own, "the rig moved points");
     assert_eq!(net.rig, rig, "and it is the blob's rig");
 }
+
+#[test]
+fn bevdet_tables_for_a_model_trained_with_bevdet_code() {
+    // `pool_convention = "bevdet"` in a config: BEVDet's frustum (linspace) and cell rule
+    // (truncation); absent, the project's, and a config without it serializes as before.
+    let dir = temp_dir("onnx-import", "bevdet");
+    let file = dir.join("bevdet.toml");
+    std::fs::write(&file, "preset = \"tiny\"\npool_convention = \"bevdet\"\n").unwrap();
+    let cfg = NetConfig::from_file(&file, Some("tiny")).unwrap();
+    assert!(!serde_json::to_string(&NetConfig::tiny())
+        .unwrap()
+        .contains("pool_convention"));
+    let rig = Rig::nuscenes_like(cfg.image_w as u32, cfg.image_h as u32);
+    let bevdet = pool_tables(&cfg, &rig).unwrap();
+    let ours = pool_tables(&NetConfig::tiny(), &rig).unwrap();
+    assert_ne!(bevdet.ranks_bev, ours.ranks_bev);
+    // An imported model with that config and a rig: its tables rebuilt the BEVDet way.
+    let mut r = Recipe::builtin(cfg.clone());
+    r.onnx_file = Some(fixture("tiny_torch.onnx"));
+    r.rig = Some(rig);
+    assert_eq!(r.float_net().unwrap().tables, bevdet);
+    std::fs::remove_dir_all(&dir).ok();
+}

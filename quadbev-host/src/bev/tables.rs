@@ -5,7 +5,8 @@
 //! stride-`s` feature map, i.e. at network-input pixel `((w + 0.5) s_x, (h + 0.5) s_y)` with
 //! `s_x = out_w / feat_w`, `s_y = out_h / feat_h` (continuous pixel convention of
 //! [`crate::rig`]; BEVDet instead spreads `linspace(0, W_in - 1, W_feat)`, which is not centred
-//! and puts the last column on the image edge). That pixel is undone through the image transform
+//! and puts the last column on the image edge: [`Sampling::Linspace`], chosen with the config's
+//! `pool_convention = "bevdet"` together with [`CellRule::TruncateTowardZero`]). That pixel is undone through the image transform
 //! to sensor pixels, through the intrinsics to a ray, lifted to camera depth
 //! [`DepthBins::depth`]`(d)` (the bin start, see [`super::grid`]), and moved to the ego frame.
 //! Cells: [`BevGrid::cell_of`] with [`CellRule::Floor`] by default.
@@ -117,6 +118,17 @@ fn checked_product(dims: &[usize], what: &str) -> Result<usize> {
         .ok_or_else(|| Error::invalid(format!("{what} {dims:?} does not fit u32 indices")))
 }
 
+/// Where a feature pixel's frustum points sit in the network input.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Sampling {
+    /// At the pixel centre, `(w + 0.5) s_x` (the module doc).
+    #[default]
+    Centres,
+    /// BEVDet's `linspace(0, W_in - 1, W_feat)`: `w (W_in - 1) / (W_feat - 1)` (0 for one
+    /// column), likewise for rows.
+    Linspace,
+}
+
 /// The frustum points in the ego frame, `[N][D][H][W]` flattened in that order (see the module
 /// doc for where each point lies).
 pub fn frustum_points(
@@ -124,6 +136,17 @@ pub fn frustum_points(
     depth: &DepthBins,
     feat_h: usize,
     feat_w: usize,
+) -> Result<Vec<[f32; 3]>> {
+    frustum_points_with(rig, depth, feat_h, feat_w, Sampling::Centres)
+}
+
+/// [`frustum_points`] with the points placed by `sampling`.
+pub fn frustum_points_with(
+    rig: &Rig,
+    depth: &DepthBins,
+    feat_h: usize,
+    feat_w: usize,
+    sampling: Sampling,
 ) -> Result<Vec<[f32; 3]>> {
     rig.validate()?;
     depth.validate()?;
@@ -144,18 +167,23 @@ pub fn frustum_points(
         &[rig.cameras.len(), d_count, feat_h, feat_w],
         "frustum N x D x H x W",
     )?;
-    let sx = t.out_w as f64 / feat_w as f64;
-    let sy = t.out_h as f64 / feat_h as f64;
+    let place = |k: usize, feat: usize, input: u32| -> f64 {
+        match sampling {
+            Sampling::Centres => (k as f64 + 0.5) * input as f64 / feat as f64,
+            Sampling::Linspace if feat > 1 => k as f64 * (input as f64 - 1.0) / (feat - 1) as f64,
+            Sampling::Linspace => 0.0,
+        }
+    };
     let mut pts = Vec::with_capacity(total);
     for cam in &rig.cameras {
         for d in 0..d_count {
             let z = depth.depth(d) as f64;
             for h in 0..feat_h {
-                let v_in = (h as f64 + 0.5) * sy;
+                let v_in = place(h, feat_h, t.out_h);
                 let v_s = (v_in + t.crop_y as f64) / t.resize as f64;
                 let yc = (v_s - cam.cy as f64) / cam.fy as f64 * z;
                 for w in 0..feat_w {
-                    let u_in = (w as f64 + 0.5) * sx;
+                    let u_in = place(w, feat_w, t.out_w);
                     let u_s = (u_in + t.crop_x as f64) / t.resize as f64;
                     let xc = (u_s - cam.cx as f64) / cam.fx as f64 * z;
                     let pc = [xc, yc, z];
@@ -186,6 +214,19 @@ pub fn build_pool_tables(
     build_pool_tables_with(rig, depth, grid, feat_h, feat_w, CellRule::Floor)
 }
 
+/// Builds the tables with the points placed by `sampling` and the cells picked by `rule`.
+pub fn build_pool_tables_sampled(
+    rig: &Rig,
+    depth: &DepthBins,
+    grid: &BevGrid,
+    [feat_h, feat_w]: [usize; 2],
+    sampling: Sampling,
+    rule: CellRule,
+) -> Result<PoolTables> {
+    let pts = frustum_points_with(rig, depth, feat_h, feat_w, sampling)?;
+    tables_of_points(rig, depth, grid, feat_h, feat_w, rule, &pts)
+}
+
 /// Builds the tables with an explicit cell rule (BEVDet's truncation is available for
 /// comparison).
 pub fn build_pool_tables_with(
@@ -196,8 +237,20 @@ pub fn build_pool_tables_with(
     feat_w: usize,
     rule: CellRule,
 ) -> Result<PoolTables> {
-    grid.validate()?;
     let pts = frustum_points(rig, depth, feat_h, feat_w)?;
+    tables_of_points(rig, depth, grid, feat_h, feat_w, rule, &pts)
+}
+
+fn tables_of_points(
+    rig: &Rig,
+    depth: &DepthBins,
+    grid: &BevGrid,
+    feat_h: usize,
+    feat_w: usize,
+    rule: CellRule,
+    pts: &[[f32; 3]],
+) -> Result<PoolTables> {
+    grid.validate()?;
     let (nx, ny) = (grid.nx(), grid.ny());
     let cells = checked_product(&[nx, ny], "BEV grid nx x ny")?;
     let n_cams = rig.cameras.len();
@@ -446,6 +499,29 @@ mod tests {
             cell: 1.0,
         };
         (rig, depth, grid)
+    }
+
+    #[test]
+    fn bevdet_linspace_puts_the_outer_columns_on_the_image_edges() {
+        // The hand case's 48 x 48 input at 3 x 3 features: BEVDet's columns are at u = 0, 23.5
+        // and 47 (linspace(0, 47, 3)), the centres' at 8, 24 and 40; fx = 10, cx = 24.
+        let (rig, depth, _) = hand_case();
+        let lin = frustum_points_with(&rig, &depth, 3, 3, Sampling::Linspace).unwrap();
+        let cen = frustum_points_with(&rig, &depth, 3, 3, Sampling::Centres).unwrap();
+        assert_eq!(cen, frustum_points(&rig, &depth, 3, 3).unwrap());
+        // d = 2 m, row 1 (v = 23.5 for linspace, 24 for centres), columns 0 and 2: ego y is
+        // -(u - cx) / fx * d.
+        for (w, u) in [(0usize, 0.0f32), (2, 47.0)] {
+            let p = lin[3 + w];
+            assert!(
+                (p[1] - (-(u - 24.0) / 10.0 * 2.0)).abs() < 1e-5,
+                "{w}: {p:?}"
+            );
+        }
+        assert!((cen[3][1] - 3.2).abs() < 1e-6);
+        // One column: at u = 0.
+        let one = frustum_points_with(&rig, &depth, 1, 1, Sampling::Linspace).unwrap();
+        assert!((one[0][1] - 4.8).abs() < 1e-5, "{:?}", one[0]);
     }
 
     #[test]

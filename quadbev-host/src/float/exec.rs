@@ -323,14 +323,16 @@ impl Sequence {
     }
 }
 
-/// The pooling tables of `cfg` for `rig` (feature stride 16).
+/// The pooling tables of `cfg` for `rig` (feature stride 16, the config's convention).
 pub fn pool_tables(cfg: &crate::graph::NetConfig, rig: &crate::rig::Rig) -> Result<PoolTables> {
-    crate::bev::build_pool_tables(
+    let (sampling, rule) = cfg.pool_convention.rules();
+    crate::bev::tables::build_pool_tables_sampled(
         rig,
         &cfg.depth.bins(),
         &cfg.bev.bev_grid(),
-        cfg.image_h / 16,
-        cfg.image_w / 16,
+        [cfg.image_h / 16, cfg.image_w / 16],
+        sampling,
+        rule,
     )
 }
 

@@ -106,6 +106,36 @@ pub enum BackboneAct {
     Relu,
 }
 
+/// How the BEV-pool tables place the frustum points and pick their cells: the convention
+/// the model was trained with.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PoolConvention {
+    /// Points at the feature pixels' centres, cells by floor (this project's).
+    #[default]
+    Centres,
+    /// BEVDet's: points at `linspace(0, W_in - 1, W_feat)` (and rows likewise), cells by
+    /// truncation toward zero (`.long()`), for a model trained with BEVDet code.
+    Bevdet,
+}
+
+impl PoolConvention {
+    /// The table builder's point placement and cell rule.
+    pub fn rules(self) -> (crate::bev::tables::Sampling, crate::bev::CellRule) {
+        use crate::bev::tables::Sampling;
+        match self {
+            PoolConvention::Centres => (Sampling::Centres, crate::bev::CellRule::Floor),
+            PoolConvention::Bevdet => {
+                (Sampling::Linspace, crate::bev::CellRule::TruncateTowardZero)
+            }
+        }
+    }
+
+    fn is_default(&self) -> bool {
+        *self == PoolConvention::Centres
+    }
+}
+
 /// Every size of the network.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -156,6 +186,10 @@ pub struct NetConfig {
     pub lane: LaneConfig,
     /// Occupancy head.
     pub occ: OccConfig,
+    /// How the BEV-pool tables are built (absent: `centres`; `bevdet` for a model trained
+    /// with BEVDet's frustum).
+    #[serde(default, skip_serializing_if = "PoolConvention::is_default")]
+    pub pool_convention: PoolConvention,
 }
 
 /// CenterPoint detection head (one task group over all classes, at the BEV grid).
@@ -266,6 +300,7 @@ impl NetConfig {
                 classes: 18,
                 grid: GridSpec::square(40.0, 0.4, -1.0, 5.4),
             },
+            pool_convention: PoolConvention::Centres,
         }
     }
 
@@ -319,6 +354,7 @@ impl NetConfig {
                 classes: 18,
                 grid: GridSpec::square(40.0, 2.0, -1.0, 5.4),
             },
+            pool_convention: PoolConvention::Centres,
         }
     }
 
