@@ -359,6 +359,54 @@ fn refusals_name_the_node_the_op_and_what_is_supported() {
     );
 }
 
+#[test]
+fn forms_the_engine_would_compute_differently_are_refused() {
+    // Found by the backend node conformance suite's probes (tests/onnx_conformance.rs):
+    // a pool padded by the kernel size or more (the engine's pools need pads < kernel) ...
+    let io: (Io<'_>, Io<'_>) = (&[("x", &[1, 2, 4, 4])], &[("y", &[1, 2, 7, 7])]);
+    for op in ["MaxPool", "AveragePool"] {
+        let pool = node(
+            op,
+            "/p",
+            &["x"],
+            &["y"],
+            vec![
+                attr("kernel_shape", Attr::Ints(vec![2, 2])),
+                attr("pads", Attr::Ints(vec![2, 2, 2, 2])),
+            ],
+        );
+        let e = refusal(&model(vec![pool], vec![], io.0, io.1, 17));
+        assert!(
+            e.contains(&format!("`/p` ({op})")) && e.contains("pads 2"),
+            "{e}"
+        );
+    }
+    // ... and a Resize scale that floors to an integer factor (2.2 on 4 -> 8): ONNX maps the
+    // output back with 2.2, so other source pixels than a factor of 2.
+    let resize = node(
+        "Resize",
+        "/up",
+        &["x", "", "s"],
+        &["y"],
+        vec![
+            attr("mode", Attr::Str("nearest")),
+            attr("coordinate_transformation_mode", Attr::Str("asymmetric")),
+            attr("nearest_mode", Attr::Str("floor")),
+        ],
+    );
+    let e = refusal(&model(
+        vec![resize],
+        vec![tensor_f32("s", &[4], &[1.0, 1.0, 2.2, 2.2])],
+        io.0,
+        &[("y", &[1, 2, 8, 8])],
+        17,
+    ));
+    assert!(
+        e.contains("`/up` (Resize)") && e.contains("integer scales"),
+        "{e}"
+    );
+}
+
 /// Every section of a blob but its Meta, which names where the weights came from.
 fn sections_but_meta(blob: &[u8]) -> Vec<(Option<SectionKind>, Vec<u8>)> {
     Blob::parse(blob)

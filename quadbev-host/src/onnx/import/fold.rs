@@ -4,8 +4,9 @@
 //! Reshape`) reaches the lowering as plain constants.
 //!
 //! Folded: `Constant`, `Identity`, `Cast` (to FLOAT, INT32, INT64), `Gather`, `Unsqueeze`,
-//! `Squeeze`, `Concat`, `Reshape`, `Flatten`, `Slice` (1-D), `ConstantOfShape`, and `Add`, `Sub`,
-//! `Mul`, `Div` with equal shapes or a one-element side. Every folded value is bounded by
+//! `Squeeze`, `Concat` (1-D), `Reshape` (no `allowzero` with a 0), `Flatten`, `Slice` (1-D),
+//! `ConstantOfShape`, and `Add`, `Sub`, `Mul`, `Div` with equal shapes or a one-element side
+//! (broadcast to the larger rank). Every folded value is bounded by
 //! [`MAX_ONNX_TENSOR_ELEMENTS`](crate::limits::MAX_ONNX_TENSOR_ELEMENTS).
 
 use super::super::schema::{Data, FLOAT, INT32, INT64};
@@ -203,10 +204,19 @@ pub fn squeeze_dims(
 }
 
 fn binary(node: &OnnxNode<'_>, a: &Const, b: &Const) -> Result<Const> {
-    let dims = if a.dims == b.dims || b.numel() == 1 {
+    // A one-element side broadcasts: the other side's shape, at the larger rank ([3] + [1, 1]
+    // is [1, 3]).
+    let padded = |big: &[usize], other_rank: usize| -> Vec<usize> {
+        let mut d = vec![1; other_rank.saturating_sub(big.len())];
+        d.extend_from_slice(big);
+        d
+    };
+    let dims = if a.dims == b.dims {
         a.dims.clone()
+    } else if b.numel() == 1 {
+        padded(&a.dims, b.dims.len())
     } else if a.numel() == 1 {
-        b.dims.clone()
+        padded(&b.dims, a.dims.len())
     } else {
         return Err(node.error(format!(
             "constant operands {:?} and {:?}: only equal shapes or a one-element side fold",
@@ -400,6 +410,9 @@ pub fn fold(node: &OnnxNode<'_>, inputs: &[Option<&Const>]) -> Result<Option<Con
                 .flatten()
                 .ok_or_else(|| node.error("no shape"))?
                 .ints(node, "shape")?;
+            if node.int("allowzero", 0)? != 0 && spec.contains(&0) {
+                return Err(node.error("allowzero 1 with a 0 in the shape is not supported"));
+            }
             Const {
                 dims: reshape_dims(node, &c.dims, &spec)?,
                 data: c.data.clone(),
@@ -407,7 +420,12 @@ pub fn fold(node: &OnnxNode<'_>, inputs: &[Option<&Const>]) -> Result<Option<Con
         }
         "Flatten" => {
             let c = first()?;
-            let ax = axis(node, node.int("axis", 1)?, c.dims.len() + 1)?;
+            // axis in [-r, r]; a negative one counts from the rank r (not r + 1).
+            let (a, r) = (node.int("axis", 1)?, c.dims.len() as i64);
+            if a < -r || a > r {
+                return Err(node.error(format!("axis {a} is out of range for rank {r}")));
+            }
+            let ax = if a < 0 { a + r } else { a } as usize;
             let outer: usize = c.dims[..ax].iter().product();
             Const {
                 dims: vec![outer, c.numel() / outer.max(1)],
@@ -440,4 +458,62 @@ pub fn fold(node: &OnnxNode<'_>, inputs: &[Option<&Const>]) -> Result<Option<Con
     };
     bounded(node, &out.dims)?;
     Ok(Some(out))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::onnx::schema::{attr, Attr, NodeProto};
+
+    fn node(op: &str, attrs: Vec<crate::onnx::schema::AttributeProto>) -> NodeProto {
+        let mut n = NodeProto::new();
+        n.op_type = op.into();
+        n.name = "n".into();
+        n.output = vec!["y".into()];
+        n.attribute = attrs;
+        n
+    }
+
+    fn f32s(dims: &[usize]) -> Const {
+        let n = dims.iter().product();
+        Const {
+            dims: dims.to_vec(),
+            data: Data::F32((0..n).map(|i| i as f32).collect()),
+        }
+    }
+
+    #[test]
+    fn flatten_counts_a_negative_axis_from_the_rank() {
+        // ONNX test_flatten_negative_axis1: [2, 3, 4, 5], axis -1 -> [24, 5].
+        let x = f32s(&[2, 3, 4, 5]);
+        for (a, want) in [(-1, [24, 5]), (-4, [1, 120]), (0, [1, 120]), (4, [120, 1])] {
+            let n = node("Flatten", vec![attr("axis", Attr::Int(a))]);
+            let c = fold(&OnnxNode::new(&n), &[Some(&x)]).unwrap().unwrap();
+            assert_eq!(c.dims, want, "axis {a}");
+        }
+        let n = node("Flatten", vec![attr("axis", Attr::Int(-5))]);
+        assert!(fold(&OnnxNode::new(&n), &[Some(&x)]).is_err());
+    }
+
+    #[test]
+    fn a_one_element_operand_broadcasts_to_the_larger_rank() {
+        let (a, b) = (f32s(&[3]), f32s(&[1, 1]));
+        let n = node("Add", vec![]);
+        for (x, y) in [(&a, &b), (&b, &a)] {
+            let c = fold(&OnnxNode::new(&n), &[Some(x), Some(y)])
+                .unwrap()
+                .unwrap();
+            assert_eq!(c.dims, [1, 3]);
+            assert_eq!(c.data, Data::F32(vec![0.0, 1.0, 2.0]));
+        }
+    }
+
+    #[test]
+    fn reshape_with_allowzero_and_a_zero_is_refused() {
+        let x = f32s(&[0, 3]);
+        let shape = Const::i64s(vec![0, 3]);
+        let n = node("Reshape", vec![attr("allowzero", Attr::Int(1))]);
+        let e = fold(&OnnxNode::new(&n), &[Some(&x), Some(&shape)]).unwrap_err();
+        assert!(e.to_string().contains("allowzero"), "{e}");
+    }
 }

@@ -9,10 +9,10 @@
 //! | Sigmoid + Mul(x, Sigmoid(x)) | Act(SiLU) | the Sigmoid read only by the Mul |
 //! | Add | Add | two tensors of one shape |
 //! | Concat | Concat | axis 1 of 4-D tensors |
-//! | MaxPool | MaxPool | square kernel, one stride and pad, dilation 1, `ceil_mode` 0 |
+//! | MaxPool | MaxPool | square kernel, one stride and pad (smaller than the kernel), dilation 1, `ceil_mode` 0 |
 //! | AveragePool | AvgPool | as MaxPool; padding not counted (`count_include_pad` 0, or no padding) |
 //! | GlobalAveragePool | AvgPool | square inputs |
-//! | Resize | Upsample | one integer factor on H and W; `nearest` with `asymmetric` + `floor`, or `half_pixel` / `pytorch_half_pixel` with a `round_prefer_*` mode (the same source pixels at an integer factor); `linear` with `align_corners` |
+//! | Resize | Upsample | one integer factor on H and W (integer `scales`, or `sizes`); `nearest` with `asymmetric` + `floor`, or `half_pixel` / `pytorch_half_pixel` with a `round_prefer_*` mode (the same source pixels at an integer factor); `linear` with `align_corners` |
 //! | GridSample | GridSample | bilinear, zeros padding; the grid a tensor or a constant |
 //! | Softmax | Softmax | axis 1 of a 4-D tensor |
 //! | Reshape | Reshape | `allowzero` 0, or 1 with no 0 in the shape (the same) |
@@ -498,6 +498,11 @@ fn pool(ctx: &mut Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Result<Va
     if kernel == 0 || stride == 0 {
         return Err(node.error("kernel and strides must be positive"));
     }
+    if padding >= kernel {
+        return Err(node.error(format!(
+            "pads {padding} with kernel {kernel}: the engine's pools take pads smaller than the kernel"
+        )));
+    }
     let op = if max {
         Op::MaxPool {
             kernel,
@@ -543,6 +548,13 @@ fn resize(ctx: &mut Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Result<
             let f = s.floats(node, "scales")?;
             if f.len() != 4 {
                 return Err(node.error("scales must have 4 values"));
+            }
+            // ONNX maps output pixels back with the given scale, not out / in: a scale that
+            // floors to an integer multiple (2.2 on 4 -> 8) samples other pixels.
+            if f.iter().any(|&v| v.fract() != 0.0) {
+                return Err(node.error(format!(
+                    "scales {f:?}: Resize is lowered with integer scales only"
+                )));
             }
             [n, c, h, w]
                 .iter()
