@@ -161,21 +161,6 @@ enum Outcome {
     Panic(String),
 }
 
-fn empty_tables() -> PoolTables {
-    PoolTables {
-        cameras: 0,
-        depth_bins: 0,
-        feat_h: 0,
-        feat_w: 0,
-        nx: 0,
-        ny: 0,
-        ranks_depth: vec![],
-        ranks_feat: vec![],
-        ranks_bev: vec![],
-        intervals: vec![],
-    }
-}
-
 fn read_pb(path: &Path) -> Result<(Vec<usize>, Vec<f32>), String> {
     let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
     let t =
@@ -356,7 +341,7 @@ fn run_model(model: &ModelProto, ins: &[PathBuf], outs: &[PathBuf]) -> Result<()
         // The tensor may carry an output's name (an Identity of an input).
         feed.insert(ten.name.clone(), v);
     }
-    let tables = empty_tables();
+    let tables = PoolTables::default();
     let ex = Executor::new(&imp.graph, &imp.weights, &tables)
         .map_err(|e| fail(format!("Executor::new: {e}")))?;
     let got = ex

@@ -132,18 +132,7 @@ fn node(
 
 fn run1(bytes: &[u8], x: Vec<f32>) -> (quadbev_host::onnx::import::ImportedGraph, Vec<f32>) {
     let imp = import_graph(bytes, &NetConfig::tiny()).unwrap();
-    let tables = quadbev_host::bev::PoolTables {
-        cameras: 0,
-        depth_bins: 0,
-        feat_h: 0,
-        feat_w: 0,
-        nx: 0,
-        ny: 0,
-        ranks_depth: vec![],
-        ranks_feat: vec![],
-        ranks_bev: vec![],
-        intervals: vec![],
-    };
+    let tables = quadbev_host::bev::PoolTables::default();
     let ex = Executor::new(&imp.graph, &imp.weights, &tables).unwrap();
     let name = imp.graph.tensors[imp.graph.inputs[0]].name.clone();
     let out = ex.run(&BTreeMap::from([(name, x)]), false).unwrap();

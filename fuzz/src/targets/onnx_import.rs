@@ -7,7 +7,6 @@
 
 use std::collections::BTreeMap;
 
-use quadbev_host::bev::PoolTables;
 use quadbev_host::float::Executor;
 use quadbev_host::onnx::import::{import, import_graph};
 
@@ -17,21 +16,6 @@ use super::Outcome;
 pub const MAX_LIVE_ELEMENTS: usize = 1 << 20;
 /// Most multiply-accumulates of a frame the target runs.
 pub const MAX_MACS: u64 = 20_000_000;
-
-fn no_tables() -> PoolTables {
-    PoolTables {
-        cameras: 0,
-        depth_bins: 0,
-        feat_h: 0,
-        feat_w: 0,
-        nx: 0,
-        ny: 0,
-        ranks_depth: Vec::new(),
-        ranks_feat: Vec::new(),
-        ranks_bev: Vec::new(),
-        intervals: Vec::new(),
-    }
-}
 
 /// The target body.
 pub fn run(data: &[u8]) -> Outcome {
@@ -45,7 +29,7 @@ pub fn run(data: &[u8]) -> Outcome {
     if quadbev_host::limits::check_graph(g).is_err() {
         return Outcome::Rejected;
     }
-    let tables = imp.tables.clone().unwrap_or_else(no_tables);
+    let tables = imp.tables.clone().unwrap_or_default();
     let points = tables.kept_points() as u64;
     if g.peak_live_elements() > MAX_LIVE_ELEMENTS || g.macs_total(points) > MAX_MACS {
         return Outcome::OverBudget;

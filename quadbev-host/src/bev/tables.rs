@@ -39,8 +39,9 @@ pub struct Interval {
 }
 
 /// The pooling tables: for every kept frustum point its depth-probability index, its feature
-/// pixel and its BEV cell, sorted by cell, and the runs of equal cells.
-#[derive(Clone, Debug, PartialEq)]
+/// pixel and its BEV cell, sorted by cell, and the runs of equal cells. The default is the
+/// empty tables (no points), which a graph without a BEV pool runs with.
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct PoolTables {
     /// Number of cameras N.
     pub cameras: usize,
@@ -214,19 +215,6 @@ pub fn build_pool_tables(
     build_pool_tables_with(rig, depth, grid, feat_h, feat_w, CellRule::Floor)
 }
 
-/// Builds the tables with the points placed by `sampling` and the cells picked by `rule`.
-pub fn build_pool_tables_sampled(
-    rig: &Rig,
-    depth: &DepthBins,
-    grid: &BevGrid,
-    [feat_h, feat_w]: [usize; 2],
-    sampling: Sampling,
-    rule: CellRule,
-) -> Result<PoolTables> {
-    let pts = frustum_points_with(rig, depth, feat_h, feat_w, sampling)?;
-    tables_of_points(rig, depth, grid, feat_h, feat_w, rule, &pts)
-}
-
 /// Builds the tables with an explicit cell rule (BEVDet's truncation is available for
 /// comparison).
 pub fn build_pool_tables_with(
@@ -237,20 +225,20 @@ pub fn build_pool_tables_with(
     feat_w: usize,
     rule: CellRule,
 ) -> Result<PoolTables> {
-    let pts = frustum_points(rig, depth, feat_h, feat_w)?;
-    tables_of_points(rig, depth, grid, feat_h, feat_w, rule, &pts)
+    build_pool_tables_sampled(rig, depth, grid, [feat_h, feat_w], Sampling::Centres, rule)
 }
 
-fn tables_of_points(
+/// Builds the tables with the points placed by `sampling` and the cells picked by `rule`.
+pub fn build_pool_tables_sampled(
     rig: &Rig,
     depth: &DepthBins,
     grid: &BevGrid,
-    feat_h: usize,
-    feat_w: usize,
+    [feat_h, feat_w]: [usize; 2],
+    sampling: Sampling,
     rule: CellRule,
-    pts: &[[f32; 3]],
 ) -> Result<PoolTables> {
     grid.validate()?;
+    let pts = frustum_points_with(rig, depth, feat_h, feat_w, sampling)?;
     let (nx, ny) = (grid.nx(), grid.ny());
     let cells = checked_product(&[nx, ny], "BEV grid nx x ny")?;
     let n_cams = rig.cameras.len();

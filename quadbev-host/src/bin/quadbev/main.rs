@@ -322,9 +322,11 @@ enum Cmd {
 }
 
 fn load_net(net: &Net) -> Result<(Graph, PoolTables)> {
-    let l = load_graph_rig(net)?;
-    let t = tables_for(&l)?;
-    Ok((l.graph, t))
+    let Loaded {
+        graph, rig, tables, ..
+    } = load_graph_rig(net)?;
+    let t = tables_for(tables, &graph, &rig)?;
+    Ok((graph, t))
 }
 
 fn load_config(net: &Net) -> Result<NetConfig> {
@@ -340,10 +342,10 @@ struct Loaded {
     graph: Graph,
     /// The `--rig` file or the default rig, checked against the config.
     rig: Rig,
-    /// The imported model's weights and tables (`--onnx`).
-    imported: Option<(Weights, PoolTables)>,
-    /// Whether the rig came from `--rig`.
-    rig_given: bool,
+    /// The imported model's weights (`--onnx`).
+    weights: Option<Weights>,
+    /// The imported model's tables, unless `--rig` asks for its rig's.
+    tables: Option<PoolTables>,
 }
 
 /// The network's config, rig (checked against it) and graph; with `--onnx` the imported
@@ -351,18 +353,19 @@ struct Loaded {
 fn load_graph_rig(net: &Net) -> Result<Loaded> {
     let cfg = load_config(net)?;
     let rig = load_rig(net, &cfg)?;
-    let (graph, imported) = match &net.onnx {
+    let (graph, weights, tables) = match &net.onnx {
         Some(p) => {
             let imp = quadbev_host::onnx::import::import_file(p, &cfg)?;
-            (imp.graph, Some((imp.weights, imp.tables)))
+            let tables = net.rig.is_none().then_some(imp.tables);
+            (imp.graph, Some(imp.weights), tables)
         }
-        None => (build(&cfg)?, None),
+        None => (build(&cfg)?, None, None),
     };
     Ok(Loaded {
         graph,
         rig,
-        imported,
-        rig_given: net.rig.is_some(),
+        weights,
+        tables,
     })
 }
 
@@ -381,24 +384,24 @@ fn load_rig(net: &Net, cfg: &NetConfig) -> Result<Rig> {
 
 /// The BEV-pool tables: an imported model's own (unless `--rig` asks for its rig's), else
 /// the rig's, after a check of their size against the budget.
-fn tables_for(l: &Loaded) -> Result<PoolTables> {
-    if let (Some((_, t)), false) = (&l.imported, l.rig_given) {
-        return Ok(t.clone());
+fn tables_for(imported: Option<PoolTables>, graph: &Graph, rig: &Rig) -> Result<PoolTables> {
+    if let Some(t) = imported {
+        return Ok(t);
     }
     check_memory(
         "building the BEV-pool tables",
-        Footprint::pool_tables(&l.graph.config),
+        Footprint::pool_tables(&graph.config),
     )?;
-    pool_tables(&l.graph.config, &l.rig)
+    pool_tables(&graph.config, rig)
 }
 
 /// The weights: an imported model's, the `--weights` file's, or synthetic ones.
-fn load_weights(l: &Loaded, w: &WeightArgs) -> Result<Weights> {
-    match (&l.imported, &w.weights) {
+fn load_weights(imported: Option<Weights>, graph: &Graph, w: &WeightArgs) -> Result<Weights> {
+    match (imported, &w.weights) {
         (Some(_), Some(_)) => Err(both_weights()),
-        (Some((weights, _)), None) => Ok(weights.clone()),
-        (None, Some(p)) => Weights::load_safetensors(p, &l.graph),
-        (None, None) => Ok(Weights::synthetic(&l.graph, w.seed)),
+        (Some(weights), None) => Ok(weights),
+        (None, Some(p)) => Weights::load_safetensors(p, graph),
+        (None, None) => Ok(Weights::synthetic(graph, w.seed)),
     }
 }
 
@@ -489,15 +492,20 @@ fn run(cli: Cli) -> Result<()> {
             }
         }
         Cmd::ExportOnnx { net, w, out } => {
-            let l = load_graph_rig(&net)?;
-            let g = &l.graph;
+            let Loaded {
+                graph,
+                rig,
+                weights: iw,
+                tables: it,
+            } = load_graph_rig(&net)?;
+            let (g, rig) = (&graph, &rig);
             check_memory(
                 "export-onnx",
                 float_footprint(g, false, w.weights.as_deref())
                     .add("ONNX model", g.params_total().checked_mul(8)),
             )?;
-            let t = tables_for(&l)?;
-            let weights = load_weights(&l, &w)?;
+            let t = tables_for(it, g, rig)?;
+            let weights = load_weights(iw, g, &w)?;
             quadbev_host::onnx::export_to_file(&out, g, &weights, &t)?;
             outln!("wrote {}", out.display());
         }
@@ -510,8 +518,13 @@ fn run(cli: Cli) -> Result<()> {
             json,
         } => {
             check_sequence_frames("--frames", frames)?;
-            let l = load_graph_rig(&net)?;
-            let (g, rig) = (&l.graph, &l.rig);
+            let Loaded {
+                graph,
+                rig,
+                weights: iw,
+                tables: it,
+            } = load_graph_rig(&net)?;
+            let (g, rig) = (&graph, &rig);
             let batches = if images.is_empty() {
                 frames.max(1)
             } else {
@@ -527,7 +540,7 @@ fn run(cli: Cli) -> Result<()> {
                     sensor,
                 )),
             )?;
-            let t = tables_for(&l)?;
+            let t = tables_for(it, g, rig)?;
             // Real images are read and checked before the network is set up.
             let real = if images.is_empty() {
                 None
@@ -545,7 +558,7 @@ fn run(cli: Cli) -> Result<()> {
                 }
                 Some(batches)
             };
-            let weights = load_weights(&l, &w)?;
+            let weights = load_weights(iw, g, &w)?;
             let ex = Executor::new(g, &weights, &t)?;
             let spec = DecodeSpec::from_config(&g.config)?;
             let mut seq = Sequence::new();
