@@ -170,6 +170,20 @@ fn compare(what: &str, got: &[FrameReport], want: &[FrameReport]) {
     }
 }
 
+/// The firmware's reports on `case`: written to `target/firmware-case/NAME`, built into the
+/// firmware (no defmt) and run under QEMU with deterministic instruction timing.
+fn run_case(case: &FirmwareCase) -> Vec<FrameReport> {
+    let case_dir = root().join("target").join("firmware-case").join(&case.name);
+    case.write_dir(&case_dir).expect("write the case");
+    let fw_target = root().join("target").join("firmware");
+    build_firmware(&case_dir, &fw_target, false);
+    let elf = fw_target
+        .join("thumbv7em-none-eabihf")
+        .join("release")
+        .join("quadbev-fw");
+    reports(&run_qemu(&elf, true))
+}
+
 /// The case, the host's reports and the written case directory.
 fn prepare() -> (FirmwareCase, Vec<FrameReport>, PathBuf) {
     prepare_with(&BuildOptions::default())
@@ -396,15 +410,39 @@ fn a_pytorch_export_runs_on_the_firmware_bit_exact_with_the_host() {
         .and_then(|c| c.host_digests(round_robin_schedule))
         .expect("built-in host digests");
     compare("torch import vs built-in (host)", &want, &builtin);
-    let case_dir = root().join("target").join("firmware-case").join(&case.name);
-    case.write_dir(&case_dir).expect("write the case");
-    let fw_target = root().join("target").join("firmware");
-    build_firmware(&case_dir, &fw_target, false);
-    let elf = fw_target
-        .join("thumbv7em-none-eabihf")
-        .join("release")
-        .join("quadbev-fw");
-    compare("torch import", &reports(&run_qemu(&elf, true)), &want);
+    compare("torch import", &run_case(&case), &want);
+}
+
+/// The second PyTorch fixture, of another shape and with its trainer's own names
+/// (`other_torch.onnx`: other channels, 22 depth bins, a 32 x 24 BEV, 3 detection classes, no
+/// history), imported with its heads file (`tools/torch/configs/other_heads.toml`: the names,
+/// two NMS groups, its thresholds, free class 0), runs on the Cortex-M7 with every frame's
+/// report equal to the host engine's: the firmware decodes with the blob's Heads section, not
+/// with anything of the presets.
+#[test]
+#[ignore = "builds the firmware (minutes cold); CI runs it with --release --ignored"]
+fn a_pytorch_export_of_another_shape_with_a_heads_file_runs_on_the_firmware_bit_exact() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    require_qemu();
+    let configs = root().join("tools/torch/configs");
+    let cfg = quadbev_host::graph::NetConfig::from_file(&configs.join("other.toml"), None)
+        .and_then(|c| c.with_heads_file(&configs.join("other_heads.toml")))
+        .expect("config");
+    let mut r = quadbev_host::int8::build::Recipe::builtin(cfg.clone());
+    r.onnx_file = Some(root().join("quadbev-host/tests/fixtures/onnx/other_torch.onnx"));
+    (r.calib_scenes, r.calib_frames) = (1, 2);
+    let built = r.build(&r.float_net().expect("import")).expect("quantize");
+    let rig = quadbev_host::rig::Rig::nuscenes_like(cfg.image_w as u32, cfg.image_h as u32);
+    let case = FirmwareCase::of_model("other-torch", built.blob, &cfg, &rig, 3, 3).expect("case");
+    let want = case
+        .host_digests(round_robin_schedule)
+        .expect("host digests");
+    // The heads file's decoder: at most 40 boxes in each of its 2 groups.
+    for w in &want {
+        let boxes = w.det.as_ref().expect("detection every frame").count;
+        assert!(boxes <= 80, "frame {}: {boxes} boxes", w.frame);
+    }
+    compare("other torch import", &run_case(&case), &want);
 }
 
 #[test]

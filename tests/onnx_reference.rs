@@ -48,6 +48,7 @@ fn imported_torch_fixtures_match_onnxruntime_on_their_own_files() {
         (
             "other_torch.onnx",
             NetConfig::from_file(&root.join("tools/torch/configs/other.toml"), Some("tiny"))
+                .and_then(|c| c.with_heads_file(&root.join("tools/torch/configs/other_heads.toml")))
                 .unwrap(),
         ),
     ] {
@@ -100,6 +101,15 @@ fn check_model(
     };
 
     let shape = |name: &str| g.tensors[g.tensor_id(name).unwrap()].shape.clone();
+    // The file's names: those of the config's heads interface where it gives them.
+    let h = &cfg.heads;
+    let to_onnx: BTreeMap<&str, &str> = h
+        .inputs
+        .iter()
+        .chain(&h.outputs)
+        .map(|(onnx, engine)| (engine.as_str(), onnx.as_str()))
+        .collect();
+    let onnx_name = |n: &str| to_onnx.get(n).copied().unwrap_or(n).to_string();
     let mut seq = Sequence::new();
     let mut frames = Vec::new();
     for f in 0..n_frames {
@@ -118,12 +128,12 @@ fn check_model(
             let k: Option<usize> = name.strip_prefix("prev_bev.").map(|k| k.parse().unwrap());
             match k {
                 Some(k) if k <= f => {
-                    history.insert(name.clone(), serde_json::json!(f - k));
+                    history.insert(onnx_name(name), serde_json::json!(f - k));
                 }
                 _ => {
                     let file = format!("f{f}_in_{name}.npy");
                     std::fs::write(dir.join(&file), to_npy(&shape(name), data)).unwrap();
-                    in_files.insert(name.clone(), serde_json::json!(file));
+                    in_files.insert(onnx_name(name), serde_json::json!(file));
                 }
             }
         }
@@ -131,14 +141,15 @@ fn check_model(
         for (name, data) in &out.values {
             let file = format!("f{f}_out_{name}.npy");
             std::fs::write(dir.join(&file), to_npy(&shape(name), data)).unwrap();
-            out_files.insert(name.clone(), serde_json::json!(file));
+            out_files.insert(onnx_name(name), serde_json::json!(file));
         }
         assert_eq!(out_files.len(), g.outputs.len());
         frames.push(
             serde_json::json!({"inputs": in_files, "outputs": out_files, "history": history}),
         );
     }
-    let manifest = serde_json::json!({"model": model, "tolerance": TOLERANCE, "frames": frames});
+    let manifest = serde_json::json!({"model": model, "tolerance": TOLERANCE, "frames": frames,
+        "history_output": onnx_name("bev_curr")});
     std::fs::write(dir.join("manifest.json"), manifest.to_string()).unwrap();
 
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tools/onnx_check.py");

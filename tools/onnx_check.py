@@ -8,7 +8,8 @@ The manifest (written by tests/onnx_reference.rs) names the model, a tolerance a
 the input .npy files, the reference output .npy files and a `history` map
 {"prev_bev.k": j}: that input is taken from onnxruntime's OWN `bev_curr` output of frame j (so
 the temporal chain is checked end to end, not fed from Rust); inputs not in `history` are read
-from their files (images, warp grids, and the all-zero history of the first frames).
+from their files (images, warp grids, and the all-zero history of the first frames). Names are
+the ONNX file's; `history_output` (default `bev_curr`) names its history output.
 
 Error norm, per output tensor: max |ort - ref| / max |ref| (relative infinity norm).
 Prints one JSON object (per-frame, per-output errors and `max_rel_err`) on stdout; exits 1 when
@@ -42,7 +43,7 @@ def main() -> int:
         for name, j in frame.get("history", {}).items():
             feeds[name] = bev_hist[j]
         outs = dict(zip(names, sess.run(None, feeds)))
-        bev_hist.append(outs["bev_curr"])
+        bev_hist.append(outs[m.get("history_output", "bev_curr")])
         errs = {}
         for name, file in frame["outputs"].items():
             ref = np.load(os.path.join(base, file)).astype(np.float64)

@@ -4,7 +4,8 @@
 //! through [`HeadViews::from_f32_outputs`]; the INT8 host simulation builds the same struct
 //! from the engine's HWC output tensors through [`HeadViews::from_views`], in
 //! [`FrameResult::head_views`](crate::int8::sim::FrameResult::head_views)), [`DecodeSpec`]
-//! holds the heads' BEV grids and decoder settings taken from the [`NetConfig`], and [`decode`] runs the `quadbev_core::decode` decoders on them into a
+//! holds the heads' BEV grids and decoder settings taken from the [`NetConfig`] (its
+//! [`heads`](crate::graph::heads) table where it sets them), and [`decode`] runs the `quadbev_core::decode` decoders on them into a
 //! [`Decoded`]. Nothing here depends on the element type of the views, so both paths decode
 //! with exactly the same code.
 //!
@@ -214,9 +215,26 @@ fn core_grid(g: &GridSpec) -> BevGrid {
 const NUSCENES_GROUPS: [(u8, usize); 6] = [(0, 1), (1, 2), (3, 2), (5, 1), (6, 2), (8, 2)];
 
 impl DecodeSpec {
-    /// The grids and default decoder settings of `cfg` (module doc for the groups).
+    /// The grids of `cfg` and its decoder settings: those of `cfg.heads`
+    /// ([`crate::graph::heads`]), the defaults where it is silent (module doc for the groups).
     pub fn from_config(cfg: &NetConfig) -> Result<Self> {
-        let det_groups = if cfg.det.classes == 10 {
+        cfg.heads.validate(cfg)?;
+        let h = &cfg.heads;
+        let det_groups = if let Some(groups) = &h.det.groups {
+            let mut first = 0usize;
+            let mut out = Vec::with_capacity(groups.len());
+            for g in groups {
+                out.push(DetGroup {
+                    first_class: u8::try_from(first).map_err(|_| {
+                        Error::invalid("heads: det.groups start a group above class 255")
+                    })?,
+                    classes: g.classes,
+                    nms_radius: g.nms_radius,
+                });
+                first += g.classes;
+            }
+            out
+        } else if cfg.det.classes == 10 {
             NUSCENES_GROUPS
                 .iter()
                 .zip(det::NUSCENES_NMS_RADII)
@@ -239,17 +257,37 @@ impl DecodeSpec {
                 nms_radius: det::NUSCENES_NMS_RADII[0],
             }]
         };
+        let det_defaults = det::DetConfig::default();
+        let det = det::DetConfig {
+            score_threshold: h
+                .det
+                .score_threshold
+                .unwrap_or(det_defaults.score_threshold),
+            max_per_task: h.det.max_per_task.unwrap_or(det_defaults.max_per_task),
+        };
+        let lane_defaults = lane::LaneConfig::default();
+        let lane = lane::LaneConfig {
+            confidence_threshold: h
+                .lane
+                .confidence_threshold
+                .unwrap_or(lane_defaults.confidence_threshold),
+            cluster_distance: h
+                .lane
+                .cluster_distance
+                .unwrap_or(lane_defaults.cluster_distance),
+            min_cells: h.lane.min_cells.unwrap_or(lane_defaults.min_cells),
+        };
         let s = cfg.lane.upsample.max(1);
         let occ_classes = cfg.occ.classes;
-        let free_class = u8::try_from(occ_classes.saturating_sub(1))
+        let free_class = u8::try_from(h.occ.free_class.unwrap_or(occ_classes.saturating_sub(1)))
             .map_err(|_| Error::invalid("occupancy classes above 256"))?;
         let z_bins = cfg.occ.z_bins.max(1);
         Ok(DecodeSpec {
             det_grid: core_grid(&cfg.bev),
             det_size: (cfg.bev.ny(), cfg.bev.nx()),
             det_groups,
-            det: det::DetConfig::default(),
-            det_top_k: det::DEFAULT_TOP_K,
+            det,
+            det_top_k: h.det.top_k.unwrap_or(det::DEFAULT_TOP_K),
             map_grid: core_grid(&cfg.map.grid),
             map_size: (cfg.map.grid.ny(), cfg.map.grid.nx()),
             map_classes: cfg.map.classes,
@@ -259,7 +297,7 @@ impl DecodeSpec {
                 cell: cfg.bev.cell / s as f32,
             },
             lane_size: (cfg.bev.ny() * s, cfg.bev.nx() * s),
-            lane: lane::LaneConfig::default(),
+            lane,
             lane_classes: cfg.lane.classes,
             occ_grid: core_grid(&cfg.occ.grid),
             occ_size: (cfg.occ.grid.ny(), cfg.occ.grid.nx()),

@@ -561,11 +561,13 @@ fn fixture(name: &str) -> std::path::PathBuf {
         .join(name)
 }
 
-/// The config of the second fixture (tools/torch/configs/other.toml).
+/// The config of the second fixture (tools/torch/configs/other.toml) with its heads interface
+/// (other_heads.toml: the file's own input and output names, its decoder settings).
 fn other_config() -> NetConfig {
-    let p = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../tools/torch/configs/other.toml");
-    NetConfig::from_file(&p, Some("tiny")).unwrap()
+    let d = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tools/torch/configs");
+    NetConfig::from_file(&d.join("other.toml"), Some("tiny"))
+        .and_then(|c| c.with_heads_file(&d.join("other_heads.toml")))
+        .unwrap()
 }
 
 /// Imports `file` for `cfg` and runs it and the built-in network with synthetic weights of
@@ -669,17 +671,34 @@ fn the_torch_export_of_tiny_quantizes_to_the_safetensors_routes_int8_model() {
     );
 }
 
+/// The tiny network's export with synthetic weights of `seed`, parsed, and its import.
+fn tiny_export(seed: u64) -> (ModelProto, quadbev_host::onnx::import::Imported) {
+    let cfg = NetConfig::tiny();
+    let g = build(&cfg).unwrap();
+    let w = Weights::synthetic(&g, seed);
+    let t = pool_tables(&cfg, &Rig::nuscenes_like(192, 64)).unwrap();
+    let bytes = quadbev_host::onnx::export(&g, &w, &t).unwrap();
+    let standard = import(&bytes, &cfg).unwrap();
+    let m = <ModelProto as protobuf::Message>::parse_from_bytes(&bytes).unwrap();
+    (m, standard)
+}
+
+/// The outputs of one tiny frame of an imported model.
+fn first_frame(imp: &quadbev_host::onnx::import::Imported) -> BTreeMap<String, Vec<f32>> {
+    let cfg = NetConfig::tiny();
+    let ex = Executor::new(&imp.graph, &imp.weights, &imp.tables).unwrap();
+    Sequence::new()
+        .step(&ex, test_images(&cfg, 0), EgoPose::default())
+        .unwrap()
+        .values
+}
+
 #[test]
 fn the_custom_domain_bev_pool_node_imports_as_the_standard_form_does() {
     // The tiny export with its standard-op pool (every node named `view.bev_pool...`)
     // replaced by one `quadbev.BevPool` node over the same rank initializers.
     let cfg = NetConfig::tiny();
-    let g = build(&cfg).unwrap();
-    let w = Weights::synthetic(&g, 6);
-    let t = pool_tables(&cfg, &Rig::nuscenes_like(192, 64)).unwrap();
-    let bytes = quadbev_host::onnx::export(&g, &w, &t).unwrap();
-    let standard = import(&bytes, &cfg).unwrap();
-    let mut m = <ModelProto as protobuf::Message>::parse_from_bytes(&bytes).unwrap();
+    let (mut m, standard) = tiny_export(6);
     let graph = m.graph.mut_or_insert_default();
     let first = graph
         .node
@@ -713,14 +732,10 @@ fn the_custom_domain_bev_pool_node_imports_as_the_standard_form_does() {
     let custom = import(&encode(&m).unwrap(), &cfg).unwrap();
     assert_eq!(custom.tables, standard.tables);
     assert_eq!(custom.graph.nodes.len(), standard.graph.nodes.len());
-    let run = |imp: &quadbev_host::onnx::import::Imported| {
-        let ex = Executor::new(&imp.graph, &imp.weights, &imp.tables).unwrap();
-        Sequence::new()
-            .step(&ex, test_images(&cfg, 0), EgoPose::default())
-            .unwrap()
-            .values
-    };
-    assert!(run(&custom) == run(&standard), "the same outputs");
+    assert!(
+        first_frame(&custom) == first_frame(&standard),
+        "the same outputs"
+    );
     // Its refusals: another op of the domain, a missing shape.
     let mut bad = m.clone();
     let n = &mut bad.graph.mut_or_insert_default().node[first];
@@ -778,4 +793,237 @@ fn bevdet_tables_for_a_model_trained_with_bevdet_code() {
     r.rig = Some(rig);
     assert_eq!(r.float_net().unwrap().tables, bevdet);
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The decoded box count of every frame of a `run --json` report.
+fn run_boxes(json: &str) -> Vec<u64> {
+    let v: serde_json::Value = serde_json::from_str(json).unwrap();
+    v["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["boxes"].as_u64().unwrap())
+        .collect()
+}
+
+/// A model whose inputs and outputs have its trainer's names imports with a heads file that
+/// maps them; the file's decoder settings are the blob's Heads section, which `run` decodes
+/// with; nothing else of the blob changes; the exporter writes the same names back.
+#[test]
+fn a_heads_file_maps_the_models_names_and_sets_its_decoders() {
+    let dir = temp_dir("onnx-import", "heads");
+    let p = |n: &str| dir.join(n).to_string_lossy().into_owned();
+    let heads = p("heads.toml");
+    std::fs::write(
+        &heads,
+        "[inputs]\nimgs = \"images\"\n\
+         [outputs]\nheatmap = \"det.heatmap\"\nbox_reg = \"det.reg\"\nbev_seg = \"map.logits\"\nvoxels = \"occ.logits\"\n\
+         [det]\nscore_threshold = 0.2\nmax_per_task = 3\ntop_k = 50\n\
+         groups = [{ classes = 4, nms_radius = 2.0 }, { classes = 6, nms_radius = 0.5 }]\n\
+         [lane]\nconfidence_threshold = 0.25\ncluster_distance = 0.8\nmin_cells = 2\n\
+         [occ]\nfree_class = 0\n",
+    )
+    .unwrap();
+    let (named, plain) = (p("named.onnx"), p("plain.onnx"));
+    let seed = ["--preset", "tiny", "--seed", "4"];
+    ok(&[
+        &["export-onnx"],
+        &seed[..],
+        &["--heads", &heads, "--out", &named],
+    ]
+    .concat());
+    ok(&[&["export-onnx"], &seed[..], &["--out", &plain]].concat());
+    let m = <ModelProto as protobuf::Message>::parse_from_bytes(&std::fs::read(&named).unwrap())
+        .unwrap();
+    let outs: Vec<&str> = m.graph.output.iter().map(|o| o.name.as_str()).collect();
+    assert!(
+        outs.contains(&"heatmap") && outs.contains(&"voxels"),
+        "{outs:?}"
+    );
+    assert!(
+        !outs.contains(&"det.heatmap") && outs.contains(&"det.dim"),
+        "{outs:?}"
+    );
+    assert_eq!(m.graph.input[0].name, "imgs");
+
+    // Without the heads file the names are not the engine's: refused, nothing written.
+    let calib = ["--calib-scenes", "1", "--calib-frames", "2"];
+    let o = quadbev(&[&["import", &named], &calib[..], &["--out", &p("x.qbev")]].concat());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && !dir.join("x.qbev").exists(), "{e}");
+    assert!(
+        e.contains("missing images [6, 3, 64, 192]") && e.contains("[inputs] table"),
+        "{e}"
+    );
+    // A name the model does not have, or a bad setting, names the key.
+    let typo = p("typo.toml");
+    let refused = |text: &str| -> String {
+        std::fs::write(&typo, text).unwrap();
+        let args = [
+            &["import", &named, "--heads", &typo],
+            &calib[..],
+            &["--out", &p("x.qbev")],
+        ];
+        let o = quadbev(&args.concat());
+        assert!(!o.status.success());
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    let e = refused("[outputs]\nheatmapp = \"det.heatmap\"\n");
+    assert!(
+        e.contains("[outputs] renames `heatmapp`, which is not one of"),
+        "{e}"
+    );
+    let e = refused("[occ]\nfree_class = 40\n");
+    assert!(
+        e.contains("typo.toml") && e.contains("occ.free_class 40"),
+        "{e}"
+    );
+    assert!(!dir.join("x.qbev").exists());
+
+    let (mn, mp) = (p("named.qbev"), p("plain.qbev"));
+    ok(&[
+        &["import", &named, "--heads", &heads],
+        &calib[..],
+        &["--out", &mn],
+    ]
+    .concat());
+    ok(&[&["import", &plain], &calib[..], &["--out", &mp]].concat());
+    let (bn, bp) = (std::fs::read(&mn).unwrap(), std::fs::read(&mp).unwrap());
+    // The Heads section holds the file's settings.
+    let blob = Blob::parse(&bn).unwrap();
+    let h = quadbev_core::model::heads::Heads::from_blob(&blob).unwrap();
+    let s = h.settings();
+    let det = s.det.as_ref().unwrap();
+    assert_eq!(
+        (
+            det.config.score_threshold,
+            det.config.max_per_task,
+            det.top_k
+        ),
+        (0.2, 3, 50)
+    );
+    let groups: Vec<(u8, usize, f32)> = det
+        .groups
+        .iter()
+        .map(|g| (g.first_class, g.classes, g.nms_radius))
+        .collect();
+    assert_eq!(groups, [(0, 4, 2.0), (4, 6, 0.5)]);
+    let lane = s.lane.as_ref().unwrap().config;
+    assert_eq!(
+        (
+            lane.confidence_threshold,
+            lane.cluster_distance,
+            lane.min_cells
+        ),
+        (0.25, 0.8, 2)
+    );
+    assert_eq!(s.occ.as_ref().unwrap().config.free_class, 0);
+    // Everything but the Meta and the Heads section is the plain import's.
+    let but_heads = |b: &[u8]| -> Vec<(Option<SectionKind>, Vec<u8>)> {
+        sections_but_meta(b)
+            .into_iter()
+            .filter(|(k, _)| *k != Some(SectionKind::Heads))
+            .collect()
+    };
+    assert_eq!(but_heads(&bn), but_heads(&bp));
+    assert_ne!(sections_but_meta(&bn), sections_but_meta(&bp));
+
+    // run decodes with them: at most 3 boxes in each of 2 groups, where the defaults keep
+    // hundreds of this untrained model's boxes.
+    let frames = ["--frames", "2", "--json"];
+    let rn = run_boxes(&ok(&[&["run", "--model", &mn], &frames[..]].concat()));
+    let rp = run_boxes(&ok(&[&["run", "--model", &mp], &frames[..]].concat()));
+    assert!(rn.iter().all(|&n| (1..=6).contains(&n)), "{rn:?}");
+    assert!(rp.iter().all(|&n| n > 6), "{rp:?}");
+    // The blob's heads interface re-imports the file for validate and plan; a check against
+    // other heads says so.
+    ok(&[
+        "validate", "--model", &mn, "--onnx", &named, "--frames", "1",
+    ]);
+    ok(&["plan", "--model", &mn, "--onnx", &named]);
+    ok(&["run", "--model", &mn, "--preset", "tiny", "--frames", "1"]);
+    let o = quadbev(&[
+        "validate", "--model", &mn, "--onnx", &named, "--heads", &typo,
+    ]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("occ.free_class 40"), "{e}");
+    let other = p("other.toml");
+    std::fs::write(
+        &other,
+        std::fs::read_to_string(&heads)
+            .unwrap()
+            .replace("free_class = 0", "free_class = 1"),
+    )
+    .unwrap();
+    let o = quadbev(&["plan", "--model", &mn, "--onnx", &named, "--heads", &other]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("a different heads interface"), "{e}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// PyTorch's `scatter_add(0, ranks_bev.unsqueeze(1).expand(-1, C), product)` form of the
+/// pool (what `tools/torch/export.py --pool scatter_add` exports: `ScatterElements` with the
+/// expanded indices folded into a `[P, C]` constant) imports to the same tables and outputs as
+/// the `ScatterND` form; indices that send one point's channels to two cells are refused.
+#[test]
+fn the_scatter_add_form_of_the_bev_pool_imports_as_the_standard_form_does() {
+    use quadbev_host::onnx::schema::{read_tensor, Data};
+    let cfg = NetConfig::tiny();
+    let (mut m, standard) = tiny_export(7);
+    let graph = m.graph.mut_or_insert_default();
+    let k = graph
+        .node
+        .iter()
+        .position(|n| n.op_type == "ScatterND")
+        .unwrap();
+    let idx_name = graph.node[k].input[1].clone();
+    let init = graph
+        .initializer
+        .iter()
+        .find(|i| i.name == idx_name)
+        .unwrap();
+    let (dims, Data::I64(rb)) = read_tensor(init).unwrap() else {
+        panic!("int64 ranks_bev")
+    };
+    assert_eq!(dims, [rb.len(), 1]);
+    let c = cfg.context_channels;
+    let expanded: Vec<i64> = rb.iter().flat_map(|&r| std::iter::repeat_n(r, c)).collect();
+    graph
+        .initializer
+        .push(tensor_i64("expand", &[rb.len(), c], &expanded));
+    let n = &mut graph.node[k];
+    n.op_type = "ScatterElements".into();
+    n.input[1] = "expand".into();
+    n.attribute = vec![
+        attr("reduction", Attr::Str("add")),
+        attr("axis", Attr::Int(0)),
+    ];
+    let scatter = import(&encode(&m).unwrap(), &cfg).unwrap();
+    assert_eq!(scatter.tables, standard.tables);
+    assert_eq!(scatter.graph.nodes.len(), standard.graph.nodes.len());
+    assert!(
+        first_frame(&scatter) == first_frame(&standard),
+        "the same outputs"
+    );
+    // A row naming two cells, another axis: refused, naming the node.
+    let mut bad = m.clone();
+    let gb = bad.graph.mut_or_insert_default();
+    let mut two = expanded.clone();
+    two[5 * c + 1] += 1;
+    gb.initializer.retain(|i| i.name != "expand");
+    gb.initializer
+        .push(tensor_i64("expand", &[rb.len(), c], &two));
+    let e = import(&encode(&bad).unwrap(), &cfg)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("(ScatterElements)") && e.contains("indices row 5 names more than one cell"),
+        "{e}"
+    );
+    let mut bad = m.clone();
+    bad.graph.mut_or_insert_default().node[k].attribute[1] = attr("axis", Attr::Int(1));
+    let e = import(&encode(&bad).unwrap(), &cfg)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("axis 0, reduction add only"), "{e}");
 }

@@ -2,7 +2,7 @@
 checks it against onnxruntime running that reference, exports it with torch.onnx.export and
 checks the export the same way.
 
-    python export.py --reference REF.onnx --config tiny|FILE.toml --out OUT.onnx
+    python export.py --reference REF.onnx --config tiny|FILE.toml [--heads HEADS.toml] --out OUT.onnx
 """
 import argparse
 import collections
@@ -98,7 +98,18 @@ def main():
                          "lowering is ScatterND without reduction + Add, wrong for repeated cells, so it "
                          "needs --pool scatter_add)")
     ap.add_argument("--pool", choices=["index_put", "scatter_add"], default="index_put")
+    ap.add_argument("--heads", default=None,
+                    help="a heads.toml: export the inputs and outputs under its ONNX names (its [inputs] and "
+                         "[outputs] tables map ONNX name -> engine name)")
     args = ap.parse_args()
+    to_onnx = {}  # engine name -> ONNX name
+    if args.heads:
+        import tomllib
+        with open(args.heads, "rb") as f:
+            h = tomllib.load(f)
+        for table in ("inputs", "outputs"):
+            for onnx_name, engine in h.get(table, {}).items():
+                to_onnx[engine] = onnx_name
 
     torch.manual_seed(0)
     cfg = load_config(args.config)
@@ -137,7 +148,8 @@ def main():
         _keyword_safe_fx()
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
-        kw = dict(opset_version=17, input_names=in_names, output_names=OUTPUT_NAMES,
+        kw = dict(opset_version=17, input_names=[to_onnx.get(n, n) for n in in_names],
+                  output_names=[to_onnx.get(n, n) for n in OUTPUT_NAMES],
                   do_constant_folding=True, dynamo=dynamo)
         if dynamo:
             kw.update(external_data=False, optimize=True, verify=False)
@@ -148,8 +160,12 @@ def main():
         print(f"  warning: {x.category.__name__}: {str(x.message)[:300]}")
     onnx.checker.check_model(args.out, full_check=True)
 
+    from_onnx = {v: k for k, v in to_onnx.items()}
     for (tag, seed, inp, tout), ref in zip(feeds_all, ref_outs):
-        got = ort(args.ort_python, args.out, inp, os.path.join(work, f"out{seed}.npz"))
+        named = os.path.join(work, f"in{seed}_named.npz")
+        np.savez(named, **{to_onnx.get(k, k): v for k, v in np.load(inp).items()})
+        got = ort(args.ort_python, args.out, named, os.path.join(work, f"out{seed}.npz"))
+        got = {from_onnx.get(k, k): v for k, v in got.items()}
         worst["export_vs_ref"] = max(worst["export_vs_ref"], report(f"ort(OUT) vs ort(REF), {tag}", rel_errors(got, ref, OUTPUT_NAMES)))
         worst["export_vs_torch"] = max(worst["export_vs_torch"], max(rel_errors(got, tout, OUTPUT_NAMES).values()))
 

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Makes the PyTorch-exported ONNX fixtures of the ONNX importer:
 #   quadbev-host/tests/fixtures/onnx/tiny_torch.onnx   (tiny preset, synthetic weights seed 0)
-#   quadbev-host/tests/fixtures/onnx/other_torch.onnx  (tools/torch/configs/other.toml, seed 1)
+#   quadbev-host/tests/fixtures/onnx/other_torch.onnx  (tools/torch/configs/other.toml, seed 1,
+#                                                       named by configs/other_heads.toml)
 # For each: the Rust reference export (`quadbev export-onnx`), the PyTorch module loaded from it,
 # checked against onnxruntime on the reference, exported with torch.onnx.export, checked again.
 #
@@ -35,6 +36,6 @@ mkdir -p "$out"
 
 "${qb[@]}" export-onnx --config "$here/configs/other.toml" --seed 1 --out "$WORK/other_ref.onnx"
 "$TORCH_PY" "$here/export.py" --reference "$WORK/other_ref.onnx" --config "$here/configs/other.toml" \
-    --out "$out/other_torch.onnx" --workdir "$WORK/other" "$@"
+    --heads "$here/configs/other_heads.toml" --out "$out/other_torch.onnx" --workdir "$WORK/other" "$@"
 
 ls -l "$out"/tiny_torch.onnx "$out"/other_torch.onnx

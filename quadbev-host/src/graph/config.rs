@@ -8,6 +8,7 @@
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+use super::heads::HeadsSpec;
 use crate::{Error, Result};
 
 /// A rectangular grid over the ego ground plane (x forward, y left), metres.
@@ -190,6 +191,10 @@ pub struct NetConfig {
     /// with BEVDet's frustum).
     #[serde(default, skip_serializing_if = "PoolConvention::is_default")]
     pub pool_convention: PoolConvention,
+    /// The heads interface: an imported model's input and output names and the decoder
+    /// settings (absent: the built-in names and the defaults; [`super::heads`]).
+    #[serde(default, skip_serializing_if = "HeadsSpec::is_default")]
+    pub heads: HeadsSpec,
 }
 
 /// CenterPoint detection head (one task group over all classes, at the BEV grid).
@@ -301,6 +306,7 @@ impl NetConfig {
                 grid: GridSpec::square(40.0, 0.4, -1.0, 5.4),
             },
             pool_convention: PoolConvention::Centres,
+            heads: HeadsSpec::default(),
         }
     }
 
@@ -355,6 +361,7 @@ impl NetConfig {
                 grid: GridSpec::square(40.0, 2.0, -1.0, 5.4),
             },
             pool_convention: PoolConvention::Centres,
+            heads: HeadsSpec::default(),
         }
     }
 
@@ -402,6 +409,21 @@ impl NetConfig {
             serde_json::from_value(merged).map_err(|e| Error::invalid(e.to_string()))?;
         cfg.validate()?;
         Ok(cfg)
+    }
+
+    /// This config with the heads interface of the `heads.toml` at `path`
+    /// ([`super::heads`]); an error names the file, and says so if the config already has a
+    /// `[heads]` table (the heads are given in one place).
+    pub fn with_heads_file(mut self, path: &Path) -> Result<Self> {
+        let at = |e: Error| Error::invalid(format!("{}: {e}", path.display()));
+        if !self.heads.is_default() {
+            return Err(at(Error::invalid(
+                "the config already has a [heads] table; give the heads in one place",
+            )));
+        }
+        self.heads = HeadsSpec::from_file(path)?;
+        self.validate().map_err(at)?;
+        Ok(self)
     }
 
     /// Checks the sizes the graph builder relies on and the per-field bounds of
@@ -562,7 +584,7 @@ impl NetConfig {
                 "basic blocks per BEV encoder stage",
             )?;
         }
-        Ok(())
+        self.heads.validate(self)
     }
 }
 

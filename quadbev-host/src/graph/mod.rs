@@ -30,6 +30,7 @@
 
 pub mod build;
 pub mod config;
+pub mod heads;
 
 pub use build::build;
 pub use config::NetConfig;

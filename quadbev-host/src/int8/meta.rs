@@ -319,7 +319,14 @@ impl ModelMeta {
                 "the model blob was built for network `{}`, not `{}`{}",
                 self.config.name,
                 cfg.name,
-                if self.config.name == cfg.name {
+                if self.config.name == cfg.name
+                    && (NetConfig {
+                        heads: cfg.heads.clone(),
+                        ..self.config.clone()
+                    }) == *cfg
+                {
+                    " (same sizes, a different heads interface: give the same --heads)"
+                } else if self.config.name == cfg.name {
                     " (same preset name, different sizes)"
                 } else {
                     ""

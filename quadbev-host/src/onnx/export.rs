@@ -1,5 +1,7 @@
 //! ONNX export of the float graph (`quadbev export-onnx`), with standard ops only (opset 18), so an independent runtime
-//! (onnxruntime) can check the Rust reference.
+//! (onnxruntime) can check the Rust reference. Graph inputs and outputs take the ONNX names of
+//! the config's heads interface ([`crate::graph::heads`]) where it gives them, so an exported
+//! model imports back with the same `--heads`.
 //!
 //! Mapping: Conv2d -> Conv; ConvTranspose2d -> ConvTranspose; Linear -> 1x1 Conv (weight
 //! `[out][in]` reshaped to `[out][in][1][1]`); SiLU -> Sigmoid + Mul; Upsample -> Resize
@@ -12,7 +14,8 @@
 //! `.ranks_bev`.
 
 use super::schema::{
-    attr, encode, tensor_f32, tensor_i64, value_info, Attr, GraphProto, ModelProto, NodeProto,
+    attr, encode, rename_values, tensor_f32, tensor_i64, value_info, Attr, GraphProto, ModelProto,
+    NodeProto,
 };
 use crate::bev::PoolTables;
 use crate::graph::{Activation, Graph, Op, UpsampleMode};
@@ -303,6 +306,15 @@ pub fn export(graph: &Graph, weights: &Weights, tables: &PoolTables) -> Result<V
             .output
             .push(value_info(tn(t), &graph.tensors[t].shape));
     }
+    // The names of the config's heads interface: the file reads as the model it describes.
+    let h = &graph.config.heads;
+    let names: std::collections::BTreeMap<String, String> = h
+        .inputs
+        .iter()
+        .chain(&h.outputs)
+        .map(|(onnx, engine)| (engine.clone(), onnx.clone()))
+        .collect();
+    rename_values(&mut o.graph, &names)?;
     let mut model = ModelProto::new();
     model.ir_version = IR_VERSION;
     model.producer_name = "quadbev".into();

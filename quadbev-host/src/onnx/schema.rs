@@ -25,6 +25,49 @@ pub fn encode(model: &ModelProto) -> Result<Vec<u8>> {
         .map_err(|e| Error::invalid(format!("ONNX encoding: {e}")))
 }
 
+/// Renames the values of `graph` by `map` (old name to new name) wherever they appear: graph
+/// inputs and outputs, node inputs and outputs, initializers and value infos. Errors when a
+/// new name is already the name of another value (the graph would change meaning).
+pub fn rename_values(
+    graph: &mut GraphProto,
+    map: &std::collections::BTreeMap<String, String>,
+) -> Result<()> {
+    let mut names: std::collections::BTreeSet<&str> = std::collections::BTreeSet::new();
+    names.extend(graph.input.iter().map(|v| v.name.as_str()));
+    names.extend(graph.output.iter().map(|v| v.name.as_str()));
+    names.extend(graph.initializer.iter().map(|t| t.name.as_str()));
+    for n in &graph.node {
+        names.extend(n.input.iter().chain(&n.output).map(String::as_str));
+    }
+    for (from, to) in map {
+        if from != to && names.contains(to.as_str()) && !map.contains_key(to) {
+            return Err(Error::invalid(format!(
+                "ONNX: renaming `{from}` to `{to}`, which is already a value of the graph"
+            )));
+        }
+    }
+    let re = |s: &mut String| {
+        if let Some(to) = map.get(s.as_str()) {
+            s.clone_from(to);
+        }
+    };
+    for v in graph
+        .input
+        .iter_mut()
+        .chain(graph.output.iter_mut())
+        .chain(graph.value_info.iter_mut())
+    {
+        re(&mut v.name);
+    }
+    for t in &mut graph.initializer {
+        re(&mut t.name);
+    }
+    for n in &mut graph.node {
+        n.input.iter_mut().chain(n.output.iter_mut()).for_each(re);
+    }
+    Ok(())
+}
+
 /// A tensor `name` of `dims` with `data_type` and little-endian `raw` bytes.
 fn tensor(name: &str, dims: &[usize], data_type: i32, raw: Vec<u8>) -> TensorProto {
     let mut t = TensorProto::new();

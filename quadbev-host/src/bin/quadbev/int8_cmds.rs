@@ -302,7 +302,8 @@ pub fn frames_for(
     Ok(f)
 }
 
-/// Errors when the user named a network (`--preset` / `--config`) the model was not built for.
+/// Errors when the user named a network (`--preset` / `--config`, `--heads`, `--onnx`) the model
+/// was not built for; without heads named the blob's own heads interface is not compared.
 pub fn check_named_network(net: &Net, model: &HostModel, path: &Path) -> Result<()> {
     if let Some(onnx) = &net.onnx {
         let name = onnx.file_name().map(|n| n.to_string_lossy().into_owned());
@@ -321,10 +322,14 @@ pub fn check_named_network(net: &Net, model: &HostModel, path: &Path) -> Result<
             )));
         }
     }
-    if net.preset.is_none() && net.config.is_none() {
+    if net.preset.is_none() && net.config.is_none() && net.heads.is_none() {
         return Ok(());
     }
-    let cfg = crate::load_config(net)?;
+    let mut cfg = crate::load_config(net)?;
+    if net.heads.is_none() && cfg.heads.is_default() {
+        // No heads named: the sizes are checked, the blob's own heads interface stands.
+        cfg.heads = model.config().heads.clone();
+    }
     model
         .meta
         .check_config(&cfg)

@@ -103,6 +103,37 @@ struct Net {
     /// or --config give its sizes, and its inputs and outputs must be theirs.
     #[arg(long)]
     onnx: Option<PathBuf>,
+    /// Heads interface (`heads.toml`, TOML or JSON): the ONNX model's input and output names
+    /// and the decoder settings the blob's Heads section carries (docs/onnx-import.md).
+    #[arg(long, value_name = "HEADS_TOML")]
+    heads: Option<PathBuf>,
+}
+
+/// The network a model blob is checked against (`run`): a blob holds its rig and heads.
+#[derive(Args, Clone)]
+struct ModelNet {
+    /// Check that the model was built for this preset.
+    #[arg(long)]
+    preset: Option<String>,
+    /// Check that the model was built for this config file (TOML or JSON).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Check that the model was imported from this ONNX file (by its name).
+    #[arg(long)]
+    onnx: Option<PathBuf>,
+}
+
+impl ModelNet {
+    /// The same network as [`Net`] arguments, without rig or heads file.
+    fn net(&self) -> Net {
+        Net {
+            preset: self.preset.clone(),
+            config: self.config.clone(),
+            rig: None,
+            onnx: self.onnx.clone(),
+            heads: None,
+        }
+    }
 }
 
 #[derive(Args, Clone)]
@@ -225,7 +256,7 @@ enum Cmd {
         model: PathBuf,
         /// Check that the model was built for this preset (or config file).
         #[command(flatten)]
-        net: Net,
+        net: ModelNet,
         /// Camera images (one per rig camera per frame); default: the synthetic scene.
         #[arg(long, num_args = 1..)]
         images: Vec<PathBuf>,
@@ -330,10 +361,14 @@ fn load_net(net: &Net) -> Result<(Graph, PoolTables)> {
 }
 
 fn load_config(net: &Net) -> Result<NetConfig> {
-    match &net.config {
-        Some(p) => NetConfig::from_file(p, Some(net.preset.as_deref().unwrap_or("tiny"))),
-        None => NetConfig::preset(net.preset.as_deref().unwrap_or("tiny")),
+    let mut cfg = match &net.config {
+        Some(p) => NetConfig::from_file(p, Some(net.preset.as_deref().unwrap_or("tiny")))?,
+        None => NetConfig::preset(net.preset.as_deref().unwrap_or("tiny"))?,
+    };
+    if let Some(p) = &net.heads {
+        cfg = cfg.with_heads_file(p)?;
     }
+    Ok(cfg)
 }
 
 /// A float network as the float commands load it.
@@ -725,7 +760,7 @@ fn run(cli: Cli) -> Result<()> {
             json,
         } => int8_cmds::run(&int8_cmds::RunArgs {
             model: &model,
-            net: &net,
+            net: &net.net(),
             images: &images,
             frames,
             scene,

@@ -18,7 +18,7 @@
 //! | Reshape | Reshape | `allowzero` 0, or 1 with no 0 in the shape (the same) |
 //! | Identity | (the same tensor) | |
 //! | Shape | (a constant: shapes are static) | |
-//! | Reshape, Transpose, Gather or GatherND, Unsqueeze, Mul, ScatterND | BevPool | the pool's standard-op form ([`super::pattern`]) |
+//! | Reshape, Transpose, Gather or GatherND, Unsqueeze, Mul, ScatterND or ScatterElements | BevPool | the pool's standard-op form ([`super::pattern`]; ScatterElements as PyTorch's `scatter_add` over rows exports it) |
 //! | Transpose(0,2,3,1), MatMul, Add, Transpose(0,3,1,2) | Linear | PyTorch's `nn.Linear` over the channels ([`super::pattern`]) |
 //! | Softplus, Greater, Where | Act(Softplus) | PyTorch's `softplus` threshold (>= 15; the two agree to f32 rounding above it) |
 
@@ -32,7 +32,7 @@ use crate::graph::{Activation, BiasInit, Constant, Conv, Node, Op, Stage, Tensor
 use crate::Result;
 
 /// The ops the importer lowers or folds, for refusals.
-pub const SUPPORTED: &str = "Conv, ConvTranspose, BatchNormalization, Relu, LeakyRelu, Sigmoid, Softplus, SiLU (Sigmoid + Mul), Add, Concat, MaxPool, AveragePool, GlobalAveragePool, Resize, GridSample, Softmax, Reshape, Identity, Shape, the BEV pool (Gather, Unsqueeze, Transpose, Mul, ScatterND), and on constants Constant, Cast, Gather, Unsqueeze, Squeeze, Concat, Reshape, Flatten, Slice, ConstantOfShape, Add, Sub, Mul, Div";
+pub const SUPPORTED: &str = "Conv, ConvTranspose, BatchNormalization, Relu, LeakyRelu, Sigmoid, Softplus, SiLU (Sigmoid + Mul), Add, Concat, MaxPool, AveragePool, GlobalAveragePool, Resize, GridSample, Softmax, Reshape, Identity, Shape, the BEV pool (Gather, Unsqueeze, Transpose, Mul, ScatterND or ScatterElements), and on constants Constant, Cast, Gather, Unsqueeze, Squeeze, Concat, Reshape, Flatten, Slice, ConstantOfShape, Add, Sub, Mul, Div";
 
 /// The float-graph tensor of input `k`, or an error naming it.
 pub fn act(node: &OnnxNode<'_>, inputs: &[Option<Val>], k: usize) -> Result<TensorId> {
@@ -722,8 +722,8 @@ pub fn lower<'a>(
         "GridSample" => grid_sample(ctx, node, inputs),
         "Softmax" => softmax(ctx, node, inputs),
         "Reshape" => reshape(ctx, node, inputs),
-        "Transpose" | "Gather" | "GatherND" | "Unsqueeze" | "ScatterND" | "MatMul" | "Greater"
-        | "Where" => pattern::lower(ctx, node, inputs),
+        "Transpose" | "Gather" | "GatherND" | "Unsqueeze" | "ScatterND" | "ScatterElements"
+        | "MatMul" | "Greater" | "Where" => pattern::lower(ctx, node, inputs),
         other => Err(node.error(format!(
             "op {other} is not supported on computed tensors (supported: {SUPPORTED})"
         ))),

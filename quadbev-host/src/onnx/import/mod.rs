@@ -13,7 +13,8 @@
 //!
 //! The model's interface is the built-in network's for the config it is imported with: the
 //! same input and output names and shapes as [`crate::graph::build`] gives for it (images,
-//! history, `bev_curr` and the head outputs the decoders read), checked after lowering, so the
+//! history, `bev_curr` and the head outputs the decoders read; a file with other names maps
+//! them in the config's heads interface, [`crate::graph::heads`]), checked after lowering, so the
 //! decoders, the scene renderer and the firmware take an imported model without model-specific
 //! code.
 //!
@@ -197,10 +198,11 @@ pub fn import_graph(bytes: &[u8], config: &NetConfig) -> Result<ImportedGraph> {
             continue; // an initializer listed as an input (IR < 4)
         }
         let shape = static_shape(v).map_err(|e| Error::invalid(format!("ONNX: {e}")))?;
-        let t = ctx.tensor(&v.name, shape);
+        let t = ctx.tensor(config.heads.input_name(&v.name), shape);
         ctx.graph.inputs.push(t);
         ctx.env.insert(v.name.clone(), Val::Act(t));
     }
+    check_renames(g, config)?;
     let live = live_nodes(g)?;
     for &i in &live {
         for name in g.node[i].input.iter().filter(|s| !s.is_empty()) {
@@ -237,8 +239,9 @@ pub fn import_graph(bytes: &[u8], config: &NetConfig) -> Result<ImportedGraph> {
                 o.name, ctx.graph.tensors[t].shape
             )));
         }
-        // The output keeps its ONNX name (an Identity may have renamed it).
-        ctx.graph.tensors[t].name = o.name.clone();
+        // The output keeps its ONNX name (an Identity may have renamed it), or takes the one
+        // the heads interface gives it.
+        ctx.graph.tensors[t].name = config.heads.output_name(&o.name).to_string();
         ctx.graph.outputs.push(t);
     }
     let Ctx {
@@ -267,6 +270,26 @@ pub fn import_graph(bytes: &[u8], config: &NetConfig) -> Result<ImportedGraph> {
         weights,
         tables,
     })
+}
+
+/// Every name the heads interface renames is an input or output of the file (a typo is an
+/// error, not a silently kept name).
+fn check_renames(g: &onnx_ir::GraphProto, config: &NetConfig) -> Result<()> {
+    for (table, map, names) in [
+        ("inputs", &config.heads.inputs, &g.input),
+        ("outputs", &config.heads.outputs, &g.output),
+    ] {
+        for from in map.keys() {
+            if !names.iter().any(|v| &v.name == from) {
+                let have: Vec<&str> = names.iter().map(|v| v.name.as_str()).collect();
+                return Err(Error::invalid(format!(
+                    "heads: [{table}] renames `{from}`, which is not one of the ONNX model's {table} ({})",
+                    have.join(", ")
+                )));
+            }
+        }
+    }
+    Ok(())
 }
 
 fn check_opsets(model: &ModelProto) -> Result<()> {
@@ -556,6 +579,14 @@ fn node_weights(g: &Graph, w: &Weights) -> Result<Vec<Weight>> {
 /// are put in its order.
 fn check_interface(g: &mut Graph, config: &NetConfig) -> Result<()> {
     let want = crate::graph::build(config)?;
+    for &t in g.inputs.iter().chain(&g.outputs) {
+        let name = &g.tensors[t].name;
+        if g.tensor_id(name) != Some(t) {
+            return Err(Error::invalid(format!(
+                "ONNX: the interface name `{name}` is also the name of an inner value of the model"
+            )));
+        }
+    }
     let sig = |g: &Graph, ids: &[TensorId]| -> Vec<(String, Vec<usize>)> {
         ids.iter()
             .map(|&t| (g.tensors[t].name.clone(), g.tensors[t].shape.clone()))
@@ -581,7 +612,7 @@ fn check_interface(g: &mut Graph, config: &NetConfig) -> Result<()> {
                 .map(|(n, s)| format!("{n} {s:?}"))
                 .collect();
             return Err(Error::invalid(format!(
-                "ONNX: the model's {what} are not those of config `{}`: missing {}; unexpected {} (give the config that matches the model's sizes)",
+                "ONNX: the model's {what} are not those of config `{}`: missing {}; unexpected {} (give the config that matches the model's sizes, and name the model's {what} in the heads interface's [{what}] table)",
                 config.name,
                 if missing.is_empty() { "none".into() } else { missing.join(", ") },
                 if extra.is_empty() { "none".into() } else { extra.join(", ") },

@@ -21,6 +21,11 @@
 //!   -> Reshape [1, ny, nx, C] -> Transpose(0,3,1,2) -> BEV [1][C][ny][nx]
 //! ```
 //!
+//! PyTorch's `scatter_add(0, ranks_bev.unsqueeze(1).expand(-1, C), product)` exports the
+//! scatter as `ScatterElements(zeros, indices [P, C], product, axis = 0, reduction = add)`
+//! with the expanded indices folded into a constant; each of its rows must name one cell,
+//! which is that point's `ranks_bev`.
+//!
 //! Or as one node of the custom domain [`CUSTOM_DOMAIN`]: `quadbev.BevPool(depth [N][D][h][w],
 //! context [N][C][h][w], ranks_depth [P], ranks_feat [P], ranks_bev [P] or [P, 1])` with the
 //! attribute `bev_shape = [ny, nx]` and output `[1][C][ny][nx]`, the ranks int64 constants (as
@@ -172,7 +177,7 @@ fn pattern_in(inputs: &[Option<Val>], k: usize) -> Option<&Pattern> {
 
 fn not_the_pattern(node: &OnnxNode<'_>) -> crate::Error {
     node.error(
-        "on computed tensors this op is supported only inside the BEV pool's standard-op form (Reshape/Gather/Unsqueeze of the depth, Transpose/Reshape/Gather of the context, Mul, ScatterND with reduction add into zeros, Reshape and Transpose to [1, C, ny, nx])",
+        "on computed tensors this op is supported only inside the BEV pool's standard-op form (Reshape/Gather/Unsqueeze of the depth, Transpose/Reshape/Gather of the context, Mul, ScatterND or ScatterElements with reduction add into zeros, Reshape and Transpose to [1, C, ny, nx])",
     )
 }
 
@@ -184,7 +189,7 @@ fn indices(node: &OnnxNode<'_>, c: Option<&Const>, rank: usize) -> Result<Vec<i6
     c.ints(node, "the indices")
 }
 
-/// Transpose, Gather, Unsqueeze and ScatterND on computed tensors.
+/// Transpose, Gather, Unsqueeze, ScatterND and ScatterElements on computed tensors.
 pub fn lower(ctx: &mut Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Result<Val> {
     match node.op() {
         "Transpose" => {
@@ -265,31 +270,51 @@ pub fn lower(ctx: &mut Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Resu
                     node.error("ScatterND is lowered as the BEV pool, with reduction add only")
                 );
             }
-            let zeros = konst(node, inputs, 0, "the data")?
-                .ok_or_else(|| node.error("the data must be a constant of zeros"))?;
-            let all_zero = match &zeros.data {
-                super::super::schema::Data::F32(v) => v.iter().all(|&x| x == 0.0),
-                super::super::schema::Data::I64(_) => false,
-            };
             let rb = indices(node, konst(node, inputs, 1, "the indices")?, 2)?;
-            let Some(Pattern::Product(p)) = pattern_in(inputs, 2) else {
-                return Err(not_the_pattern(node));
+            scattered(ctx, node, inputs, rb)
+        }
+        "ScatterElements" => {
+            node.only_attributes(&["axis", "reduction"])?;
+            if node.string("reduction", "none")? != "add"
+                || axis(node, node.int("axis", 0)?, 2)? != 0
+            {
+                return Err(node.error(
+                    "ScatterElements is lowered as the BEV pool (PyTorch's scatter_add over rows): axis 0, reduction add only",
+                ));
+            }
+            let c = konst(node, inputs, 1, "the indices")?
+                .ok_or_else(|| node.error("the indices must be a constant"))?;
+            let (rows, cols) = match c.dims[..] {
+                [r, k] => (r, k),
+                _ => {
+                    return Err(node.error(format!(
+                        "indices of shape {:?} are not the pool's [P, C]",
+                        c.dims
+                    )))
+                }
             };
-            let c = ctx.shape(p.ctx)[1];
-            if !all_zero || zeros.dims.len() != 2 || zeros.dims[1] != c {
+            let all = c.ints(node, "the indices")?;
+            // scatter_add(0, ranks_bev.unsqueeze(1).expand(-1, C), ..): every row one cell.
+            let mut rb = Vec::with_capacity(rows);
+            for (i, row) in all.chunks_exact(cols.max(1)).enumerate().take(rows) {
+                if row.iter().any(|&v| v != row[0]) {
+                    return Err(node.error(format!(
+                        "indices row {i} names more than one cell: each point's channels must go to one cell (ranks_bev expanded over the channels)"
+                    )));
+                }
+                rb.push(row[0]);
+            }
+            let channels = ctx.shape(match pattern_in(inputs, 2) {
+                Some(Pattern::Product(p)) => p.ctx,
+                _ => return Err(not_the_pattern(node)),
+            })[1];
+            if cols != channels || rb.len() != rows {
                 return Err(node.error(format!(
-                    "the data must be float zeros of shape [cells, {c}], not {:?}",
-                    zeros.dims
+                    "indices of shape {:?} for {channels} context channels",
+                    c.dims
                 )));
             }
-            if rb.len() != p.rd.len() {
-                return Err(node.error(format!(
-                    "{} scatter indices for {} points",
-                    rb.len(),
-                    p.rd.len()
-                )));
-            }
-            Ok(pattern(Pattern::Scattered(p.clone(), rb, zeros.dims[0])))
+            scattered(ctx, node, inputs, rb)
         }
         "MatMul" => {
             node.only_attributes(&[])?;
@@ -480,6 +505,40 @@ pub fn mul(_ctx: &mut Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Resul
         }))),
         _ => Err(not_the_pattern(node)),
     }
+}
+
+/// The scatter of the pool's product (input 2) into the zeros of input 0 at the cells `rb`,
+/// one per point.
+fn scattered(
+    ctx: &mut Ctx,
+    node: &OnnxNode<'_>,
+    inputs: &[Option<Val>],
+    rb: Vec<i64>,
+) -> Result<Val> {
+    let zeros = konst(node, inputs, 0, "the data")?
+        .ok_or_else(|| node.error("the data must be a constant of zeros"))?;
+    let all_zero = match &zeros.data {
+        super::super::schema::Data::F32(v) => v.iter().all(|&x| x == 0.0),
+        super::super::schema::Data::I64(_) => false,
+    };
+    let Some(Pattern::Product(p)) = pattern_in(inputs, 2) else {
+        return Err(not_the_pattern(node));
+    };
+    let c = ctx.shape(p.ctx)[1];
+    if !all_zero || zeros.dims.len() != 2 || zeros.dims[1] != c {
+        return Err(node.error(format!(
+            "the data must be float zeros of shape [cells, {c}], not {:?}",
+            zeros.dims
+        )));
+    }
+    if rb.len() != p.rd.len() {
+        return Err(node.error(format!(
+            "{} scatter indices for {} points",
+            rb.len(),
+            p.rd.len()
+        )));
+    }
+    Ok(pattern(Pattern::Scattered(p.clone(), rb, zeros.dims[0])))
 }
 
 fn ranks(node: &OnnxNode<'_>, v: &[i64], below: usize, what: &str) -> Result<Vec<u32>> {
