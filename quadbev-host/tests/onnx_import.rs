@@ -1027,3 +1027,195 @@ fn the_scatter_add_form_of_the_bev_pool_imports_as_the_standard_form_does() {
         .to_string();
     assert!(e.contains("axis 0, reduction add only"), "{e}");
 }
+
+/// The ops without a kernel of their own, against values worked out here: a tensor with a
+/// per-channel or scalar constant (Mul, Sub, Div, constant - tensor) as one depthwise 1x1
+/// conv each, Slice and Split on the channels as channel-picking 1x1 convs, HardSwish and
+/// HardSigmoid, GlobalAveragePool -> Flatten -> Gemm (nn.Linear's transB = 1) as a Linear over
+/// `[N][K][1][1]`, and Unsqueeze -> Squeeze of a tensor as Reshapes.
+#[test]
+fn constants_slices_splits_hard_activations_and_gemm_lower_onto_convs_and_linears() {
+    let x: Vec<f32> = (0..16).map(|i| i as f32 * 0.37 - 2.5).collect(); // [1][4][2][2]
+    let k = [0.5f32, -1.0, 2.0, 3.0];
+    let d = [2.0f32, 4.0, -0.5, 1.0];
+    let (wg, bg) = ([0.1f32, -0.2, 0.3, 0.4, 0.5, -0.6], [0.05f32, -0.25]);
+    let i64s = |v: &[i64]| v.to_vec();
+    let bytes = model(
+        vec![
+            node("Mul", "m", &["x", "k"], &["y1"], vec![]),
+            node("Sub", "s", &["y1", "half"], &["y2"], vec![]),
+            node("Div", "d", &["y2", "dk"], &["y3"], vec![]),
+            node("Sub", "r", &["one", "y3"], &["y4"], vec![]),
+            node(
+                "Slice",
+                "sl",
+                &["y4", "st", "en", "ax", "sp"],
+                &["odd"],
+                vec![],
+            ),
+            node(
+                "Split",
+                "sp3",
+                &["y4", "sizes"],
+                &["a", "b"],
+                vec![attr("axis", Attr::Int(1))],
+            ),
+            node("HardSwish", "hs", &["b"], &["hsw"], vec![]),
+            node(
+                "HardSigmoid",
+                "hg",
+                &["a"],
+                &["hsg"],
+                vec![
+                    attr("alpha", Attr::Float(0.3)),
+                    attr("beta", Attr::Float(0.4)),
+                ],
+            ),
+            node("GlobalAveragePool", "gap", &["hsw"], &["pooled"], vec![]),
+            node("Flatten", "fl", &["pooled"], &["flat"], vec![]),
+            node(
+                "Gemm",
+                "fc",
+                &["flat", "fc.weight", "fc.bias"],
+                &["g"],
+                vec![attr("transB", Attr::Int(1))],
+            ),
+            node("Unsqueeze", "u", &["g", "ax2"], &["gu"], vec![]),
+            node("Squeeze", "q", &["gu", "ax2"], &["gq"], vec![]),
+        ],
+        vec![
+            tensor_f32("k", &[1, 4, 1, 1], &k),
+            tensor_f32("half", &[], &[0.5]),
+            tensor_f32("dk", &[4, 1, 1], &d),
+            tensor_f32("one", &[1], &[1.0]),
+            tensor_i64("st", &[1], &i64s(&[1])),
+            tensor_i64("en", &[1], &i64s(&[i64::MAX])),
+            tensor_i64("ax", &[1], &i64s(&[1])),
+            tensor_i64("sp", &[1], &i64s(&[2])),
+            tensor_i64("sizes", &[2], &i64s(&[1, 3])),
+            tensor_f32("fc.weight", &[2, 3], &wg),
+            tensor_f32("fc.bias", &[2], &bg),
+            tensor_i64("ax2", &[1], &i64s(&[2])),
+        ],
+        &[("x", &[1, 4, 2, 2])],
+        &[
+            ("odd", &[1, 2, 2, 2]),
+            ("hsg", &[1, 1, 2, 2]),
+            ("gq", &[1, 2]),
+        ],
+        17,
+    );
+    let imp = import_graph(&bytes, &NetConfig::tiny()).unwrap();
+    let ops: Vec<&str> = imp
+        .graph
+        .nodes
+        .iter()
+        .map(|n| match &n.op {
+            Op::Conv2d(c) if c.groups == 4 => "dw",
+            Op::Conv2d(_) => "pick",
+            Op::Act(_) => "act",
+            Op::AvgPool { .. } => "pool",
+            Op::Linear { .. } => "linear",
+            Op::Reshape => "reshape",
+            _ => "other",
+        })
+        .collect();
+    assert_eq!(
+        ops,
+        [
+            "dw", "dw", "dw", "dw", "pick", "pick", "pick", "act", "act", "pool", "reshape",
+            "reshape", "linear", "reshape", "reshape", "reshape"
+        ],
+        "{:?}",
+        imp.graph.nodes.iter().map(|n| &n.name).collect::<Vec<_>>()
+    );
+    // nn.Linear's names are kept: the stage rules see them.
+    assert!(imp.weights.tensors.contains_key("fc.weight"));
+    let tables = quadbev_host::bev::PoolTables::default();
+    let ex = Executor::new(&imp.graph, &imp.weights, &tables).unwrap();
+    let out = ex
+        .run(&BTreeMap::from([("x".to_string(), x.clone())]), false)
+        .unwrap();
+
+    // The same by hand.
+    let y4: Vec<f32> = (0..16)
+        .map(|i| {
+            let c = i / 4;
+            1.0 - (x[i] * k[c] - 0.5) / d[c]
+        })
+        .collect();
+    let at = |c: usize| &y4[c * 4..c * 4 + 4];
+    let close = |got: &[f32], want: &[f32]| {
+        assert_eq!(got.len(), want.len());
+        for (g, w) in got.iter().zip(want) {
+            assert!(
+                (g - w).abs() <= 1e-5 * w.abs().max(1.0),
+                "{got:?} vs {want:?}"
+            );
+        }
+    };
+    close(&out.values["odd"], &[at(1), at(3)].concat());
+    let hsg: Vec<f32> = at(0)
+        .iter()
+        .map(|v| (0.3 * v + 0.4).clamp(0.0, 1.0))
+        .collect();
+    close(&out.values["hsg"], &hsg);
+    let mean: Vec<f32> = (1..4)
+        .map(|c| {
+            at(c)
+                .iter()
+                .map(|v| v * (v / 6.0 + 0.5).clamp(0.0, 1.0))
+                .sum::<f32>()
+                / 4.0
+        })
+        .collect();
+    let g: Vec<f32> = (0..2)
+        .map(|o| bg[o] + (0..3).map(|i| wg[o * 3 + i] * mean[i]).sum::<f32>())
+        .collect();
+    close(&out.values["gq"], &g);
+
+    // What is not this form is refused, naming the node.
+    let one = |n: NodeProto, inits: Vec<onnx_ir::TensorProto>, out: &[usize]| {
+        let b = model(vec![n], inits, &[("x", &[1, 4, 2, 2])], &[("y", out)], 17);
+        import_graph(&b, &NetConfig::tiny())
+            .unwrap_err()
+            .to_string()
+    };
+    let e = one(
+        node("Div", "kd", &["k", "x"], &["y"], vec![]),
+        vec![tensor_f32("k", &[1, 4, 1, 1], &k)],
+        &[1, 4, 2, 2],
+    );
+    assert!(
+        e.contains("(Div)") && e.contains("a constant divided by a tensor"),
+        "{e}"
+    );
+    let e = one(
+        node("Mul", "kw", &["x", "k"], &["y"], vec![]),
+        vec![tensor_f32("k", &[2], &[1.0, 2.0])],
+        &[1, 4, 2, 2],
+    );
+    assert!(e.contains("one value per channel"), "{e}");
+    let e = one(
+        node("Slice", "sh", &["x", "st", "en", "ax"], &["y"], vec![]),
+        vec![
+            tensor_i64("st", &[1], &[0]),
+            tensor_i64("en", &[1], &[1]),
+            tensor_i64("ax", &[1], &[2]),
+        ],
+        &[1, 4, 1, 2],
+    );
+    assert!(e.contains("on the channel axis (1) only"), "{e}");
+    let e = one(
+        node(
+            "Transpose",
+            "t",
+            &["x"],
+            &["y"],
+            vec![attr("perm", Attr::Ints(vec![0, 1, 3, 2]))],
+        ),
+        vec![],
+        &[1, 4, 2, 2],
+    );
+    assert!(e.contains("reorders the data"), "{e}");
+}

@@ -121,6 +121,16 @@ pub enum Activation {
     Sigmoid,
     /// ln(1 + exp(x)).
     Softplus,
+    /// max(0, min(1, alpha * x + beta)) (ONNX HardSigmoid; PyTorch's `hardsigmoid` is
+    /// alpha = 1/6, beta = 0.5).
+    HardSigmoid {
+        /// Slope.
+        alpha: f32,
+        /// Offset.
+        beta: f32,
+    },
+    /// x * max(0, min(1, x / 6 + 0.5)) (ONNX HardSwish, PyTorch's `hardswish`).
+    HardSwish,
 }
 
 /// An operation with its parameters.

@@ -121,6 +121,17 @@ pub fn export(graph: &Graph, weights: &Weights, tables: &PoolTables) -> Result<V
                 Activation::Relu => o.node("Relu", name, &[x], &[y], vec![]),
                 Activation::Sigmoid => o.node("Sigmoid", name, &[x], &[y], vec![]),
                 Activation::Softplus => o.node("Softplus", name, &[x], &[y], vec![]),
+                Activation::HardSigmoid { alpha, beta } => o.node(
+                    "HardSigmoid",
+                    name,
+                    &[x],
+                    &[y],
+                    vec![
+                        attr("alpha", Attr::Float(*alpha)),
+                        attr("beta", Attr::Float(*beta)),
+                    ],
+                ),
+                Activation::HardSwish => o.node("HardSwish", name, &[x], &[y], vec![]),
                 Activation::LeakyRelu(al) => o.node(
                     "LeakyRelu",
                     name,

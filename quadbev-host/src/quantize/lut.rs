@@ -80,6 +80,16 @@ pub fn silu(x: f64) -> f64 {
     x * sigmoid(x)
 }
 
+/// `max(0, min(1, alpha x + beta))`.
+pub fn hard_sigmoid(x: f64, alpha: f64, beta: f64) -> f64 {
+    (alpha * x + beta).clamp(0.0, 1.0)
+}
+
+/// `x * max(0, min(1, x / 6 + 1/2))`.
+pub fn hard_swish(x: f64) -> f64 {
+    x * hard_sigmoid(x, 1.0 / 6.0, 0.5)
+}
+
 /// The sigmoid table (detection heatmaps, map classes).
 pub fn sigmoid_lut(input: Quant, output: Quant) -> Result<Lut> {
     build_lut(sigmoid, input, output)

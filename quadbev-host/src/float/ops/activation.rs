@@ -18,6 +18,9 @@ pub fn apply(a: Activation, x: f32) -> f32 {
         Activation::Sigmoid => 1.0 / (1.0 + (-x).exp()),
         // ln(1 + e^x) = max(x, 0) + ln(1 + e^-|x|): no overflow for large |x|.
         Activation::Softplus => x.max(0.0) + (-x.abs()).exp().ln_1p(),
+        Activation::HardSigmoid { alpha, beta } => (alpha * x + beta).clamp(0.0, 1.0),
+        // ONNX's definition: x * max(0, min(1, alpha * x + beta)), alpha = 1/6, beta = 0.5.
+        Activation::HardSwish => x * (x * (1.0 / 6.0) + 0.5).clamp(0.0, 1.0),
     }
 }
 

@@ -16,6 +16,11 @@
 //! | GridSample | GridSample | bilinear, zeros padding; the grid a tensor or a constant |
 //! | Softmax | Softmax | axis 1 of a 4-D tensor |
 //! | Reshape | Reshape | `allowzero` 0, or 1 with no 0 in the shape (the same) |
+//! | HardSigmoid, HardSwish | Act | any finite `alpha`, `beta` (HardSigmoid) |
+//! | Add, Sub, Mul, Div with a constant | Conv2d (depthwise 1x1) | the constant a scalar or one value per channel; `constant / tensor` refused ([`super::channel_ops`]) |
+//! | Slice, Split | Conv2d (1x1 picking channels) | on axis 1 only (any start, end, step; `split` sizes or `num_outputs`) |
+//! | Gemm, MatMul | Linear over `[N][K][1][1]` | `[N][K]` input, constant `B` (`transA` 0; `transB`, `alpha`, `beta`; `C` a scalar or `[M]`) |
+//! | Flatten, Squeeze, Unsqueeze, Transpose | Reshape | Transpose only when it moves axes of size 1; in INT8 a reshape must keep the batch and the H x W plane (channel regroupings) |
 //! | Identity | (the same tensor) | |
 //! | Shape | (a constant: shapes are static) | |
 //! | Reshape, Transpose, Gather or GatherND, Unsqueeze, Mul, ScatterND or ScatterElements | BevPool | the pool's standard-op form ([`super::pattern`]; ScatterElements as PyTorch's `scatter_add` over rows exports it) |
@@ -23,7 +28,8 @@
 //! | Softplus, Greater, Where | Act(Softplus) | PyTorch's `softplus` threshold (>= 15; the two agree to f32 rounding above it) |
 
 use super::super::schema::NodeProto;
-use super::fold::{axis, reshape_dims, Const};
+use super::channel_ops;
+use super::fold::{axis, reshape_dims, squeeze_dims, unsqueeze_dims, Const};
 use super::node::OnnxNode;
 use super::pattern;
 use super::{Ctx, Val};
@@ -32,7 +38,7 @@ use crate::graph::{Activation, BiasInit, Constant, Conv, Node, Op, Stage, Tensor
 use crate::Result;
 
 /// The ops the importer lowers or folds, for refusals.
-pub const SUPPORTED: &str = "Conv, ConvTranspose, BatchNormalization, Relu, LeakyRelu, Sigmoid, Softplus, SiLU (Sigmoid + Mul), Add, Concat, MaxPool, AveragePool, GlobalAveragePool, Resize, GridSample, Softmax, Reshape, Identity, Shape, the BEV pool (Gather, Unsqueeze, Transpose, Mul, ScatterND or ScatterElements), and on constants Constant, Cast, Gather, Unsqueeze, Squeeze, Concat, Reshape, Flatten, Slice, ConstantOfShape, Add, Sub, Mul, Div";
+pub const SUPPORTED: &str = "Conv, ConvTranspose, BatchNormalization, Relu, LeakyRelu, Sigmoid, Softplus, HardSigmoid, HardSwish, SiLU (Sigmoid + Mul), Add, Add / Sub / Mul / Div with a constant (a scalar or per channel), Concat, Slice and Split on the channels, MaxPool, AveragePool, GlobalAveragePool, Resize, GridSample, Softmax, Gemm and MatMul of [N][K] with constant weights, Reshape, Flatten, Squeeze, Unsqueeze, Transpose of axes of size 1, Identity, Shape, the BEV pool (Gather, Unsqueeze, Transpose, Mul, ScatterND or ScatterElements), PyTorch's nn.Linear over NHWC, and on constants Constant, Cast, Gather, Unsqueeze, Squeeze, Concat, Reshape, Flatten, Slice, ConstantOfShape, Add, Sub, Mul, Div";
 
 /// The float-graph tensor of input `k`, or an error naming it.
 pub fn act(node: &OnnxNode<'_>, inputs: &[Option<Val>], k: usize) -> Result<TensorId> {
@@ -74,6 +80,19 @@ pub fn emit(
     shape: Vec<usize>,
 ) -> Result<Val> {
     let out = node.output()?;
+    emit_as(ctx, node, out, op, inputs, shape).map(Val::Act)
+}
+
+/// Appends a float-graph node for `node` writing a new tensor named `out` (an ONNX output,
+/// or an inner value of a node lowered to several).
+pub fn emit_as(
+    ctx: &mut Ctx,
+    node: &OnnxNode<'_>,
+    out: &str,
+    op: Op,
+    inputs: Vec<TensorId>,
+    shape: Vec<usize>,
+) -> Result<TensorId> {
     let n = shape.iter().try_fold(1usize, |n, &d| n.checked_mul(d));
     if n.is_none_or(|n| n > crate::limits::MAX_ONNX_TENSOR_ELEMENTS) {
         return Err(node.error(format!(
@@ -93,7 +112,7 @@ pub fn emit(
         inputs,
         output: t,
     });
-    Ok(Val::Act(t))
+    Ok(t)
 }
 
 fn rank4(ctx: &Ctx, node: &OnnxNode<'_>, t: TensorId) -> Result<[usize; 4]> {
@@ -353,6 +372,18 @@ fn activation<'a>(
             node.only_attributes(&["alpha"])?;
             Activation::LeakyRelu(node.float("alpha", 0.01)?)
         }
+        "HardSigmoid" => {
+            node.only_attributes(&["alpha", "beta"])?;
+            let (alpha, beta) = (node.float("alpha", 0.2)?, node.float("beta", 0.5)?);
+            if !(alpha.is_finite() && beta.is_finite()) {
+                return Err(node.error("alpha and beta must be finite"));
+            }
+            Activation::HardSigmoid { alpha, beta }
+        }
+        "HardSwish" => {
+            node.only_attributes(&[])?;
+            Activation::HardSwish
+        }
         _ => {
             node.only_attributes(&[])?;
             let out = node.output()?;
@@ -383,8 +414,8 @@ fn mul(ctx: &mut Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Result<Val
             emit(ctx, node, Op::Act(Activation::Silu), vec![*x], shape)
         }
         (Some(Some(Val::Pattern(_))), _) | (_, Some(Some(Val::Pattern(_)))) => pattern::mul(ctx, node, inputs),
-        _ => Err(node.error(
-            "Mul is lowered as SiLU (x * Sigmoid(x)) and inside the BEV pool; a product with a constant or of two other tensors is not supported",
+        _ => channel_ops::with_constant(ctx, node, inputs)?.ok_or_else(|| node.error(
+            "Mul is lowered as SiLU (x * Sigmoid(x)), inside the BEV pool, and with a constant (a scalar or one value per channel); a product of two other tensors is not supported",
         )),
     }
 }
@@ -392,6 +423,9 @@ fn mul(ctx: &mut Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Result<Val
 fn add(ctx: &mut Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Result<Val> {
     if let Some(Some(Val::Pattern(_))) = inputs.first() {
         return pattern::linear_bias(node, inputs);
+    }
+    if let Some(v) = channel_ops::with_constant(ctx, node, inputs)? {
+        return Ok(v);
     }
     let (a, b) = (act(node, inputs, 0)?, act(node, inputs, 1)?);
     if ctx.shape(a) != ctx.shape(b) {
@@ -685,6 +719,60 @@ fn reshape(ctx: &mut Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Result
     emit(ctx, node, Op::Reshape, vec![x], dims)
 }
 
+/// Flatten, Squeeze, Unsqueeze, and a Transpose that moves only axes of size 1, on a tensor:
+/// a Reshape (the same elements in the same order).
+fn layout(ctx: &mut Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Result<Val> {
+    let x = act(node, inputs, 0)?;
+    let from = ctx.shape(x).to_vec();
+    let axes = || -> Result<Option<Vec<i64>>> {
+        match konst(node, inputs, 1, "the axes")? {
+            Some(c) => c.ints(node, "axes").map(Some),
+            None => node.ints("axes"),
+        }
+    };
+    let dims = match node.op() {
+        "Flatten" => {
+            node.only_attributes(&["axis"])?;
+            let (a, r) = (node.int("axis", 1)?, from.len() as i64);
+            if a < -r || a > r {
+                return Err(node.error(format!("axis {a} is out of range for rank {r}")));
+            }
+            let ax = if a < 0 { a + r } else { a } as usize;
+            vec![from[..ax].iter().product(), from[ax..].iter().product()]
+        }
+        "Squeeze" => {
+            node.only_attributes(&["axes"])?;
+            squeeze_dims(node, &from, axes()?.as_deref())?
+        }
+        "Unsqueeze" => {
+            node.only_attributes(&["axes"])?;
+            let a = axes()?.ok_or_else(|| node.error("no axes"))?;
+            unsqueeze_dims(node, &from, &a)?
+        }
+        _ => {
+            node.only_attributes(&["perm"])?;
+            let r = from.len();
+            let perm: Vec<usize> = match node.ints("perm")? {
+                Some(p) => p.iter().map(|&a| axis(node, a, r)).collect::<Result<_>>()?,
+                None => (0..r).rev().collect(),
+            };
+            let mut seen = perm.clone();
+            seen.sort_unstable();
+            if seen != (0..r).collect::<Vec<_>>() {
+                return Err(node.error(format!("perm {perm:?} is not a permutation of {r} axes")));
+            }
+            let moved: Vec<usize> = perm.iter().copied().filter(|&a| from[a] != 1).collect();
+            if moved.windows(2).any(|w| w[0] > w[1]) {
+                return Err(node.error(format!(
+                    "perm {perm:?} of {from:?} reorders the data: Transpose is lowered only inside PyTorch's nn.Linear and the BEV pool forms, or moving axes of size 1"
+                )));
+            }
+            perm.iter().map(|&a| from[a]).collect()
+        }
+    };
+    emit(ctx, node, Op::Reshape, vec![x], dims)
+}
+
 fn shape_of(ctx: &Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Result<Val> {
     node.only_attributes(&["start", "end"])?;
     let x = act(node, inputs, 0)?;
@@ -713,7 +801,9 @@ pub fn lower<'a>(
         "Conv" => conv(ctx, node, inputs, false),
         "ConvTranspose" => conv(ctx, node, inputs, true),
         "BatchNormalization" => batch_norm(ctx, node, inputs),
-        "Relu" | "Sigmoid" | "LeakyRelu" | "Softplus" => activation(ctx, node, inputs, &readers),
+        "Relu" | "Sigmoid" | "LeakyRelu" | "Softplus" | "HardSigmoid" | "HardSwish" => {
+            activation(ctx, node, inputs, &readers)
+        }
         "Mul" => mul(ctx, node, inputs),
         "Add" => add(ctx, node, inputs),
         "Concat" => concat(ctx, node, inputs),
@@ -722,6 +812,25 @@ pub fn lower<'a>(
         "GridSample" => grid_sample(ctx, node, inputs),
         "Softmax" => softmax(ctx, node, inputs),
         "Reshape" => reshape(ctx, node, inputs),
+        "Sub" | "Div" => channel_ops::with_constant(ctx, node, inputs)?.ok_or_else(|| {
+            node.error(format!(
+                "{} is lowered with one input a constant (a scalar or one value per channel)",
+                node.op()
+            ))
+        }),
+        "Slice" => channel_ops::slice(ctx, node, inputs),
+        "Gemm" => channel_ops::gemm(ctx, node, inputs),
+        "MatMul" if matches!(inputs.first(), Some(Some(Val::Act(_)))) => {
+            channel_ops::matmul(ctx, node, inputs)
+        }
+        "Flatten" | "Squeeze" => layout(ctx, node, inputs),
+        "Unsqueeze" | "Transpose" if matches!(inputs.first(), Some(Some(Val::Act(_)))) => {
+            match (node.op(), node.ints("perm")?.as_deref()) {
+                // The NHWC view PyTorch's nn.Linear and the BEV pool start with.
+                ("Transpose", Some([0, 2, 3, 1])) => pattern::lower(ctx, node, inputs),
+                _ => layout(ctx, node, inputs),
+            }
+        }
         "Transpose" | "Gather" | "GatherND" | "Unsqueeze" | "ScatterND" | "ScatterElements"
         | "MatMul" | "Greater" | "Where" => pattern::lower(ctx, node, inputs),
         other => Err(node.error(format!(

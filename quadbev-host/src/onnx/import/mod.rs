@@ -22,6 +22,7 @@
 //! takes the stage its weight's or its own name starts with (`backbone.stem.0.weight`,
 //! `backbone.x` or `/backbone/x/Conv`), else the latest stage of its inputs.
 
+pub mod channel_ops;
 pub mod fold;
 pub mod lower;
 pub mod node;
@@ -375,6 +376,12 @@ fn visit(
             ))
         })?;
         inputs.push(Some(v));
+    }
+    if node.op() == "Split" && !custom && matches!(inputs.first(), Some(Some(Val::Act(_)))) {
+        for (name, v) in channel_ops::split(ctx, node, &inputs)? {
+            ctx.env.insert(name, v);
+        }
+        return Ok(());
     }
     let out = node.output()?;
     let consts: Option<Vec<Option<&Const>>> = inputs

@@ -7,7 +7,7 @@ use quadbev_core::kernels::concat::ConcatRequant;
 
 use super::{Lowering, Target};
 use crate::graph::{Activation, Node};
-use crate::quantize::lut::{build_lut, sigmoid, silu, softplus};
+use crate::quantize::lut::{build_lut, hard_sigmoid, hard_swish, sigmoid, silu, softplus};
 use crate::{Error, Result};
 
 /// Add: each input rescaled into a common 2^20 domain, then requantized.
@@ -30,7 +30,7 @@ pub(super) fn add(cx: &mut Lowering<'_>, n: &Node, to: Target) -> Result<()> {
     Ok(())
 }
 
-/// SiLU, LeakyReLU, sigmoid, softplus and an unfused ReLU: a 256-entry table from the input
+/// SiLU, LeakyReLU, sigmoid, softplus, hard sigmoid, hard swish and an unfused ReLU: a 256-entry table from the input
 /// codes to the output codes.
 pub(super) fn activation(cx: &mut Lowering<'_>, n: &Node, a: Activation, to: Target) -> Result<()> {
     let x = cx.input(n.inputs[0])?;
@@ -44,6 +44,10 @@ pub(super) fn activation(cx: &mut Lowering<'_>, n: &Node, a: Activation, to: Tar
         }
         Activation::Sigmoid => build_lut(sigmoid, qi, qo)?,
         Activation::Softplus => build_lut(softplus, qi, qo)?,
+        Activation::HardSigmoid { alpha, beta } => {
+            build_lut(|v| hard_sigmoid(v, alpha as f64, beta as f64), qi, qo)?
+        }
+        Activation::HardSwish => build_lut(hard_swish, qi, qo)?,
     };
     let y = cx.new_tensor(to.tensor)?;
     cx.b.lut(to.head, x, y, &table);

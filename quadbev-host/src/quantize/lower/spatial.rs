@@ -100,8 +100,31 @@ pub(super) fn softmax(cx: &mut Lowering<'_>, n: &Node, to: Target) -> Result<()>
 /// Reshape: no INT8 op. NHWC with channels innermost: `[1][z][k][h][w]` from
 /// `[1][z * k][h][w]` is the same bytes (channel z * k + class).
 pub(super) fn reshape(cx: &mut Lowering<'_>, n: &Node) -> Result<()> {
+    let (from, to) = (
+        &cx.g.tensors[n.inputs[0]].shape,
+        &cx.g.tensors[n.output].shape,
+    );
+    match (hwc_view(from), hwc_view(to)) {
+        (Some(a), Some(b)) if a == b => {}
+        _ => {
+            return Err(Error::invalid(format!(
+                "{}: reshape {from:?} -> {to:?} changes the batch or the H x W plane; the INT8 engine's HWC tensors alias a reshape only when it regroups the channels ([N][C][H][W] <-> [N][c1][c2]..[H][W], or [N][C] <-> [N][C][1][1])",
+                n.name
+            )))
+        }
+    }
     cx.tensor_of[n.output] = Some(cx.input(n.inputs[0])?);
     Ok(())
+}
+
+/// The `[N][C][H][W]` an INT8 HWC tensor holds a float shape as: `[N][C][H][W]` itself,
+/// `[N][c1]..[ck][H][W]` with `C = c1 .. ck`, or `[N][C]` as `[N][C][1][1]`.
+fn hwc_view(s: &[usize]) -> Option<[usize; 4]> {
+    match s {
+        [n, c] => Some([*n, *c, 1, 1]),
+        [n, mid @ .., h, w] if !mid.is_empty() => Some([*n, mid.iter().product(), *h, *w]),
+        _ => None,
+    }
 }
 
 /// BevPool: depth (softmaxed) and context into the BEV grid over the core-layout tables.
@@ -121,4 +144,25 @@ pub(super) fn bev_pool(cx: &mut Lowering<'_>, n: &Node, to: Target) -> Result<()
     let y = cx.new_tensor(to.tensor)?;
     cx.b.bev_pool(to.head, d, f, y, cx.tables, &p);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::hwc_view;
+
+    /// A reshape aliases its INT8 input exactly when both shapes are the same HWC tensor:
+    /// the channels regrouped (the occupancy head's `[1][z * k][h][w]` <-> `[1][z][k][h][w]`),
+    /// or `[N][C]` <-> `[N][C][1][1]`; a flatten of a plane or a change of H x W is not.
+    #[test]
+    fn only_channel_regroupings_alias() {
+        let same = |a: &[usize], b: &[usize]| hwc_view(a).is_some() && hwc_view(a) == hwc_view(b);
+        assert!(same(&[1, 24, 8, 8], &[1, 4, 6, 8, 8]));
+        assert!(same(&[2, 16], &[2, 16, 1, 1]));
+        assert!(same(&[1, 16, 1, 1], &[1, 16]));
+        assert!(!same(&[1, 4, 2, 2], &[1, 16]));
+        assert!(!same(&[1, 4, 2, 2], &[1, 4, 4, 1]));
+        assert!(!same(&[1, 4, 2, 2], &[4, 1, 2, 2]));
+        assert_eq!(hwc_view(&[16]), None);
+        assert_eq!(hwc_view(&[1, 4, 4]), None);
+    }
 }
