@@ -123,6 +123,7 @@ const EXPECTED_PASS: &[&str] = &[
     "test_reshape_zero_dim",
     "test_reshape_zero_dim_opset18",
     "test_resize_upsample_scales_linear_align_corners_opset18",
+    "test_resize_upsample_scales_linear_opset18",
     "test_sigmoid",
     "test_sigmoid_example",
     "test_softplus_example_opset18",

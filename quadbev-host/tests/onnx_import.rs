@@ -1219,3 +1219,37 @@ fn constants_slices_splits_hard_activations_and_gemm_lower_onto_convs_and_linear
     );
     assert!(e.contains("reorders the data"), "{e}");
 }
+
+/// PyTorch's default bilinear `interpolate(scale_factor=2, align_corners=False)` exports as
+/// Resize linear with `pytorch_half_pixel` (ONNX's `half_pixel` the same at a factor >= 2):
+/// the engine's half-pixel Upsample, the last pixel repeated at the edge.
+#[test]
+fn half_pixel_bilinear_resize_imports_as_the_half_pixel_upsample() {
+    for ctm in ["half_pixel", "pytorch_half_pixel"] {
+        let bytes = model(
+            vec![node(
+                "Resize",
+                "up",
+                &["x", "", "scales"],
+                &["y"],
+                vec![
+                    attr("mode", Attr::Str("linear")),
+                    attr("coordinate_transformation_mode", Attr::Str(ctm)),
+                ],
+            )],
+            vec![tensor_f32("scales", &[4], &[1.0, 1.0, 2.0, 2.0])],
+            &[("x", &[1, 1, 1, 2])],
+            &[("y", &[1, 1, 2, 4])],
+            17,
+        );
+        let (imp, y) = run1(&bytes, vec![0.0, 4.0]);
+        assert!(matches!(
+            imp.graph.nodes[0].op,
+            Op::Upsample {
+                scale: 2,
+                mode: quadbev_host::graph::UpsampleMode::Bilinear
+            }
+        ));
+        assert_eq!(y, [0.0, 1.0, 3.0, 4.0, 0.0, 1.0, 3.0, 4.0], "{ctm}");
+    }
+}

@@ -106,6 +106,9 @@ pub enum UpsampleMode {
     Nearest,
     /// Bilinear with align_corners=True (FPN_LSS).
     BilinearAlignCorners,
+    /// Bilinear with align_corners=False (PyTorch's default, ONNX `half_pixel` /
+    /// `pytorch_half_pixel`): source `max(0, (o + 0.5) / s - 0.5)`, the last pixel repeated.
+    Bilinear,
 }
 
 /// Element-wise activation.

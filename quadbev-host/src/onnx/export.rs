@@ -182,6 +182,13 @@ pub fn export(graph: &Graph, weights: &Weights, tables: &PoolTables) -> Result<V
                         attr("mode", Attr::Str("linear")),
                         attr("coordinate_transformation_mode", Attr::Str("align_corners")),
                     ],
+                    UpsampleMode::Bilinear => vec![
+                        attr("mode", Attr::Str("linear")),
+                        attr(
+                            "coordinate_transformation_mode",
+                            Attr::Str("pytorch_half_pixel"),
+                        ),
+                    ],
                     UpsampleMode::Nearest => vec![
                         attr("mode", Attr::Str("nearest")),
                         attr("coordinate_transformation_mode", Attr::Str("asymmetric")),

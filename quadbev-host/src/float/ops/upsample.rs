@@ -1,5 +1,6 @@
-//! f32 upsampling of `[n][c][h][w]` by an integer factor: nearest (source floor(o / s)) or
-//! bilinear with align_corners=True (source o * (h - 1) / (ho - 1)).
+//! f32 upsampling of `[n][c][h][w]` by an integer factor: nearest (source floor(o / s)),
+//! bilinear with align_corners=True (source o * (h - 1) / (ho - 1)) or False (source
+//! max(0, (o + 0.5) / s - 0.5), the neighbour clamped to the last pixel).
 
 use crate::graph::UpsampleMode;
 use crate::{Error, Result};
@@ -27,6 +28,12 @@ pub fn upsample(
                     return (0, 0, 0.0);
                 }
                 let src = o as f64 * (n - 1) as f64 / (no - 1) as f64;
+                let i0 = (src.floor() as usize).min(n - 1);
+                let i1 = (i0 + 1).min(n - 1);
+                (i0, i1, (src - i0 as f64) as f32)
+            }
+            UpsampleMode::Bilinear => {
+                let src = ((o as f64 + 0.5) / s as f64 - 0.5).max(0.0);
                 let i0 = (src.floor() as usize).min(n - 1);
                 let i1 = (i0 + 1).min(n - 1);
                 (i0, i1, (src - i0 as f64) as f32)
@@ -72,5 +79,10 @@ mod tests {
         .unwrap();
         assert_eq!((y[0], y[3], y[12], y[15]), (1.0, 2.0, 3.0, 4.0));
         assert!((y[5] - (1.0 + 1.0 / 3.0 + 2.0 / 3.0)).abs() < 1e-6);
+        // Half-pixel, 1 x 2 -> 2 x 4 along x: sources max(0, -0.25), 0.25, 0.75, 1.25 -> 0,
+        // 0.25, 0.75 and the last pixel repeated: 0, 1, 3, 4 (PyTorch's
+        // interpolate(scale_factor=2, mode="bilinear") of [0, 4]).
+        let y = upsample(&[0.0, 4.0], 1, 1, 2, 2, UpsampleMode::Bilinear).unwrap();
+        assert_eq!(y, vec![0.0, 1.0, 3.0, 4.0, 0.0, 1.0, 3.0, 4.0]);
     }
 }

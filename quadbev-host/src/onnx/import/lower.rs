@@ -12,7 +12,7 @@
 //! | MaxPool | MaxPool | square kernel, one stride and pad (smaller than the kernel), dilation 1, `ceil_mode` 0 |
 //! | AveragePool | AvgPool | as MaxPool; padding not counted (`count_include_pad` 0, or no padding) |
 //! | GlobalAveragePool | AvgPool | square inputs |
-//! | Resize | Upsample | one integer factor on H and W (integer `scales`, or `sizes`); `nearest` with `asymmetric` + `floor`, or `half_pixel` / `pytorch_half_pixel` with a `round_prefer_*` mode (the same source pixels at an integer factor); `linear` with `align_corners` |
+//! | Resize | Upsample | one integer factor on H and W (integer `scales`, or `sizes`); `nearest` with `asymmetric` + `floor`, or `half_pixel` / `pytorch_half_pixel` with a `round_prefer_*` mode (the same source pixels at an integer factor); `linear` with `align_corners`, `half_pixel` or `pytorch_half_pixel` (PyTorch align_corners=True / False) |
 //! | GridSample | GridSample | bilinear, zeros padding; the grid a tensor or a constant |
 //! | Softmax | Softmax | axis 1 of a 4-D tensor |
 //! | Reshape | Reshape | `allowzero` 0, or 1 with no 0 in the shape (the same) |
@@ -622,9 +622,10 @@ fn resize(ctx: &mut Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Result<
         ("nearest", "asymmetric", "floor") => UpsampleMode::Nearest,
         ("nearest", "half_pixel" | "pytorch_half_pixel", "round_prefer_floor" | "round_prefer_ceil") => UpsampleMode::Nearest,
         ("linear", "align_corners", _) => UpsampleMode::BilinearAlignCorners,
+        ("linear", "half_pixel" | "pytorch_half_pixel", _) => UpsampleMode::Bilinear,
         _ => {
             return Err(node.error(format!(
-                "mode {mode} with coordinate_transformation_mode {ctm} (nearest_mode {nearest}) is not supported: nearest (asymmetric + floor, or half_pixel + round_prefer_*), or linear with align_corners (PyTorch align_corners=True)"
+                "mode {mode} with coordinate_transformation_mode {ctm} (nearest_mode {nearest}) is not supported: nearest (asymmetric + floor, or half_pixel + round_prefer_*), or linear with align_corners (PyTorch align_corners=True) or half_pixel / pytorch_half_pixel (align_corners=False)"
             )))
         }
     };

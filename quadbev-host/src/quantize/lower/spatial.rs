@@ -36,7 +36,7 @@ pub(super) fn pool(
     Ok(())
 }
 
-/// Upsample by `scale` in H and W, nearest or bilinear with aligned corners.
+/// Upsample by `scale` in H and W, nearest or bilinear (aligned corners or half-pixel).
 pub(super) fn upsample(
     cx: &mut Lowering<'_>,
     n: &Node,
@@ -49,6 +49,7 @@ pub(super) fn upsample(
     let (bilinear, ac) = match mode {
         UpsampleMode::Nearest => (false, false),
         UpsampleMode::BilinearAlignCorners => (true, true),
+        UpsampleMode::Bilinear => (true, false),
     };
     cx.b.upsample(to.head, x, y, (scale, scale), bilinear, ac);
     Ok(())
