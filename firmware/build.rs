@@ -1,6 +1,7 @@
 //! Reads the case directory from `QUADBEV_FW_CASE` (written by
 //! `quadbev_host::firmware_case::FirmwareCase::write_dir`), hands it to the crate as
-//! `QUADBEV_FW_CASE_DIR`, and writes the linker's `memory.x` for QEMU's `mps2-an500`.
+//! `QUADBEV_FW_CASE_DIR`, and writes the linker's `memory.x` for QEMU's `mps2-an500` (or, for
+//! `aarch64-unknown-none`, the whole linker script `a64.ld` for QEMU's `virt` board).
 
 use std::env;
 use std::fs;
@@ -50,6 +51,11 @@ fn main() {
     }
     println!("cargo:rustc-env=QUADBEV_FW_CASE_DIR={}", dir.display());
     let gen = fs::read_to_string(dir.join("generated.rs")).expect("read generated.rs");
+    let out = PathBuf::from(env::var_os("OUT_DIR").expect("OUT_DIR"));
+    if env::var("CARGO_CFG_TARGET_ARCH").as_deref() == Ok("aarch64") {
+        a64_link(&out);
+        return;
+    }
     // SSRAM2/3 (4 MiB at 0x2000_0000) holds .data, .bss and the stack; a larger arena goes to
     // PSRAM. SSRAM1 (4 MiB at 0) holds code and rodata; large frames go to PSRAM.
     // `QUADBEV_FW_PSRAM=1` forces both into PSRAM (to test that placement on a small case).
@@ -64,7 +70,6 @@ fn main() {
     if force || rodata > 3 << 20 {
         println!("cargo:rustc-cfg=quadbev_frames_psram");
     }
-    let out = PathBuf::from(env::var_os("OUT_DIR").expect("OUT_DIR"));
     fs::write(
         out.join("memory.x"),
         "MEMORY\n{\n  FLASH : ORIGIN = 0x00000000, LENGTH = 4M\n  \
@@ -79,4 +84,27 @@ fn main() {
     if env::var_os("CARGO_FEATURE_DEFMT").is_some() {
         println!("cargo:rustc-link-arg=-Tdefmt.x");
     }
+}
+
+/// The linker script of the bare-metal AArch64 image for QEMU's `virt` (RAM from
+/// 0x4000_0000; the image from 0x4008_0000, after the device tree QEMU writes at the base of
+/// RAM): code (`_start` first), read-only data (blob and frames), data, `.bss` (the arena),
+/// then a 1 MiB stack.
+fn a64_link(out: &std::path::Path) {
+    if env::var_os("CARGO_FEATURE_DEFMT").is_some() {
+        panic!("the defmt feature is for the Cortex-M7 firmware only");
+    }
+    fs::write(
+        out.join("a64.ld"),
+        "ENTRY(_start)\nMEMORY\n{\n  RAM : ORIGIN = 0x40080000, LENGTH = 511M\n}\nSECTIONS\n{\n  \
+         .text : ALIGN(16) { KEEP(*(.text.boot)) *(.text.vectors) *(.text .text.*) } > RAM\n  \
+         .rodata : ALIGN(64) { *(.rodata .rodata.*) } > RAM\n  \
+         .data : ALIGN(64) { *(.data .data.*) } > RAM\n  \
+         .bss (NOLOAD) : ALIGN(64) { __bss_start = .; *(.bss .bss.*) *(COMMON) . = ALIGN(16); __bss_end = .; } > RAM\n  \
+         .stack (NOLOAD) : ALIGN(16) { __stack_bottom = .; . += 0x100000; __stack_top = .; } > RAM\n  \
+         /DISCARD/ : { *(.eh_frame*) }\n}\n",
+    )
+    .expect("write a64.ld");
+    println!("cargo:rustc-link-search={}", out.display());
+    println!("cargo:rustc-link-arg=-Ta64.ld");
 }

@@ -59,10 +59,26 @@ fn require_qemu() {
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn build_firmware(case_dir: &Path, target_dir: &Path, defmt: bool) {
+    build_firmware_for(case_dir, target_dir, None, defmt);
+}
+
+/// Builds the firmware for the Cortex-M7 (`target` None: every binary) or for
+/// `aarch64-unknown-none` (`Some(rustflags)`, e.g. `-C target-feature=+dotprod`: the
+/// static-arena binary).
+fn build_firmware_for(case_dir: &Path, target_dir: &Path, a64: Option<&str>, defmt: bool) {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let mut cmd = Command::new(cargo);
     cmd.current_dir(root().join("firmware"))
-        .args(["build", "--release", "--bins"]);
+        .args(["build", "--release"]);
+    match a64 {
+        None => {
+            cmd.arg("--bins");
+        }
+        Some(flags) => {
+            cmd.args(["--target", "aarch64-unknown-none", "--bin", "quadbev-fw"])
+                .env("CARGO_TARGET_AARCH64_UNKNOWN_NONE_RUSTFLAGS", flags);
+        }
+    }
     if defmt {
         cmd.args(["--features", "defmt"]).env("DEFMT_LOG", "info");
     }
@@ -77,19 +93,40 @@ fn build_firmware(case_dir: &Path, target_dir: &Path, defmt: bool) {
     assert!(status.success(), "firmware build failed");
 }
 
+/// A QEMU board: the emulator and its machine arguments.
+struct Board {
+    qemu: &'static str,
+    machine: &'static [&'static str],
+}
+
+/// The Cortex-M7 of `mps2-an500`.
+const M7: Board = Board {
+    qemu: QEMU,
+    machine: &["-cpu", "cortex-m7", "-machine", "mps2-an500"],
+};
+
 /// Runs `elf` under QEMU; returns its stdout lines (exit code 0 required).
 fn run_qemu(elf: &Path, icount: bool) -> Vec<String> {
-    let stdout = String::from_utf8_lossy(&run_qemu_raw(elf, icount)).into_owned();
+    run_on(&M7, elf, icount)
+}
+
+/// Runs `elf` on `board`; returns its stdout lines (exit code 0 required).
+fn run_on(board: &Board, elf: &Path, icount: bool) -> Vec<String> {
+    let stdout = String::from_utf8_lossy(&run_raw_on(board, elf, icount)).into_owned();
     stdout.lines().map(str::to_owned).collect()
 }
 
 /// Runs `elf` under QEMU; returns its raw stdout (exit code 0 required).
 fn run_qemu_raw(elf: &Path, icount: bool) -> Vec<u8> {
-    let (code, stdout, stderr) = run_qemu_status(elf, icount);
+    run_raw_on(&M7, elf, icount)
+}
+
+fn run_raw_on(board: &Board, elf: &Path, icount: bool) -> Vec<u8> {
+    let (code, stdout, stderr) = run_status_on(board, elf, icount);
     assert!(
         code == Some(0),
         "{} exited with {code:?} (124 = timeout after {QEMU_TIMEOUT_S} s; 2 engine error, 3 \
-         HardFault, 4 allocation after start-up, 101 panic)\nstdout:\n{}\nstderr:\n{stderr}",
+         HardFault or exception, 4 allocation after start-up, 101 panic)\nstdout:\n{}\nstderr:\n{stderr}",
         elf.display(),
         String::from_utf8_lossy(&stdout),
     );
@@ -98,21 +135,24 @@ fn run_qemu_raw(elf: &Path, icount: bool) -> Vec<u8> {
 
 /// Runs `elf` under QEMU: exit code, stdout, stderr.
 fn run_qemu_status(elf: &Path, icount: bool) -> (Option<i32>, Vec<u8>, String) {
+    run_status_on(&M7, elf, icount)
+}
+
+fn run_status_on(board: &Board, elf: &Path, icount: bool) -> (Option<i32>, Vec<u8>, String) {
     let mut cmd = Command::new("timeout");
-    cmd.arg(QEMU_TIMEOUT_S.to_string()).arg(QEMU).args([
-        "-cpu",
-        "cortex-m7",
-        "-machine",
-        "mps2-an500",
-        "-display",
-        "none",
-        "-serial",
-        "none",
-        "-monitor",
-        "none",
-        "-semihosting-config",
-        "enable=on,target=native",
-    ]);
+    cmd.arg(QEMU_TIMEOUT_S.to_string())
+        .arg(board.qemu)
+        .args(board.machine)
+        .args([
+            "-display",
+            "none",
+            "-serial",
+            "none",
+            "-monitor",
+            "none",
+            "-semihosting-config",
+            "enable=on,target=native",
+        ]);
     if icount {
         cmd.args(["-icount", "shift=0"]);
     }
@@ -121,7 +161,7 @@ fn run_qemu_status(elf: &Path, icount: bool) -> (Option<i32>, Vec<u8>, String) {
         .arg(elf)
         .stdin(Stdio::null())
         .output()
-        .expect("run qemu-system-arm under timeout");
+        .unwrap_or_else(|e| panic!("run {} under timeout: {e}", board.qemu));
     (
         out.status.code(),
         out.stdout,
@@ -553,4 +593,84 @@ fn firmware_loads_and_runs_a_blob_at_the_format_limits() {
         case.blob.len(),
         field(&s, "total_ticks") * INSTRUCTIONS_PER_TICK / (want.len() as u64).max(1)
     );
+}
+
+/// The Cortex-A boards of QEMU's `virt`: an Armv8.0 Cortex-A53 and an Armv8.2 Cortex-A76
+/// (dot product).
+const A53: Board = Board {
+    qemu: "qemu-system-aarch64",
+    machine: &["-M", "virt", "-cpu", "cortex-a53", "-m", "512M"],
+};
+const A76: Board = Board {
+    qemu: "qemu-system-aarch64",
+    machine: &["-M", "virt", "-cpu", "cortex-a76", "-m", "512M"],
+};
+
+/// Instructions per generic-timer tick under `-icount shift=0` on `virt` (1 ns per
+/// instruction, `CNTFRQ_EL0` 62.5 MHz).
+const A64_INSTRUCTIONS_PER_TICK: u64 = 16;
+
+/// The same firmware bare metal on a Cortex-A (`aarch64-unknown-none`, QEMU `virt` at EL1,
+/// MMU and caches on over an identity map: `firmware/src/entry/aarch64.rs`): the tiny case's
+/// every frame report equal to the host engine's, with the Armv8.0 NEON kernels on a
+/// Cortex-A53 and with the dot-product kernels (`+dotprod`) on a Cortex-A76. Prints the
+/// instructions per frame of each (QEMU instruction counts, not cycles).
+#[test]
+#[ignore = "builds the firmware for aarch64 twice (minutes cold); CI runs it with --release --ignored"]
+fn bare_metal_cortex_a_firmware_is_bit_exact_with_the_host() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let ok = Command::new(A53.qemu)
+        .arg("--version")
+        .stdout(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        ok,
+        "`qemu-system-aarch64` not found (Debian: part of `qemu-system-arm`) or the target is \
+         missing (`rustup target add aarch64-unknown-none`); CI's .ci/run installs both"
+    );
+    let (case, want, case_dir) = prepare();
+    for (board, flags, dir, kernel) in [
+        // `-strict-align` as firmware/.cargo/config.toml (the image runs with the MMU on).
+        (
+            &A53,
+            "-C target-feature=-strict-align",
+            "firmware-a64",
+            "aarch64_neon",
+        ),
+        (
+            &A76,
+            "-C target-feature=-strict-align,+dotprod",
+            "firmware-a64-dotprod",
+            "aarch64_dotprod",
+        ),
+    ] {
+        let fw_target = root().join("target").join(dir);
+        build_firmware_for(&case_dir, &fw_target, Some(flags), false);
+        let elf = fw_target
+            .join("aarch64-unknown-none")
+            .join("release")
+            .join("quadbev-fw");
+        let lines = run_on(board, &elf, true);
+        compare(kernel, &reports(&lines), &want);
+        let ops = fields(&lines, "op_ticks");
+        let conv = ops
+            .iter()
+            .find(|(k, _)| k == "conv")
+            .map(|(_, v)| v.as_str());
+        assert_eq!(
+            conv,
+            Some(kernel),
+            "{kernel}: the conv path the firmware took"
+        );
+        let s = fields(&lines, "summary");
+        println!(
+            "{} on {}: {} frames, {} instructions per frame, stack peak {} bytes",
+            case.name,
+            board.machine[3],
+            want.len(),
+            field(&s, "total_ticks") * A64_INSTRUCTIONS_PER_TICK / want.len().max(1) as u64,
+            field(&s, "stack_peak")
+        );
+    }
 }

@@ -2,7 +2,9 @@
 //! sizes from `QUADBEV_FW_CASE`), the warp grids of the history computed from the frames'
 //! ego poses, the round-robin schedule, the core's frame decoder (digests of the outputs of
 //! the heads that ran, their decode, each head's latest result, the report line), stack
-//! painting and the SysTick instruction clock.
+//! painting and the instruction clock (per architecture: `arch/cortex_m.rs` for the
+//! Cortex-M7 of `mps2-an500`, SysTick; `arch/aarch64.rs` for a Cortex-A of QEMU's `virt`, the
+//! generic timer).
 //!
 //! Nothing here knows the model: which output feeds which decoder and with which settings is
 //! the blob's Heads section (`quadbev_core::model::heads`), read and checked against the graph
@@ -13,10 +15,8 @@
 
 use core::fmt::Write;
 use core::mem::{align_of, size_of};
-use core::ptr::{addr_of, addr_of_mut};
-use core::sync::atomic::{AtomicU32, Ordering};
+use core::ptr::addr_of_mut;
 
-use cortex_m::peripheral::syst::SystClkSource;
 use memory_plan::{Placement, Tensor};
 use quadbev_core::bev::ego::{motion_grid_bytes, EgoPose};
 use quadbev_core::decode::det::Box3d;
@@ -164,96 +164,12 @@ pub fn schedule(k: u64) -> HeadMask {
     frame::round_robin_schedule(k)
 }
 
-// ---- stack painting ----
+// ---- stack painting and the instruction clock: per architecture ----
 
-const PAINT: u32 = 0x5A5A_A5A5;
-
-extern "C" {
-    /// End of `.bss` / `.uninit` (cortex-m-rt): the lowest address the stack may reach.
-    static __sheap: u32;
-    /// Initial stack pointer (cortex-m-rt): the top of the stack.
-    static _stack_start: u32;
-}
-
-fn stack_bounds() -> (usize, usize) {
-    // Only the addresses of the linker symbols are taken, never their values.
-    (addr_of!(__sheap) as usize, addr_of!(_stack_start) as usize)
-}
-
-/// Paints the free stack region (from the end of `.bss` to 256 bytes below the current stack
-/// pointer) with a pattern; [`stack_peak`] later finds the lowest word overwritten.
-#[inline(never)]
-pub fn paint_stack() {
-    let (lo, _) = stack_bounds();
-    let sp = cortex_m::register::msp::read() as usize;
-    let mut a = (lo + 3) & !3;
-    while a + 4 <= sp.saturating_sub(256) {
-        // Safety: [lo, sp - 256) is RAM between the end of .bss and the live stack: nothing
-        // else uses it (no heap in this region; the heap variant's heap is a .bss static).
-        unsafe { core::ptr::write_volatile(a as *mut u32, PAINT) };
-        a += 4;
-    }
-}
-
-/// Bytes of stack used at the deepest point since [`paint_stack`]: top of the stack minus the
-/// lowest overwritten word.
-pub fn stack_peak() -> usize {
-    let (lo, top) = stack_bounds();
-    let mut a = (lo + 3) & !3;
-    while a < top {
-        // Safety: reads of RAM between the end of .bss and the stack top.
-        let v = unsafe { core::ptr::read_volatile(a as *const u32) };
-        if v != PAINT {
-            break;
-        }
-        a += 4;
-    }
-    top - a
-}
-
-/// Bytes between the end of `.bss` and the top of the stack (the stack's room).
-pub fn stack_room() -> usize {
-    let (lo, top) = stack_bounds();
-    top - lo
-}
-
-// ---- SysTick clock: with `-icount shift=0` one tick on the core clock is a fixed number of
-// instructions (40 on mps2-an500 at 25 MHz), without it it follows host time. ----
-
-static SYSTICK_WRAPS: AtomicU32 = AtomicU32::new(0);
-const SYSTICK_RELOAD: u32 = 0x00FF_FFFF;
-
-/// Counts a SysTick wrap (call from the SysTick exception handler).
-pub fn systick_wrapped() {
-    SYSTICK_WRAPS.fetch_add(1, Ordering::Relaxed);
-}
-
-/// Starts SysTick on the core clock with the largest reload and its interrupt on.
-pub fn start_clock(mut syst: cortex_m::peripheral::SYST) {
-    syst.set_clock_source(SystClkSource::Core);
-    syst.set_reload(SYSTICK_RELOAD);
-    syst.clear_current();
-    syst.enable_interrupt();
-    syst.enable_counter();
-    // The cleared counter reads 0 until its first reload: wait for it, so that the first
-    // `ticks()` is not a full period off.
-    while cortex_m::peripheral::SYST::get_current() == 0 {}
-    // The SYST is kept running; dropping the handle does not stop it.
-}
-
-/// SysTick ticks since [`start_clock`].
-pub fn ticks() -> u64 {
-    loop {
-        let w0 = SYSTICK_WRAPS.load(Ordering::Relaxed);
-        let cur = cortex_m::peripheral::SYST::get_current();
-        let w1 = SYSTICK_WRAPS.load(Ordering::Relaxed);
-        // A wrap between the reads: read again.
-        if w0 == w1 {
-            let into = u64::from(SYSTICK_RELOAD - cur);
-            return u64::from(w0) * (u64::from(SYSTICK_RELOAD) + 1) + into;
-        }
-    }
-}
+#[cfg_attr(target_arch = "arm", path = "arch/cortex_m.rs")]
+#[cfg_attr(target_arch = "aarch64", path = "arch/aarch64.rs")]
+mod arch;
+pub use arch::*;
 
 // ---- the run ----
 
@@ -428,7 +344,7 @@ pub fn run(arena: &'static mut [i8]) -> Result<RunSummary, Error> {
                 let d = ticks() - op_t0;
                 *t += d;
                 // `QUADBEV_FW_OP_TICKS=1` at build time: one line per op run
-                // (`tools/m7_stage_insns.sh` sums them per stage).
+                // (`tools/stage_insns.sh` sums them per stage).
                 #[cfg(quadbev_fw_op_ticks)]
                 report!("op_tick frame={} step={} ticks={}", k, e.step, d);
             }
