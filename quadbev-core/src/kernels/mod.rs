@@ -125,6 +125,8 @@ pub(crate) mod conv_driver;
 pub mod conv_layout;
 pub mod fully_connected;
 pub mod lut;
+#[cfg(any(target_arch = "arm", target_arch = "aarch64"))]
+pub(crate) mod pointwise_depthwise;
 pub mod pool;
 pub mod portable;
 pub mod resample;

@@ -114,6 +114,9 @@ enum Kind {
     Depthwise,
     Grouped,
     Pointwise,
+    /// 1x1 depthwise without padding (the input normalisation), which the Cortex-M DSP and
+    /// NEON paths run as a table per channel.
+    DepthwiseAffine,
 }
 
 fn conv_case() -> impl Strategy<Value = ConvCase> {
@@ -122,7 +125,8 @@ fn conv_case() -> impl Strategy<Value = ConvCase> {
             Just(Kind::Standard),
             Just(Kind::Depthwise),
             Just(Kind::Grouped),
-            Just(Kind::Pointwise)
+            Just(Kind::Pointwise),
+            Just(Kind::DepthwiseAffine)
         ],
         any::<u64>(),
     )
@@ -130,12 +134,12 @@ fn conv_case() -> impl Strategy<Value = ConvCase> {
             let mut r = Rng::new(seed | 1);
             let mut pick = |lo: i64, hi: i64| r.range(lo, hi) as usize;
             let (kh, kw) = match kind {
-                Kind::Pointwise => (1, 1),
+                Kind::Pointwise | Kind::DepthwiseAffine => (1, 1),
                 _ => (pick(1, 4), pick(1, 4)),
             };
             let (groups, cin_g, cout_g) = match kind {
                 Kind::Standard => (1, pick(1, 12), pick(1, 24)),
-                Kind::Depthwise => (pick(1, 40), 1, 1),
+                Kind::Depthwise | Kind::DepthwiseAffine => (pick(1, 40), 1, 1),
                 Kind::Grouped => (pick(2, 4), pick(1, 6), pick(1, 12)),
                 Kind::Pointwise => (pick(1, 2), pick(1, 40), pick(1, 40)),
             };
@@ -143,11 +147,14 @@ fn conv_case() -> impl Strategy<Value = ConvCase> {
             let stride_w = pick(1, 3);
             let dilation_h = pick(1, 2);
             let dilation_w = pick(1, 2);
-            let padding = Padding {
-                top: pick(0, 2),
-                bottom: pick(0, 2),
-                left: pick(0, 2),
-                right: pick(0, 2),
+            let padding = match kind {
+                Kind::DepthwiseAffine => Padding::NONE,
+                _ => Padding {
+                    top: pick(0, 2),
+                    bottom: pick(0, 2),
+                    left: pick(0, 2),
+                    right: pick(0, 2),
+                },
             };
             let span_h = (kh - 1) * dilation_h + 1;
             let span_w = (kw - 1) * dilation_w + 1;

@@ -55,6 +55,19 @@ pub fn conv2d_neon(
     if !super::neon_available() {
         return Err(NO_NEON);
     }
+    if crate::kernels::pointwise_depthwise::fits(packed.geometry()) {
+        return crate::kernels::pointwise_depthwise::conv2d_depthwise_1x1(
+            input_shape,
+            input,
+            packed,
+            bias,
+            requant,
+            output_shape,
+            output,
+            scratch,
+            1,
+        );
+    }
     conv2d_with(
         &NEON,
         input_shape,

@@ -24,6 +24,7 @@ use crate::kernels::conv_driver::{
     conv2d_with, general_row, requant_scalar, Kernels, TileChannels,
 };
 use crate::kernels::conv_layout::{PackedConvWeights, Plan, OC_BLOCK, OC_TILE, PIX_TILE};
+use crate::kernels::pointwise_depthwise;
 use crate::kernels::portable::conv::tile_portable;
 use crate::kernels::{Nhwc, Requant};
 
@@ -68,8 +69,8 @@ pub(crate) fn conv2d_dsp(
     output: &mut [i8],
     scratch: &mut [i16],
 ) -> Result<()> {
-    if super::depthwise::pointwise_depthwise(packed.geometry()) {
-        return super::depthwise::conv2d_depthwise_1x1(
+    if pointwise_depthwise::fits(packed.geometry()) {
+        return pointwise_depthwise::conv2d_depthwise_1x1(
             input_shape,
             input,
             packed,
@@ -78,6 +79,7 @@ pub(crate) fn conv2d_dsp(
             output_shape,
             output,
             scratch,
+            2,
         );
     }
     conv2d_with(

@@ -6,21 +6,17 @@
 //! channel at a time in plain Rust with the same requantization.
 //!
 //! A 1x1 depthwise layer without padding (a per-channel affine map, e.g. the network's input
-//! normalisation) is a table per channel instead (`conv2d_depthwise_1x1`): its output is a
-//! function of the input byte alone, so the 256 outputs of each channel are computed once with
-//! the reference's own arithmetic and then looked up.
+//! normalisation) is a table per channel instead
+//! ([`crate::kernels::pointwise_depthwise`], shared with the NEON path).
 
 use core::arch::asm;
 
 use super::conv::ACC_PIX;
 use super::requant::{requant_column, ChannelQ, OutQ};
-use crate::error::{Error, Result};
-use crate::fixed_point::requantize;
 use crate::kernels::conv::ConvGeometry;
-use crate::kernels::conv_driver::{check_call, depthwise_row, Kernels};
+use crate::kernels::conv_driver::{depthwise_row, Kernels};
 use crate::kernels::conv_layout::Plan;
-use crate::kernels::conv_layout::{scratch_len, PackedConvWeights};
-use crate::kernels::{Nhwc, Requant};
+use crate::kernels::Requant;
 
 /// Accumulates the 3x3 taps of one output pixel for a channel pair: input words at `x +
 /// ky * rs + kx * cs` bytes, weight words `w[ky * 3 + kx]`.
@@ -185,91 +181,4 @@ pub(crate) fn depthwise_row_dsp(
         }
         c += 1;
     }
-}
-
-/// Whether `g` is a 1x1 depthwise layer without padding, which [`conv2d_depthwise_1x1`]
-/// runs.
-pub(crate) fn pointwise_depthwise(g: &ConvGeometry) -> bool {
-    let p = &g.params;
-    g.in_per_group == 1
-        && g.out_per_group == 1
-        && p.kernel_h == 1
-        && p.kernel_w == 1
-        && p.padding == crate::kernels::conv::Padding::NONE
-}
-
-/// A 1x1 depthwise layer without padding as one 256-entry table per channel: `out[c] =
-/// requantize((x - zp) * w[c] + bias[c])` for each of the 256 input bytes `x` (the
-/// reference's arithmetic, so the bytes are its bytes), then one lookup per element. The
-/// same checks and errors as the other paths (the conv scratch too, though it is not used).
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn conv2d_depthwise_1x1(
-    input_shape: Nhwc,
-    input: &[i8],
-    packed: &PackedConvWeights<'_>,
-    bias: Option<&[i32]>,
-    requant: &Requant<'_>,
-    output_shape: Nhwc,
-    output: &mut [i8],
-    scratch: &[i16],
-) -> Result<()> {
-    let (g, _) = check_call(
-        packed,
-        input_shape,
-        input,
-        bias,
-        requant,
-        output_shape,
-        output,
-    )?;
-    let min_len = scratch_len(&g, 1)?;
-    if scratch.len() < min_len {
-        return Err(Error::BufferLength {
-            what: "conv scratch",
-            expected: min_len,
-            actual: scratch.len(),
-        });
-    }
-    if !pointwise_depthwise(&g) {
-        return Err(Error::InvalidParameter("not a 1x1 depthwise layer"));
-    }
-    let p = &g.params;
-    let (ih, iw, c_n) = (g.input.h, g.input.w, g.input.c);
-    let (oh, ow) = (g.output.h, g.output.w);
-    let zp = p.input_zero_point;
-    // The DSP packing holds 2w per channel (`[tap][c]`, one tap).
-    let w = &packed.data[..c_n];
-    let mut table = [0i8; 256];
-    for c in 0..c_n {
-        let wc = (w[c] >> 1) as i32;
-        let b = bias.map_or(0, |b| b[c]);
-        for (v, t) in table.iter_mut().enumerate() {
-            // |(x - zp) * w| <= 32385 and |bias| <= 2^30: no overflow.
-            let acc = (v as i32 - 128 - zp) * wc + b;
-            *t = requantize(
-                acc,
-                requant.multipliers[c],
-                requant.rounding,
-                requant.output_zero_point,
-                requant.clamp.min,
-                requant.clamp.max,
-            );
-        }
-        for n in 0..g.input.n {
-            for oy in 0..oh {
-                let iy = oy * p.stride_h;
-                let src = &input[((n * ih + iy) * iw) * c_n..][..iw * c_n];
-                let dst = &mut output[((n * oh + oy) * ow) * c_n..][..ow * c_n];
-                let step = p.stride_w * c_n;
-                for (d, s) in dst[c..]
-                    .iter_mut()
-                    .step_by(c_n)
-                    .zip(src[c..].iter().step_by(step))
-                {
-                    *d = table[(*s as i32 + 128) as usize];
-                }
-            }
-        }
-    }
-    Ok(())
 }

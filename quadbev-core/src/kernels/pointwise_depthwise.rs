@@ -1,0 +1,102 @@
+//! A 1x1 depthwise layer without padding (a per-channel affine map: the network's input
+//! normalisation) as a table per channel: its output is a function of the input byte alone,
+//! so the 256 outputs of each channel are computed once with the reference's own arithmetic
+//! and then looked up. The Cortex-M DSP and the AArch64 NEON conv paths take it for such
+//! layers (their 16- or 2-channel depthwise rows waste most of their lanes on 3 channels).
+
+use crate::error::{Error, Result};
+use crate::fixed_point::requantize;
+use crate::kernels::conv::ConvGeometry;
+use crate::kernels::conv_driver::check_call;
+use crate::kernels::conv_layout::{scratch_len, PackedConvWeights};
+use crate::kernels::{Nhwc, Requant};
+
+/// Whether `g` is a 1x1 depthwise layer without padding, which [`conv2d_depthwise_1x1`]
+/// runs.
+pub(crate) fn fits(g: &ConvGeometry) -> bool {
+    let p = &g.params;
+    g.in_per_group == 1
+        && g.out_per_group == 1
+        && p.kernel_h == 1
+        && p.kernel_w == 1
+        && p.padding == crate::kernels::conv::Padding::NONE
+}
+
+/// A 1x1 depthwise layer without padding as one 256-entry table per channel: `out[c] =
+/// requantize((x - zp) * w[c] + bias[c])` for each of the 256 input bytes `x` (the
+/// reference's arithmetic, so the bytes are its bytes), then one lookup per element, on
+/// depthwise weights packed times `scale` (1: the `i16` paths; 2: the Cortex-M DSP one). The
+/// same checks and errors as the other paths (the conv scratch too, though it is not used).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn conv2d_depthwise_1x1(
+    input_shape: Nhwc,
+    input: &[i8],
+    packed: &PackedConvWeights<'_>,
+    bias: Option<&[i32]>,
+    requant: &Requant<'_>,
+    output_shape: Nhwc,
+    output: &mut [i8],
+    scratch: &[i16],
+    scale: i16,
+) -> Result<()> {
+    let (g, _) = check_call(
+        packed,
+        input_shape,
+        input,
+        bias,
+        requant,
+        output_shape,
+        output,
+    )?;
+    let min_len = scratch_len(&g, 1)?;
+    if scratch.len() < min_len {
+        return Err(Error::BufferLength {
+            what: "conv scratch",
+            expected: min_len,
+            actual: scratch.len(),
+        });
+    }
+    if !fits(&g) {
+        return Err(Error::InvalidParameter("not a 1x1 depthwise layer"));
+    }
+    let p = &g.params;
+    let (ih, iw, c_n) = (g.input.h, g.input.w, g.input.c);
+    let (oh, ow) = (g.output.h, g.output.w);
+    let zp = p.input_zero_point;
+    // The depthwise packing holds `scale * w` per channel (`[tap][c]`, one tap).
+    let w = &packed.data[..c_n];
+    let scale = scale.clamp(1, 2);
+    let mut table = [0i8; 256];
+    for c in 0..c_n {
+        let wc = i32::from(w[c] / scale);
+        let b = bias.map_or(0, |b| b[c]);
+        for (v, t) in table.iter_mut().enumerate() {
+            // |(x - zp) * w| <= 32385 and |bias| <= 2^30: no overflow.
+            let acc = (v as i32 - 128 - zp) * wc + b;
+            *t = requantize(
+                acc,
+                requant.multipliers[c],
+                requant.rounding,
+                requant.output_zero_point,
+                requant.clamp.min,
+                requant.clamp.max,
+            );
+        }
+        for n in 0..g.input.n {
+            for oy in 0..oh {
+                let iy = oy * p.stride_h;
+                let src = &input[((n * ih + iy) * iw) * c_n..][..iw * c_n];
+                let dst = &mut output[((n * oh + oy) * ow) * c_n..][..ow * c_n];
+                let step = p.stride_w * c_n;
+                for (d, s) in dst[c..]
+                    .iter_mut()
+                    .step_by(c_n)
+                    .zip(src[c..].iter().step_by(step))
+                {
+                    *d = table[(*s as i32 + 128) as usize];
+                }
+            }
+        }
+    }
+    Ok(())
+}
