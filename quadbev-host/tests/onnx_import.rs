@@ -1253,3 +1253,84 @@ fn half_pixel_bilinear_resize_imports_as_the_half_pixel_upsample() {
         assert_eq!(y, [0.0, 1.0, 3.0, 4.0, 0.0, 1.0, 3.0, 4.0], "{ctm}");
     }
 }
+
+/// The INT8 side of the new lowerings: the tiny export with one ReLU replaced by `Split` ->
+/// `HardSwish` / `HardSigmoid` -> `Concat` -> `Mul` by a per-channel constant imports (one
+/// pick conv per half, two tables, one depthwise conv), quantizes and validates against its
+/// float network: its worst head output SQNR stays within 6 dB of the unmodified model's
+/// (measured: 24.2 dB plain, 20.3 with them, the halved activations saturating differently;
+/// the HardSwish table built from the hard sigmoid instead gave 5.8).
+#[test]
+fn new_lowerings_quantize_and_track_their_float_outputs() {
+    let cfg = NetConfig::tiny();
+    let (m0, _) = tiny_export(9);
+    let mut m = m0.clone();
+    let g = m.graph.mut_or_insert_default();
+    let k = g.node.iter().position(|n| n.op_type == "Relu").unwrap();
+    let (x, y) = (g.node[k].input[0].clone(), g.node[k].output[0].clone());
+    let name = g.node[k].name.clone();
+    // The channels of the Relu's input, from the float graph of the plain import.
+    let plain = import(&encode(&m0).unwrap(), &cfg).unwrap();
+    let c = plain.graph.tensors[plain.graph.tensor_id(&y).unwrap()].shape[1];
+    let half = (c / 2) as i64;
+    let scale: Vec<f32> = (0..c).map(|i| 0.75 + 0.5 * (i % 3) as f32).collect();
+    let t = |s: &str| format!("{name}/{s}");
+    let nodes = vec![
+        node(
+            "Split",
+            &t("split"),
+            &[&x, &t("sizes")],
+            &[&t("a"), &t("b")],
+            vec![attr("axis", Attr::Int(1))],
+        ),
+        node("HardSwish", &t("hs"), &[&t("a")], &[&t("a2")], vec![]),
+        node(
+            "HardSigmoid",
+            &t("hg"),
+            &[&t("b")],
+            &[&t("b2")],
+            vec![attr("alpha", Attr::Float(1.0 / 6.0))],
+        ),
+        node(
+            "Concat",
+            &t("cat"),
+            &[&t("a2"), &t("b2")],
+            &[&t("ab")],
+            vec![attr("axis", Attr::Int(1))],
+        ),
+        node("Mul", &t("scale"), &[&t("ab"), &t("k")], &[&y], vec![]),
+    ];
+    g.node.splice(k..=k, nodes);
+    g.initializer
+        .push(tensor_i64(&t("sizes"), &[2], &[half, c as i64 - half]));
+    g.initializer
+        .push(tensor_f32(&t("k"), &[1, c, 1, 1], &scale));
+    let dir = temp_dir("onnx-import", "int8-new-ops");
+    let sqnr = |bytes: &[u8], file: &str| -> f64 {
+        let path = dir.join(file);
+        std::fs::write(&path, bytes).unwrap();
+        let mut r = Recipe::builtin(cfg.clone());
+        r.onnx_file = Some(path);
+        (r.calib_scenes, r.calib_frames) = (1, 2);
+        let net = r.float_net().unwrap();
+        let built = r.build(&net).unwrap();
+        let model = quadbev_host::int8::sim::HostModel::from_bytes(&built.blob).unwrap();
+        let frames = quadbev_host::frames::scene_frames(5, 2, &net.rig).unwrap();
+        let exec = Executor::new(&net.graph, &net.weights, &net.tables).unwrap();
+        quadbev_host::validate::run::validate(
+            &net.graph,
+            &exec,
+            &model,
+            &frames,
+            false,
+            &mut |_| Ok(()),
+        )
+        .unwrap()
+        .min_output_sqnr_db()
+    };
+    let base = sqnr(&encode(&m0).unwrap(), "plain.onnx");
+    let new = sqnr(&encode(&m).unwrap(), "new.onnx");
+    println!("worst head output SQNR: plain {base:.1} dB, with the new lowerings {new:.1} dB");
+    assert!(new.is_finite() && new >= base - 6.0, "{new} vs {base}");
+    std::fs::remove_dir_all(&dir).ok();
+}
