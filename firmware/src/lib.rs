@@ -169,7 +169,49 @@ pub fn schedule(k: u64) -> HeadMask {
 #[cfg_attr(target_arch = "arm", path = "arch/cortex_m.rs")]
 #[cfg_attr(target_arch = "aarch64", path = "arch/aarch64.rs")]
 mod arch;
-pub use arch::*;
+pub use arch::ticks;
+#[cfg(target_arch = "arm")]
+pub use arch::{start_clock, systick_wrapped};
+
+const PAINT: u32 = 0x5A5A_A5A5;
+
+/// Paints the free stack region (from its lowest address to 256 bytes below the current stack
+/// pointer) with a pattern; [`stack_peak`] later finds the lowest word overwritten.
+#[inline(never)]
+pub fn paint_stack() {
+    let (lo, _) = arch::stack_bounds();
+    let sp = arch::sp();
+    let mut a = (lo + 3) & !3;
+    while a + 4 <= sp.saturating_sub(256) {
+        // Safety: [lo, sp - 256) is the unused part of the stack region (on the M7 the RAM
+        // between the end of .bss and the live stack; no heap there, the heap variant's heap
+        // is a .bss static): nothing else uses it.
+        unsafe { core::ptr::write_volatile(a as *mut u32, PAINT) };
+        a += 4;
+    }
+}
+
+/// Bytes of stack used at the deepest point since [`paint_stack`]: top of the stack minus the
+/// lowest overwritten word.
+pub fn stack_peak() -> usize {
+    let (lo, top) = arch::stack_bounds();
+    let mut a = (lo + 3) & !3;
+    while a < top {
+        // Safety: reads of the stack region.
+        let v = unsafe { core::ptr::read_volatile(a as *const u32) };
+        if v != PAINT {
+            break;
+        }
+        a += 4;
+    }
+    top - a
+}
+
+/// Bytes of the stack region (the stack's room).
+pub fn stack_room() -> usize {
+    let (lo, top) = arch::stack_bounds();
+    top - lo
+}
 
 // ---- the run ----
 

@@ -1,12 +1,10 @@
-//! Cortex-M (`thumbv7em`, QEMU `mps2-an500`): stack painting between cortex-m-rt's end of
-//! `.bss` and its initial stack pointer, and the SysTick instruction clock.
+//! Cortex-M (`thumbv7em`, QEMU `mps2-an500`): the stack region (cortex-m-rt's end of `.bss` to
+//! its initial stack pointer) and the SysTick instruction clock.
 
 use core::ptr::addr_of;
 use core::sync::atomic::{AtomicU32, Ordering};
 
 use cortex_m::peripheral::syst::SystClkSource;
-
-const PAINT: u32 = 0x5A5A_A5A5;
 
 extern "C" {
     /// End of `.bss` / `.uninit` (cortex-m-rt): the lowest address the stack may reach.
@@ -15,46 +13,15 @@ extern "C" {
     static _stack_start: u32;
 }
 
-fn stack_bounds() -> (usize, usize) {
+/// The lowest address the stack may reach and its top.
+pub(crate) fn stack_bounds() -> (usize, usize) {
     // Only the addresses of the linker symbols are taken, never their values.
     (addr_of!(__sheap) as usize, addr_of!(_stack_start) as usize)
 }
 
-/// Paints the free stack region (from the end of `.bss` to 256 bytes below the current stack
-/// pointer) with a pattern; [`stack_peak`] later finds the lowest word overwritten.
-#[inline(never)]
-pub fn paint_stack() {
-    let (lo, _) = stack_bounds();
-    let sp = cortex_m::register::msp::read() as usize;
-    let mut a = (lo + 3) & !3;
-    while a + 4 <= sp.saturating_sub(256) {
-        // Safety: [lo, sp - 256) is RAM between the end of .bss and the live stack: nothing
-        // else uses it (no heap in this region; the heap variant's heap is a .bss static).
-        unsafe { core::ptr::write_volatile(a as *mut u32, PAINT) };
-        a += 4;
-    }
-}
-
-/// Bytes of stack used at the deepest point since [`paint_stack`]: top of the stack minus the
-/// lowest overwritten word.
-pub fn stack_peak() -> usize {
-    let (lo, top) = stack_bounds();
-    let mut a = (lo + 3) & !3;
-    while a < top {
-        // Safety: reads of RAM between the end of .bss and the stack top.
-        let v = unsafe { core::ptr::read_volatile(a as *const u32) };
-        if v != PAINT {
-            break;
-        }
-        a += 4;
-    }
-    top - a
-}
-
-/// Bytes between the end of `.bss` and the top of the stack (the stack's room).
-pub fn stack_room() -> usize {
-    let (lo, top) = stack_bounds();
-    top - lo
+/// The current stack pointer.
+pub(crate) fn sp() -> usize {
+    cortex_m::register::msp::read() as usize
 }
 
 // ---- SysTick clock: with `-icount shift=0` one tick on the core clock is a fixed number of
