@@ -1208,6 +1208,59 @@ fn constants_slices_splits_hard_activations_and_gemm_lower_onto_convs_and_linear
     assert!(e.contains("on the channel axis (1) only"), "{e}");
     let e = one(
         node(
+            "Split",
+            "sn",
+            &["x"],
+            &["y", "z"],
+            vec![
+                attr("axis", Attr::Int(1)),
+                attr("num_outputs", Attr::Int(1 << 40)),
+            ],
+        ),
+        vec![],
+        &[1, 2, 2, 2],
+    );
+    assert!(
+        e.contains("num_outputs must be the node's 2 outputs"),
+        "{e}"
+    );
+    // A channel axis of size 0 sliced backwards: an error, not a panic.
+    let b = model(
+        vec![node(
+            "Slice",
+            "s0",
+            &["x", "st", "en", "ax", "sp"],
+            &["y"],
+            vec![],
+        )],
+        vec![
+            tensor_i64("st", &[1], &[-1]),
+            tensor_i64("en", &[1], &[i64::MIN]),
+            tensor_i64("ax", &[1], &[1]),
+            tensor_i64("sp", &[1], &[-1]),
+        ],
+        &[("x", &[1, 0, 2, 2])],
+        &[("y", &[1, 0, 2, 2])],
+        17,
+    );
+    let e = import_graph(&b, &NetConfig::tiny())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("the slice is empty"), "{e}");
+    let e = one(
+        node(
+            "Transpose",
+            "t5",
+            &["x"],
+            &["y"],
+            vec![attr("perm", Attr::Ints(vec![0, 1, 3, 2, 0]))],
+        ),
+        vec![],
+        &[1, 4, 2, 2],
+    );
+    assert!(e.contains("perm of 5 axes for a tensor of rank 4"), "{e}");
+    let e = one(
+        node(
             "Transpose",
             "t",
             &["x"],

@@ -182,7 +182,18 @@ fn pick_channels(
     pick: &[usize],
 ) -> Result<Val> {
     let c = ctx.shape(x)[1];
-    let mut w = vec![0.0; pick.len() * c];
+    let len = pick
+        .len()
+        .checked_mul(c)
+        .filter(|&n| n <= crate::limits::MAX_ONNX_TENSOR_ELEMENTS)
+        .ok_or_else(|| {
+            node.error(format!(
+                "picking {} of {c} channels needs a weight of more than {} elements",
+                pick.len(),
+                crate::limits::MAX_ONNX_TENSOR_ELEMENTS
+            ))
+        })?;
+    let mut w = vec![0.0; len];
     for (o, &i) in pick.iter().enumerate() {
         w[o * c + i] = 1.0;
     }
@@ -205,9 +216,15 @@ fn slice_indices(
     end: i64,
     step: i64,
 ) -> Result<Vec<usize>> {
-    let n = dim as i64;
+    let n = i64::try_from(dim).map_err(|_| node.error(format!("axis of {dim} elements")))?;
     let norm = |v: i64| if v < 0 { v.saturating_add(n) } else { v };
     let mut out = Vec::new();
+    if step == 0 {
+        return Err(node.error("step 0"));
+    }
+    if n == 0 {
+        return Ok(out);
+    }
     if step > 0 {
         let (s, e) = (norm(start).clamp(0, n), norm(end).clamp(0, n));
         let mut i = s;
@@ -222,8 +239,6 @@ fn slice_indices(
             out.push(i as usize);
             i = i.saturating_add(step);
         }
-    } else {
-        return Err(node.error("step 0"));
     }
     Ok(out)
 }
@@ -290,8 +305,8 @@ pub fn split(
         None => {
             let parts = usize::try_from(node.int("num_outputs", n as i64)?)
                 .ok()
-                .filter(|&p| p > 0)
-                .ok_or_else(|| node.error("num_outputs must be positive"))?;
+                .filter(|&p| p == n && p > 0)
+                .ok_or_else(|| node.error(format!("num_outputs must be the node's {n} outputs")))?;
             // Opset 18: chunks of ceil(C / parts), the last one smaller.
             let chunk = c.div_ceil(parts);
             (0..parts)

@@ -754,6 +754,11 @@ fn layout(ctx: &mut Ctx, node: &OnnxNode<'_>, inputs: &[Option<Val>]) -> Result<
             node.only_attributes(&["perm"])?;
             let r = from.len();
             let perm: Vec<usize> = match node.ints("perm")? {
+                Some(p) if p.len() != r => {
+                    return Err(
+                        node.error(format!("perm of {} axes for a tensor of rank {r}", p.len()))
+                    )
+                }
                 Some(p) => p.iter().map(|&a| axis(node, a, r)).collect::<Result<_>>()?,
                 None => (0..r).rev().collect(),
             };
