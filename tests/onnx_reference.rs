@@ -102,14 +102,8 @@ fn check_model(
 
     let shape = |name: &str| g.tensors[g.tensor_id(name).unwrap()].shape.clone();
     // The file's names: those of the config's heads interface where it gives them.
-    let h = &cfg.heads;
-    let to_onnx: BTreeMap<&str, &str> = h
-        .inputs
-        .iter()
-        .chain(&h.outputs)
-        .map(|(onnx, engine)| (engine.as_str(), onnx.as_str()))
-        .collect();
-    let onnx_name = |n: &str| to_onnx.get(n).copied().unwrap_or(n).to_string();
+    let to_onnx = cfg.heads.onnx_names();
+    let onnx_name = |n: &str| to_onnx.get(n).map_or(n, String::as_str).to_string();
     let mut seq = Sequence::new();
     let mut frames = Vec::new();
     for f in 0..n_frames {

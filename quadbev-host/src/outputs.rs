@@ -214,6 +214,32 @@ fn core_grid(g: &GridSpec) -> BevGrid {
 /// CenterPoint's six nuScenes NMS groups as (first class, classes).
 const NUSCENES_GROUPS: [(u8, usize); 6] = [(0, 1), (1, 2), (3, 2), (5, 1), (6, 2), (8, 2)];
 
+/// The NMS groups of `classes` detection classes when the heads interface names none:
+/// CenterPoint's six nuScenes groups for 10 classes, else one group with the car radius.
+pub(crate) fn default_det_groups(classes: usize) -> Result<Vec<DetGroup>> {
+    if classes == 10 {
+        return Ok(NUSCENES_GROUPS
+            .iter()
+            .zip(det::NUSCENES_NMS_RADII)
+            .map(|(&(first_class, classes), nms_radius)| DetGroup {
+                first_class,
+                classes,
+                nms_radius,
+            })
+            .collect());
+    }
+    if classes == 0 || classes > 256 {
+        return Err(Error::invalid(format!(
+            "detection classes {classes} not in 1..=256"
+        )));
+    }
+    Ok(vec![DetGroup {
+        first_class: 0,
+        classes,
+        nms_radius: det::NUSCENES_NMS_RADII[0],
+    }])
+}
+
 impl DecodeSpec {
     /// The grids of `cfg` and its decoder settings: those of `cfg.heads`
     /// ([`crate::graph::heads`]), the defaults where it is silent (module doc for the groups).
@@ -234,28 +260,8 @@ impl DecodeSpec {
                 first += g.classes;
             }
             out
-        } else if cfg.det.classes == 10 {
-            NUSCENES_GROUPS
-                .iter()
-                .zip(det::NUSCENES_NMS_RADII)
-                .map(|(&(first_class, classes), nms_radius)| DetGroup {
-                    first_class,
-                    classes,
-                    nms_radius,
-                })
-                .collect()
         } else {
-            let classes = cfg.det.classes;
-            if classes == 0 || classes > 256 {
-                return Err(Error::invalid(format!(
-                    "detection classes {classes} not in 1..=256"
-                )));
-            }
-            vec![DetGroup {
-                first_class: 0,
-                classes,
-                nms_radius: det::NUSCENES_NMS_RADII[0],
-            }]
+            default_det_groups(cfg.det.classes)?
         };
         let det_defaults = det::DetConfig::default();
         let det = det::DetConfig {

@@ -166,6 +166,16 @@ impl HeadsSpec {
         self.outputs.get(name).map_or(name, String::as_str)
     }
 
+    /// The ONNX name of each engine name the interface renames (inputs and outputs): the
+    /// inverse of the `[inputs]` and `[outputs]` tables.
+    pub fn onnx_names(&self) -> BTreeMap<String, String> {
+        self.inputs
+            .iter()
+            .chain(&self.outputs)
+            .map(|(onnx, engine)| (engine.clone(), onnx.clone()))
+            .collect()
+    }
+
     /// Checks the names (bounded, no two ONNX names on one engine name) and the settings
     /// against `cfg`'s heads (every error names the key). Whether the engine names are the
     /// config's inputs and outputs is checked by the import, which knows the model's.
@@ -239,8 +249,8 @@ impl HeadsSpec {
                 }
                 gs.len()
             }
-            None if cfg.det.classes == 10 => 6,
-            None => 1,
+            // A class count without defaults is the decoder's error (DecodeSpec::from_config).
+            None => crate::outputs::default_det_groups(cfg.det.classes).map_or(1, |g| g.len()),
         };
         if let Some(m) = d.max_per_task {
             if m == 0 || m.saturating_mul(groups) > MAX_DECODED_BOXES {

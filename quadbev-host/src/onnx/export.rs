@@ -325,14 +325,7 @@ pub fn export(graph: &Graph, weights: &Weights, tables: &PoolTables) -> Result<V
             .push(value_info(tn(t), &graph.tensors[t].shape));
     }
     // The names of the config's heads interface: the file reads as the model it describes.
-    let h = &graph.config.heads;
-    let names: std::collections::BTreeMap<String, String> = h
-        .inputs
-        .iter()
-        .chain(&h.outputs)
-        .map(|(onnx, engine)| (engine.clone(), onnx.clone()))
-        .collect();
-    rename_values(&mut o.graph, &names)?;
+    rename_values(&mut o.graph, &graph.config.heads.onnx_names())?;
     let mut model = ModelProto::new();
     model.ir_version = IR_VERSION;
     model.producer_name = "quadbev".into();
