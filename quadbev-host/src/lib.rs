@@ -7,6 +7,7 @@ pub mod bev;
 pub mod blob;
 pub mod demo;
 pub mod error;
+pub mod eval;
 pub mod firmware_case;
 pub mod float;
 pub mod frames;

@@ -1,17 +1,34 @@
-//! Minimal `.npy` (format 1.0) writer and reader for little-endian f32 arrays: how the ONNX
-//! check hands inputs and reference outputs to `tools/onnx_check.py`.
+//! Minimal `.npy` (format 1.0) writer (f32 and u8) and reader (f32): how the ONNX check hands
+//! inputs and reference outputs to `tools/onnx_check.py`, and the training data's arrays.
 
 use crate::{Error, Result};
 
 /// The `.npy` bytes of an f32 array of `shape`.
 pub fn to_npy(shape: &[usize], data: &[f32]) -> Vec<u8> {
+    let mut out = npy_header("<f4", shape);
+    for v in data {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    out
+}
+
+/// The `.npy` bytes of a u8 array of `shape`.
+pub fn to_npy_u8(shape: &[usize], data: &[u8]) -> Vec<u8> {
+    let mut out = npy_header("|u1", shape);
+    out.extend_from_slice(data);
+    out
+}
+
+/// The magic, version and header of an array of `descr` and `shape`.
+fn npy_header(descr: &str, shape: &[usize]) -> Vec<u8> {
     let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
     let shape_txt = if dims.len() == 1 {
         format!("({},)", dims[0])
     } else {
         format!("({})", dims.join(", "))
     };
-    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': {shape_txt}, }}");
+    let mut header =
+        format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape_txt}, }}");
     // Magic (6) + version (2) + length (2) + header, padded with spaces and '\n' to 64 bytes.
     let total = (10 + header.len() + 1).div_ceil(64) * 64;
     while 10 + header.len() + 1 < total {
@@ -21,9 +38,6 @@ pub fn to_npy(shape: &[usize], data: &[f32]) -> Vec<u8> {
     let mut out = b"\x93NUMPY\x01\x00".to_vec();
     out.extend_from_slice(&(header.len() as u16).to_le_bytes());
     out.extend_from_slice(header.as_bytes());
-    for v in data {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
     out
 }
 

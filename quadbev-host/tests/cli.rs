@@ -37,6 +37,61 @@ fn info_json_is_only_json_with_totals_and_stages() {
     );
     let bp = &v["bev_pool"];
     assert!(bp["kept_points"].as_u64().unwrap() > 0 && bp["table_bytes"].as_u64().unwrap() > 0);
+    // The resolved config, for a trainer to read sizes from instead of typing them again.
+    let c = &v["config"];
+    assert_eq!(c["name"], "tiny");
+    assert_eq!(c["context_channels"], 16);
+    let cfg = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../tools/torch/configs/other.toml"
+    );
+    let o = quadbev(&["info", "--config", cfg, "--json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_ne!(o["config"], v["config"]);
+    assert_eq!(o["config"]["name"], o["name"]);
+}
+
+/// `dataset` writes the splits' scenes and dataset.json, or nothing at all.
+#[test]
+fn dataset_writes_every_split_or_nothing() {
+    let dir = common::temp_dir("cli", "dataset");
+    let out = dir.join("ds");
+    let os = out.to_str().unwrap();
+    let r = quadbev(&[
+        "dataset", "--train", "2", "--val", "1", "--test", "1", "--frames", "2", "--out", os,
+    ]);
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    assert!(
+        String::from_utf8_lossy(&r.stderr).contains("scene 4/4"),
+        "progress"
+    );
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("dataset.json")).unwrap()).unwrap();
+    assert_eq!(meta["splits"]["train"]["first_seed"], 100_000);
+    assert_eq!(meta["splits"]["test"]["scenes"], 1);
+    assert_eq!(meta["network"]["name"], "tiny");
+    assert_eq!(meta["rig"]["cameras"].as_array().unwrap().len(), 6);
+    for sd in ["train/100000", "train/100001", "val/20000", "test/30000"] {
+        let names = common::names(&out.join(sd));
+        assert_eq!(
+            names,
+            [
+                "depth.npy",
+                "frames.json",
+                "images.npy",
+                "map.npy",
+                "occ.npy"
+            ],
+            "{sd}"
+        );
+    }
+    let bad = dir.join("bad");
+    let r = quadbev(&["dataset", "--val", "20000", "--out", bad.to_str().unwrap()]);
+    assert!(!r.status.success());
+    assert!(String::from_utf8_lossy(&r.stderr).contains("split holds"));
+    assert!(!bad.exists(), "nothing written");
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]

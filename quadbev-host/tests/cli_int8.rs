@@ -427,3 +427,65 @@ fn quantize_writes_c_constants_for_a_dot_h_file() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `eval` scores float and INT8 against ground truth: every documented JSON key, the same
+/// numbers from a written blob as from the preset built in place (same recipe, same bytes),
+/// and bad scene ranges refused.
+#[test]
+fn eval_scores_float_and_int8_against_ground_truth() {
+    let dir = temp_dir("cli8", "eval");
+    let m = dir.join("m.qbev");
+    let ms = m.to_str().unwrap();
+    let args = ["--calib-scenes", "1", "--calib-frames", "2"];
+    let mut q = vec!["quantize", "--out", ms];
+    q.extend(args);
+    let out = quadbev(&q);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let scenes = ["--scenes", "30000..30002", "--frames", "2", "--json"];
+    let mut e = vec!["eval", "--model", ms];
+    e.extend(scenes);
+    let from_blob = json(&quadbev(&e));
+    let mut e = vec!["eval", "--preset", "tiny"];
+    e.extend(args);
+    e.extend(scenes);
+    let built = json(&quadbev(&e));
+    for side in ["float", "int8"] {
+        for key in ["det.map", "det.nds", "map.miou", "lane.f_score", "occ.miou"] {
+            let (task, metric) = key.split_once('.').unwrap();
+            let v = &from_blob[side][task][metric];
+            assert!(v.is_number() || v.is_null(), "{side}.{key}: {v}");
+            assert_eq!(*v, built[side][task][metric], "{side}.{key}");
+            assert!(
+                from_blob["difference"][key].is_number() || v.is_null(),
+                "{key}"
+            );
+        }
+        let classes = from_blob[side]["det"]["classes"].as_array().unwrap();
+        assert_eq!(classes.len(), 10);
+        assert_eq!(classes[0]["class"], "car");
+        assert!(classes[0]["gt"].as_u64().unwrap() > 0, "cars in two scenes");
+        assert_eq!(
+            from_blob[side]["map"]["layers"].as_array().unwrap().len(),
+            6
+        );
+        assert_eq!(
+            from_blob[side]["occ"]["classes"].as_array().unwrap().len(),
+            18
+        );
+    }
+    assert_eq!(from_blob["scenes"]["count"], 2);
+    assert!(from_blob["sqnr_db"]["heads"]["det"].is_number());
+    // The same ground truth and detections on both sides' counts.
+    assert_eq!(
+        from_blob["float"]["det"]["classes"][0]["gt"],
+        from_blob["int8"]["det"]["classes"][0]["gt"]
+    );
+    fails_with(&quadbev(&["eval", "--scenes", "9..3"]), "empty");
+    fails_with(&quadbev(&["eval", "--scenes", "0..20000"]), "scenes");
+    fails_with(&quadbev(&["eval", "--frames", "0"]), "frame");
+    std::fs::remove_dir_all(&dir).ok();
+}

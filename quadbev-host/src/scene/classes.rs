@@ -197,6 +197,9 @@ pub enum LaneKind {
     DoubleYellow,
 }
 
+/// Lane kind names, in class order ([`LaneKind::index`]).
+pub const LANE_KIND_NAMES: [&str; 3] = ["dashed_white", "solid_white", "double_yellow"];
+
 impl LaneKind {
     /// Class index for the lane head.
     pub fn index(self) -> usize {

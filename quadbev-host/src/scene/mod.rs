@@ -18,11 +18,13 @@
 //! Class lists and mappings: [`classes`].
 
 pub mod classes;
+pub mod dataset;
 pub mod gt;
 pub mod input;
 pub mod render;
 pub mod rng;
 pub mod road;
+pub mod splits;
 pub mod write;
 
 use image::RgbImage;
@@ -56,6 +58,27 @@ pub struct SceneConfig {
     pub box_range: f32,
     /// Lane polylines are clipped to this square.
     pub lane_range: f32,
+    /// Sun direction and exposure of the rendering.
+    pub lighting: Lighting,
+}
+
+/// How a scene is lit: faces are shaded by the sun direction, and every pixel's colour is
+/// scaled by the exposure (1: the colours as they are).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Lighting {
+    /// Unit direction towards the sun, world frame.
+    pub sun: [f64; 3],
+    /// Colour scale, > 0.
+    pub exposure: f32,
+}
+
+impl Default for Lighting {
+    fn default() -> Self {
+        Lighting {
+            sun: render::LIGHT,
+            exposure: 1.0,
+        }
+    }
 }
 
 impl Default for SceneConfig {
@@ -78,6 +101,66 @@ impl Default for SceneConfig {
             occ_grid: VoxelGrid::occ3d(),
             box_range: 51.2,
             lane_range: 50.0,
+            lighting: Lighting::default(),
+        }
+    }
+}
+
+impl SceneConfig {
+    /// The default scene content with `frames` frames and the ground truth on the network's
+    /// own grids: the map layers on its map head's grid, the occupancy on its occupancy head's
+    /// grid (`z_bins` layers), boxes and lanes within its BEV grid (the largest centred square
+    /// it holds). What `quadbev eval` and the training data compare the heads with.
+    pub fn for_network(cfg: &crate::graph::NetConfig, frames: usize) -> SceneConfig {
+        let b = &cfg.bev;
+        let half = [-b.x_min, b.x_max, -b.y_min, b.y_max]
+            .into_iter()
+            .fold(f32::INFINITY, f32::min)
+            .max(0.0);
+        let o = &cfg.occ.grid;
+        let z_bins = cfg.occ.z_bins.max(1);
+        SceneConfig {
+            frames,
+            map_grid: cfg.map.grid.bev_grid(),
+            occ_grid: VoxelGrid {
+                x_min: o.x_min,
+                y_min: o.y_min,
+                z_min: o.z_min,
+                cell_xy: o.cell,
+                cell_z: (o.z_max - o.z_min) / z_bins as f32,
+                nx: o.nx(),
+                ny: o.ny(),
+                nz: z_bins,
+            },
+            box_range: half,
+            lane_range: half,
+            ..SceneConfig::default()
+        }
+    }
+
+    /// [`SceneConfig::for_network`] with the content varied by `seed` (a stream of its own,
+    /// so the scene drawn from the same seed is still deterministic): 8 to 60 objects to place,
+    /// a curved road in 70 % of scenes, a carpark never, sometimes or always (chance 0, 0.5 or
+    /// 1), and the sun anywhere in azimuth at 15 to 75 degrees elevation with exposure 0.6 to
+    /// 1.25. What the training data and `quadbev eval` draw, so held-out scenes differ from
+    /// the training ones in more than the seed of one layout.
+    pub fn varied(seed: u64, cfg: &crate::graph::NetConfig, frames: usize) -> SceneConfig {
+        let mut r = SplitMix64::new(seed ^ 0x7a5c_e11e_d0c0_ffee);
+        let objects = r.range_usize(8, 61);
+        let curved = r.chance(0.7);
+        let carpark_chance = [0.0, 0.5, 1.0][r.below(3)];
+        let az = r.range_f64(0.0, 2.0 * std::f64::consts::PI);
+        let el = r.range_f64(15f64.to_radians(), 75f64.to_radians());
+        let exposure = r.range(0.6, 1.25);
+        SceneConfig {
+            objects,
+            curved,
+            carpark_chance,
+            lighting: Lighting {
+                sun: [el.cos() * az.cos(), el.cos() * az.sin(), el.sin()],
+                exposure,
+            },
+            ..SceneConfig::for_network(cfg, frames)
         }
     }
 }

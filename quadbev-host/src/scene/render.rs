@@ -37,12 +37,18 @@ pub const GROUND_NOISE: i32 = 6;
 /// Distance at which the fog reaches 1 - 1/e, metres.
 pub const FOG_DISTANCE: f64 = 400.0;
 
-/// Light direction (world, towards the light), normalized.
-const LIGHT: [f64; 3] = [0.371_390_68, 0.557_086_02, 0.742_781_35];
+/// Light direction of the default lighting (world, towards the light), normalized.
+pub const LIGHT: [f64; 3] = [0.371_390_68, 0.557_086_02, 0.742_781_35];
 
-/// The shaded colour of a face with world normal `n`: `colour * (0.55 + 0.45 max(0, n . L))`.
+/// The shaded colour of a face with world normal `n` under the default light.
 pub fn shade(colour: [u8; 3], n: [f64; 3]) -> [u8; 3] {
-    let d = (n[0] * LIGHT[0] + n[1] * LIGHT[1] + n[2] * LIGHT[2]).max(0.0);
+    shade_towards(colour, n, LIGHT)
+}
+
+/// The shaded colour of a face with world normal `n` lit from unit direction `light`:
+/// `colour * (0.55 + 0.45 max(0, n . light))`.
+pub fn shade_towards(colour: [u8; 3], n: [f64; 3], light: [f64; 3]) -> [u8; 3] {
+    let d = (n[0] * light[0] + n[1] * light[1] + n[2] * light[2]).max(0.0);
     let f = 0.55 + 0.45 * d;
     colour.map(|c| (c as f64 * f).round().min(255.0) as u8)
 }
@@ -181,39 +187,50 @@ fn cast_boxes(scene: &Scene, t: f64) -> Vec<CastBox> {
     v
 }
 
-/// The colour seen along world ray `o + t d` (`d` unit).
-fn trace(road: &Road, boxes: &[CastBox], o: [f64; 3], d: [f64; 3]) -> [u8; 3] {
-    let mut best: Option<(f64, [u8; 3])> = None;
+/// The colour seen along world ray `o + t d` (`d` unit) under `light`, and the distance `t`
+/// of the hit (`None`: the ray reaches the sky).
+fn trace(
+    road: &Road,
+    boxes: &[CastBox],
+    o: [f64; 3],
+    d: [f64; 3],
+    light: [f64; 3],
+) -> ([u8; 3], Option<f64>) {
+    let mut best: Option<(f64, [f64; 3], [u8; 3])> = None;
     for b in boxes {
         if let Some((t, n)) = b.hit(o, d) {
-            if best.is_none_or(|(bt, _)| t < bt) {
-                best = Some((t, shade(b.colour, n)));
+            if best.is_none_or(|(bt, _, _)| t < bt) {
+                best = Some((t, n, b.colour));
             }
         }
     }
     if d[2] < -1e-9 {
         let tg = -o[2] / d[2];
-        if best.is_none_or(|(bt, _)| tg < bt) {
+        if best.is_none_or(|(bt, _, _)| tg < bt) {
             let c = ground_colour(road, o[0] + tg * d[0], o[1] + tg * d[1]);
-            return fog(c, tg);
+            return (fog(c, tg), Some(tg));
         }
     }
     match best {
-        Some((t, c)) => fog(c, t),
-        None => {
-            let a = d[2].clamp(0.0, 1.0).sqrt();
-            let mut out = [0u8; 3];
-            for i in 0..3 {
-                out[i] =
-                    (SKY_HORIZON[i] as f64 * (1.0 - a) + SKY_ZENITH[i] as f64 * a).round() as u8;
-            }
-            out
-        }
+        Some((t, n, c)) => (fog(shade_towards(c, n, light), t), Some(t)),
+        None => (sky(d), None),
     }
 }
 
-/// Camera centre and ray direction (world, unit) through sensor pixel `(u, v)`.
-fn world_ray(cam: &Camera, pose: &EgoPose, u: f64, v: f64) -> ([f64; 3], [f64; 3]) {
+/// The sky gradient towards unit direction `d`.
+fn sky(d: [f64; 3]) -> [u8; 3] {
+    let a = d[2].clamp(0.0, 1.0).sqrt();
+    let mut out = [0u8; 3];
+    for i in 0..3 {
+        out[i] = (SKY_HORIZON[i] as f64 * (1.0 - a) + SKY_ZENITH[i] as f64 * a).round() as u8;
+    }
+    out
+}
+
+/// Camera centre and ray direction (world, unit) through sensor pixel `(u, v)`, and the length
+/// of the camera-frame ray `((u - cx) / fx, (v - cy) / fy, 1)`: a hit at distance `t` lies at
+/// depth `t / length` along the optical axis.
+fn world_ray(cam: &Camera, pose: &EgoPose, u: f64, v: f64) -> ([f64; 3], [f64; 3], f64) {
     let c = [
         ((u - cam.cx as f64) / cam.fx as f64) as f32,
         ((v - cam.cy as f64) / cam.fy as f64) as f32,
@@ -228,7 +245,7 @@ fn world_ray(cam: &Camera, pose: &EgoPose, u: f64, v: f64) -> ([f64; 3], [f64; 3
         de[2] / n,
     ];
     let (ox, oy) = pose.ego_to_world((cam.translation[0] as f64, cam.translation[1] as f64));
-    ([ox, oy, cam.translation[2] as f64], d)
+    ([ox, oy, cam.translation[2] as f64], d, n)
 }
 
 /// Which image a camera is rendered to.
@@ -248,6 +265,21 @@ pub fn render_camera(
     cam_index: usize,
     res: Resolution,
 ) -> Result<RgbImage> {
+    Ok(render_camera_depth(scene, i, rig, cam_index, res, false)?.0)
+}
+
+/// Renders camera `cam_index` of frame `i` and, with `depth`, its depth map: per pixel
+/// (row-major, the image's size) the depth in metres along the optical axis of the surface the
+/// pixel shows, 0 where it shows the sky. The same rays as the image: exactly what the pixel
+/// sees.
+pub fn render_camera_depth(
+    scene: &Scene,
+    i: usize,
+    rig: &Rig,
+    cam_index: usize,
+    res: Resolution,
+    depth: bool,
+) -> Result<(RgbImage, Vec<f32>)> {
     let pose = *scene
         .poses
         .get(i)
@@ -259,7 +291,7 @@ pub fn render_camera(
     let mut boxes = cast_boxes(scene, scene.time(i) as f64);
     // Cull boxes entirely behind the camera's image plane (sphere test against the optical
     // axis); they cannot be hit by any ray of this camera (all rays have positive camera z).
-    let (o, axis) = world_ray(cam, &pose, cam.cx as f64, cam.cy as f64);
+    let (o, axis, _) = world_ray(cam, &pose, cam.cx as f64, cam.cy as f64);
     boxes.retain(|b| {
         let (dx, dy, dz) = (b.centre.0 - o[0], b.centre.1 - o[1], b.half[2] - o[2]);
         dx * axis[0] + dy * axis[1] + dz * axis[2] > -b.radius
@@ -270,6 +302,13 @@ pub fn render_camera(
         Resolution::Sensor => (t.sensor_w, t.sensor_h),
     };
     let mut img = RgbImage::new(w, h);
+    let light = scene.config.lighting.sun;
+    let exposure = scene.config.lighting.exposure;
+    let mut depths = if depth {
+        vec![0f32; w as usize * h as usize]
+    } else {
+        Vec::new()
+    };
     for y in 0..h {
         for x in 0..w {
             let (u, v) = match res {
@@ -279,11 +318,18 @@ pub fn render_camera(
                 }
                 Resolution::Sensor => (x as f64 + 0.5, y as f64 + 0.5),
             };
-            let (o, d) = world_ray(cam, &pose, u, v);
-            img.put_pixel(x, y, Rgb(trace(&scene.road, &boxes, o, d)));
+            let (o, d, len) = world_ray(cam, &pose, u, v);
+            let (mut c, t) = trace(&scene.road, &boxes, o, d, light);
+            if exposure != 1.0 {
+                c = c.map(|v| (f32::from(v) * exposure).round().clamp(0.0, 255.0) as u8);
+            }
+            img.put_pixel(x, y, Rgb(c));
+            if let (Some(t), Some(px)) = (t, depths.get_mut(y as usize * w as usize + x as usize)) {
+                *px = (t / len) as f32;
+            }
         }
     }
-    Ok(img)
+    Ok((img, depths))
 }
 
 /// Renders all cameras of frame `i` at the network input size.
@@ -359,8 +405,8 @@ mod tests {
         s
     }
 
-    #[test]
-    fn a_box_ahead_appears_at_its_projected_pixel_with_its_colour() {
+    /// [`empty_scene`] with one car 12 m ahead of the first pose, facing along it.
+    fn car_ahead() -> (Scene, EgoPose) {
         let mut scene = empty_scene();
         let pose = scene.poses[0];
         scene.objects.push(SceneObject {
@@ -370,6 +416,12 @@ mod tests {
             yaw: pose.yaw as f64,
             velocity: (0.0, 0.0),
         });
+        (scene, pose)
+    }
+
+    #[test]
+    fn a_box_ahead_appears_at_its_projected_pixel_with_its_colour() {
+        let (mut scene, pose) = car_ahead();
         let rig = Rig::nuscenes_like(352, 128);
         let img = render_camera(&scene, 0, &rig, 0, Resolution::Input).unwrap();
         // The rear face of the car is at ego x = 10, facing the ego (normal = -heading).
@@ -406,6 +458,69 @@ mod tests {
         let (u, v, _) = rig.cameras[0].project([10.0, 0.0, 0.8]).unwrap();
         let (ui, vi) = rig.transform.sensor_to_input(u, v);
         assert_ne!(img2.get_pixel(ui as u32, vi as u32).0, want);
+    }
+
+    #[test]
+    fn depth_is_the_distance_along_the_optical_axis_of_what_the_pixel_shows() {
+        let (scene, _) = car_ahead();
+        let rig = Rig::nuscenes_like(352, 128);
+        let (img, depth) =
+            render_camera_depth(&scene, 0, &rig, 0, Resolution::Input, true).unwrap();
+        assert_eq!(
+            img,
+            render_camera(&scene, 0, &rig, 0, Resolution::Input).unwrap()
+        );
+        assert_eq!(depth.len(), (img.width() * img.height()) as usize);
+        let at = |p: [f32; 3]| {
+            let (u, v, z) = rig.cameras[0].project(p).unwrap();
+            let (ui, vi) = rig.transform.sensor_to_input(u, v);
+            (depth[vi as usize * img.width() as usize + ui as usize], z)
+        };
+        // The car's rear face (ego x = 10) faces the front camera square on: the same depth
+        // over the face, whatever the pixel's ray.
+        let (d, z) = at([10.0, 0.0, 0.8]);
+        assert!((d - z).abs() < 0.01, "rear face: depth {d}, projected {z}");
+        let (d, z) = at([10.0, 0.5, 1.2]);
+        assert!((d - z).abs() < 0.01, "rear face: depth {d}, projected {z}");
+        // Ground 7 m ahead: within the pixel's footprint of the projected depth.
+        let (d, z) = at([7.0, 0.0, 0.0]);
+        assert!((d - z).abs() < 0.2, "ground: depth {d}, projected {z}");
+        // The top-left pixel looks at the sky: no depth.
+        assert_eq!(depth[0], 0.0);
+        // Without depth asked for: no map.
+        let (_, none) = render_camera_depth(&scene, 0, &rig, 0, Resolution::Input, false).unwrap();
+        assert!(none.is_empty());
+    }
+
+    #[test]
+    fn lighting_changes_shading_and_exposure_and_the_default_changes_nothing() {
+        let (mut scene, pose) = car_ahead();
+        let rig = Rig::nuscenes_like(176, 64);
+        let base = render_camera(&scene, 0, &rig, 0, Resolution::Input).unwrap();
+        scene.config.lighting = crate::scene::Lighting {
+            sun: LIGHT,
+            exposure: 1.0,
+        };
+        assert_eq!(
+            render_camera(&scene, 0, &rig, 0, Resolution::Input).unwrap(),
+            base
+        );
+        scene.config.lighting.exposure = 0.5;
+        let dark = render_camera(&scene, 0, &rig, 0, Resolution::Input).unwrap();
+        for (a, b) in base.pixels().zip(dark.pixels()) {
+            for ch in 0..3 {
+                assert_eq!(b[ch], (f32::from(a[ch]) * 0.5).round() as u8);
+            }
+        }
+        // The sun behind the car: its rear face is shaded darker than under the default sun.
+        scene.config.lighting = crate::scene::Lighting {
+            sun: [1.0, 0.0, 0.0],
+            exposure: 1.0,
+        };
+        let (sy, cy) = (pose.yaw as f64).sin_cos();
+        let n = [-cy, -sy, 0.0];
+        let c = ObjectClass::Car.colour();
+        assert!(shade_towards(c, n, [cy, sy, 0.0])[0] < shade(c, n)[0]);
     }
 
     #[test]

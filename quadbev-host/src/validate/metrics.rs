@@ -86,6 +86,17 @@ impl TensorAgreement {
         Ok(())
     }
 
+    /// Adds everything `other` compared (as if its pairs had been added here).
+    pub fn merge(&mut self, other: &TensorAgreement) {
+        self.sum_ref_sq += other.sum_ref_sq;
+        self.sum_err_sq += other.sum_err_sq;
+        self.dot += other.dot;
+        self.sum_test_sq += other.sum_test_sq;
+        self.max_abs = self.max_abs.max(other.max_abs);
+        self.count += other.count;
+        self.non_finite += other.non_finite;
+    }
+
     /// Adds one frame whose test side is int8 with quantization `q` (compared as
     /// `q.dequantize(x)`, rounded to f32 like a dequantizing test would be). Errors when the
     /// lengths differ.

@@ -597,17 +597,24 @@ pub struct ValidateArgs<'a> {
     pub json: bool,
 }
 
-/// `quadbev validate`.
-pub fn validate(a: &ValidateArgs<'_>) -> Result<()> {
-    check_sequence_frames("--frames", a.frames)?;
-    let (model, net) = match a.model {
+/// The INT8 model and its float network: the blob `model` (its float network rebuilt from its
+/// Meta config and weights) or, without one, the recipe's model built now. `frames` frames
+/// (or `images`) are held beside them; `per_tensor` keeps every float tensor.
+fn model_and_net(
+    model: Option<&Path>,
+    recipe: &RecipeArgs,
+    images: &[PathBuf],
+    frames: usize,
+    per_tensor: bool,
+) -> Result<(HostModel, FloatNet)> {
+    Ok(match model {
         Some(p) => {
             let m = read_model(p)?;
-            check_named_network(&a.recipe.net, &m, p)?;
+            check_named_network(&recipe.net, &m, p)?;
             let mut r = Recipe::builtin(m.config().clone());
             r.rig = Some(m.rig.clone());
-            r.onnx_file = onnx_of(&m, a.recipe, p)?;
-            match (&a.recipe.w.weights, m.meta.weights_seed) {
+            r.onnx_file = onnx_of(&m, recipe, p)?;
+            match (&recipe.w.weights, m.meta.weights_seed) {
                 (Some(_), _) if r.onnx_file.is_some() => return Err(crate::both_weights()),
                 _ if r.onnx_file.is_some() => {}
                 (Some(w), _) => r.weights_file = Some(w.clone()),
@@ -625,23 +632,29 @@ pub fn validate(a: &ValidateArgs<'_>) -> Result<()> {
             let g = quadbev_host::graph::build(&r.config)?;
             check_run_memory(
                 &m,
-                a.images,
-                a.frames,
+                images,
+                frames,
                 None,
-                crate::float_footprint(&g, a.per_tensor, r.weights_file.as_deref()),
+                crate::float_footprint(&g, per_tensor, r.weights_file.as_deref()),
             )?;
             (m, r.float_net()?)
         }
         None => {
-            let held_out = if a.images.is_empty() {
-                a.frames.max(1)
+            let held_out = if images.is_empty() {
+                frames.max(1)
             } else {
-                a.images.len()
+                images.len()
             };
-            let (_, net, built) = a.recipe.build_then_run(held_out)?;
+            let (_, net, built) = recipe.build_then_run(held_out)?;
             (HostModel::from_bytes(&built.blob)?, net)
         }
-    };
+    })
+}
+
+/// `quadbev validate`.
+pub fn validate(a: &ValidateArgs<'_>) -> Result<()> {
+    check_sequence_frames("--frames", a.frames)?;
+    let (model, net) = model_and_net(a.model, a.recipe, a.images, a.frames, a.per_tensor)?;
     let frames = frames_for(&net.graph.config, &net.rig, a.images, a.frames, a.scene)?;
     let exec = quadbev_host::float::Executor::new(&net.graph, &net.weights, &net.tables)?;
     let report = quadbev_host::validate::run::validate(
@@ -652,13 +665,51 @@ pub fn validate(a: &ValidateArgs<'_>) -> Result<()> {
         a.per_tensor,
         &mut |_| Ok(()),
     )?;
-    if a.json {
-        outln!(
-            "{}",
-            serde_json::to_string_pretty(&report.to_json()).unwrap_or_default()
-        );
+    print_report(a.json, &report.to_json(), &report.table());
+    Ok(())
+}
+
+/// `json` alone on stdout when asked for, else the table.
+fn print_report(json: bool, v: &serde_json::Value, table: &str) {
+    if json {
+        outln!("{}", serde_json::to_string_pretty(v).unwrap_or_default());
     } else {
-        out!("{}", report.table());
+        out!("{table}");
     }
+}
+
+/// Options of `quadbev eval`.
+pub struct EvalArgs<'a> {
+    pub model: Option<&'a Path>,
+    pub recipe: &'a RecipeArgs,
+    pub scenes: std::ops::Range<u64>,
+    pub frames: usize,
+    pub json: bool,
+}
+
+/// `quadbev eval`.
+pub fn eval(a: &EvalArgs<'_>) -> Result<()> {
+    check_sequence_frames("--frames", a.frames)?;
+    quadbev_host::eval::run::check_scenes(&a.scenes)?;
+    let (model, net) = model_and_net(a.model, a.recipe, &[], a.frames, false)?;
+    let exec = quadbev_host::float::Executor::new(&net.graph, &net.weights, &net.tables)?;
+    let started = std::time::Instant::now();
+    let report = quadbev_host::eval::evaluate(
+        &net.graph,
+        &exec,
+        &model,
+        &net.rig,
+        a.scenes.clone(),
+        a.frames,
+        &mut |done, all| {
+            let s = started.elapsed().as_secs_f64();
+            eprintln!(
+                "eval: scene {done}/{all} ({:.1} s, about {:.0} s left)",
+                s,
+                s / done as f64 * (all - done) as f64
+            );
+        },
+    )?;
+    print_report(a.json, &report.to_json(), &report.table());
     Ok(())
 }

@@ -205,6 +205,28 @@ enum Cmd {
         #[arg(long)]
         out: PathBuf,
     },
+    /// The training set: scenes of the train / val / test seed ranges with camera images, depth
+    /// maps and every ground truth on the network's grids, as .npy arrays (layout in
+    /// dataset.json).
+    Dataset {
+        #[command(flatten)]
+        net: Net,
+        /// Training scenes (seeds from 100000).
+        #[arg(long, default_value_t = 64)]
+        train: u64,
+        /// Validation scenes (seeds from 20000).
+        #[arg(long, default_value_t = 8)]
+        val: u64,
+        /// Held-out test scenes (seeds from 30000).
+        #[arg(long, default_value_t = 8)]
+        test: u64,
+        /// Frames per scene.
+        #[arg(long, default_value_t = 4)]
+        frames: usize,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Calibrate the float network, quantize it to INT8, plan the arena and write the model blob.
     Quantize {
         #[command(flatten)]
@@ -325,6 +347,24 @@ enum Cmd {
         /// Every tensor too (needs a keep-all model; with --preset one is built).
         #[arg(long)]
         per_tensor: bool,
+        /// Print only JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Float and INT8 against ground truth on held-out synthetic scenes: detection mAP and
+    /// NDS (nuScenes), map mIoU, lane F-score, occupancy mIoU, per class, side by side.
+    Eval {
+        /// Model blob; default: build the preset's model.
+        #[arg(long)]
+        model: Option<PathBuf>,
+        #[command(flatten)]
+        recipe: int8_cmds::RecipeArgs,
+        /// Scene seeds `A..B` (B exclusive); default the first 8 held-out test scenes.
+        #[arg(long, default_value = "30000..30008")]
+        scenes: String,
+        /// Frames per scene (one sequence each).
+        #[arg(long, default_value_t = 4)]
+        frames: usize,
         /// Print only JSON.
         #[arg(long)]
         json: bool,
@@ -467,6 +507,7 @@ fn run(cli: Cli) -> Result<()> {
             if json {
                 let v = serde_json::json!({
                     "name": g.config.name,
+                    "config": g.config,
                     "macs_total": g.macs_total(points),
                     "params_total": g.params_total(),
                     "stages": stages.iter().map(|s| serde_json::json!({
@@ -696,6 +737,47 @@ fn run(cli: Cli) -> Result<()> {
                 outln!("frame {f}: {n} files in {}", out.display());
             }
         }
+        Cmd::Dataset {
+            net,
+            train,
+            val,
+            test,
+            frames,
+            out,
+        } => {
+            check_sequence_frames("--frames", frames)?;
+            no_onnx(&net, "dataset")?;
+            let splits = quadbev_host::scene::dataset::first_seeds(train, val, test)?;
+            let cfg = load_config(&net)?;
+            let rig = load_rig(&net, &cfg)?;
+            let total = train + val + test;
+            let staged = quadbev_host::StagedDir::new(&out)?;
+            let meta = quadbev_host::scene::dataset::dataset_json(&cfg, &rig, frames, &splits)?;
+            let text = serde_json::to_string_pretty(&meta)
+                .map_err(|e| quadbev_host::Error::invalid(e.to_string()))?;
+            quadbev_host::write_atomically(&staged.path().join("dataset.json"), text.as_bytes())?;
+            let t0 = Instant::now();
+            let (mut done, mut boxes) = (0u64, 0usize);
+            for sp in &splits {
+                for seed in sp.seeds.clone() {
+                    let dir = staged.path().join(sp.name).join(seed.to_string());
+                    boxes +=
+                        quadbev_host::scene::dataset::write_scene(&dir, &cfg, &rig, seed, frames)?;
+                    done += 1;
+                    let s = t0.elapsed().as_secs_f64();
+                    eprintln!(
+                        "dataset: scene {done}/{total} ({} {seed}), {s:.1} s, about {:.0} s left",
+                        sp.name,
+                        s / done as f64 * (total - done) as f64
+                    );
+                }
+            }
+            staged.commit()?;
+            outln!(
+                "{total} scenes x {frames} frames ({boxes} boxes) in {}",
+                out.display()
+            );
+        }
         Cmd::Quantize {
             recipe,
             out,
@@ -831,6 +913,19 @@ fn run(cli: Cli) -> Result<()> {
                 json,
             })?
         }
+        Cmd::Eval {
+            model,
+            recipe,
+            scenes,
+            frames,
+            json,
+        } => int8_cmds::eval(&int8_cmds::EvalArgs {
+            model: model.as_deref(),
+            recipe: &recipe,
+            scenes: quadbev_host::scene::splits::parse_seed_range(&scenes)?,
+            frames,
+            json,
+        })?,
         Cmd::Demo { out, frames } => {
             check_sequence_frames("--frames", frames)?;
             let g = build(&NetConfig::tiny())?;
