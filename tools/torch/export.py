@@ -16,8 +16,9 @@ import numpy as np
 import onnx
 import torch
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from quadbev_net import OUTPUT_NAMES, grid_n, load_config, load_reference, rust_input_names  # noqa: E402
+# The network definition lives in the training package (train/quadbev_train/net.py).
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "train"))
+from quadbev_train.net import OUTPUT_NAMES, grid_n, load_config, load_reference, rust_input_names  # noqa: E402
 
 TOL = 1e-5
 
@@ -90,7 +91,8 @@ def main():
     ap.add_argument("--reference", required=True)
     ap.add_argument("--config", default="tiny")
     ap.add_argument("--out", required=True)
-    ap.add_argument("--ort-python", default=os.environ.get("ORT_PYTHON", "/work/main/.venv/bin/python"))
+    ap.add_argument("--ort-python", default=os.environ.get(
+        "ORT_PYTHON", os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", ".venv", "bin", "python")))
     ap.add_argument("--workdir", default=None)
     ap.add_argument("--exporter", choices=["dynamo", "torchscript"], default="dynamo",
                     help="dynamo: torch.onnx.export(dynamo=True), the default exporter (index_put_ accumulate "

@@ -6,22 +6,20 @@
 # For each: the Rust reference export (`quadbev export-onnx`), the PyTorch module loaded from it,
 # checked against onnxruntime on the reference, exported with torch.onnx.export, checked again.
 #
-# Env: QUADBEV   the quadbev CLI (default: `quadbev` on PATH, else /tmp/quadbev-helper, else
+# Env: QUADBEV   the quadbev CLI (default: `quadbev` on PATH, else
 #                `cargo run --release -p quadbev-host --bin quadbev --`)
-#      TORCH_PY  python with torch + onnx   (default /work/main/.venv-torch/bin/python)
-#      ORT_PYTHON python with onnxruntime   (default /work/main/.venv/bin/python)
+#      TORCH_PY  python with torch + onnx   (default .venv-torch/bin/python at the repository root)
+#      ORT_PYTHON python with onnxruntime   (default .venv/bin/python at the repository root)
 #      WORK      scratch dir for the reference exports and .npz files (default: mktemp -d)
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 root="$(cd "$here/../.." && pwd)"
-TORCH_PY="${TORCH_PY:-/work/main/.venv-torch/bin/python}"
-export ORT_PYTHON="${ORT_PYTHON:-/work/main/.venv/bin/python}"
+TORCH_PY="${TORCH_PY:-$root/.venv-torch/bin/python}"
+export ORT_PYTHON="${ORT_PYTHON:-$root/.venv/bin/python}"
 if [[ -n "${QUADBEV:-}" ]]; then
     read -r -a qb <<<"$QUADBEV"
 elif command -v quadbev >/dev/null; then
     qb=(quadbev)
-elif [[ -x /tmp/quadbev-helper ]]; then
-    qb=(/tmp/quadbev-helper)
 else
     qb=(cargo run --release --manifest-path "$root/Cargo.toml" -p quadbev-host --bin quadbev --)
 fi

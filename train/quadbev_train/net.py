@@ -5,6 +5,15 @@ Conv2d / ConvTranspose2d / Linear node of build.rs is a module registered at the
 its node name (intermediate containers are plain `nn.Module`s). Linear nodes are `nn.Linear`
 (weight `[out][in]`, as in the Rust weight list) applied over the channel axis via permute.
 
+With `batch_norm=True` (training) every convolution that the Rust graph builds with a folded
+batch norm (`BiasInit::FoldedBn`: all but the 1x1 context, depth-logit and shared-BEV
+projections and the heads' last layers) gets a `BatchNorm2d` after it, registered as
+`{node}_bn`; `folded_state()` folds them the way `quadbev-host/src/weights.rs` documents
+(w' = w g / sqrt(v + eps), b' = (b - m) g / sqrt(v + eps) + beta) into exactly the Rust names.
+
+The forward takes a batch: images `[B * N][3][H][W]` (scene-major), history `[B][C][ny][nx]`
+and warp grids `[B][ny][nx][2]`; the BEV pool offsets the tables per scene.
+
 The BEV pool is written the way BEVDet / BEVPoolV2 users write it in plain PyTorch:
 gather the depth (as a column) and the context rows at the rank tables, multiply, and
 accumulate into a zero `[ny*nx][C]` buffer with `index_put_(accumulate=True)`.
@@ -109,9 +118,10 @@ OUTPUT_NAMES = [
 
 
 class QuadBEV(nn.Module):
-    def __init__(self, cfg, num_points=None):
+    def __init__(self, cfg, num_points=None, batch_norm=False):
         super().__init__()
         self.cfg = cfg
+        self.batch_norm = batch_norm
         self.pool_mode = "index_put"  # or "scatter_add"
         self._mods = {}  # node name -> module (the same objects as the registered children)
         self.C = cfg["context_channels"]
@@ -142,10 +152,16 @@ class QuadBEV(nn.Module):
         parent.add_module(parts[-1], module)
         self._mods[name] = module
 
-    def _conv(self, name, cin, cout, k, stride=1, dilation=1):
+    def _conv(self, name, cin, cout, k, stride=1, dilation=1, bn=True):
         pad = dilation * (k - 1) // 2
         self._reg(name, nn.Conv2d(cin, cout, k, stride=stride, padding=pad, dilation=dilation, bias=True))
+        if bn:
+            self._bn(name, cout)
         return cout
+
+    def _bn(self, name, channels):
+        if self.batch_norm:
+            self._reg(f"{name}_bn", nn.BatchNorm2d(channels, eps=1e-5))
 
     def _elan(self, name, cin, hidden, out, depth):
         self._conv(f"{name}.cv1", cin, hidden, 1)
@@ -196,13 +212,13 @@ class QuadBEV(nn.Module):
         dm = cfg["depth_mid"]
         self._conv("depth.reduce_conv", nc, dm, 3)
         self._conv("depth.context_conv.0", dm, dm, 3)
-        self._conv("depth.context_conv.1", dm, self.C, 1)
+        self._conv("depth.context_conv.1", dm, self.C, 1, bn=False)
         self._basic("depth.depth_conv.0", dm, dm, 1)
         self._basic("depth.depth_conv.1", dm, dm, 1)
         for i, dil in enumerate([1, 6, 12, 18]):
             self._conv(f"depth.aspp.b{i}", dm, cfg["depth_aspp"], 1 if dil == 1 else 3, 1, dil)
         self._conv("depth.aspp.fuse", 4 * cfg["depth_aspp"], dm, 1)
-        self._conv("depth.depth_logits", dm, self.D, 1)
+        self._conv("depth.depth_logits", dm, self.D, 1, bn=False)
         c = self.C * self.frames
         for s in range(3):
             for i in range(cfg["bev_blocks"][s]):
@@ -211,28 +227,29 @@ class QuadBEV(nn.Module):
         self._conv("bev_neck.conv.0", cfg["bev_channels"][0] + cfg["bev_channels"][2], inner, 3)
         self._conv("bev_neck.conv.1", inner, inner, 3)
         self._conv("bev_neck.up2_conv.0", inner, cfg["bev_neck_channels"], 3)
-        self._conv("bev_neck.up2_conv.1", cfg["bev_neck_channels"], cfg["bev_neck_channels"], 1)
+        self._conv("bev_neck.up2_conv.1", cfg["bev_neck_channels"], cfg["bev_neck_channels"], 1, bn=False)
         sh = cfg["bev_neck_channels"]
         det = cfg["det"]
         e = self._task("det", sh, det["encoder"])
         for head, out in self._det_heads():
             self._conv(f"det.{head}.0", e, det["head_conv"], 3)
-            self._conv(f"det.{head}.1", det["head_conv"], out, 3)
+            self._conv(f"det.{head}.1", det["head_conv"], out, 3, bn=False)
         mp = cfg["map"]
         e = self._task("map", sh, mp["encoder"])
         self._conv("map.classifier.0", e, mp["channels"], 3)
         self._conv("map.classifier.1", mp["channels"], mp["channels"], 3)
-        self._conv("map.classifier.2", mp["channels"], mp["classes"], 1)
+        self._conv("map.classifier.2", mp["channels"], mp["classes"], 1, bn=False)
         ln = cfg["lane"]
         e = self._task("lane", sh, ln["encoder"])
         s = ln["upsample"]
         if s > 1:
             self._reg("lane.deconv", nn.ConvTranspose2d(e, ln["channels"], 2 * s, stride=s, padding=s // 2, bias=True))
+            self._bn("lane.deconv", ln["channels"])
         else:
             self._conv("lane.deconv", e, ln["channels"], 3)
         self._conv("lane.conv", ln["channels"], ln["channels"], 3)
         for head, out in self._lane_heads():
-            self._conv(f"lane.{head}", ln["channels"], out, 1)
+            self._conv(f"lane.{head}", ln["channels"], out, 1, bn=False)
         oc = cfg["occ"]
         e = self._task("occ", sh, oc["encoder"])
         self._conv("occ.final_conv", e, oc["channels"], 3)
@@ -254,10 +271,12 @@ class QuadBEV(nn.Module):
         return F.relu(x)
 
     def cv(self, name, x):
-        return self._mods[name](x)
+        y = self._mods[name](x)
+        bn = self._mods.get(f"{name}_bn")
+        return y if bn is None else bn(y)
 
     def cva(self, name, x, kind="relu"):
-        return self._act(self._mods[name](x), kind)
+        return self._act(self.cv(name, x), kind)
 
     def elan(self, name, x):
         a = self.act_kind
@@ -296,22 +315,41 @@ class QuadBEV(nn.Module):
         return F.interpolate(x, size=(int(h) * scale, int(w) * scale), mode="bilinear", align_corners=True)
 
     def bev_pool(self, depth, feat):
+        """depth `[B*N][D][h][w]`, context `[B*N][C][h][w]` -> BEV `[B][C][ny][nx]`. One scene
+        (B = 1) indexes the tables as they are, which is the ONNX export's graph; B > 1 offsets
+        them per scene."""
         C = feat.shape[1]
-        d = depth.reshape(-1)[self.ranks_depth].unsqueeze(1)          # [P, 1]
-        f = feat.permute(0, 2, 3, 1).reshape(-1, C)[self.ranks_feat]  # [P, C]
+        B = feat.shape[0] // self.cfg["cameras"]
+        rd, rf, rb = self.ranks_depth, self.ranks_feat, self.ranks_bev
+        if B > 1:
+            per_d = depth[0].numel() * self.cfg["cameras"]
+            per_f = feat.shape[2] * feat.shape[3] * self.cfg["cameras"]
+            k = torch.arange(B, device=rd.device).unsqueeze(1)
+            rd = (rd.unsqueeze(0) + k * per_d).reshape(-1)
+            rf = (rf.unsqueeze(0) + k * per_f).reshape(-1)
+            rb = (rb.unsqueeze(0) + k * (self.ny * self.nx)).reshape(-1)
+        d = depth.reshape(-1)[rd].unsqueeze(1)                     # [P, 1]
+        f = feat.permute(0, 2, 3, 1).reshape(-1, C)[rf]            # [P, C]
         prod = f * d
-        out = torch.zeros(self.ny * self.nx, C, dtype=feat.dtype, device=feat.device)
+        out = torch.zeros(B * self.ny * self.nx, C, dtype=feat.dtype, device=feat.device)
         if self.pool_mode == "index_put":
-            out = out.index_put_((self.ranks_bev,), prod, accumulate=True)
+            out = out.index_put_((rb,), prod, accumulate=True)
         else:  # scatter_add over rows (ScatterElements reduction=add)
-            out = out.scatter_add(0, self.ranks_bev.unsqueeze(1).expand(-1, C), prod)
-        return out.reshape(1, self.ny, self.nx, C).permute(0, 3, 1, 2)
+            out = out.scatter_add(0, rb.unsqueeze(1).expand(-1, C), prod)
+        return out.reshape(B, self.ny, self.nx, C).permute(0, 3, 1, 2)
 
     def linear_over_channels(self, name, x):
         return self._mods[name](x.permute(0, 2, 3, 1)).permute(0, 3, 1, 2)
 
     def forward(self, images, *history):
-        cfg = self.cfg
+        """The ONNX interface: images, then (prev_bev.k, warp_grid.k) for k = 1..frames-1.
+        Returns every output in `OUTPUT_NAMES` order."""
+        bev, _ = self.extract(images)
+        return self.heads(bev, history)
+
+    def extract(self, images):
+        """Images `[B*N][3][H][W]` -> (BEV `[B][C][ny][nx]`, depth probabilities
+        `[B*N][D][h][w]`)."""
         a = self.act_kind
         x = images
         for i in range(4):
@@ -334,9 +372,11 @@ class QuadBEV(nn.Module):
         br = [self.cva(f"depth.aspp.b{i}", d) for i in range(4)]
         d = self.cva("depth.aspp.fuse", torch.cat(br, 1))
         depth = torch.softmax(self.cv("depth.depth_logits", d), dim=1)
+        return self.bev_pool(depth, ctx), depth
 
-        bev = self.bev_pool(depth, ctx)
-
+    def heads(self, bev, history):
+        """The current BEV and the history pairs -> `bev_curr` and the head outputs."""
+        cfg = self.cfg
         cat = [bev]
         for k in range(self.frames - 1):
             prev, grid = history[2 * k], history[2 * k + 1]
@@ -361,7 +401,8 @@ class QuadBEV(nn.Module):
             results.append(self.cv(f"det.{head}.1", self.cva(f"det.{head}.0", e)))
 
         e = self.task("map", shared)
-        r = F.grid_sample(e, self.map_grid, mode="bilinear", padding_mode="zeros", align_corners=True)
+        r = F.grid_sample(e, self.map_grid.expand(e.shape[0], -1, -1, -1), mode="bilinear", padding_mode="zeros",
+                          align_corners=True)
         y = self.cva("map.classifier.1", self.cva("map.classifier.0", r))
         results.append(self.cv("map.classifier.2", y))
 
@@ -373,13 +414,36 @@ class QuadBEV(nn.Module):
 
         oc = cfg["occ"]
         e = self.task("occ", shared)
-        r = F.grid_sample(e, self.occ_grid, mode="bilinear", padding_mode="zeros", align_corners=True)
+        r = F.grid_sample(e, self.occ_grid.expand(e.shape[0], -1, -1, -1), mode="bilinear", padding_mode="zeros",
+                          align_corners=True)
         y = self.cva("occ.final_conv", r)
         y = F.softplus(self.linear_over_channels("occ.predicter.0", y))
         y = self.linear_over_channels("occ.predicter.2", y)
         oy, ox = y.shape[2], y.shape[3]
-        results.append(y.reshape(1, oc["z_bins"], oc["classes"], oy, ox))
+        results.append(y.reshape(y.shape[0], oc["z_bins"], oc["classes"], oy, ox))
         return tuple(results)
+
+    def folded_state(self):
+        """The weights under the Rust names, every batch norm folded into its convolution
+        (running statistics: what eval mode computes)."""
+        out = {}
+        with torch.no_grad():
+            for name, m in self._mods.items():
+                if name.endswith("_bn"):
+                    continue
+                w, b = m.weight.detach().clone(), m.bias.detach().clone()
+                bn = self._mods.get(f"{name}_bn")
+                if bn is not None:
+                    g = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+                    # Conv2d: [out][in][kh][kw]; ConvTranspose2d: [in][out][kh][kw].
+                    if isinstance(m, nn.ConvTranspose2d):
+                        w = w * g.reshape(1, -1, 1, 1)
+                    else:
+                        w = w * g.reshape(-1, 1, 1, 1)
+                    b = (b - bn.running_mean) * g + bn.bias
+                out[f"{name}.weight"] = w.contiguous()
+                out[f"{name}.bias"] = b.contiguous()
+        return out
 
 
 # Buffers that are not parameters: module buffer name -> initializer name in the Rust export.
@@ -392,13 +456,37 @@ BUFFER_MAP = {
 }
 
 
-def load_reference(cfg, ref_path):
-    """A QuadBEV with every parameter and buffer taken from the Rust reference ONNX."""
+def reference_initializers(ref_path):
+    """Every initializer of a Rust reference ONNX (`quadbev export-onnx`), by name."""
     import onnx
     from onnx import numpy_helper
 
     m = onnx.load(ref_path)
-    inits = {t.name: numpy_helper.to_array(t) for t in m.graph.initializer}
+    return {t.name: numpy_helper.to_array(t) for t in m.graph.initializer}
+
+
+def load_buffers(model, inits):
+    """The BEV pool tables and the fixed resampling grids, from the reference's initializers."""
+    with torch.no_grad():
+        for b, k in BUFFER_MAP.items():
+            v = inits[k]
+            if b == "ranks_bev":
+                v = v.reshape(-1)
+            getattr(model, b).resize_(v.shape).copy_(torch.from_numpy(v.copy()))
+
+
+def trainable(cfg, ref_path):
+    """A QuadBEV with batch norms for training: fresh parameters, the tables and grids of the
+    Rust reference ONNX."""
+    inits = reference_initializers(ref_path)
+    model = QuadBEV(cfg, num_points=inits["view.bev_pool.ranks_depth"].shape[0], batch_norm=True)
+    load_buffers(model, inits)
+    return model
+
+
+def load_reference(cfg, ref_path):
+    """A QuadBEV with every parameter and buffer taken from the Rust reference ONNX."""
+    inits = reference_initializers(ref_path)
     P = inits["view.bev_pool.ranks_depth"].shape[0]
     model = QuadBEV(cfg, num_points=P)
     # Every Rust weight (a `.weight` / `.bias` initializer, the `.as_conv` copies excluded).
@@ -413,10 +501,6 @@ def load_reference(cfg, ref_path):
             if tuple(v.shape) != tuple(p.shape):
                 raise ValueError(f"{k}: rust {v.shape} torch {tuple(p.shape)}")
             p.copy_(torch.from_numpy(v.copy()))
-        for b, k in BUFFER_MAP.items():
-            v = inits[k]
-            if b == "ranks_bev":
-                v = v.reshape(-1)
-            getattr(model, b).resize_(v.shape).copy_(torch.from_numpy(v.copy()))
+    load_buffers(model, inits)
     model.eval()
     return model
