@@ -65,17 +65,43 @@ fn read_f32(p: &Path) -> Vec<f32> {
     from_npy(&std::fs::read(p).unwrap()).unwrap()
 }
 
-#[test]
-#[ignore = "needs the PyTorch venv: tools/setup-torch-venv.sh"]
-fn the_trainable_torch_network_is_the_float_reference() {
+/// The tiny network, its rig and pool tables, and its reference ONNX in `dir` (the trainer
+/// reads the pool tables and grids from it; its weights are not used).
+struct Tiny {
+    cfg: NetConfig,
+    g: quadbev_host::graph::Graph,
+    t: quadbev_host::bev::PoolTables,
+    rig: Rig,
+    reference: PathBuf,
+}
+
+fn tiny(dir: &Path) -> Tiny {
     let cfg = NetConfig::tiny();
     let g = build(&cfg).unwrap();
     let rig = Rig::nuscenes_like(cfg.image_w as u32, cfg.image_h as u32);
     let t = pool_tables(&cfg, &rig).unwrap();
-    let dir = temp("equivalence");
-    // The reference export carries the pool tables and grids (its weights are not used).
     let reference = dir.join("ref.onnx");
     quadbev_host::onnx::export_to_file(&reference, &g, &Weights::synthetic(&g, 0), &t).unwrap();
+    Tiny {
+        cfg,
+        g,
+        t,
+        rig,
+        reference,
+    }
+}
+
+#[test]
+#[ignore = "needs the PyTorch venv: tools/setup-torch-venv.sh"]
+fn the_trainable_torch_network_is_the_float_reference() {
+    let dir = temp("equivalence");
+    let Tiny {
+        cfg,
+        g,
+        t,
+        reference,
+        ..
+    } = tiny(&dir);
     let cfg_json = dir.join("config.json");
     std::fs::write(&cfg_json, serde_json::to_vec(&cfg).unwrap()).unwrap();
     let out = dir.join("torch");
@@ -136,5 +162,101 @@ fn the_trainable_torch_network_is_the_float_reference() {
         "PyTorch (batch norms folded by the trainer) vs Rust float reference, 3 frames: max relative error {:.3e} ({})",
         worst.0, worst.1
     );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The training package's own unit tests (targets and losses: `train/tests/`).
+#[test]
+#[ignore = "needs the PyTorch venv: tools/setup-torch-venv.sh"]
+fn the_training_package_passes_its_unit_tests() {
+    let log = run_python(
+        &["-m", "unittest", "discover", "-s", "tests", "-v"],
+        "train/tests",
+    );
+    assert!(
+        log.lines()
+            .any(|l| l.starts_with("Ran ") && !l.starts_with("Ran 0 ")),
+        "no test ran:\n{log}"
+    );
+}
+
+/// A few dozen steps on two scenes of `quadbev dataset` (the `joint` recipe): the loss falls,
+/// and the exported weights load into the Rust float network and give finite outputs.
+#[test]
+#[ignore = "needs the PyTorch venv: tools/setup-torch-venv.sh"]
+fn a_training_smoke_run_lowers_the_loss_and_exports_weights_the_engine_loads() {
+    use quadbev_host::scene::dataset::{dataset_json, first_seeds, write_scene};
+    let dir = temp("smoke");
+    let Tiny {
+        cfg,
+        g,
+        t,
+        rig,
+        reference,
+    } = tiny(&dir);
+    let data = dir.join("data");
+    let splits = first_seeds(2, 0, 0).unwrap();
+    for s in &splits {
+        for seed in s.seeds.clone() {
+            write_scene(
+                &data.join(s.name).join(seed.to_string()),
+                &cfg,
+                &rig,
+                seed,
+                2,
+            )
+            .unwrap();
+        }
+    }
+    let meta = dataset_json(&cfg, &rig, 2, &splits).unwrap();
+    std::fs::write(data.join("dataset.json"), meta.to_string()).unwrap();
+    let out = dir.join("run");
+    run_python(
+        &[
+            "-m",
+            "quadbev_train.train",
+            "--data",
+            data.to_str().unwrap(),
+            "--reference",
+            reference.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--recipe",
+            "joint",
+            "--steps",
+            "40",
+            "--batch",
+            "2",
+            "--lr-scale",
+            "10",
+            "--print-every",
+            "10",
+        ],
+        "the training smoke run",
+    );
+    let log = std::fs::read_to_string(out.join("log.jsonl")).unwrap();
+    let totals: Vec<f64> = log
+        .lines()
+        .map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).unwrap();
+            v["total"].as_f64().unwrap()
+        })
+        .collect();
+    assert_eq!(totals.len(), 40);
+    let mean = |s: &[f64]| s.iter().sum::<f64>() / s.len() as f64;
+    let (first, last) = (mean(&totals[..8]), mean(&totals[32..]));
+    println!("training smoke: mean loss of steps 1-8 {first:.3}, of steps 33-40 {last:.3}");
+    assert!(
+        last < 0.8 * first,
+        "the loss did not fall: {first:.3} -> {last:.3}"
+    );
+    let w = Weights::load_safetensors(&out.join("weights.safetensors"), &g).unwrap();
+    let ex = Executor::new(&g, &w, &t).unwrap();
+    let mut seq = Sequence::new();
+    let images = quadbev_host::float::exec::test_images(&cfg, 0);
+    let res = seq.step(&ex, images, EgoPose::default()).unwrap();
+    for (name, v) in &res.values {
+        assert!(v.iter().all(|x| x.is_finite()), "{name} not finite");
+    }
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -481,6 +481,9 @@ def trainable(cfg, ref_path):
     inits = reference_initializers(ref_path)
     model = QuadBEV(cfg, num_points=inits["view.bev_pool.ranks_depth"].shape[0], batch_norm=True)
     load_buffers(model, inits)
+    with torch.no_grad():
+        # CenterPoint's heatmap prior: sigmoid(-2.19) = 0.1 (the Rust synthetic weights' too).
+        model._mods["det.heatmap.1"].bias.fill_(-2.19)
     return model
 
 

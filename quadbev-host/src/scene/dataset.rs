@@ -183,6 +183,11 @@ pub fn dataset_json(
         "network": cfg,
         "rig": rig,
         "frames_per_scene": frames,
+        "input_normalization": {
+            "mean": crate::scene::input::IMAGENET_MEAN,
+            "std": crate::scene::input::IMAGENET_STD,
+            "rule": "(pixel - mean) / std per RGB channel: the float network's input",
+        },
         "splits": Value::Object(sp),
         "classes": {
             "det": OBJECT_CLASSES.iter().map(|c| c.name()).collect::<Vec<_>>(),
