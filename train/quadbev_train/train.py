@@ -216,18 +216,18 @@ def train(args):
                     weights.mul_(len(tasks) / weights.sum())
             step_total += 1
             rec = {"step": step_total, "stage": name, "primary": primary, "total": float(total.detach()),
-                   "tasks": {t: float(tl[t]) for t in TASKS}, "depth": float(dep),
-                   "weights": dict(zip(tasks, [float(w) for w in weights])),
-                   "parts": {k: float(v) for k, v in parts.items()}, "seconds": time.time() - t0}
+                   "tasks": {t: float(tl[t].detach()) for t in TASKS}, "depth": float(dep.detach()),
+                   "weights": dict(zip(tasks, [float(w) for w in weights.detach()])),
+                   "parts": {k: float(v.detach()) for k, v in parts.items()}, "seconds": time.time() - t0}
             log.write(json.dumps(rec) + "\n")
             if step_total % args.print_every == 0:
                 log.flush()
-                print(f"{name} step {i + 1}/{n_steps}: total {float(total):.3f} "
-                      + " ".join(f"{t} {float(tl[t]):.3f}" for t in TASKS)
-                      + f" depth {float(dep):.3f} ({time.time() - t0:.0f} s)", flush=True)
+                print(f"{name} step {i + 1}/{n_steps}: total {rec['total']:.3f} "
+                      + " ".join(f"{t} {rec['tasks'][t]:.3f}" for t in TASKS)
+                      + f" depth {rec['depth']:.3f} ({rec['seconds']:.0f} s)", flush=True)
             if args.save_every and step_total % args.save_every == 0:
                 save_weights(model, args.out)
-            if not all(math.isfinite(float(v)) for v in tl.values()):
+            if not all(math.isfinite(v) for v in rec["tasks"].values()):
                 raise SystemExit(f"non-finite loss at step {step_total}: {rec['tasks']}")
     log.close()
     save_weights(model, args.out)

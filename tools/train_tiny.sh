@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# Trains QuadBEV end to end and scores it against ground truth:
+#   1. `quadbev dataset`: TRAIN training scenes (seeds from 100000), 8 validation and 8 held-out
+#      test scenes, FRAMES frames each, images + depth maps + every ground truth;
+#   2. `quadbev export-onnx`: the reference ONNX the trainer reads the pool tables from;
+#   3. train/quadbev_train.train with RECIPE and STEPS (tools/setup-torch-venv.sh makes the venv);
+#   4. `quadbev eval` of the trained weights (float and INT8) on the held-out scenes, and the loss
+#      curves (plot.py).
+# Everything goes to OUT (default target/train/PRESET-RECIPE). Env: PRESET (tiny), TRAIN (300),
+# FRAMES (8), RECIPE (progressive), STEPS (per stage, "1500,1000,2000"), BATCH (4), LR_SCALE (10),
+# EVAL_SCENES (30000..30016), QUADBEV (the CLI; default: cargo run --release).
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+PRESET="${PRESET:-tiny}"
+TRAIN="${TRAIN:-300}"
+FRAMES="${FRAMES:-8}"
+RECIPE="${RECIPE:-progressive}"
+STEPS="${STEPS:-1500,1000,2000}"
+BATCH="${BATCH:-4}"
+LR_SCALE="${LR_SCALE:-10}"
+EVAL_SCENES="${EVAL_SCENES:-30000..30016}"
+OUT="${OUT:-$root/target/train/$PRESET-${RECIPE//:/-}}"
+py="$root/.venv-torch/bin/python"
+if [[ -n "${QUADBEV:-}" ]]; then
+  read -r -a qb <<<"$QUADBEV"
+else
+  cargo build --release --quiet --manifest-path "$root/Cargo.toml" -p quadbev-host --bin quadbev
+  qb=("$root/target/release/quadbev")
+fi
+mkdir -p "$OUT"
+data="$OUT/../data-$PRESET-$TRAIN-$FRAMES"
+if [[ ! -f "$data/dataset.json" ]]; then
+  "${qb[@]}" dataset --preset "$PRESET" --train "$TRAIN" --val 8 --test 8 --frames "$FRAMES" --out "$data"
+fi
+"${qb[@]}" export-onnx --preset "$PRESET" --out "$OUT/ref.onnx"
+(cd "$root/train" && "$py" -m quadbev_train.train --data "$data" --reference "$OUT/ref.onnx" --out "$OUT" \
+  --recipe "$RECIPE" --steps "$STEPS" --batch "$BATCH" --lr-scale "$LR_SCALE" --print-every 100)
+(cd "$root/train" && "$py" -m quadbev_train.plot --out "$OUT/loss_curves.png" "$OUT")
+"${qb[@]}" eval --preset "$PRESET" --weights "$OUT/weights.safetensors" --scenes "$EVAL_SCENES" --json > "$OUT/eval.json"
+"${qb[@]}" eval --preset "$PRESET" --weights "$OUT/weights.safetensors" --scenes "$EVAL_SCENES" | tee "$OUT/eval.txt"
