@@ -8,15 +8,21 @@ import numpy as np
 from .net import grid_n
 
 
+def _pose(pose):
+    """`(sin yaw, cos yaw, x, y)` of a pose, its values rounded to f32 first as the Rust
+    `EgoPose` holds them."""
+    yaw, x, y = (np.float64(np.float32(pose[k])) for k in ("yaw", "x", "y"))
+    return np.sin(yaw), np.cos(yaw), x, y
+
+
 def ego_to_world(pose, x, y):
-    s, c = np.sin(np.float64(np.float32(pose["yaw"]))), np.cos(np.float64(np.float32(pose["yaw"])))
-    px, py = np.float64(np.float32(pose["x"])), np.float64(np.float32(pose["y"]))
+    s, c, px, py = _pose(pose)
     return c * x - s * y + px, s * x + c * y + py
 
 
 def world_to_ego(pose, x, y):
-    s, c = np.sin(np.float64(np.float32(pose["yaw"]))), np.cos(np.float64(np.float32(pose["yaw"])))
-    dx, dy = x - np.float64(np.float32(pose["x"])), y - np.float64(np.float32(pose["y"]))
+    s, c, px, py = _pose(pose)
+    dx, dy = x - px, y - py
     return c * dx + s * dy, -s * dx + c * dy
 
 

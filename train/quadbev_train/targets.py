@@ -13,7 +13,7 @@ Every target encodes exactly what the Rust engine decodes (`quadbev-core/src/dec
 
 Grid convention: ego frame x forward, y left, z up; a BEV tensor is `[C][ny][nx]` (row = y
 index, column = x index); cell `(ix, iy)` covers `[x_min + ix * cell, x_min + (ix + 1) * cell)`.
-Grid sizes are computed in float32 as the Rust `GridSpec` does.
+Grid sizes and depth bins are the network's own (`net.grid_n`, `net.depth_count`).
 """
 
 import math
@@ -21,6 +21,8 @@ from collections import namedtuple
 
 import numpy as np
 import torch
+
+from .net import depth_count, grid_n
 
 # Image pixels per depth-feature pixel (the backbone's stride at the depth head).
 DEPTH_STRIDE = 16
@@ -31,19 +33,14 @@ DepthBins = namedtuple("DepthBins", "min step D")
 Grids = namedtuple("Grids", "det lane map occ depth")
 
 
-def _cells(lo, hi, cell):
-    """Cells of one axis, `round((hi - lo) / cell)` in float32, at least 0."""
-    n = (np.float32(hi) - np.float32(lo)) / np.float32(cell)
-    return int(max(round(float(n)), 0))
-
-
 def _grid(spec):
+    nx, ny = grid_n(spec)
     return Grid(
         x_min=float(np.float32(spec["x_min"])),
         y_min=float(np.float32(spec["y_min"])),
         cell=float(np.float32(spec["cell"])),
-        nx=_cells(spec["x_min"], spec["x_max"], spec["cell"]),
-        ny=_cells(spec["y_min"], spec["y_max"], spec["cell"]),
+        nx=nx,
+        ny=ny,
     )
 
 
@@ -65,10 +62,8 @@ def grids(cfg):
     cell_z = float((np.float32(og["z_max"]) - np.float32(og["z_min"])) / np.float32(nz))
     occ = OccGrid(*o, nz=nz, z_min=float(np.float32(og["z_min"])), cell_z=cell_z)
     d = cfg["depth"]
-    d_min, d_max, d_step = (float(np.float32(d[k])) for k in ("min", "max", "step"))
-    n = (d_max - d_min) / d_step
-    count = int(math.ceil(n - 1e-6)) if math.isfinite(n) and n > 0 else 0
-    return Grids(det, lane, m, occ, DepthBins(d_min, d_step, count))
+    bins = DepthBins(float(np.float32(d["min"])), float(np.float32(d["step"])), depth_count(d))
+    return Grids(det, lane, m, occ, bins)
 
 
 # ----------------------------------------------------------------------------- detection

@@ -65,9 +65,7 @@ def task_losses(cfg, outs, depth, tg, occ_weights):
     """Each task's loss (the sum of its parts) and the parts, for logging."""
     det = L.det_losses({k: outs[f"det.{k}"] for k in ["heatmap", "reg", "height", "dim", "rot", "vel"]}, tg, cfg=cfg)
     lane = L.lane_losses({k: outs[f"lane.{k}"] for k in ["confidence", "offset", "embedding", "class"]}, tg)
-    mp = L.map_loss(outs["map.logits"], tg["map"])
-    if isinstance(mp, tuple):
-        mp = mp[0]
+    mp, _ = L.map_loss(outs["map.logits"], tg["map"])
     occ = L.occ_loss(outs["occ.logits"], tg["occ"], occ_weights)
     dep = L.depth_loss(depth, tg["depth"].reshape(-1, *tg["depth"].shape[2:]))
     parts = {f"det.{k}": v for k, v in det.items()}
@@ -102,8 +100,8 @@ def starts(prefixes):
 
 
 def stages(recipe, steps, scale):
-    """The stages of a recipe: (name, steps, param spec, tasks, use depth loss, gradnorm,
-    primary-head schedule or None)."""
+    """The stages of a recipe: (name, steps, param spec (None: by the primary head), tasks, use
+    depth loss, gradnorm, primary-head schedule or None)."""
     s = scale
     everything = lambda n: True  # noqa: E731
     if recipe == "progressive":
@@ -111,8 +109,8 @@ def stages(recipe, steps, scale):
         return [
             ("stage1", s1, [(starts(("det.", "lane.", "occ.")), None), (everything, PAPER_LR["stage1"] * s)],
              ["map"], True, False, None),
-            ("stage2", s2, [(starts(EXTRACTOR + BEV_ENCODER), None), (everything, None)],
-             TASKS, False, False, TASKS),
+            # Stage 2's groups change with its primary head (`stage2_spec`).
+            ("stage2", s2, None, TASKS, False, False, TASKS),
             ("stage3", s3, [(starts(("backbone.",)), PAPER_LR["stage3_backbone"] * s), (everything, PAPER_LR["stage3"] * s)],
              TASKS, True, True, None),
         ]

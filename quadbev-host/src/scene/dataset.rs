@@ -25,12 +25,14 @@ use std::path::Path;
 use serde_json::{json, Value};
 
 use super::classes::{LANE_KIND_NAMES, MAP_CLASSES, OBJECT_CLASSES, OCC_CLASSES};
+use super::input::to_u8_tensor;
 use super::render::{render_camera_depth, Resolution};
 use super::{Frame, Scene, SceneConfig};
 use crate::graph::NetConfig;
 use crate::npy::{to_npy, to_npy_u8};
 use crate::rig::Rig;
 use crate::{write_atomically, Error, Result};
+use image::RgbImage;
 
 /// Format version of `dataset.json`.
 pub const DATASET_FORMAT: u32 = 1;
@@ -77,19 +79,16 @@ pub fn first_seeds(train: u64, val: u64, test: u64) -> Result<Vec<SplitScenes>> 
     .collect()
 }
 
-/// A frame's camera images `[N][3][H][W]` and depth maps `[N][H][W]`, rendered once.
-fn images_and_depth(scene: &Scene, i: usize, rig: &Rig) -> Result<(Vec<u8>, Vec<f32>)> {
-    let mut px = Vec::new();
+/// A frame's camera images and their depth maps `[N][H][W]`, from the same rays.
+fn images_and_depth(scene: &Scene, i: usize, rig: &Rig) -> Result<(Vec<RgbImage>, Vec<f32>)> {
+    let mut images = Vec::with_capacity(rig.cameras.len());
     let mut depth = Vec::new();
     for c in 0..rig.cameras.len() {
         let (img, d) = render_camera_depth(scene, i, rig, c, Resolution::Input, true)?;
-        let (w, h) = (img.width() as usize, img.height() as usize);
-        for ch in 0..3 {
-            px.extend((0..w * h).map(|k| img.as_raw()[k * 3 + ch]));
-        }
+        images.push(img);
         depth.extend_from_slice(&d);
     }
-    Ok((px, depth))
+    Ok((images, depth))
 }
 
 fn frame_json(index: usize, f: &Frame) -> Value {
@@ -125,13 +124,14 @@ pub fn write_scene(
     let mut boxes = 0;
     let (mut map_shape, mut occ_shape) = ([0; 3], [0; 3]);
     for i in 0..frames {
+        let (frame_images, d) = images_and_depth(&scene, i, rig)?;
         let f = Frame {
-            images: Vec::new(),
+            images: frame_images,
             pose: scene.poses[i],
             time: scene.time(i),
             gt: super::gt::ground_truth(&scene, i)?,
         };
-        let (px, d) = images_and_depth(&scene, i, rig)?;
+        let px = to_u8_tensor(&f.images)?;
         if px.len() != n * 3 * h * w {
             return Err(Error::invalid(format!(
                 "the rig renders {} pixel values, the network takes {n} x 3 x {h} x {w}",
