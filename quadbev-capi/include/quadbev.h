@@ -41,7 +41,7 @@
 #define QB_MAX_LANES 32
 
 /*
- Largest number of points of one lane (one per lane-grid row; the paper's grid has 256).
+ Largest number of points of one lane (one per lane-grid column; the paper's grid has 256).
  */
 #define QB_MAX_LANE_POINTS 256
 
@@ -426,7 +426,7 @@ typedef struct QbLane {
    */
   uint32_t first_point;
   /*
-   Its points (one per lane-grid row it covers).
+   Its points (one per lane-grid column it covers, x increasing).
    */
   uint32_t point_count;
   /*
@@ -665,7 +665,7 @@ typedef struct QbRequirements {
    */
   size_t max_boxes;
   /*
-   Points a lane can have at most (the lane rows).
+   Points a lane can have at most (the lane columns).
    */
   size_t max_lane_points;
 } QbRequirements;

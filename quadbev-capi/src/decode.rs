@@ -86,7 +86,7 @@ pub struct QbLane {
     pub cells: u32,
     /// Index of its first point.
     pub first_point: u32,
-    /// Its points (one per lane-grid row it covers).
+    /// Its points (one per lane-grid column it covers, x increasing).
     pub point_count: u32,
     /// Non-zero: the lane had more rows than the library keeps points for.
     pub truncated: u32,

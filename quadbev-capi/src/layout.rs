@@ -37,7 +37,7 @@ pub const QB_MAX_BOXES: usize = 512;
 pub const QB_MAX_LANE_CLUSTERS: usize = 64;
 /// Largest number of lanes a frame keeps (the host decoder's).
 pub const QB_MAX_LANES: usize = 32;
-/// Largest number of points of one lane (one per lane-grid row; the paper's grid has 256).
+/// Largest number of points of one lane (one per lane-grid column; the paper's grid has 256).
 pub const QB_MAX_LANE_POINTS: usize = 256;
 /// Most graph outputs (digests in a frame report).
 pub const QB_MAX_OUTPUTS: usize = 64;

@@ -162,7 +162,7 @@ pub struct QbRequirements {
     pub occ_voxels: usize,
     /// Boxes a frame can keep at most.
     pub max_boxes: usize,
-    /// Points a lane can have at most (the lane rows).
+    /// Points a lane can have at most (the lane columns).
     pub max_lane_points: usize,
 }
 

@@ -747,29 +747,31 @@ impl LaneFixture {
     }
 }
 
-/// Two parallel lanes (20 and 16 cells, lane A two cells wide in its first 5 rows), a 10-cell
-/// cluster, and cells just below the confidence threshold.
+/// Two parallel lanes along x (the columns): lane A on row 3 (20 cells, two cells wide in its
+/// first 5 columns), lane B on row 8 (16 cells), a 10-cell cluster on row 1 (first in
+/// row-major order), and cells just below the confidence threshold on row 9. The grid is 12
+/// rows (y) by 20 columns (x).
 fn two_lanes() -> LaneFixture {
-    let mut f = LaneFixture::new(20, 12, 3);
-    for r in 0..20 {
+    let mut f = LaneFixture::new(12, 20, 3);
+    for c in 0..20 {
         // Small embedding jitter, well inside the 6.0 radius.
-        let j = (r % 3) as f32 * 0.3;
-        f.cell(r, 3, 0.1 + 0.02 * r as f32, [1.0 + j, -1.0], 1);
-        if r < 5 {
-            f.cell(r, 4, 0.5, [1.0, -1.0 + j], 1);
+        let j = (c % 3) as f32 * 0.3;
+        f.cell(3, c, 0.1 + 0.02 * c as f32, [1.0 + j, -1.0], 1);
+        if c < 5 {
+            f.cell(4, c, 0.5, [1.0, -1.0 + j], 1);
         }
     }
-    for r in 2..18 {
-        f.cell(r, 8, 0.6, [20.0, 20.0 - (r % 2) as f32], 2);
+    for c in 2..18 {
+        f.cell(8, c, 0.6, [20.0, 20.0 - (c % 2) as f32], 2);
     }
-    for r in 0..10 {
-        f.cell(r, 11, 0.0, [-20.0, 5.0], 0);
+    for c in 0..10 {
+        f.cell(1, c, 0.0, [-20.0, 5.0], 0);
     }
     // Below the threshold: -0.71 < -0.7 (these would join lane B if they counted).
-    for r in 0..20 {
-        f.conf.set(0, r, 9, -0.71);
-        f.emb.set(0, r, 9, 20.0);
-        f.emb.set(1, r, 9, 20.0);
+    for c in 0..20 {
+        f.conf.set(0, 9, c, -0.71);
+        f.emb.set(0, 9, c, 20.0);
+        f.emb.set(1, 9, c, 20.0);
     }
     f
 }
@@ -796,51 +798,53 @@ fn planted_lanes_give_expected_polylines() {
     assert_eq!((b.class, b.cells, b.truncated), (2, 16, false));
     assert_eq!(a.points.len(), 20);
     assert_eq!(b.points.len(), 16);
+    // One point per column: x at the column's centre, y the mean of row + offset.
     for (i, p) in a.points.iter().enumerate() {
-        let r = i as f32;
-        let u3 = 3.0 + (0.1 + 0.02 * r);
-        let u = if i < 5 { (u3 + 4.5) / 2.0 } else { u3 };
-        let want = [u * 0.4 - 6.0, (r + 0.5) * 0.4];
+        let c = i as f32;
+        let v3 = 3.0 + (0.1 + 0.02 * c);
+        let v = if i < 5 { (v3 + 4.5) / 2.0 } else { v3 };
+        let want = [(c + 0.5) * 0.4 - 6.0, v * 0.4];
         assert!(
             (p[0] - want[0]).abs() < 1e-5 && (p[1] - want[1]).abs() < 1e-5,
             "{p:?} vs {want:?}"
         );
     }
     for (i, p) in b.points.iter().enumerate() {
-        let r = (i + 2) as f32;
-        let want = [8.6 * 0.4 - 6.0, (r + 0.5) * 0.4];
+        let c = (i + 2) as f32;
+        let want = [(c + 0.5) * 0.4 - 6.0, 8.6 * 0.4];
         assert!(
             (p[0] - want[0]).abs() < 1e-5 && (p[1] - want[1]).abs() < 1e-5,
             "{p:?} vs {want:?}"
         );
     }
     // Labels: lane index + 1 on lane cells, 0 elsewhere (the dropped cluster included).
-    for r in 0..20 {
-        for x in 0..12 {
-            let want = match x {
+    for r in 0..12 {
+        for c in 0..20 {
+            let want = match r {
                 3 => 1,
-                4 if r < 5 => 1,
-                8 if (2..18).contains(&r) => 2,
+                4 if c < 5 => 1,
+                8 if (2..18).contains(&c) => 2,
                 _ => 0,
             };
-            assert_eq!(labels[r * 12 + x], want, "({r}, {x})");
+            assert_eq!(labels[r * 20 + c], want, "({r}, {c})");
         }
     }
 }
 
 #[test]
 fn lane_threshold_is_inclusive_and_first_cluster_wins() {
-    let mut f = LaneFixture::new(30, 3, 1);
-    // Cluster 0 at (0, 0), cluster 1 at (7, 0): 7 apart, so two clusters. Cells at (4, 0) are
-    // within 6 of both and nearer to cluster 1: they join cluster 0, the first in creation
-    // order (a nearest-cluster rule would give [15, 30]).
-    for r in 0..15 {
-        f.cell(r, 0, 0.0, [0.0, 0.0], 0);
-        f.cell(r, 2, 0.0, [7.0, 0.0], 0);
+    let mut f = LaneFixture::new(3, 30, 1);
+    // Cluster 0 at (0, 0) on row 0, cluster 1 at (7, 0) on row 1: 7 apart, so two clusters.
+    // Cells at (4, 0) on row 2, visited after both exist, are within 6 of both and nearer to
+    // cluster 1: they join cluster 0, the first in creation order (a nearest-cluster rule
+    // would give [15, 30]).
+    for c in 0..15 {
+        f.cell(0, c, 0.0, [0.0, 0.0], 0);
+        f.cell(1, c, 0.0, [7.0, 0.0], 0);
     }
-    for r in 15..30 {
-        f.cell(r, 1, 0.0, [4.0, 0.0], 0);
-        f.conf.set(0, r, 1, -0.7);
+    for c in 15..30 {
+        f.cell(2, c, 0.0, [4.0, 0.0], 0);
+        f.conf.set(0, 2, c, -0.7);
     }
     let mut labels = vec![0u16; 90];
     let mut lanes: HVec<Lane<32>, 4> = HVec::new();
@@ -868,13 +872,13 @@ fn lane_capacities_are_reported() {
     assert_eq!(one.len(), 1);
     assert_eq!(s.lanes_overflow, 1);
     assert!(labels.iter().all(|&l| l <= 1));
-    // Eight points per lane: truncated, first rows kept.
+    // Eight points per lane: truncated, first columns kept.
     let mut short: HVec<Lane<8>, 4> = HVec::new();
     decode_lanes::<16, 4, 8>(&f.heads(), &LANE_GRID, &cfg, &mut labels, &mut short).unwrap();
     assert!(short.iter().all(|l| l.truncated && l.points.len() == 8));
-    assert!((short[1].points[0][1] - 2.5 * 0.4).abs() < 1e-6);
-    // Two clusters of capacity: in row-major order lane A (row 0, col 3) and the 10-cell
-    // cluster (row 0, col 11) take them, so lane B's 16 cells (from row 2) stay unclustered.
+    assert!((short[1].points[0][0] - (2.5 * 0.4 - 6.0)).abs() < 1e-6);
+    // Two clusters of capacity: in row-major order the 10-cell cluster (row 1) and lane A
+    // (row 3) take them, so lane B's 16 cells (row 8) stay unclustered.
     let mut lanes: HVec<Lane<32>, 4> = HVec::new();
     let s =
         decode_lanes::<2, 4, 32>(&f.heads(), &LANE_GRID, &cfg, &mut labels, &mut lanes).unwrap();
@@ -903,11 +907,11 @@ fn lane_bad_inputs() {
     let mut h = f.heads();
     h.embedding = f.conf.view();
     assert!(decode_lanes::<16, 4, 32>(&h, &LANE_GRID, &cfg, &mut labels, &mut lanes).is_err());
-    let many = Chw::filled(17, 20, 12, 0.0);
+    let many = Chw::filled(17, 12, 20, 0.0);
     let mut h = f.heads();
     h.class = many.view();
     assert!(decode_lanes::<16, 4, 32>(&h, &LANE_GRID, &cfg, &mut labels, &mut lanes).is_err());
-    let other = Chw::filled(1, 20, 11, 0.0);
+    let other = Chw::filled(1, 12, 19, 0.0);
     let mut h = f.heads();
     h.offset = other.view();
     assert!(decode_lanes::<16, 4, 32>(&h, &LANE_GRID, &cfg, &mut labels, &mut lanes).is_err());
@@ -932,9 +936,9 @@ fn lane_bad_inputs() {
     }
     // NaN embeddings are skipped and counted; a NaN confidence is not confident.
     let mut g = two_lanes();
-    g.emb.set(0, 0, 3, f32::NAN);
-    g.off.set(0, 1, 3, f32::INFINITY);
-    g.conf.set(0, 2, 3, f32::NAN);
+    g.emb.set(0, 3, 0, f32::NAN);
+    g.off.set(0, 3, 1, f32::INFINITY);
+    g.conf.set(0, 3, 2, f32::NAN);
     let s =
         decode_lanes::<16, 4, 32>(&g.heads(), &LANE_GRID, &cfg, &mut labels, &mut lanes).unwrap();
     assert_eq!(s.non_finite, 2);
@@ -943,7 +947,7 @@ fn lane_bad_inputs() {
     assert_eq!(
         lanes[0].points.len(),
         20,
-        "rows 0 and 1 keep their column-4 cell"
+        "columns 0-2 keep their row-4 cell"
     );
 }
 
@@ -967,7 +971,7 @@ fn lane_f32_chw_and_int8_hwc_views_agree() {
     let (e8, ef) = f.emb.quantize(q_emb);
     let (k8, kf) = f.cls.quantize(q_emb);
     fn iv(d: &[i8], q: Quant, c: usize) -> HeadView<'_> {
-        HeadView::i8_hwc(d, q, c, 20, 12).unwrap()
+        HeadView::i8_hwc(d, q, c, 12, 20).unwrap()
     }
     let h8 = LaneHeads {
         confidence: iv(&c8, q_conf, 1),
@@ -1179,7 +1183,7 @@ proptest! {
             labels.iter().filter(|&&l| l != 0).count());
         for l in &lanes {
             prop_assert!(usize::from(l.class) < k);
-            prop_assert!(l.points.windows(2).all(|p| p[0][1] < p[1][1]), "rows increase");
+            prop_assert!(l.points.windows(2).all(|p| p[0][0] < p[1][0]), "columns increase");
         }
     }
 

@@ -43,7 +43,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Ok::<(), Box<dyn std::error::Error>>(())
     };
     let mosaic = pictures::camera_mosaic(&images, n, h, w)?;
-    let bev = pictures::frame_bev_picture(&float, &int8, &spec)?;
+    let bev = pictures::frame_bev_picture(&[("float", &float), ("int8", &int8)], &spec)?;
     time("camera_mosaic", &mut || {
         pictures::camera_mosaic(&images, n, h, w)
             .map(drop)
@@ -56,7 +56,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .map_err(Into::into)
     })?;
     time("frame_bev_picture (2 panels, labels, legend)", &mut || {
-        pictures::frame_bev_picture(&float, &int8, &spec)
+        pictures::frame_bev_picture(&[("float", &float), ("int8", &int8)], &spec)
             .map(drop)
             .map_err(Into::into)
     })?;
@@ -68,9 +68,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         pictures::write_png(&out.join("bev_00.png"), &bev).map_err(Into::into)
     })?;
     time("write_frame_pictures (all of it)", &mut || {
-        pictures::write_frame_pictures(&out, 0, &images, n, h, w, &float, &int8, &spec)
-            .map(drop)
-            .map_err(Into::into)
+        pictures::write_frame_pictures(
+            &out,
+            0,
+            &images,
+            n,
+            h,
+            w,
+            &[("float", &float), ("int8", &int8)],
+            &spec,
+        )
+        .map(drop)
+        .map_err(Into::into)
     })?;
     let names: Vec<&str> = rig.cameras.iter().map(|c| c.name.as_str()).collect();
     let named = pictures::camera_mosaic_labelled(&images, n, h, w, &names)?;

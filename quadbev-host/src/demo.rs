@@ -1,33 +1,41 @@
-//! `quadbev demo`: the main job on the built-in `tiny` preset, no files needed. Synthetic
-//! weights, a synthetic calibration scene, quantization, the memory plan, then the float
-//! reference and the INT8 host simulation over held-out frames of another scene; a summary
-//! table (per-head agreement, arena against lower bound and naive, per-stage latency), and in
-//! the output directory `report.json`, `model.qbev` and per frame the camera mosaic and the
-//! BEV outputs of both sides (`cameras_NN.png`, `bev_NN.png`).
+//! `quadbev demo`: the main job on the built-in `tiny` preset, no files needed. The trained
+//! weights (`train/weights/`, built in; or synthetic ones, or a file), synthetic calibration
+//! scenes, quantization, the memory plan, then the float reference and the INT8 host
+//! simulation over the frames of a held-out test scene; a summary table (per-head agreement,
+//! both sides' task metrics against the scene's ground truth, arena against lower bound and
+//! naive, per-stage latency), and in the output directory `report.json`, `model.qbev` and per
+//! frame the camera mosaic and the BEV pictures of ground truth, float and INT8 side by side
+//! (`cameras_NN.png`, `bev_NN.png`).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use serde_json::{json, Value};
 
+use crate::eval::run::scene_with_truth;
+use crate::eval::{gt_as_decoded, TaskEval};
 use crate::float::Executor;
-use crate::frames::scene_frames;
 use crate::graph::NetConfig;
 use crate::int8::build::Recipe;
 use crate::int8::plan_report::{plan_report, PlanReport};
 use crate::int8::sim::HostModel;
 use crate::outputs::DecodeSpec;
+use crate::trained::WeightSource;
 use crate::validate::run::{validate, ValidationReport};
 use crate::{write_atomically, Error, Result};
 
-/// Seed of the demo's validation scene (the calibration scene is
-/// [`crate::int8::build::CALIB_SEED`]).
-pub const DEMO_SCENE_SEED: u64 = 1;
+/// Seed of the demo's scene: the first held-out test scene
+/// ([`crate::scene::splits`]), apart from the training and calibration scenes.
+pub const DEMO_SCENE_SEED: u64 = 30000;
 
 /// What the demo measured and wrote.
 pub struct DemoReport {
     /// Validation of INT8 against float.
     pub validation: ValidationReport,
+    /// The float network's task metrics against ground truth.
+    pub float_eval: TaskEval,
+    /// The INT8 engine's task metrics against ground truth.
+    pub int8_eval: TaskEval,
     /// The memory plan.
     pub plan: PlanReport,
     /// Files written.
@@ -38,10 +46,15 @@ pub struct DemoReport {
     pub table: String,
 }
 
-/// Runs the demo: `frames` held-out frames, pictures and reports into `out`, progress on
-/// stderr when `progress`. The files appear in `out` only when all are written (staged in a
-/// [`crate::StagedDir`]); a failure leaves `out` as it was.
-pub fn run_demo(out: &Path, frames: usize, progress: bool) -> Result<DemoReport> {
+/// Runs the demo with `weights`: `frames` held-out frames, pictures and reports into `out`,
+/// progress on stderr when `progress`. The files appear in `out` only when all are written
+/// (staged in a [`crate::StagedDir`]); a failure leaves `out` as it was.
+pub fn run_demo(
+    out: &Path,
+    frames: usize,
+    weights: WeightSource,
+    progress: bool,
+) -> Result<DemoReport> {
     let t_all = Instant::now();
     if frames == 0 {
         return Err(Error::invalid("the demo needs at least one frame"));
@@ -51,6 +64,7 @@ pub fn run_demo(out: &Path, frames: usize, progress: bool) -> Result<DemoReport>
     let final_out = out;
     let out = staged.path();
     let mut recipe = Recipe::builtin(NetConfig::tiny());
+    recipe.weights = weights;
     recipe.options.progress = progress;
     let net = recipe.float_net()?;
     let built = recipe.build(&net)?;
@@ -61,13 +75,21 @@ pub fn run_demo(out: &Path, frames: usize, progress: bool) -> Result<DemoReport>
         &built.graph,
         &built.plan,
     )?;
-    let held_out = scene_frames(DEMO_SCENE_SEED, frames, &net.rig)?;
+    let (held_out, truth) = scene_with_truth(&net.graph, &net.rig, DEMO_SCENE_SEED, frames)?;
     let exec = Executor::new(&net.graph, &net.weights, &net.tables)?;
     let spec = DecodeSpec::from_config(&net.graph.config)?;
     let cfg = &net.graph.config;
     let mut files = Vec::new();
+    let mut float_eval = TaskEval::new(spec.occ.classes, spec.occ.free_class)?;
+    let mut int8_eval = float_eval.clone();
     let t_val = Instant::now();
     let validation = validate(&net.graph, &exec, &model, &held_out, false, &mut |p| {
+        let gt = truth
+            .get(p.index)
+            .ok_or_else(|| Error::invalid("demo: a frame without ground truth"))?;
+        float_eval.add(p.float, gt)?;
+        int8_eval.add(p.int8, gt)?;
+        let reference = gt_as_decoded(gt, &spec)?;
         let written = crate::pictures::write_frame_pictures(
             out,
             p.index,
@@ -75,8 +97,11 @@ pub fn run_demo(out: &Path, frames: usize, progress: bool) -> Result<DemoReport>
             cfg.cameras,
             cfg.image_h,
             cfg.image_w,
-            p.float,
-            p.int8,
+            &[
+                ("ground truth", &reference),
+                ("float", p.float),
+                ("int8", p.int8),
+            ],
             &spec,
         )?;
         files.extend(written);
@@ -100,6 +125,10 @@ pub fn run_demo(out: &Path, frames: usize, progress: bool) -> Result<DemoReport>
         "blob_bytes": built.blob.len(),
         "validation_scene_seed": DEMO_SCENE_SEED,
         "heads": validation_json["heads"].clone(),
+        "ground_truth": {
+            "float": float_eval.to_json(),
+            "int8": int8_eval.to_json(),
+        },
         "validation": validation_json,
         "plan": serde_json::to_value(&plan).map_err(|e| Error::format("plan report", e))?,
         "arena_bytes": plan.arena_bytes,
@@ -114,7 +143,13 @@ pub fn run_demo(out: &Path, frames: usize, progress: bool) -> Result<DemoReport>
     let text = serde_json::to_string_pretty(&json).map_err(|e| Error::format("report", e))?;
     write_atomically(&report_path, text.as_bytes())?;
     files.push(report_path);
-    let table = summary_table(&built, &validation, &plan, frames);
+    let table = summary_table(
+        &built,
+        &validation,
+        [&float_eval, &int8_eval],
+        &plan,
+        frames,
+    );
     let files = files.iter().map(|p| staged.final_path(p)).collect();
     staged.commit().map_err(|e| {
         Error::invalid(format!(
@@ -124,6 +159,8 @@ pub fn run_demo(out: &Path, frames: usize, progress: bool) -> Result<DemoReport>
     })?;
     Ok(DemoReport {
         validation,
+        float_eval,
+        int8_eval,
         plan,
         files,
         json,
@@ -134,6 +171,7 @@ pub fn run_demo(out: &Path, frames: usize, progress: bool) -> Result<DemoReport>
 fn summary_table(
     built: &crate::int8::build::BuiltModel,
     v: &ValidationReport,
+    [fe, qe]: [&TaskEval; 2],
     plan: &PlanReport,
     frames: usize,
 ) -> String {
@@ -148,7 +186,7 @@ fn summary_table(
         built.blob.len()
     );
     s += &format!(
-        "\nINT8 against float on {frames} held-out frames (synthetic scene seed {DEMO_SCENE_SEED}):\n"
+        "\nINT8 against float on {frames} frames of the held-out synthetic scene {DEMO_SCENE_SEED}:\n"
     );
     s += &format!(
         "  {:<5} {:>8} {:>9} {:>8}  task agreement\n",
@@ -181,6 +219,15 @@ fn summary_table(
             min,
             task
         );
+    }
+    s += "\nAgainst the scene's ground truth (the `eval` metrics; more scenes: quadbev eval):\n";
+    s += &format!(
+        "  {:<13} {:>7} {:>7} {:>7}\n",
+        "metric", "float", "int8", "diff"
+    );
+    for ((name, a), (_, b)) in fe.headline().iter().zip(qe.headline().iter()) {
+        let d = a.zip(*b).map(|(a, b)| b - a);
+        s += &format!("  {:<13} {:>7} {:>7} {:>7}\n", name, f(*a), f(*b), f(d));
     }
     s += &format!(
         "\nMemory: arena {} bytes = {:.3}x the lower bound {}; naive {} ({:.1}x); separate arenas per part {}; persistent {}\n",

@@ -55,7 +55,7 @@ pub const MAX_BOXES: usize = 512;
 pub const LANE_CLUSTERS: usize = 64;
 /// Lanes kept per frame.
 pub const MAX_LANES: usize = 32;
-/// Points per lane (one per lane-grid row; the `paper` lane grid has 256 rows).
+/// Points per lane (one per lane-grid column; the `paper` lane grid has 256 columns).
 pub const MAX_LANE_POINTS: usize = 512;
 
 /// The detection head's outputs.
@@ -418,16 +418,16 @@ pub fn heads_section(b: &GraphBuilder, names: &[&str], spec: &DecodeSpec) -> Res
     Ok(out)
 }
 
-/// One decoded lane: a polyline in the ego frame (metres), one point per lane-grid row.
+/// One decoded lane: a polyline in the ego frame (metres), one point per lane-grid column.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LanePolyline {
     /// Lane class.
     pub class: u8,
     /// Cells of the lane's cluster.
     pub cells: usize,
-    /// Points `[x, y]`, rows increasing.
+    /// Points `[x, y]`, columns (x) increasing.
     pub points: Vec<[f32; 2]>,
-    /// More rows than [`MAX_LANE_POINTS`]: only the first ones are kept.
+    /// More columns than [`MAX_LANE_POINTS`]: only the first ones are kept.
     pub truncated: bool,
 }
 
@@ -787,13 +787,13 @@ mod tests {
         let y = (r as f32 + 0.75) * cfg.bev.cell + cfg.bev.y_min;
         // Map: class 2 (walkway) at column 5, row 3.
         set(m, g, "map.logits", [2, 3, 5], 1.0);
-        // Lane: column 10, rows 4..24 of the lane grid, offset 0.5, class 2.
+        // Lane: row 10, columns 4..24 of the lane grid (a lane along x), offset 0.5, class 2.
         for row in 4..24 {
-            set(m, g, "lane.confidence", [0, row, 10], 2.0);
-            set(m, g, "lane.offset", [0, row, 10], 0.5);
-            set(m, g, "lane.embedding", [0, row, 10], 1.0);
-            set(m, g, "lane.embedding", [1, row, 10], -1.0);
-            set(m, g, "lane.class", [2, row, 10], 4.0);
+            set(m, g, "lane.confidence", [0, 10, row], 2.0);
+            set(m, g, "lane.offset", [0, 10, row], 0.5);
+            set(m, g, "lane.embedding", [0, 10, row], 1.0);
+            set(m, g, "lane.embedding", [1, 10, row], -1.0);
+            set(m, g, "lane.class", [2, 10, row], 4.0);
         }
         // Occupancy: voxel (col 12, row 30, z 5) is class 4, planted through the graph's
         // [1][nz][classes][oy][ox] layout.
@@ -865,8 +865,8 @@ mod tests {
         assert_eq!(d.map_has(2, 5, 3), Some(true));
         assert_eq!(d.map_has(2, 3, 5), Some(false));
 
-        // Lane: one polyline, a point per row 4..24 at column 10 + 0.5 on the lane grid
-        // (BEV origin, cell / upsample).
+        // Lane: one polyline, a point per column 4..24 (at the column's centre) at row
+        // 10 + 0.5 on the lane grid (BEV origin, cell / upsample).
         assert_eq!(d.lanes.len(), 1);
         let lane = &d.lanes[0];
         assert_eq!((lane.class, lane.cells, lane.truncated), (2, 20, false));
@@ -874,8 +874,8 @@ mod tests {
         let pts: Vec<[f32; 2]> = (4..24)
             .map(|r| {
                 [
-                    10.5 * lc + cfg.bev.x_min,
-                    (r as f32 + 0.5) * lc + cfg.bev.y_min,
+                    (r as f32 + 0.5) * lc + cfg.bev.x_min,
+                    10.5 * lc + cfg.bev.y_min,
                 ]
             })
             .collect();

@@ -1,10 +1,10 @@
-//! PNG pictures of one frame for `quadbev demo`: what the float network and the INT8 engine
-//! produced, side by side.
+//! PNG pictures of one frame for `quadbev demo`: the ground truth and what the float network
+//! and the INT8 engine produced, side by side.
 //!
 //! Per frame, [`write_frame_pictures`] writes `cameras_{frame:02}.png` (the camera input as a
-//! [`camera_mosaic`]) and `bev_{frame:02}.png` (the float and the INT8 [`bev_panel`] side by
-//! side, labelled, with a legend strip below listing every class drawn and its count
-//! `float|int8`: boxes, lanes, map cells, occupancy columns).
+//! [`camera_mosaic`]) and `bev_{frame:02}.png` (one [`bev_panel`] per side, e.g. ground truth
+//! | float | int8, labelled, with a legend strip below listing every class drawn and its
+//! count on each side, `truth|float|int8`: boxes, lanes, map cells, occupancy columns).
 //!
 //! **Orientation** (every BEV panel): the ego frame seen from above, **+x (forward) up, +y
 //! (left) to the left**, so the car drives up the page and a lane on its left is left of it.
@@ -159,33 +159,28 @@ fn stack(top: &RgbImage, bottom: &RgbImage) -> RgbImage {
     out
 }
 
-/// Two images side by side with a gap, each with a short label drawn above it ("float",
-/// "int8"): width `left + GAP + right`, height `LABEL_H + max(heights)`, images top-aligned
-/// at `y = LABEL_H`, `left` at `x = 0`, `right` at `x = left.width() + GAP`.
-pub fn side_by_side(left: &RgbImage, right: &RgbImage, labels: (&str, &str)) -> RgbImage {
-    let w = left.width() + GAP + right.width();
-    let h = LABEL_H + left.height().max(right.height());
-    let mut out = RgbImage::from_pixel(w, h, Rgb(palette::BACKGROUND));
-    let rx = i64::from(left.width() + GAP);
-    image::imageops::replace(&mut out, left, 0, i64::from(LABEL_H));
-    image::imageops::replace(&mut out, right, rx, i64::from(LABEL_H));
-    let y = i64::from(LABEL_PAD);
-    font::draw_text(
-        &mut out,
-        i64::from(LABEL_PAD),
-        y,
-        labels.0,
-        LABEL_SCALE,
-        palette::TEXT,
-    );
-    font::draw_text(
-        &mut out,
-        rx + i64::from(LABEL_PAD),
-        y,
-        labels.1,
-        LABEL_SCALE,
-        palette::TEXT,
-    );
+/// Images in a row with a [`GAP`] between them, each with a short label drawn above it
+/// ("float", "int8"): width the sum of the widths plus the gaps, height
+/// `LABEL_H + max(heights)`, images top-aligned at `y = LABEL_H`, the first at `x = 0`, each
+/// next one `GAP` right of the one before.
+pub fn side_by_side(panels: &[(&RgbImage, &str)]) -> RgbImage {
+    let gaps = GAP * panels.len().saturating_sub(1) as u32;
+    let w = panels.iter().map(|(p, _)| p.width()).sum::<u32>() + gaps;
+    let h = LABEL_H + panels.iter().map(|(p, _)| p.height()).max().unwrap_or(0);
+    let mut out = RgbImage::from_pixel(w.max(1), h, Rgb(palette::BACKGROUND));
+    let mut x = 0i64;
+    for (img, label) in panels {
+        image::imageops::replace(&mut out, *img, x, i64::from(LABEL_H));
+        font::draw_text(
+            &mut out,
+            x + i64::from(LABEL_PAD),
+            i64::from(LABEL_PAD),
+            label,
+            LABEL_SCALE,
+            palette::TEXT,
+        );
+        x += i64::from(img.width() + GAP);
+    }
     out
 }
 
@@ -200,20 +195,32 @@ pub fn write_png(path: &Path, img: &RgbImage) -> Result<()> {
     write_atomically(path, &bytes)
 }
 
-/// The demo's BEV picture of one frame: float | int8 panels side by side at
-/// [`demo_px_per_m`], all layers, with the legend strip below.
-pub fn frame_bev_picture(float: &Decoded, int8: &Decoded, spec: &DecodeSpec) -> Result<RgbImage> {
+/// The demo's BEV picture of one frame: one panel per `(label, decode)` side (the demo's are
+/// ground truth | float | int8) in a row at [`demo_px_per_m`], all layers, with the legend
+/// strip below; an error for no sides.
+pub fn frame_bev_picture(sides: &[(&str, &Decoded)], spec: &DecodeSpec) -> Result<RgbImage> {
+    if sides.is_empty() {
+        return Err(Error::invalid("a BEV picture needs at least one side"));
+    }
     let ppm = demo_px_per_m(spec)?;
-    let f = bev_panel(float, spec, ppm)?;
-    let q = bev_panel(int8, spec, ppm)?;
-    let both = side_by_side(&f, &q, ("float", "int8"));
-    let sections = legend::legend_sections(float, int8, spec.occ.free_class);
-    Ok(stack(&both, &legend::legend(&sections, both.width())))
+    let panels = sides
+        .iter()
+        .map(|(_, d)| bev_panel(d, spec, ppm))
+        .collect::<Result<Vec<_>>>()?;
+    let labels: Vec<&str> = sides.iter().map(|(l, _)| *l).collect();
+    let row: Vec<(&RgbImage, &str)> = panels.iter().zip(labels.iter().copied()).collect();
+    let row = side_by_side(&row);
+    let decodes: Vec<&Decoded> = sides.iter().map(|(_, d)| *d).collect();
+    let sections = legend::legend_sections(&decodes, spec.occ.free_class);
+    Ok(stack(
+        &row,
+        &legend::legend(&sections, &labels, row.width()),
+    ))
 }
 
 /// Writes the demo's set for one frame into `dir` (created if missing):
 /// `cameras_{frame:02}.png` ([`camera_mosaic`]) and `bev_{frame:02}.png`
-/// ([`frame_bev_picture`]: float | int8 side by side, all tasks); returns the paths written.
+/// ([`frame_bev_picture`]: one panel per side, all tasks); returns the paths written.
 /// Both pictures are made before anything is written, so bad input writes nothing.
 #[allow(clippy::too_many_arguments)]
 pub fn write_frame_pictures(
@@ -223,12 +230,11 @@ pub fn write_frame_pictures(
     n: usize,
     h: usize,
     w: usize,
-    float: &Decoded,
-    int8: &Decoded,
+    sides: &[(&str, &Decoded)],
     spec: &DecodeSpec,
 ) -> Result<Vec<PathBuf>> {
     let cameras = camera_mosaic(images_u8, n, h, w)?;
-    let bev = frame_bev_picture(float, int8, spec)?;
+    let bev = frame_bev_picture(sides, spec)?;
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let mut written = Vec::with_capacity(2);
     for (name, img) in [

@@ -1,6 +1,7 @@
-//! Quantization accuracy of the tiny preset on held-out frames: the built-in model
-//! (calibrated on 10 synthetic scenes from `CALIB_SEED`, 4 frames each) against the float
-//! reference on 4 frames of each of the scenes 1, 2, 3 (`quadbev validate --scene S
+//! Quantization accuracy of the tiny preset on held-out frames with the synthetic weights
+//! (seed 0; the trained weights' accuracy against ground truth is `trained_accuracy.rs`): the
+//! built-in model (calibrated on 10 synthetic scenes from `CALIB_SEED`, 4 frames each) against
+//! the float reference on 4 frames of each of the scenes 1, 2, 3 (`quadbev validate --scene S
 //! --frames 4`). Measured (percentile 99.99 ranges):
 //!
 //! | scene | det dB | map dB | lane dB | occ dB | lowest output | det F1 2 m | map mIoU | lane F | occ mIoU |
@@ -25,7 +26,8 @@ use quadbev_host::validate::run::validate;
 
 #[test]
 fn tiny_int8_agrees_with_float_on_held_out_scenes() {
-    let r = Recipe::builtin(NetConfig::tiny());
+    let mut r = Recipe::builtin(NetConfig::tiny());
+    r.weights = quadbev_host::trained::WeightSource::Synthetic(0);
     let net = r.float_net().unwrap();
     let built = r.build(&net).unwrap();
     let model = HostModel::from_bytes(&built.blob).unwrap();

@@ -66,6 +66,101 @@ fn demo_writes_the_report_the_model_and_the_pictures() {
     assert!(r["persistent_bytes"].as_u64().unwrap() > 0);
     let img = image::open(out_dir.join("bev_01.png")).unwrap();
     assert!(img.width() > 500 && img.height() > 300);
+    // The trained weights by default, scored against the scene's ground truth as well.
+    assert!(
+        r["weights"].as_str().unwrap().starts_with("trained tiny"),
+        "{}",
+        r["weights"]
+    );
+    for side in ["float", "int8"] {
+        let g = &r["ground_truth"][side];
+        assert!(g["map"]["miou"].as_f64().unwrap() > 0.1, "{side}: {g}");
+        assert!(g["det"].get("map").is_some() && g["occ"]["miou"].is_number());
+    }
+    assert!(text.contains("Against the scene's ground truth"), "{text}");
+    // Three panels: ground truth | float | int8, each wider than it is tall at most square.
+    assert!(img.width() > 3 * (img.height() / 2), "{}", img.width());
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The trained weights are the default where the preset has them, a blob records them so
+/// that `validate` rebuilds the same float network, and `--weights synthetic` keeps the old
+/// synthetic ones.
+#[test]
+fn trained_weights_are_the_default_and_synthetic_ones_stay_available() {
+    let dir = temp_dir("cli8", "weights");
+    let meta = |file: &std::path::Path| {
+        let bytes = std::fs::read(file).unwrap();
+        quadbev_host::int8::sim::HostModel::from_bytes(&bytes)
+            .unwrap()
+            .meta
+    };
+    let mut sqnr = Vec::new();
+    for (name, extra) in [("trained", None), ("synthetic", Some("synthetic"))] {
+        let m = dir.join(format!("{name}.qbev"));
+        let ms = m.to_str().unwrap();
+        let mut args = vec!["quantize", "--calib-scenes", "1", "--calib-frames", "1"];
+        args.extend(["--out", ms]);
+        if let Some(w) = extra {
+            args.extend(["--weights", w]);
+        }
+        let out = quadbev(&args);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v = json(&quadbev(&[
+            "validate", "--model", ms, "--frames", "1", "--json",
+        ]));
+        sqnr.push(v["heads"]["det"]["sqnr_db"].as_f64().unwrap());
+        let mm = meta(&m);
+        match name {
+            "trained" => {
+                assert_eq!(
+                    mm.trained_weights,
+                    Some(quadbev_host::trained::TINY.id()),
+                    "{}",
+                    mm.weights
+                );
+                assert_eq!(mm.weights_seed, None);
+            }
+            _ => {
+                assert_eq!(mm.trained_weights, None);
+                assert_eq!(mm.weights_seed, Some(0));
+            }
+        }
+    }
+    // validate rebuilt each blob's own float network (INT8 of one set of weights against the
+    // float network of the other agrees with nothing: about 0 dB).
+    assert!(sqnr.iter().all(|&db| db > 25.0), "{sqnr:?}");
+    let bad = dir.join("bad.qbev");
+    let bs = bad.to_str().unwrap();
+    fails_with(
+        &quadbev(&[
+            "quantize",
+            "--weights",
+            "trained",
+            "--seed",
+            "1",
+            "--out",
+            bs,
+        ]),
+        "--seed applies to synthetic weights only",
+    );
+    fails_with(
+        &quadbev(&[
+            "quantize",
+            "--preset",
+            "paper",
+            "--weights",
+            "trained",
+            "--out",
+            bs,
+        ]),
+        "no trained weights",
+    );
+    assert!(!bad.exists());
     std::fs::remove_dir_all(&dir).ok();
 }
 

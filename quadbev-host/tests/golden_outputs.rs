@@ -11,8 +11,10 @@
 //! Every model also runs at two threads (`HostModel::set_threads`), which must give the
 //! same digests.
 //!
-//! * `tiny`: the built-in recipe (synthetic weights seed 0, percentile calibration over 10
-//!   synthetic scenes), 3 frames of scene 3, every head every frame (history included).
+//! * `tiny`: the built-in recipe with synthetic weights seed 0 (named explicitly: the default
+//!   is now the trained weights, which change with each retraining, and these digests are of
+//!   the engine, not of a training run), percentile calibration over 10 synthetic scenes, 3
+//!   frames of scene 3, every head every frame (history included).
 //! * `paper` (ignored: minutes): the uncalibrated model, 1 frame of scene 3, dispatch kernels
 //!   only.
 
@@ -25,6 +27,7 @@ use quadbev_host::frames::scene_frames;
 use quadbev_host::graph::NetConfig;
 use quadbev_host::int8::build::{uncalibrated_model, BuildOptions, Recipe};
 use quadbev_host::int8::sim::HostModel;
+use quadbev_host::trained::WeightSource;
 
 fn golden_path() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/golden/int8_outputs.json")
@@ -92,7 +95,8 @@ fn check(name: &str, model: &HostModel, frames: usize, with_reference: bool) {
 
 #[test]
 fn tiny_int8_outputs_are_the_golden_ones() {
-    let r = Recipe::builtin(NetConfig::tiny());
+    let mut r = Recipe::builtin(NetConfig::tiny());
+    r.weights = WeightSource::Synthetic(0);
     let net = r.float_net().unwrap();
     let model = HostModel::from_bytes(&r.build(&net).unwrap().blob).unwrap();
     check("tiny", &model, 3, true);

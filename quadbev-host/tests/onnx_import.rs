@@ -412,7 +412,7 @@ fn the_imported_tiny_model_quantizes_to_the_same_int8_model() {
     let dir = temp_dir("onnx-import", "int8");
     let onnx = dir.join("tiny.onnx");
     let mut r = Recipe::builtin(cfg.clone());
-    r.weights_seed = 2;
+    r.weights = quadbev_host::trained::WeightSource::Synthetic(2);
     (r.calib_scenes, r.calib_frames) = (2, 2);
     let net = r.float_net().unwrap();
     quadbev_host::onnx::export_to_file(&onnx, &net.graph, &net.weights, &net.tables).unwrap();
@@ -657,6 +657,8 @@ fn int8_reports(blob: &[u8], rig: &Rig) -> Vec<String> {
 fn the_torch_export_of_tiny_quantizes_to_the_safetensors_routes_int8_model() {
     let cfg = NetConfig::tiny();
     let mut r = Recipe::builtin(cfg.clone());
+    // The fixture holds the synthetic weights of seed 0 (tools/torch/MODEL_CARD.md).
+    r.weights = quadbev_host::trained::WeightSource::Synthetic(0);
     (r.calib_scenes, r.calib_frames) = (2, 2);
     let reference = r.build(&r.float_net().unwrap()).unwrap();
     let mut ri = r.clone();

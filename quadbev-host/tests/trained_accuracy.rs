@@ -16,21 +16,21 @@
 //! card, "What limits it").
 //! Release mode (`cargo test --release -p quadbev-host --test trained_accuracy -- --ignored`).
 
-use std::path::PathBuf;
-
 use quadbev_host::eval::evaluate;
 use quadbev_host::float::Executor;
 use quadbev_host::graph::NetConfig;
 use quadbev_host::int8::build::Recipe;
 use quadbev_host::int8::sim::HostModel;
+use quadbev_host::trained::WeightSource;
 
 #[test]
 #[ignore = "release: a minute of float and INT8 frames"]
 fn trained_tiny_weights_meet_their_measured_accuracy_on_held_out_scenes() {
-    let w = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../train/weights/tiny.safetensors");
-    let mut r = Recipe::builtin(NetConfig::tiny());
-    r.weights_file = Some(w);
+    // The built-in recipe's default: the committed trained weights.
+    let r = Recipe::builtin(NetConfig::tiny());
+    assert_eq!(r.weights, WeightSource::Trained);
     let net = r.float_net().unwrap();
+    assert!(net.trained.is_some());
     let built = r.build(&net).unwrap();
     let model = HostModel::from_bytes(&built.blob).unwrap();
     let exec = Executor::new(&net.graph, &net.weights, &net.tables).unwrap();

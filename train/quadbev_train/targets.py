@@ -180,7 +180,8 @@ def lane_targets(cfg, lanes):
 
     Each polyline is sampled every `0.1 * cell` and the samples binned into cells. Returns
     `conf [ly][lx]` f32 (1 where a lane passes), `offset` f32 (in a lane cell: the mean of
-    `(x - x_min) / cell - col` over the owning lane's samples there), `instance` i64 (0 none,
+    `(y - y_min) / cell - row` over the owning lane's samples there: the lateral offset, which
+    the engine's decoder adds to the row and averages per column), `instance` i64 (0 none,
     `k + 1` for lane `k`; a cell crossed by several lanes goes to the one with most samples in
     it, the first on ties) and `cls` i64 (-1 none, else the owning lane's class).
     """
@@ -200,7 +201,7 @@ def lane_targets(cfg, lanes):
         keep = (col >= 0) & (col < g.nx) & (row >= 0) & (row < g.ny)
         idx = row[keep] * g.nx + col[keep]
         count = np.bincount(idx, minlength=n_cells)
-        frac = np.bincount(idx, weights=u[keep] - col[keep], minlength=n_cells)
+        frac = np.bincount(idx, weights=v[keep] - row[keep], minlength=n_cells)
         win = count > best
         best[win] = count[win]
         instance[win] = k + 1

@@ -174,7 +174,7 @@ def dense_cells(grid, points, step=0.005):
         col = np.floor((s[:, 0] - grid.x_min) / grid.cell).astype(int)
         row = np.floor((s[:, 1] - grid.y_min) / grid.cell).astype(int)
         seg = np.hypot(*(b - a)) / n
-        frac = (s[:, 0] - grid.x_min) / grid.cell - col
+        frac = (s[:, 1] - grid.y_min) / grid.cell - row
         for key, f in zip(zip(row.tolist(), col.tolist()), frac.tolist()):
             acc = out.setdefault(key, [0.0, 0.0])
             acc[0] += seg
@@ -235,7 +235,8 @@ class LaneTargetsTest(unittest.TestCase):
         self.assertTrue((self.t["conf"].numpy() == lane).all())
 
     def test_offsets(self):
-        # In a cell of one lane, the offset is the mean in-cell x fraction along the lane.
+        # In a cell of one lane, the offset is the mean in-cell y (lateral) fraction along the
+        # lane.
         off = self.t["offset"].numpy()
         checked = 0
         for k, dense in enumerate(self.dense):
@@ -246,22 +247,27 @@ class LaneTargetsTest(unittest.TestCase):
         self.assertGreater(checked, 80)
         self.assertEqual(float(np.abs(off[self.t["instance"].numpy() == 0]).max()), 0.0)
 
-    def test_per_row_decode(self):
+    def test_per_column_decode(self):
+        # The engine's decode (quadbev-core decode/lane.rs): per column, y = mean(row + offset).
         inst = self.t["instance"].numpy()
         off = self.t["offset"].numpy()
         for k, poly in enumerate(self.polylines):
-            rows = sorted(set(np.nonzero(inst == k + 1)[0].tolist()))
-            self.assertGreater(len(rows), 0)
-            for r in rows:
-                cols = np.nonzero(inst[r] == k + 1)[0]
-                x = np.mean(cols + off[r, cols]) * G.lane.cell + G.lane.x_min
-                y = (r + 0.5) * G.lane.cell + G.lane.y_min
+            cols = sorted(set(np.nonzero(inst == k + 1)[1].tolist()))
+            self.assertGreater(len(cols), 0)
+            for c in cols:
+                rows = np.nonzero(inst[:, c] == k + 1)[0]
+                x = (c + 0.5) * G.lane.cell + G.lane.x_min
+                y = np.mean(rows + off[rows, c]) * G.lane.cell + G.lane.y_min
                 self.assertLess(polyline_distance(poly, np.array([x, y])), 0.75 * G.lane.cell,
-                                (k, r))
-        # The straight lane decodes to the single row 34 at about x = 0.
+                                (k, c))
+        # The straight lane decodes to one point per column 7..56 (but where the diagonal
+        # crossing takes the cell), each at y = 3.3.
         cols = np.nonzero(inst[34] == 1)[0]
-        self.assertAlmostEqual(np.mean(cols + off[34, cols]) * G.lane.cell + G.lane.x_min, 0.0,
-                               delta=1.0)
+        self.assertEqual(set(cols.tolist()) | set(np.nonzero(inst[34] == 2)[0].tolist()),
+                         set(range(7, 57)))
+        self.assertGreaterEqual(len(cols), 48)
+        y = (34 + off[34, cols]) * G.lane.cell + G.lane.y_min
+        self.assertLess(float(np.abs(y - 3.3).max()), 1e-4)
 
     def test_no_lanes(self):
         t = targets.lane_targets(TINY, [])

@@ -177,7 +177,8 @@ pub struct BufferSizes {
     pub occ_voxels: usize,
     /// Box capacity `N` that never overflows ([`crate::model::heads::DetHead::max_boxes`]).
     pub boxes: usize,
-    /// Points per lane `P` that never truncates a lane: the lane rows (one point per row).
+    /// Points per lane `P` that never truncates a lane: the lane columns (one point per
+    /// column).
     pub lane_points: usize,
     /// The top-K `K` must hold.
     pub top_k: usize,
@@ -196,7 +197,7 @@ impl BufferSizes {
         }
         if let Some(l) = &settings.lane {
             s.lane_cells = l.grid.cells()?;
-            s.lane_points = l.grid.rows;
+            s.lane_points = l.grid.cols;
         }
         if let Some(o) = &settings.occ {
             s.occ_voxels = o

@@ -17,18 +17,22 @@
 //!    a new cluster. At most `C` clusters (const generic) exist; a cell that would start cluster
 //!    `C + 1` stays unlabelled and is counted in [`LaneStats::unclustered`].
 //! 3. **Small clusters** of fewer than `min_cells` cells (default 15) are dropped.
-//! 4. **Polylines**: for each remaining cluster, in creation order, one lane; for each grid row
-//!    that holds cells of the lane, in increasing row order, one point
-//!    `x = mean(col + offset) * cell + x_min`, `y = (row + 0.5) * cell + y_min` (the row's
+//! 4. **Polylines**: for each remaining cluster, in creation order, one lane; for each grid
+//!    column that holds cells of the lane, in increasing column order, one point
+//!    `x = (col + 0.5) * cell + x_min`, `y = mean(row + offset) * cell + y_min` (the column's
 //!    centre line, since no longitudinal offset is regressed; row = y index, column = x index,
-//!    see [`BevGrid`]). Lanes are thus sampled per row, as BEVLaneDet does.
+//!    see [`BevGrid`]). BEVLaneDet samples a lane once per *longitudinal* slot of its BEV (its
+//!    rows run forward) and regresses the *lateral* offset; on this grid the ego's forward axis
+//!    is x, so the longitudinal slot is a column and the lateral offset is along the rows. (A
+//!    per-row decode on this grid gave a straight lane ahead one or two points.)
 //! 5. **Class** of a lane: the argmax of the class logits summed over all of its cells (sums in
-//!    row-major order; ties go to the lower class, `NaN` sums never win). Summed logits weigh
+//!    row-major order, before the polylines; ties go to the lower class, `NaN` sums never win). Summed logits weigh
 //!    confident cells more than a vote of per-cell argmaxes would, and need no per-class
 //!    counters beyond one `f32` per class.
 //!
 //! Capacities: at most `L` lanes (extra qualifying clusters are counted in
-//! [`LaneStats::lanes_overflow`]) and `P` points per lane (extra rows set [`Lane::truncated`]);
+//! [`LaneStats::lanes_overflow`]) and `P` points per lane (extra columns set
+//! [`Lane::truncated`]);
 //! never a panic. The caller's scratch `labels` (one `u16` per cell, row-major) ends holding the
 //! lane of each cell: `i + 1` for a cell of `out[i]`, 0 otherwise.
 //!
@@ -54,7 +58,7 @@ pub const MAX_LANE_CLASSES: usize = 16;
 pub struct LaneHeads<'a> {
     /// Confidence logit, 1 channel.
     pub confidence: HeadView<'a>,
-    /// Lateral offset in cells, 1 channel.
+    /// Lateral offset in cells (added to the row index), 1 channel.
     pub offset: HeadView<'a>,
     /// Instance embedding, 2 channels.
     pub embedding: HeadView<'a>,
@@ -105,7 +109,8 @@ impl Default for LaneConfig {
     }
 }
 
-/// One decoded lane: a polyline in the ego frame, one point per grid row, rows increasing.
+/// One decoded lane: a polyline in the ego frame, one point per grid column, columns (x)
+/// increasing.
 #[derive(Debug, Clone, PartialEq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
 pub struct Lane<const P: usize> {
@@ -113,9 +118,9 @@ pub struct Lane<const P: usize> {
     pub class: u8,
     /// Cells of the cluster.
     pub cells: usize,
-    /// Points `[x, y]` in metres, ordered by row.
+    /// Points `[x, y]` in metres, ordered by column (x increasing).
     pub points: Vec<[f32; 2], P>,
-    /// The lane spans more than `P` rows; the points of the first `P` rows are kept.
+    /// The lane spans more than `P` columns; the points of the first `P` columns are kept.
     pub truncated: bool,
 }
 
@@ -249,41 +254,45 @@ pub fn decode_lanes<const C: usize, const L: usize, const P: usize>(
         *slot = u16::try_from(out.len()).unwrap_or(0);
     }
 
-    // Steps 4-5: per row, the mean continuous column of each lane; class sums per lane.
+    // Step 5 (first, row-major): cluster labels become lane labels; class sums per lane.
     let classes = heads.class.channels();
     let mut class_sum = [[0.0f32; MAX_LANE_CLASSES]; L];
-    for row in 0..h {
-        let mut sum_u = [0.0f32; L];
-        let mut n = [0usize; L];
-        let start = row * w;
-        let Some(row_labels) = labels.get_mut(start..start + w) else {
-            break;
+    for (cell, label) in labels.iter_mut().enumerate() {
+        let lane = match usize::from(*label).checked_sub(1) {
+            Some(k) => usize::from(lane_of.get(k).copied().unwrap_or(0)),
+            None => 0,
         };
-        for (col, label) in row_labels.iter_mut().enumerate() {
-            let lane = match usize::from(*label).checked_sub(1) {
-                Some(k) => usize::from(lane_of.get(k).copied().unwrap_or(0)),
-                None => 0,
-            };
-            *label = u16::try_from(lane).unwrap_or(0);
-            let Some(l) = lane.checked_sub(1) else {
-                continue;
-            };
-            if let (Some(s), Some(c)) = (sum_u.get_mut(l), n.get_mut(l)) {
-                *s += col as f32 + heads.offset.at(0, row, col);
-                *c += 1;
-            }
-            if let Some(sums) = class_sum.get_mut(l) {
-                for (k, s) in sums.iter_mut().enumerate().take(classes) {
-                    *s += heads.class.at(k, row, col);
-                }
+        *label = u16::try_from(lane).unwrap_or(0);
+        let Some(l) = lane.checked_sub(1) else {
+            continue;
+        };
+        if let Some(sums) = class_sum.get_mut(l) {
+            for (k, s) in sums.iter_mut().enumerate().take(classes) {
+                *s += heads.class.at(k, cell / w, cell % w);
             }
         }
-        let y = grid.y(row as f32 + 0.5);
-        for ((lane, &s), &c) in out.iter_mut().zip(sum_u.iter()).zip(n.iter()) {
+    }
+
+    // Step 4: per column, the mean continuous row of each lane.
+    for col in 0..w {
+        let mut sum_v = [0.0f32; L];
+        let mut n = [0usize; L];
+        for row in 0..h {
+            let lane = labels.get(row * w + col).copied().unwrap_or(0);
+            let Some(l) = usize::from(lane).checked_sub(1) else {
+                continue;
+            };
+            if let (Some(s), Some(c)) = (sum_v.get_mut(l), n.get_mut(l)) {
+                *s += row as f32 + heads.offset.at(0, row, col);
+                *c += 1;
+            }
+        }
+        let x = grid.x(col as f32 + 0.5);
+        for ((lane, &s), &c) in out.iter_mut().zip(sum_v.iter()).zip(n.iter()) {
             if c == 0 {
                 continue;
             }
-            let x = grid.x(s / c as f32);
+            let y = grid.y(s / c as f32);
             if lane.points.push([x, y]).is_err() {
                 lane.truncated = true;
             }

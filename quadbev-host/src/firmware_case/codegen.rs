@@ -13,8 +13,8 @@
 //!   `LANE_CELLS`, `OCC_VOXELS`; and the capacities: `DET_TOP_K` (the section's top-K),
 //!   `MAX_BOXES` (the host's [`MAX_BOXES`], or fewer when the section's groups can keep no
 //!   more: the same boxes), `LANE_CLUSTERS` and `MAX_LANES` (the host's), `MAX_LANE_POINTS`
-//!   (the host's [`MAX_LANE_POINTS`], or the lane rows when fewer: a lane has one point per
-//!   row, so no lane is cut either way). Each is what makes the firmware's decode the host's,
+//!   (the host's [`MAX_LANE_POINTS`], or the lane columns when fewer: a lane has one point
+//!   per column, so no lane is cut either way). Each is what makes the firmware's decode the host's,
 //!   bit for bit.
 
 use std::fmt::Write as _;

@@ -399,7 +399,9 @@ mod tests {
     /// The stand-in decodes to something on every head (else the comparison of decoded
     /// results would compare empty sets), its reports are deterministic, and they are the
     /// ones measured before the Heads section existed (the firmware then decoded outputs by
-    /// position with its own copy of the loop): FNV-1a 64 of the six report lines.
+    /// position with its own copy of the loop; the lane digests rewritten when the lane
+    /// decoder went from one point per row to one per column, every output digest unchanged):
+    /// FNV-1a 64 of the six report lines.
     #[test]
     fn stand_in_decodes_non_trivially_and_as_before() {
         let case = FirmwareCase::stand_in().unwrap();
@@ -427,12 +429,12 @@ mod tests {
         let text = lines.join("\n");
         assert_eq!(
             fnv1a64(text.as_bytes()),
-            0x6841_2166_b614_44ca,
+            0xff69_1878_08fb_6617,
             "stand-in reports changed:\n{text}"
         );
         assert!(lines[5].ends_with(
             "det=5:46:67f48ed273a2b4b9 map=3:323:7c5570604450ec23 \
-             lane=4:1:cfceba654f6a7847 occ=5:253:91d37f7b078ce76d"
+             lane=4:1:cfc364b2e7e8157f occ=5:253:91d37f7b078ce76d"
         ));
     }
 
@@ -450,7 +452,7 @@ mod tests {
             "pub const HISTORY: usize = 1;",
             "pub const WARP_GRID: WarpGrid = WarpGrid {",
             "pub const DET_TOP_K: usize = 500;",
-            // Six groups of at most 83 boxes; one point per lane row (16 rows).
+            // Six groups of at most 83 boxes; one point per lane column (16 columns).
             "pub const MAX_BOXES: usize = 498;",
             "pub const MAX_LANE_POINTS: usize = 16;",
             "pub const MAP_CELLS: usize = 100;",

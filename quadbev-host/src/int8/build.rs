@@ -22,6 +22,7 @@ use crate::quantize::images_in_place::read_images_in_place;
 use crate::quantize::occ_classes::fuse_occ_classifier;
 use crate::quantize::stream::{stream_cameras, Schedule};
 use crate::rig::Rig;
+use crate::trained::WeightSource;
 use crate::weights::Weights;
 use crate::{Error, Result};
 
@@ -243,6 +244,7 @@ fn meta_of(
         config: net.graph.config.clone(),
         weights: net.weights_desc.clone(),
         weights_seed: net.weights_seed,
+        trained_weights: net.trained.clone(),
         onnx: net.onnx.clone(),
         calibration,
         inputs: named(&q.inputs),
@@ -265,19 +267,17 @@ pub fn method_name(m: CalibMethod) -> String {
     }
 }
 
-/// Everything a model is built from, with the built-in defaults: synthetic weights from a
-/// seed, a synthetic calibration scene, the nuScenes-like rig at the network's input size.
+/// Everything a model is built from, with the built-in defaults: the config's trained weights
+/// where it has them (else synthetic ones from seed 0), synthetic calibration scenes, the
+/// nuScenes-like rig at the network's input size.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Recipe {
     /// The network.
     pub config: crate::graph::NetConfig,
-    /// Safetensors weights; `None`: synthetic from `weights_seed`.
-    pub weights_file: Option<std::path::PathBuf>,
-    /// Seed of the synthetic weights.
-    pub weights_seed: u64,
+    /// The float weights of the built-in network (ignored with `onnx_file`).
+    pub weights: WeightSource,
     /// An ONNX model to import the graph and weights from (the config gives its sizes and
-    /// must match its interface); `None`: the built-in network with `weights_file` or
-    /// synthetic weights.
+    /// must match its interface); `None`: the built-in network with `weights`.
     pub onnx_file: Option<std::path::PathBuf>,
     /// Rig; `None`: [`Rig::nuscenes_like`] at the input size.
     pub rig: Option<Rig>,
@@ -314,21 +314,24 @@ pub struct FloatNet {
     pub rig: Rig,
     /// Where the weights came from.
     pub weights_desc: String,
-    /// Seed of synthetic weights (`None`: a file).
+    /// Seed of synthetic weights (`None`: trained weights or a file).
     pub weights_seed: Option<u64>,
+    /// The id of the built-in trained weights ([`crate::trained::TrainedWeights::id`]), if
+    /// these are they.
+    pub trained: Option<String>,
     /// The ONNX file (its name) the graph and weights were imported from; `None`: the
     /// built-in network of the config.
     pub onnx: Option<String>,
 }
 
 impl Recipe {
-    /// The built-in recipe for `config`: synthetic weights (seed 0), 4 calibration frames of
-    /// each of [`CALIB_SCENES`] scenes from [`CALIB_SEED`], default options.
+    /// The built-in recipe for `config`: its trained weights where it has them, else synthetic
+    /// ones from seed 0 ([`WeightSource::default_for`]), 4 calibration frames of each of
+    /// [`CALIB_SCENES`] scenes from [`CALIB_SEED`], default options.
     pub fn builtin(config: crate::graph::NetConfig) -> Self {
         Self {
+            weights: WeightSource::default_for(&config),
             config,
-            weights_file: None,
-            weights_seed: 0,
             onnx_file: None,
             rig: None,
             calib_seed: CALIB_SEED,
@@ -363,25 +366,21 @@ impl Recipe {
                 rig,
                 weights_desc: file_name(p),
                 weights_seed: None,
+                trained: None,
                 onnx: Some(file_name(p)),
             });
         }
         let graph = crate::graph::build(&self.config)?;
         let tables = crate::float::exec::pool_tables(&self.config, &rig)?;
-        let (weights, weights_desc) = match &self.weights_file {
-            Some(p) => (Weights::load_safetensors(p, &graph)?, file_name(p)),
-            None => (
-                Weights::synthetic(&graph, self.weights_seed),
-                format!("synthetic seed {}", self.weights_seed),
-            ),
-        };
+        let weights = self.weights.load(&graph)?;
         Ok(FloatNet {
+            weights_desc: self.weights.describe(&graph),
+            weights_seed: self.weights.seed(),
+            trained: self.weights.trained_id(&graph)?,
             graph,
             weights,
             tables,
             rig,
-            weights_desc,
-            weights_seed: self.weights_file.is_none().then_some(self.weights_seed),
             onnx: None,
         })
     }

@@ -58,8 +58,12 @@ pub struct ModelMeta {
     pub config: NetConfig,
     /// Where the float weights came from.
     pub weights: String,
-    /// Seed of the synthetic float weights (`None`: a weights file).
+    /// Seed of the synthetic float weights (`None`: trained weights or a weights file).
     pub weights_seed: Option<u64>,
+    /// The id of the built-in trained weights the model was built from
+    /// ([`crate::trained::TrainedWeights::id`]); absent: synthetic weights or a file.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trained_weights: Option<String>,
     /// The ONNX file (its name) the float graph and weights were imported from; absent: the
     /// built-in network of `config`.
     #[serde(default, skip_serializing_if = "Option::is_none")]

@@ -1,5 +1,6 @@
-//! The legend strip under the demo's BEV picture: per task, a swatch and `name float|int8`
-//! counts for every class either decode drew.
+//! The legend strip under the demo's BEV picture: per task, a swatch and `name a|b|...`
+//! counts (one per panel, in panel order, e.g. `truth|float|int8`) for every class any decode
+//! drew.
 
 use image::{Rgb, RgbImage};
 
@@ -10,24 +11,20 @@ use crate::outputs::Decoded;
 /// One legend entry: swatch colour and text.
 type Entry = ([u8; 3], String);
 
-/// Per-class counts `(class, float, int8)` of classes present in either.
-fn paired<K: Ord + Copy>(a: &[K], b: &[K]) -> Vec<(K, usize, usize)> {
-    let mut m = std::collections::BTreeMap::<K, (usize, usize)>::new();
-    for &k in a {
-        m.entry(k).or_default().0 += 1;
+/// Per-class counts `(class, count in each list)` of classes present in any list, classes
+/// increasing.
+fn counted<K: Ord + Copy>(lists: &[Vec<K>]) -> Vec<(K, Vec<usize>)> {
+    let mut m = std::collections::BTreeMap::<K, Vec<usize>>::new();
+    for (i, list) in lists.iter().enumerate() {
+        for &k in list {
+            m.entry(k).or_insert_with(|| vec![0; lists.len()])[i] += 1;
+        }
     }
-    for &k in b {
-        m.entry(k).or_default().1 += 1;
-    }
-    m.into_iter().map(|(k, (x, y))| (k, x, y)).collect()
+    m.into_iter().collect()
 }
 
-/// The legend's sections (title, entries) for a float and an INT8 decode of one frame.
-pub(super) fn legend_sections(
-    f: &Decoded,
-    q: &Decoded,
-    free: u8,
-) -> Vec<(&'static str, Vec<Entry>)> {
+/// The legend's sections (title, entries) for the decodes of one frame, one per panel.
+pub(super) fn legend_sections(sides: &[&Decoded], free: u8) -> Vec<(&'static str, Vec<Entry>)> {
     let boxes = |d: &Decoded| d.boxes.iter().map(|b| b.class).collect::<Vec<_>>();
     let lanes = |d: &Decoded| d.lanes.iter().map(|l| l.class).collect::<Vec<_>>();
     let map = |d: &Decoded| {
@@ -41,35 +38,40 @@ pub(super) fn legend_sections(
             .flatten()
             .collect::<Vec<_>>()
     };
-    let entries = |v: Vec<(String, [u8; 3], usize, usize)>| {
+    let entries = |v: Vec<(String, [u8; 3], Vec<usize>)>| {
         v.into_iter()
-            .map(|(name, c, a, b)| (c, format!("{name} {a}|{b}")))
+            .map(|(name, c, n)| {
+                let n: Vec<String> = n.iter().map(usize::to_string).collect();
+                (c, format!("{name} {}", n.join("|")))
+            })
             .collect::<Vec<_>>()
     };
+    let each = |f: &dyn Fn(&Decoded) -> Vec<u8>| sides.iter().map(|d| f(d)).collect::<Vec<_>>();
+    let map_lists: Vec<Vec<usize>> = sides.iter().map(|d| map(d)).collect();
     vec![
         (
             "boxes",
             entries(
-                (paired(&boxes(f), &boxes(q)).into_iter())
-                    .map(|(k, a, b)| (palette::object_name(k), palette::object(k), a, b))
+                (counted(&each(&boxes)).into_iter())
+                    .map(|(k, n)| (palette::object_name(k), palette::object(k), n))
                     .collect(),
             ),
         ),
         (
             "lanes",
             entries(
-                (paired(&lanes(f), &lanes(q)).into_iter())
-                    .map(|(k, a, b)| (palette::lane_name(k), palette::lane(k), a, b))
+                (counted(&each(&lanes)).into_iter())
+                    .map(|(k, n)| (palette::lane_name(k), palette::lane(k), n))
                     .collect(),
             ),
         ),
         (
             "map cells",
             entries(
-                (paired(&map(f), &map(q)).into_iter())
-                    .map(|(k, a, b)| {
+                (counted(&map_lists).into_iter())
+                    .map(|(k, n)| {
                         let c = draw::mix(palette::BACKGROUND, palette::map(k), palette::MAP_ALPHA);
-                        (palette::map_name(k), c, a, b)
+                        (palette::map_name(k), c, n)
                     })
                     .collect(),
             ),
@@ -77,17 +79,18 @@ pub(super) fn legend_sections(
         (
             "occupancy columns",
             entries(
-                (paired(&occ(f), &occ(q)).into_iter())
-                    .map(|(k, a, b)| (palette::occ_name(k), palette::occ(k), a, b))
+                (counted(&each(&occ)).into_iter())
+                    .map(|(k, n)| (palette::occ_name(k), palette::occ(k), n))
                     .collect(),
             ),
         ),
     ]
 }
 
-/// A legend strip `width` pixels wide: a header line, then per section its title and its
-/// entries (swatch + text), wrapped onto as many lines as needed.
-pub(super) fn legend(sections: &[(&str, Vec<Entry>)], width: u32) -> RgbImage {
+/// A legend strip `width` pixels wide: a header line (`counts ` + the panel labels joined by
+/// `|`), then per section its title and its entries (swatch + text), wrapped onto as many
+/// lines as needed.
+pub(super) fn legend(sections: &[(&str, Vec<Entry>)], labels: &[&str], width: u32) -> RgbImage {
     let s = LABEL_SCALE;
     let line_h = font::text_height(s) + LABEL_PAD;
     let sw = font::text_height(s);
@@ -96,7 +99,12 @@ pub(super) fn legend(sections: &[(&str, Vec<Entry>)], width: u32) -> RgbImage {
     let mut texts: Vec<(u32, u32, String, [u8; 3])> = Vec::new();
     let mut swatches: Vec<(u32, u32, [u8; 3])> = Vec::new();
     let mut y = pad;
-    texts.push((pad, y, "counts float|int8".into(), palette::TEXT));
+    texts.push((
+        pad,
+        y,
+        format!("counts {}", labels.join("|")),
+        palette::TEXT,
+    ));
     y += line_h;
     for (title, entries) in sections {
         if entries.is_empty() {

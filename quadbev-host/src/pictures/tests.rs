@@ -454,7 +454,7 @@ fn decodes_that_disagree_with_the_spec_are_errors() {
 fn side_by_side_layout_and_labels() {
     let l = RgbImage::from_pixel(30, 20, Rgb([200, 0, 0]));
     let r = RgbImage::from_pixel(50, 10, Rgb([0, 0, 200]));
-    let sb = side_by_side(&l, &r, ("float", "int8"));
+    let sb = side_by_side(&[(&l, "float"), (&r, "int8")]);
     assert_eq!(sb.dimensions(), (30 + GAP + 50, LABEL_H + 20));
     assert_eq!(sb.get_pixel(0, LABEL_H).0, [200, 0, 0]);
     assert_eq!(sb.get_pixel(29, LABEL_H + 19).0, [200, 0, 0]);
@@ -468,7 +468,7 @@ fn side_by_side_layout_and_labels() {
     };
     assert!(text_in(0, 30));
     assert!(text_in(30 + GAP, 30 + GAP + 50));
-    let blank = side_by_side(&l, &r, ("", ""));
+    let blank = side_by_side(&[(&l, ""), (&r, "")]);
     assert!((0..LABEL_H)
         .all(|y| (0..blank.width()).all(|x| blank.get_pixel(x, y).0 == palette::BACKGROUND)));
 }
@@ -511,7 +511,8 @@ fn frame_pictures_are_written_with_their_names() {
     let mut q = f.clone();
     q.boxes.push(boxed(8, 5.0, 3.0, [0.7, 0.7, 1.8], 0.0));
     let dir = temp_dir("frame");
-    let files = write_frame_pictures(&dir, 3, &images, n, h, w, &f, &q, &s).unwrap();
+    let sides = [("float", &f), ("int8", &q)];
+    let files = write_frame_pictures(&dir, 3, &images, n, h, w, &sides, &s).unwrap();
     assert_eq!(
         files,
         vec![dir.join("cameras_03.png"), dir.join("bev_03.png")]
@@ -519,7 +520,7 @@ fn frame_pictures_are_written_with_their_names() {
     let cams = image::open(&files[0]).unwrap().to_rgb8();
     assert_eq!(cams, camera_mosaic(&images, n, h, w).unwrap());
     let bev = image::open(&files[1]).unwrap().to_rgb8();
-    assert_eq!(bev, frame_bev_picture(&f, &q, &s).unwrap());
+    assert_eq!(bev, frame_bev_picture(&sides, &s).unwrap());
     // Float | int8 panels at the demo scale, labels above, legend below.
     let ppm = demo_px_per_m(&s).unwrap();
     let panel = bev_panel(&f, &s, ppm).unwrap();
@@ -537,10 +538,12 @@ fn frame_pictures_are_written_with_their_names() {
     assert!(!in_panel(0) && in_panel(right));
     // Bad input writes nothing.
     let dir2 = temp_dir("frame-bad");
-    assert!(write_frame_pictures(&dir2, 0, &images[1..], n, h, w, &f, &q, &s).is_err());
+    assert!(write_frame_pictures(&dir2, 0, &images[1..], n, h, w, &sides, &s).is_err());
     let mut bad = q.clone();
     bad.voxels.clear();
-    assert!(write_frame_pictures(&dir2, 0, &images, n, h, w, &f, &bad, &s).is_err());
+    let bad_sides = [("float", &f), ("int8", &bad)];
+    assert!(write_frame_pictures(&dir2, 0, &images, n, h, w, &bad_sides, &s).is_err());
+    assert!(write_frame_pictures(&dir2, 0, &images, n, h, w, &[], &s).is_err());
     assert_eq!(std::fs::read_dir(&dir2).unwrap().count(), 0);
     std::fs::remove_dir_all(&dir).ok();
     std::fs::remove_dir_all(&dir2).ok();
@@ -556,7 +559,7 @@ fn the_legend_counts_float_and_int8() {
     q.boxes.push(boxed(0, 10.0, 0.0, [4.0, 2.0, 1.5], 0.0));
     q.boxes.push(boxed(8, 5.0, 3.0, [0.7, 0.7, 1.8], 0.0));
     q.map_mask[7] = 0b100;
-    let sections = legend_sections(&f, &q, s.occ.free_class);
+    let sections = legend_sections(&[&f, &q], s.occ.free_class);
     let texts = |title: &str| -> Vec<String> {
         sections
             .iter()
@@ -571,7 +574,28 @@ fn the_legend_counts_float_and_int8() {
     assert_eq!(texts("map cells"), vec!["walkway 0|1"]);
     assert!(texts("lanes").is_empty() && texts("occupancy columns").is_empty());
     // Entries wrap: a narrow legend is taller than a wide one.
-    assert!(legend(&sections, 200).height() > legend(&sections, 2000).height());
+    let labels = ["float", "int8"];
+    assert!(legend(&sections, &labels, 200).height() > legend(&sections, &labels, 2000).height());
+    // Three sides (the demo's ground truth | float | int8): three counts per entry.
+    let mut t = empty(&s);
+    t.boxes.push(boxed(8, 5.0, 3.0, [0.7, 0.7, 1.8], 0.0));
+    let three = legend_sections(&[&t, &f, &q], s.occ.free_class);
+    let boxes: Vec<&str> = three[0].1.iter().map(|(_, t)| t.as_str()).collect();
+    assert_eq!(boxes, ["car 0|2|1", "pedestrian 1|0|1"]);
+}
+
+#[test]
+fn the_demo_picture_has_one_panel_per_side() {
+    let s = spec();
+    let (t, f, q) = (empty(&s), empty(&s), empty(&s));
+    let ppm = demo_px_per_m(&s).unwrap();
+    let panel = bev_panel(&t, &s, ppm).unwrap();
+    let three =
+        frame_bev_picture(&[("ground truth", &t), ("float", &f), ("int8", &q)], &s).unwrap();
+    assert_eq!(three.width(), 3 * panel.width() + 2 * GAP);
+    let one = frame_bev_picture(&[("float", &f)], &s).unwrap();
+    assert_eq!(one.width(), panel.width());
+    assert!(frame_bev_picture(&[], &s).is_err());
 }
 
 #[test]

@@ -18,6 +18,7 @@ use quadbev_host::outputs::{decode, DecodeSpec};
 use quadbev_host::quantize::calib::CalibMethod;
 use quadbev_host::rig::Rig;
 use quadbev_host::scene::input::load_camera_images;
+use quadbev_host::trained::WeightSource;
 use quadbev_host::{write_atomically, write_files_atomically, Error, Result};
 
 use crate::{Net, WeightArgs};
@@ -75,10 +76,9 @@ impl RecipeArgs {
     pub fn recipe(&self) -> Result<Recipe> {
         let cfg = crate::load_config(&self.net)?;
         let mut r = Recipe::builtin(cfg);
-        r.weights_file = self.w.weights.clone();
-        r.weights_seed = self.w.seed;
+        r.weights = self.w.source(&r.config)?;
         r.onnx_file = self.net.onnx.clone();
-        if r.onnx_file.is_some() && r.weights_file.is_some() {
+        if r.onnx_file.is_some() && self.w.given() {
             return Err(crate::both_weights());
         }
         if self.net.rig.is_some() {
@@ -134,7 +134,7 @@ impl RecipeArgs {
             (t.sensor_w, t.sensor_h)
         });
         let frames = (self.calib_frame_count(r) + extra_frames) as u64;
-        let file = self.w.weights.as_deref().or(self.net.onnx.as_deref());
+        let file = self.w.file().or(self.net.onnx.as_deref());
         let mut need = crate::float_footprint(&g, true, file)
             .with(Footprint::frames(&g.config, frames, sensor))
             .with(Footprint::int8_model(&g));
@@ -559,8 +559,7 @@ pub fn plan_of(model: Option<&Path>, recipe: &RecipeArgs) -> Result<PlanReport> 
             let g = quadbev_host::graph::build(&r.config)?;
             crate::check_memory(
                 "planning",
-                crate::float_footprint(&g, false, recipe.w.weights.as_deref())
-                    .with(Footprint::int8_model(&g)),
+                crate::float_footprint(&g, false, recipe.w.file()).with(Footprint::int8_model(&g)),
             )?;
             uncalibrated_model(&r.float_net()?, &r.options)?
         }
@@ -597,6 +596,35 @@ pub struct ValidateArgs<'a> {
     pub json: bool,
 }
 
+/// The float weights a blob was built from, by its Meta: the built-in trained weights (when
+/// this build holds the same ones), the synthetic seed, or an error asking for the file.
+fn weights_of_meta(
+    meta: &quadbev_host::int8::meta::ModelMeta,
+    cfg: &quadbev_host::graph::NetConfig,
+    p: &Path,
+) -> Result<WeightSource> {
+    if let Some(id) = &meta.trained_weights {
+        let here = quadbev_host::trained::for_config(cfg).map(|t| t.id());
+        return match here {
+            Some(h) if h == *id => Ok(WeightSource::Trained),
+            _ => Err(Error::invalid(format!(
+                "{} was built from the trained weights `{id}`; this build holds {}: give them \
+                 with --weights FILE",
+                p.display(),
+                here.map_or_else(|| "none for its network".into(), |h| format!("`{h}`"))
+            ))),
+        };
+    }
+    match meta.weights_seed {
+        Some(seed) => Ok(WeightSource::Synthetic(seed)),
+        None => Err(Error::invalid(format!(
+            "{} was built from the weights file `{}`: give it with --weights",
+            p.display(),
+            meta.weights
+        ))),
+    }
+}
+
 /// The INT8 model and its float network: the blob `model` (its float network rebuilt from its
 /// Meta config and weights) or, without one, the recipe's model built now. `frames` frames
 /// (or `images`) are held beside them; `per_tensor` keeps every float tensor.
@@ -614,18 +642,14 @@ fn model_and_net(
             let mut r = Recipe::builtin(m.config().clone());
             r.rig = Some(m.rig.clone());
             r.onnx_file = onnx_of(&m, recipe, p)?;
-            match (&recipe.w.weights, m.meta.weights_seed) {
-                (Some(_), _) if r.onnx_file.is_some() => return Err(crate::both_weights()),
-                _ if r.onnx_file.is_some() => {}
-                (Some(w), _) => r.weights_file = Some(w.clone()),
-                (None, Some(seed)) => r.weights_seed = seed,
-                (None, None) => {
-                    return Err(Error::invalid(format!(
-                        "{} was built from the weights file `{}`: give it with --weights",
-                        p.display(),
-                        m.meta.weights
-                    )))
+            if r.onnx_file.is_some() {
+                if recipe.w.given() {
+                    return Err(crate::both_weights());
                 }
+            } else if recipe.w.given() {
+                r.weights = recipe.w.source(&r.config)?;
+            } else {
+                r.weights = weights_of_meta(&m.meta, &r.config, p)?;
             }
             // The float network is rebuilt from the Meta config, which the load checked
             // against the blob's graph; its size is checked against the budget first.
@@ -635,7 +659,7 @@ fn model_and_net(
                 images,
                 frames,
                 None,
-                crate::float_footprint(&g, per_tensor, r.weights_file.as_deref()),
+                crate::float_footprint(&g, per_tensor, r.weights.file()),
             )?;
             (m, r.float_net()?)
         }

@@ -48,6 +48,7 @@ use quadbev_host::rig::Rig;
 use quadbev_host::scene::input::{load_camera_images, to_input_tensor};
 use quadbev_host::scene::write::write_frame;
 use quadbev_host::scene::{Scene, SceneConfig};
+use quadbev_host::trained::WeightSource;
 use quadbev_host::weights::Weights;
 use quadbev_host::Result;
 
@@ -138,12 +139,34 @@ impl ModelNet {
 
 #[derive(Args, Clone)]
 struct WeightArgs {
-    /// Safetensors weights; default: synthetic weights from --seed.
+    /// The float weights: `trained` (the committed trained weights of the preset, built into
+    /// the binary; the default where the preset has them: `tiny`), `synthetic` (from --seed;
+    /// the default otherwise) or a safetensors file.
     #[arg(long)]
-    weights: Option<PathBuf>,
-    /// Seed of the synthetic weights.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
+    weights: Option<String>,
+    /// Seed of the synthetic weights (default 0; implies --weights synthetic).
+    #[arg(long)]
+    seed: Option<u64>,
+}
+
+impl WeightArgs {
+    /// Whether --weights or --seed names the weights.
+    fn given(&self) -> bool {
+        self.weights.is_some() || self.seed.is_some()
+    }
+
+    /// The weights these arguments name for a network of `cfg`.
+    fn source(&self, cfg: &NetConfig) -> Result<WeightSource> {
+        WeightSource::from_args(self.weights.as_deref(), self.seed, cfg)
+    }
+
+    /// The weights file, if --weights names one.
+    fn file(&self) -> Option<&std::path::Path> {
+        match self.weights.as_deref() {
+            None | Some("trained") | Some("synthetic") => None,
+            Some(p) => Some(std::path::Path::new(p)),
+        }
+    }
 }
 
 #[derive(Subcommand)]
@@ -378,6 +401,8 @@ enum Cmd {
         /// Held-out frames.
         #[arg(long, default_value_t = 4)]
         frames: usize,
+        #[command(flatten)]
+        w: WeightArgs,
     },
     /// Write the synthetic weights as safetensors.
     SaveWeights {
@@ -470,13 +495,13 @@ fn tables_for(imported: Option<PoolTables>, graph: &Graph, rig: &Rig) -> Result<
     pool_tables(&graph.config, rig)
 }
 
-/// The weights: an imported model's, the `--weights` file's, or synthetic ones.
+/// The weights: an imported model's, or the ones --weights names (trained, synthetic or a
+/// file; the default [`WeightSource::default_for`]).
 fn load_weights(imported: Option<Weights>, graph: &Graph, w: &WeightArgs) -> Result<Weights> {
-    match (imported, &w.weights) {
-        (Some(_), Some(_)) => Err(both_weights()),
-        (Some(weights), None) => Ok(weights),
-        (None, Some(p)) => Weights::load_safetensors(p, graph),
-        (None, None) => Ok(Weights::synthetic(graph, w.seed)),
+    match imported {
+        Some(_) if w.given() => Err(both_weights()),
+        Some(weights) => Ok(weights),
+        None => w.source(&graph.config)?.load(graph),
     }
 }
 
@@ -577,7 +602,7 @@ fn run(cli: Cli) -> Result<()> {
             let (g, rig) = (&graph, &rig);
             check_memory(
                 "export-onnx",
-                float_footprint(g, false, w.weights.as_deref())
+                float_footprint(g, false, w.file())
                     .add("ONNX model", g.params_total().checked_mul(8)),
             )?;
             let t = tables_for(it, g, rig)?;
@@ -610,7 +635,7 @@ fn run(cli: Cli) -> Result<()> {
                 (!images.is_empty()).then_some((rig.transform.sensor_w, rig.transform.sensor_h));
             check_memory(
                 "float-run",
-                float_footprint(g, false, w.weights.as_deref()).with(Footprint::frames(
+                float_footprint(g, false, w.file()).with(Footprint::frames(
                     &g.config,
                     if images.is_empty() { 1 } else { batches as u64 },
                     sensor,
@@ -926,12 +951,12 @@ fn run(cli: Cli) -> Result<()> {
             frames,
             json,
         })?,
-        Cmd::Demo { out, frames } => {
+        Cmd::Demo { out, frames, w } => {
             check_sequence_frames("--frames", frames)?;
             let g = build(&NetConfig::tiny())?;
             check_memory(
                 "demo",
-                Footprint::float_network(&g, true, false)
+                float_footprint(&g, true, w.file())
                     .with(Footprint::frames(
                         &g.config,
                         (quadbev_host::int8::build::CALIB_SCENES * 4 + frames) as u64,
@@ -940,7 +965,7 @@ fn run(cli: Cli) -> Result<()> {
                     .with(Footprint::int8_model(&g))
                     .with(Footprint::int8_arena(&g)),
             )?;
-            let r = quadbev_host::demo::run_demo(&out, frames, true)?;
+            let r = quadbev_host::demo::run_demo(&out, frames, w.source(&g.config)?, true)?;
             out!("{}", r.table);
             outln!(
                 "\nwrote {} files to {} (report.json, model.qbev, cameras_NN.png, bev_NN.png)",
