@@ -8,7 +8,8 @@
 #      curves (plot.py).
 # Everything goes to OUT (default target/train/PRESET-RECIPE). Env: PRESET (tiny), TRAIN (300),
 # FRAMES (8), RECIPE (progressive), STEPS (per stage, "1500,1000,2000"), BATCH (4), LR_SCALE (10),
-# EVAL_SCENES (30000..30016), QUADBEV (the CLI; default: cargo run --release).
+# BDA (1: BEV flip augmentation, train.py --bda; default 0), EVAL_SCENES (30000..30016),
+# QUADBEV (the CLI; default: cargo run --release).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 PRESET="${PRESET:-tiny}"
@@ -18,6 +19,9 @@ RECIPE="${RECIPE:-progressive}"
 STEPS="${STEPS:-1500,1000,2000}"
 BATCH="${BATCH:-4}"
 LR_SCALE="${LR_SCALE:-10}"
+BDA="${BDA:-0}"
+bda=()
+[[ "$BDA" == 1 ]] && bda=(--bda)
 EVAL_SCENES="${EVAL_SCENES:-30000..30016}"
 OUT="${OUT:-$root/target/train/$PRESET-${RECIPE//:/-}}"
 py="$root/.venv-torch/bin/python"
@@ -34,7 +38,7 @@ if [[ ! -f "$data/dataset.json" ]]; then
 fi
 "${qb[@]}" export-onnx --preset "$PRESET" --out "$OUT/ref.onnx"
 (cd "$root/train" && "$py" -m quadbev_train.train --data "$data" --reference "$OUT/ref.onnx" --out "$OUT" \
-  --recipe "$RECIPE" --steps "$STEPS" --batch "$BATCH" --lr-scale "$LR_SCALE" --print-every 100)
+  --recipe "$RECIPE" --steps "$STEPS" --batch "$BATCH" --lr-scale "$LR_SCALE" "${bda[@]}" --print-every 100)
 (cd "$root/train" && "$py" -m quadbev_train.plot --out "$OUT/loss_curves.png" "$OUT")
 "${qb[@]}" eval --preset "$PRESET" --weights "$OUT/weights.safetensors" --scenes "$EVAL_SCENES" --json > "$OUT/eval.json"
 "${qb[@]}" eval --preset "$PRESET" --weights "$OUT/weights.safetensors" --scenes "$EVAL_SCENES" | tee "$OUT/eval.txt"

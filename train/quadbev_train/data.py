@@ -50,9 +50,10 @@ class Split:
         px = torch.from_numpy(np.array(self.scenes[s]["images"][t], dtype=np.float32))
         return (px - self.mean) / self.std
 
-    def sample(self, i):
+    def sample(self, i, flip=(False, False)):
         """Sample `i`: images of the frame and of each history slot (None where the drive had
-        not started), the warp grids `[ny][nx][2]` of the history slots, and the targets."""
+        not started), the warp grids `[ny][nx][2]` of the history slots, and the targets,
+        mirrored by `flip = (flip_x, flip_y)` (`targets.flip_frame`)."""
         s, t = self.index[i]
         sc = self.scenes[s]
         fr = sc["frames"][t]
@@ -64,16 +65,19 @@ class Split:
             else:
                 hist.append(None)
                 grids.append(motion_sample_grid(self.cfg["bev"], fr["pose"], fr["pose"]))
-        tg = T.frame_targets(self.cfg, fr, np.asarray(sc["map"][t]), np.asarray(sc["occ"][t]),
-                             np.asarray(sc["depth"][t]))
+        fr, map_gt, occ_gt = T.flip_frame(fr, np.asarray(sc["map"][t]), np.asarray(sc["occ"][t]), *flip)
+        tg = T.frame_targets(self.cfg, fr, map_gt, occ_gt, np.asarray(sc["depth"][t]))
         return {"images": self.images(s, t), "history": hist,
                 "grids": [torch.from_numpy(g) for g in grids], "targets": tg}
 
 
-def batch(split, indices):
+def batch(split, indices, flips=None):
     """The samples `indices` stacked: images `[B*N][3][H][W]`, per history slot the images of
-    the samples that have it (and which those are), grids `[B][ny][nx][2]`, targets."""
-    items = [split.sample(i) for i in indices]
+    the samples that have it (and which those are), grids `[B][ny][nx][2]`, targets, and the
+    BEV flips `(flip_x, flip_y)` per sample (`flips`, default none) that the targets have and
+    the network must apply (`QuadBEV.heads(..., flips=...)`)."""
+    flips = list(flips) if flips is not None else [(False, False)] * len(indices)
+    items = [split.sample(i, f) for i, f in zip(indices, flips)]
     slots = []
     for k in range(split.cfg["frames"] - 1):
         have = [j for j, it in enumerate(items) if it["history"][k] is not None]
@@ -81,4 +85,5 @@ def batch(split, indices):
         slots.append({"have": have, "images": imgs,
                       "grid": torch.stack([it["grids"][k] for it in items])})
     return {"images": torch.cat([it["images"] for it in items]), "slots": slots,
-            "targets": T.collate([it["targets"] for it in items]), "size": len(items)}
+            "targets": T.collate([it["targets"] for it in items]), "size": len(items),
+            "flips": flips}

@@ -374,14 +374,23 @@ class QuadBEV(nn.Module):
         depth = torch.softmax(self.cv("depth.depth_logits", d), dim=1)
         return self.bev_pool(depth, ctx), depth
 
-    def heads(self, bev, history):
-        """The current BEV and the history pairs -> `bev_curr` and the head outputs."""
+    def heads(self, bev, history, flips=None):
+        """The current BEV and the history pairs -> `bev_curr` and the head outputs.
+
+        `flips` (training only: BEV data augmentation), one `(flip_x, flip_y)` per sample:
+        the fused BEV (current and warped history) mirrored along its columns (x) / rows (y)
+        before the BEV encoder, as if the world were; `targets.flip_frame` mirrors the ground
+        truth to match. `bev_curr` stays unflipped."""
         cfg = self.cfg
         cat = [bev]
         for k in range(self.frames - 1):
             prev, grid = history[2 * k], history[2 * k + 1]
             cat.append(F.grid_sample(prev, grid, mode="bilinear", padding_mode="zeros", align_corners=True))
         x = torch.cat(cat, 1) if len(cat) > 1 else bev
+        if flips is not None and any(fx or fy for fx, fy in flips):
+            x = torch.stack([
+                xi.flip([d for d, f in ((1, fy), (2, fx)) if f]) if (fx or fy) else xi
+                for xi, (fx, fy) in zip(x, flips)])
 
         outs = []
         for s in range(3):

@@ -260,6 +260,54 @@ def depth_targets(cfg, depth):
     return torch.from_numpy(k)
 
 
+# ----------------------------------------------------------------------------- BEV flips
+
+
+def _symmetric(name, spec):
+    nx, ny = grid_n(spec)
+    x_min, y_min, cell = (float(np.float32(spec[k])) for k in ("x_min", "y_min", "cell"))
+    for lo, n in ((x_min, nx), (y_min, ny)):
+        if abs(lo + n * cell / 2) > 1e-4 * max(cell, 1.0):
+            raise ValueError(f"BEV flips need grids centred on the ego: the {name} grid is not")
+
+
+def check_flippable(cfg):
+    """Raises unless every head grid is centred on the ego, so that mirroring a grid's rows
+    (columns) is mirroring y (x) in the ego frame."""
+    _symmetric("BEV", cfg["bev"])
+    _symmetric("map", cfg["map"]["grid"])
+    _symmetric("occupancy", cfg["occ"]["grid"])
+
+
+def flip_frame(frame_json, map_gt, occ_gt, flip_x, flip_y):
+    """BEVDet's BEV data augmentation (BDA), flips only: the frame's ground truth mirrored in
+    the ego frame, `x -> -x` (`flip_x`) and/or `y -> -y` (`flip_y`), consistently with the
+    BEV features mirrored along their columns / rows (`QuadBEV.heads(..., flips=...)`).
+
+    Boxes: centre, velocity and heading (`yaw -> pi - yaw` for x, `-yaw` for y); lanes: their
+    points; the map `[classes][my][mx]` and occupancy `[nz][oy][ox]` arrays: their columns /
+    rows reversed. Returns `(frame_json, map_gt, occ_gt)` copies; the grids must be centred
+    (`check_flippable`). Rotations are not offered: on the fixed grids they would resample.
+    """
+    if not (flip_x or flip_y):
+        return frame_json, map_gt, occ_gt
+    sx, sy = (-1.0 if flip_x else 1.0), (-1.0 if flip_y else 1.0)
+
+    def yaw(a):
+        a = -a if flip_y else a
+        return math.pi - a if flip_x else a
+
+    out = dict(frame_json)
+    out["boxes"] = [dict(b, centre=[sx * b["centre"][0], sy * b["centre"][1], b["centre"][2]],
+                         velocity=[sx * b["velocity"][0], sy * b["velocity"][1]],
+                         yaw=yaw(float(b["yaw"])))
+                    for b in frame_json.get("boxes", [])]
+    out["lanes"] = [dict(l, points=[[sx * p[0], sy * p[1]] for p in l["points"]])
+                    for l in frame_json.get("lanes", [])]
+    axes = tuple(a for a, f in ((1, flip_y), (2, flip_x)) if f)
+    return out, np.flip(np.asarray(map_gt), axes).copy(), np.flip(np.asarray(occ_gt), axes).copy()
+
+
 # ----------------------------------------------------------------------------- frames
 
 

@@ -32,6 +32,7 @@ import torch
 from safetensors.torch import save_file
 
 from . import losses as L
+from . import targets as T
 from .data import Split, batch
 from .net import OUTPUT_NAMES, trainable
 
@@ -57,7 +58,7 @@ def forward(model, b):
                 pb, _ = model.extract(slot["images"])
                 prev[slot["have"]] = pb
             hist += [prev, slot["grid"]]
-    outs = dict(zip(OUTPUT_NAMES, model.heads(bev, hist)))
+    outs = dict(zip(OUTPUT_NAMES, model.heads(bev, hist, b.get("flips"))))
     return outs, depth
 
 
@@ -155,6 +156,8 @@ def train(args):
     if len(split) == 0:
         raise SystemExit(f"{args.data}: no training scenes")
     cfg = split.cfg
+    if args.bda:
+        T.check_flippable(cfg)
     model = trainable(cfg, args.reference)
     if args.init:
         model.load_state_dict(torch.load(args.init))
@@ -182,7 +185,9 @@ def train(args):
             elif opt is None:
                 opt = torch.optim.AdamW(param_groups(model, spec))
             idx = rng.choice(len(split), size=min(args.batch, len(split)), replace=False)
-            b = batch(split, idx)
+            # BDA flips: each axis mirrored with probability 1/2 (BEVDet's flip_dx / flip_dy).
+            flips = [tuple(bool(v) for v in rng.random(2) < 0.5) for _ in idx] if args.bda else None
+            b = batch(split, idx, flips)
             outs, depth = forward(model, b)
             tl, dep, parts = task_losses(cfg, outs, depth, b["targets"], occ_w)
             losses = torch.stack([tl[t] for t in tasks])
@@ -230,7 +235,8 @@ def train(args):
     log.close()
     save_weights(model, args.out)
     summary = {"recipe": args.recipe, "steps": args.steps, "batch": args.batch, "lr_scale": args.lr_scale,
-               "seed": args.seed, "threads": args.threads, "train_scenes": len(split.scenes),
+               "seed": args.seed, "threads": args.threads, "bda": bool(args.bda),
+               "train_scenes": len(split.scenes),
                "samples": len(split), "seconds": time.time() - t0, "total_steps": step_total}
     with open(os.path.join(args.out, "summary.json"), "w") as fh:
         json.dump(summary, fh, indent=1)
@@ -251,6 +257,8 @@ def main(argv=None):
     ap.add_argument("--init", default=None, help="a state.pt to start from")
     ap.add_argument("--print-every", type=int, default=20)
     ap.add_argument("--save-every", type=int, default=0, help="also write the weights every this many steps")
+    ap.add_argument("--bda", action="store_true",
+                    help="BEV data augmentation: mirror x and y each with probability 1/2 (targets.flip_frame)")
     print(json.dumps(train(ap.parse_args(argv))))
 
 
