@@ -432,7 +432,8 @@ fn streamed_firmware_under_qemu_is_bit_exact_with_the_host_and_the_batched_sched
 /// (`quadbev-host/tests/fixtures/onnx/tiny_torch.onnx`, tools/torch/MODEL_CARD.md), imported
 /// and quantized (`quadbev import`) and written as a case (`quadbev firmware-case`), runs on
 /// the Cortex-M7 under QEMU with every frame's report equal to the host engine's on the same
-/// blob, and to the built-in `tiny` model's (the safetensors route) host reports.
+/// blob, and to the built-in `tiny` model's of the same (synthetic seed 0) weights host
+/// reports (the safetensors route).
 #[test]
 #[ignore = "builds the firmware (minutes cold); CI runs it with --release --ignored"]
 fn a_pytorch_export_runs_on_the_firmware_bit_exact_with_the_host() {
@@ -446,7 +447,12 @@ fn a_pytorch_export_runs_on_the_firmware_bit_exact_with_the_host() {
     let want = case
         .host_digests(round_robin_schedule)
         .expect("host digests");
-    let builtin = FirmwareCase::for_firmware()
+    // The fixture holds the synthetic weights of seed 0 (tools/torch/MODEL_CARD.md): the
+    // built-in model of the same weights.
+    let mut rs = quadbev_host::int8::build::Recipe::builtin(quadbev_host::graph::NetConfig::tiny());
+    rs.weights = quadbev_host::trained::WeightSource::Synthetic(0);
+    let synthetic = rs.build(&rs.float_net().expect("float")).expect("quantize");
+    let builtin = FirmwareCase::tiny(synthetic.blob, 4)
         .and_then(|c| c.host_digests(round_robin_schedule))
         .expect("built-in host digests");
     compare("torch import vs built-in (host)", &want, &builtin);

@@ -170,14 +170,16 @@ def lane_losses(out, tgt, delta_v=0.5, delta_d=3.0):
 
     `out`: confidence `[B][1][ly][lx]`, offset `[B][1]`, embedding `[B][2]`, class `[B][K]`;
     `tgt`: lane_conf, lane_offset, lane_instance, lane_cls. conf: BCE with logits over all
-    cells; offset: MSE over lane cells; embed: `embedding_loss`; class: cross entropy over lane
+    cells; offset: MSE over `lane_offset_mask` (lane cells and their row neighbours; lane
+    cells where the target has no mask); embed: `embedding_loss`; class: cross entropy over lane
     cells (cls -1 ignored). Offset and class are divided by their cell count (at least 1).
     """
     conf = F.binary_cross_entropy_with_logits(out["confidence"][:, 0],
                                               tgt["lane_conf"].to(out["confidence"].dtype))
     lane = tgt["lane_instance"] > 0
     sq = (out["offset"][:, 0] - tgt["lane_offset"]).pow(2)
-    offset = torch.where(lane, sq, torch.zeros_like(sq)).sum() / lane.sum().clamp(min=1)
+    om = tgt.get("lane_offset_mask", lane)
+    offset = torch.where(om, sq, torch.zeros_like(sq)).sum() / om.sum().clamp(min=1)
     embed = embedding_loss(out["embedding"], tgt["lane_instance"], delta_v, delta_d)
     cls = tgt["lane_cls"]
     ce = F.cross_entropy(out["class"], cls, ignore_index=-1, reduction="sum")

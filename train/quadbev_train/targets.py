@@ -183,7 +183,12 @@ def lane_targets(cfg, lanes):
     `(y - y_min) / cell - row` over the owning lane's samples there: the lateral offset, which
     the engine's decoder adds to the row and averages per column), `instance` i64 (0 none,
     `k + 1` for lane `k`; a cell crossed by several lanes goes to the one with most samples in
-    it, the first on ties) and `cls` i64 (-1 none, else the owning lane's class).
+    it, the first on ties), `cls` i64 (-1 none, else the owning lane's class) and
+    `offset_mask` bool: the cells whose offset is supervised, every lane cell and the cells
+    one row either side of one (not lane cells themselves), whose `offset` is the lane's row
+    coordinate minus their own row (in `[-1, 2)`). The decoder averages `row + offset` over
+    every confident cell of a lane in a column; a confidence a row wider than the lane then
+    still decodes to the lane, where an unsupervised offset would pull the point anywhere.
     """
     g = grids(cfg).lane
     n_cells = g.ny * g.nx
@@ -208,9 +213,30 @@ def lane_targets(cfg, lanes):
         offset[win] = frac[win] / count[win]
         cls[win] = int(lane["class"])
     shape = (g.ny, g.nx)
+    inst2, off2 = instance.reshape(shape), offset.reshape(shape)
+    mask = inst2 > 0
+    near_off = off2.copy()
+    near = np.zeros(shape, bool)
+    # Neighbours one row below / above, nearest lane cell first (the row above wins ties).
+    for dr in (1, -1):
+        src = np.zeros(shape, bool)
+        if dr == 1:
+            src[1:] = mask[:-1]
+            lane_v = np.zeros(shape)
+            lane_v[1:] = off2[:-1] + 0.0
+        else:
+            src[:-1] = mask[1:]
+            lane_v = np.zeros(shape)
+            lane_v[:-1] = off2[1:] + 0.0
+        take = src & ~mask & ~near
+        # The lane's row coordinate (row_lane + offset) minus this cell's row (row_lane + dr).
+        near_off[take] = lane_v[take] - dr
+        near[take] = True
+    offset = np.where(mask, off2, np.where(near, near_off, 0.0)).reshape(-1)
     return {
         "conf": torch.from_numpy((instance > 0).astype(np.float32).reshape(shape)),
         "offset": torch.from_numpy(offset.astype(np.float32).reshape(shape)),
+        "offset_mask": torch.from_numpy((mask | near).reshape(shape)),
         "instance": torch.from_numpy(instance.reshape(shape)),
         "cls": torch.from_numpy(cls.reshape(shape)),
     }

@@ -245,7 +245,30 @@ class LaneTargetsTest(unittest.TestCase):
                     self.assertAlmostEqual(float(off[r, c]), frac / metres, delta=0.05)
                     checked += 1
         self.assertGreater(checked, 80)
-        self.assertEqual(float(np.abs(off[self.t["instance"].numpy() == 0]).max()), 0.0)
+        self.assertEqual(float(np.abs(off[~self.t["offset_mask"].numpy()]).max()), 0.0)
+
+    def test_row_neighbours_point_at_the_lane(self):
+        # A non-lane cell one row off a lane cell holds the lane's row coordinate minus its own.
+        inst = self.t["instance"].numpy()
+        off = self.t["offset"].numpy()
+        om = self.t["offset_mask"].numpy()
+        self.assertTrue((om[inst > 0]).all())
+        checked = 0
+        for r, c in zip(*np.nonzero(om & (inst == 0))):
+            lanes = [rr for rr in (r - 1, r + 1) if 0 <= rr < inst.shape[0] and inst[rr, c] > 0]
+            self.assertTrue(lanes, (r, c))
+            rr = r - 1 if r - 1 in lanes else lanes[0]
+            self.assertAlmostEqual(float(r + off[r, c]), float(rr + off[rr, c]), places=5)
+            checked += 1
+        self.assertGreater(checked, 50)
+        # The straight lane (row 34): rows 33 and 35 point at y = 3.3 too, where no other lane
+        # cell is nearer (the row above wins ties).
+        for r, other in ((33, 32), (35, 34)):
+            cols = np.nonzero(om[r] & (inst[r] == 0) & (inst[34] == 1)
+                              & ((inst[other] == 0) | (other == 34)))[0]
+            self.assertGreater(len(cols), 40)
+            y = (r + off[r, cols]) * G.lane.cell + G.lane.y_min
+            self.assertLess(float(np.abs(y - 3.3).max()), 1e-4)
 
     def test_per_column_decode(self):
         # The engine's decode (quadbev-core decode/lane.rs): per column, y = mean(row + offset).
@@ -319,7 +342,8 @@ class DenseTargetsTest(unittest.TestCase):
                 np.zeros((6, 64, 192), np.float32))
         one = targets.frame_targets(TINY, frame, *args)
         keys = {"det_heatmap", "det_ind", "det_mask", "det_cls", "det_box", "det_gt_box",
-                "lane_conf", "lane_offset", "lane_instance", "lane_cls", "map", "occ", "depth"}
+                "lane_conf", "lane_offset", "lane_offset_mask", "lane_instance", "lane_cls", "map",
+                "occ", "depth"}
         self.assertEqual(set(one), keys)
         batch = targets.collate([one, one])
         for key in keys:
