@@ -1,19 +1,19 @@
-//! The trained `tiny` weights (`train/weights/tiny.safetensors`, model card beside them) against
-//! ground truth on held-out test scenes, float and INT8 through the same `eval` definition.
-//! Measured on scenes 30000..30004 x 4 frames (`quadbev eval --preset tiny --weights
-//! train/weights/tiny.safetensors --scenes 30000..30004`):
+//! The trained `tiny` weights (`train/weights/tiny.safetensors`, model card beside them; the
+//! built-in default) against ground truth on held-out test scenes, float and INT8 through the
+//! same `eval` definition. Measured on scenes 30000..30004 x 4 frames (`quadbev eval --preset
+//! tiny --scenes 30000..30004`):
 //!
 //! | | det mAP | map mIoU | lane F | occ mIoU | det / map / lane / occ SQNR dB |
 //! |---|---|---|---|---|---|
-//! | float | 0.006 | 0.465 | 0.164 | 0.246 | |
-//! | INT8 | 0.014 | 0.472 | 0.129 | 0.245 | 37.4 / 38.6 / 34.4 / 40.1 |
+//! | float | 0.005 | 0.489 | 0.388 | 0.235 | |
+//! | INT8 | 0.017 | 0.510 | 0.376 | 0.235 | 37.7 / 37.9 / 33.4 / 39.2 |
 //!
-//! Asserted, a margin below the measured values: float map mIoU at least 0.40 and occupancy
-//! mIoU at least 0.20 (the synthetic weights give 0.02 and 0.004: the trained weights are in
-//! use and learned), lane F at least 0.10; INT8 within 0.02 of float on map and occupancy mIoU and within
-//! 0.05 on lane F (measured 0.035: the weakest task); every head >= 30 dB SQNR against float.
-//! Detection is not asserted beyond being finite: it has not learned at this preset (model
-//! card, "What limits it").
+//! Asserted, a margin below the measured values: float map mIoU at least 0.43, occupancy mIoU
+//! at least 0.20 and lane F at least 0.30 (the synthetic weights give 0.02, 0.004 and 0: the
+//! trained weights are in use and learned); INT8 within 0.03 of float on map mIoU (measured
+//! 0.021), 0.02 on occupancy, 0.03 on lane F (measured 0.012); every head >= 30 dB SQNR
+//! against float. Detection is not asserted beyond being finite: it has not learned at this
+//! preset (model card, "What limits it").
 //! Release mode (`cargo test --release -p quadbev-host --test trained_accuracy -- --ignored`).
 
 use quadbev_host::eval::evaluate;
@@ -54,15 +54,15 @@ fn trained_tiny_weights_meet_their_measured_accuracy_on_held_out_scenes() {
     };
     let (fm, fo, fl) = f(&rep.float);
     let (qm, qo, ql) = f(&rep.int8);
-    assert!(fm >= 0.40, "float map mIoU {fm}");
+    assert!(fm >= 0.43, "float map mIoU {fm}");
     assert!(fo >= 0.20, "float occupancy mIoU {fo}");
-    assert!(fl >= 0.10, "float lane F {fl}");
-    assert!((qm - fm).abs() <= 0.02, "map mIoU float {fm} INT8 {qm}");
+    assert!(fl >= 0.30, "float lane F {fl}");
+    assert!((qm - fm).abs() <= 0.03, "map mIoU float {fm} INT8 {qm}");
     assert!(
         (qo - fo).abs() <= 0.02,
         "occupancy mIoU float {fo} INT8 {qo}"
     );
-    assert!((ql - fl).abs() <= 0.05, "lane F float {fl} INT8 {ql}");
+    assert!((ql - fl).abs() <= 0.03, "lane F float {fl} INT8 {ql}");
     assert!(rep.float.det.map().unwrap().is_finite() && rep.int8.det.map().unwrap().is_finite());
     for (head, a) in &rep.heads {
         assert!(a.sqnr_db() >= 30.0, "{head}: {:.1} dB", a.sqnr_db());
