@@ -84,9 +84,11 @@ impl WeightSource {
                 Some(s) => Self::Synthetic(s),
                 None => Self::default_for(config),
             },
-            Some("synthetic") => Self::Synthetic(seed.unwrap_or(0)),
-            Some("trained") => Self::Trained,
-            Some(path) => Self::File(PathBuf::from(path)),
+            Some(n) => match Self::file_arg(n) {
+                Some(path) => Self::File(path.to_path_buf()),
+                None if n == "trained" => Self::Trained,
+                None => Self::Synthetic(seed.unwrap_or(0)),
+            },
         };
         if seed.is_some() && !matches!(source, Self::Synthetic(_)) {
             return Err(Error::invalid(
@@ -94,6 +96,15 @@ impl WeightSource {
             ));
         }
         Ok(source)
+    }
+
+    /// The file a command line's weights name `name` is: `None` for the keywords `trained`
+    /// and `synthetic` ([`Self::from_args`]).
+    pub fn file_arg(name: &str) -> Option<&Path> {
+        match name {
+            "trained" | "synthetic" => None,
+            path => Some(Path::new(path)),
+        }
     }
 
     /// The weights file, if the source is one.

@@ -213,29 +213,22 @@ def lane_targets(cfg, lanes):
         offset[win] = frac[win] / count[win]
         cls[win] = int(lane["class"])
     shape = (g.ny, g.nx)
-    inst2, off2 = instance.reshape(shape), offset.reshape(shape)
-    mask = inst2 > 0
-    near_off = off2.copy()
+    mask = instance.reshape(shape) > 0
+    off = offset.reshape(shape)
     near = np.zeros(shape, bool)
-    # Neighbours one row below / above, nearest lane cell first (the row above wins ties).
-    for dr in (1, -1):
-        src = np.zeros(shape, bool)
-        if dr == 1:
-            src[1:] = mask[:-1]
-            lane_v = np.zeros(shape)
-            lane_v[1:] = off2[:-1] + 0.0
-        else:
-            src[:-1] = mask[1:]
-            lane_v = np.zeros(shape)
-            lane_v[:-1] = off2[1:] + 0.0
-        take = src & ~mask & ~near
-        # The lane's row coordinate (row_lane + offset) minus this cell's row (row_lane + dr).
-        near_off[take] = lane_v[take] - dr
-        near[take] = True
-    offset = np.where(mask, off2, np.where(near, near_off, 0.0)).reshape(-1)
+    # A non-lane cell `dr` rows past a lane cell gets the lane's row coordinate (row_lane +
+    # offset) minus its own row (row_lane + dr); the lane cell above (dr = 1) wins ties.
+    for dr, lane_rows, cells in ((1, np.s_[:-1], np.s_[1:]), (-1, np.s_[1:], np.s_[:-1])):
+        take = np.zeros(shape, bool)
+        take[cells] = mask[lane_rows]
+        take &= ~mask & ~near
+        shifted = np.zeros(shape)
+        shifted[cells] = off[lane_rows]
+        off = np.where(take, shifted - dr, off)
+        near |= take
     return {
         "conf": torch.from_numpy((instance > 0).astype(np.float32).reshape(shape)),
-        "offset": torch.from_numpy(offset.astype(np.float32).reshape(shape)),
+        "offset": torch.from_numpy(off.astype(np.float32)),
         "offset_mask": torch.from_numpy((mask | near).reshape(shape)),
         "instance": torch.from_numpy(instance.reshape(shape)),
         "cls": torch.from_numpy(cls.reshape(shape)),

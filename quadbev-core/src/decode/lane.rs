@@ -26,9 +26,9 @@
 //!    is x, so the longitudinal slot is a column and the lateral offset is along the rows. (A
 //!    per-row decode on this grid gave a straight lane ahead one or two points.)
 //! 5. **Class** of a lane: the argmax of the class logits summed over all of its cells (sums in
-//!    row-major order, before the polylines; ties go to the lower class, `NaN` sums never win). Summed logits weigh
-//!    confident cells more than a vote of per-cell argmaxes would, and need no per-class
-//!    counters beyond one `f32` per class.
+//!    row-major order, before the polylines; ties go to the lower class, `NaN` sums never
+//!    win). Summed logits weigh confident cells more than a vote of per-cell argmaxes would,
+//!    and need no per-class counters beyond one `f32` per class.
 //!
 //! Capacities: at most `L` lanes (extra qualifying clusters are counted in
 //! [`LaneStats::lanes_overflow`]) and `P` points per lane (extra columns set

@@ -162,10 +162,7 @@ impl WeightArgs {
 
     /// The weights file, if --weights names one.
     fn file(&self) -> Option<&std::path::Path> {
-        match self.weights.as_deref() {
-            None | Some("trained") | Some("synthetic") => None,
-            Some(p) => Some(std::path::Path::new(p)),
-        }
+        self.weights.as_deref().and_then(WeightSource::file_arg)
     }
 }
 
