@@ -328,13 +328,23 @@ fn peak_test_rules() {
     f.peak(0, 2, 2, 1.0);
     f.peak(0, 3, 3, 1.2);
     f.peak(0, 0, 7, 0.5);
-    // A plateau of two equal maxima: both are peaks, as with max-pool.
-    f.peak(0, 4, 0, 0.7);
-    f.peak(0, 4, 1, 0.7);
+    // A plateau of equal maxima (a row and the cell below its middle): one peak, the
+    // first in raster order.
+    f.peak(0, 3, 5, 0.7);
+    f.peak(0, 3, 6, 0.7);
+    f.peak(0, 3, 7, 0.7);
+    f.peak(0, 4, 6, 0.7);
     let (boxes, _) = decode::<500, 8>(&[f.task(0, 0.0)], &DetConfig::default());
     let mut cells: Vec<usize> = boxes.iter().map(|b| b.cell).collect();
     cells.sort();
-    assert_eq!(cells, [7, 27, 32, 33]);
+    assert_eq!(cells, [7, 27, 29]);
+    // The same plateau, its last cell raised: that cell alone.
+    f.peak(0, 4, 6, 0.8);
+    let (boxes, _) = decode::<500, 8>(&[f.task(0, 0.0)], &DetConfig::default());
+    let mut cells: Vec<usize> = boxes.iter().map(|b| b.cell).collect();
+    cells.sort();
+    assert_eq!(cells, [7, 27, 38]);
+    f.peak(0, 4, 6, 0.7);
     // A NaN neighbour does not block; a NaN cell is never a box.
     f.heat.set(0, 2, 3, f32::NAN);
     f.heat.set(0, 0, 0, f32::NAN);
@@ -342,8 +352,10 @@ fn peak_test_rules() {
     let (boxes, _) = decode::<500, 8>(&[f.task(0, 0.0)], &DetConfig::default());
     let mut cells: Vec<usize> = boxes.iter().map(|b| b.cell).collect();
     cells.sort();
-    // (3,3) is now blocked by the +inf at (3,4), which is a peak with score 1.
-    assert_eq!(cells, [7, 28, 32, 33]);
+    // (3,3) is now blocked by the +inf at (3,4), which is a peak with score 1; so is the
+    // plateau's first cell (3,5), and its other cells by (3,5) before them: a plateau on the
+    // shoulder of a higher cell gives no peak (max-pool would give three).
+    assert_eq!(cells, [7, 28]);
     assert_eq!(boxes[0].score, 1.0);
 }
 

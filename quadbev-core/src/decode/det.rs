@@ -10,7 +10,13 @@
 //!    its logit equals the maximum of its 3x3 neighbourhood in the same channel, cells outside
 //!    the grid counting as `-inf` (max-pool padding). It is tested on the logits, which order
 //!    exactly as the true sigmoid scores do (and, unlike `f32` sigmoids, do not tie where the
-//!    sigmoid saturates to 1.0). Plateaus of equal maxima give a peak per cell, as max-pool does.
+//!    sigmoid saturates to 1.0). **Ties**: of equal maxima the first in raster order is the
+//!    peak (a neighbour before the cell, in the row above or to its left, blocks it when
+//!    equal; one after it only when greater), so a plateau gives one peak where max-pool
+//!    gives one per cell (and none when its first cell touches a higher one). Float logits
+//!    almost never tie; quantized ones do, in steps of the output scale, and max-pool's rule
+//!    made INT8 plateaus near the threshold into rows of boxes that float never had (trained
+//!    `tiny`, scene 1: 332 INT8 boxes against float's 53).
 //! 3. **Threshold**: peaks with `score > score_threshold` (default 0.1) are candidates.
 //!    Speed-up that does not change the result: for thresholds in `(0, 0.5]` a cell whose logit
 //!    is at most `ln(t) - ln(1 - t) - 1.0` is rejected before the peak test and the sigmoid.
@@ -207,14 +213,17 @@ fn before(a: &Candidate, b: &Candidate) -> bool {
     }
 }
 
-/// The 3x3 peak test with `-inf` padding; `NaN` neighbours count as `-inf`.
+/// The 3x3 peak test with `-inf` padding; `NaN` neighbours count as `-inf`; an equal
+/// neighbour blocks when it comes first in raster order (module doc, ties).
 #[inline]
 fn is_peak(hm: &HeadView<'_>, ch: usize, row: usize, col: usize, v: f32) -> bool {
     let (h, w) = (hm.rows(), hm.cols());
     for rr in row.saturating_sub(1)..=(row + 1).min(h - 1) {
         for cc in col.saturating_sub(1)..=(col + 1).min(w - 1) {
-            // `>` is false for NaN, so a NaN neighbour never blocks.
-            if hm.at(ch, rr, cc) > v {
+            let n = hm.at(ch, rr, cc);
+            // `>` and `>=` are false for NaN, so a NaN neighbour never blocks.
+            let first = (rr, cc) < (row, col);
+            if n > v || (first && n >= v) {
                 return false;
             }
         }

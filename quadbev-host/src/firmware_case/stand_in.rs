@@ -400,7 +400,8 @@ mod tests {
     /// results would compare empty sets), its reports are deterministic, and they are the
     /// ones measured before the Heads section existed (the firmware then decoded outputs by
     /// position with its own copy of the loop; the lane digests rewritten when the lane
-    /// decoder went from one point per row to one per column, every output digest unchanged):
+    /// decoder went from one point per row to one per column, and the detection digests when
+    /// the peak test broke ties in raster order, every output digest unchanged):
     /// FNV-1a 64 of the six report lines.
     #[test]
     fn stand_in_decodes_non_trivially_and_as_before() {
@@ -429,11 +430,11 @@ mod tests {
         let text = lines.join("\n");
         assert_eq!(
             fnv1a64(text.as_bytes()),
-            0xff69_1878_08fb_6617,
+            0xc48a_74c2_2617_9eb2,
             "stand-in reports changed:\n{text}"
         );
         assert!(lines[5].ends_with(
-            "det=5:46:67f48ed273a2b4b9 map=3:323:7c5570604450ec23 \
+            "det=5:45:7190515eb23be2d8 map=3:323:7c5570604450ec23 \
              lane=4:1:cfc364b2e7e8157f occ=5:253:91d37f7b078ce76d"
         ));
     }
