@@ -210,6 +210,19 @@ fn quantize_run_validate_and_plan_one_model() {
     assert!(frames[0]["result_frames"]["lane"].is_null());
     assert_eq!(frames[1]["map_cells"], frames[0]["map_cells"]);
     assert_eq!(frames[0]["lanes"], 0);
+    // The closing latency summary: over both frames, each frame's run plus its decode.
+    let lat = &run["latency_seconds"];
+    assert_eq!(
+        (lat["frames"].as_u64(), run["heads"].as_str()),
+        (Some(2), Some("round-robin"))
+    );
+    let per: Vec<f64> = frames
+        .iter()
+        .map(|f| f["seconds"].as_f64().unwrap() + f["decode_seconds"].as_f64().unwrap())
+        .collect();
+    let f = |k: &str| lat[k].as_f64().unwrap();
+    assert!((f("max") - per[0].max(per[1])).abs() < 1e-9);
+    assert!((f("fps") - 2.0 / (per[0] + per[1])).abs() < 1e-6 * f("fps"));
 
     let v = json(&quadbev(&[
         "validate", "--model", ms, "--frames", "1", "--json",

@@ -10,6 +10,7 @@ use quadbev_host::blob::firmware_constants;
 use quadbev_host::frames::{scene_frames, FrameData};
 use quadbev_host::graph::NetConfig;
 use quadbev_host::int8::build::{uncalibrated_model, BuildOptions, BuiltModel, FloatNet, Recipe};
+use quadbev_host::int8::latency::LatencySummary;
 use quadbev_host::int8::plan_report::{plan_report, PlanReport};
 use quadbev_host::int8::sim::warp_grid;
 use quadbev_host::int8::sim::HostModel;
@@ -432,10 +433,13 @@ pub fn run(a: &RunArgs<'_>) -> Result<()> {
     // The latest result of each head, and the frame it came from.
     let mut latest: Option<quadbev_host::outputs::Decoded> = None;
     let mut from = [None::<usize>; 4];
+    // Per frame: the engine's frame plus its decode (images in, decoded result out).
+    let mut latencies = Vec::with_capacity(frames.len());
     model.run(&frames, &*schedule, path, a.arena_bytes, &mut |r| {
         let t = std::time::Instant::now();
         let new = decode(&r.head_views()?, &spec)?;
         let decode_s = t.elapsed().as_secs_f64();
+        latencies.push(r.seconds + decode_s);
         let ran = [HeadMask::DET, HeadMask::MAP, HeadMask::LANE, HeadMask::OCC]
             .map(|h| r.mask.bits() & h.bits() != 0);
         let d = latest.get_or_insert_with(|| new.blank(spec.occ.free_class));
@@ -493,9 +497,15 @@ pub fn run(a: &RunArgs<'_>) -> Result<()> {
         }
         Ok(())
     })?;
+    let summary = LatencySummary::of(&latencies);
     if a.json {
-        let v = serde_json::json!({"network": cfg.name, "arena_bytes": model.arena_bytes(), "frames": report});
+        let v = serde_json::json!({
+            "network": cfg.name, "arena_bytes": model.arena_bytes(), "heads": a.heads,
+            "threads": threads, "latency_seconds": summary, "frames": report,
+        });
         outln!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+    } else if let Some(s) = summary {
+        outln!("heads {}, {threads} threads: {}", a.heads, s.line());
     }
     Ok(())
 }
