@@ -91,6 +91,58 @@ fn tiny(dir: &Path) -> Tiny {
     }
 }
 
+/// A `quadbev dataset` directory at `data`: the first `train` training seeds, `frames` frames
+/// each, and its `dataset.json`; returns the splits.
+fn write_dataset(
+    data: &Path,
+    cfg: &NetConfig,
+    rig: &Rig,
+    train: u64,
+    frames: usize,
+) -> Vec<quadbev_host::scene::dataset::SplitScenes> {
+    use quadbev_host::scene::dataset::{dataset_json, first_seeds, write_scene};
+    let splits = first_seeds(train, 0, 0).unwrap();
+    for s in &splits {
+        for seed in s.seeds.clone() {
+            write_scene(
+                &data.join(s.name).join(seed.to_string()),
+                cfg,
+                rig,
+                seed,
+                frames,
+            )
+            .unwrap();
+        }
+    }
+    let meta = dataset_json(cfg, rig, frames, &splits).unwrap();
+    std::fs::write(data.join("dataset.json"), meta.to_string()).unwrap();
+    splits
+}
+
+/// `python -m quadbev_train.train` on `data` with the `joint` recipe, `steps` steps of batch
+/// 2, into `out`, plus `more` arguments.
+fn train_joint(data: &Path, reference: &Path, out: &Path, steps: usize, more: &[&str], what: &str) {
+    let steps = steps.to_string();
+    let mut args = vec![
+        "-m",
+        "quadbev_train.train",
+        "--data",
+        data.to_str().unwrap(),
+        "--reference",
+        reference.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--recipe",
+        "joint",
+        "--steps",
+        &steps,
+        "--batch",
+        "2",
+    ];
+    args.extend_from_slice(more);
+    run_python(&args, what);
+}
+
 #[test]
 #[ignore = "needs the PyTorch venv: tools/setup-torch-venv.sh"]
 fn the_trainable_torch_network_is_the_float_reference() {
@@ -185,7 +237,6 @@ fn the_training_package_passes_its_unit_tests() {
 #[test]
 #[ignore = "needs the PyTorch venv: tools/setup-torch-venv.sh"]
 fn a_training_smoke_run_lowers_the_loss_and_exports_weights_the_engine_loads() {
-    use quadbev_host::scene::dataset::{dataset_json, first_seeds, write_scene};
     let dir = temp("smoke");
     let Tiny {
         cfg,
@@ -195,43 +246,14 @@ fn a_training_smoke_run_lowers_the_loss_and_exports_weights_the_engine_loads() {
         reference,
     } = tiny(&dir);
     let data = dir.join("data");
-    let splits = first_seeds(2, 0, 0).unwrap();
-    for s in &splits {
-        for seed in s.seeds.clone() {
-            write_scene(
-                &data.join(s.name).join(seed.to_string()),
-                &cfg,
-                &rig,
-                seed,
-                2,
-            )
-            .unwrap();
-        }
-    }
-    let meta = dataset_json(&cfg, &rig, 2, &splits).unwrap();
-    std::fs::write(data.join("dataset.json"), meta.to_string()).unwrap();
+    write_dataset(&data, &cfg, &rig, 2, 2);
     let out = dir.join("run");
-    run_python(
-        &[
-            "-m",
-            "quadbev_train.train",
-            "--data",
-            data.to_str().unwrap(),
-            "--reference",
-            reference.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--recipe",
-            "joint",
-            "--steps",
-            "40",
-            "--batch",
-            "2",
-            "--lr-scale",
-            "10",
-            "--print-every",
-            "10",
-        ],
+    train_joint(
+        &data,
+        &reference,
+        &out,
+        40,
+        &["--lr-scale", "10", "--print-every", "10"],
         "the training smoke run",
     );
     let log = std::fs::read_to_string(out.join("log.jsonl")).unwrap();
@@ -258,5 +280,144 @@ fn a_training_smoke_run_lowers_the_loss_and_exports_weights_the_engine_loads() {
     for (name, v) in &res.values {
         assert!(v.iter().all(|x| x.is_finite()), "{name} not finite");
     }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The trainer's image augmentation (`train/quadbev_train/image_aug.py`) against the engine's
+/// geometry. For jittered rigs (`python -m quadbev_train.image_aug`), the scene the renderer
+/// draws through each rig (what a camera with that resize and crop sees) must be, up to
+/// resampling, the trainer's resampling of the dataset's image to that rig: closer to it than
+/// the dataset image itself, in colour and in depth. Then a few training steps through the
+/// variants (their pool tables exported as `quadbev export-onnx --rig` writes them) run.
+#[test]
+#[ignore = "needs the PyTorch venv: tools/setup-torch-venv.sh"]
+fn image_augmentation_resamples_images_as_the_rig_renders_them_and_trains() {
+    use quadbev_host::scene::dataset::write_scene;
+    let dir = temp("image-aug");
+    let Tiny {
+        cfg,
+        g,
+        rig,
+        reference,
+        ..
+    } = tiny(&dir);
+    let (data, aug, direct) = (dir.join("data"), dir.join("aug"), dir.join("direct"));
+    let seed = write_dataset(&data, &cfg, &rig, 1, 2)[0].seeds.start;
+    let variants = 4;
+    run_python(
+        &[
+            "-m",
+            "quadbev_train.image_aug",
+            "--data",
+            data.to_str().unwrap(),
+            "--variants",
+            &variants.to_string(),
+            "--seed",
+            "7",
+            "--out",
+            aug.to_str().unwrap(),
+        ],
+        "writing the jittered rigs",
+    );
+    let w = Weights::synthetic(&g, 0);
+    for v in 1..=variants {
+        let r = Rig::from_file(&aug.join(format!("rig_{v}.json"))).unwrap();
+        r.check_for(&cfg).unwrap();
+        assert_ne!(r.transform, rig.transform, "variant {v} is not jittered");
+        let t = pool_tables(&cfg, &r).unwrap();
+        quadbev_host::onnx::export_to_file(&aug.join(format!("ref_{v}.onnx")), &g, &w, &t).unwrap();
+        write_scene(&direct.join(v.to_string()), &cfg, &r, seed, 1).unwrap();
+    }
+    let script = r#"
+import json, sys
+import numpy as np, torch
+from quadbev_train.image_aug import Variants, warp
+data, aug, direct, reference, seed, n = sys.argv[1:7]
+rig = json.load(open(f"{data}/dataset.json"))["rig"]
+var = Variants.load(aug, rig, reference)
+assert len(var) == int(n) + 1, len(var)
+img = np.load(f"{data}/train/{seed}/images.npy")[0].astype(np.float32)
+dep = np.load(f"{data}/train/{seed}/depth.npy")[0]
+out = []
+for v in range(1, len(var)):
+    want = np.load(f"{direct}/{v}/images.npy")[0].astype(np.float32)
+    want_d = np.load(f"{direct}/{v}/depth.npy")[0]
+    got = var.images(torch.from_numpy(img), v).numpy()
+    got_d = var.depth(dep, v)
+    b = (slice(None), slice(None), slice(2, -2), slice(2, -2))
+    close = lambda a, w: float(np.mean(np.abs(a - w) <= 0.1 * np.maximum(w, 1.0)))
+    # The same resampling moved by one stored pixel each way must be further from the render.
+    shifted = []
+    for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        th = var.thetas[v].clone()
+        th[0, 2] += 2.0 * dx / img.shape[3]
+        th[1, 2] += 2.0 * dy / img.shape[2]
+        shifted.append(float(np.abs(warp(torch.from_numpy(img), th, "bilinear").numpy() - want)[b].mean()))
+    out.append({"warped": float(np.abs(got - want)[b].mean()), "as_stored": float(np.abs(img - want)[b].mean()),
+                "shifted": min(shifted),
+                "depth_warped": close(got_d, want_d), "depth_as_stored": close(dep, want_d),
+                "tables": int(var.tables[v][0].shape[0])})
+print(json.dumps(out))
+"#;
+    let printed = run_python(
+        &[
+            "-c",
+            script,
+            data.to_str().unwrap(),
+            aug.to_str().unwrap(),
+            direct.to_str().unwrap(),
+            reference.to_str().unwrap(),
+            &seed.to_string(),
+            &variants.to_string(),
+        ],
+        "comparing resampled and rendered images",
+    );
+    let line = printed.lines().find(|l| l.starts_with('[')).unwrap();
+    let rows: Vec<serde_json::Value> = serde_json::from_str(line).unwrap();
+    let f = |r: &serde_json::Value, k: &str| r[k].as_f64().unwrap();
+    let (mut warped, mut stored) = (0.0, 0.0);
+    for (v, r) in rows.iter().enumerate() {
+        println!(
+            "variant {}: mean |resampled - rendered| {:.2} (stored image {:.2}, resampled one pixel off {:.2}), depth within 10 % on {:.3} of pixels (stored {:.3}), {} pool points",
+            v + 1,
+            f(r, "warped"),
+            f(r, "as_stored"),
+            f(r, "shifted"),
+            f(r, "depth_warped"),
+            f(r, "depth_as_stored"),
+            r["tables"]
+        );
+        assert!(
+            f(r, "warped") <= f(r, "as_stored") + 0.5,
+            "variant {}: resampling moves the image away from the render",
+            v + 1
+        );
+        assert!(f(r, "depth_warped") >= f(r, "depth_as_stored"));
+        assert!(
+            f(r, "warped") < f(r, "shifted"),
+            "variant {}: a resampling one pixel off is closer to the render ({:.2} < {:.2})",
+            v + 1,
+            f(r, "shifted"),
+            f(r, "warped")
+        );
+        warped += f(r, "warped");
+        stored += f(r, "as_stored");
+    }
+    assert!(
+        warped < 0.6 * stored,
+        "resampled images are not the rendered ones: {warped:.2} against {stored:.2} unresampled"
+    );
+    train_joint(
+        &data,
+        &reference,
+        &dir.join("run"),
+        4,
+        &["--image-aug", aug.to_str().unwrap(), "--threads", "1"],
+        "training through the variants",
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("run/summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["image_aug"].as_array().unwrap().len(), variants + 1);
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -8,7 +8,8 @@
 #      curves (plot.py).
 # Everything goes to OUT (default target/train/PRESET-RECIPE). Env: PRESET (tiny), TRAIN (300),
 # FRAMES (8), RECIPE (progressive), STEPS (per stage, "1500,1000,2000"), BATCH (4), LR_SCALE (10),
-# BDA (1: BEV flip augmentation, train.py --bda; default 0), EVAL_SCENES (30000..30016),
+# BDA (1: BEV flip augmentation, train.py --bda; default 0), IMAGE_AUG (K > 0: image resize /
+# crop jitter through K jittered rigs, quadbev_train/image_aug.py; default 0), EVAL_SCENES (30000..30016),
 # QUADBEV (the CLI; default: cargo run --release).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -22,6 +23,7 @@ LR_SCALE="${LR_SCALE:-10}"
 BDA="${BDA:-0}"
 bda=()
 [[ "$BDA" == 1 ]] && bda=(--bda)
+IMAGE_AUG="${IMAGE_AUG:-0}"
 EVAL_SCENES="${EVAL_SCENES:-30000..30016}"
 OUT="${OUT:-$root/target/train/$PRESET-${RECIPE//:/-}}"
 py="$root/.venv-torch/bin/python"
@@ -37,6 +39,16 @@ if [[ ! -f "$data/dataset.json" ]]; then
   "${qb[@]}" dataset --preset "$PRESET" --train "$TRAIN" --val 8 --test 8 --frames "$FRAMES" --out "$data"
 fi
 "${qb[@]}" export-onnx --preset "$PRESET" --out "$OUT/ref.onnx"
+if [[ "$IMAGE_AUG" -gt 0 ]]; then
+  # The jittered rigs, and each one's pool tables as the engine builds them for that rig.
+  rm -rf "$OUT/image_aug"
+  (cd "$root/train" && "$py" -m quadbev_train.image_aug --data "$data" --variants "$IMAGE_AUG" --out "$OUT/image_aug")
+  for ((v = 1; v <= IMAGE_AUG; v++)); do
+    "${qb[@]}" export-onnx --preset "$PRESET" --weights synthetic --rig "$OUT/image_aug/rig_$v.json" \
+      --out "$OUT/image_aug/ref_$v.onnx"
+  done
+  bda+=(--image-aug "$OUT/image_aug")
+fi
 (cd "$root/train" && "$py" -m quadbev_train.train --data "$data" --reference "$OUT/ref.onnx" --out "$OUT" \
   --recipe "$RECIPE" --steps "$STEPS" --batch "$BATCH" --lr-scale "$LR_SCALE" "${bda[@]}" --print-every 100)
 (cd "$root/train" && "$py" -m quadbev_train.plot --out "$OUT/loss_curves.png" "$OUT")

@@ -3,11 +3,11 @@
 //! and [`WeightSource`]: where a network's float weights come from.
 //!
 //! Trained weights belong to the exact config they were trained as: [`for_config`] gives them
-//! only for a config equal to their preset's (a `--config` file of other sizes, or the
-//! `paper` preset, has none and defaults to synthetic weights). Their [`TrainedWeights::id`]
-//! (preset and FNV-1a 64 digest of the file) goes into a blob's Meta, so that `validate` and
-//! `eval` of the blob rebuild its float network from the same weights, or refuse when this
-//! build holds other ones.
+//! only for a config equal to their preset's, `tiny` or `small` ([`ALL`]; a `--config` file of
+//! other sizes, or the `paper` preset, has none and defaults to synthetic weights). Their
+//! [`TrainedWeights::id`] (preset and FNV-1a 64 digest of the file) goes into a blob's Meta, so
+//! that `validate` and `eval` of the blob rebuild its float network from the same weights, or
+//! refuse when this build holds other ones.
 
 use std::path::{Path, PathBuf};
 
@@ -33,6 +33,16 @@ pub static TINY: TrainedWeights = TrainedWeights {
     bytes: include_bytes!("../../train/weights/tiny.safetensors"),
 };
 
+/// The `small` preset's weights (`train/weights/MODEL_CARD.md`, section `small`).
+pub static SMALL: TrainedWeights = TrainedWeights {
+    preset: "small",
+    file: "train/weights/small.safetensors",
+    bytes: include_bytes!("../../train/weights/small.safetensors"),
+};
+
+/// Every preset's trained weights.
+pub static ALL: [&TrainedWeights; 2] = [&TINY, &SMALL];
+
 impl TrainedWeights {
     /// `"{preset} fnv1a64:{digest of the file}"`: names these weights in a blob's Meta.
     pub fn id(&self) -> String {
@@ -52,7 +62,9 @@ impl TrainedWeights {
 
 /// The trained weights of `config`: only for a config equal to a preset that has them.
 pub fn for_config(config: &NetConfig) -> Option<&'static TrainedWeights> {
-    (*config == NetConfig::tiny()).then_some(&TINY)
+    ALL.iter()
+        .copied()
+        .find(|t| NetConfig::preset(t.preset).is_ok_and(|p| p == *config))
 }
 
 /// Where a network's float weights come from.
@@ -127,9 +139,10 @@ impl WeightSource {
     fn trained(graph: &Graph) -> Result<&'static TrainedWeights> {
         for_config(&graph.config).ok_or_else(|| {
             Error::invalid(format!(
-                "the `{}` network has no trained weights (only the built-in `tiny` preset has): \
+                "the `{}` network has no trained weights (only the built-in presets {} have): \
                  use --weights synthetic or a weights file",
-                graph.config.name
+                graph.config.name,
+                ALL.map(|t| format!("`{}`", t.preset)).join(" and ")
             ))
         })
     }
@@ -172,9 +185,13 @@ mod tests {
     use super::*;
 
     #[test]
-    fn only_the_tiny_preset_has_trained_weights() {
+    fn only_the_tiny_and_small_presets_have_trained_weights() {
         let tiny = NetConfig::tiny();
-        assert!(for_config(&tiny).is_some());
+        assert_eq!(for_config(&tiny).map(|t| t.preset), Some("tiny"));
+        assert_eq!(
+            for_config(&NetConfig::small()).map(|t| t.preset),
+            Some("small")
+        );
         assert!(for_config(&NetConfig::paper()).is_none());
         let mut other = NetConfig::tiny();
         other.context_channels += 1;
@@ -187,15 +204,18 @@ mod tests {
     }
 
     #[test]
-    fn the_trained_weights_load_into_the_tiny_graph() {
-        let g = crate::graph::build(&NetConfig::tiny()).unwrap();
-        let w = WeightSource::Trained.load(&g).unwrap();
-        assert_ne!(w, Weights::synthetic(&g, 0));
-        let id = WeightSource::Trained.trained_id(&g).unwrap().unwrap();
-        assert!(
-            id.starts_with("tiny fnv1a64:") && id.len() == 13 + 16,
-            "{id}"
-        );
+    fn the_trained_weights_load_into_their_graphs() {
+        for t in ALL {
+            let g = crate::graph::build(&NetConfig::preset(t.preset).unwrap()).unwrap();
+            let w = WeightSource::Trained.load(&g).unwrap();
+            assert_ne!(w, Weights::synthetic(&g, 0));
+            let id = WeightSource::Trained.trained_id(&g).unwrap().unwrap();
+            let prefix = format!("{} fnv1a64:", t.preset);
+            assert!(
+                id.starts_with(&prefix) && id.len() == prefix.len() + 16,
+                "{id}"
+            );
+        }
         let paper = crate::graph::build(&NetConfig::paper()).unwrap();
         let e = WeightSource::Trained.load(&paper).unwrap_err().to_string();
         assert!(e.contains("no trained weights"), "{e}");

@@ -314,16 +314,23 @@ class QuadBEV(nn.Module):
         h, w = x.shape[2], x.shape[3]
         return F.interpolate(x, size=(int(h) * scale, int(w) * scale), mode="bilinear", align_corners=True)
 
-    def bev_pool(self, depth, feat):
+    def bev_pool(self, depth, feat, tables=None):
         """depth `[B*N][D][h][w]`, context `[B*N][C][h][w]` -> BEV `[B][C][ny][nx]`. One scene
         (B = 1) indexes the tables as they are, which is the ONNX export's graph; B > 1 offsets
-        them per scene."""
+        them per scene. `tables` (training only: image augmentation, `image_aug.Variants`):
+        one `(ranks_depth, ranks_feat, ranks_bev)` per scene instead of the model's."""
         C = feat.shape[1]
         B = feat.shape[0] // self.cfg["cameras"]
         rd, rf, rb = self.ranks_depth, self.ranks_feat, self.ranks_bev
-        if B > 1:
-            per_d = depth[0].numel() * self.cfg["cameras"]
-            per_f = feat.shape[2] * feat.shape[3] * self.cfg["cameras"]
+        per_d = depth[0].numel() * self.cfg["cameras"]
+        per_f = feat.shape[2] * feat.shape[3] * self.cfg["cameras"]
+        if tables is not None:
+            if len(tables) != B:
+                raise ValueError(f"{len(tables)} pool tables for {B} scenes")
+            rd = torch.cat([t[0] + k * per_d for k, t in enumerate(tables)])
+            rf = torch.cat([t[1] + k * per_f for k, t in enumerate(tables)])
+            rb = torch.cat([t[2] + k * (self.ny * self.nx) for k, t in enumerate(tables)])
+        elif B > 1:
             k = torch.arange(B, device=rd.device).unsqueeze(1)
             rd = (rd.unsqueeze(0) + k * per_d).reshape(-1)
             rf = (rf.unsqueeze(0) + k * per_f).reshape(-1)
@@ -347,9 +354,9 @@ class QuadBEV(nn.Module):
         bev, _ = self.extract(images)
         return self.heads(bev, history)
 
-    def extract(self, images):
+    def extract(self, images, tables=None):
         """Images `[B*N][3][H][W]` -> (BEV `[B][C][ny][nx]`, depth probabilities
-        `[B*N][D][h][w]`)."""
+        `[B*N][D][h][w]`); `tables`: per-scene pool tables (`bev_pool`)."""
         a = self.act_kind
         x = images
         for i in range(4):
@@ -372,7 +379,7 @@ class QuadBEV(nn.Module):
         br = [self.cva(f"depth.aspp.b{i}", d) for i in range(4)]
         d = self.cva("depth.aspp.fuse", torch.cat(br, 1))
         depth = torch.softmax(self.cv("depth.depth_logits", d), dim=1)
-        return self.bev_pool(depth, ctx), depth
+        return self.bev_pool(depth, ctx, tables), depth
 
     def heads(self, bev, history, flips=None):
         """The current BEV and the history pairs -> `bev_curr` and the head outputs.

@@ -2,7 +2,8 @@
 
     python -m quadbev_train.train --data DIR --reference REF.onnx --out OUT
         [--recipe progressive|joint|gradnorm|single:det|single:map|single:lane|single:occ]
-        [--steps 1200,1200,1200] [--batch 4] [--lr-scale 10] [--threads 2]
+        [--steps 1200,1200,1200] [--batch 4] [--lr-scale 10] [--threads 2] [--bda]
+        [--image-aug DIR]
 
 Recipes (each stage switchable by giving it 0 steps):
 - `progressive` (the paper): stage 1 trains the extractor end to end with the map head only
@@ -14,6 +15,9 @@ Recipes (each stage switchable by giving it 0 steps):
 - `joint`: one end-to-end stage, all tasks, fixed equal weights, lr 1e-4.
 - `gradnorm`: `joint` with GradNorm.
 - `single:TASK`: one end-to-end stage with that task alone.
+Augmentation (BEVDet's): `--bda` mirrors the BEV and its ground truth (`targets.flip_frame`);
+`--image-aug DIR` sees each sample through one of the jittered resize / crop rigs of DIR or the
+dataset's own (`image_aug.py`: images and depth resampled, pooled with that rig's tables).
 `--lr-scale` multiplies every rate (the paper's are for a pretrained backbone at batch 8; the
 scale and the step counts used are written to the summary). The depth BCE (BEVDepth) is added
 with weight 1 wherever the depth net trains.
@@ -32,6 +36,7 @@ import torch
 from safetensors.torch import save_file
 
 from . import losses as L
+from . import image_aug
 from . import targets as T
 from .data import Split, batch
 from .net import OUTPUT_NAMES, trainable
@@ -49,13 +54,13 @@ DET_REG_WEIGHT = 0.25
 def forward(model, b):
     """The head outputs of a batch (history BEVs from the same extractor, detached, as
     BEVDet4D) and the depth probabilities of the current frames."""
-    bev, depth = model.extract(b["images"])
+    bev, depth = model.extract(b["images"], b.get("tables"))
     hist = []
     with torch.no_grad():
         for slot in b["slots"]:
             prev = torch.zeros_like(bev)
             if slot["have"]:
-                pb, _ = model.extract(slot["images"])
+                pb, _ = model.extract(slot["images"], slot.get("tables"))
                 prev[slot["have"]] = pb
             hist += [prev, slot["grid"]]
     outs = dict(zip(OUTPUT_NAMES, model.heads(bev, hist, b.get("flips"))))
@@ -159,6 +164,9 @@ def train(args):
     if args.bda:
         T.check_flippable(cfg)
     model = trainable(cfg, args.reference)
+    variants = None
+    if args.image_aug:
+        variants = image_aug.Variants.load(args.image_aug, split.meta["rig"], args.reference)
     if args.init:
         model.load_state_dict(torch.load(args.init))
     model.train()
@@ -187,7 +195,9 @@ def train(args):
             idx = rng.choice(len(split), size=min(args.batch, len(split)), replace=False)
             # BDA flips: each axis mirrored with probability 1/2 (BEVDet's flip_dx / flip_dy).
             flips = [tuple(bool(v) for v in rng.random(2) < 0.5) for _ in idx] if args.bda else None
-            b = batch(split, idx, flips)
+            # Image augmentation: each sample seen through a variant, the dataset's own included.
+            views = [int(v) for v in rng.integers(0, len(variants), len(idx))] if variants else None
+            b = batch(split, idx, flips, variants, views)
             outs, depth = forward(model, b)
             tl, dep, parts = task_losses(cfg, outs, depth, b["targets"], occ_w)
             losses = torch.stack([tl[t] for t in tasks])
@@ -236,6 +246,7 @@ def train(args):
     save_weights(model, args.out)
     summary = {"recipe": args.recipe, "steps": args.steps, "batch": args.batch, "lr_scale": args.lr_scale,
                "seed": args.seed, "threads": args.threads, "bda": bool(args.bda),
+               "image_aug": None if variants is None else variants.transforms,
                "train_scenes": len(split.scenes),
                "samples": len(split), "seconds": time.time() - t0, "total_steps": step_total}
     with open(os.path.join(args.out, "summary.json"), "w") as fh:
@@ -259,6 +270,10 @@ def main(argv=None):
     ap.add_argument("--save-every", type=int, default=0, help="also write the weights every this many steps")
     ap.add_argument("--bda", action="store_true",
                     help="BEV data augmentation: mirror x and y each with probability 1/2 (targets.flip_frame)")
+    ap.add_argument("--image-aug", default=None, metavar="DIR",
+                    help="image augmentation: the jittered resize / crop variants of the rig in DIR "
+                         "(rig_V.json + ref_V.onnx, image_aug.py), each sample seen through one of them "
+                         "or the dataset's own")
     print(json.dumps(train(ap.parse_args(argv))))
 
 

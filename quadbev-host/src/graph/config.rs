@@ -1,9 +1,9 @@
-//! Network sizes: the `paper` and `tiny` presets and config files (TOML or JSON) that override
-//! any field of a preset.
+//! Network sizes: the `paper`, `small` and `tiny` presets and config files (TOML or JSON) that
+//! override any field of a preset.
 //!
-//! A config file is a partial [`NetConfig`]: an optional `preset = "paper" | "tiny"` key picks
-//! the base (default `tiny`), every other key replaces that field (tables merge key by key), and
-//! an unknown key is an error, so a typo is never silently ignored.
+//! A config file is a partial [`NetConfig`]: an optional `preset = "paper" | "small" | "tiny"`
+//! key picks the base (default `tiny`), every other key replaces that field (tables merge key by
+//! key), and an unknown key is an error, so a typo is never silently ignored.
 
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -365,13 +365,39 @@ impl NetConfig {
         }
     }
 
+    /// Between `tiny` and `paper`, for the trained model: `tiny`'s layer widths at half the
+    /// paper's image size (128 x 352), with finer geometry where `tiny` was too coarse to
+    /// detect objects (issue 11's finding): 1.6 m BEV cells (64 x 64, lanes at 0.8 m), depth
+    /// 1-60 m in 1.5 m bins (40), 24 context channels and a 1.25 m map grid (80 x 80).
+    /// Occupancy keeps `tiny`'s 2 m voxels. 1.29 GMAC a frame (`quadbev info --preset small`).
+    pub fn small() -> Self {
+        let mut c = Self::tiny();
+        c.name = "small".into();
+        c.image_h = 128;
+        c.image_w = 352;
+        c.depth = DepthSpec {
+            min: 1.0,
+            max: 60.0,
+            step: 1.5,
+        };
+        c.context_channels = 24;
+        c.bev = GridSpec::square(51.2, 1.6, -5.0, 3.0);
+        c.map.grid = GridSpec::square(50.0, 1.25, -5.0, 3.0);
+        c
+    }
+
+    /// The names [`NetConfig::preset`] knows.
+    pub const PRESETS: [&'static str; 3] = ["paper", "small", "tiny"];
+
     /// A preset by name.
     pub fn preset(name: &str) -> Result<Self> {
         match name {
             "paper" => Ok(Self::paper()),
+            "small" => Ok(Self::small()),
             "tiny" => Ok(Self::tiny()),
             other => Err(Error::invalid(format!(
-                "unknown preset `{other}` (known: paper, tiny)"
+                "unknown preset `{other}` (known: {})",
+                Self::PRESETS.join(", ")
             ))),
         }
     }
@@ -614,6 +640,13 @@ mod tests {
         let p = NetConfig::paper();
         p.validate().unwrap();
         NetConfig::tiny().validate().unwrap();
+        let s = NetConfig::small();
+        s.validate().unwrap();
+        assert_eq!((s.image_h, s.image_w), (p.image_h / 2, p.image_w / 2));
+        assert_eq!((s.bev.nx(), s.map.grid.nx(), s.depth.count()), (64, 80, 40));
+        for name in NetConfig::PRESETS {
+            assert_eq!(NetConfig::preset(name).unwrap().name, name);
+        }
         assert_eq!(p.depth.count(), 118);
         assert_eq!((p.bev.nx(), p.bev.ny()), (128, 128));
         assert_eq!((p.map.grid.nx(), p.occ.grid.nx()), (200, 200));

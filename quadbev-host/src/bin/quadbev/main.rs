@@ -89,7 +89,7 @@ fn float_footprint(g: &Graph, keep_all: bool, weights: Option<&std::path::Path>)
 
 #[derive(Args, Clone)]
 struct Net {
-    /// Preset: paper or tiny (default tiny; with --model: checked against the model's).
+    /// Preset: paper, small or tiny (default tiny; with --model: checked against the model's).
     #[arg(long)]
     preset: Option<String>,
     /// Config file (TOML or JSON) overriding the preset.
@@ -140,8 +140,8 @@ impl ModelNet {
 #[derive(Args, Clone)]
 struct WeightArgs {
     /// The float weights: `trained` (the committed trained weights of the preset, built into
-    /// the binary; the default where the preset has them: `tiny`), `synthetic` (from --seed;
-    /// the default otherwise) or a safetensors file.
+    /// the binary; the default where the preset has them: `tiny` and `small`), `synthetic`
+    /// (from --seed; the default otherwise) or a safetensors file.
     #[arg(long)]
     weights: Option<String>,
     /// Seed of the synthetic weights (default 0; implies --weights synthetic).
