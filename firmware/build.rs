@@ -81,6 +81,10 @@ fn main() {
     .expect("write memory.x");
     println!("cargo:rustc-link-search={}", out.display());
     println!("cargo:rustc-link-arg=-Tlink.x");
+    // The relocations stay in the ELF (sections that are not loaded): they say which words
+    // and instructions hold addresses, for the static stack bound's indirect calls
+    // (quadbev-host/src/stack_bound.rs).
+    println!("cargo:rustc-link-arg=--emit-relocs");
     if env::var_os("CARGO_FEATURE_DEFMT").is_some() {
         println!("cargo:rustc-link-arg=-Tdefmt.x");
     }

@@ -93,6 +93,71 @@ fn build_firmware_for(case_dir: &Path, target_dir: &Path, a64: Option<&str>, def
     assert!(status.success(), "firmware build failed");
 }
 
+/// Nested formatting the static stack bound allows: no function of `core::fmt`'s call cycle
+/// (a `Display` that formats with `write!`) more than this many times on the stack (a report
+/// line, an error in it, a value in that). An assumption, not derived from the binary.
+const FORMAT_RECURSION: u64 = 3;
+
+/// The static stack bound of the Cortex-M7 firmware (`quadbev_host::stack_bound`: frames from
+/// the disassembly, indirect calls to every address-taken function, recursion at most
+/// [`FORMAT_RECURSION`] deep, SysTick and HardFault each preempting with an FP exception
+/// frame): at least what stack painting measured on this run, and within the stack's room.
+fn static_stack_bound(elf: &Path, peak: u64, room: u64) {
+    use quadbev_host::stack_bound::{program_of_elf, short_name};
+    let p = program_of_elf("arm-none-eabi-objdump", elf).expect("the firmware's disassembly");
+    let b = p
+        .firmware_bound("Reset", &["SysTick", "HardFault"], FORMAT_RECURSION)
+        .expect("a static stack bound");
+    eprintln!(
+        "static stack bound {} bytes ({} functions, {} address-taken; formatting at most \
+         {FORMAT_RECURSION} deep; measured peak {peak}, room {room}); the deepest path:",
+        b.bytes, b.functions.0, b.functions.1
+    );
+    for (name, frame) in &b.main.path {
+        eprintln!("  {frame:>6}  {}", short_name(name));
+    }
+    for (name, e) in &b.exceptions {
+        eprintln!(
+            "  {:>6}  {name} (+ {} exception frame)",
+            e.bytes,
+            quadbev_host::stack_bound::EXCEPTION_FRAME_FP
+        );
+    }
+    // Without the panic entry points (the core returns errors; the compiler's checks still
+    // link a path to them): the bound of a run that does not panic, as this one did not.
+    let panics = |n: &str| {
+        n.contains("4core9panicking")
+            || n.contains("rust_begin_unwind")
+            || n.contains("core..panicking")
+    };
+    let nb = p
+        .excluding(panics)
+        .firmware_bound("Reset", &["SysTick", "HardFault"], FORMAT_RECURSION)
+        .expect("a static stack bound without panics");
+    eprintln!(
+        "without the panic paths: {} bytes, the deepest path {}",
+        nb.bytes,
+        nb.main
+            .path
+            .iter()
+            .map(|(n, f)| format!("{} {f}", short_name(n)))
+            .collect::<Vec<_>>()
+            .join(" > ")
+    );
+    assert!(
+        nb.bytes >= peak && b.bytes >= nb.bytes,
+        "static bounds {} (no panics) and {} against the measured peak {peak}: the analysis \
+         missed a frame",
+        nb.bytes,
+        b.bytes
+    );
+    assert!(
+        b.bytes <= room,
+        "static bound {} over the stack's room {room}",
+        b.bytes
+    );
+}
+
 /// A QEMU board: the emulator and its machine arguments.
 struct Board {
     qemu: &'static str,
@@ -271,6 +336,7 @@ fn firmware_under_qemu_is_bit_exact_with_the_host() {
         peak > 0 && peak < field(&s, "stack_room"),
         "stack peak {peak} within its room"
     );
+    static_stack_bound(&bin.join("quadbev-fw"), peak, field(&s, "stack_room"));
     let frames = want.len() as u64;
     let ticks = field(&s, "total_ticks");
     eprintln!(

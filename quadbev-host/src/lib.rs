@@ -22,6 +22,7 @@ pub mod pictures;
 pub mod quantize;
 pub mod rig;
 pub mod scene;
+pub mod stack_bound;
 pub mod trained;
 pub mod validate;
 pub mod weights;
