@@ -21,8 +21,8 @@ STEPS="${STEPS:-1500,1000,2000}"
 BATCH="${BATCH:-4}"
 LR_SCALE="${LR_SCALE:-10}"
 BDA="${BDA:-0}"
-bda=()
-[[ "$BDA" == 1 ]] && bda=(--bda)
+aug=()
+[[ "$BDA" == 1 ]] && aug=(--bda)
 IMAGE_AUG="${IMAGE_AUG:-0}"
 EVAL_SCENES="${EVAL_SCENES:-30000..30016}"
 OUT="${OUT:-$root/target/train/$PRESET-${RECIPE//:/-}}"
@@ -47,10 +47,10 @@ if [[ "$IMAGE_AUG" -gt 0 ]]; then
     "${qb[@]}" export-onnx --preset "$PRESET" --weights synthetic --rig "$OUT/image_aug/rig_$v.json" \
       --out "$OUT/image_aug/ref_$v.onnx"
   done
-  bda+=(--image-aug "$OUT/image_aug")
+  aug+=(--image-aug "$OUT/image_aug")
 fi
 (cd "$root/train" && "$py" -m quadbev_train.train --data "$data" --reference "$OUT/ref.onnx" --out "$OUT" \
-  --recipe "$RECIPE" --steps "$STEPS" --batch "$BATCH" --lr-scale "$LR_SCALE" "${bda[@]}" --print-every 100)
+  --recipe "$RECIPE" --steps "$STEPS" --batch "$BATCH" --lr-scale "$LR_SCALE" "${aug[@]}" --print-every 100)
 (cd "$root/train" && "$py" -m quadbev_train.plot --out "$OUT/loss_curves.png" "$OUT")
 "${qb[@]}" eval --preset "$PRESET" --weights "$OUT/weights.safetensors" --scenes "$EVAL_SCENES" --json > "$OUT/eval.json"
 "${qb[@]}" eval --preset "$PRESET" --weights "$OUT/weights.safetensors" --scenes "$EVAL_SCENES" | tee "$OUT/eval.txt"

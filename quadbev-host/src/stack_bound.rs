@@ -170,30 +170,16 @@ impl Program {
     /// address is taken ([`address_taken`]).
     pub fn parse(disassembly: &str, address_taken: &BTreeSet<String>) -> Result<Program> {
         let bad = |line: &str, msg: &str| Error::format("disassembly", format!("{msg}: `{line}`"));
-        let mut functions = BTreeMap::new();
+        // Each function's scan, by start address (an alias's empty body is replaced by the
+        // body that follows it).
+        let mut scans: BTreeMap<u64, (String, Scan)> = BTreeMap::new();
         // Every symbol's address, aliases too (objdump prints each; the body follows the last).
         // A local name may stand for several functions: all count.
         let mut names: BTreeMap<String, Vec<u64>> = BTreeMap::new();
         let mut cur: Option<(String, u64, Scan)> = None;
         let mut finish = |cur: &mut Option<(String, u64, Scan)>| {
-            if let Some((name, addr, s)) = cur.take() {
-                // Kept apart until every function's extent is known (below).
-                let calls = s
-                    .calls
-                    .iter()
-                    .map(|&t| t << 1 | 1)
-                    .chain(s.jumps.iter().map(|&t| t << 1))
-                    .collect();
-                functions.insert(
-                    addr,
-                    Function {
-                        name,
-                        addr,
-                        frame: s.frame,
-                        calls,
-                        indirect: s.indirect,
-                    },
-                );
+            if let Some((name, addr, scan)) = cur.take() {
+                scans.insert(addr, (name, scan));
             }
         };
         for line in disassembly.lines() {
@@ -396,13 +382,37 @@ impl Program {
             }
         }
         finish(&mut cur);
-        // Drop calls into a function's own body (branches) and map the rest to the function
-        // that holds the target.
-        let starts: Vec<u64> = functions.keys().copied().collect();
+        // Calls and tail calls reach the function that holds the target: a call even the
+        // caller itself (recursion), a branch only when it leaves the caller's body.
+        let starts: Vec<u64> = scans.keys().copied().collect();
         let holder = |t: u64| -> Option<u64> {
             let i = starts.partition_point(|&s| s <= t);
             (i > 0).then(|| starts[i - 1])
         };
+        let functions: BTreeMap<u64, Function> = scans
+            .into_iter()
+            .map(|(addr, (name, scan))| {
+                let jumps = scan
+                    .jumps
+                    .iter()
+                    .filter_map(|&t| holder(t))
+                    .filter(|&h| h != addr);
+                let calls = scan
+                    .calls
+                    .iter()
+                    .filter_map(|&t| holder(t))
+                    .chain(jumps)
+                    .collect();
+                let f = Function {
+                    name,
+                    addr,
+                    frame: scan.frame,
+                    calls,
+                    indirect: scan.indirect,
+                };
+                (addr, f)
+            })
+            .collect();
         let address_taken = address_taken
             .iter()
             .filter_map(|n| names.get(n))
@@ -410,26 +420,6 @@ impl Program {
             .filter(|a| functions.contains_key(*a))
             .copied()
             .collect();
-        // Calls (tagged 1) reach the function that holds the target, even the caller itself;
-        // branches (tagged 0) only when they leave the caller (tail calls).
-        let fixed: Vec<(u64, BTreeSet<u64>)> = functions
-            .iter()
-            .map(|(&a, f)| {
-                let calls = f
-                    .calls
-                    .iter()
-                    .filter_map(|&t| Some((holder(t >> 1)?, t & 1 == 1)))
-                    .filter(|&(h, call)| call || h != a)
-                    .map(|(h, _)| h)
-                    .collect();
-                (a, calls)
-            })
-            .collect();
-        for (a, calls) in fixed {
-            if let Some(f) = functions.get_mut(&a) {
-                f.calls = calls;
-            }
-        }
         Ok(Program {
             functions,
             address_taken,
@@ -486,7 +476,12 @@ impl Program {
         let r = self
             .find(root)
             .ok_or_else(|| Error::invalid(format!("stack bound: no function `{root}`")))?;
-        let sccs = self.components(r.addr);
+        let graph: BTreeMap<u64, Vec<u64>> = self
+            .functions
+            .keys()
+            .map(|&a| (a, self.callees(a)))
+            .collect();
+        let sccs = components(&graph, r.addr);
         // Bound and deepest exit per component, in Tarjan's order (callees first).
         let mut comp_of: BTreeMap<u64, usize> = BTreeMap::new();
         for (k, c) in sccs.iter().enumerate() {
@@ -494,12 +489,13 @@ impl Program {
                 comp_of.insert(a, k);
             }
         }
-        let mut best: Vec<(u64, Option<u64>)> = Vec::with_capacity(sccs.len());
+        // Per component: (its bound, its own part, the callee of its deepest exit, cyclic).
+        let mut best: Vec<(u64, u64, Option<u64>, bool)> = Vec::with_capacity(sccs.len());
         for (k, c) in sccs.iter().enumerate() {
-            let cyclic = c.len() > 1 || self.callees(c[0]).contains(&c[0]);
+            let cyclic = c.len() > 1 || graph[&c[0]].contains(&c[0]);
             let mut exit: Option<(u64, u64)> = None;
             for &a in c {
-                for t in self.callees(a) {
+                for &t in &graph[&a] {
                     let kt = comp_of[&t];
                     if kt != k {
                         let b = best[kt].0;
@@ -527,98 +523,34 @@ impl Program {
             } else {
                 frames
             };
-            let bytes = own
-                .and_then(|o| o.checked_add(exit.map_or(0, |e| e.0)))
-                .ok_or_else(|| Error::invalid("stack bound: over u64"))?;
-            best.push((bytes, exit.map(|e| e.1)));
+            let over = || Error::invalid("stack bound: over u64");
+            let own = own.ok_or_else(over)?;
+            let bytes = own.checked_add(exit.map_or(0, |e| e.0)).ok_or_else(over)?;
+            best.push((bytes, own, exit.map(|e| e.1), cyclic));
         }
         // The deepest path: a component stands as one entry.
         let mut path = Vec::new();
         let mut at = Some(r.addr);
         while let Some(a) = at {
             let k = comp_of[&a];
-            let c = &sccs[k];
+            let (_, own, exit, cyclic) = best[k];
             let f = &self.functions[&a];
-            let exit_bound = best[k].1.map_or(0, |e| best[comp_of[&e]].0);
-            if c.len() > 1 || self.callees(a).contains(&a) {
-                path.push((
-                    format!(
-                        "recursion among {} functions from {} (each at most {recursion} deep)",
-                        c.len(),
-                        f.name
-                    ),
-                    best[k].0 - exit_bound,
-                ));
+            let name = if cyclic {
+                format!(
+                    "recursion among {} functions from {} (each at most {recursion} deep)",
+                    sccs[k].len(),
+                    f.name
+                )
             } else {
-                path.push((f.name.clone(), f.frame));
-            }
-            at = best[k].1;
+                f.name.clone()
+            };
+            path.push((name, own));
+            at = exit;
         }
         Ok(Bound {
             bytes: best[comp_of[&r.addr]].0,
             path,
         })
-    }
-
-    /// The strongly connected components of the call graph reachable from `root`, callees
-    /// before callers (Tarjan's algorithm, iterative: a deep graph cannot overflow the
-    /// host's stack).
-    fn components(&self, root: u64) -> Vec<Vec<u64>> {
-        let mut index: BTreeMap<u64, (usize, usize)> = BTreeMap::new(); // (index, lowlink)
-        let mut on_stack: BTreeSet<u64> = BTreeSet::new();
-        let mut stack: Vec<u64> = Vec::new();
-        let mut out = Vec::new();
-        let mut work: Vec<(u64, Vec<u64>, usize)> = Vec::new();
-        let mut next = 0usize;
-        let mut enter = |a: u64,
-                         index: &mut BTreeMap<u64, (usize, usize)>,
-                         stack: &mut Vec<u64>,
-                         on_stack: &mut BTreeSet<u64>| {
-            index.insert(a, (next, next));
-            next += 1;
-            stack.push(a);
-            on_stack.insert(a);
-        };
-        enter(root, &mut index, &mut stack, &mut on_stack);
-        work.push((root, self.callees(root), 0));
-        while let Some((a, cs, i)) = work.last_mut() {
-            let a = *a;
-            if let Some(&c) = cs.get(*i) {
-                *i += 1;
-                match index.get(&c) {
-                    None => {
-                        enter(c, &mut index, &mut stack, &mut on_stack);
-                        let cc = self.callees(c);
-                        work.push((c, cc, 0));
-                    }
-                    Some(&(ci, _)) if on_stack.contains(&c) => {
-                        let e = index.get_mut(&a).expect("visited");
-                        e.1 = e.1.min(ci);
-                    }
-                    Some(_) => {}
-                }
-                continue;
-            }
-            work.pop();
-            let (ai, al) = index[&a];
-            if let Some((p, _, _)) = work.last() {
-                let pl = index[p].1;
-                index.get_mut(p).expect("visited").1 = pl.min(al);
-            }
-            if ai == al {
-                let mut comp = Vec::new();
-                while let Some(x) = stack.pop() {
-                    on_stack.remove(&x);
-                    comp.push(x);
-                    if x == a {
-                        break;
-                    }
-                }
-                comp.sort_unstable();
-                out.push(comp);
-            }
-        }
-        out
     }
 
     /// The bound of a firmware: thread root `main` plus each of `exceptions` (the handlers
@@ -646,6 +578,67 @@ impl Program {
             functions: (self.functions.len(), self.address_taken.len()),
         })
     }
+}
+
+/// The strongly connected components of the call graph reachable from `root`, callees
+/// before callers (Tarjan's algorithm, iterative: a deep graph cannot overflow the
+/// host's stack).
+fn components(graph: &BTreeMap<u64, Vec<u64>>, root: u64) -> Vec<Vec<u64>> {
+    let mut index: BTreeMap<u64, (usize, usize)> = BTreeMap::new(); // (index, lowlink)
+    let mut on_stack: BTreeSet<u64> = BTreeSet::new();
+    let mut stack: Vec<u64> = Vec::new();
+    let mut out = Vec::new();
+    let mut work: Vec<(u64, &[u64], usize)> = Vec::new();
+    let mut next = 0usize;
+    let mut enter = |a: u64,
+                     index: &mut BTreeMap<u64, (usize, usize)>,
+                     stack: &mut Vec<u64>,
+                     on_stack: &mut BTreeSet<u64>| {
+        index.insert(a, (next, next));
+        next += 1;
+        stack.push(a);
+        on_stack.insert(a);
+    };
+    enter(root, &mut index, &mut stack, &mut on_stack);
+    work.push((root, &graph[&root], 0));
+    while let Some((a, cs, i)) = work.last_mut() {
+        let a = *a;
+        if let Some(&c) = cs.get(*i) {
+            *i += 1;
+            match index.get(&c) {
+                None => {
+                    enter(c, &mut index, &mut stack, &mut on_stack);
+                    let cc = &graph[&c];
+                    work.push((c, cc, 0));
+                }
+                Some(&(ci, _)) if on_stack.contains(&c) => {
+                    let e = index.get_mut(&a).expect("visited");
+                    e.1 = e.1.min(ci);
+                }
+                Some(_) => {}
+            }
+            continue;
+        }
+        work.pop();
+        let (ai, al) = index[&a];
+        if let Some((p, _, _)) = work.last() {
+            let pl = index[p].1;
+            index.get_mut(p).expect("visited").1 = pl.min(al);
+        }
+        if ai == al {
+            let mut comp = Vec::new();
+            while let Some(x) = stack.pop() {
+                on_stack.remove(&x);
+                comp.push(x);
+                if x == a {
+                    break;
+                }
+            }
+            comp.sort_unstable();
+            out.push(comp);
+        }
+    }
+    out
 }
 
 /// A readable form of a symbol: Rust's legacy mangling (`_ZN` length-prefixed parts, the
