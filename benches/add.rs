@@ -33,6 +33,18 @@ fn bench(c: &mut Criterion) {
     g.bench_function("portable_in_place", |bch| {
         bch.iter(|| portable::add::add_in_place(black_box(&mut inplace), &b, &p).unwrap())
     });
+    // What the engine runs for an add over its input (`exec::op::add`): the table's in-place
+    // kernel, over input 2 with the exchanged parameters.
+    let table = quadbev_core::kernels::table::KernelTable::detect();
+    let swapped = p.swapped();
+    let mut over_b = b.clone();
+    g.bench_function("table_in_place_over_2", |bch| {
+        bch.iter(|| {
+            table
+                .add_in_place(black_box(&mut over_b), &a, &swapped)
+                .unwrap()
+        })
+    });
     g.finish();
 }
 

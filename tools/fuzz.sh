@@ -67,7 +67,7 @@ for t in "${targets[@]}"; do
   [ -n "$runs" ] && limit=(-runs="$runs")
   [ -n "$seed" ] && limit+=(-seed="$seed")
   [ "$jobs" -gt 1 ] && limit+=(-fork="$jobs")
-  echo "=== $t (${runs:+$runs runs}${runs:-$seconds s}, $jobs process(es))"
+  echo "=== $t ($([ -n "$runs" ] && echo "$runs runs" || echo "$seconds s"), $jobs process(es))"
   set +e
   "$CARGO_TARGET_DIR/$host/release/$t" "$corpus" "fuzz/corpus/$t" "${limit[@]}" \
     -timeout=10 -rss_limit_mb=2048 -print_final_stats=1 -print_pcs=0 \

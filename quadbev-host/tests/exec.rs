@@ -564,13 +564,42 @@ fn planned_arena_gives_the_same_head_outputs_and_is_smaller() {
     }
 }
 
-/// A LUT may write its output over its input's very bytes when it is the input's last reader
-/// (`Op::in_place_input`): the keep-all layout with the lut's output moved onto its input
-/// loads and gives the golden head outputs, frame after frame, on both kernel paths; an add
-/// (not an in-place kind) over its input is refused.
+/// Runs 3 frames of `net` laid out at `offsets` in an arena of `end` bytes on both kernel
+/// paths: every head output must be the golden one.
+fn assert_golden_at(net: &Net, seed: u64, offsets: &[usize], end: usize, what: &str) {
+    for path in [ExecPath::Dispatch, ExecPath::Reference] {
+        let mut owned = Owned::new(net.b.payloads(offsets, end).unwrap());
+        let model = owned.model().unwrap();
+        let mut buf = Buffers::new(&model);
+        let mut e = buf.engine(model);
+        e.set_path(path);
+        let mut hist = vec![-128i8; 72];
+        for k in 0..3 {
+            let (img, grid) = frame_inputs(seed, k);
+            let want = golden(net, &img, &grid, &hist);
+            run(&mut e, seed, k, HeadMask::ALL);
+            for &o in &net.b.outputs {
+                assert_eq!(
+                    e.tensor(o).unwrap(),
+                    &want[o][..],
+                    "{what}: {path:?} frame {k} t{o}"
+                );
+            }
+            hist = want[net.ids.p].clone();
+        }
+    }
+}
+
+/// A LUT and an add may write their output over an input's very bytes when they are its
+/// last reader (`Op::may_overwrite`): the keep-all layout with the add's output moved onto
+/// its input 1 (`c1`), onto its input 2 (`c2`, run as the exchanged add), and the LUT's
+/// output onto its input (`a`, alone and after the add in place) loads and gives the golden
+/// head outputs, frame after frame, on both kernel paths. A partial overlap, and an in-place
+/// output over a tensor a later op still reads, are refused at load.
 #[test]
-fn lut_in_place_gives_the_same_outputs() {
-    let net = build(5);
+fn in_place_luts_and_adds_give_the_same_outputs() {
+    let seed = 5;
+    let net = build(seed);
     let mut offsets = Vec::new();
     let mut end = 0usize;
     for t in &net.b.tensors {
@@ -578,31 +607,105 @@ fn lut_in_place_gives_the_same_outputs() {
         end += t.bytes().div_ceil(16) * 16;
     }
     let id = &net.ids;
-    let mut add_over = offsets.clone();
-    add_over[id.a] = add_over[id.c2]; // the add's output over its input c2
-    assert!(Owned::new(net.b.payloads(&add_over, end).unwrap())
-        .model()
-        .is_err());
-    offsets[id.l] = offsets[id.a];
-    for path in [ExecPath::Dispatch, ExecPath::Reference] {
-        let mut owned = Owned::new(net.b.payloads(&offsets, end).unwrap());
+    let refused = |o: &[usize], what: &str| {
+        let e = Owned::new(net.b.payloads(o, end).unwrap()).model().err();
+        assert!(
+            matches!(e, Some(Error::Op { .. })),
+            "{what}: loaded or wrong error: {e:?}"
+        );
+    };
+    let mut partly = offsets.clone();
+    partly[id.a] = offsets[id.c2] + 16; // the add's output half over c2
+    refused(&partly, "add output partly over its input");
+    let mut early = offsets.clone();
+    early[id.c2] = offsets[id.c1]; // conv c1 -> c2 over c1, which the add reads later
+    refused(&early, "conv output over an input read later");
+    let mut lut_over_grid = offsets.clone();
+    lut_over_grid[id.l] = offsets[id.grid]; // the resample reads the grid later
+    refused(&lut_over_grid, "lut output over a tensor read later");
+
+    for (what, moves) in [
+        ("lut over its input", vec![(id.l, id.a)]),
+        ("add over input 1", vec![(id.a, id.c1)]),
+        ("add over input 2", vec![(id.a, id.c2)]),
+        (
+            "add over input 2, then lut",
+            vec![(id.a, id.c2), (id.l, id.c2)],
+        ),
+    ] {
+        let mut o = offsets.clone();
+        for (t, onto) in moves {
+            o[t] = offsets[onto];
+        }
+        assert_golden_at(&net, seed, &o, end, what);
+    }
+}
+
+/// An add of a tensor to itself in place (`y = x + x` over `x`'s bytes: the core stages the
+/// elements through the stack) gives the out-of-place add's bytes on both paths and at 1-3
+/// workers with every op split; the blob writer offers such a pair to the planner.
+#[test]
+fn an_add_of_a_tensor_to_itself_in_place_equals_the_out_of_place_add() {
+    use quadbev_core::exec::threads::Workers;
+    let mut r = Rng::new(77);
+    let mut b = GraphBuilder::new();
+    let shape = Nhwc::new(1, 20, 31, 5); // 3,100 elements: 12 stack tiles and a partial one
+    let img = b.tensor(shape, 0.05, -3);
+    let x = b.tensor(shape, 1.0 / 256.0, -128);
+    let y = b.tensor(shape, 1.0 / 128.0, -128);
+    b.input(img);
+    let mut lut = [0i8; 256];
+    for e in lut.iter_mut() {
+        *e = r.weight_i8();
+    }
+    b.lut(Head::Shared, img, x, &lut);
+    let t = b.tensors.clone();
+    let add = AddParams::from_scales(q(&t[x]), q(&t[x]), q(&t[y]), Clamp::NONE).unwrap();
+    b.add(Head::Shared, x, x, y, &add);
+    b.output(y);
+    let offered = b.problem_tensors();
+    assert_eq!(offered[y].in_place_of, Some(x));
+
+    let n = shape.len().unwrap();
+    let pixels: Vec<i8> = (0..n).map(|_| r.weight_i8()).collect();
+    let mut xs = vec![0i8; n];
+    apply_lut(&pixels, &lut, &mut xs).unwrap();
+    let mut want = vec![0i8; n];
+    quadbev_core::kernels::add::add(&xs, &xs, &add, &mut want).unwrap();
+
+    let sizes: Vec<usize> = b
+        .tensors
+        .iter()
+        .map(|t| t.bytes().div_ceil(16) * 16)
+        .collect();
+    let apart = vec![0, sizes[0], sizes[0] + sizes[1]];
+    let over = vec![0, sizes[0], sizes[0]];
+    for (offsets, end) in [(apart, sizes.iter().sum()), (over, sizes[0] + sizes[1])] {
+        let mut owned = Owned::new(b.payloads(&offsets, end).unwrap());
         let model = owned.model().unwrap();
-        let mut buf = Buffers::new(&model);
-        let mut e = buf.engine(model);
-        e.set_path(path);
-        let mut hist = vec![-128i8; 72];
-        for k in 0..3 {
-            let (img, grid) = frame_inputs(5, k);
-            let want = golden(&net, &img, &grid, &hist);
-            run(&mut e, 5, k, HeadMask::ALL);
-            for &o in &net.b.outputs {
+        for threads in [None, Some(1), Some(2), Some(3)] {
+            for path in [ExecPath::Dispatch, ExecPath::Reference] {
+                let mut buf = Buffers::new(&model);
+                let n = threads.unwrap_or(1);
+                let mut ws = vec![0i16; Workers::scratch_i16(&model, n).unwrap()];
+                let mut workers = Workers::new(&model, n, &mut ws).unwrap();
+                workers.set_min_part_work(0);
+                let mut e = buf.engine(model);
+                e.set_path(path);
+                let inputs = [Input::I8(&pixels)];
+                match threads {
+                    None => e.run_frame(&inputs, HeadMask::ALL),
+                    Some(_) => {
+                        e.run_frame_threaded(&mut workers, &inputs, HeadMask::ALL, &mut |_| {})
+                    }
+                }
+                .unwrap();
                 assert_eq!(
-                    e.tensor(o).unwrap(),
-                    &want[o][..],
-                    "{path:?} frame {k} t{o}"
+                    e.tensor(y).unwrap(),
+                    &want[..],
+                    "offsets {offsets:?} {threads:?} {path:?}"
                 );
             }
-            hist = want[id.p].clone();
         }
     }
 }
@@ -1055,10 +1158,11 @@ fn every_validated_corruption_is_an_error() {
         .model()
         .is_err());
     let mut o = base.clone();
-    // The lut in place over its input: allowed by itself (`lut_in_place_gives_the_same_outputs`),
-    // but here the planned layout has the pool's output, written while the lut's output is
-    // still to be read, over the lut's input.
+    // The lut in place over its input: allowed by itself
+    // (`in_place_luts_and_adds_give_the_same_outputs`), but not with the pool's output, written
+    // while the lut's output is still to be read, over the same bytes.
     o[id.l] = o[id.a];
+    o[id.p] = o[id.a];
     assert!(Owned::new(net.b.payloads(&o, arena).unwrap())
         .model()
         .is_err());

@@ -140,6 +140,19 @@ impl AddParams {
         y.clamp(self.clamp.min as i32, self.clamp.max as i32) as i8
     }
 
+    /// The same add with its inputs exchanged: `swapped().add_one(b, a) == add_one(a, b)`
+    /// for every pair (the scaled inputs are summed in `i32`, exactly, in either order), so
+    /// an in-place add over input 2 runs as one over input 1.
+    pub const fn swapped(&self) -> Self {
+        Self {
+            input1_zero_point: self.input2_zero_point,
+            input2_zero_point: self.input1_zero_point,
+            input1_multiplier: self.input2_multiplier,
+            input2_multiplier: self.input1_multiplier,
+            ..*self
+        }
+    }
+
     /// One element, the whole reference arithmetic.
     #[inline]
     pub fn add_one(&self, a: i8, b: i8) -> i8 {
@@ -172,6 +185,30 @@ pub fn add_in_place(a: &mut [i8], b: &[i8], params: &AddParams) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The exchanged add gives every pair's bytes, exhaustively, for scales in both orders,
+    /// both roundings and a clamp.
+    #[test]
+    fn swapped_gives_the_same_sum_for_every_pair() {
+        let clamp = Clamp { min: -100, max: 90 };
+        for (s1, s2, z1, z2) in [
+            (0.02, 0.5, -7, 33),
+            (0.5, 0.02, 100, -128),
+            (0.1, 0.1, 0, 1),
+        ] {
+            for rounding in [Rounding::Double, Rounding::Single] {
+                let mut p = AddParams::from_scales((s1, z1), (s2, z2), (0.3, -5), clamp).unwrap();
+                p.rounding = rounding;
+                let q = p.swapped();
+                assert_eq!(q.swapped(), p);
+                for a in i8::MIN..=i8::MAX {
+                    for b in i8::MIN..=i8::MAX {
+                        assert_eq!(q.add_one(b, a), p.add_one(a, b), "{a} {b} {p:?}");
+                    }
+                }
+            }
+        }
+    }
 
     #[test]
     fn equal_scales_hand_worked() {

@@ -629,6 +629,16 @@ impl KernelTable {
         portable::add::add(a, b, params, output)
     }
 
+    /// In-place add with the table's kernel (the results of
+    /// [`crate::kernels::add::add_in_place`]: `a` is input 1 and the output).
+    pub fn add_in_place(&self, a: &mut [i8], b: &[i8], params: &AddParams) -> Result<()> {
+        #[cfg(target_arch = "x86_64")]
+        if self.add == Kernel::Avx2 {
+            return super::x86_64::add::add_in_place(a, b, params);
+        }
+        portable::add::add_in_place(a, b, params)
+    }
+
     /// Max pooling with the table's kernel (the results of [`crate::kernels::pool::max_pool`]).
     pub fn max_pool(
         &self,

@@ -76,12 +76,34 @@ const IN_PLACE: &[Impl<AddCase, i8>] = &[
     }),
 ];
 
-/// Every add of the kernel table (portable, AVX2 on x86-64), then the in-place forms.
+/// Every add of the kernel table (portable, AVX2 on x86-64), then the in-place forms: the
+/// plain ones, the table's (what the engine runs when an add overwrites its input 1), and the
+/// table's over input 2 (the exchanged add, `AddParams::swapped`).
 fn candidates() -> Vec<Candidate<AddCase, i8>> {
     let mut v = table_candidates("add", Family::Add, |t, c: &AddCase, o| {
         t.add(&c.a, &c.b, &c.params()?, o)
     });
     v.extend(IN_PLACE.iter().map(|&i| Candidate::from(i)));
+    let mut over_a = table_candidates("add", Family::Add, |t, c: &AddCase, o| {
+        let mut a = c.a.clone();
+        t.add_in_place(&mut a, &c.b, &c.params()?)?;
+        o.copy_from_slice(&a);
+        Ok(())
+    });
+    let mut over_b = table_candidates("add", Family::Add, |t, c: &AddCase, o| {
+        let mut b = c.b.clone();
+        t.add_in_place(&mut b, &c.a, &c.params()?.swapped())?;
+        o.copy_from_slice(&b);
+        Ok(())
+    });
+    over_a
+        .iter_mut()
+        .for_each(|c| c.name.push_str("/in_place_over_1"));
+    over_b
+        .iter_mut()
+        .for_each(|c| c.name.push_str("/in_place_over_2"));
+    v.extend(over_a);
+    v.extend(over_b);
     v
 }
 

@@ -528,8 +528,14 @@ impl GraphBuilder {
 
     /// The planning problem of the schedule: step = op index; a tensor lives from the op that
     /// writes it (step 0 for graph inputs) to its last reader; head outputs and carry sources
-    /// live to the last step; history tensors are persistent.
+    /// live to the last step; history tensors are persistent. Every in-place pair the core
+    /// allows is offered (see [`GraphBuilder::plan`]).
     pub fn problem_tensors(&self) -> Vec<Tensor> {
+        self.problem_tensors_with(true)
+    }
+
+    /// [`GraphBuilder::problem_tensors`], offering the adds' in-place pairs or not.
+    fn problem_tensors_with(&self, offer_adds: bool) -> Vec<Tensor> {
         let last_step = self.ops.len().saturating_sub(1) as u32;
         let mut t: Vec<Tensor> = self
             .tensors
@@ -558,22 +564,25 @@ impl GraphBuilder {
                 }
             }
         }
-        // The one input an op may overwrite (the core's `Op::in_place_input`): an accumulating
-        // BEV pool's previous accumulator, a LUT's input; offered to the planner, which may
-        // give both the same bytes, when the op is the input's last reader and the input is
-        // no graph input.
+        // An input an op may overwrite (the core's `Op::may_overwrite`): an accumulating BEV
+        // pool's previous accumulator, a LUT's input, an add's first input, else its second;
+        // offered to the planner, which may give both the same bytes, when the op is the
+        // input's last reader and the input is no graph input. (A tensor whose last reader
+        // reads it twice, `x + x`, is offered too: the core stages it.)
         for (k, op) in self.ops.iter().enumerate() {
-            let prev = match (&op.params, op.inputs.as_slice()) {
-                (OpParams::BevPool(p), [_, _, prev]) if p.accumulate => *prev,
-                (OpParams::Lut, [x]) => *x,
+            let candidates: &[usize] = match (&op.params, op.inputs.as_slice()) {
+                (OpParams::BevPool(p), [_, _, prev]) if p.accumulate => std::slice::from_ref(prev),
+                (OpParams::Lut, [x]) => std::slice::from_ref(x),
+                (OpParams::Add(_), ab @ [_, _]) if offer_adds => ab,
                 _ => continue,
             };
-            let ok = t
-                .get(prev)
-                .is_some_and(|x| x.last == k as u32 && !x.persistent)
-                && !self.inputs.contains(&prev)
-                && t.get(prev).map(|x| x.size) == t.get(op.output).map(|x| x.size);
-            if ok {
+            let ok = |prev: usize| {
+                t.get(prev)
+                    .is_some_and(|x| x.last == k as u32 && !x.persistent)
+                    && !self.inputs.contains(&prev)
+                    && t.get(prev).map(|x| x.size) == t.get(op.output).map(|x| x.size)
+            };
+            if let Some(prev) = candidates.iter().copied().find(|&i| ok(i)) {
                 if let Some(x) = t.get_mut(op.output) {
                     *x = x.overwriting(prev);
                 }
@@ -591,9 +600,30 @@ impl GraphBuilder {
         t
     }
 
-    /// Plans the arena with `memory-plan` (one pool).
+    /// Plans the arena with `memory-plan` (one pool). The adds' in-place pairs lower no
+    /// lower bound of the built-in networks (no add is on a peak) but change where the
+    /// planner's search ends (`paper` streamed with `--occ-classes`: 22,669,696 bytes with
+    /// them, 21,694,848 = the bound without): the graph is planned with and without them and
+    /// the smaller arena kept (the first on a tie), under the lower bound with them.
     pub fn plan(&self) -> Result<GraphPlan> {
-        let tensors = self.problem_tensors();
+        let with = self.plan_of(self.problem_tensors_with(true))?;
+        if !self
+            .ops
+            .iter()
+            .any(|o| matches!(o.params, OpParams::Add(_)))
+        {
+            return Ok(with);
+        }
+        let mut without = self.plan_of(self.problem_tensors_with(false))?;
+        if without.arena_bytes < with.arena_bytes {
+            without.lower_bound = without.lower_bound.min(with.lower_bound);
+            return Ok(without);
+        }
+        Ok(with)
+    }
+
+    /// Plans `tensors` with `memory-plan` (one pool).
+    fn plan_of(&self, tensors: Vec<Tensor>) -> Result<GraphPlan> {
         let naive: usize =
             tensors.iter().map(|t| t.size).sum::<usize>() + self.align * tensors.len();
         let pools = [Pool { capacity: naive }];

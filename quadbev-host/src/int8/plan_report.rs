@@ -60,6 +60,9 @@ pub struct PlanReport {
     /// caller's buffers instead of being copied into the arena (not implemented: what it
     /// would give).
     pub images_in_place_arena_bytes: usize,
+    /// The lower bound if every concatenation were free (not implemented: what it would
+    /// give; [`free_concat_lower_bound`]).
+    pub free_concat_lower_bound_bytes: usize,
 }
 
 /// The step where the live bytes of a schedule peak (the lower bound) and what is live there.
@@ -176,6 +179,63 @@ fn images_in_place(
     plan_arena(&t)
 }
 
+/// The lower bound of `tensors` if the concatenations of `b` were free: each one's producers
+/// writing straight into their slices of its output, which then has no bytes of its own while
+/// its inputs live until its last reader (what tensor views would give). A concatenation with
+/// an input that is a graph input, history, repeated, or another concatenation's input stays
+/// as it is; concatenations are taken last to first, so that one feeding another extends its
+/// own inputs to the outer one's last reader. In-place pairs touching a changed tensor are
+/// dropped.
+pub fn free_concat_lower_bound(
+    b: &crate::blob::graph_writer::GraphBuilder,
+    tensors: &[Tensor],
+) -> Result<usize> {
+    let mut t = tensors.to_vec();
+    let mut changed = vec![false; t.len()];
+    let mut claimed = vec![false; t.len()];
+    for op in b.ops.iter().rev() {
+        if !matches!(op.params, quadbev_core::exec::op::OpParams::Concat) {
+            continue;
+        }
+        let y = op.output;
+        let free = |i: usize, k: usize| {
+            i < t.len()
+                && !b.inputs.contains(&i)
+                && !t[i].persistent
+                && !claimed[i]
+                && !op.inputs[..k].contains(&i)
+        };
+        if y >= t.len() || !op.inputs.iter().enumerate().all(|(k, &i)| free(i, k)) {
+            continue;
+        }
+        let last = t[y].last;
+        for &i in &op.inputs {
+            claimed[i] = true;
+            changed[i] = true;
+            t[i].last = t[i].last.max(last);
+        }
+        t[y].size = 0;
+        changed[y] = true;
+    }
+    for k in 0..t.len() {
+        if changed[k]
+            || t[k]
+                .in_place_of
+                .is_some_and(|i| changed.get(i) != Some(&false))
+        {
+            t[k].in_place_of = None;
+        }
+    }
+    let pools = [Pool {
+        capacity: usize::MAX,
+    }];
+    memory_plan::lower_bound(&Problem {
+        tensors: &t,
+        pools: &pools,
+    })
+    .map_err(|e| Error::invalid(format!("free-concatenation bound: {e}")))
+}
+
 fn plan_arena(tensors: &[Tensor]) -> Result<usize> {
     if tensors.is_empty() {
         return Ok(0);
@@ -258,6 +318,7 @@ pub fn plan_report(
         parts,
         peak: peak_of(q, plan),
         images_in_place_arena_bytes: images_in_place(builder, tensors)?,
+        free_concat_lower_bound_bytes: free_concat_lower_bound(builder, tensors)?,
     })
 }
 
@@ -360,6 +421,7 @@ impl PlanReport {
             });
         }
         row("arena, images in place", &|p| p.images_in_place_arena_bytes);
+        row("bound, free concat", &|p| p.free_concat_lower_bound_bytes);
         row("tensors", &|p| p.tensors);
         row("ops", &|p| p.ops);
         for p in plans {
@@ -401,5 +463,63 @@ impl Peak {
             self.stage,
             list.join(", ")
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::blob::graph_writer::GraphBuilder;
+    use quadbev_core::kernels::concat::ConcatRequant;
+    use quadbev_core::kernels::Nhwc;
+
+    /// `x -> lut a, lut b -> concat c -> [concat d with lut e] -> lut out`: 1 KiB per channel
+    /// block (1 x 32 x 32 x C, i8).
+    fn graph(nested: bool) -> GraphBuilder {
+        let mut g = GraphBuilder::new();
+        let t = |g: &mut GraphBuilder, c| g.tensor(Nhwc::new(1, 32, 32, c), 0.1, 0);
+        let x = t(&mut g, 1);
+        g.input(x);
+        let (a, b, c) = (t(&mut g, 1), t(&mut g, 1), t(&mut g, 2));
+        let lut = [0i8; 256];
+        let rq = ConcatRequant::from_scales((0.1, 0), (0.1, 0)).unwrap();
+        g.lut(Head::Shared, x, a, &lut);
+        g.lut(Head::Shared, x, b, &lut);
+        g.concat(Head::Shared, &[a, b], c, &[rq, rq]);
+        let mut last = c;
+        if nested {
+            let (e, d) = (t(&mut g, 1), t(&mut g, 3));
+            g.lut(Head::Shared, x, e, &lut);
+            g.concat(Head::Shared, &[c, e], d, &[rq, rq]);
+            last = d;
+        }
+        let out = t(&mut g, 1);
+        g.lut(Head::Shared, last, out, &lut);
+        g.output(out);
+        g
+    }
+
+    fn bounds(g: &GraphBuilder) -> (usize, usize) {
+        let tensors = g.problem_tensors();
+        let pools = [Pool {
+            capacity: usize::MAX,
+        }];
+        let plain = memory_plan::lower_bound(&Problem {
+            tensors: &tensors,
+            pools: &pools,
+        })
+        .unwrap();
+        (plain, free_concat_lower_bound(g, &tensors).unwrap())
+    }
+
+    #[test]
+    fn a_free_concatenation_drops_its_own_bytes_from_the_peak() {
+        const K: usize = 1024;
+        // At the concat: x (read by no later op: dead), a, b and c (2 K) live: 4 K; free, a
+        // and b are c's bytes: 2 K. Before it, at lut b: x, a, b = 3 K (x still read by b).
+        assert_eq!(bounds(&graph(false)), (4 * K, 3 * K));
+        // Nested: at the outer concat e (1 K, x dead after it), c (2 K), d (3 K): 6 K; free,
+        // d is a, b and e: 3 K, the peak then at lut e (x, a, b, e: 4 K).
+        assert_eq!(bounds(&graph(true)), (6 * K, 4 * K));
     }
 }

@@ -204,15 +204,16 @@ fn live_at(e: &TensorEntry, step: u32) -> bool {
 
 impl LiveSet {
     /// Puts tensor `i` into the set at `step`; `false` when it overlaps a tensor still live.
-    /// `in_place`: the input the op at `step` may overwrite ([`Op::in_place_input`]); it may
-    /// overlap `i` only as exactly the same bytes and only when `step` is its last read.
+    /// `op`: the op at `step`, whose output `i` is; an input it may overwrite
+    /// ([`Op::may_overwrite`]) may overlap `i` only as exactly the same bytes and only when
+    /// `step` is its last read.
     fn enter(
         &mut self,
         t: &[TensorEntry],
         order: &[u16],
         i: usize,
         step: u32,
-        in_place: Option<usize>,
+        op: Option<&Op>,
     ) -> bool {
         let me = &t[i];
         let r = usize::from(me.rank);
@@ -222,7 +223,7 @@ impl LiveSet {
                 if !o.desc.overlaps(&me.desc) {
                     break;
                 }
-                let overwritten = in_place == Some(usize::from(order[q]))
+                let overwritten = op.is_some_and(|op| op.may_overwrite(usize::from(order[q])))
                     && o.desc.offset == me.desc.offset
                     && o.desc.len == me.desc.len
                     && !o.desc.persistent
@@ -274,10 +275,9 @@ impl<'t> Sweep<'t> {
 
     /// Enters the output of `op`, the op at `step`.
     pub(super) fn output(&mut self, step: usize, op: &Op) -> Result<()> {
-        let in_place = op.in_place_input();
         if self
             .set
-            .enter(self.t, self.order, op.output, step as u32, in_place)
+            .enter(self.t, self.order, op.output, step as u32, Some(op))
         {
             return Ok(());
         }

@@ -1,6 +1,6 @@
 //! [`OpKind::Lut`](super::OpKind::Lut): a 256-entry table (the activations: SiLU, sigmoid,
 //! ...), indexed by the input byte. It may run in place: its output the very bytes of its
-//! input when it is the input's last reader ([`super::Op::in_place_input`]).
+//! input when it is the input's last reader ([`super::Op::may_overwrite`]).
 
 use super::{Op, Refs};
 use crate::error::{Error, Result};
@@ -24,25 +24,16 @@ pub(super) fn run(r: &mut RunCtx<'_, '_>, op: &Op) -> Result<()> {
     let lut = r.model.lut(op)?;
     let (x, y) = (r.model.tensor(op.inputs[0])?, r.output_desc(op)?);
     if !x.external && x.offset == y.offset && x.len == y.len {
-        // In place (`Op::in_place_input`, proven at load: this op is the input's last
+        // In place (`Op::may_overwrite`, proven at load: this op is the input's last
         // reader): each byte is read before it is written, by the same iteration.
         #[cfg(feature = "threads")]
-        if let Some(par) = r.par.as_mut() {
-            let n = r.out.len();
-            let parts = par.parts(n, (n as u64).saturating_mul(32));
-            if parts > 1 {
-                return par.run(
-                    parts,
-                    n,
-                    1,
-                    r.out,
-                    (),
-                    |_| Ok(()),
-                    |_, out, _| {
-                        kernels::lut::apply_lut_in_place(out, lut);
-                        Ok(())
-                    },
-                );
+        {
+            let f = |_, out: &mut [i8]| {
+                kernels::lut::apply_lut_in_place(out, lut);
+                Ok(())
+            };
+            if let Some(done) = super::split_elementwise(r, f) {
+                return done;
             }
         }
         kernels::lut::apply_lut_in_place(r.out, lut);
@@ -50,22 +41,12 @@ pub(super) fn run(r: &mut RunCtx<'_, '_>, op: &Op) -> Result<()> {
     }
     let (_, xin) = r.input(op, 0)?;
     #[cfg(feature = "threads")]
-    if let Some(par) = r.par.as_mut() {
-        // Elementwise: split by element ranges (a table look-up an element: measured about
-        // as slow as 32 multiply-accumulates of the conv).
-        let n = r.out.len();
-        let parts = par.parts(n, (n as u64).saturating_mul(32));
-        if parts > 1 {
-            crate::error::check_len("lut input", n, xin.len())?;
-            return par.run(
-                parts,
-                n,
-                1,
-                r.out,
-                (),
-                |_| Ok(()),
-                |e, out, _| kernels::lut::apply_lut(&xin[e], lut, out),
-            );
+    {
+        crate::error::check_len("lut input", r.out.len(), xin.len())?;
+        let f =
+            |e: core::ops::Range<usize>, out: &mut [i8]| kernels::lut::apply_lut(&xin[e], lut, out);
+        if let Some(done) = super::split_elementwise(r, f) {
+            return done;
         }
     }
     kernels::lut::apply_lut(xin, lut, r.out)

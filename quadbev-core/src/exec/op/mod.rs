@@ -43,9 +43,9 @@
 //! | 14 ConvArgmax ([`ConvArgmaxOp`]) | x | classes `k`, logit zero point, clamp | weights OHWI `oc x 1 x 1 x ic`, bias (opt), quant `(m, shift) x oc` (output u8 `n x h x w x oc/k`) |
 //!
 //! In place: an op's output never shares a byte with an input, except the previous
-//! accumulator of an accumulating BEV pool and the input of a LUT ([`Op::in_place_input`]),
-//! which may be the output's very bytes when the op is its last reader (the load's sweep
-//! checks both).
+//! accumulator of an accumulating BEV pool, the input of a LUT and either input of an add
+//! ([`Op::may_overwrite`]), which may be the output's very bytes when the op is its last
+//! reader (the load's sweep checks both).
 //!
 //! [`Model::parse`]: super::graph::Model::parse
 
@@ -422,14 +422,16 @@ impl Op {
         self.params.kind()
     }
 
-    /// The input this op may overwrite in place (its output then is that input's very
-    /// bytes): the previous accumulator of an accumulating BEV pool, the input of a LUT;
-    /// `None` for every other op.
-    pub fn in_place_input(&self) -> Option<usize> {
+    /// Whether this op may write its output over tensor `t`, one of its inputs (the output
+    /// then is that input's very bytes): the previous accumulator of an accumulating BEV
+    /// pool, the input of a LUT, either input of an add; `false` for every other op and
+    /// tensor.
+    pub fn may_overwrite(&self, t: usize) -> bool {
         match &self.params {
-            OpParams::BevPool(p) => p.in_place_input(self),
-            OpParams::Lut => Some(self.inputs[0]),
-            _ => None,
+            OpParams::BevPool(p) => p.in_place_input(self) == Some(t),
+            OpParams::Lut => self.inputs[0] == t,
+            OpParams::Add(_) => self.input_list().contains(&t),
+            _ => false,
         }
     }
 
@@ -606,6 +608,26 @@ pub(crate) fn conv_operands<'a, 'm>(
 
 /// Checks op `op` against the graph (shapes, element types, references, quantization): the
 /// kind's own rules. Returns the conv scratch (`i16`s) it needs on the dispatch path.
+/// Runs an elementwise op on the workers of a threaded run: `f(range, out)` for element
+/// ranges of the output (costed at 32 work units an element: a table look-up or an add's
+/// requantizations, measured about as slow as 32 multiply-accumulates of the conv). `None`
+/// when the run is not split (no workers, or too little work): the caller runs it whole.
+/// `f` must check nothing about lengths that the caller has not (inputs as long as `out`).
+#[cfg(feature = "threads")]
+pub(super) fn split_elementwise<F>(r: &mut RunCtx<'_, '_>, f: F) -> Option<Result<()>>
+where
+    F: Fn(core::ops::Range<usize>, &mut [i8]) -> Result<()> + Sync,
+{
+    let RunCtx { par, out, .. } = r;
+    let par = par.as_mut()?;
+    let n = out.len();
+    let parts = par.parts(n, (n as u64).saturating_mul(32));
+    if parts <= 1 {
+        return None;
+    }
+    Some(par.run(parts, n, 1, out, (), |_| Ok(()), |e, o, _| f(e, o)))
+}
+
 pub(crate) fn check(m: &Model<'_>, op: &Op) -> Result<usize> {
     match &op.params {
         OpParams::Conv2d(p) => p.check(m, op),
