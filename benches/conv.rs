@@ -13,10 +13,11 @@ use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Through
 use quadbev_core::fixed_point::{QuantizedMultiplier, Rounding};
 use quadbev_core::kernels::conv::{conv2d_reference, Conv2dParams, ConvGeometry, Padding};
 use quadbev_core::kernels::conv_dispatch::{
-    conv2d, conv_scratch_len, ConvScratch, ConvStorage, ConvWeights,
+    conv2d, conv_scratch_len, ConvPath, ConvScratch, ConvStorage, ConvWeights,
 };
 use quadbev_core::kernels::table::{Family, KernelTable, Target};
 use quadbev_core::kernels::transpose_conv::{transpose_conv2d_reference, TransposeConv2dParams};
+use quadbev_core::kernels::transpose_conv_phases::{transpose_conv2d_phases, Phases};
 use quadbev_core::kernels::{Clamp, Nhwc, Requant};
 use std::hint::black_box;
 use std::time::Instant;
@@ -214,6 +215,45 @@ fn transpose_x2(c: &mut Criterion) {
             table
                 .transpose_conv2d(&p, is, &d.x, &d.w, Some(&d.bias), &rq, os, out)
                 .unwrap()
+        };
+        report(&format!("transpose_conv_x2/{label}"), macs, || {
+            run(&mut out)
+        });
+        group.bench_function(BenchmarkId::new(label, macs), |b| {
+            b.iter(|| run(black_box(&mut out)))
+        });
+    }
+    // The phase convolutions (what the engine runs for this layer) on every conv path of the
+    // target that runs row ranges, packing included, 4 phase rows a band as the engine runs.
+    let phases = Phases::of(&p, is, os).unwrap().expect("decomposes");
+    for &path in Target::current().conv_paths() {
+        let label = format!("phases_{}", path.name());
+        if path == ConvPath::Thumbv7emDsp {
+            continue;
+        }
+        if !path.available() {
+            println!(
+                "transpose_conv_x2/{label}: skipped: CPU lacks {}",
+                path.kernel().requires().unwrap_or("?")
+            );
+            continue;
+        }
+        let mut scratch = vec![0i16; phases.scratch_i16s(path, 4).unwrap()];
+        let mut run = |out: &mut [i8]| {
+            transpose_conv2d_phases(
+                &p,
+                is,
+                &d.x,
+                &d.w,
+                Some(&d.bias),
+                &rq,
+                os,
+                out,
+                path,
+                4,
+                &mut scratch,
+            )
+            .unwrap()
         };
         report(&format!("transpose_conv_x2/{label}"), macs, || {
             run(&mut out)

@@ -66,6 +66,7 @@ pub fn scratch_i16_for(model: &Model<'_>, target: Target) -> Result<usize> {
                 need = need.max(conv_scratch_i16_for(&geom, model.conv_band_rows(), target)?);
             }
             OpParams::ConvArgmax(c) => need = need.max(c.scratch_for(model, &op, target)?),
+            OpParams::TransposeConv2d(t) => need = need.max(t.scratch_for(model, &op, target)?),
             _ => {}
         }
     }

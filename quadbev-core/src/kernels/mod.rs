@@ -137,6 +137,7 @@ pub mod table;
 // with x86_64 and aarch64, the only `unsafe` of the crate: DSP instructions (`asm!`)
 pub mod thumbv7em;
 pub mod transpose_conv;
+pub mod transpose_conv_phases;
 pub mod upsample;
 #[cfg(target_arch = "x86_64")]
 #[allow(unsafe_code)]

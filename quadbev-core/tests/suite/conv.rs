@@ -14,6 +14,7 @@ use quadbev_core::kernels::fully_connected::{fully_connected_reference, FcShape}
 use quadbev_core::kernels::portable::conv::conv2d_portable;
 use quadbev_core::kernels::table::{Family, KernelTable, Target};
 use quadbev_core::kernels::transpose_conv::{transpose_conv2d_reference, TransposeConv2dParams};
+use quadbev_core::kernels::transpose_conv_phases::{transpose_conv2d_phases, PackedPhases, Phases};
 use quadbev_core::kernels::{Clamp, Nhwc, Requant};
 use quadbev_core::{Error, Result};
 use quadbev_rng::XorShift64Star;
@@ -478,9 +479,41 @@ fn tconv_ref(c: &TconvCase, out: &mut [i8]) -> Result<()> {
     )
 }
 
-/// Every transposed conv of the kernel table (portable, AVX2 on x86-64).
+/// The phase convolutions of `c` on `path` (`band_rows` phase rows a band), or `None` when
+/// the layer has no decomposition (the engine then runs the plain kernel).
+fn tconv_phases(
+    c: &TconvCase,
+    o: &mut [i8],
+    path: ConvPath,
+    band_rows: usize,
+) -> Option<Result<()>> {
+    let phases = match Phases::of(&c.params, c.is, c.os) {
+        Ok(Some(p)) => p,
+        Ok(None) => return None,
+        Err(e) => return Some(Err(e)),
+    };
+    let mut scratch = vec![0i16; phases.scratch_i16s(path, band_rows).ok()?];
+    Some(transpose_conv2d_phases(
+        &c.params,
+        c.is,
+        &c.x,
+        &c.w,
+        c.bias.as_deref(),
+        &c.rq.get(),
+        c.os,
+        o,
+        path,
+        band_rows,
+        &mut scratch,
+    ))
+}
+
+/// Every transposed conv of the kernel table (portable, AVX2 on x86-64), then the phase
+/// convolutions on every conv path of the target that runs row ranges (`phases/<path>`, 1 and
+/// 3 phase rows a band; a layer without a decomposition takes the plain kernel, as in the
+/// engine).
 fn tconv_candidates() -> Vec<Candidate<TconvCase, i8>> {
-    table_candidates(
+    let mut v = table_candidates(
         "transpose_conv2d",
         Family::TransposeConv2d,
         |t, c: &TconvCase, o| {
@@ -495,7 +528,133 @@ fn tconv_candidates() -> Vec<Candidate<TconvCase, i8>> {
                 o,
             )
         },
-    )
+    );
+    for &path in Target::current().conv_paths() {
+        if path == ConvPath::Thumbv7emDsp {
+            continue; // runs whole layers only: the engine keeps the plain kernel there
+        }
+        for band_rows in [1usize, 3] {
+            let name = format!("phases/{}/band{band_rows}", path.name());
+            if !path.available() {
+                skipped("transpose_conv2d", &name, path.kernel());
+                continue;
+            }
+            v.push(Candidate {
+                name,
+                run: Box::new(move |c: &TconvCase, o: &mut [i8]| {
+                    tconv_phases(c, o, path, band_rows).unwrap_or_else(|| tconv_ref(c, o))
+                }),
+            });
+        }
+    }
+    v
+}
+
+/// Hand-picked layers that decompose (the lane head's x2 with a 4 x 4 kernel and padding 1,
+/// its x4 with 8 x 8 and padding 2 is 16 phases: none; 3 x 3 stride 2 with output padding;
+/// 2 x 2 stride 2; stride 1 x 2; batches of 2), every available path, row ranges split
+/// anywhere: the reference's bytes.
+#[test]
+fn transpose_conv2d_phases_equal_the_reference_on_decomposable_layers() {
+    let mut r = Rng::new(0x7c0f);
+    let mut tried = 0;
+    for (k, s, pad, is, oc) in [
+        ((4, 4), (2, 2), Padding::same(1), Nhwc::new(1, 7, 9, 16), 8),
+        ((4, 4), (2, 2), Padding::same(1), Nhwc::new(2, 5, 4, 3), 5),
+        (
+            (3, 3),
+            (2, 2),
+            Padding {
+                top: 1,
+                bottom: 0,
+                left: 1,
+                right: 0,
+            },
+            Nhwc::new(1, 6, 5, 8),
+            4,
+        ),
+        ((2, 2), (2, 2), Padding::NONE, Nhwc::new(1, 4, 4, 12), 12),
+        (
+            (3, 4),
+            (1, 2),
+            Padding {
+                top: 1,
+                bottom: 1,
+                left: 1,
+                right: 1,
+            },
+            Nhwc::new(2, 3, 6, 7),
+            9,
+        ),
+    ] {
+        let params = TransposeConv2dParams {
+            kernel_h: k.0,
+            kernel_w: k.1,
+            stride_h: s.0,
+            stride_w: s.1,
+            padding: pad,
+            input_zero_point: r.range(-128, 127) as i32,
+        };
+        let os = params.output_shape(is, oc).unwrap();
+        let c = TconvCase {
+            params,
+            is,
+            os,
+            x: r.i8s(is.len().unwrap()),
+            w: r.weights(oc * k.0 * k.1 * is.c),
+            bias: random_bias(&mut r, oc),
+            rq: Rq::random(&mut r, oc),
+        };
+        let phases = Phases::of(&params, is, os).unwrap().expect("decomposes");
+        assert_eq!(phases.iter().count(), s.0 * s.1);
+        let mut want = vec![0i8; os.len().unwrap()];
+        tconv_ref(&c, &mut want).unwrap();
+        for &path in Target::current().conv_paths() {
+            if path == ConvPath::Thumbv7emDsp || !path.available() {
+                continue;
+            }
+            for band in [1, 2, 5] {
+                let mut got = vec![0x55i8; want.len()];
+                tconv_phases(&c, &mut got, path, band).unwrap().unwrap();
+                assert_eq!(got, want, "{params:?} {is:?} {} band {band}", path.name());
+                // Every split of the rows into two calls.
+                let mut scratch = vec![0i16; phases.scratch_i16s(path, band).unwrap()];
+                let (packed, room) =
+                    PackedPhases::pack(&phases, path, &c.w, band, &mut scratch).unwrap();
+                let rows = os.n * os.h;
+                let row_bytes = os.w * os.c;
+                for cut in 0..=rows {
+                    let mut got = vec![0x55i8; want.len()];
+                    let (a, b) = got.split_at_mut(cut * row_bytes);
+                    let rq = c.rq.get();
+                    packed
+                        .run_rows(is, &c.x, c.bias.as_deref(), &rq, 0..cut, a, room)
+                        .unwrap();
+                    packed
+                        .run_rows(is, &c.x, c.bias.as_deref(), &rq, cut..rows, b, room)
+                        .unwrap();
+                    assert_eq!(got, want, "{} cut {cut}", path.name());
+                }
+                tried += 1;
+            }
+        }
+    }
+    assert!(tried >= 15, "{tried} runs");
+    // No decomposition: the lane head's x4 (16 phases), a kernel smaller than its stride.
+    let x4 = TransposeConv2dParams {
+        padding: Padding::same(2),
+        ..TransposeConv2dParams::new(8, 4)
+    };
+    let is = Nhwc::new(1, 3, 3, 4);
+    assert_eq!(
+        Phases::of(&x4, is, x4.output_shape(is, 4).unwrap()),
+        Ok(None)
+    );
+    let small = TransposeConv2dParams::new(1, 2);
+    assert_eq!(
+        Phases::of(&small, is, small.output_shape(is, 4).unwrap()),
+        Ok(None)
+    );
 }
 
 fn tconv_check(name: &str, cases: u32) {

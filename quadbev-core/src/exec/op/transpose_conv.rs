@@ -1,5 +1,11 @@
 //! [`OpKind::TransposeConv2d`](super::OpKind::TransposeConv2d): transposed 2D convolution with
 //! per-channel requantization and a fused clamp.
+//!
+//! On the dispatch path a layer that decomposes into phase convolutions
+//! ([`crate::kernels::transpose_conv_phases`]) runs them on the conv path the kernel table
+//! picks for them (not on `thumbv7em`, whose DSP path runs whole layers only); the other
+//! layers run the table's plain transposed kernel. The phases' packings and
+//! one band sit in the conv scratch, sized at load for every conv path of the target.
 
 use super::{
     conv_operands, decode_clamp, encode_clamp, size_slot, slot_usize, slots_zero, Op, RawParams,
@@ -10,8 +16,21 @@ use crate::exec::engine::RunCtx;
 use crate::exec::graph::{Model, MAX_CHANNELS};
 use crate::fixed_point::QuantizedMultiplier;
 use crate::kernels::conv::{check_bias, check_weights, Padding, MAX_KERNEL_DEPTH};
+use crate::kernels::conv_dispatch::ConvPath;
+use crate::kernels::table::Target;
 use crate::kernels::transpose_conv::TransposeConv2dParams;
+#[cfg(not(quadbev_thumbv7em))]
+use crate::kernels::transpose_conv_phases::PackedPhases;
+use crate::kernels::transpose_conv_phases::Phases;
 use crate::kernels::{self, Clamp};
+
+/// Whether a build for `target` runs the phase convolutions on `path`: on every path of the
+/// other targets, not on `thumbv7em` (not built there: its DSP path runs whole layers only,
+/// not the row ranges the phases need, so one transposed path, the plain kernel, serves both
+/// of its tables).
+fn runs_phases(target: Target, path: ConvPath) -> bool {
+    target != Target::Thumbv7em && path != ConvPath::Thumbv7emDsp
+}
 
 /// Transposed convolution parameters as stored (slots: kh, kw, sh, sw, 0, 0, pad t, b, l, r,
 /// 0, clamp).
@@ -114,7 +133,27 @@ impl TransposeConvOp {
         check_weights(c.weights, len)?;
         check_bias(c.bias, y.c)?;
         c.requant.check(y.c)?;
-        Ok(0)
+        self.scratch_for(m, op, Target::current())
+    }
+
+    /// `i16`s of conv scratch the op needs on `target`: the most any of its conv paths that
+    /// runs phases needs for them (0 without a decomposition).
+    pub(crate) fn scratch_for(&self, m: &Model<'_>, op: &Op, target: Target) -> Result<usize> {
+        let x = m.i8_tensor(op.inputs[0])?;
+        let y = m.i8_tensor(op.output)?;
+        let Some(phases) = Phases::of(&self.kernel(x.zero_point), x.shape, y.shape)? else {
+            return Ok(0);
+        };
+        let mut need = 0usize;
+        for ph in phases.iter() {
+            for path in target
+                .conv_candidates(&ph.geom)
+                .filter(|&p| runs_phases(target, p))
+            {
+                need = need.max(phases.scratch_i16s(path, m.conv_band_rows())?);
+            }
+        }
+        Ok(need)
     }
 
     pub(super) fn run(&self, r: &mut RunCtx<'_, '_>, op: &Op) -> Result<()> {
@@ -126,6 +165,18 @@ impl TransposeConvOp {
         if r.reference {
             kernels::transpose_conv::transpose_conv2d_reference(&params, x, xin, w, b, rq, y, r.out)
         } else {
+            // Not built for `thumbv7em` (see `runs_phases`).
+            #[cfg(not(quadbev_thumbv7em))]
+            if let Some(phases) = Phases::of(&params, x, y)? {
+                let path = phases
+                    .iter()
+                    .next()
+                    .map(|ph| r.kernels.conv_path(&ph.geom))
+                    .unwrap_or(ConvPath::Portable);
+                if runs_phases(Target::current(), path) {
+                    return run_phases(r, &phases, path, (x, xin, y), w, b, rq);
+                }
+            }
             let k = r.kernels;
             #[cfg(feature = "threads")]
             if let Some(par) = r.par.as_mut() {
@@ -152,4 +203,46 @@ impl TransposeConvOp {
             k.transpose_conv2d(&params, x, xin, w, b, rq, y, r.out)
         }
     }
+}
+
+/// The phase convolutions of a transposed convolution on `path` (see the module doc),
+/// split by output rows over the workers of a threaded run, every worker reading the one
+/// packing.
+#[cfg(not(quadbev_thumbv7em))]
+fn run_phases(
+    r: &mut RunCtx<'_, '_>,
+    phases: &Phases,
+    path: ConvPath,
+    (x, xin, y): (kernels::Nhwc, &[i8], kernels::Nhwc),
+    w: &[i8],
+    b: Option<&[i32]>,
+    rq: &kernels::Requant<'_>,
+) -> Result<()> {
+    // The packing overwrites the conv scratch: no convolution may take it as its own.
+    *r.packed = None;
+    let band_rows = r.model.conv_band_rows();
+    let (packed, band) = PackedPhases::pack(phases, path, w, band_rows, &mut *r.scratch)?;
+    let rows = y.n * y.h;
+    #[cfg(feature = "threads")]
+    if let Some(par) = r.par.as_mut() {
+        let macs = phases
+            .iter()
+            .map(|ph| (ph.geom.output_len as u64).saturating_mul(ph.geom.depth as u64))
+            .fold(0u64, u64::saturating_add);
+        let parts = par.parts(rows, macs);
+        if parts > 1 {
+            return par.run(
+                parts,
+                rows,
+                y.w * y.c,
+                r.out,
+                band,
+                Ok,
+                |range, out, band: &mut &mut [i16]| {
+                    packed.run_rows(x, xin, b, rq, range, out, band)
+                },
+            );
+        }
+    }
+    packed.run_rows(x, xin, b, rq, 0..rows, r.out, band)
 }
