@@ -606,15 +606,16 @@ impl GraphBuilder {
     /// them, 21,694,848 = the bound without): the graph is planned with and without them and
     /// the smaller arena kept (the first on a tie), under the lower bound with them.
     pub fn plan(&self) -> Result<GraphPlan> {
-        let with = self.plan_of(self.problem_tensors_with(true))?;
-        if !self
-            .ops
-            .iter()
-            .any(|o| matches!(o.params, OpParams::Add(_)))
-        {
-            return Ok(with);
+        let (offered, plain) = (
+            self.problem_tensors_with(true),
+            self.problem_tensors_with(false),
+        );
+        if offered == plain {
+            // No add pair was offered: one problem, one plan.
+            return self.plan_of(offered);
         }
-        let mut without = self.plan_of(self.problem_tensors_with(false))?;
+        let with = self.plan_of(offered)?;
+        let mut without = self.plan_of(plain)?;
         if without.arena_bytes < with.arena_bytes {
             without.lower_bound = without.lower_bound.min(with.lower_bound);
             return Ok(without);

@@ -144,14 +144,17 @@ impl TransposeConvOp {
         let Some(phases) = Phases::of(&self.kernel(x.zero_point), x.shape, y.shape)? else {
             return Ok(0);
         };
+        // Every phase has the layer's channels and one group, so the same conv layout and
+        // candidates; `scratch_i16s` covers all phases.
+        let Some(first) = phases.iter().next() else {
+            return Ok(0);
+        };
         let mut need = 0usize;
-        for ph in phases.iter() {
-            for path in target
-                .conv_candidates(&ph.geom)
-                .filter(|&p| runs_phases(target, p))
-            {
-                need = need.max(phases.scratch_i16s(path, m.conv_band_rows())?);
-            }
+        for path in target
+            .conv_candidates(&first.geom)
+            .filter(|&p| runs_phases(target, p))
+        {
+            need = need.max(phases.scratch_i16s(path, m.conv_band_rows())?);
         }
         Ok(need)
     }
