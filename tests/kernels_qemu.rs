@@ -6,7 +6,11 @@
 //!
 //! * `kernel-suite`: every conv path of the thumbv7em build (portable and the DSP one) and the
 //!   kernel table's pick against `conv2d_reference` on 2,000 seeded random cases at two band
-//!   sizes each (1x1 unpadded depthwise layers among them: the DSP path's per-channel tables), with guard bytes past the output, then the DSP requantization against
+//!   sizes each and once as two row ranges split at a random row (`conv2d_rows`, what the
+//!   transposed convolution's phases run; 1x1 unpadded depthwise layers among the cases: the
+//!   DSP path's per-channel tables), with guard bytes past the output; 300 random transposed
+//!   convolutions that decompose, through their phase convolutions on both paths at two band
+//!   sizes against `transpose_conv2d_reference`; then the DSP requantization against
 //!   `fixed_point::requantize` on hand-worked corners (2.5 M values: both roundings, shifts
 //!   from -31 to +30, multipliers 0 to `i32::MAX`, biases at the fast path's edge and at the
 //!   format's bound, ties). Must exit 0 with its `suite ok` line.
@@ -112,6 +116,16 @@ fn thumbv7em_kernels_are_bit_exact_under_qemu() {
     assert!(
         pointwise > 0,
         "1x1 unpadded depthwise cases (the table path): {line}"
+    );
+    let rows: u64 = field(line, "row_runs").parse().unwrap();
+    assert!(
+        rows >= 2000,
+        "both paths ran every case as two row ranges: {line}"
+    );
+    let tconv: u64 = field(line, "tconv_phase_runs").parse().unwrap();
+    assert!(
+        tconv >= 1000,
+        "the transposed conv's phases on both paths at two bands: {line}"
     );
     let values: u64 = field(line, "requant_values").parse().unwrap();
     assert!(values > 1_000_000, "{line}");

@@ -541,8 +541,20 @@ pub fn conv2d_rows(
             output,
             scratch.u8s,
         ),
-        // The Cortex-M DSP path runs whole layers only ([`conv2d`]): no target of it has
-        // threads.
+        #[cfg(quadbev_thumbv7em)]
+        (Packed::I16(p), ConvPath::Thumbv7emDsp) => {
+            crate::kernels::thumbv7em::conv::conv2d_dsp_rows(
+                input_shape,
+                input,
+                p,
+                bias,
+                requant,
+                output_shape,
+                rows,
+                output,
+                scratch.i16s,
+            )
+        }
         _ => Err(Error::InvalidParameter(
             "conv path runs no row ranges on this target",
         )),

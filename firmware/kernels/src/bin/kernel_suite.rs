@@ -3,9 +3,10 @@
 //! thumbv7em) and the kernel table's pick against `conv2d_reference`, bit for bit, on seeded
 //! random cases (shapes, strides, dilations, padding, groups, depthwise, zero points,
 //! per-channel multipliers with left and right shifts, single and double rounding, clamps,
-//! biases up to the format's bound, extreme operands), at two band sizes, with guard bytes
-//! past the output; then the DSP requantization against `fixed_point::requantize` on
-//! hand-worked corners. Prints one `suite ...` line; exits 0, 1 on a mismatch, 2 on an error,
+//! biases up to the format's bound, extreme operands), at two band sizes and as two row
+//! ranges, with guard bytes past the output; random transposed convolutions through their
+//! phase convolutions on every path; then the DSP requantization against
+//! `fixed_point::requantize` on hand-worked corners. Prints one `suite ...` line; exits 0, 1 on a mismatch, 2 on an error,
 //! 3 on a HardFault, 101 on a panic. Run by `tests/kernels_qemu.rs`.
 #![no_std]
 #![no_main]
@@ -19,8 +20,10 @@ use quadbev_core::kernels::conv::{
     conv2d_reference, Conv2dParams, ConvGeometry, Padding, MAX_ABS_BIAS, MAX_KERNEL_DEPTH,
 };
 use quadbev_core::kernels::conv_dispatch::{
-    conv2d, conv_scratch_len, ConvPath, ConvScratch, ConvStorage, ConvWeights,
+    conv2d, conv2d_rows, conv_scratch_len, ConvPath, ConvScratch, ConvStorage, ConvWeights,
 };
+use quadbev_core::kernels::transpose_conv::{transpose_conv2d_reference, TransposeConv2dParams};
+use quadbev_core::kernels::transpose_conv_phases::{transpose_conv2d_phases, Phases};
 use quadbev_core::kernels::table::{KernelTable, Target};
 use quadbev_core::kernels::{Clamp, Nhwc, Requant};
 use quadbev_fw_kernels::exit;
@@ -28,6 +31,8 @@ use quadbev_rng::SplitMix64;
 
 /// Random conv cases (about 10 s under QEMU here).
 const CASES: u32 = 2000;
+/// Random transposed convolutions that decompose into phase convolutions.
+const TCONV_CASES: u32 = 300;
 /// Bytes past each output that must stay untouched.
 const GUARD: usize = 32;
 const MAX_ACT: usize = 8192;
@@ -208,9 +213,16 @@ fn case(r: &mut SplitMix64, b: &mut Bufs) -> Case {
     }
 }
 
-/// Runs `path` on the case with `band` rows per band into `b.got`; `Ok(true)` when it equals
-/// `b.want` and the guard is intact.
-fn check_path(c: &Case, b: &mut Bufs, path: ConvPath, band: usize) -> quadbev_core::Result<bool> {
+/// Runs `path` on the case with `band` rows per band into `b.got`, the whole layer, then
+/// (`cut = Some(k)`) as the two row ranges `0..k` and `k..` (what the transposed
+/// convolution's phases run); `Ok(true)` when it equals `b.want` and the guard is intact.
+fn check_path(
+    c: &Case,
+    b: &mut Bufs,
+    path: ConvPath,
+    band: usize,
+    cut: Option<usize>,
+) -> quadbev_core::Result<bool> {
     let g = &c.g;
     let len = ConvWeights::packed_len(g, path)?;
     let packed = b
@@ -244,19 +256,42 @@ fn check_path(c: &Case, b: &mut Bufs, path: ConvPath, band: usize) -> quadbev_co
     } else {
         None
     };
-    conv2d(
-        c.is,
-        &b.x[..g.input_len],
-        &weights,
-        bias,
-        &requant,
-        c.os,
-        &mut b.got[..g.output_len],
-        ConvScratch {
-            i16s: scratch,
-            u8s: &mut [],
-        },
-    )?;
+    match cut {
+        None => conv2d(
+            c.is,
+            &b.x[..g.input_len],
+            &weights,
+            bias,
+            &requant,
+            c.os,
+            &mut b.got[..g.output_len],
+            ConvScratch {
+                i16s: scratch,
+                u8s: &mut [],
+            },
+        )?,
+        Some(k) => {
+            let rows = c.os.n * c.os.h;
+            let k = k.min(rows);
+            let (lo, hi) = b.got[..g.output_len].split_at_mut(k * c.os.w * c.os.c);
+            for (range, out) in [(0..k, lo), (k..rows, hi)] {
+                conv2d_rows(
+                    c.is,
+                    &b.x[..g.input_len],
+                    &weights,
+                    bias,
+                    &requant,
+                    c.os,
+                    range,
+                    out,
+                    ConvScratch {
+                        i16s: &mut *scratch,
+                        u8s: &mut [],
+                    },
+                )?;
+            }
+        }
+    }
     let n = g.output_len;
     Ok(b.got[..n] == b.want[..n] && b.got[n..n + GUARD].iter().all(|&v| v == 0x5a))
 }
@@ -364,6 +399,124 @@ fn requant_corners() -> Result<u32, (i32, i32, QuantizedMultiplier, i32, Roundin
     Ok(0)
 }
 
+/// Random transposed convolutions that decompose into phases (kernels 1-4, strides 1-2,
+/// crops below the kernel): `transpose_conv2d_phases` on every conv path of the build at two
+/// band sizes against `transpose_conv2d_reference`, guard bytes past the output. Returns the
+/// runs, or the exit code (1 mismatch, 2 error) after printing the case.
+fn tconv_phases(r: &mut SplitMix64, b: &mut Bufs, paths: &[ConvPath]) -> Result<u32, i32> {
+    let mut runs = 0u32;
+    let mut i = 0u32;
+    while i < TCONV_CASES {
+        let (kh, kw) = (pick(r, 1, 4), pick(r, 1, 4));
+        let (sh, sw) = (pick(r, 1, 2), pick(r, 1, 2));
+        let params = TransposeConv2dParams {
+            kernel_h: kh,
+            kernel_w: kw,
+            stride_h: sh,
+            stride_w: sw,
+            padding: Padding {
+                top: pick(r, 0, kh - 1),
+                bottom: pick(r, 0, kh - 1),
+                left: pick(r, 0, kw - 1),
+                right: pick(r, 0, kw - 1),
+            },
+            input_zero_point: r.range_usize(0, 256) as i32 - 128,
+        };
+        let is = Nhwc::new(pick(r, 1, 2), pick(r, 1, 8), pick(r, 1, 9), pick(r, 1, 20));
+        let oc = pick(r, 1, 24);
+        let Ok(os) = params.output_shape(is, oc) else {
+            continue;
+        };
+        let (Ok(in_len), Ok(out_len)) = (is.len(), os.len()) else {
+            continue;
+        };
+        let w_len = oc * kh * kw * is.c;
+        if in_len > MAX_ACT || out_len > MAX_OUT || w_len > MAX_W || oc > MAX_OC {
+            continue;
+        }
+        let Ok(Some(phases)) = Phases::of(&params, is, os) else {
+            continue;
+        };
+        for v in b.x[..in_len].iter_mut() {
+            *v = r.code_i8();
+        }
+        for v in b.w[..w_len].iter_mut() {
+            *v = r.weight_i8();
+        }
+        for c in 0..oc {
+            b.bias[c] = (r.next_u64() % 200_001) as i32 - 100_000;
+            b.mult[c] = multiplier(r);
+        }
+        let zp = r.range_usize(0, 256) as i32 - 128;
+        let requant = Requant {
+            multipliers: &b.mult[..oc],
+            output_zero_point: zp,
+            clamp: Clamp::NONE,
+            rounding: if r.below(4) == 0 {
+                Rounding::Single
+            } else {
+                Rounding::Double
+            },
+        };
+        let bias = Some(&b.bias[..oc]);
+        let x = &b.x[..in_len];
+        let w = &b.w[..w_len];
+        if let Err(e) = transpose_conv2d_reference(
+            &params,
+            is,
+            x,
+            w,
+            bias,
+            &requant,
+            os,
+            &mut b.want[..out_len],
+        ) {
+            semihosting::println!("tconv case {i}: reference error {e:?}");
+            return Err(2);
+        }
+        for &path in paths {
+            for band in [1, 3] {
+                let Ok(need) = phases.scratch_i16s(path, band) else {
+                    return Err(2);
+                };
+                let Some(scratch) = b.scratch.get_mut(..need) else {
+                    continue; // larger than the suite's buffer
+                };
+                b.got.fill(0x5a);
+                let got = transpose_conv2d_phases(
+                    &params,
+                    is,
+                    x,
+                    w,
+                    bias,
+                    &requant,
+                    os,
+                    &mut b.got[..out_len],
+                    path,
+                    band,
+                    scratch,
+                );
+                if let Err(e) = got {
+                    semihosting::println!("tconv case {i} path {}: error {e:?}", path.name());
+                    return Err(2);
+                }
+                if b.got[..out_len] != b.want[..out_len]
+                    || b.got[out_len..out_len + GUARD].iter().any(|&v| v != 0x5a)
+                {
+                    semihosting::println!(
+                        "MISMATCH tconv case {i} path {} band {band}: {params:?} in {is:?} out {os:?}",
+                        path.name()
+                    );
+                    return Err(1);
+                }
+                runs += 1;
+            }
+        }
+        i += 1;
+    }
+    Ok(runs)
+}
+
 #[entry]
 fn main() -> ! {
     // Safety: the entry point runs once and is the only user of BUFS.
@@ -374,6 +527,7 @@ fn main() -> ! {
     let mut convs = 0u32;
     let mut dsp_convs = 0u32;
     let mut pointwise_dw = 0u32;
+    let mut row_runs = 0u32;
     for i in 0..CASES {
         let c = case(&mut r, b);
         let g = c.g;
@@ -413,15 +567,17 @@ fn main() -> ! {
             if !path.fits(&g) {
                 continue;
             }
-            for band in [1, c.os.h] {
-                match check_path(&c, b, path, band) {
+            let cut = r.range_usize(0, c.os.n * c.os.h + 1);
+            for (band, cut) in [(1, None), (c.os.h, None), (2, Some(cut))] {
+                match check_path(&c, b, path, band, cut) {
                     Ok(true) => {
                         convs += 1;
                         dsp_convs += u32::from(path == ConvPath::Thumbv7emDsp);
+                        row_runs += u32::from(cut.is_some());
                     }
                     Ok(false) => {
                         semihosting::println!(
-                            "MISMATCH case {i} path {} band {band}: {:?} in {:?} out {:?} rounding {:?} clamp {:?} zp {} bias {}",
+                            "MISMATCH case {i} path {} band {band} cut {cut:?}: {:?} in {:?} out {:?} rounding {:?} clamp {:?} zp {} bias {}",
                             path.name(), c.params, c.is, c.os, c.rounding, c.clamp, c.requant_zp, c.with_bias
                         );
                         exit(1)
@@ -434,6 +590,10 @@ fn main() -> ! {
             }
         }
     }
+    let tconv_runs = match tconv_phases(&mut r, b, paths) {
+        Ok(n) => n,
+        Err(code) => exit(code),
+    };
     let requant = match requant_corners() {
         Ok(n) => n,
         Err((x, bias, qm, zp, rounding)) => {
@@ -446,7 +606,7 @@ fn main() -> ! {
         }
     };
     semihosting::println!(
-        "suite ok target={} paths={} cases={CASES} pointwise_depthwise={pointwise_dw} conv_runs={convs} dsp_runs={dsp_convs} requant_values={requant} detect_general={}",
+        "suite ok target={} paths={} cases={CASES} pointwise_depthwise={pointwise_dw} conv_runs={convs} dsp_runs={dsp_convs} row_runs={row_runs} tconv_phase_runs={tconv_runs} requant_values={requant} detect_general={}",
         Target::current().name(),
         paths.len(),
         detected.kernel(quadbev_core::kernels::table::Family::Conv2d(

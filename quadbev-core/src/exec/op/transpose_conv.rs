@@ -3,7 +3,7 @@
 //!
 //! On the dispatch path a layer that decomposes into phase convolutions
 //! ([`crate::kernels::transpose_conv_phases`]) runs them on the conv path the kernel table
-//! picks for them (not on `thumbv7em`, whose DSP path runs whole layers only); the other
+//! picks for them (every path of every target, the Cortex-M DSP one included); the other
 //! layers run the table's plain transposed kernel. The phases' packings and
 //! one band sit in the conv scratch, sized at load for every conv path of the target.
 
@@ -19,18 +19,8 @@ use crate::kernels::conv::{check_bias, check_weights, Padding, MAX_KERNEL_DEPTH}
 use crate::kernels::conv_dispatch::ConvPath;
 use crate::kernels::table::Target;
 use crate::kernels::transpose_conv::TransposeConv2dParams;
-#[cfg(not(quadbev_thumbv7em))]
-use crate::kernels::transpose_conv_phases::PackedPhases;
-use crate::kernels::transpose_conv_phases::Phases;
+use crate::kernels::transpose_conv_phases::{PackedPhases, Phases};
 use crate::kernels::{self, Clamp};
-
-/// Whether a build for `target` runs the phase convolutions on `path`: on every path of the
-/// other targets, not on `thumbv7em` (not built there: its DSP path runs whole layers only,
-/// not the row ranges the phases need, so one transposed path, the plain kernel, serves both
-/// of its tables).
-fn runs_phases(target: Target, path: ConvPath) -> bool {
-    target != Target::Thumbv7em && path != ConvPath::Thumbv7emDsp
-}
 
 /// Transposed convolution parameters as stored (slots: kh, kw, sh, sw, 0, 0, pad t, b, l, r,
 /// 0, clamp).
@@ -150,10 +140,7 @@ impl TransposeConvOp {
             return Ok(0);
         };
         let mut need = 0usize;
-        for path in target
-            .conv_candidates(&first.geom)
-            .filter(|&p| runs_phases(target, p))
-        {
+        for path in target.conv_candidates(&first.geom) {
             need = need.max(phases.scratch_i16s(path, m.conv_band_rows())?);
         }
         Ok(need)
@@ -168,17 +155,13 @@ impl TransposeConvOp {
         if r.reference {
             kernels::transpose_conv::transpose_conv2d_reference(&params, x, xin, w, b, rq, y, r.out)
         } else {
-            // Not built for `thumbv7em` (see `runs_phases`).
-            #[cfg(not(quadbev_thumbv7em))]
             if let Some(phases) = Phases::of(&params, x, y)? {
                 let path = phases
                     .iter()
                     .next()
                     .map(|ph| r.kernels.conv_path(&ph.geom))
                     .unwrap_or(ConvPath::Portable);
-                if runs_phases(Target::current(), path) {
-                    return run_phases(r, &phases, path, (x, xin, y), w, b, rq);
-                }
+                return run_phases(r, &phases, path, (x, xin, y), w, b, rq);
             }
             let k = r.kernels;
             #[cfg(feature = "threads")]
@@ -211,7 +194,6 @@ impl TransposeConvOp {
 /// The phase convolutions of a transposed convolution on `path` (see the module doc),
 /// split by output rows over the workers of a threaded run, every worker reading the one
 /// packing.
-#[cfg(not(quadbev_thumbv7em))]
 fn run_phases(
     r: &mut RunCtx<'_, '_>,
     phases: &Phases,

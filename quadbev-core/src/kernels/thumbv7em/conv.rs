@@ -21,7 +21,7 @@ use super::requant::{requant_column, ChannelQ, OutQ};
 use crate::error::{Error, Result};
 use crate::kernels::conv::ConvGeometry;
 use crate::kernels::conv_driver::{
-    conv2d_with, general_row, requant_scalar, Kernels, TileChannels,
+    conv2d_rows_with, conv2d_with, general_row, requant_scalar, Kernels, TileChannels,
 };
 use crate::kernels::conv_layout::{PackedConvWeights, Plan, OC_BLOCK, OC_TILE, PIX_TILE};
 use crate::kernels::pointwise_depthwise;
@@ -90,6 +90,36 @@ pub(crate) fn conv2d_dsp(
         bias,
         requant,
         output_shape,
+        output,
+        scratch,
+    )
+}
+
+/// [`conv2d_dsp`] for the output rows `rows` only (global rows `n * out_h + oy`), into
+/// `output` holding exactly those rows: what the transposed convolution's phases run a band
+/// at a time (`kernels::transpose_conv_phases`). A 1x1 depthwise layer takes the DSP
+/// depthwise row here, not the whole layer's per-channel tables; the bytes are the same.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn conv2d_dsp_rows(
+    input_shape: Nhwc,
+    input: &[i8],
+    packed: &PackedConvWeights<'_>,
+    bias: Option<&[i32]>,
+    requant: &Requant<'_>,
+    output_shape: Nhwc,
+    rows: core::ops::Range<usize>,
+    output: &mut [i8],
+    scratch: &mut [i16],
+) -> Result<()> {
+    conv2d_rows_with(
+        &DSP,
+        input_shape,
+        input,
+        packed,
+        bias,
+        requant,
+        output_shape,
+        rows,
         output,
         scratch,
     )
