@@ -79,7 +79,7 @@ impl ConcatRequant {
         })
     }
 
-    fn check(&self) -> Result<()> {
+    pub(crate) fn check(&self) -> Result<()> {
         if !(-128..=127).contains(&self.input_zero_point) {
             return Err(Error::InvalidParameter(
                 "concat zero point outside [-128, 127]",
@@ -126,6 +126,37 @@ pub fn concat(
     rounding: Rounding,
     output: &mut [i8],
 ) -> Result<()> {
+    let total_axis = check(inputs, outer, inner, output_zero_point, output.len())?;
+    // Every block below is in bounds: the lengths were checked above.
+    let out_row = total_axis * inner;
+    let mut offset = 0usize;
+    for inp in inputs {
+        let block = inp.axis_len * inner;
+        for o in 0..outer {
+            let src = &inp.data[o * block..(o + 1) * block];
+            let dst = &mut output[o * out_row + offset..o * out_row + offset + block];
+            if inp.requant.identity {
+                dst.copy_from_slice(src);
+            } else {
+                for (d, &s) in dst.iter_mut().zip(src) {
+                    *d = inp.requant.apply(s, output_zero_point, rounding);
+                }
+            }
+        }
+        offset += block;
+    }
+    Ok(())
+}
+
+/// The checks of [`concat`] (shared with the optimized kernel): returns the output's extent
+/// along the axis, `sum axis_i`.
+pub(crate) fn check(
+    inputs: &[ConcatInput<'_>],
+    outer: usize,
+    inner: usize,
+    output_zero_point: i32,
+    output_len: usize,
+) -> Result<usize> {
     if inputs.is_empty() {
         return Err(Error::InvalidParameter("concat of no inputs"));
     }
@@ -150,26 +181,8 @@ pub fn concat(
             .ok_or(Error::SizeOverflow("concat axis"))?;
     }
     let out_len = AxisLayout::new(outer, total_axis, inner).len()?;
-    check_len("concat output", out_len, output.len())?;
-    // Every block below is in bounds: the lengths were checked above.
-    let out_row = total_axis * inner;
-    let mut offset = 0usize;
-    for inp in inputs {
-        let block = inp.axis_len * inner;
-        for o in 0..outer {
-            let src = &inp.data[o * block..(o + 1) * block];
-            let dst = &mut output[o * out_row + offset..o * out_row + offset + block];
-            if inp.requant.identity {
-                dst.copy_from_slice(src);
-            } else {
-                for (d, &s) in dst.iter_mut().zip(src) {
-                    *d = inp.requant.apply(s, output_zero_point, rounding);
-                }
-            }
-        }
-        offset += block;
-    }
-    Ok(())
+    check_len("concat output", out_len, output_len)?;
+    Ok(total_axis)
 }
 
 /// Concatenation along the channels of NHWC tensors with `pixels = n * h * w` pixels each

@@ -5,7 +5,7 @@
 //! suite):
 //!
 //! * `kernels/*.rs`: the plain references (and the single generic kernel of the families that
-//!   have no optimized one: LUT, average pool, concat, nearest upsample, argmax);
+//!   have no optimized one: LUT, average pool, nearest upsample, argmax);
 //! * [`super::conv_layout`], `conv_driver`: neutral code of the optimized
 //!   convolution (packings and sizes for every path; the banded `i16` driver an arch plugs
 //!   its tile into); [`super::conv_dispatch`]: [`ConvPath`] and the entry point `conv2d`;
@@ -27,8 +27,10 @@
 
 use crate::bev::pool::{BevPoolParams, ValidPoolTables};
 use crate::error::{Error, Result};
+use crate::fixed_point::Rounding;
 use crate::kernels::add::AddParams;
 use crate::kernels::axis::AxisLayout;
+use crate::kernels::concat::ConcatInput;
 use crate::kernels::conv::ConvGeometry;
 use crate::kernels::conv_dispatch::{conv_scratch_i16s, ConvPath};
 use crate::kernels::conv_layout::ConvLayout;
@@ -159,7 +161,7 @@ pub enum Family {
     Lut,
     /// Average pooling (generic only).
     AvgPool,
-    /// Channel concatenation (generic only).
+    /// Channel concatenation.
     Concat,
     /// Nearest integer-factor upsampling (generic only).
     UpsampleNearest,
@@ -223,11 +225,15 @@ impl Family {
             self,
             Family::Lut
                 | Family::AvgPool
-                | Family::Concat
                 | Family::UpsampleNearest
                 | Family::Argmax
                 | Family::Requantize
         )
+    }
+
+    /// Whether the family has the portable kernel only on every target (no per-arch build).
+    const fn portable_only(self) -> bool {
+        matches!(self, Family::Concat)
     }
 }
 
@@ -355,6 +361,9 @@ impl Target {
         if family.generic_only() {
             return &GENERIC_ONLY;
         }
+        if family.portable_only() {
+            return &PORTABLE_ONLY;
+        }
         match (self, family) {
             (Target::Portable, _) => &PORTABLE_ONLY,
             (Target::X86_64, Family::Conv2d(ConvLayout::General)) => &X86_CONV,
@@ -388,6 +397,7 @@ pub struct KernelTable {
     resample: Kernel,
     softmax: Kernel,
     bev_pool: Kernel,
+    concat: Kernel,
 }
 
 impl Default for KernelTable {
@@ -410,6 +420,7 @@ impl KernelTable {
             resample: Kernel::Portable,
             softmax: Kernel::Portable,
             bev_pool: Kernel::Portable,
+            concat: Kernel::Portable,
         }
     }
 
@@ -494,10 +505,11 @@ impl KernelTable {
             Family::Resample => self.resample = kernel,
             Family::Softmax => self.softmax = kernel,
             Family::BevPool => self.bev_pool = kernel,
+            // Portable only: `kernel` is Kernel::Portable.
+            Family::Concat => self.concat = kernel,
             // Generic only: `kernel` is Kernel::Generic, nothing to store.
             Family::Lut
             | Family::AvgPool
-            | Family::Concat
             | Family::UpsampleNearest
             | Family::Argmax
             | Family::Requantize => {}
@@ -517,9 +529,9 @@ impl KernelTable {
             Family::Resample => self.resample,
             Family::Softmax => self.softmax,
             Family::BevPool => self.bev_pool,
+            Family::Concat => self.concat,
             Family::Lut
             | Family::AvgPool
-            | Family::Concat
             | Family::UpsampleNearest
             | Family::Argmax
             | Family::Requantize => Kernel::Generic,
@@ -721,6 +733,19 @@ impl KernelTable {
             return super::x86_64::softmax::softmax(input, layout, params, output);
         }
         portable::softmax::softmax(input, layout, params, output)
+    }
+
+    /// Channel concatenation with the table's kernel (the results of
+    /// [`crate::kernels::concat::concat_channels`]; the portable kernel on every target).
+    pub fn concat_channels(
+        &self,
+        inputs: &[ConcatInput<'_>],
+        pixels: usize,
+        output_zero_point: i32,
+        rounding: Rounding,
+        output: &mut [i8],
+    ) -> Result<()> {
+        portable::concat::concat_channels(inputs, pixels, output_zero_point, rounding, output)
     }
 
     /// BEV pooling with the table's kernel (the results of [`crate::bev::pool::bev_pool`]).

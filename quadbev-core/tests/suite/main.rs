@@ -11,6 +11,7 @@
 
 mod add;
 mod bev_pool;
+mod concat;
 mod conv;
 mod harness;
 mod pool;

@@ -57,7 +57,8 @@ pub(super) fn run(r: &mut RunCtx<'_, '_>, op: &Op) -> Result<()> {
         // requantization an element).
         let chunks = par.parts(pixels, (r.out.len() as u64).saturating_mul(32));
         if chunks > 1 {
-            let (zp, rounding) = (y.zero_point, r.model.rounding());
+            let (zp, rounding, k) = (y.zero_point, r.model.rounding(), r.kernels);
+            let reference = r.reference;
             return par.run(
                 chunks,
                 pixels,
@@ -73,10 +74,19 @@ pub(super) fn run(r: &mut RunCtx<'_, '_>, op: &Op) -> Result<()> {
                             .get(px.start * s.axis_len..px.end * s.axis_len)
                             .ok_or(Error::InvalidParameter("concat input"))?;
                     }
-                    concat_channels(&sub[..n], px.len(), zp, rounding, out)
+                    if reference {
+                        concat_channels(&sub[..n], px.len(), zp, rounding, out)
+                    } else {
+                        k.concat_channels(&sub[..n], px.len(), zp, rounding, out)
+                    }
                 },
             );
         }
     }
-    concat_channels(&parts[..n], pixels, y.zero_point, r.model.rounding(), r.out)
+    let rounding = r.model.rounding();
+    if r.reference {
+        return concat_channels(&parts[..n], pixels, y.zero_point, rounding, r.out);
+    }
+    r.kernels
+        .concat_channels(&parts[..n], pixels, y.zero_point, rounding, r.out)
 }

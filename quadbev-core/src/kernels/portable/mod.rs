@@ -5,6 +5,7 @@
 
 pub mod add;
 pub mod bev_pool;
+pub mod concat;
 pub mod conv;
 pub mod pool;
 mod requant;
