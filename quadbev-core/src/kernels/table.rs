@@ -34,6 +34,7 @@ use crate::kernels::concat::ConcatInput;
 use crate::kernels::conv::ConvGeometry;
 use crate::kernels::conv_dispatch::{conv_scratch_i16s, ConvPath};
 use crate::kernels::conv_layout::ConvLayout;
+use crate::kernels::lut::Lut;
 use crate::kernels::pool::PoolParams;
 use crate::kernels::resample::{GridCoord, ResampleParams};
 use crate::kernels::softmax::SoftmaxParams;
@@ -157,7 +158,7 @@ pub enum Family {
     Softmax,
     /// BEV pooling over precomputed tables.
     BevPool,
-    /// 256-entry table (generic only).
+    /// 256-entry table (generic; NEON on AArch64).
     Lut,
     /// Average pooling (generic only).
     AvgPool,
@@ -219,7 +220,8 @@ impl Family {
         }
     }
 
-    /// Whether the family has only the generic kernel.
+    /// Whether the family's kernel is the generic one (on AArch64 the LUT also has its NEON
+    /// kernel: [`Target::kernels`]).
     const fn generic_only(self) -> bool {
         matches!(
             self,
@@ -285,6 +287,8 @@ const AARCH64_CONV_DEPTHWISE: [Kernel; 2] = [Kernel::Portable, Kernel::Aarch64Ne
 const PORTABLE_ONLY: [Kernel; 1] = [Kernel::Portable];
 /// Kernels of a generic-only family.
 const GENERIC_ONLY: [Kernel; 1] = [Kernel::Generic];
+/// The LUT's kernels on AArch64.
+const AARCH64_LUT: [Kernel; 2] = [Kernel::Generic, Kernel::Aarch64Neon];
 /// Kernels of the AVX2-built families on x86-64.
 const X86_BUILDS: [Kernel; 2] = [Kernel::Portable, Kernel::Avx2];
 /// Conv paths of x86-64.
@@ -358,6 +362,9 @@ impl Target {
     /// The implementations of `family` a build for this target contains, slowest first (the
     /// shared suite checks each against the reference; [`KernelTable::detect`] picks one).
     pub const fn kernels(self, family: Family) -> &'static [Kernel] {
+        if let (Target::Aarch64, Family::Lut) = (self, family) {
+            return &AARCH64_LUT;
+        }
         if family.generic_only() {
             return &GENERIC_ONLY;
         }
@@ -398,6 +405,7 @@ pub struct KernelTable {
     softmax: Kernel,
     bev_pool: Kernel,
     concat: Kernel,
+    lut: Kernel,
 }
 
 impl Default for KernelTable {
@@ -421,6 +429,7 @@ impl KernelTable {
             softmax: Kernel::Portable,
             bev_pool: Kernel::Portable,
             concat: Kernel::Portable,
+            lut: Kernel::Generic,
         }
     }
 
@@ -438,6 +447,7 @@ impl KernelTable {
         let mut t = Self::portable();
         #[cfg(target_arch = "aarch64")]
         if ConvPath::Aarch64Neon.available() {
+            t.lut = Kernel::Aarch64Neon;
             t.conv_depthwise = ConvPath::Aarch64Neon;
             t.conv_general = if ConvPath::Aarch64Dotprod.available() {
                 ConvPath::Aarch64Dotprod
@@ -507,12 +517,9 @@ impl KernelTable {
             Family::BevPool => self.bev_pool = kernel,
             // Portable only: `kernel` is Kernel::Portable.
             Family::Concat => self.concat = kernel,
+            Family::Lut => self.lut = kernel,
             // Generic only: `kernel` is Kernel::Generic, nothing to store.
-            Family::Lut
-            | Family::AvgPool
-            | Family::UpsampleNearest
-            | Family::Argmax
-            | Family::Requantize => {}
+            Family::AvgPool | Family::UpsampleNearest | Family::Argmax | Family::Requantize => {}
         }
         Ok(self)
     }
@@ -530,11 +537,10 @@ impl KernelTable {
             Family::Softmax => self.softmax,
             Family::BevPool => self.bev_pool,
             Family::Concat => self.concat,
-            Family::Lut
-            | Family::AvgPool
-            | Family::UpsampleNearest
-            | Family::Argmax
-            | Family::Requantize => Kernel::Generic,
+            Family::Lut => self.lut,
+            Family::AvgPool | Family::UpsampleNearest | Family::Argmax | Family::Requantize => {
+                Kernel::Generic
+            }
         }
     }
 
@@ -733,6 +739,26 @@ impl KernelTable {
             return super::x86_64::softmax::softmax(input, layout, params, output);
         }
         portable::softmax::softmax(input, layout, params, output)
+    }
+
+    /// The 256-entry table with the table's kernel (the results of
+    /// [`crate::kernels::lut::apply_lut`]).
+    pub fn lut(&self, input: &[i8], table: &Lut, output: &mut [i8]) -> Result<()> {
+        #[cfg(target_arch = "aarch64")]
+        if self.lut == Kernel::Aarch64Neon {
+            return super::aarch64::lut::apply_lut(input, table, output);
+        }
+        super::lut::apply_lut(input, table, output)
+    }
+
+    /// In place, with the table's kernel (the results of
+    /// [`crate::kernels::lut::apply_lut_in_place`]).
+    pub fn lut_in_place(&self, data: &mut [i8], table: &Lut) {
+        #[cfg(target_arch = "aarch64")]
+        if self.lut == Kernel::Aarch64Neon {
+            return super::aarch64::lut::apply_lut_in_place(data, table);
+        }
+        super::lut::apply_lut_in_place(data, table)
     }
 
     /// Channel concatenation with the table's kernel (the results of

@@ -14,6 +14,7 @@ mod bev_pool;
 mod concat;
 mod conv;
 mod harness;
+mod lut;
 mod pool;
 mod resample;
 mod softmax;

@@ -6,7 +6,7 @@ use super::{Op, Refs};
 use crate::error::{Error, Result};
 use crate::exec::engine::RunCtx;
 use crate::exec::graph::{rule, Model};
-use crate::kernels;
+use crate::kernels::table::KernelTable;
 
 pub(super) fn check(m: &Model<'_>, op: &Op) -> Result<usize> {
     op.want_inputs(1, 1).map_err(rule)?;
@@ -23,31 +23,36 @@ pub(super) fn check(m: &Model<'_>, op: &Op) -> Result<usize> {
 pub(super) fn run(r: &mut RunCtx<'_, '_>, op: &Op) -> Result<()> {
     let lut = r.model.lut(op)?;
     let (x, y) = (r.model.tensor(op.inputs[0])?, r.output_desc(op)?);
+    // The reference path runs the generic kernel, else the kernel table's.
+    let k = if r.reference {
+        KernelTable::portable()
+    } else {
+        r.kernels
+    };
     if !x.external && x.offset == y.offset && x.len == y.len {
         // In place (`Op::may_overwrite`, proven at load: this op is the input's last
         // reader): each byte is read before it is written, by the same iteration.
         #[cfg(feature = "threads")]
         {
             let f = |_, out: &mut [i8]| {
-                kernels::lut::apply_lut_in_place(out, lut);
+                k.lut_in_place(out, lut);
                 Ok(())
             };
             if let Some(done) = super::split_elementwise(r, f) {
                 return done;
             }
         }
-        kernels::lut::apply_lut_in_place(r.out, lut);
+        k.lut_in_place(r.out, lut);
         return Ok(());
     }
     let (_, xin) = r.input(op, 0)?;
     #[cfg(feature = "threads")]
     {
         crate::error::check_len("lut input", r.out.len(), xin.len())?;
-        let f =
-            |e: core::ops::Range<usize>, out: &mut [i8]| kernels::lut::apply_lut(&xin[e], lut, out);
+        let f = |e: core::ops::Range<usize>, out: &mut [i8]| k.lut(&xin[e], lut, out);
         if let Some(done) = super::split_elementwise(r, f) {
             return done;
         }
     }
-    kernels::lut::apply_lut(xin, lut, r.out)
+    k.lut(xin, lut, r.out)
 }

@@ -15,6 +15,8 @@
 //!   channel. `core::arch::aarch64::vdotq_s32` is unstable, so `sdot` is reached through
 //!   `core::arch::asm!` in a `#[target_feature(enable = "dotprod")]` function.
 //!
+//! * `lut`: the 256-entry table (activations), 16 elements per `tbl` + 3 `tbx`.
+//!
 //! Requantization is the scalar one of the model (`fixed_point::requantize` per channel,
 //! `conv_driver::requant_scalar`) where a channel shifts left or the rounding is single, else
 //! `requant` (`sqrdmulh`, `srshl`, proof there).
@@ -22,6 +24,7 @@
 pub mod conv;
 pub mod conv_sdot;
 mod depthwise;
+pub(crate) mod lut;
 pub(crate) mod requant;
 
 /// Whether the NEON kernels may run: Advanced SIMD (part of every Armv8-A Linux target and
