@@ -28,6 +28,12 @@ fn main() {
     if env::var_os("QUADBEV_FW_OP_TICKS").is_some_and(|v| v == "1") {
         println!("cargo:rustc-cfg=quadbev_fw_op_ticks");
     }
+    // `QUADBEV_FW_HEADS=all`: every head every frame (per-stage figures from one frame).
+    println!("cargo::rustc-check-cfg=cfg(quadbev_fw_all_heads)");
+    println!("cargo:rerun-if-env-changed=QUADBEV_FW_HEADS");
+    if env::var_os("QUADBEV_FW_HEADS").is_some_and(|v| v == "all") {
+        println!("cargo:rustc-cfg=quadbev_fw_all_heads");
+    }
     // `QUADBEV_FW_KERNELS=portable`: run the portable kernels only (before/after figures).
     println!("cargo:rerun-if-env-changed=QUADBEV_FW_KERNELS");
     if env::var_os("QUADBEV_FW_KERNELS").is_some_and(|v| v == "portable") {

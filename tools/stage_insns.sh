@@ -16,6 +16,14 @@
 #   tools/stage_insns.sh [m7|a64] [CASE_DIR]   # default case target/firmware-case/tiny
 #                                              # (written by `cargo test --release --test
 #                                              # firmware_qemu -- --ignored`)
+#
+# QUADBEV_FW_HEADS=all runs every head every frame (one frame then has every stage), and
+# STAGE_TIMEOUT the seconds each QEMU run may take (default 900). The `paper` frame on the
+# bare-metal Cortex-A (about 25 min here for the three runs side by side):
+#
+#   quadbev quantize --preset paper --out paper.qbev
+#   quadbev firmware-case --model paper.qbev --frames 1 --out paper-case
+#   QUADBEV_FW_HEADS=all STAGE_TIMEOUT=3600 tools/stage_insns.sh a64 paper-case
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root="$PWD"
@@ -58,14 +66,17 @@ for k in $variants; do
   else
     machine=(qemu-system-aarch64 -M virt -cpu cortex-a53 -m 512M)
   fi
-  timeout 900 "${machine[@]}" -display none -serial none -monitor none \
+  timeout "${STAGE_TIMEOUT:-900}" "${machine[@]}" -display none -serial none -monitor none \
     -semihosting-config enable=on,target=native -icount shift=0 \
     -kernel "$tmp/fw-$k" </dev/null >"$tmp/run-$k.txt" &
 done
 wait
-python3 - "$tmp" "$arch" "$per_tick" $variants <<'PY'
+heads="round-robin"
+[ "${QUADBEV_FW_HEADS:-}" = all ] && heads="all every frame"
+python3 - "$tmp" "$arch" "$per_tick" "$(basename "$case_dir")" "$heads" $variants <<'PY'
 import collections, json, sys
-tmp, arch, per_tick, variants = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4:]
+tmp, arch, per_tick, case, heads = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4], sys.argv[5]
+variants = sys.argv[6:]
 d = json.load(open(f"{tmp}/inspect.json"))
 ops, ts = d["ops"], d["tensors"]
 
@@ -107,7 +118,7 @@ for o in ops:
     r["macs"] += macs(o) * got[best][1][i] / n
 tot = {key: sum(r[key] for r in rows.values()) for key in next(iter(rows.values()))}
 where = {"m7": "the Cortex-M7", "a64": "a bare-metal Cortex-A (A53; dotprod on an A76)"}[arch]
-print(f"tiny on {where}, per frame (mean of {n} frames; heads run round-robin), instructions")
+print(f"{case} on {where}, per frame (mean of {n} frames; heads {heads}), instructions")
 head = f"{'stage':<12}" + "".join(f" {k:>14}" for k in variants) + f" {'ratio':>6} {'conv MACs':>12}" + "".join(f" {k + ' conv/MAC':>17}" for k in variants[1:])
 print(head)
 for s, r in list(rows.items()) + [("total", tot)]:

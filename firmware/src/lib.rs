@@ -160,7 +160,12 @@ macro_rules! report {
 
 /// The schedule: detection every frame, map, lane and occupancy in rotation (the core's
 /// `round_robin_schedule`, which the host's comparison runs too; the report carries the mask).
+/// Built with `QUADBEV_FW_HEADS=all`: every head every frame (one frame then runs every
+/// stage: `tools/stage_insns.sh` on the `paper` case).
 pub fn schedule(k: u64) -> HeadMask {
+    if cfg!(quadbev_fw_all_heads) {
+        return HeadMask::ALL;
+    }
     frame::round_robin_schedule(k)
 }
 
