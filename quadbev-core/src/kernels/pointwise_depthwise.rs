@@ -66,8 +66,7 @@ pub(crate) fn conv2d_depthwise_1x1(
     // The depthwise packing holds `scale * w` per channel (`[tap][c]`, one tap).
     let w = &packed.data[..c_n];
     let scale = scale.clamp(1, 2);
-    let mut table = [0i8; 256];
-    for c in 0..c_n {
+    let fill = |c: usize, table: &mut [i8; 256]| {
         let wc = i32::from(w[c] / scale);
         let b = bias.map_or(0, |b| b[c]);
         for (v, t) in table.iter_mut().enumerate() {
@@ -82,6 +81,28 @@ pub(crate) fn conv2d_depthwise_1x1(
                 requant.clamp.max,
             );
         }
+    };
+    // Up to 4 channels (the camera images' 3): every channel's table at once, one pass over
+    // the pixels.
+    let rows = g.input.n * oh;
+    let geom = Rows {
+        in_row: ih * iw * c_n,
+        iw_c: iw * c_n,
+        ow_c: ow * c_n,
+        stride: p.stride_h,
+        oh,
+        step: p.stride_w * c_n,
+    };
+    match c_n {
+        1 => return all_channels::<1>(input, output, rows, &geom, fill),
+        2 => return all_channels::<2>(input, output, rows, &geom, fill),
+        3 => return all_channels::<3>(input, output, rows, &geom, fill),
+        4 => return all_channels::<4>(input, output, rows, &geom, fill),
+        _ => {}
+    }
+    let mut table = [0i8; 256];
+    for c in 0..c_n {
+        fill(c, &mut table);
         for n in 0..g.input.n {
             for oy in 0..oh {
                 let iy = oy * p.stride_h;
@@ -95,6 +116,56 @@ pub(crate) fn conv2d_depthwise_1x1(
                 {
                     *d = table[(*s as i32 + 128) as usize];
                 }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Row offsets of a 1x1 layer's input and output (checked by the caller's `check_call`).
+struct Rows {
+    /// Bytes of one input image.
+    in_row: usize,
+    /// Bytes of one input row.
+    iw_c: usize,
+    /// Bytes of one output row.
+    ow_c: usize,
+    /// Vertical stride.
+    stride: usize,
+    /// Output rows per image.
+    oh: usize,
+    /// Input bytes between output pixels.
+    step: usize,
+}
+
+/// [`conv2d_depthwise_1x1`] for `C` channels: the `C` tables filled by `fill`, then one pass
+/// over the `rows` output rows, pixel by pixel.
+fn all_channels<const C: usize>(
+    input: &[i8],
+    output: &mut [i8],
+    rows: usize,
+    g: &Rows,
+    fill: impl Fn(usize, &mut [i8; 256]),
+) -> Result<()> {
+    let mut tables = [[0i8; 256]; C];
+    for (c, t) in tables.iter_mut().enumerate() {
+        fill(c, t);
+    }
+    for r in 0..rows {
+        let (n, oy) = (r / g.oh, r % g.oh);
+        let src = input
+            .get(n * g.in_row + oy * g.stride * g.iw_c..)
+            .and_then(|v| v.get(..g.iw_c))
+            .ok_or(Error::InvalidParameter("1x1 depthwise input row"))?;
+        let dst = output
+            .get_mut(r * g.ow_c..(r + 1) * g.ow_c)
+            .ok_or(Error::InvalidParameter("1x1 depthwise output row"))?;
+        for (d, s) in dst.chunks_exact_mut(C).zip(src.chunks(g.step)) {
+            if s.len() < C {
+                return Err(Error::InvalidParameter("1x1 depthwise input pixel"));
+            }
+            for k in 0..C {
+                d[k] = tables[k][(s[k] as i32 + 128) as usize];
             }
         }
     }
