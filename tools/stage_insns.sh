@@ -104,6 +104,11 @@ def ticks(path):
     return t, runs, frames
 
 got = {k: ticks(k) for k in variants}
+# Every variant's frame reports (the digests of every output) must be the same bytes.
+reports = {k: [l.strip() for l in open(f"{tmp}/run-{k}.txt") if l.startswith("frame=")] for k in variants}
+first = reports[variants[0]]
+if not first or any(reports[k] != first for k in variants):
+    sys.exit("the variants' frame reports differ (or a run reported no frame): " + ", ".join(f"{k}: {len(reports[k])} frames" for k in variants))
 best = variants[-1]
 n = max(len(got[best][2]), 1)
 rows = collections.OrderedDict()
@@ -128,4 +133,5 @@ for s, r in list(rows.items()) + [("total", tot)]:
         per = f"{r[k + '_conv'] / r['macs']:.2f}" if r["macs"] else "-"
         line += f" {per:>17}"
     print(line)
+print(f"frame reports (every output's digest) equal across {', '.join(variants)}: {len(first)} frames")
 PY
