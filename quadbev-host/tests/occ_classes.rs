@@ -116,7 +116,14 @@ fn check_fused(config: NetConfig, calib: usize) {
         // peaks in the backbone). The arena is the planner's heuristic answer to that bound
         // (printed, not asserted: `tiny` streamed fused 417,792 over 405,504, unfused 410,624
         // over 409,984).
-        let unfused = build(&config, schedule, false, calib).0;
+        // Batched unfused is `plain` itself (one `paper` build fewer in the release run).
+        let streamed_unfused;
+        let unfused = if schedule == Schedule::Batched {
+            &plain
+        } else {
+            streamed_unfused = build(&config, schedule, false, calib).0;
+            &streamed_unfused
+        };
         let below =
             schedule == Schedule::Batched || fused.plan.lower_bound < unfused.plan.lower_bound;
         assert!(
