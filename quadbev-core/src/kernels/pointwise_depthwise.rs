@@ -82,54 +82,44 @@ pub(crate) fn conv2d_depthwise_1x1(
             );
         }
     };
-    // Up to 4 channels (the camera images' 3): every channel's table at once, one pass over
-    // the pixels.
-    let rows = g.input.n * oh;
+    // Four channels at a time (the camera images' 3: all at once): their tables, then one
+    // pass over the pixels.
     let geom = Rows {
+        rows: g.input.n * oh,
         in_row: ih * iw * c_n,
         iw_c: iw * c_n,
         ow_c: ow * c_n,
+        c_n,
         stride: p.stride_h,
         oh,
         step: p.stride_w * c_n,
     };
-    match c_n {
-        1 => return all_channels::<1>(input, output, rows, &geom, fill),
-        2 => return all_channels::<2>(input, output, rows, &geom, fill),
-        3 => return all_channels::<3>(input, output, rows, &geom, fill),
-        4 => return all_channels::<4>(input, output, rows, &geom, fill),
-        _ => {}
-    }
-    let mut table = [0i8; 256];
-    for c in 0..c_n {
-        fill(c, &mut table);
-        for n in 0..g.input.n {
-            for oy in 0..oh {
-                let iy = oy * p.stride_h;
-                let src = &input[((n * ih + iy) * iw) * c_n..][..iw * c_n];
-                let dst = &mut output[((n * oh + oy) * ow) * c_n..][..ow * c_n];
-                let step = p.stride_w * c_n;
-                for (d, s) in dst[c..]
-                    .iter_mut()
-                    .step_by(c_n)
-                    .zip(src[c..].iter().step_by(step))
-                {
-                    *d = table[(*s as i32 + 128) as usize];
-                }
-            }
+    let mut c0 = 0;
+    while c0 < c_n {
+        let m = (c_n - c0).min(4);
+        match m {
+            1 => channels::<1>(input, output, c0, &geom, &fill)?,
+            2 => channels::<2>(input, output, c0, &geom, &fill)?,
+            3 => channels::<3>(input, output, c0, &geom, &fill)?,
+            _ => channels::<4>(input, output, c0, &geom, &fill)?,
         }
+        c0 += m;
     }
     Ok(())
 }
 
 /// Row offsets of a 1x1 layer's input and output (checked by the caller's `check_call`).
 struct Rows {
+    /// Output rows of the batch.
+    rows: usize,
     /// Bytes of one input image.
     in_row: usize,
     /// Bytes of one input row.
     iw_c: usize,
     /// Bytes of one output row.
     ow_c: usize,
+    /// Channels (bytes of one output pixel).
+    c_n: usize,
     /// Vertical stride.
     stride: usize,
     /// Output rows per image.
@@ -138,20 +128,24 @@ struct Rows {
     step: usize,
 }
 
-/// [`conv2d_depthwise_1x1`] for `C` channels: the `C` tables filled by `fill`, then one pass
-/// over the `rows` output rows, pixel by pixel.
-fn all_channels<const C: usize>(
+/// [`conv2d_depthwise_1x1`] for the `C` channels from `c0`: their tables filled by `fill`,
+/// then one pass over the output rows, pixel by pixel.
+fn channels<const C: usize>(
     input: &[i8],
     output: &mut [i8],
-    rows: usize,
+    c0: usize,
     g: &Rows,
-    fill: impl Fn(usize, &mut [i8; 256]),
+    fill: &impl Fn(usize, &mut [i8; 256]),
 ) -> Result<()> {
     let mut tables = [[0i8; 256]; C];
-    for (c, t) in tables.iter_mut().enumerate() {
-        fill(c, t);
+    for (k, t) in tables.iter_mut().enumerate() {
+        fill(c0 + k, t);
     }
-    for r in 0..rows {
+    let ch = c0..c0 + C;
+    if ch.end > g.c_n {
+        return Err(Error::InvalidParameter("1x1 depthwise channels"));
+    }
+    for r in 0..g.rows {
         let (n, oy) = (r / g.oh, r % g.oh);
         let src = input
             .get(n * g.in_row + oy * g.stride * g.iw_c..)
@@ -160,10 +154,10 @@ fn all_channels<const C: usize>(
         let dst = output
             .get_mut(r * g.ow_c..(r + 1) * g.ow_c)
             .ok_or(Error::InvalidParameter("1x1 depthwise output row"))?;
-        for (d, s) in dst.chunks_exact_mut(C).zip(src.chunks(g.step)) {
-            if s.len() < C {
-                return Err(Error::InvalidParameter("1x1 depthwise input pixel"));
-            }
+        for (d, s) in dst.chunks_exact_mut(g.c_n).zip(src.chunks(g.step)) {
+            let (Some(d), Some(s)) = (d.get_mut(ch.clone()), s.get(ch.clone())) else {
+                return Err(Error::InvalidParameter("1x1 depthwise pixel"));
+            };
             for k in 0..C {
                 d[k] = tables[k][(s[k] as i32 + 128) as usize];
             }

@@ -232,11 +232,6 @@ impl Family {
                 | Family::Requantize
         )
     }
-
-    /// Whether the family has the portable kernel only on every target (no per-arch build).
-    const fn portable_only(self) -> bool {
-        matches!(self, Family::Concat)
-    }
 }
 
 /// A compile target's kernel set: which implementations a build for it contains. The CPU is
@@ -362,17 +357,11 @@ impl Target {
     /// The implementations of `family` a build for this target contains, slowest first (the
     /// shared suite checks each against the reference; [`KernelTable::detect`] picks one).
     pub const fn kernels(self, family: Family) -> &'static [Kernel] {
-        if let (Target::Aarch64, Family::Lut) = (self, family) {
-            return &AARCH64_LUT;
-        }
-        if family.generic_only() {
-            return &GENERIC_ONLY;
-        }
-        if family.portable_only() {
-            return &PORTABLE_ONLY;
-        }
         match (self, family) {
-            (Target::Portable, _) => &PORTABLE_ONLY,
+            (Target::Aarch64, Family::Lut) => &AARCH64_LUT,
+            _ if family.generic_only() => &GENERIC_ONLY,
+            // Concat: the portable kernel on every target (no per-arch build).
+            (Target::Portable, _) | (_, Family::Concat) => &PORTABLE_ONLY,
             (Target::X86_64, Family::Conv2d(ConvLayout::General)) => &X86_CONV,
             (Target::X86_64, Family::Conv2d(ConvLayout::Depthwise)) => &X86_CONV_DEPTHWISE,
             (Target::X86_64, _) => &X86_BUILDS,
@@ -404,7 +393,6 @@ pub struct KernelTable {
     resample: Kernel,
     softmax: Kernel,
     bev_pool: Kernel,
-    concat: Kernel,
     lut: Kernel,
 }
 
@@ -428,7 +416,6 @@ impl KernelTable {
             resample: Kernel::Portable,
             softmax: Kernel::Portable,
             bev_pool: Kernel::Portable,
-            concat: Kernel::Portable,
             lut: Kernel::Generic,
         }
     }
@@ -515,11 +502,14 @@ impl KernelTable {
             Family::Resample => self.resample = kernel,
             Family::Softmax => self.softmax = kernel,
             Family::BevPool => self.bev_pool = kernel,
-            // Portable only: `kernel` is Kernel::Portable.
-            Family::Concat => self.concat = kernel,
             Family::Lut => self.lut = kernel,
-            // Generic only: `kernel` is Kernel::Generic, nothing to store.
-            Family::AvgPool | Family::UpsampleNearest | Family::Argmax | Family::Requantize => {}
+            // One kernel per target (generic, or for concat the portable one): `kernel` is
+            // it, nothing to store.
+            Family::Concat
+            | Family::AvgPool
+            | Family::UpsampleNearest
+            | Family::Argmax
+            | Family::Requantize => {}
         }
         Ok(self)
     }
@@ -536,7 +526,7 @@ impl KernelTable {
             Family::Resample => self.resample,
             Family::Softmax => self.softmax,
             Family::BevPool => self.bev_pool,
-            Family::Concat => self.concat,
+            Family::Concat => Kernel::Portable,
             Family::Lut => self.lut,
             Family::AvgPool | Family::UpsampleNearest | Family::Argmax | Family::Requantize => {
                 Kernel::Generic

@@ -5,7 +5,9 @@ use super::{Op, Refs, MAX_OP_INPUTS};
 use crate::error::{Error, Result};
 use crate::exec::engine::RunCtx;
 use crate::exec::graph::{rule, Model};
+use crate::fixed_point::Rounding;
 use crate::kernels::concat::{concat_channels, ConcatInput, ConcatRequant};
+use crate::kernels::table::KernelTable;
 
 pub(super) fn check(m: &Model<'_>, op: &Op) -> Result<usize> {
     op.want_refs(Refs::QUANT).map_err(rule)?;
@@ -57,8 +59,8 @@ pub(super) fn run(r: &mut RunCtx<'_, '_>, op: &Op) -> Result<()> {
         // requantization an element).
         let chunks = par.parts(pixels, (r.out.len() as u64).saturating_mul(32));
         if chunks > 1 {
-            let (zp, rounding, k) = (y.zero_point, r.model.rounding(), r.kernels);
-            let reference = r.reference;
+            let (zp, rounding, k, reference) =
+                (y.zero_point, r.model.rounding(), r.kernels, r.reference);
             return par.run(
                 chunks,
                 pixels,
@@ -74,19 +76,36 @@ pub(super) fn run(r: &mut RunCtx<'_, '_>, op: &Op) -> Result<()> {
                             .get(px.start * s.axis_len..px.end * s.axis_len)
                             .ok_or(Error::InvalidParameter("concat input"))?;
                     }
-                    if reference {
-                        concat_channels(&sub[..n], px.len(), zp, rounding, out)
-                    } else {
-                        k.concat_channels(&sub[..n], px.len(), zp, rounding, out)
-                    }
+                    concat_with(reference, &k, &sub[..n], px.len(), zp, rounding, out)
                 },
             );
         }
     }
     let rounding = r.model.rounding();
-    if r.reference {
-        return concat_channels(&parts[..n], pixels, y.zero_point, rounding, r.out);
+    concat_with(
+        r.reference,
+        &r.kernels,
+        &parts[..n],
+        pixels,
+        y.zero_point,
+        rounding,
+        r.out,
+    )
+}
+
+/// The reference concat on the reference path, else the kernel table's.
+fn concat_with(
+    reference: bool,
+    k: &KernelTable,
+    inputs: &[ConcatInput<'_>],
+    pixels: usize,
+    zero_point: i32,
+    rounding: Rounding,
+    out: &mut [i8],
+) -> Result<()> {
+    if reference {
+        concat_channels(inputs, pixels, zero_point, rounding, out)
+    } else {
+        k.concat_channels(inputs, pixels, zero_point, rounding, out)
     }
-    r.kernels
-        .concat_channels(&parts[..n], pixels, y.zero_point, rounding, r.out)
 }
